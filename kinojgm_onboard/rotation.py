@@ -1,0 +1,107 @@
+"""Unit quaternions (w, x, y, z; Hamilton product, q_AB maps B-vectors into A).
+
+Functions here take numpy arrays with the quaternion on the last axis, shape (..., 4).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a (x) b, shapes (..., 4)."""
+    aw, ax, ay, az = np.moveaxis(np.asarray(a, float), -1, 0)
+    bw, bx, by, bz = np.moveaxis(np.asarray(b, float), -1, 0)
+    return np.stack([
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    ], axis=-1)
+
+
+def quat_conj(q: np.ndarray) -> np.ndarray:
+    """Conjugate (the inverse of a unit quaternion), shape (..., 4)."""
+    q = np.asarray(q, float)
+    return q * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def quat_normalize(q: np.ndarray) -> np.ndarray:
+    """Unit quaternion with non-negative w, shape (..., 4)."""
+    q = np.asarray(q, float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.where(q[..., :1] < 0.0, -q, q)
+
+
+def quat_to_rotmat(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix R_AB of q_AB, shape (..., 3, 3)."""
+    w, x, y, z = np.moveaxis(np.asarray(q, float), -1, 0)
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], axis=-2)
+
+
+def rotmat_to_quat(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w >= 0) of a rotation matrix, shape (3, 3) -> (4,)."""
+    R = np.asarray(R, float)
+    tr = np.trace(R)
+    if tr > 0.0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
+    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
+        q = [(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s]
+    elif R[1, 1] > R[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
+        q = [(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s]
+    else:
+        s = 2.0 * np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
+        q = [(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s]
+    return quat_normalize(np.array(q))
+
+
+def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """q (.) v: vector v (..., 3) rotated by q (..., 4)."""
+    return np.einsum("...ij,...j->...i", quat_to_rotmat(q), np.asarray(v, float))
+
+
+def quat_from_euler_zyx(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """q = Rz(yaw) Ry(pitch) Rx(roll) (radians), shape (4,)."""
+    cr, sr = np.cos(roll / 2), np.sin(roll / 2)
+    cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
+    cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
+    return np.array([
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    ])
+
+
+def euler_zyx_from_quat(q: np.ndarray) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) in radians of q = Rz(yaw) Ry(pitch) Rx(roll)."""
+    w, x, y, z = np.asarray(q, float)
+    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return float(roll), float(pitch), float(yaw)
+
+
+def thrust_to_attitude(a_W: np.ndarray, yaw: float) -> tuple[np.ndarray, float]:
+    """Attitude q_WB whose body z points along the wanted specific force a_W (3,), with yaw.
+
+    Returns (q_WB (4,), |a_W|). Standard differential-flatness construction
+    (body z along the thrust, body x as close to the yaw heading as possible).
+    """
+    a_W = np.asarray(a_W, float)
+    norm = float(np.linalg.norm(a_W))
+    z_B = a_W / norm if norm > 1e-6 else np.array([0.0, 0.0, 1.0])
+    x_C = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+    y_B = np.cross(z_B, x_C)
+    if np.linalg.norm(y_B) < 1e-6:
+        y_B = np.array([-np.sin(yaw), np.cos(yaw), 0.0])
+    y_B /= np.linalg.norm(y_B)
+    x_B = np.cross(y_B, z_B)
+    return rotmat_to_quat(np.column_stack([x_B, y_B, z_B])), norm

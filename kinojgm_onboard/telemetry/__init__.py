@@ -1,0 +1,1 @@
+"""Zenoh telemetry: payload layouts (pure) and publishers."""

@@ -1,0 +1,99 @@
+"""Zenoh payload layouts, pure encode/decode (documented in README.md, "Zenoh keys").
+
+Point clouds (``kinojgm/<vehicle>/sensing/points``), little-endian binary::
+
+    offset size  field
+    0      4     magic b"KJPC"
+    4      2     version (uint16) = 1
+    6      2     flags (uint16) = 0
+    8      8     t_s (float64), the sender's clock
+    16     12    sensor position p_W_m, ENU (3 x float32)
+    28     16    sensor attitude q_WB w, x, y, z, ENU/FLU (4 x float32)
+    44     4     n, the number of points (uint32)
+    48     12 n  points x, y, z in the world frame, ENU metres (n x 3 float32)
+
+Force estimates (``kinojgm/<vehicle>/estimation/force``), UTF-8 JSON::
+
+    {"t_s": 12.3, "e_f_W_mps2": [0.0, 2.0, 0.0], "frame": "ENU", "source": "sitl"}
+
+e_f is the aerodynamic disturbance as a specific force (m/s^2, the paper's units).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+from dataclasses import dataclass
+
+import numpy as np
+
+POINTS_MAGIC = b"KJPC"
+POINTS_VERSION = 1
+_POINTS_HEADER = struct.Struct("<4sHHd3f4fI")
+
+
+class PayloadError(ValueError):
+    """A zenoh payload that does not follow its documented layout."""
+
+
+@dataclass(frozen=True)
+class PointCloud:
+    """Depth points in the world frame with the sensor pose they were seen from."""
+
+    t_s: float
+    p_W_m: np.ndarray        # (3,)
+    q_WB: np.ndarray         # (4,)
+    points_W_m: np.ndarray   # (n, 3) float32
+
+
+@dataclass(frozen=True)
+class ForceEstimate:
+    """An external force estimate (VID-Fusion's output in the paper)."""
+
+    t_s: float
+    e_f_W_mps2: np.ndarray   # (3,)
+    source: str
+
+
+def encode_points(cloud: PointCloud) -> bytes:
+    pts = np.ascontiguousarray(cloud.points_W_m, dtype="<f4").reshape(-1, 3)
+    head = _POINTS_HEADER.pack(POINTS_MAGIC, POINTS_VERSION, 0, float(cloud.t_s),
+                               *map(float, cloud.p_W_m), *map(float, cloud.q_WB), len(pts))
+    return head + pts.tobytes()
+
+
+def decode_points(data: bytes) -> PointCloud:
+    if len(data) < _POINTS_HEADER.size:
+        raise PayloadError(f"point cloud of {len(data)} bytes is shorter than its header")
+    magic, version, _flags, t_s, *rest = _POINTS_HEADER.unpack_from(data)
+    if magic != POINTS_MAGIC or version != POINTS_VERSION:
+        raise PayloadError(f"not a version-{POINTS_VERSION} point cloud (magic {magic!r})")
+    p, q, n = rest[0:3], rest[3:7], rest[7]
+    if len(data) != _POINTS_HEADER.size + 12 * n:
+        raise PayloadError(f"point cloud says {n} points but carries {len(data)} bytes")
+    pts = np.frombuffer(data, dtype="<f4", offset=_POINTS_HEADER.size).reshape(n, 3)
+    if not (math.isfinite(t_s) and np.all(np.isfinite(p)) and np.all(np.isfinite(q))):
+        raise PayloadError("point cloud header has non-finite values")
+    return PointCloud(t_s, np.array(p), np.array(q), pts)
+
+
+def encode_force(est: ForceEstimate) -> bytes:
+    return json.dumps({"t_s": est.t_s, "e_f_W_mps2": [float(v) for v in est.e_f_W_mps2],
+                       "frame": "ENU", "source": est.source}).encode()
+
+
+def decode_force(data: bytes) -> ForceEstimate:
+    try:
+        obj = json.loads(data)
+        t_s = float(obj["t_s"])
+        e_f = np.array([float(v) for v in obj["e_f_W_mps2"]])
+        frame = obj.get("frame", "ENU")
+        source = str(obj.get("source", "unknown"))
+    except (ValueError, KeyError, TypeError) as exc:
+        raise PayloadError(f"bad force estimate: {exc}") from exc
+    if e_f.shape != (3,) or not np.all(np.isfinite(e_f)) or not math.isfinite(t_s):
+        raise PayloadError("force estimate must carry a finite 3-vector and time")
+    if frame != "ENU":
+        raise PayloadError(f"force estimate frame {frame!r} is not ENU")
+    return ForceEstimate(t_s, e_f, source)

@@ -183,3 +183,33 @@ def documented_keys(cls: type) -> list[tuple[str, str]]:
 
     walk(cls, "")
     return out
+
+
+def render_yaml(obj: Any, header: str = "") -> str:
+    """A settings object as YAML with each key's documentation as a comment above it."""
+    lines = [f"# {line}" if line else "#" for line in header.splitlines()]
+
+    def scalar(v: Any) -> str:
+        if isinstance(v, tuple):
+            return "[" + ", ".join(scalar(i) for i in v) + "]"
+        return yaml.safe_dump(v, default_flow_style=True).strip().removesuffix("...").strip()
+
+    def walk(o: Any, indent: str) -> None:
+        for f in dataclasses.fields(o):
+            value = getattr(o, f.name)
+            doc = f.metadata.get("doc", "")
+            lo, hi = f.metadata.get("lo"), f.metadata.get("hi")
+            rng = f" [{lo} .. {hi}]" if lo is not None or hi is not None else ""
+            if dataclasses.is_dataclass(value):
+                lines.append("")
+                lines.append(f"{indent}# {doc}")
+                lines.append(f"{indent}{f.name}:")
+                walk(value, indent + "  ")
+            else:
+                lines.append(f"{indent}# {doc}{rng}")
+                lines.append(f"{indent}{f.name}: {scalar(value)}")
+
+    if lines:
+        lines.append("")
+    walk(obj, "")
+    return "\n".join(lines).replace("\n\n\n", "\n\n").lstrip("\n") + "\n"

@@ -132,24 +132,23 @@ class Px4Autopilot:
 
     def on_command(self, t_s: float, command: int, params: tuple[float, ...]) -> int:
         """Handle a flight COMMAND_LONG / COMMAND_INT; returns its MAV_RESULT."""
-        p = list(params) + [math.nan] * (7 - len(params))
+        p = [float(v) for v in params] + [math.nan] * (7 - len(params))
         if command == MAV_CMD_COMPONENT_ARM_DISARM:
-            return self._arm(t_s, p[0] >= 0.5, int(p[1]) == FORCE_DISARM_MAGIC)
+            return self._arm(t_s, p[0] >= 0.5, _as_int(p[1]) == FORCE_DISARM_MAGIC)
         if command == MAV_CMD_DO_SET_MODE:
-            mode = FlightMode.from_px4(int(p[1]), int(p[2]) if math.isfinite(p[2]) else 0)
+            main, sub = _as_int(p[1]), _as_int(p[2])
+            mode = FlightMode.from_px4(main, sub)
             if mode is None:
-                self._say(4, f"mode {int(p[1])}/{int(p[2]) if math.isfinite(p[2]) else 0} "
-                             "not available")
+                self._say(4, f"mode {main}/{sub} not available")
                 return MAV_RESULT_DENIED
             return self._set_mode(t_s, mode)
         if command == MAV_CMD_NAV_TAKEOFF:
             if not self.armed:
                 self._say(4, "Takeoff denied: not armed")
                 return MAV_RESULT_DENIED
-            if math.isfinite(p[6]):
-                self._takeoff_alt_m = max(0.2, p[6] - self.settings.home_lat_lon_alt[2])
-            else:
-                self._takeoff_alt_m = self.settings.takeoff_alt_m
+            # param7 is the altitude AMSL; NaN (or one below 0.5 m over home) means the default
+            rel = p[6] - self.settings.home_lat_lon_alt[2] if math.isfinite(p[6]) else math.nan
+            self._takeoff_alt_m = rel if rel >= 0.5 else self.settings.takeoff_alt_m
             return self._set_mode(t_s, FlightMode.TAKEOFF)
         if command == MAV_CMD_NAV_LAND:
             return self._set_mode(t_s, FlightMode.LAND)
@@ -287,6 +286,11 @@ class Px4Autopilot:
     @property
     def custom_mode(self) -> int:
         return self.mode.custom_mode
+
+
+def _as_int(value: float) -> int:
+    """A MAVLink float parameter as an integer (NaN, the 'unset' value, gives 0)."""
+    return int(value) if math.isfinite(value) else 0
 
 
 def _command(q_WB: np.ndarray, thrust: float, armed: bool = True) -> np.ndarray:

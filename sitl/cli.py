@@ -10,13 +10,17 @@ import signal
 import sys
 from typing import Optional, Sequence
 
-from kinojgm_onboard.settings import ConfigError, load_yaml
+from kinojgm_onboard.settings import ConfigError, load_yaml, render_yaml
 from sitl.config import SimConfig
 from sitl.realtime import RealtimeSitl, parse_hostport
 from sitl.vehicle import make_world
 from sitl.world import WorldError
 
 log = logging.getLogger("sitl")
+
+SIM_HEADER = """SITL settings: python -m sitl --config FILE. Every key, with its default;
+command-line flags override them. Regenerate with: python -m sitl --print-config
+"""
 
 
 def _vector3(text: str) -> tuple[float, float, float]:
@@ -63,6 +67,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="zenoh connect endpoint")
     p.add_argument("--no-multicast", action="store_true", help="no zenoh multicast scouting")
     p.add_argument("--log-level", default="INFO")
+    p.add_argument("--print-config", action="store_true",
+                   help="print every SITL setting with its doc (config/sim.yaml) and exit")
     return p
 
 
@@ -138,6 +144,9 @@ async def serve(cfg: SimConfig, bind: dict[str, tuple[str, int]], save_world: Op
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.print_config:
+        print(render_yaml(SimConfig(), SIM_HEADER), end="")
+        return 0
     logging.basicConfig(level=args.log_level.upper(), format="%(levelname)s %(name)s: %(message)s")
     try:
         cfg = config_from_args(args)

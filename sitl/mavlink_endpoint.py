@@ -24,7 +24,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from kinojgm_onboard import frames
 from kinojgm_onboard.rotation import euler_zyx_from_quat, quat_to_rotmat
-from sitl.autopilot import MAV_RESULT_ACCEPTED, MAV_RESULT_UNSUPPORTED, FlightMode
+from sitl.autopilot import (MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_UNSUPPORTED,
+                            FlightMode)
 from sitl.vehicle import SimVehicle
 
 log = logging.getLogger("sitl.mavlink")
@@ -85,6 +86,7 @@ class LinkStats:
 
     rx_messages: int = 0
     rx_bad_frames: int = 0
+    rx_truncated: int = 0
     rx_untrusted: int = 0
     rx_not_for_us: int = 0
     rx_malformed: int = 0
@@ -96,12 +98,10 @@ class LinkStats:
 
 
 class _Link:
-    """One MAVLink channel: its parser, encoder (sequence numbers), streams and stats."""
+    """One MAVLink channel: its encoder (sequence numbers), streams and stats."""
 
     def __init__(self, name: str, kind: str) -> None:
         self.name = name
-        self.parser = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
-        self.parser.robust_parsing = True
         self.encoder = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
         self.interval_s = {mid: 1.0 / hz for mid, hz in DEFAULT_STREAMS_HZ[kind].items()}
         self.next_due_s: dict[int, float] = {mid: 0.0 for mid in self.interval_s}
@@ -139,17 +139,23 @@ class MavlinkAutopilot:
     def receive(self, link_name: str, data: bytes, t_s: float) -> None:
         """Handle one datagram received on a link at simulated time t_s."""
         link = self.links[link_name]
+        # A MAVLink frame never spans UDP datagrams: parse each one afresh, so a torn
+        # frame cannot swallow the next datagram's messages.
+        parser = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
+        parser.robust_parsing = True
         try:
-            msgs = link.parser.parse_buffer(data) or []
+            msgs = parser.parse_buffer(data) or []
         except Exception:  # pymavlink raises on some framing errors even when robust
             link.stats.rx_bad_frames += 1
             return
+        if parser.buf_len() > 0:
+            link.stats.rx_truncated += 1
         for msg in msgs:
             self._dispatch(link, msg, t_s)
 
     def _dispatch(self, link: _Link, msg: mavlink.MAVLink_message, t_s: float) -> None:
         kind = msg.get_type()
-        if kind == "BAD_DATA":
+        if kind == "BAD_DATA" or kind.startswith("UNKNOWN_"):  # unknown ids carry no CRC check
             link.stats.rx_bad_frames += 1
             return
         if msg.get_srcSystem() not in self.trusted:
@@ -185,17 +191,26 @@ class MavlinkAutopilot:
             params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,
                       msg.param7)
         cmd = msg.command
-        if cmd == MAV_CMD_SET_MESSAGE_INTERVAL:
-            result = self._set_interval(link, int(params[0]), params[1], t_s)
-        elif cmd == MAV_CMD_REQUEST_MESSAGE:
-            result = self._send_requested(link, int(params[0]), t_s)
-        elif cmd == MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            result = self._send_requested(link, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, t_s)
-        else:
-            result = self.vehicle.command(cmd, params)
+        requested = None  # a message asked for, sent after the ACK as PX4 does
+        try:
+            if cmd == MAV_CMD_SET_MESSAGE_INTERVAL:
+                result = self._set_interval(link, int(params[0]), params[1], t_s)
+            elif cmd in (MAV_CMD_REQUEST_MESSAGE, MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+                msg_id = int(params[0]) if cmd == MAV_CMD_REQUEST_MESSAGE else \
+                    mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+                requested = self._encode.get(msg_id)
+                result = MAV_RESULT_UNSUPPORTED if requested is None else MAV_RESULT_ACCEPTED
+            else:
+                result = self.vehicle.command(cmd, params)
+        except (ValueError, OverflowError) as exc:  # e.g. a NaN message id
+            link.stats.rx_malformed += 1
+            log.debug("command %d with bad parameters: %s", cmd, exc)
+            result = MAV_RESULT_DENIED
         link.send(link.encoder.command_ack_encode(cmd, result, 255, 0, msg.get_srcSystem(),
                                                   msg.get_srcComponent()))
         link.stats.acks_sent += 1
+        if requested is not None:
+            link.send(requested(link, t_s))
 
     def _set_interval(self, link: _Link, msg_id: int, interval_us: float, t_s: float) -> int:
         if msg_id not in self._encode:
@@ -209,13 +224,6 @@ class MavlinkAutopilot:
         else:
             link.interval_s[msg_id] = max(interval_us * 1e-6, 0.002)
         link.next_due_s[msg_id] = t_s
-        return MAV_RESULT_ACCEPTED
-
-    def _send_requested(self, link: _Link, msg_id: int, t_s: float) -> int:
-        encode = self._encode.get(msg_id)
-        if encode is None:
-            return MAV_RESULT_UNSUPPORTED
-        link.send(encode(link, t_s))
         return MAV_RESULT_ACCEPTED
 
     def _on_attitude_target(self, link: _Link, msg, t_s: float) -> None:

@@ -1,0 +1,127 @@
+# SITL settings: python -m sitl --config FILE. Every key, with its default;
+# command-line flags override them. Regenerate with: python -m sitl --print-config
+
+# name in the zenoh keys kinojgm/<name>/...
+vehicle_name: uav1
+
+# the simulated vehicle's true parameters
+vehicle:
+  # vehicle mass m [0.05 .. 50.0]
+  mass_kg: 1.0
+  # diagonal of the inertia J about body x, y, z [1e-06 .. 10.0]
+  inertia_kgm2: [0.0049, 0.0049, 0.0088]
+  # centre-to-rotor distance [0.02 .. 2.0]
+  arm_length_m: 0.15
+  # lowest thrust of one rotor [0.0 .. 100.0]
+  rotor_thrust_min_N: 0.0
+  # highest thrust of one rotor [0.01 .. 200.0]
+  rotor_thrust_max_N: 5.0
+  # yaw reaction torque per newton of rotor thrust [0.0 .. 1.0]
+  torque_coeff_m: 0.016
+  # radius of the sphere that bounds the vehicle (collisions, map inflation) [0.01 .. 5.0]
+  radius_m: 0.2
+
+# integration and unmodelled effects
+physics:
+  # physics (and inner attitude loop) rate [100.0 .. 4000.0]
+  rate_hz: 400.0
+  # first-order rotor thrust lag [0.0 .. 0.5]
+  motor_time_constant_s: 0.03
+  # linear drag per unit mass along body x, y, z: a = -R D R^T v [0.0 .. 5.0]
+  drag_body_per_s: [0.3, 0.3, 0.1]
+  # normalised thrust at hover; null derives it from vehicle.rotor_thrust_max_N, a number rescales the simulated rotors so the vehicle hovers there [0.05 .. 0.95]
+  hover_thrust: null
+
+# inner attitude controller
+inner_loop:
+  # attitude P gains roll, pitch, yaw (1/s), as PX4 MC_*_P [0.0 .. 50.0]
+  attitude_gain: [6.5, 6.5, 2.8]
+  # body-rate P gains (1/s): tau = J k (w_sp - w) + w x J w [0.0 .. 200.0]
+  rate_gain: [25.0, 25.0, 10.0]
+  # body-rate setpoint limits roll, pitch, yaw [1.0 .. 2000.0]
+  max_rate_dps: [220.0, 220.0, 200.0]
+
+# wind (paper IV-A)
+disturbance:
+  # nominal force n_f, ENU [-20 .. 20]
+  nominal_W_mps2: [0.0, 0.0, 0.0]
+  # standard deviation of w_k per axis [0.0 .. 5.0]
+  noise_sigma_mps2: 0.2
+  # |w_k| is clipped to this per axis [0.0 .. 10.0]
+  noise_bound_mps2: 0.5
+  # w_k is drawn at this rate and held between draws [0.1 .. 4000.0]
+  noise_rate_hz: 20.0
+  # stationary std of a slowly varying gust added to n_f (Ornstein-Uhlenbeck); 0 turns gusts off [0.0 .. 10.0]
+  gust_sigma_mps2: 0.0
+  # correlation time of the gust [0.1 .. 600.0]
+  gust_time_constant_s: 3.0
+  # std of the noise on the published force estimate (the stand-in for VID-Fusion) [0.0 .. 5.0]
+  estimate_noise_mps2: 0.1
+
+# obstacles, start and goal
+world:
+  # number of square pillars (paper: 499, 249, 149) [0 .. 20000]
+  obstacles: 0
+  # seed of the forest, the noise and the sensor [0 .. None]
+  seed: 0
+  # map extent x, y, z [1.0 .. 1000.0]
+  size_m: [40.0, 40.0, 5.0]
+  # pillar width range [0.05 .. 10.0]
+  pillar_width_m: [0.5, 0.7]
+  # no pillar within this distance of start or goal (xy) [0.0 .. 100.0]
+  clearance_m: 2.0
+  # vehicle start (on the ground) [-10000.0 .. 10000.0]
+  start_W_m: [-18.0, 0.0, 0.0]
+  # default goal kept clear of pillars [-10000.0 .. 10000.0]
+  goal_W_m: [18.0, 0.0, 1.0]
+  # load the world from this .npz instead of generating it
+  file: null
+
+# depth sensor
+sensor:
+  # simulate the depth sensor
+  enabled: true
+  # maximum range [0.1 .. 100.0]
+  range_m: 5.0
+  # horizontal and vertical field of view [1.0 .. 180.0]
+  fov_deg: [90.0, 60.0]
+  # rays horizontally and vertically [1 .. 2000]
+  pixels: [48, 32]
+  # frame rate [0.1 .. 100.0]
+  rate_hz: 10.0
+  # std of Gaussian range noise [0.0 .. 1.0]
+  noise_m: 0.0
+
+# flight-controller behaviour
+autopilot:
+  # offboard setpoint loss time before failsafe (PX4 COM_OF_LOSS_T) [0.1 .. 60.0]
+  com_of_loss_t_s: 1.0
+  # setpoint stream rate needed to enter OFFBOARD [0.5 .. 100.0]
+  offboard_min_rate_hz: 2.0
+  # time in HOLD after offboard loss before LAND [0.0 .. 600.0]
+  failsafe_hold_s: 3.0
+  # takeoff height when the command gives none (PX4 MIS_TAKEOFF_ALT) [0.2 .. 100.0]
+  takeoff_alt_m: 2.5
+  # descent speed in LAND (PX4 MPC_LAND_SPEED) [0.1 .. 5.0]
+  land_speed_mps: 0.7
+  # auto-disarm delay once landed (PX4 COM_DISARM_LAND) [0.0 .. 60.0]
+  disarm_after_land_s: 2.0
+  # MAVLink system ids whose messages are handled (1: the onboard computer, 245: MAVSDK, 255: QGroundControl / MAVProxy); others are counted and dropped [1 .. 255]
+  trusted_sysids: [1, 245, 255]
+  # geodetic position of the world origin (deg, deg, m AMSL) [-180.0 .. 10000.0]
+  home_lat_lon_alt: [51.4988, -0.1749, 20.0]
+
+# MAVLink and zenoh endpoints
+link:
+  # API / onboard link: the address the SITL sends to (PX4 SITL's 14540)
+  onboard: 127.0.0.1:14540
+  # ground-station link: the address the SITL sends to; '' turns it off
+  gcs: 127.0.0.1:14550
+  # publish depth points and the force estimate on zenoh
+  zenoh: true
+  # zenoh endpoints to listen on, e.g. tcp/127.0.0.1:7447; empty: zenoh's default
+  zenoh_listen: []
+  # zenoh endpoints to connect to
+  zenoh_connect: []
+  # zenoh multicast scouting (off in tests)
+  zenoh_multicast: true

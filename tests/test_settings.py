@@ -1,0 +1,81 @@
+"""Config files: every key documented, bad values stop start-up with the key path."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from kinojgm_onboard.config import ServiceConfig, load_service_config
+from kinojgm_onboard.settings import ConfigError, documented_keys, load_yaml
+from sitl.config import SimConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _flatten(d, prefix=""):
+    for k, v in d.items():
+        if isinstance(v, dict):
+            yield from _flatten(v, f"{prefix}{k}.")
+        else:
+            yield f"{prefix}{k}"
+
+
+@pytest.mark.parametrize("cls,path", [(ServiceConfig, "config/default.yaml"),
+                                      (SimConfig, "config/sim.yaml")])
+def test_shipped_file_documents_every_key_and_loads_to_the_defaults(cls, path):
+    text = (ROOT / path).read_text()
+    keys = set(_flatten(yaml.safe_load(text)))
+    documented = documented_keys(cls)
+    assert keys == {k for k, _ in documented}
+    assert all(doc for _, doc in documented), "every setting needs a doc string"
+    assert load_yaml(cls, ROOT / path) == cls()
+
+
+def _write(tmp_path, text):
+    p = tmp_path / "c.yaml"
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize("text,key,expect", [
+    ("vehicle:\n  mas_kg: 1.0\n", "vehicle.mas_kg", "unknown key"),
+    ("vehicle:\n  mass_kg: heavy\n", "vehicle.mass_kg", "expected a number"),
+    ("vehicle:\n  mass_kg: -1\n", "vehicle.mass_kg", "expected a value in"),
+    ("vehicle:\n  inertia_kgm2: [1, 2]\n", "vehicle.inertia_kgm2", "got 2 items"),
+    ("vehicle:\n  rotor_thrust_max_N: 1.0\n", "vehicle", "cannot lift"),
+    ("vehicle_name: 3\n", "vehicle_name", "expected a string"),
+    ("vehicle: 5\n", "vehicle", "expected a mapping"),
+])
+def test_bad_values_name_the_file_and_key(tmp_path, text, key, expect):
+    path = _write(tmp_path, text)
+    with pytest.raises(ConfigError) as info:
+        load_service_config(path)
+    assert info.value.key_path == key
+    assert str(path) in str(info.value) and expect in str(info.value)
+
+
+def test_bool_is_not_a_number_and_nan_is_refused(tmp_path):
+    with pytest.raises(ConfigError, match="physics.rate_hz"):
+        load_yaml(SimConfig, _write(tmp_path, "physics:\n  rate_hz: true\n"))
+    with pytest.raises(ConfigError, match="finite"):
+        load_yaml(SimConfig, _write(tmp_path, "physics:\n  rate_hz: .nan\n"))
+
+
+def test_unreadable_and_invalid_yaml(tmp_path):
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_service_config(tmp_path / "missing.yaml")
+    with pytest.raises(ConfigError, match="not valid YAML"):
+        load_service_config(_write(tmp_path, "vehicle: [1,\n"))
+
+
+def test_check_config_cli_exit_codes(tmp_path):
+    ok = subprocess.run([sys.executable, "-m", "kinojgm_onboard.cli", "check-config",
+                         str(ROOT / "config/default.yaml")], capture_output=True, text=True,
+                        timeout=60)
+    assert ok.returncode == 0
+    bad = subprocess.run([sys.executable, "-m", "kinojgm_onboard.cli", "check-config",
+                          str(_write(tmp_path, "vehicle:\n  mass_kg: x\n"))],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "vehicle.mass_kg" in bad.stderr

@@ -5,6 +5,8 @@ Functions here take numpy arrays with the quaternion on the last axis, shape (..
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -92,16 +94,21 @@ def euler_zyx_from_quat(q: np.ndarray) -> tuple[float, float, float]:
 def thrust_to_attitude(a_W: np.ndarray, yaw: float) -> tuple[np.ndarray, float]:
     """Attitude q_WB whose body z points along the wanted specific force a_W (3,), with yaw.
 
-    Returns (q_WB (4,), |a_W|). Standard differential-flatness construction
-    (body z along the thrust, body x as close to the yaw heading as possible).
+    Returns (q_WB (4,), |a_W|). Standard differential-flatness construction (body z along
+    the thrust, body x as close to the yaw heading as possible); scalar arithmetic, as it
+    runs in every position-loop tick.
     """
-    a_W = np.asarray(a_W, float)
-    norm = float(np.linalg.norm(a_W))
-    z_B = a_W / norm if norm > 1e-6 else np.array([0.0, 0.0, 1.0])
-    x_C = np.array([np.cos(yaw), np.sin(yaw), 0.0])
-    y_B = np.cross(z_B, x_C)
-    if np.linalg.norm(y_B) < 1e-6:
-        y_B = np.array([-np.sin(yaw), np.cos(yaw), 0.0])
-    y_B /= np.linalg.norm(y_B)
-    x_B = np.cross(y_B, z_B)
-    return rotmat_to_quat(np.column_stack([x_B, y_B, z_B])), norm
+    ax, ay, az = (float(c) for c in a_W)
+    norm = math.sqrt(ax * ax + ay * ay + az * az)
+    zx, zy, zz = (ax / norm, ay / norm, az / norm) if norm > 1e-6 else (0.0, 0.0, 1.0)
+    cx, cy = math.cos(yaw), math.sin(yaw)
+    # y_B = z_B x x_C with x_C = (cx, cy, 0)
+    yx, yy, yz = -zz * cy, zz * cx, zx * cy - zy * cx
+    n = math.sqrt(yx * yx + yy * yy + yz * yz)
+    if n < 1e-6:
+        yx, yy, yz, n = -cy, cx, 0.0, 1.0
+    yx, yy, yz = yx / n, yy / n, yz / n
+    # x_B = y_B x z_B
+    xx, xy, xz = yy * zz - yz * zy, yz * zx - yx * zz, yx * zy - yy * zx
+    R = np.array([[xx, yx, zx], [xy, yy, zy], [xz, yz, zz]])
+    return rotmat_to_quat(R), norm

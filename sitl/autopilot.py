@@ -239,6 +239,12 @@ class Px4Autopilot:
             return _command(xs[6:10], 0.0)  # idle on the ground
         return self._position_control(xs, dt_s)
 
+    @property
+    def holds_command(self) -> bool:
+        """True while the inner-loop command only changes when a new setpoint arrives."""
+        return (self.armed and self.mode is FlightMode.OFFBOARD
+                and isinstance(self.offboard_setpoint, AttitudeSetpoint))
+
     def setpoint_age(self, t_s: float) -> float:
         return t_s - self._setpoint_times[-1] if self._setpoint_times else math.inf
 

@@ -1,7 +1,8 @@
 """The simulated vehicle in its world, with a simulated clock and no sockets.
 
 :class:`SimVehicle` is the stepping API: ``advance(t_end_s)`` runs the autopilot's mode
-logic at 100 Hz and the physics (with the inner loop) at ``physics.rate_hz`` up to
+logic and position loop at 50 Hz (20 Hz while an offboard attitude setpoint is held)
+and the physics (with the inner loop) at ``physics.rate_hz`` up to
 t_end_s, checks the body sphere against the world after every physics step, and takes
 depth frames at the sensor's rate. The real-time runner (sitl/realtime.py) and the
 in-process benchmarks drive the same object; only their clocks differ.
@@ -26,7 +27,8 @@ from sitl.world import World, box_signed_distance, load_world, random_forest
 
 log = logging.getLogger("sitl")
 
-OUTER_RATE_HZ = 100.0  # mode logic and position controller, as PX4's position loop
+OUTER_RATE_HZ = 50.0   # mode logic and the position loop (the attitude loop runs at physics rate)
+HELD_RATE_HZ = 20.0    # mode logic while an offboard attitude setpoint is simply held
 
 
 @dataclass(frozen=True)
@@ -73,6 +75,7 @@ class SimVehicle:
         self.in_collision = False
         self.min_clearance_m = np.inf
         self._n_chunk = max(1, int(round(config.physics.rate_hz / OUTER_RATE_HZ)))
+        self._n_held = max(1, int(round(config.physics.rate_hz / HELD_RATE_HZ)))
         self._next_frame_s = 0.0
 
     # ---------------------------------------------------------------- inputs
@@ -98,8 +101,9 @@ class SimVehicle:
         """Simulate up to t_end_s (whole physics steps; stops at or just past it)."""
         dt = self.physics.dt_s
         while self.t_s < t_end_s - 1e-9:
-            n = min(self._n_chunk, max(1, int(np.ceil((t_end_s - self.t_s) / dt - 1e-9))))
-            cmd = self.autopilot.tick(self.t_s, self.xs, n * dt)
+            cmd = self.autopilot.tick(self.t_s, self.xs, self._n_chunk * dt)
+            n_max = self._n_held if self.autopilot.holds_command else self._n_chunk
+            n = min(n_max, max(1, int(np.ceil((t_end_s - self.t_s) / dt - 1e-9))))
             a_ext = self.disturbance.sample(self.t_s, dt, n)
             states = self.physics.advance(self.xs, cmd, a_ext)
             self._check_collision(states)

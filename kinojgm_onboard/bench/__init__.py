@@ -1,0 +1,1 @@
+"""Benchmarks: the paper's tables and the speed figures (each prints a table, --json PATH)."""

@@ -276,7 +276,9 @@ class Px4Autopilot:
             v_sp[:2] *= g.max_vel_mps[0] / h
         v_sp[2] = np.clip(v_sp[2], -g.max_vel_mps[1], g.max_vel_mps[1])
         v_err = v_sp - v
-        self._vel_integral = np.clip(self._vel_integral + v_err * dt_s, -3.0, 3.0)
+        # anti-windup: the integral may supply up to 5 m/s^2 (strong wind) per axis
+        i_max = 5.0 / np.asarray(g.vel_i)
+        self._vel_integral = np.clip(self._vel_integral + v_err * dt_s, -i_max, i_max)
         a_sp = np.asarray(g.vel_p) * v_err + np.asarray(g.vel_i) * self._vel_integral
         a_sp[2] += G_MPS2
         a_sp[2] = max(a_sp[2], 0.3 * G_MPS2)

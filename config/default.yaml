@@ -21,3 +21,52 @@ vehicle:
   torque_coeff_m: 0.016
   # radius of the sphere that bounds the vehicle (collisions, map inflation) [0.01 .. 5.0]
   radius_m: 0.2
+
+# route search and mapping
+planning:
+  # voxel size of the occupancy map [0.02 .. 1.0]
+  map_resolution_m: 0.1
+
+  # shared search settings
+  search:
+    # per-axis velocity limit (paper: 3 m/s) [0.1 .. 30.0]
+    max_vel_mps: 3.0
+    # per-axis acceleration limit (paper: 2 m/s^2) [0.1 .. 30.0]
+    max_acc_mps2: 2.0
+    # duration of one expansion (Fast-Planner max_tau) [0.05 .. 5.0]
+    max_tau_s: 0.6
+    # longest first expansion from a moving start (Fast-Planner init_max_tau) [0.05 .. 5.0]
+    init_max_tau_s: 0.8
+    # weight of time against acceleration energy in the edge cost (|u|^2 + w_time) tau and the heuristic [0.0 .. 10000.0]
+    w_time: 10.0
+    # heuristic weight (Fast-Planner lambda_heu) [0.0 .. 100.0]
+    lambda_heu: 5.0
+    # closed-set voxel size (Fast-Planner resolution_astar) [0.01 .. 2.0]
+    resolution_m: 0.1
+    # Kino-RS input grid: steps of max_acc * this per axis [0.05 .. 1.0]
+    acc_resolution: 0.5
+    # clearance kept beyond the vehicle radius (the map adds its own discretisation bound) [0.0 .. 2.0]
+    margin_m: 0.0
+    # spacing of collision checks along every edge [0.005 .. 1.0]
+    check_step_m: 0.05
+    # try the one-shot to the goal from nodes this close [0.1 .. 100.0]
+    shot_radius_m: 4.0
+    # a route may end this close to the goal when no shot to it is feasible [0.0 .. 10.0]
+    goal_tolerance_m: 1.0
+    # bound on expanded nodes per search [1 .. 10000000]
+    max_expansions: 20000
+    # bound on wall time per search [0.001 .. 60.0]
+    max_time_s: 1.0
+
+  # Kino-JSS settings
+  kino_jss:
+    # spread of the JSSMotion pyramid around the heading (Fig. 4) [1.0 .. 89.0]
+    pyramid_half_angle_deg: 40.0
+    # checkOccupiedAround: a jump stops where an obstacle is this close beyond the clearance [0.0 .. 5.0]
+    around_m: 0.45
+    # longest jump, in expansions of max_tau_s [1 .. 1000]
+    jump_max_steps: 12
+    # JSSNeighbor: size of the forced-neighbour cuboid around a node (Fig. 3) [0.1 .. 10.0]
+    neighbour_offset_m: 0.8
+    # std of the Gaussian noise added to E_f in JSSMotion (Alg. 3 line 1) [0.0 .. 5.0]
+    force_noise_mps2: 0.1

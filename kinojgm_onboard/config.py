@@ -40,11 +40,67 @@ class VehicleParams:
 
 
 @dataclass(frozen=True)
+class SearchSettings:
+    """Shared by Kino-RS and Kino-JSS (defaults: Fast-Planner's kino_algorithm.xml)."""
+
+    max_vel_mps: float = setting(3.0, "per-axis velocity limit (paper: 3 m/s)", lo=0.1, hi=30.0)
+    max_acc_mps2: float = setting(2.0, "per-axis acceleration limit (paper: 2 m/s^2)", lo=0.1,
+                                  hi=30.0)
+    max_tau_s: float = setting(0.6, "duration of one expansion (Fast-Planner max_tau)", lo=0.05,
+                               hi=5.0)
+    init_max_tau_s: float = setting(0.8, "longest first expansion from a moving start "
+                                         "(Fast-Planner init_max_tau)", lo=0.05, hi=5.0)
+    w_time: float = setting(10.0, "weight of time against acceleration energy in the edge cost "
+                                  "(|u|^2 + w_time) tau and the heuristic", lo=0.0, hi=1e4)
+    lambda_heu: float = setting(5.0, "heuristic weight (Fast-Planner lambda_heu)", lo=0.0,
+                                hi=100.0)
+    resolution_m: float = setting(0.1, "closed-set voxel size (Fast-Planner resolution_astar)",
+                                  lo=0.01, hi=2.0)
+    acc_resolution: float = setting(0.5, "Kino-RS input grid: steps of max_acc * this per axis",
+                                    lo=0.05, hi=1.0)
+    margin_m: float = setting(0.0, "clearance kept beyond the vehicle radius (the map adds its "
+                                        "own discretisation bound)", lo=0.0, hi=2.0)
+    check_step_m: float = setting(0.05, "spacing of collision checks along every edge",
+                                  lo=0.005, hi=1.0)
+    shot_radius_m: float = setting(4.0, "try the one-shot to the goal from nodes this close",
+                                   lo=0.1, hi=100.0)
+    goal_tolerance_m: float = setting(1.0, "a route may end this close to the goal when no "
+                                           "shot to it is feasible", lo=0.0, hi=10.0)
+    max_expansions: int = setting(20000, "bound on expanded nodes per search", lo=1, hi=10**7)
+    max_time_s: float = setting(1.0, "bound on wall time per search", lo=0.001, hi=60.0)
+
+
+@dataclass(frozen=True)
+class KinoJSSSettings:
+    """Kino-JSS choices the paper leaves open (see planning/kino_jss.py)."""
+
+    pyramid_half_angle_deg: float = setting(40.0, "spread of the JSSMotion pyramid around the "
+                                                  "heading (Fig. 4)", lo=1.0, hi=89.0)
+    around_m: float = setting(0.45, "checkOccupiedAround: a jump stops where an obstacle is "
+                                    "this close beyond the clearance", lo=0.0, hi=5.0)
+    jump_max_steps: int = setting(12, "longest jump, in expansions of max_tau_s", lo=1, hi=1000)
+    neighbour_offset_m: float = setting(0.8, "JSSNeighbor: size of the forced-neighbour "
+                                             "cuboid around a node (Fig. 3)", lo=0.1, hi=10.0)
+    force_noise_mps2: float = setting(0.1, "std of the Gaussian noise added to E_f in JSSMotion "
+                                           "(Alg. 3 line 1)", lo=0.0, hi=5.0)
+
+
+@dataclass(frozen=True)
+class PlanningSettings:
+    """Route search and mapping."""
+
+    map_resolution_m: float = setting(0.1, "voxel size of the occupancy map", lo=0.02, hi=1.0)
+    search: SearchSettings = setting(SearchSettings(), "shared search settings")
+    kino_jss: KinoJSSSettings = setting(KinoJSSSettings(), "Kino-JSS settings")
+
+
+@dataclass(frozen=True)
 class ServiceConfig:
     """Root of config/default.yaml."""
 
     vehicle_name: str = setting("uav1", "vehicle name used in zenoh keys kinojgm/<name>/...")
     vehicle: VehicleParams = setting(VehicleParams(), "the vehicle's physical parameters")
+    planning: PlanningSettings = setting(PlanningSettings(), "route search and mapping")
 
 
 def load_service_config(path: str | Path) -> ServiceConfig:

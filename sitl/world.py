@@ -68,8 +68,13 @@ def random_forest(n_obstacles: int, rng: np.random.Generator, *,
                   width_m: tuple[float, float] = (0.5, 0.7),
                   start_W_m: tuple[float, float, float] = (-18.0, 0.0, 0.0),
                   goal_W_m: tuple[float, float, float] = (18.0, 0.0, 1.0),
-                  clearance_m: float = 2.0, max_tries: int = 100_000) -> World:
-    """A forest of n full-height square pillars centred on the origin in x and y."""
+                  clearance_m: float = 2.0, keep_out_W_m: np.ndarray | None = None,
+                  max_tries: int = 100_000) -> World:
+    """A forest of n full-height square pillars centred on the origin in x and y.
+
+    No pillar comes within clearance_m (in xy) of the start, the goal or any point of
+    keep_out_W_m (P, 3).
+    """
     size = np.asarray(size_m, float)
     origin = np.array([-size[0] / 2, -size[1] / 2, 0.0])
     start, goal = np.asarray(start_W_m, float), np.asarray(goal_W_m, float)
@@ -85,7 +90,9 @@ def random_forest(n_obstacles: int, rng: np.random.Generator, *,
         w = rng.uniform(width_m[0], width_m[1], k)
         half = w[:, None] / 2.0
         clear = np.ones(k, bool)
-        for keep_out in (start[:2], goal[:2]):
+        points = [start[:2], goal[:2]] + ([] if keep_out_W_m is None else
+                                          list(np.asarray(keep_out_W_m, float)[:, :2]))
+        for keep_out in points:
             # distance from the keep-out point to the pillar's footprint
             d = np.linalg.norm(np.maximum(np.abs(xy - keep_out) - half, 0.0), axis=1)
             clear &= d >= clearance_m

@@ -1,0 +1,242 @@
+"""`python -m kinojgm_onboard.bench routes`: the paper's Table I, Kino-JSS against Kino-RS.
+
+On 40 x 40 x 5 m random forests of 499, 249 and 149 pillars (max velocity 3 m/s, max
+acceleration 2 m/s^2), both planners get the same maps, the same start/goal pairs
+(start (-18, y0, 1), goal (18, y1, 1)) and the same map, collision, propagation and
+heuristic code. A trial succeeds only when the route reaches the goal and, sampled every
+10 ms (the final one-shot included), keeps the vehicle radius from every true pillar,
+stays in the map and within the velocity and acceleration limits. Planning time is wall
+time of ``plan()`` (the map and its distance field are built beforehand, as a mapping
+thread would); control cost is the integral of |a|^2 dt.
+
+--cases FILE runs an external set instead: an .npz with ``boxes`` (maps, M, 6),
+``starts`` and ``goals`` (maps, K, 3), ``size`` (3) and ``origin`` (3).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional, Sequence
+
+import numpy as np
+from tqdm import tqdm
+
+from kinojgm_onboard.bench.report import format_table, write_json
+from kinojgm_onboard.config import PlanningSettings, VehicleParams
+from kinojgm_onboard.mapping.voxel_map import VoxelMap
+from kinojgm_onboard.planning.kino_jss import KinoJSS
+from kinojgm_onboard.planning.kino_rs import KinoRS
+from kinojgm_onboard.planning.route import KinoRoute
+from kinojgm_onboard.planning.search import RoutePlanner, SearchProblem, SearchStatus
+from sitl.world import box_signed_distance, random_forest
+
+SIZE = np.array([40.0, 40.0, 5.0])
+ORIGIN = np.array([-20.0, -20.0, 0.0])
+
+
+@dataclass
+class Case:
+    """One map with its start/goal pairs."""
+
+    boxes: np.ndarray      # (M, 6)
+    starts: np.ndarray     # (K, 3)
+    goals: np.ndarray      # (K, 3)
+    origin: np.ndarray
+    size: np.ndarray
+    obstacles: int
+
+
+def generate_cases(obstacles: int, maps: int, pairs: int, seed: int) -> list[Case]:
+    cases = []
+    for m in range(maps):
+        rng = np.random.default_rng([seed, obstacles, m])
+        starts = np.column_stack([np.full(pairs, -18.0), rng.uniform(-15, 15, pairs),
+                                  np.ones(pairs)])
+        goals = np.column_stack([np.full(pairs, 18.0), rng.uniform(-15, 15, pairs),
+                                 np.ones(pairs)])
+        world = random_forest(obstacles, rng, start_W_m=tuple(starts[0]),
+                              goal_W_m=tuple(goals[0]), keep_out_W_m=np.vstack([starts, goals]),
+                              clearance_m=2.0)
+        cases.append(Case(world.boxes, starts, goals, world.origin_m, world.size_m, obstacles))
+    return cases
+
+
+def load_cases(path: str) -> list[Case]:
+    data = np.load(path, allow_pickle=False)
+    boxes, starts, goals = data["boxes"], data["starts"], data["goals"]
+    if boxes.ndim != 3 or boxes.shape[2] != 6 or starts.shape != goals.shape or \
+            starts.ndim != 3 or len(starts) != len(boxes):
+        raise ValueError(f"{path}: expected boxes (maps, M, 6), starts and goals (maps, K, 3)")
+    return [Case(boxes[i], starts[i], goals[i], np.asarray(data["origin"], float),
+                 np.asarray(data["size"], float), boxes.shape[1]) for i in range(len(boxes))]
+
+
+def check_route(route: KinoRoute, goal: np.ndarray, case: Case, radius_m: float,
+                max_vel: float, max_acc: float, dt_s: float = 0.01) -> tuple[bool, str]:
+    """The strict success rule (see the module docstring): (ok, reason if not)."""
+    t, p, v, a = route.sample(dt_s)
+    if np.linalg.norm(p[-1] - goal) > 0.05:
+        return False, "does not reach the goal"
+    lo, hi = case.origin, case.origin + case.size
+    if np.any(p < lo) or np.any(p > hi):
+        return False, "leaves the map"
+    if np.abs(v).max() > max_vel + 1e-6:
+        return False, f"velocity {np.abs(v).max():.2f} m/s over the limit"
+    if np.abs(a - route.e_f_W_mps2).max() > max_acc + 1e-6:
+        return False, f"acceleration {np.abs(a).max():.2f} m/s^2 over the limit"
+    b = case.boxes
+    near = b[(b[:, 3] >= p[:, 0].min() - 1) & (b[:, 0] <= p[:, 0].max() + 1)
+             & (b[:, 4] >= p[:, 1].min() - 1) & (b[:, 1] <= p[:, 1].max() + 1)]
+    if len(near):
+        for chunk in np.array_split(p, max(1, len(p) // 500)):
+            if box_signed_distance(chunk, near).min() < radius_m:
+                return False, "comes closer than the vehicle radius to a pillar"
+    if p[:, 2].min() < radius_m:
+        return False, "touches the ground"
+    return True, ""
+
+
+def run(cases_by_density: dict[int, list[Case]], planners: list[RoutePlanner],
+        planning: PlanningSettings, radius_m: float) -> tuple[list[dict], list[dict]]:
+    """All trials of all planners; returns (per-trial records, per-(planner, density) rows)."""
+    s = planning.search
+    records = []
+    total = sum(len(c.starts) for cases in cases_by_density.values() for c in cases)
+    with tqdm(total=total * len(planners), desc="routes", unit="plan") as bar:
+        for density, cases in cases_by_density.items():
+            for ci, case in enumerate(cases):
+                vmap = VoxelMap.from_boxes(case.boxes, case.origin, case.size,
+                                           planning.map_resolution_m)
+                vmap.esdf()
+                for k, (start, goal) in enumerate(zip(case.starts, case.goals)):
+                    problem = SearchProblem(start, np.zeros(3), goal)
+                    for planner in planners:
+                        t0 = time.perf_counter()
+                        result = planner.plan(vmap, problem, time.perf_counter)
+                        elapsed = time.perf_counter() - t0
+                        ok, why = False, result.message or result.status.value
+                        cost = None
+                        if result.status is SearchStatus.REACHED and result.route is not None:
+                            ok, why = check_route(result.route, goal, case, radius_m,
+                                                  s.max_vel_mps, s.max_acc_mps2)
+                            cost = result.route.control_cost()
+                        records.append({
+                            "planner": planner.name, "obstacles": density, "map": ci,
+                            "pair": k, "time_ms": elapsed * 1e3, "success": ok,
+                            "status": result.status.value, "why": "" if ok else why,
+                            "ctrl_cost": cost, "expansions": result.expansions,
+                            "insertions": result.insertions, "route": result.route})
+                        bar.update(1)
+    rows = []
+    for density in cases_by_density:
+        for planner in planners:
+            rec = [r for r in records if r["planner"] == planner.name and
+                   r["obstacles"] == density]
+            times = np.array([r["time_ms"] for r in rec])
+            costs = np.array([r["ctrl_cost"] for r in rec if r["success"]])
+            rows.append({
+                "planner": planner.name, "obstacles": density, "n": len(rec),
+                "time_ms": _stats(times), "ctrl_cost": _stats(costs),
+                "success_rate": float(np.mean([r["success"] for r in rec])) if rec else 0.0,
+                "expansions_mean": float(np.mean([r["expansions"] for r in rec])),
+                "insertions_mean": float(np.mean([r["insertions"] for r in rec])),
+            })
+    return records, rows
+
+
+def _stats(x: np.ndarray) -> dict:
+    if len(x) == 0:
+        return {"mean": None, "std": None, "max": None}
+    return {"mean": float(x.mean()), "std": float(x.std()), "max": float(x.max())}
+
+
+def _table(rows: list[dict]) -> str:
+    def f(v):
+        return "-" if v is None else f"{v:.2f}"
+    body = [[r["obstacles"], r["planner"], r["n"], f(r["time_ms"]["mean"]), f(r["time_ms"]["std"]),
+             f(r["time_ms"]["max"]), f(r["ctrl_cost"]["mean"]), f(r["ctrl_cost"]["std"]),
+             f(r["ctrl_cost"]["max"]), f"{100 * r['success_rate']:.1f}%",
+             f"{r['expansions_mean']:.0f}", f"{r['insertions_mean']:.0f}"] for r in rows]
+    return format_table(["obstacles", "planner", "n", "time mean ms", "std", "max",
+                         "ctrl cost mean", "std", "max", "success", "expanded", "inserted"], body)
+
+
+def _plot(directory: str, records: list[dict], cases_by_density: dict[int, list[Case]],
+          count: int = 3) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    colours = {"kino_jss": "tab:blue", "kino_rs": "tab:red"}
+    for density, cases in cases_by_density.items():
+        for k in range(min(count, len(cases[0].starts))):
+            fig, ax = plt.subplots(figsize=(7, 7))
+            case = cases[0]
+            for b in case.boxes:
+                ax.add_patch(Rectangle((b[0], b[1]), b[3] - b[0], b[4] - b[1], color="0.6"))
+            for r in records:
+                if r["obstacles"] == density and r["map"] == 0 and r["pair"] == k and r["route"]:
+                    _, p, _, _ = r["route"].sample(0.05)
+                    ax.plot(p[:, 0], p[:, 1], color=colours.get(r["planner"], "k"), lw=1.6,
+                            label=f"{r['planner']} {r['time_ms']:.0f} ms"
+                                  f"{'' if r['success'] else ' (fail: ' + r['why'] + ')'}")
+            ax.plot(*case.starts[k][:2], "go")
+            ax.plot(*case.goals[k][:2], "r*", ms=12)
+            lo, hi = case.origin, case.origin + case.size
+            ax.set(xlim=(lo[0], hi[0]), ylim=(lo[1], hi[1]), aspect="equal",
+                   title=f"{density} pillars, map 0, pair {k}", xlabel="x [m]", ylabel="y [m]")
+            ax.legend(loc="upper left", fontsize=8)
+            fig.tight_layout()
+            fig.savefig(out / f"routes_{density}_{k}.png", dpi=100)
+            plt.close(fig)
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m kinojgm_onboard.bench routes",
+                                description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--densities", default="499,249,149")
+    p.add_argument("--maps", type=int, default=20, help="maps per density")
+    p.add_argument("--pairs", type=int, default=5, help="start/goal pairs per map")
+    p.add_argument("--quick", action="store_true", help="2 maps x 3 pairs per density")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--cases", help="an external .npz of maps and start/goal pairs")
+    p.add_argument("--json", help="write the report here")
+    p.add_argument("--plot", help="draw a few routes of both planners into this folder")
+    args = p.parse_args(argv)
+    planning = PlanningSettings()
+    vehicle = VehicleParams()
+    clearance = vehicle.radius_m + planning.search.margin_m
+    planners = [KinoJSS(planning.search, planning.kino_jss, clearance,
+                        np.random.default_rng(args.seed)),
+                KinoRS(planning.search, clearance)]
+    if args.cases:
+        cases = load_cases(args.cases)
+        by_density = {int(cases[0].obstacles): cases}
+    else:
+        maps, pairs = (2, 3) if args.quick else (args.maps, args.pairs)
+        by_density = {int(d): generate_cases(int(d), maps, pairs, args.seed)
+                      for d in args.densities.split(",")}
+    records, rows = run(by_density, planners, planning, vehicle.radius_m)
+    print(_table(rows))
+    for row_jss, row_rs in zip(rows[0::2], rows[1::2]):
+        a, b = row_jss["time_ms"]["mean"], row_rs["time_ms"]["mean"]
+        if a and b:
+            print(f"{row_jss['obstacles']} pillars: Kino-JSS mean time is {a / b:.2f} of "
+                  f"Kino-RS's ({100 * (1 - a / b):.0f}% lower)")
+    failures = [r for r in records if not r["success"]]
+    for r in failures[:10]:
+        print(f"  fail: {r['planner']} {r['obstacles']} map {r['map']} pair {r['pair']}: "
+              f"{r['why']}")
+    if args.json:
+        write_json(args.json, {"search": vars(planning.search), "kino_jss": vars(planning.kino_jss),
+                               "radius_m": vehicle.radius_m, "results": rows})
+        print(f"wrote {args.json}")
+    if args.plot:
+        _plot(args.plot, records, by_density)
+    return 0

@@ -1,0 +1,1 @@
+"""Mapping: voxel occupancy, its distance field, and the body-centred sliding window."""

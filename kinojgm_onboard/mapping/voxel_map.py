@@ -1,0 +1,116 @@
+"""A voxel occupancy grid with a Euclidean distance field, for the planners' collision queries.
+
+Occupied voxels come from boxes (world files, the benchmarks) or from depth points. The
+distance field (ESDF) is the distance from each voxel centre to the nearest occupied
+voxel centre, with the floor (z below the map) and the ceiling (z above it) counted as
+occupied so routes stay inside the map's height. :meth:`VoxelMap.clearance` turns it into
+a *lower bound* on the true distance to an obstacle surface by subtracting the grid's
+worst-case error (res * sqrt(3): half a voxel diagonal at the query and at the obstacle),
+so a check ``clearance >= r`` on the map is a check against the true geometry.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+from scipy import ndimage
+
+
+@dataclass
+class VoxelMap:
+    """Occupancy (nx, ny, nz) over [origin_m, origin_m + shape * resolution_m)."""
+
+    origin_m: np.ndarray                 # (3,) min corner
+    resolution_m: float
+    occupied: np.ndarray                 # (nx, ny, nz) bool
+    _esdf: Optional[np.ndarray] = field(default=None, repr=False)
+
+    @classmethod
+    def empty(cls, origin_m, size_m, resolution_m: float) -> "VoxelMap":
+        shape = np.maximum(1, np.round(np.asarray(size_m, float) / resolution_m).astype(int))
+        return cls(np.asarray(origin_m, float), float(resolution_m), np.zeros(shape, bool))
+
+    @classmethod
+    def from_boxes(cls, boxes: np.ndarray, origin_m, size_m, resolution_m: float) -> "VoxelMap":
+        """Mark every voxel whose centre lies inside one of the boxes (M, 6: min, max)."""
+        m = cls.empty(origin_m, size_m, resolution_m)
+        m.add_boxes(boxes)
+        return m
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return tuple(self.occupied.shape)  # type: ignore[return-value]
+
+    @property
+    def size_m(self) -> np.ndarray:
+        return np.asarray(self.occupied.shape) * self.resolution_m
+
+    @property
+    def error_m(self) -> float:
+        """Worst-case gap between the ESDF and the true distance to the obstacles."""
+        return self.resolution_m * np.sqrt(3.0)
+
+    def add_boxes(self, boxes: np.ndarray) -> None:
+        res = self.resolution_m
+        for b in np.asarray(boxes, float).reshape(-1, 6):
+            lo = np.ceil((b[:3] - self.origin_m) / res - 0.5).astype(int)
+            hi = np.floor((b[3:] - self.origin_m) / res - 0.5).astype(int) + 1
+            lo = np.clip(lo, 0, self.shape)
+            hi = np.clip(hi, 0, self.shape)
+            if np.all(hi > lo):
+                self.occupied[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]] = True
+        self._esdf = None
+
+    def add_points(self, points_W_m: np.ndarray) -> int:
+        """Mark the voxels of points (K, 3) occupied (non-finite and outside points are
+        skipped); returns how many points landed in the map."""
+        pts = np.asarray(points_W_m, float).reshape(-1, 3)
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        idx = np.floor((pts - self.origin_m) / self.resolution_m).astype(int)
+        inside = np.all((idx >= 0) & (idx < self.shape), axis=1)
+        idx = idx[inside]
+        if len(idx):
+            self.occupied[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+            self._esdf = None
+        return int(len(idx))
+
+    def esdf(self) -> np.ndarray:
+        """Distance (m) from each voxel centre to the nearest occupied centre, floor or ceiling."""
+        if self._esdf is None:
+            padded = np.zeros((self.shape[0], self.shape[1], self.shape[2] + 2), bool)
+            padded[:, :, 1:-1] = ~self.occupied
+            d = ndimage.distance_transform_edt(padded, sampling=self.resolution_m)
+            self._esdf = np.asarray(d[:, :, 1:-1], dtype=np.float32)
+        return self._esdf
+
+    def index(self, p_W_m: np.ndarray) -> np.ndarray:
+        """Voxel indices (..., 3) of points (..., 3); may lie outside the map."""
+        return np.floor((np.asarray(p_W_m, float) - self.origin_m) / self.resolution_m).astype(
+            np.int64)
+
+    def inside(self, p_W_m: np.ndarray) -> np.ndarray:
+        """Whether points (..., 3) lie in the map, shape (...)."""
+        idx = self.index(p_W_m)
+        return np.all((idx >= 0) & (idx < np.asarray(self.shape)), axis=-1)
+
+    def clearance(self, p_W_m: np.ndarray) -> np.ndarray:
+        """A lower bound on the distance from points (..., 3) to any obstacle (m).
+
+        Points outside the map get -inf: the planners never leave it.
+        """
+        esdf = self.esdf()
+        idx = self.index(p_W_m)
+        shape = np.asarray(self.shape)
+        ok = np.all((idx >= 0) & (idx < shape), axis=-1)
+        safe = np.where(ok[..., None], idx, 0)
+        d = esdf[safe[..., 0], safe[..., 1], safe[..., 2]].astype(float) - self.error_m
+        return np.where(ok, d, -np.inf)
+
+    def is_occupied_index(self, idx: np.ndarray) -> np.ndarray:
+        """Occupancy of voxel indices (..., 3); outside the map counts as free."""
+        shape = np.asarray(self.shape)
+        ok = np.all((idx >= 0) & (idx < shape), axis=-1)
+        safe = np.where(ok[..., None], idx, 0)
+        return ok & self.occupied[safe[..., 0], safe[..., 1], safe[..., 2]]

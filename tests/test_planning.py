@@ -1,0 +1,119 @@
+"""Kino-JSS and Kino-RS: feasible collision-free routes, the JSS jump, the heuristic, bad input."""
+
+import time
+
+import numpy as np
+import pytest
+
+from kinojgm_onboard.bench.routes import Case, check_route
+from kinojgm_onboard.config import KinoJSSSettings, SearchSettings
+from kinojgm_onboard.mapping.voxel_map import VoxelMap
+from kinojgm_onboard.planning.kino_jss import KinoJSS
+from kinojgm_onboard.planning.kino_rs import KinoRS
+from kinojgm_onboard.planning.kinodynamic import obvp_heuristic, shot_coef
+from kinojgm_onboard.planning.search import SearchProblem, SearchStatus
+from sitl.world import random_forest
+
+RADIUS = 0.2
+SETTINGS = SearchSettings(max_time_s=20.0)
+ORIGIN, SIZE = np.array([-20.0, -20.0, 0.0]), np.array([40.0, 40.0, 5.0])
+
+
+def _planners():
+    return [KinoJSS(SETTINGS, KinoJSSSettings(), RADIUS, np.random.default_rng(0)),
+            KinoRS(SETTINGS, RADIUS)]
+
+
+@pytest.fixture(scope="module")
+def forest():
+    world = random_forest(149, np.random.default_rng(5), start_W_m=(-18, 0, 1),
+                          goal_W_m=(18, 3, 1))
+    vmap = VoxelMap.from_boxes(world.boxes, ORIGIN, SIZE, 0.1)
+    vmap.esdf()
+    return world, vmap
+
+
+@pytest.mark.parametrize("planner", _planners(), ids=lambda p: p.name)
+def test_planners_find_feasible_collision_free_routes(forest, planner):
+    world, vmap = forest
+    start, goal = np.array([-18.0, 0.0, 1.0]), np.array([18.0, 3.0, 1.0])
+    result = planner.plan(vmap, SearchProblem(start, np.zeros(3), goal), time.perf_counter)
+    assert result.status is SearchStatus.REACHED, result
+    case = Case(world.boxes, start[None], goal[None], ORIGIN, SIZE, 149)
+    ok, why = check_route(result.route, goal, case, RADIUS, SETTINGS.max_vel_mps,
+                          SETTINGS.max_acc_mps2)
+    assert ok, why
+    _, p, v, _ = result.route.sample(0.01)
+    assert p[0] == pytest.approx(start) and v[-1] == pytest.approx(np.zeros(3), abs=1e-9)
+
+
+def test_kino_jss_jumps_through_free_space_without_inserting_nodes(forest):
+    _, cluttered = forest
+    empty = VoxelMap.empty(ORIGIN, SIZE, 0.1)
+    jss = KinoJSS(SETTINGS, KinoJSSSettings(force_noise_mps2=0.0), RADIUS,
+                  np.random.default_rng(0))
+    problem = SearchProblem(np.array([-18.0, 0.0, 1.0]), np.zeros(3), np.array([18.0, 3.0, 1.0]))
+    free = jss.plan(empty, problem, time.perf_counter)
+    busy = jss.plan(cluttered, problem, time.perf_counter)
+    assert free.ok and busy.ok
+    # In free space one expansion's jumps cross the map: every propagation but the jump
+    # ends stays out of the open set.
+    assert free.expansions <= 2
+    assert free.jump_steps > 5 * free.insertions
+    assert busy.insertions > 3 * free.insertions
+
+
+def test_obvp_heuristic_never_overestimates_a_brute_force_search():
+    rng = np.random.default_rng(2)
+    w, vmax = 10.0, 3.0
+    for _ in range(60):
+        dp = rng.uniform(-8, 8, 3)
+        v0 = rng.uniform(-3, 3, 3)
+        h, t_star = obvp_heuristic(dp[None], v0[None], np.zeros(3), w, vmax)
+        # brute force: the cost of the optimal cubic of every duration on a fine grid
+        best = np.inf
+        t_min = np.abs(dp).max() / vmax
+        for T in np.linspace(t_min, 40.0, 4000):
+            c = shot_coef(np.zeros(3), v0, dp, np.zeros(3), T)
+            tt = np.linspace(0, T, 400)[:, None]
+            a = 2 * c[2] + 6 * c[3] * tt
+            best = min(best, np.trapezoid(np.sum(a * a, axis=1), tt[:, 0]) + w * T)
+        assert h[0] / 1.0001 <= best * (1 + 1e-3) + 1e-6
+        assert h[0] / 1.0001 == pytest.approx(best, rel=0.02)
+        assert t_star[0] >= t_min - 1e-9
+
+
+@pytest.mark.parametrize("planner", _planners(), ids=lambda p: p.name)
+def test_bad_input_gives_a_clear_result_not_a_hang(forest, planner):
+    world, vmap = forest
+    ok_start, ok_goal = np.array([-18.0, 0.0, 1.0]), np.array([18.0, 3.0, 1.0])
+    pillar = world.boxes[0]
+    inside_pillar = np.array([(pillar[0] + pillar[3]) / 2, (pillar[1] + pillar[4]) / 2, 1.0])
+    cases = [
+        (SearchProblem(np.array([np.nan, 0, 1.0]), np.zeros(3), ok_goal), "finite"),
+        (SearchProblem(ok_start, np.zeros(3), np.array([50.0, 0, 1])), "outside the map"),
+        (SearchProblem(ok_start, np.zeros(3), inside_pillar), "inside an obstacle"),
+        (SearchProblem(inside_pillar, np.zeros(3), ok_goal), "start is in collision"),
+    ]
+    for problem, message in cases:
+        result = planner.plan(vmap, problem, time.perf_counter)
+        assert result.status is SearchStatus.INVALID and message in result.message
+
+
+def test_every_search_is_bounded_in_expansions_and_time(forest):
+    _, vmap = forest
+    # a goal walled in: no route exists, so only the bounds end the search
+    walled = vmap.occupied.copy()
+    vm = VoxelMap(vmap.origin_m, vmap.resolution_m, walled)
+    gi = vm.index(np.array([10.0, 10.0, 2.5]))
+    vm.occupied[gi[0] - 12:gi[0] + 13, gi[1] - 12:gi[1] + 13, :] = True
+    vm.occupied[gi[0] - 8:gi[0] + 9, gi[1] - 8:gi[1] + 9, :] = False
+    problem = SearchProblem(np.array([-18.0, 0.0, 1.0]), np.zeros(3), np.array([10.0, 10.0, 2.5]))
+    for planner in (KinoRS(SearchSettings(max_expansions=50), RADIUS),
+                    KinoJSS(SearchSettings(max_expansions=50), KinoJSSSettings(), RADIUS,
+                            np.random.default_rng(1))):
+        result = planner.plan(vm, problem, time.perf_counter)
+        assert result.status is SearchStatus.BUDGET and result.expansions <= 51
+    fake_clock = iter(np.arange(0.0, 100.0, 0.3)).__next__
+    result = KinoRS(SearchSettings(max_time_s=1.0), RADIUS).plan(vm, problem, fake_clock)
+    assert result.status is SearchStatus.BUDGET and result.expansions <= 5

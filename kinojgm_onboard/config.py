@@ -74,7 +74,7 @@ class SearchSettings:
 class KinoJSSSettings:
     """Kino-JSS choices the paper leaves open (see planning/kino_jss.py)."""
 
-    pyramid_half_angle_deg: float = setting(40.0, "spread of the JSSMotion pyramid around the "
+    pyramid_half_angle_deg: float = setting(60.0, "spread of the JSSMotion pyramid around the "
                                                   "heading (Fig. 4)", lo=1.0, hi=89.0)
     around_m: float = setting(0.45, "checkOccupiedAround: a jump stops where an obstacle is "
                                     "this close beyond the clearance", lo=0.0, hi=5.0)

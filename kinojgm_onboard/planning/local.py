@@ -1,0 +1,112 @@
+"""The local planner of Fig. 2 (after FASTER): whole, safe and committed routes.
+
+From the global route and the vehicle's progress along it (point A):
+- the whole route A -> G' runs to where the global route leaves the sliding window (or
+  to the goal G when it is inside);
+- the safe route A -> S is its prefix through space the map has observed and found free
+  (``known`` voxels, clearance kept);
+- the committed route A -> H is the prefix of the safe route from whose end the vehicle
+  can still stop inside the safe route (braking distance v^2 / (2 a_max)), capped at the
+  MPC horizon. The tracker only ever follows the committed route.
+Replanning is asked for when the map changes under the whole route, when the vehicle
+deviates from the route by more than ``max_deviation_m``, or when the committed route
+has shrunk to nothing while the goal is not reached.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+from kinojgm_onboard.mapping.voxel_map import VoxelMap
+from kinojgm_onboard.planning.route import KinoRoute
+
+
+@dataclass(frozen=True)
+class RouteSlice:
+    """A piece of the global route: route-relative times (n,) and states (n, 3)."""
+
+    t_s: np.ndarray
+    p_W_m: np.ndarray
+    v_W_mps: np.ndarray
+
+    @property
+    def empty(self) -> bool:
+        return len(self.t_s) < 2
+
+    @property
+    def end_m(self) -> np.ndarray:
+        return self.p_W_m[-1]
+
+
+@dataclass(frozen=True)
+class LocalPlan:
+    whole_route: RouteSlice
+    safe_route: RouteSlice
+    committed_route: RouteSlice
+    replan_reason: Optional[str]     # None while the global route is still good
+
+
+class LocalPlanner:
+    """Slices a global KinoRoute into whole / safe / committed routes each tick."""
+
+    def __init__(self, clearance_m: float, max_acc_mps2: float, horizon_s: float = 1.0,
+                 max_deviation_m: float = 1.0, sample_dt_s: float = 0.05) -> None:
+        self.clearance_m = clearance_m
+        self.max_acc = max_acc_mps2
+        self.horizon_s = horizon_s
+        self.max_deviation_m = max_deviation_m
+        self.dt = sample_dt_s
+
+    def progress(self, route: KinoRoute, p_W_m: np.ndarray) -> tuple[float, float]:
+        """(route time of the sample closest to p, its distance)."""
+        t, p, _, _ = route.sample(self.dt)
+        d = np.linalg.norm(p - p_W_m, axis=1)
+        k = int(np.argmin(d))
+        return float(t[k]), float(d[k])
+
+    def step(self, route: KinoRoute, p_W_m: np.ndarray, vmap: VoxelMap,
+             known: Optional[np.ndarray] = None) -> LocalPlan:
+        """The three routes from the vehicle at p (3,); ``known`` (map shape, bool) marks
+        observed voxels (None: everything in the map is known)."""
+        t_a, deviation = self.progress(route, np.asarray(p_W_m, float))
+        t = np.arange(t_a, route.duration_s, self.dt)
+        t = np.append(t, route.duration_s)
+        p, v, _ = route.state_at(t)
+        inside = vmap.inside(p)
+        n_whole = int(np.argmin(inside)) if not np.all(inside) else len(t)   # up to G'
+        whole = RouteSlice(t[:n_whole], p[:n_whole], v[:n_whole])
+        clear = vmap.clearance(whole.p_W_m) >= self.clearance_m
+        if known is not None and n_whole:
+            idx = vmap.index(whole.p_W_m)
+            seen = known[idx[:, 0], idx[:, 1], idx[:, 2]]
+        else:
+            seen = np.ones(n_whole, bool)
+        good = clear & seen
+        n_safe = int(np.argmin(good)) if not np.all(good) else n_whole        # up to S
+        safe = RouteSlice(t[:n_safe], p[:n_safe], v[:n_safe])
+        # H: the last point from which braking at max_acc still stops before S
+        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(safe.p_W_m, axis=0),
+                                                               axis=1))]) if n_safe else \
+            np.zeros(0)
+        n_commit = 0
+        if n_safe:
+            left = arc[-1] - arc
+            speed = np.linalg.norm(safe.v_W_mps, axis=1)
+            stoppable = left >= speed ** 2 / (2 * self.max_acc)
+            within = safe.t_s - safe.t_s[0] <= self.horizon_s
+            ok = stoppable & within
+            n_commit = int(np.argmin(ok)) if not np.all(ok) else n_safe
+            if safe.t_s[-1] >= route.duration_s - 1e-9:   # S is the goal: commit to it all
+                n_commit = max(n_commit, int(np.sum(within)))
+        committed = RouteSlice(t[:n_commit], p[:n_commit], v[:n_commit])
+        reason = None
+        if deviation > self.max_deviation_m:
+            reason = f"vehicle {deviation:.2f} m off the route"
+        elif not np.all(clear):
+            reason = "the map changed under the route"
+        elif committed.empty and t_a < route.duration_s - self.dt:
+            reason = "no committed route left"
+        return LocalPlan(whole, safe, committed, reason)

@@ -1,0 +1,72 @@
+"""Safe flight corridors and the local planner's whole / safe / committed routes."""
+
+import time
+
+import numpy as np
+import pytest
+
+from kinojgm_onboard.config import KinoJSSSettings, SearchSettings
+from kinojgm_onboard.mapping.voxel_map import VoxelMap
+from kinojgm_onboard.planning.corridor import safe_corridor
+from kinojgm_onboard.planning.kino_jss import KinoJSS
+from kinojgm_onboard.planning.local import LocalPlanner
+from kinojgm_onboard.planning.search import SearchProblem
+from sitl.world import random_forest
+
+ORIGIN, SIZE = np.array([-20.0, -20.0, 0.0]), np.array([40.0, 40.0, 5.0])
+
+
+@pytest.fixture(scope="module")
+def planned():
+    world = random_forest(249, np.random.default_rng(8), start_W_m=(-18, 0, 1),
+                          goal_W_m=(18, 0, 1))
+    vmap = VoxelMap.from_boxes(world.boxes, ORIGIN, SIZE, 0.1)
+    jss = KinoJSS(SearchSettings(max_time_s=20.0), KinoJSSSettings(), 0.2,
+                  np.random.default_rng(0))
+    result = jss.plan(vmap, SearchProblem(np.array([-18.0, 0, 1]), np.zeros(3),
+                                          np.array([18.0, 0, 1])), time.perf_counter)
+    assert result.ok
+    return vmap, result.route
+
+
+def test_corridor_contains_the_committed_route_and_excludes_every_occupied_voxel(planned):
+    vmap, route = planned
+    local = LocalPlanner(0.2, 2.0, horizon_s=3.0).step(route, route.knots[0], vmap)
+    committed = local.committed_route
+    assert not committed.empty
+    polyline = committed.p_W_m[::10]
+    polyline = np.vstack([polyline, committed.p_W_m[-1]]) if \
+        not np.allclose(polyline[-1], committed.p_W_m[-1]) else polyline
+    corridor = safe_corridor(vmap, polyline)
+    occupied = vmap.origin_m + (np.argwhere(vmap.occupied) + 0.5) * vmap.resolution_m
+    for k, poly in enumerate(corridor):
+        seg = np.linspace(polyline[k], polyline[k + 1], 20)
+        assert np.all(poly.contains(seg))
+        assert not np.any(poly.contains(occupied, tol=-1e-9))
+        shrunk = poly.shrunk(0.2)
+        assert np.all(shrunk.contains(seg, tol=1e-9))
+    # the route between the polyline points lies in the union of the polyhedra
+    inside = np.any([poly.contains(committed.p_W_m, tol=0.05) for poly in corridor], axis=0)
+    assert np.all(inside)
+
+
+def test_local_planner_slices_and_asks_to_replan(planned):
+    vmap, route = planned
+    planner = LocalPlanner(0.2, 2.0, horizon_s=1.0)
+    plan = planner.step(route, route.knots[0], vmap)
+    assert plan.replan_reason is None
+    w, s, c = plan.whole_route, plan.safe_route, plan.committed_route
+    assert len(w.t_s) >= len(s.t_s) >= len(c.t_s) >= 2
+    assert c.t_s[-1] - c.t_s[0] <= 1.0 + 1e-9
+    # only part of the map observed: the safe route stops where knowledge ends
+    known = np.zeros(vmap.shape, bool)
+    known[: vmap.index(np.array([-12.0, 0, 0]))[0]] = True
+    part = planner.step(route, route.knots[0], vmap, known)
+    assert part.safe_route.p_W_m[:, 0].max() < -11.9
+    # an obstacle appears on the route: the planner asks for a new one
+    changed = VoxelMap(vmap.origin_m, vmap.resolution_m, vmap.occupied.copy())
+    mid = route.state_at(np.array([route.duration_s / 2]))[0][0]
+    changed.add_boxes(np.array([np.concatenate([mid - 0.3, mid + 0.3])]))
+    assert planner.step(route, route.knots[0], changed).replan_reason == \
+        "the map changed under the route"
+    assert "off the route" in planner.step(route, route.knots[0] + [0, 3.0, 0], vmap).replan_reason

@@ -61,7 +61,7 @@ planning:
   # Kino-JSS settings
   kino_jss:
     # spread of the JSSMotion pyramid around the heading (Fig. 4) [1.0 .. 89.0]
-    pyramid_half_angle_deg: 40.0
+    pyramid_half_angle_deg: 60.0
     # checkOccupiedAround: a jump stops where an obstacle is this close beyond the clearance [0.0 .. 5.0]
     around_m: 0.45
     # longest jump, in expansions of max_tau_s [1 .. 1000]

@@ -147,6 +147,51 @@ def run(cases_by_density: dict[int, list[Case]], planners: list[RoutePlanner],
     return records, rows
 
 
+def component_timings(records: list[dict], cases_by_density: dict[int, list[Case]],
+                      planning: PlanningSettings, radius_m: float, repeats: int = 20) -> dict:
+    """Corridor time for committed routes, and sliding-map update time per depth cloud."""
+    from kinojgm_onboard.mapping.sliding_map import SlidingVoxelMap
+    from kinojgm_onboard.planning.corridor import safe_corridor
+    from kinojgm_onboard.planning.local import LocalPlanner
+    from sitl.config import SensorSettings
+    from sitl.depth_sensor import DepthSensor
+    from sitl.world import World
+
+    density = max(cases_by_density)
+    case = cases_by_density[density][0]
+    vmap = VoxelMap.from_boxes(case.boxes, case.origin, case.size, planning.map_resolution_m)
+    local = LocalPlanner(radius_m, planning.search.max_acc_mps2)
+    corridor_ms = []
+    for r in records:
+        if r["planner"] != "kino_jss" or not r["success"] or r["obstacles"] != density:
+            continue
+        route = r["route"]
+        for t in np.linspace(0.0, route.duration_s * 0.8, 4):
+            p = route.state_at(np.array([t]))[0][0]
+            committed = local.step(route, p, vmap).committed_route
+            if committed.empty:
+                continue
+            poly = committed.p_W_m[::max(1, len(committed.t_s) // 3)]
+            poly = np.vstack([poly, committed.p_W_m[-1]])
+            t0 = time.perf_counter()
+            safe_corridor(vmap, poly)
+            corridor_ms.append((time.perf_counter() - t0) * 1e3)
+    world = World(case.boxes, case.origin, case.size, case.starts[0], case.goals[0])
+    sensor = DepthSensor(SensorSettings(), world)
+    window = SlidingVoxelMap((20.0, 20.0), planning.map_resolution_m, (0.0, float(case.size[2])))
+    rng = np.random.default_rng(0)
+    update_ms = []
+    for k in range(repeats):
+        p = np.array([-18.0 + 0.5 * k, case.starts[0][1], 1.0])
+        cloud = sensor.scan(p, np.array([1.0, 0, 0, 0]), rng)
+        t0 = time.perf_counter()
+        window.recentre(p)
+        window.insert_cloud(cloud)
+        update_ms.append((time.perf_counter() - t0) * 1e3)
+    return {"corridor_ms": _stats(np.array(corridor_ms)), "corridor_n": len(corridor_ms),
+            "map_update_ms": _stats(np.array(update_ms)), "map_update_n": len(update_ms)}
+
+
 def _stats(x: np.ndarray) -> dict:
     if len(x) == 0:
         return {"mean": None, "std": None, "max": None}
@@ -229,13 +274,20 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         if a and b:
             print(f"{row_jss['obstacles']} pillars: Kino-JSS mean time is {a / b:.2f} of "
                   f"Kino-RS's ({100 * (1 - a / b):.0f}% lower)")
+    extra = component_timings(records, by_density, planning, vehicle.radius_m)
+    c, u = extra["corridor_ms"], extra["map_update_ms"]
+    if c["mean"] is not None:
+        print(f"corridor for a committed route: mean {c['mean']:.2f} ms, max {c['max']:.2f} ms "
+              f"({extra['corridor_n']} routes)")
+    print(f"sliding-map update from one depth cloud: mean {u['mean']:.2f} ms, max "
+          f"{u['max']:.2f} ms ({extra['map_update_n']} clouds)")
     failures = [r for r in records if not r["success"]]
     for r in failures[:10]:
         print(f"  fail: {r['planner']} {r['obstacles']} map {r['map']} pair {r['pair']}: "
               f"{r['why']}")
     if args.json:
         write_json(args.json, {"search": vars(planning.search), "kino_jss": vars(planning.kino_jss),
-                               "radius_m": vehicle.radius_m, "results": rows})
+                               "radius_m": vehicle.radius_m, "results": rows, **extra})
         print(f"wrote {args.json}")
     if args.plot:
         _plot(args.plot, records, by_density)

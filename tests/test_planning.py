@@ -10,8 +10,8 @@ from kinojgm_onboard.config import KinoJSSSettings, SearchSettings
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.planning.kino_jss import KinoJSS
 from kinojgm_onboard.planning.kino_rs import KinoRS
-from kinojgm_onboard.planning.kinodynamic import obvp_heuristic, shot_coef
-from kinojgm_onboard.planning.search import SearchProblem, SearchStatus
+from kinojgm_onboard.planning import search_kernel
+from kinojgm_onboard.planning.search import CHUNK, SearchProblem, SearchStatus
 from sitl.world import random_forest
 
 RADIUS = 0.2
@@ -69,18 +69,21 @@ def test_obvp_heuristic_never_overestimates_a_brute_force_search():
     for _ in range(60):
         dp = rng.uniform(-8, 8, 3)
         v0 = rng.uniform(-3, 3, 3)
-        h, t_star = obvp_heuristic(dp[None], v0[None], np.zeros(3), w, vmax)
+        h, t_star = search_kernel.obvp(*dp, *v0, w, vmax)
         # brute force: the cost of the optimal cubic of every duration on a fine grid
         best = np.inf
         t_min = np.abs(dp).max() / vmax
         for T in np.linspace(t_min, 40.0, 4000):
-            c = shot_coef(np.zeros(3), v0, dp, np.zeros(3), T)
+            # the minimum-energy cubic from (0, v0) to (dp, 0) in T, integrated numerically
+            d = dp - v0 * T
+            c3 = (-12.0 / T ** 3 * d - 6.0 / T ** 2 * v0) / 6.0
+            c2 = 0.5 * (6.0 / T ** 2 * d + 2.0 / T * v0)
             tt = np.linspace(0, T, 400)[:, None]
-            a = 2 * c[2] + 6 * c[3] * tt
+            a = 2 * c2 + 6 * c3 * tt
             best = min(best, np.trapezoid(np.sum(a * a, axis=1), tt[:, 0]) + w * T)
-        assert h[0] / 1.0001 <= best * (1 + 1e-3) + 1e-6
-        assert h[0] / 1.0001 == pytest.approx(best, rel=0.02)
-        assert t_star[0] >= t_min - 1e-9
+        assert h / 1.0001 <= best * (1 + 1e-3) + 1e-6
+        assert h / 1.0001 == pytest.approx(best, rel=0.02)
+        assert t_star >= t_min - 1e-9
 
 
 @pytest.mark.parametrize("planner", _planners(), ids=lambda p: p.name)
@@ -114,6 +117,7 @@ def test_every_search_is_bounded_in_expansions_and_time(forest):
                             np.random.default_rng(1))):
         result = planner.plan(vm, problem, time.perf_counter)
         assert result.status is SearchStatus.BUDGET and result.expansions <= 51
+    # the clock is read between compiled chunks of CHUNK expansions
     fake_clock = iter(np.arange(0.0, 100.0, 0.3)).__next__
     result = KinoRS(SearchSettings(max_time_s=1.0), RADIUS).plan(vm, problem, fake_clock)
-    assert result.status is SearchStatus.BUDGET and result.expansions <= 5
+    assert result.status is SearchStatus.BUDGET and result.expansions <= 4 * CHUNK

@@ -1,24 +1,30 @@
-"""The best-first search loop shared by Kino-RS and Kino-JSS (Algorithm 1).
+"""The route search shared by Kino-RS and Kino-JSS (Algorithm 1), Python side.
 
 Both planners pop the open set, stop with a one-shot to the goal, close the node's
 voxel, and push successors with f = g + lambda_heu * h; they differ only in how they
-generate successors (``Expander``). Every search is bounded in expansions and in time:
-the clock is passed in, so the numerical core never reads one itself.
+expand a node. The loop runs compiled (search_kernel.py); this module checks the input,
+owns the node store (grown on demand), draws the noise from the planner's Generator,
+enforces the wall-clock budget between kernel calls (the clock is passed in: the core
+never reads one) and turns the node chain into a KinoRoute.
 """
 
 from __future__ import annotations
 
 import enum
-import heapq
 from dataclasses import dataclass, field
-from typing import Any, Callable, Optional, Protocol
+from typing import Callable, Optional, Protocol
 
 import numpy as np
+from numba import types
+from numba.typed import Dict
 
 from kinojgm_onboard.config import SearchSettings
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
-from kinojgm_onboard.planning.kinodynamic import obvp_heuristic, try_shot
+from kinojgm_onboard.planning import search_kernel as K
 from kinojgm_onboard.planning.route import KinoRoute, constant_acc_coef
+
+CHUNK = 64            # expansions per kernel call between clock checks
+INITIAL_NODES = 4096
 
 
 class SearchStatus(enum.Enum):
@@ -55,21 +61,6 @@ class SearchProblem:
     t0_s: float = 0.0
 
 
-@dataclass
-class Successors:
-    """A batch of successor states and the pieces that reach each one from the parent."""
-
-    p: np.ndarray                       # (M, 3)
-    v: np.ndarray                       # (M, 3)
-    g_inc: np.ndarray                   # (M,) edge cost
-    pieces: list[tuple[np.ndarray, np.ndarray]]   # per successor: accelerations (k, 3), taus (k,)
-    extra: list[Any]                    # per successor: planner data kept on the node
-
-
-class Expander(Protocol):
-    def __call__(self, search: "BestFirstSearch", node: int) -> Successors: ...
-
-
 class RoutePlanner(Protocol):
     """What the local planner and the benchmarks need from a global planner."""
 
@@ -79,156 +70,153 @@ class RoutePlanner(Protocol):
              clock: Callable[[], float]) -> SearchResult: ...
 
 
-class BestFirstSearch:
-    """Node store, open set (a binary heap) and closed set hashed by voxel."""
+@dataclass
+class Expansion:
+    """How a planner expands nodes: which kernel, its inputs and its parameters."""
 
-    def __init__(self, vmap: VoxelMap, problem: SearchProblem, settings: SearchSettings,
-                 clearance_m: float, e_f: np.ndarray) -> None:
-        self.vmap, self.problem, self.s = vmap, problem, settings
-        self.clearance_m = clearance_m
-        self.e_f = np.asarray(e_f, float)
-        self.goal = np.asarray(problem.goal_p, float)
-        self.p: list[np.ndarray] = []
-        self.v: list[np.ndarray] = []
-        self.g: list[float] = []
-        self.parent: list[int] = []
-        self.pieces: list[tuple[np.ndarray, np.ndarray]] = []
-        self.extra: list[Any] = []
-        self.open: list[tuple[float, int, int]] = []
-        self.open_index: dict[int, int] = {}
-        self.closed: set[int] = set()
-        self.expansions = self.insertions = self.jump_steps = 0
-        self._seq = 0
-        dims = np.maximum(1, np.ceil(vmap.size_m / settings.resolution_m)).astype(np.int64)
-        self._dims = dims
+    kind: int                       # search_kernel.KIND_RS or KIND_JSS
+    inputs: np.ndarray              # Kino-RS input grid (n, 3)
+    tilts: np.ndarray               # Kino-JSS pyramid tilts (9, 2)
+    cuboid: np.ndarray              # Kino-JSS forced-neighbour cuboid (26, 3)
+    jss_amax: float = 0.0           # Kino-JSS pyramid magnitude
+    fea_amax: float = 0.0           # checkFea limit on |a - E_f|
+    around_m: float = 0.0
+    jump_steps: int = 1
+    noise_sigma: float = 0.0
+    rng: Optional[np.random.Generator] = None
+    use_force: bool = True          # Kino-RS plans as if E_f were zero
 
-    # ------------------------------------------------------------- hashing
-    def keys(self, p: np.ndarray) -> np.ndarray:
-        """Closed-set keys of positions (M, 3), one per resolution_m voxel."""
-        idx = np.floor((np.atleast_2d(p) - self.vmap.origin_m) / self.s.resolution_m).astype(
-            np.int64)
-        idx = np.clip(idx, 0, self._dims - 1)
-        return idx[:, 0] + self._dims[0] * (idx[:, 1] + self._dims[1] * idx[:, 2])
 
-    def heuristic(self, p: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return obvp_heuristic(self.goal - np.atleast_2d(p), np.atleast_2d(v), np.zeros(3),
-                              self.s.w_time, self.s.max_vel_mps)
+def validate(vmap: VoxelMap, problem: SearchProblem, clearance_m: float) -> str:
+    """Why a problem cannot be searched ('' when it can)."""
+    for name in ("start_p", "start_v", "goal_p", "e_f", "start_a"):
+        value = np.asarray(getattr(problem, name), float)
+        if value.shape != (3,) or not np.all(np.isfinite(value)):
+            return f"{name} must be a finite 3-vector, got {getattr(problem, name)!r}"
+    if not vmap.inside(problem.start_p):
+        return "start is outside the map"
+    if not vmap.inside(problem.goal_p):
+        return "goal is outside the map"
+    if vmap.clearance(problem.start_p) < clearance_m:
+        return "start is in collision (closer to an obstacle than the clearance)"
+    if vmap.clearance(problem.goal_p) < clearance_m:
+        return "goal is inside an obstacle (closer than the clearance)"
+    return ""
 
-    # ------------------------------------------------------------- open set
-    def _add(self, p, v, g, parent, pieces, extra) -> int:
-        self.p.append(p)
-        self.v.append(v)
-        self.g.append(g)
-        self.parent.append(parent)
-        self.pieces.append(pieces)
-        self.extra.append(extra)
-        return len(self.p) - 1
 
-    def _push(self, node: int, f: float) -> None:
-        self._seq += 1
-        heapq.heappush(self.open, (f, self._seq, node))
-        self.insertions += 1
+def _store(n: int, n_acc: int, n_nb: int):
+    return [np.empty((n, 3)), np.empty((n, 3)), np.empty(n), np.empty(n, np.int64),
+            np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64),
+            np.empty(n, np.int64), np.empty((n_acc, 3)), np.empty((n_nb, 3)), np.empty(n),
+            np.empty(n, np.int64), np.empty(n, np.int64)]
 
-    def push_successors(self, parent: int, succ: Successors) -> None:
-        if len(succ.p) == 0:
-            return
-        keys = self.keys(succ.p)
-        g = self.g[parent] + succ.g_inc
-        h, _ = self.heuristic(succ.p, succ.v)
-        f = g + self.s.lambda_heu * h
-        for i in np.argsort(f):
-            key = int(keys[i])
-            if key in self.closed:
+
+def _grow(st: list, factor: int = 2) -> list:
+    out = []
+    for a in st:
+        b = np.empty((a.shape[0] * factor,) + a.shape[1:], a.dtype)
+        b[:a.shape[0]] = a
+        out.append(b)
+    return out
+
+
+def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, clearance_m: float,
+               exp: Expansion, clock: Callable[[], float]) -> SearchResult:
+    """Algorithm 1 with the given expansion, bounded by s.max_expansions and s.max_time_s."""
+    error = validate(vmap, problem, clearance_m)
+    if error:
+        return SearchResult(SearchStatus.INVALID, message=error)
+    deadline = clock() + s.max_time_s
+    e_f = np.asarray(problem.e_f, float) if exp.use_force else np.zeros(3)
+    goal = np.asarray(problem.goal_p, float)
+    esdf = vmap.esdf()
+    mp = np.array([*vmap.origin_m, vmap.resolution_m, vmap.error_m])
+    dims = np.maximum(1, np.ceil(vmap.size_m / s.resolution_m)).astype(np.int64)
+    prm = np.zeros(K.N_PRM)
+    prm[K.P_VMAX], prm[K.P_AMAX], prm[K.P_TAU] = s.max_vel_mps, s.max_acc_mps2, s.max_tau_s
+    prm[K.P_INIT_TAU], prm[K.P_WTIME], prm[K.P_LAMBDA] = s.init_max_tau_s, s.w_time, s.lambda_heu
+    prm[K.P_KEYRES], prm[K.P_STEP], prm[K.P_SHOT_R] = s.resolution_m, s.check_step_m, \
+        s.shot_radius_m
+    prm[K.P_GOAL_TOL], prm[K.P_CLEAR], prm[K.P_AROUND] = s.goal_tolerance_m, clearance_m, \
+        exp.around_m
+    prm[K.P_JSS_AMAX], prm[K.P_JUMP_STEPS] = exp.jss_amax, exp.jump_steps
+    prm[K.P_MAX_EXP], prm[K.P_FEA_AMAX] = s.max_expansions, exp.fea_amax or s.max_acc_mps2
+
+    arrays = _store(INITIAL_NODES, INITIAL_NODES * max(2, exp.jump_steps),
+                    INITIAL_NODES * 8)
+    closed = Dict.empty(key_type=types.int64, value_type=types.int64)
+    open_index = Dict.empty(key_type=types.int64, value_type=types.int64)
+    cnt = np.zeros(12, np.int64)
+    cnt[K.C_BEST] = -1
+    cnt[K.C_GOALNODE] = -1
+    P, V, G, PAR, A0, AN, B0, BN, ACC, NBP, HF, HN, HS = arrays
+    P[0], V[0], G[0], PAR[0], A0[0], AN[0] = problem.start_p, problem.start_v, 0.0, -1, 0, 0
+    B0[0], BN[0] = 0, 0
+    taus = np.empty(ACC.shape[0])
+    if exp.kind == K.KIND_JSS and K.occupied_around(esdf, mp, prm, P[0], V[0]):
+        BN[0] = K.jss_neighbor(esdf, mp, prm, exp.cuboid, P[0], V[0], goal, NBP)
+        cnt[K.C_NB] = BN[0]
+    cnt[K.C_NODES] = 1
+    key0 = K.key_of(mp, dims, s.resolution_m, *P[0])
+    open_index[key0] = 0
+    K.heap_push(HF, HN, HS, cnt, 0.0, 0)
+    cnt[K.C_INS] = 1
+    moving = bool(np.linalg.norm(problem.start_v) > 0.1 or np.linalg.norm(problem.start_a) > 0.1)
+    coef = np.zeros((4, 3))
+    tshot = np.zeros(1)
+    init_acc = np.asarray(problem.start_a, float)
+    while True:
+        noise = (exp.rng.normal(0.0, exp.noise_sigma, (CHUNK, 3))
+                 if exp.noise_sigma > 0 and exp.rng is not None else np.zeros((CHUNK, 3)))
+        st = (*arrays, cnt, closed, open_index, taus)
+        status = K.run(st, esdf, mp, dims, prm, exp.kind, goal, e_f, exp.inputs, init_acc,
+                       moving, exp.tilts, exp.cuboid, noise, CHUNK, coef, tshot)
+        moving = moving and cnt[K.C_EXP] == 0
+        if status == K.MEMORY:
+            arrays = _grow(arrays)
+            taus = np.concatenate([taus, np.empty(len(taus))])
+            continue
+        if status == K.RUNNING:
+            if clock() > deadline:
+                status = K.BUDGET
+            else:
                 continue
-            known = self.open_index.get(key)
-            if known is not None and self.g[known] <= g[i]:
-                continue   # Alg. 2 lines 12-13: the open node is already as cheap
-            node = self._add(succ.p[i], succ.v[i], float(g[i]), parent, succ.pieces[i],
-                             succ.extra[i])
-            self.open_index[key] = node
-            self._push(node, float(f[i]))
+        break
+    P, V, PAR, A0, AN = arrays[0], arrays[1], arrays[3], arrays[4], arrays[5]
+    ACC = arrays[8]
+    counts = dict(expansions=int(cnt[K.C_EXP]), insertions=int(cnt[K.C_INS]),
+                  jump_steps=int(cnt[K.C_JUMP]))
+    if status == K.REACHED:
+        route = _route(problem, e_f, int(cnt[K.C_GOALNODE]), P, V, PAR, A0, AN, ACC, taus,
+                       (coef.copy(), float(tshot[0])))
+        return SearchResult(SearchStatus.REACHED, route, **counts)
+    best = int(cnt[K.C_BEST])
+    if best >= 0:
+        route = _route(problem, e_f, best, P, V, PAR, A0, AN, ACC, taus, None)
+        return SearchResult(SearchStatus.NEAR_GOAL, route, **counts)
+    return SearchResult(SearchStatus.BUDGET if status in (K.BUDGET,) else SearchStatus.NO_PATH,
+                        None, **counts)
 
-    # ------------------------------------------------------------- the loop
-    def run(self, expand: Expander, clock: Callable[[], float],
-            start_extra: Any = None) -> SearchResult:
-        """Algorithm 1: pop, stop on a feasible shot, close, expand; bounded."""
-        s, prob = self.s, self.problem
-        error = self._validate()
-        if error:
-            return SearchResult(SearchStatus.INVALID, message=error)
-        deadline = clock() + s.max_time_s
-        start = self._add(np.asarray(prob.start_p, float), np.asarray(prob.start_v, float), 0.0,
-                          -1, (np.zeros((0, 3)), np.zeros(0)), start_extra)
-        self._push(start, 0.0)
-        near_goal: Optional[int] = None
-        while self.open:
-            f, _, node = heapq.heappop(self.open)
-            key = int(self.keys(self.p[node])[0])
-            if key in self.closed:
-                continue
-            dist = float(np.linalg.norm(self.p[node] - self.goal))
-            if dist <= s.shot_radius_m:
-                _, t_star = self.heuristic(self.p[node], self.v[node])
-                shot = try_shot(self.vmap, self.p[node], self.v[node], self.goal,
-                                float(t_star[0]), s, self.clearance_m, self.e_f)
-                if shot is not None:
-                    return self._result(SearchStatus.REACHED, node, shot)
-                if dist <= s.goal_tolerance_m and (near_goal is None or
-                                                   self.g[node] < self.g[near_goal]):
-                    near_goal = node
-            self.closed.add(key)
-            self.open_index.pop(key, None)
-            self.expansions += 1
-            if self.expansions > s.max_expansions or clock() > deadline:
-                return self._result(SearchStatus.NEAR_GOAL if near_goal is not None
-                                    else SearchStatus.BUDGET, near_goal, None)
-            self.push_successors(node, expand(self, node))
-        return self._result(SearchStatus.NEAR_GOAL if near_goal is not None
-                            else SearchStatus.NO_PATH, near_goal, None)
 
-    def _validate(self) -> str:
-        prob = self.problem
-        for name in ("start_p", "start_v", "goal_p", "e_f", "start_a"):
-            value = np.asarray(getattr(prob, name), float)
-            if value.shape != (3,) or not np.all(np.isfinite(value)):
-                return f"{name} must be a finite 3-vector, got {getattr(prob, name)!r}"
-        if not self.vmap.inside(prob.start_p):
-            return "start is outside the map"
-        if not self.vmap.inside(prob.goal_p):
-            return "goal is outside the map"
-        if self.vmap.clearance(prob.start_p) < self.clearance_m:
-            return "start is in collision (closer to an obstacle than the clearance)"
-        if self.vmap.clearance(prob.goal_p) < self.clearance_m:
-            return "goal is inside an obstacle (closer than the clearance)"
-        return ""
-
-    def _result(self, status: SearchStatus, node: Optional[int],
-                shot: Optional[tuple[np.ndarray, float]]) -> SearchResult:
-        route = None
-        if node is not None:
-            route = self._route(node, shot)
-        return SearchResult(status, route, self.expansions, self.insertions, self.jump_steps)
-
-    def _route(self, node: int, shot) -> KinoRoute:
-        chain = []
-        while node >= 0:
-            chain.append(node)
-            node = self.parent[node]
-        chain.reverse()
-        coefs, taus = [], []
-        for n in chain[1:]:
-            p, v = self.p[self.parent[n]], self.v[self.parent[n]]
-            accs, durations = self.pieces[n]
-            for a, tau in zip(accs, durations):
-                coefs.append(constant_acc_coef(p, v, a))
-                taus.append(tau)
-                p, v = p + v * tau + 0.5 * a * tau * tau, v + a * tau
-        if shot is not None:
-            coefs.append(shot[0])
-            taus.append(shot[1])
-        if not coefs:  # start == goal region: a zero-length hold
-            coefs.append(constant_acc_coef(self.p[chain[0]], self.v[chain[0]], np.zeros(3)))
-            taus.append(1e-3)
-        return KinoRoute(self.problem.t0_s, np.array(coefs), np.array(taus, float),
-                         self.e_f.copy())
-
+def _route(problem, e_f, node, P, V, PAR, A0, AN, ACC, taus, shot) -> KinoRoute:
+    chain = []
+    while node >= 0:
+        chain.append(node)
+        node = int(PAR[node])
+    chain.reverse()
+    coefs, durations = [], []
+    for n in chain[1:]:
+        parent = int(PAR[n])
+        p, v = P[parent].copy(), V[parent].copy()
+        for i in range(int(A0[n]), int(A0[n] + AN[n])):
+            a, tau = ACC[i], float(taus[i])
+            coefs.append(constant_acc_coef(p, v, a))
+            durations.append(tau)
+            p, v = p + v * tau + 0.5 * a * tau * tau, v + a * tau
+    if shot is not None:
+        coefs.append(shot[0])
+        durations.append(shot[1])
+    if not coefs:
+        coefs.append(constant_acc_coef(P[chain[0]], V[chain[0]], np.zeros(3)))
+        durations.append(1e-3)
+    return KinoRoute(problem.t0_s, np.array(coefs), np.array(durations, float), e_f.copy())

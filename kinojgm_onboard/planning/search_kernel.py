@@ -1,0 +1,477 @@
+"""Compiled core of both route searches (numba, cached on disk): Algorithm 1 and the two
+expansions, Kino-RS's input grid and Kino-JSS's jumps (Algorithms 2 and 3).
+
+The Python side (search.py) validates the problem, allocates the node store, draws the
+noise, keeps the wall-clock budget (the kernel runs ``chunk`` expansions per call and
+returns RUNNING) and rebuilds the route. Everything here is plain loops over float64
+arrays; the map is its ESDF with ``mp = [ox, oy, oz, res, err]`` (see VoxelMap).
+
+State arrays (mutated in place), N nodes:
+  P, V (N, 3) f8 · G (N,) f8 · PAR (N,) i8 · A0, AN (N,) i8 index/count into the piece
+  accelerations ACC (NA, 3) · B0, BN (N,) i8 index/count into forced neighbours NBP (NB, 3)
+  heap: HF (H,) f8 keys, HN (H,) i8 nodes, HS (H,) i8 insertion order (FIFO tie-break)
+  cnt (12,) i8: see the C_* indices · closed, open_index: typed dicts key -> node
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+RUNNING, REACHED, NO_PATH, BUDGET, MEMORY = 0, 1, 2, 3, 4
+KIND_RS, KIND_JSS = 0, 1
+
+# cnt indices
+C_NODES, C_ACC, C_NB, C_HEAP, C_EXP, C_INS, C_JUMP, C_SEQ, C_BEST, C_GOALNODE = range(10)
+
+# prm indices (float parameters)
+(P_VMAX, P_AMAX, P_TAU, P_INIT_TAU, P_WTIME, P_LAMBDA, P_KEYRES, P_STEP, P_SHOT_R,
+ P_GOAL_TOL, P_CLEAR, P_AROUND, P_JSS_AMAX, P_JUMP_STEPS, P_HALF_CUBE, P_MAX_EXP,
+ P_FEA_AMAX) = range(17)
+N_PRM = 17
+
+TIE_BREAKER = 1.0 + 1e-4
+MAX_SUCC = 160  # successors of one expansion at most (125 inputs; 11 + 26 jumps)
+SHOT_STRETCH = np.array([1.0, 1.25, 1.6, 2.0, 2.6])
+
+
+@njit(cache=True, inline="always")
+def clearance(esdf, mp, x, y, z):
+    """Lower bound on the distance from (x, y, z) to an obstacle; -inf outside the map."""
+    i = int(math.floor((x - mp[0]) / mp[3]))
+    j = int(math.floor((y - mp[1]) / mp[3]))
+    k = int(math.floor((z - mp[2]) / mp[3]))
+    if i < 0 or j < 0 or k < 0 or i >= esdf.shape[0] or j >= esdf.shape[1] or \
+            k >= esdf.shape[2]:
+        return -np.inf
+    return esdf[i, j, k] - mp[4]
+
+
+@njit(cache=True)
+def edge_clear(esdf, mp, p, v, a, tau, clear_m, step_m):
+    """An edge keeps clear_m: sphere tracing along it, samples at most step_m apart."""
+    vb = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2) + \
+        math.sqrt(a[0] ** 2 + a[1] ** 2 + a[2] ** 2) * tau
+    vb = max(vb, 1e-6)
+    t = 0.0
+    while True:
+        t = min(t, tau)
+        c = clearance(esdf, mp, p[0] + v[0] * t + 0.5 * a[0] * t * t,
+                      p[1] + v[1] * t + 0.5 * a[1] * t * t,
+                      p[2] + v[2] * t + 0.5 * a[2] * t * t)
+        if c < clear_m:
+            return False
+        if t >= tau:
+            return True
+        # free for (c - clear_m) / vb more seconds; where it is tighter than step_m, go on
+        # in steps of step_m (the spacing of a dense check)
+        t += max(c - clear_m, step_m) / vb
+
+
+@njit(cache=True)
+def obvp(dpx, dpy, dpz, v0x, v0y, v0z, w_time, v_max):
+    """Closed-form OBVP heuristic to (goal, v = 0): (cost, optimal time). See kinodynamic.py."""
+    c1 = -36.0 * (dpx * dpx + dpy * dpy + dpz * dpz)
+    c2 = 24.0 * (v0x * dpx + v0y * dpy + v0z * dpz)
+    c3 = -4.0 * (v0x * v0x + v0y * v0y + v0z * v0z)
+    t_bar = max(max(abs(dpx), abs(dpy), abs(dpz)) / v_max, 1e-3)
+    best_t = t_bar
+    best = -c1 / (3 * t_bar ** 3) - c2 / (2 * t_bar ** 2) - c3 / t_bar + w_time * t_bar
+    if w_time > 0:
+        comp = np.zeros((4, 4))
+        comp[1, 0] = 1.0
+        comp[2, 1] = 1.0
+        comp[3, 2] = 1.0
+        comp[0, 3] = -c1 / w_time
+        comp[1, 3] = -c2 / w_time
+        comp[2, 3] = -c3 / w_time
+        roots = np.linalg.eigvals(comp.astype(np.complex128))
+        for r in roots:
+            if abs(r.imag) < 1e-8 and r.real >= t_bar:
+                t = r.real
+                c = -c1 / (3 * t ** 3) - c2 / (2 * t ** 2) - c3 / t + w_time * t
+                if c < best:
+                    best, best_t = c, t
+    return TIE_BREAKER * best, best_t
+
+
+@njit(cache=True)
+def shot(esdf, mp, prm, p0, v0, goal, e_f, t_star, coef_out):
+    """One-shot cubic to (goal, 0) within the limits and clearance; returns T or -1."""
+    for s in range(SHOT_STRETCH.shape[0]):
+        T = max(t_star * SHOT_STRETCH[s], 1e-2)
+        ok = True
+        for d in range(3):
+            dp = goal[d] - p0[d] - v0[d] * T
+            dv = -v0[d]
+            coef_out[3, d] = (-12.0 / T ** 3 * dp + 6.0 / T ** 2 * dv) / 6.0
+            coef_out[2, d] = 0.5 * (6.0 / T ** 2 * dp - 2.0 / T * dv)
+            coef_out[1, d] = v0[d]
+            coef_out[0, d] = p0[d]
+        speed = 0.0
+        for d in range(3):
+            speed = max(speed, abs(coef_out[1, d]) + 2 * abs(coef_out[2, d]) * T +
+                        3 * abs(coef_out[3, d]) * T * T)
+        k = int(math.ceil(max(speed * T, 1e-9) / prm[P_STEP])) + 2
+        for i in range(k):
+            t = T * i / (k - 1)
+            for d in range(3):
+                vel = coef_out[1, d] + 2 * coef_out[2, d] * t + 3 * coef_out[3, d] * t * t
+                acc = 2 * coef_out[2, d] + 6 * coef_out[3, d] * t
+                if abs(vel) > prm[P_VMAX] + 1e-9 or abs(acc - e_f[d]) > prm[P_FEA_AMAX] + 1e-9:
+                    ok = False
+            if not ok:
+                break
+            x = coef_out[0, 0] + coef_out[1, 0] * t + coef_out[2, 0] * t * t + \
+                coef_out[3, 0] * t ** 3
+            y = coef_out[0, 1] + coef_out[1, 1] * t + coef_out[2, 1] * t * t + \
+                coef_out[3, 1] * t ** 3
+            z = coef_out[0, 2] + coef_out[1, 2] * t + coef_out[2, 2] * t * t + \
+                coef_out[3, 2] * t ** 3
+            if clearance(esdf, mp, x, y, z) < prm[P_CLEAR]:
+                ok = False
+                break
+        if ok:
+            return T
+    return -1.0
+
+
+@njit(cache=True, inline="always")
+def key_of(mp, dims, keyres, x, y, z):
+    i = min(max(int(math.floor((x - mp[0]) / keyres)), 0), dims[0] - 1)
+    j = min(max(int(math.floor((y - mp[1]) / keyres)), 0), dims[1] - 1)
+    k = min(max(int(math.floor((z - mp[2]) / keyres)), 0), dims[2] - 1)
+    return i + dims[0] * (j + dims[1] * k)
+
+
+@njit(cache=True)
+def heap_push(HF, HN, HS, cnt, f, node):
+    i = cnt[C_HEAP]
+    cnt[C_HEAP] += 1
+    cnt[C_SEQ] += 1
+    seq = cnt[C_SEQ]
+    while i > 0:
+        parent = (i - 1) // 2
+        if HF[parent] < f or (HF[parent] == f and HS[parent] < seq):
+            break
+        HF[i], HN[i], HS[i] = HF[parent], HN[parent], HS[parent]
+        i = parent
+    HF[i], HN[i], HS[i] = f, node, seq
+
+
+@njit(cache=True)
+def heap_pop(HF, HN, HS, cnt):
+    node = HN[0]
+    n = cnt[C_HEAP] - 1
+    cnt[C_HEAP] = n
+    if n == 0:
+        return node
+    f, nd, sq = HF[n], HN[n], HS[n]
+    i = 0
+    while True:
+        c = 2 * i + 1
+        if c >= n:
+            break
+        if c + 1 < n and (HF[c + 1] < HF[c] or (HF[c + 1] == HF[c] and HS[c + 1] < HS[c])):
+            c += 1
+        if f < HF[c] or (f == HF[c] and sq < HS[c]):
+            break
+        HF[i], HN[i], HS[i] = HF[c], HN[c], HS[c]
+        i = c
+    HF[i], HN[i], HS[i] = f, nd, sq
+    return node
+
+
+@njit(cache=True)
+def push_successor(st, mp, dims, prm, goal, parent, p, v, g, accs, n_acc, tau, nbs, n_nb):
+    """Algorithm 2 lines 8-16: open a successor unless its voxel is closed or already open
+    at no higher cost. Returns False when the node store is full."""
+    (P, V, G, PAR, A0, AN, B0, BN, ACC, NBP, HF, HN, HS, cnt, closed, open_index, TAUS) = st
+    key = key_of(mp, dims, prm[P_KEYRES], p[0], p[1], p[2])
+    if key in closed:
+        return True
+    if key in open_index and G[open_index[key]] <= g:
+        return True
+    n = cnt[C_NODES]
+    if n >= P.shape[0] or cnt[C_ACC] + n_acc > ACC.shape[0] or cnt[C_NB] + n_nb > NBP.shape[0] \
+            or cnt[C_HEAP] >= HF.shape[0]:
+        return False
+    P[n, :] = p
+    V[n, :] = v
+    G[n] = g
+    PAR[n] = parent
+    A0[n] = cnt[C_ACC]
+    AN[n] = n_acc
+    ACC[cnt[C_ACC]:cnt[C_ACC] + n_acc] = accs[:n_acc]
+    TAUS[cnt[C_ACC]:cnt[C_ACC] + n_acc] = tau
+    cnt[C_ACC] += n_acc
+    B0[n] = cnt[C_NB]
+    BN[n] = n_nb
+    NBP[cnt[C_NB]:cnt[C_NB] + n_nb] = nbs[:n_nb]
+    cnt[C_NB] += n_nb
+    cnt[C_NODES] = n + 1
+    h, _ = obvp(goal[0] - p[0], goal[1] - p[1], goal[2] - p[2], v[0], v[1], v[2],
+                prm[P_WTIME], prm[P_VMAX])
+    open_index[key] = n
+    heap_push(HF, HN, HS, cnt, g + prm[P_LAMBDA] * h, n)
+    cnt[C_INS] += 1
+    return True
+
+
+@njit(cache=True)
+def expand_rs(st, esdf, mp, dims, prm, goal, node, inputs, init_acc, first):
+    """Kino-RS: every input of the grid held for max_tau (the start acceleration for 20
+    durations on a moving start's first expansion)."""
+    P, V, G = st[0], st[1], st[2]
+    p0, v0 = P[node].copy(), V[node].copy()
+    k0 = key_of(mp, dims, prm[P_KEYRES], p0[0], p0[1], p0[2])
+    closed = st[14]
+    n_in = 20 if first else inputs.shape[0]
+    accs = np.zeros((1, 3))
+    nbs = np.zeros((0, 3))
+    p1 = np.zeros(3)
+    v1 = np.zeros(3)
+    for i in range(n_in):
+        if first:
+            a = init_acc
+            tau = prm[P_INIT_TAU] * (i + 1) / 20.0
+        else:
+            a = inputs[i]
+            tau = prm[P_TAU]
+        ok = True
+        for d in range(3):
+            p1[d] = p0[d] + v0[d] * tau + 0.5 * a[d] * tau * tau
+            v1[d] = v0[d] + a[d] * tau
+            if abs(v1[d]) > prm[P_VMAX] + 1e-9:
+                ok = False
+        if not ok or clearance(esdf, mp, p1[0], p1[1], p1[2]) == -np.inf:
+            continue
+        k1 = key_of(mp, dims, prm[P_KEYRES], p1[0], p1[1], p1[2])
+        if k1 == k0 or k1 in closed:
+            continue
+        if not edge_clear(esdf, mp, p0, v0, a, tau, prm[P_CLEAR], prm[P_STEP]):
+            continue
+        g = G[node] + (a[0] * a[0] + a[1] * a[1] + a[2] * a[2] + prm[P_WTIME]) * tau
+        accs[0, :] = a
+        if not push_successor(st, mp, dims, prm, goal, node, p1, v1, g, accs, 1, tau, nbs, 0):
+            return False
+    return True
+
+
+@njit(cache=True)
+def frame(hx, hy, hz):
+    """Rows (d, e1, e2): unit heading, a horizontal lateral axis, and their cross product."""
+    out = np.zeros((3, 3))
+    n = math.sqrt(hx * hx + hy * hy + hz * hz)
+    dx, dy, dz = hx / n, hy / n, hz / n
+    h = math.sqrt(dx * dx + dy * dy)
+    if h < 1e-6:
+        e1x, e1y, e1z = 0.0, 1.0, 0.0
+    else:
+        e1x, e1y, e1z = -dy / h, dx / h, 0.0
+    out[0, 0], out[0, 1], out[0, 2] = dx, dy, dz
+    out[1, 0], out[1, 1], out[1, 2] = e1x, e1y, e1z
+    out[2, 0] = dy * e1z - dz * e1y
+    out[2, 1] = dz * e1x - dx * e1z
+    out[2, 2] = dx * e1y - dy * e1x
+    return out
+
+
+@njit(cache=True)
+def occupied_around(esdf, mp, prm, p, v):
+    """checkOccupiedAround (Alg. 2 line 6): an obstacle within clearance + around_m of the
+    node or of the points its next step coasts through."""
+    lim = prm[P_CLEAR] + prm[P_AROUND]
+    tau = prm[P_TAU]
+    for s in (0.0, 0.5, 1.0):
+        if clearance(esdf, mp, p[0] + s * tau * v[0], p[1] + s * tau * v[1],
+                     p[2] + s * tau * v[2]) < lim:
+            return True
+    return False
+
+
+@njit(cache=True)
+def jss_neighbor(esdf, mp, prm, cuboid, p, v, goal, out):
+    """JSSNeighbor (Fig. 3): free points of the cuboid around where the node coasts to."""
+    speed = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
+    if speed > 0.3:
+        F = frame(v[0], v[1], v[2])
+    else:
+        hx, hy, hz = goal[0] - p[0], goal[1] - p[1], goal[2] - p[2]
+        if hx * hx + hy * hy + hz * hz < 1e-12:
+            return 0
+        F = frame(hx, hy, hz)
+    n = 0
+    tau = prm[P_TAU]
+    for i in range(cuboid.shape[0]):
+        x = p[0] + v[0] * tau
+        y = p[1] + v[1] * tau
+        z = p[2] + v[2] * tau
+        for r in range(3):
+            x += cuboid[i, r] * F[r, 0]
+            y += cuboid[i, r] * F[r, 1]
+            z += cuboid[i, r] * F[r, 2]
+        if clearance(esdf, mp, x, y, z) >= prm[P_CLEAR]:
+            out[n, 0], out[n, 1], out[n, 2] = x, y, z
+            n += 1
+    return n
+
+
+@njit(cache=True)
+def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboid, noise):
+    """KinoJSSRecursion (Alg. 2) with JSSMotion (Alg. 3); see kino_jss.py."""
+    P, V, G, B0, BN, NBP, cnt, closed = st[0], st[1], st[2], st[6], st[7], st[9], st[13], st[14]
+    p0, v0 = P[node].copy(), V[node].copy()
+    tau = prm[P_TAU]
+    vmax = prm[P_VMAX]
+    efc = e_f + noise                                           # Alg. 3 line 1
+    # Alg. 3 lines 2-5: the pyramid around the heading, plus coasting and braking
+    speed = math.sqrt(v0[0] ** 2 + v0[1] ** 2 + v0[2] ** 2)
+    if speed > 0.3:
+        F = frame(v0[0], v0[1], v0[2])
+    else:
+        hx, hy, hz = goal[0] - p0[0], goal[1] - p0[1], goal[2] - p0[2]
+        if hx * hx + hy * hy + hz * hz < 1e-12:
+            hx = 1.0
+        F = frame(hx, hy, hz)
+    n_nb = BN[node]
+    motions = np.zeros((tilts.shape[0] + 2 + n_nb, 3))
+    nm = 0
+    amax_j = prm[P_JSS_AMAX]
+    for t in range(tilts.shape[0]):
+        mx = F[0, 0] + tilts[t, 0] * F[1, 0] + tilts[t, 1] * F[2, 0]
+        my = F[0, 1] + tilts[t, 0] * F[1, 1] + tilts[t, 1] * F[2, 1]
+        mz = F[0, 2] + tilts[t, 0] * F[1, 2] + tilts[t, 1] * F[2, 2]
+        inf = max(abs(mx), abs(my), abs(mz))
+        motions[nm, 0], motions[nm, 1], motions[nm, 2] = (amax_j * mx / inf, amax_j * my / inf,
+                                                          amax_j * mz / inf)
+        nm += 1
+    motions[nm, :] = -efc                                       # coast: kinematic a = 0
+    nm += 1
+    if speed > 0.3:
+        vinf = max(abs(v0[0]), abs(v0[1]), abs(v0[2]))
+        for d in range(3):
+            motions[nm, d] = -v0[d] / vinf * amax_j              # brake
+        nm += 1
+    # Alg. 3 lines 6-13: the forced neighbours as motions (posToMotion + checkFea)
+    for q in range(B0[node], B0[node] + n_nb):
+        ok = True
+        for d in range(3):
+            a = 2.0 * (NBP[q, d] - p0[d] - v0[d] * tau) / (tau * tau)
+            motions[nm, d] = a - efc[d]
+            if abs(a - e_f[d]) > amax_j + 1e-9 or abs(v0[d] + a * tau) > vmax + 1e-9:
+                ok = False
+        if ok:
+            nm += 1
+    max_steps = int(prm[P_JUMP_STEPS])
+    pieces = np.zeros((max_steps, 3))
+    nbs = np.zeros((cuboid.shape[0], 3))
+    p = np.zeros(3)
+    v = np.zeros(3)
+    p1 = np.zeros(3)
+    v1 = np.zeros(3)
+    a = np.zeros(3)
+    for j in range(nm):
+        p[:] = p0
+        v[:] = v0
+        m = motions[j].copy()
+        cost = G[node]
+        for step in range(max_steps):
+            over = False
+            for d in range(3):
+                a[d] = m[d] + efc[d]
+                p1[d] = p[d] + v[d] * tau + 0.5 * a[d] * tau * tau
+                v1[d] = v[d] + a[d] * tau
+                if abs(v1[d]) > vmax + 1e-9:
+                    over = True
+            if over:                                            # keep the speed: coast
+                for d in range(3):
+                    m[d] = -efc[d]
+                    a[d] = 0.0
+                    p1[d] = p[d] + v[d] * tau
+                    v1[d] = v[d]
+            cnt[C_JUMP] += 1
+            feasible = True
+            for d in range(3):                                  # checkFea
+                if abs(a[d] - e_f[d]) > prm[P_FEA_AMAX] + 1e-9:
+                    feasible = False
+            if not feasible or clearance(esdf, mp, p1[0], p1[1], p1[2]) == -np.inf:
+                break
+            k1 = key_of(mp, dims, prm[P_KEYRES], p1[0], p1[1], p1[2])
+            if k1 == start_key or k1 in closed:                 # Alg. 2 lines 4-5
+                break
+            if not edge_clear(esdf, mp, p, v, a, tau, prm[P_CLEAR], prm[P_STEP]):
+                if step > 0:                                    # the jump point before it
+                    nn = jss_neighbor(esdf, mp, prm, cuboid, p, v, goal, nbs)
+                    if not push_successor(st, mp, dims, prm, goal, node, p, v, cost, pieces,
+                                          step, tau, nbs, nn):
+                        return False
+                break
+            p[:] = p1
+            v[:] = v1
+            cost += (m[0] ** 2 + m[1] ** 2 + m[2] ** 2 + prm[P_WTIME]) * tau
+            pieces[step, :] = a
+            around = occupied_around(esdf, mp, prm, p, v)
+            dgoal = math.sqrt((p[0] - goal[0]) ** 2 + (p[1] - goal[1]) ** 2 +
+                              (p[2] - goal[2]) ** 2)
+            stopped = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2) < 0.05
+            if around or dgoal <= prm[P_SHOT_R] or stopped or step == max_steps - 1:
+                nn = jss_neighbor(esdf, mp, prm, cuboid, p, v, goal, nbs) if around else 0
+                if not push_successor(st, mp, dims, prm, goal, node, p, v, cost, pieces,
+                                      step + 1, tau, nbs, nn):
+                    return False
+                break
+    return True
+
+
+@njit(cache=True)
+def run(st, esdf, mp, dims, prm, kind, goal, e_f, inputs, init_acc, moving_start, tilts,
+        cuboid, noise, chunk, coef_out, tshot_out):
+    """Algorithm 1 for up to ``chunk`` expansions: returns a status (RUNNING to go on)."""
+    P, V, G, HF, HN, HS, cnt, closed, open_index = (st[0], st[1], st[2], st[10], st[11],
+                                                    st[12], st[13], st[14], st[15])
+    start_key = key_of(mp, dims, prm[P_KEYRES], P[0, 0], P[0, 1], P[0, 2])
+    done = 0
+    steps = int(prm[P_JUMP_STEPS])
+    while cnt[C_HEAP] > 0:
+        # room for the largest expansion, or the caller grows the store and calls again
+        if cnt[C_NODES] + MAX_SUCC > P.shape[0] or cnt[C_HEAP] + MAX_SUCC > HF.shape[0] or \
+                cnt[C_ACC] + MAX_SUCC * steps > st[8].shape[0] or \
+                cnt[C_NB] + MAX_SUCC * cuboid.shape[0] > st[9].shape[0]:
+            return MEMORY
+        node = heap_pop(HF, HN, HS, cnt)
+        key = key_of(mp, dims, prm[P_KEYRES], P[node, 0], P[node, 1], P[node, 2])
+        if key in closed or (key in open_index and open_index[key] != node):
+            continue                                             # closed, or a stale entry
+        dx, dy, dz = P[node, 0] - goal[0], P[node, 1] - goal[1], P[node, 2] - goal[2]
+        dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if dist <= prm[P_SHOT_R]:                                # Alg. 1 lines 6-7
+            _, t_star = obvp(-dx, -dy, -dz, V[node, 0], V[node, 1], V[node, 2],
+                             prm[P_WTIME], prm[P_VMAX])
+            T = shot(esdf, mp, prm, P[node], V[node], goal, e_f, t_star, coef_out)
+            if T > 0:
+                tshot_out[0] = T
+                cnt[C_GOALNODE] = node
+                return REACHED
+            if dist <= prm[P_GOAL_TOL] and (cnt[C_BEST] < 0 or G[node] < G[cnt[C_BEST]]):
+                cnt[C_BEST] = node
+        closed[key] = node                                       # Alg. 1 line 5
+        if key in open_index:
+            del open_index[key]
+        cnt[C_EXP] += 1
+        if cnt[C_EXP] > prm[P_MAX_EXP]:
+            return BUDGET
+        if kind == KIND_RS:
+            ok = expand_rs(st, esdf, mp, dims, prm, goal, node, inputs, init_acc,
+                           moving_start and node == 0)
+        else:
+            ok = expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboid,
+                            noise[done % noise.shape[0]])
+        if not ok:  # cannot happen: room was checked before the pop
+            return MEMORY
+        done += 1
+        if done >= chunk:
+            return RUNNING
+    return NO_PATH

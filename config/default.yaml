@@ -62,6 +62,10 @@ planning:
   kino_jss:
     # spread of the JSSMotion pyramid around the heading (Fig. 4) [1.0 .. 89.0]
     pyramid_half_angle_deg: 60.0
+    # the pyramid's axis: the node's velocity, or the direction to the goal
+    pyramid_axis: velocity
+    # nested pyramids at max_acc, max_acc / 2, ... (1: the paper's single pyramid) [1 .. 4]
+    pyramid_layers: 1
     # checkOccupiedAround: a jump stops where an obstacle is this close beyond the clearance [0.0 .. 5.0]
     around_m: 0.45
     # longest jump, in expansions of max_tau_s [1 .. 1000]

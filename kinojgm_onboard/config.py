@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 from kinojgm_onboard.settings import load_yaml, setting
 
@@ -76,6 +77,10 @@ class KinoJSSSettings:
 
     pyramid_half_angle_deg: float = setting(60.0, "spread of the JSSMotion pyramid around the "
                                                   "heading (Fig. 4)", lo=1.0, hi=89.0)
+    pyramid_axis: Literal["velocity", "goal"] = setting(
+        "velocity", "the pyramid's axis: the node's velocity, or the direction to the goal")
+    pyramid_layers: int = setting(1, "nested pyramids at max_acc, max_acc / 2, ... (1: the "
+                                     "paper's single pyramid)", lo=1, hi=4)
     around_m: float = setting(0.45, "checkOccupiedAround: a jump stops where an obstacle is "
                                     "this close beyond the clearance", lo=0.0, hi=5.0)
     jump_max_steps: int = setting(12, "longest jump, in expansions of max_tau_s", lo=1, hi=1000)

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 import numpy as np
+import yaml
 from tqdm import tqdm
 
 from kinojgm_onboard.bench.report import format_table, write_json
@@ -31,6 +32,7 @@ from kinojgm_onboard.planning.kino_jss import KinoJSS
 from kinojgm_onboard.planning.kino_rs import KinoRS
 from kinojgm_onboard.planning.route import KinoRoute
 from kinojgm_onboard.planning.search import RoutePlanner, SearchProblem, SearchStatus
+from kinojgm_onboard.settings import ConfigError, from_mapping
 from sitl.world import box_signed_distance, random_forest
 
 SIZE = np.array([40.0, 40.0, 5.0])
@@ -99,11 +101,20 @@ def check_route(route: KinoRoute, goal: np.ndarray, case: Case, radius_m: float,
     return True, ""
 
 
+def _warm_up(planners: list[RoutePlanner], planning: PlanningSettings) -> None:
+    """Load (or compile) the search kernels once, outside the timed runs."""
+    vmap = VoxelMap.empty(ORIGIN, SIZE, planning.map_resolution_m)
+    problem = SearchProblem(np.array([-18.0, 0.0, 1.0]), np.zeros(3), np.array([18.0, 0.0, 1.0]))
+    for planner in planners:
+        planner.plan(vmap, problem, time.perf_counter)
+
+
 def run(cases_by_density: dict[int, list[Case]], planners: list[RoutePlanner],
         planning: PlanningSettings, radius_m: float) -> tuple[list[dict], list[dict]]:
     """All trials of all planners; returns (per-trial records, per-(planner, density) rows)."""
     s = planning.search
     records = []
+    _warm_up(planners, planning)
     total = sum(len(c.starts) for cases in cases_by_density.values() for c in cases)
     with tqdm(total=total * len(planners), desc="routes", unit="plan") as bar:
         for density, cases in cases_by_density.items():
@@ -241,6 +252,26 @@ def _plot(directory: str, records: list[dict], cases_by_density: dict[int, list[
             plt.close(fig)
 
 
+def _with_overrides(planning: PlanningSettings, items: Sequence[str]) -> PlanningSettings:
+    """planning with KEY=VALUE overrides, validated like a config file."""
+    data: dict = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--set expects KEY=VALUE, got {item!r}")
+        node = data
+        *parents, leaf = key.split(".")
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = yaml.safe_load(value)
+    if not data:
+        return planning
+    try:
+        return from_mapping(PlanningSettings, data, source="--set", path="planning")
+    except ConfigError as exc:
+        raise SystemExit(str(exc)) from exc
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     p = argparse.ArgumentParser(prog="python -m kinojgm_onboard.bench routes",
                                 description=__doc__,
@@ -253,8 +284,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--cases", help="an external .npz of maps and start/goal pairs")
     p.add_argument("--json", help="write the report here")
     p.add_argument("--plot", help="draw a few routes of both planners into this folder")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a planning setting, e.g. kino_jss.pyramid_layers=2 or "
+                        "search.max_time_s=2 (YAML values; keys as in config/default.yaml "
+                        "under planning)")
     args = p.parse_args(argv)
-    planning = PlanningSettings()
+    planning = _with_overrides(PlanningSettings(), args.set)
     vehicle = VehicleParams()
     clearance = vehicle.radius_m + planning.search.margin_m
     planners = [KinoJSS(planning.search, planning.kino_jss, clearance,

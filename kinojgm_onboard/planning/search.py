@@ -82,6 +82,8 @@ class Expansion:
     fea_amax: float = 0.0           # checkFea limit on |a - E_f|
     around_m: float = 0.0
     jump_steps: int = 1
+    pyramid_layers: int = 1
+    axis_to_goal: bool = False
     noise_sigma: float = 0.0
     rng: Optional[np.random.Generator] = None
     use_force: bool = True          # Kino-RS plans as if E_f were zero
@@ -140,6 +142,8 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
     prm[K.P_GOAL_TOL], prm[K.P_CLEAR], prm[K.P_AROUND] = s.goal_tolerance_m, clearance_m, \
         exp.around_m
     prm[K.P_JSS_AMAX], prm[K.P_JUMP_STEPS] = exp.jss_amax, exp.jump_steps
+    prm[K.P_LAYERS] = exp.pyramid_layers
+    prm[K.P_AXIS_GOAL] = 1.0 if exp.axis_to_goal else 0.0
     prm[K.P_MAX_EXP], prm[K.P_FEA_AMAX] = s.max_expansions, exp.fea_amax or s.max_acc_mps2
 
     arrays = _store(INITIAL_NODES, INITIAL_NODES * max(2, exp.jump_steps),

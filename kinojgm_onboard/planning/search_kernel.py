@@ -28,12 +28,12 @@ C_NODES, C_ACC, C_NB, C_HEAP, C_EXP, C_INS, C_JUMP, C_SEQ, C_BEST, C_GOALNODE = 
 
 # prm indices (float parameters)
 (P_VMAX, P_AMAX, P_TAU, P_INIT_TAU, P_WTIME, P_LAMBDA, P_KEYRES, P_STEP, P_SHOT_R,
- P_GOAL_TOL, P_CLEAR, P_AROUND, P_JSS_AMAX, P_JUMP_STEPS, P_HALF_CUBE, P_MAX_EXP,
- P_FEA_AMAX) = range(17)
-N_PRM = 17
+ P_GOAL_TOL, P_CLEAR, P_AROUND, P_JSS_AMAX, P_JUMP_STEPS, P_LAYERS, P_MAX_EXP,
+ P_FEA_AMAX, P_AXIS_GOAL) = range(18)
+N_PRM = 18
 
 TIE_BREAKER = 1.0 + 1e-4
-MAX_SUCC = 160  # successors of one expansion at most (125 inputs; 11 + 26 jumps)
+MAX_SUCC = 160  # successors of one expansion at most (125 inputs; 9 layers + 2 + 26 jumps)
 SHOT_STRETCH = np.array([1.0, 1.25, 1.6, 2.0, 2.6])
 
 
@@ -329,7 +329,7 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
     efc = e_f + noise                                           # Alg. 3 line 1
     # Alg. 3 lines 2-5: the pyramid around the heading, plus coasting and braking
     speed = math.sqrt(v0[0] ** 2 + v0[1] ** 2 + v0[2] ** 2)
-    if speed > 0.3:
+    if speed > 0.3 and prm[P_AXIS_GOAL] < 0.5:
         F = frame(v0[0], v0[1], v0[2])
     else:
         hx, hy, hz = goal[0] - p0[0], goal[1] - p0[1], goal[2] - p0[2]
@@ -337,17 +337,20 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
             hx = 1.0
         F = frame(hx, hy, hz)
     n_nb = BN[node]
-    motions = np.zeros((tilts.shape[0] + 2 + n_nb, 3))
+    layers = int(prm[P_LAYERS])
+    motions = np.zeros((layers * tilts.shape[0] + 2 + n_nb, 3))
     nm = 0
     amax_j = prm[P_JSS_AMAX]
-    for t in range(tilts.shape[0]):
-        mx = F[0, 0] + tilts[t, 0] * F[1, 0] + tilts[t, 1] * F[2, 0]
-        my = F[0, 1] + tilts[t, 0] * F[1, 1] + tilts[t, 1] * F[2, 1]
-        mz = F[0, 2] + tilts[t, 0] * F[1, 2] + tilts[t, 1] * F[2, 2]
-        inf = max(abs(mx), abs(my), abs(mz))
-        motions[nm, 0], motions[nm, 1], motions[nm, 2] = (amax_j * mx / inf, amax_j * my / inf,
-                                                          amax_j * mz / inf)
-        nm += 1
+    for layer in range(layers):                       # layer 0: max_acc; then max_acc / 2 ...
+        mag = amax_j / (layer + 1)
+        for t in range(tilts.shape[0]):
+            mx = F[0, 0] + tilts[t, 0] * F[1, 0] + tilts[t, 1] * F[2, 0]
+            my = F[0, 1] + tilts[t, 0] * F[1, 1] + tilts[t, 1] * F[2, 1]
+            mz = F[0, 2] + tilts[t, 0] * F[1, 2] + tilts[t, 1] * F[2, 2]
+            inf = max(abs(mx), abs(my), abs(mz))
+            motions[nm, 0], motions[nm, 1], motions[nm, 2] = (mag * mx / inf, mag * my / inf,
+                                                              mag * mz / inf)
+            nm += 1
     motions[nm, :] = -efc                                       # coast: kinematic a = 0
     nm += 1
     if speed > 0.3:

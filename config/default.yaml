@@ -64,13 +64,17 @@ planning:
     pyramid_half_angle_deg: 60.0
     # the pyramid's axis: the node's velocity, or the direction to the goal
     pyramid_axis: velocity
+    # the pyramid's spread vertically, as a fraction of its horizontal spread [0.0 .. 1.0]
+    vertical_tilt_scale: 0.3
     # nested pyramids at max_acc, max_acc / 2, ... (1: the paper's single pyramid) [1 .. 4]
     pyramid_layers: 1
     # checkOccupiedAround: a jump stops where an obstacle is this close beyond the clearance [0.0 .. 5.0]
     around_m: 0.45
     # longest jump, in expansions of max_tau_s [1 .. 1000]
     jump_max_steps: 12
-    # JSSNeighbor: size of the forced-neighbour cuboid around a node (Fig. 3) [0.1 .. 10.0]
+    # JSSNeighbor: largest half-size of the forced-neighbour cuboid (Fig. 3) [0.1 .. 10.0]
     neighbour_offset_m: 0.8
+    # JSSNeighbor: nested cuboids, as fractions of what max_acc reaches in max_tau (more give cheaper routes and slower searches) [0.05 .. 1.0]
+    neighbour_scales: [1.0]
     # std of the Gaussian noise added to E_f in JSSMotion (Alg. 3 line 1) [0.0 .. 5.0]
     force_noise_mps2: 0.1

@@ -79,13 +79,18 @@ class KinoJSSSettings:
                                                   "heading (Fig. 4)", lo=1.0, hi=89.0)
     pyramid_axis: Literal["velocity", "goal"] = setting(
         "velocity", "the pyramid's axis: the node's velocity, or the direction to the goal")
+    vertical_tilt_scale: float = setting(0.3, "the pyramid's spread vertically, as a fraction "
+                                              "of its horizontal spread", lo=0.0, hi=1.0)
     pyramid_layers: int = setting(1, "nested pyramids at max_acc, max_acc / 2, ... (1: the "
                                      "paper's single pyramid)", lo=1, hi=4)
     around_m: float = setting(0.45, "checkOccupiedAround: a jump stops where an obstacle is "
                                     "this close beyond the clearance", lo=0.0, hi=5.0)
     jump_max_steps: int = setting(12, "longest jump, in expansions of max_tau_s", lo=1, hi=1000)
-    neighbour_offset_m: float = setting(0.8, "JSSNeighbor: size of the forced-neighbour "
-                                             "cuboid around a node (Fig. 3)", lo=0.1, hi=10.0)
+    neighbour_offset_m: float = setting(0.8, "JSSNeighbor: largest half-size of the "
+                                             "forced-neighbour cuboid (Fig. 3)", lo=0.1, hi=10.0)
+    neighbour_scales: tuple[float, ...] = setting(
+        (1.0,), "JSSNeighbor: nested cuboids, as fractions of what max_acc reaches in max_tau "
+                "(more give cheaper routes and slower searches)", lo=0.05, hi=1.0)
     force_noise_mps2: float = setting(0.1, "std of the Gaussian noise added to E_f in JSSMotion "
                                            "(Alg. 3 line 1)", lo=0.0, hi=5.0)
 

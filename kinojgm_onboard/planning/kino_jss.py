@@ -55,13 +55,15 @@ class KinoJSS:
         self.s, self.jss = settings, jss
         self.clearance_m = clearance_m
         t = np.tan(np.radians(jss.pyramid_half_angle_deg))
-        tilts = np.array([(i * t, j * t) for i in (-1, 0, 1) for j in (-1, 0, 1)])
+        tv = t * jss.vertical_tilt_scale
+        tilts = np.array([(i * t, j * tv) for i in (-1, 0, 1) for j in (-1, 0, 1)])
         # Fig. 3 cuboid in the node's (d, e1, e2) frame, centred where the node coasts to
         # in max_tau: its 26 surface points, scaled to what max_acc reaches in max_tau.
         reach = 0.5 * settings.max_acc_mps2 * settings.max_tau_s ** 2
-        half = min(jss.neighbour_offset_m, reach)
-        cuboid = np.array([(f, i, j) for f in (-1, 0, 1) for i in (-1, 0, 1)
-                           for j in (-1, 0, 1) if (f, i, j) != (0, 0, 0)], float) * half
+        unit = np.array([(f, i, j) for f in (-1, 0, 1) for i in (-1, 0, 1)
+                         for j in (-1, 0, 1) if (f, i, j) != (0, 0, 0)], float)
+        cuboid = np.vstack([unit * min(jss.neighbour_offset_m, reach * scale)
+                            for scale in jss.neighbour_scales])
         margin = 2.5 * jss.force_noise_mps2
         self.expansion = Expansion(
             kind=K.KIND_JSS, inputs=np.zeros((0, 3)), tilts=tilts, cuboid=cuboid,

@@ -20,7 +20,7 @@ class SlidingVoxelMap:
                  recentre_m: float = 1.0) -> None:
         size = np.array([size_m[0], size_m[1], z_range_m[1] - z_range_m[0]], float)
         self.map = VoxelMap.empty(np.array([-size[0] / 2, -size[1] / 2, z_range_m[0]]), size,
-                                  resolution_m)
+                                  resolution_m, walls=False)  # beyond the window: unknown
         self.recentre_m = recentre_m
 
     @property

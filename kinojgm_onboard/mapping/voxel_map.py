@@ -2,8 +2,9 @@
 
 Occupied voxels come from boxes (world files, the benchmarks) or from depth points. The
 distance field (ESDF) is the distance from each voxel centre to the nearest occupied
-voxel centre, with the floor (z below the map) and the ceiling (z above it) counted as
-occupied so routes stay inside the map's height. :meth:`VoxelMap.clearance` turns it into
+voxel centre, with the floor and the ceiling counted as occupied, and the side walls too
+when ``walls`` is set (a whole known map, not a sliding window), so routes keep their
+clearance inside the map. :meth:`VoxelMap.clearance` turns it into
 a *lower bound* on the true distance to an obstacle surface by subtracting the grid's
 worst-case error (res * sqrt(3): half a voxel diagonal at the query and at the obstacle),
 so a check ``clearance >= r`` on the map is a check against the true geometry.
@@ -25,12 +26,14 @@ class VoxelMap:
     origin_m: np.ndarray                 # (3,) min corner
     resolution_m: float
     occupied: np.ndarray                 # (nx, ny, nz) bool
+    walls: bool = True                   # the side faces count as obstacles
     _esdf: Optional[np.ndarray] = field(default=None, repr=False)
 
     @classmethod
-    def empty(cls, origin_m, size_m, resolution_m: float) -> "VoxelMap":
+    def empty(cls, origin_m, size_m, resolution_m: float, walls: bool = True) -> "VoxelMap":
         shape = np.maximum(1, np.round(np.asarray(size_m, float) / resolution_m).astype(int))
-        return cls(np.asarray(origin_m, float), float(resolution_m), np.zeros(shape, bool))
+        return cls(np.asarray(origin_m, float), float(resolution_m), np.zeros(shape, bool),
+                   walls)
 
     @classmethod
     def from_boxes(cls, boxes: np.ndarray, origin_m, size_m, resolution_m: float) -> "VoxelMap":
@@ -77,12 +80,14 @@ class VoxelMap:
         return int(len(idx))
 
     def esdf(self) -> np.ndarray:
-        """Distance (m) from each voxel centre to the nearest occupied centre, floor or ceiling."""
+        """Distance (m) from each voxel centre to the nearest occupied centre or map face."""
         if self._esdf is None:
-            padded = np.zeros((self.shape[0], self.shape[1], self.shape[2] + 2), bool)
-            padded[:, :, 1:-1] = ~self.occupied
+            w = 1 if self.walls else 0
+            nx, ny, nz = self.shape
+            padded = np.zeros((nx + 2 * w, ny + 2 * w, nz + 2), bool)
+            padded[w:w + nx, w:w + ny, 1:-1] = ~self.occupied
             d = ndimage.distance_transform_edt(padded, sampling=self.resolution_m)
-            self._esdf = np.asarray(d[:, :, 1:-1], dtype=np.float32)
+            self._esdf = np.asarray(d[w:w + nx, w:w + ny, 1:-1], dtype=np.float32)
         return self._esdf
 
     def index(self, p_W_m: np.ndarray) -> np.ndarray:

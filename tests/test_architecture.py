@@ -1,0 +1,28 @@
+"""The numerical core stays pure: no clock, no I/O, no event loop, no logging set-up."""
+
+import ast
+from pathlib import Path
+
+import pytest
+
+PKG = Path(__file__).resolve().parents[1] / "kinojgm_onboard"
+CORE = sorted([*PKG.glob("mapping/*.py"), *PKG.glob("planning/*.py"), PKG / "model.py",
+               PKG / "rotation.py", PKG / "frames.py", PKG / "telemetry" / "payloads.py"])
+FORBIDDEN = {"time", "asyncio", "socket", "threading", "subprocess", "zenoh", "pymavlink",
+             "sitl"}
+
+
+@pytest.mark.parametrize("path", CORE, ids=lambda p: str(p.relative_to(PKG)))
+def test_core_module_imports_nothing_with_a_clock_or_io(path):
+    tree = ast.parse(path.read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Call) and getattr(node.func, "attr", "") == "basicConfig":
+            pytest.fail(f"{path.name} configures logging")
+        if isinstance(node, ast.Import):
+            names = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            names = [node.module or ""]
+        else:
+            continue
+        for name in names:
+            assert name.split(".")[0] not in FORBIDDEN, f"{path.name} imports {name}"

@@ -1,0 +1,1 @@
+"""Control: the GP residual model and the MPC."""

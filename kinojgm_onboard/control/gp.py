@@ -1,0 +1,247 @@
+"""GPResidual: the Gaussian process that learns what the nominal model misses (Eq. 3-6).
+
+The residual g(x, u) of Eq. 3 is modelled per world axis as the acceleration the nominal
+model (Eq. 1 with e_f) fails to predict, a function of the velocity v_W: one GP per
+output axis, each over the 3-D velocity feature z = v_W (the paper trains over velocities
+in [-3, 3] m/s).
+
+- Kernel, Eq. 5: the rational quadratic
+  k(z_i, z_j) = sf^2 (1 + (z_i - z_j)^T L^-2 (z_i - z_j) / (2 alpha))^-alpha
+  with noise sn^2 on the diagonal.
+- Mean and variance, Eq. 6, in a sparse form so prediction inside the MPC is cheap: with
+  M inducing points Z_M (selected to cover the data), the DTC approximation
+  mu(z) = k(z, Z_M) w,   var(z) = k(z, z) - k_zM (K_MM^-1 - S) k_Mz,
+  S = (K_MM + K_MN K_NM / sn^2)^-1,  w = S K_MN y / sn^2.
+  The mean is M kernel evaluations and a dot product, exported as a CasADi expression.
+- Hyper-parameters by maximising the exact marginal likelihood on a subset of the data.
+- Online: a bounded buffer that keeps coverage of the velocity range (one slot per
+  velocity cell, the newest sample wins), and refits the caller runs off the control path.
+
+Shapes: features Z (N, 3), targets Y (N, 3). Pure numpy/scipy; no clock, no I/O but
+save/load.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+import casadi as ca
+import numpy as np
+from scipy.linalg import cho_factor, cho_solve
+from scipy.optimize import minimize
+
+
+@dataclass(frozen=True)
+class RQHyper:
+    """Hyper-parameters of one output's kernel (Eq. 5)."""
+
+    sigma_f: float
+    length: np.ndarray       # (D,) diagonal of L
+    alpha: float
+    sigma_n: float
+
+
+def rq_kernel(A: np.ndarray, B: np.ndarray, h: RQHyper) -> np.ndarray:
+    """Eq. 5 without the noise term: (n, D) x (m, D) -> (n, m)."""
+    d = (A[:, None, :] - B[None, :, :]) / h.length
+    r2 = np.einsum("ijk,ijk->ij", d, d)
+    return h.sigma_f ** 2 * (1.0 + r2 / (2.0 * h.alpha)) ** (-h.alpha)
+
+
+def _neg_log_marginal(theta: np.ndarray, Z: np.ndarray, y: np.ndarray) -> float:
+    h = _unpack(theta, Z.shape[1])
+    K = rq_kernel(Z, Z, h) + (h.sigma_n ** 2 + 1e-8) * np.eye(len(Z))
+    try:
+        c, low = cho_factor(K, lower=True)
+    except np.linalg.LinAlgError:
+        return 1e10
+    a = cho_solve((c, low), y)
+    return float(0.5 * y @ a + np.sum(np.log(np.diag(c))) + 0.5 * len(y) * np.log(2 * np.pi))
+
+
+def _unpack(theta: np.ndarray, dim: int) -> RQHyper:
+    return RQHyper(sigma_f=float(np.exp(theta[0])), length=np.exp(theta[1:1 + dim]),
+                   alpha=float(np.exp(theta[1 + dim])), sigma_n=float(np.exp(theta[2 + dim])))
+
+
+def fit_hyper(Z: np.ndarray, y: np.ndarray, init: Optional[RQHyper] = None,
+              max_points: int = 300, rng: Optional[np.random.Generator] = None) -> RQHyper:
+    """Maximise the marginal likelihood of one output on at most max_points samples."""
+    rng = rng or np.random.default_rng(0)
+    if len(Z) > max_points:
+        pick = rng.choice(len(Z), max_points, replace=False)
+        Z, y = Z[pick], y[pick]
+    dim = Z.shape[1]
+    spread = np.maximum(Z.std(axis=0), 1e-2)
+    if init is None:
+        init = RQHyper(float(max(y.std(), 1e-2)), spread, 1.0, float(max(0.1 * y.std(), 1e-3)))
+    theta0 = np.concatenate([[np.log(init.sigma_f)], np.log(init.length), [np.log(init.alpha)],
+                             [np.log(init.sigma_n)]])
+    bounds = ([(np.log(1e-3), np.log(1e2))] + [(np.log(1e-2), np.log(1e2))] * dim
+              + [(np.log(1e-2), np.log(1e2))] + [(np.log(1e-4), np.log(1e1))])
+    res = minimize(_neg_log_marginal, theta0, args=(Z, y - y.mean()), method="L-BFGS-B",
+                   bounds=bounds, options={"maxiter": 200})
+    return _unpack(res.x, dim)
+
+
+def select_inducing(Z: np.ndarray, m: int) -> np.ndarray:
+    """m points that cover Z: greedy farthest-point selection, shape (m, D)."""
+    if len(Z) <= m:
+        return Z.copy()
+    chosen = [int(np.argmin(np.linalg.norm(Z - Z.mean(axis=0), axis=1)))]
+    d = np.linalg.norm(Z - Z[chosen[0]], axis=1)
+    for _ in range(m - 1):
+        k = int(np.argmax(d))
+        chosen.append(k)
+        d = np.minimum(d, np.linalg.norm(Z - Z[k], axis=1))
+    return Z[chosen].copy()
+
+
+@dataclass
+class SparseGP:
+    """One output: inducing points, weights and what the variance needs."""
+
+    hyper: RQHyper
+    Z_m: np.ndarray          # (M, D)
+    w: np.ndarray            # (M,)
+    mean_offset: float
+    var_matrix: np.ndarray   # (M, M): K_MM^-1 - S
+
+    @classmethod
+    def fit(cls, Z: np.ndarray, y: np.ndarray, hyper: RQHyper, m: int) -> "SparseGP":
+        Z_m = select_inducing(Z, m)
+        offset = float(y.mean())
+        sn2 = hyper.sigma_n ** 2
+        K_mm = rq_kernel(Z_m, Z_m, hyper) + 1e-8 * np.eye(len(Z_m))
+        K_mn = rq_kernel(Z_m, Z, hyper)
+        A = K_mm + K_mn @ K_mn.T / sn2
+        S = np.linalg.inv(A + 1e-10 * np.eye(len(A)))
+        w = S @ K_mn @ (y - offset) / sn2
+        var_matrix = np.linalg.inv(K_mm) - S
+        return cls(hyper, Z_m, w, offset, var_matrix)
+
+    def predict(self, Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and variance (n,) at features (n, D) (Eq. 6, sparse)."""
+        k = rq_kernel(Z, self.Z_m, self.hyper)
+        mean = k @ self.w + self.mean_offset
+        var = self.hyper.sigma_f ** 2 - np.einsum("ij,jk,ik->i", k, self.var_matrix, k)
+        return mean, np.maximum(var, 0.0)
+
+    def casadi_mean(self, z: ca.SX | ca.MX) -> ca.SX | ca.MX:
+        """The mean as a CasADi expression of a (D, 1) feature."""
+        h = self.hyper
+        total = 0
+        for zm, wi in zip(self.Z_m, self.w):
+            d = (z - ca.DM(zm)) / ca.DM(h.length)
+            r2 = ca.dot(d, d)
+            total += wi * h.sigma_f ** 2 * (1.0 + r2 / (2.0 * h.alpha)) ** (-h.alpha)
+        return total + self.mean_offset
+
+
+@dataclass
+class ResidualBuffer:
+    """Training data with bounded size that keeps coverage of the velocity range.
+
+    Velocities are binned in cells of ``cell_mps``; each cell keeps its newest sample, so an
+    hour of hovering cannot push out what was learnt at speed.
+    """
+
+    cell_mps: float = 0.25
+    capacity: int = 4000
+    _cells: dict = field(default_factory=dict)
+    _order: int = 0
+
+    def add(self, z: np.ndarray, y: np.ndarray) -> None:
+        """Add samples z (n, 3), y (n, 3); non-finite rows are dropped."""
+        z = np.atleast_2d(z)
+        y = np.atleast_2d(y)
+        ok = np.all(np.isfinite(z), axis=1) & np.all(np.isfinite(y), axis=1)
+        for zi, yi in zip(z[ok], y[ok]):
+            key = tuple(np.floor(zi / self.cell_mps).astype(int))
+            self._order += 1
+            self._cells[key] = (self._order, zi.copy(), yi.copy())
+        if len(self._cells) > self.capacity:   # drop the oldest cells
+            keep = sorted(self._cells.items(), key=lambda kv: kv[1][0])[-self.capacity:]
+            self._cells = dict(keep)
+
+    def __len__(self) -> int:
+        return len(self._cells)
+
+    def data(self) -> tuple[np.ndarray, np.ndarray]:
+        if not self._cells:
+            return np.zeros((0, 3)), np.zeros((0, 3))
+        items = list(self._cells.values())
+        return np.array([i[1] for i in items]), np.array([i[2] for i in items])
+
+
+@dataclass
+class GPResidual:
+    """Three SparseGPs, one per world axis of the residual acceleration (Eq. 3's g)."""
+
+    outputs: list[SparseGP]
+    provenance: dict
+
+    @classmethod
+    def fit(cls, Z: np.ndarray, Y: np.ndarray, inducing: int = 20,
+            rng: Optional[np.random.Generator] = None, provenance: Optional[dict] = None,
+            previous: Optional["GPResidual"] = None) -> "GPResidual":
+        """Fit hyper-parameters (warm-started from ``previous``) and the sparse models."""
+        if len(Z) < 5:
+            raise ValueError(f"need at least 5 samples to fit the GP, got {len(Z)}")
+        outs = []
+        for axis in range(Y.shape[1]):
+            init = previous.outputs[axis].hyper if previous is not None else None
+            h = fit_hyper(Z, Y[:, axis], init=init, rng=rng)
+            outs.append(SparseGP.fit(Z, Y[:, axis], h, inducing))
+        prov = {"samples": int(len(Z)), "inducing": int(inducing),
+                "velocity_range_mps": [float(Z.min()), float(Z.max())], **(provenance or {})}
+        return cls(outs, prov)
+
+    def predict(self, Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and variance (n, 3) of the residual acceleration at velocities (n, 3)."""
+        res = [o.predict(np.atleast_2d(Z)) for o in self.outputs]
+        return np.stack([r[0] for r in res], axis=1), np.stack([r[1] for r in res], axis=1)
+
+    def casadi_mean(self, z: ca.SX | ca.MX) -> ca.SX | ca.MX:
+        """The (3, 1) mean residual as a CasADi expression of the velocity (3, 1)."""
+        return ca.vertcat(*[o.casadi_mean(z) for o in self.outputs])
+
+    @property
+    def inducing(self) -> int:
+        return min(len(o.Z_m) for o in self.outputs)
+
+    def save(self, path: str | Path) -> None:
+        """Write the model as .npz with a JSON provenance record."""
+        arrays = {}
+        for i, o in enumerate(self.outputs):
+            h = o.hyper
+            arrays[f"z_m{i}"] = o.Z_m
+            arrays[f"w{i}"] = o.w
+            arrays[f"var{i}"] = o.var_matrix
+            arrays[f"hyper{i}"] = np.concatenate([[h.sigma_f, h.alpha, h.sigma_n, o.mean_offset],
+                                                  h.length])
+        arrays["provenance"] = np.array(json.dumps(self.provenance))
+        np.savez(path, **arrays)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "GPResidual":
+        """Read a model written by save() (raises ValueError on a malformed file)."""
+        try:
+            data = np.load(path, allow_pickle=False)
+            outs = []
+            i = 0
+            while f"w{i}" in data.files:
+                hv = data[f"hyper{i}"]
+                h = RQHyper(float(hv[0]), hv[4:].copy(), float(hv[1]), float(hv[2]))
+                outs.append(SparseGP(h, data[f"z_m{i}"], data[f"w{i}"], float(hv[3]),
+                                     data[f"var{i}"]))
+                i += 1
+            provenance = json.loads(str(data["provenance"]))
+        except (OSError, KeyError, ValueError, IndexError) as exc:
+            raise ValueError(f"{path}: not a GPResidual model: {exc}") from exc
+        if len(outs) != 3:
+            raise ValueError(f"{path}: expected 3 outputs, found {len(outs)}")
+        return cls(outs, provenance)

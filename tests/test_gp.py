@@ -1,0 +1,72 @@
+"""GPResidual: recovers a known residual, is unsure away from its data, saves and loads."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from kinojgm_onboard.control.gp import GPResidual, ResidualBuffer
+
+
+def _residual(v):
+    # a drag the nominal model does not know, plus a bump: what the GP must learn
+    return np.stack([-0.3 * v[:, 0] * np.abs(v[:, 0]) * 0.3,
+                     -0.4 * v[:, 1] + 0.3 * np.sin(2 * v[:, 1]),
+                     -0.2 * v[:, 2]], axis=1)
+
+
+@pytest.fixture(scope="module")
+def model():
+    rng = np.random.default_rng(0)
+    v = rng.uniform(-3, 3, (600, 3))
+    y = _residual(v) + rng.normal(0, 0.05, (600, 3))
+    return GPResidual.fit(v, y, inducing=20, rng=rng, provenance={"source": "test"})
+
+
+def test_gp_recovers_a_known_residual(model):
+    rng = np.random.default_rng(1)
+    v = rng.uniform(-2.5, 2.5, (400, 3))
+    mean, _ = model.predict(v)
+    truth = _residual(v)
+    amplitude = np.abs(truth).max(axis=0)
+    rmse = np.sqrt(np.mean((mean - truth) ** 2, axis=0))
+    assert np.all(rmse < 0.15 * amplitude), (rmse, amplitude)
+    assert model.inducing >= 20
+
+
+def test_gp_variance_grows_away_from_the_data(model):
+    near = np.zeros((1, 3))
+    far = np.array([[9.0, 9.0, 9.0]])
+    _, var_near = model.predict(near)
+    _, var_far = model.predict(far)
+    assert np.all(var_far > 5 * var_near)
+
+
+def test_casadi_mean_matches_numpy(model):
+    z = ca.SX.sym("z", 3)
+    f = ca.Function("g", [z], [model.casadi_mean(z)])
+    for v in np.random.default_rng(2).uniform(-3, 3, (10, 3)):
+        assert np.asarray(f(v)).ravel() == pytest.approx(model.predict(v[None])[0][0], abs=1e-9)
+
+
+def test_save_load_round_trip_with_provenance(model, tmp_path):
+    model.save(tmp_path / "gp.npz")
+    back = GPResidual.load(tmp_path / "gp.npz")
+    v = np.random.default_rng(3).uniform(-3, 3, (20, 3))
+    assert back.predict(v)[0] == pytest.approx(model.predict(v)[0])
+    assert back.provenance["source"] == "test" and back.provenance["samples"] == 600
+    (tmp_path / "bad.npz").write_bytes(b"nope")
+    with pytest.raises(ValueError, match="not a GPResidual"):
+        GPResidual.load(tmp_path / "bad.npz")
+
+
+def test_buffer_is_bounded_and_keeps_the_velocity_range():
+    buf = ResidualBuffer(cell_mps=0.5, capacity=100)
+    rng = np.random.default_rng(4)
+    fast = rng.uniform(-3, 3, (50, 3))
+    buf.add(fast, np.zeros((50, 3)))
+    for _ in range(200):                       # a long hover at near-zero velocity
+        buf.add(rng.normal(0, 0.05, (10, 3)), np.zeros((10, 3)))
+    buf.add(np.array([[np.nan, 0, 0]]), np.zeros((1, 3)))
+    z, _ = buf.data()
+    assert len(buf) <= 100 and np.all(np.isfinite(z))
+    assert np.abs(z).max() > 2.0               # what was learnt at speed is still there

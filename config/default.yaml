@@ -78,3 +78,32 @@ planning:
     neighbour_scales: [1.0]
     # std of the Gaussian noise added to E_f in JSSMotion (Alg. 3 line 1) [0.0 .. 5.0]
     force_noise_mps2: 0.1
+
+# the tracking MPC
+mpc:
+  # gp_mpc: Eq. 1 with e_f and the GP mean (KinoJGM); nmpc: with e_f, no GP ('Wu'); nominal: neither
+  model: gp_mpc
+  # shooting intervals N [2 .. 200]
+  horizon: 20
+  # interval Ts [0.005 .. 0.5]
+  dt_s: 0.05
+  # QP solver of the real-time iteration (both ship in the casadi wheel)
+  qp_solver: qrqp
+  # a state estimate older than this is refused [0.001 .. 10.0]
+  max_state_age_s: 0.2
+  # stage weight on position error [0.0 .. 1000000.0]
+  weight_position: 60.0
+  # stage weight on velocity error [0.0 .. 1000000.0]
+  weight_velocity: 4.0
+  # stage weight on quaternion error [0.0 .. 1000000.0]
+  weight_attitude: 2.0
+  # stage weight on body rates [0.0 .. 1000000.0]
+  weight_rates: 0.2
+  # stage weight on rotor thrust away from hover [0.0 .. 1000000.0]
+  weight_thrust: 0.05
+  # terminal weights = stage weights x this [0.0 .. 10000.0]
+  terminal_scale: 5.0
+  # half-spaces per stage kept from the corridor [1 .. 200]
+  corridor_faces: 16
+  # linear (exact) penalty on corridor slack; its quadratic penalty is 1 % of it [0.0 .. 1000000000.0]
+  slack_weight: 1000.0

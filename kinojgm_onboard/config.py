@@ -105,12 +105,41 @@ class PlanningSettings:
 
 
 @dataclass(frozen=True)
+class MPCSettings:
+    """The GP-MPC of Eq. 7 (and its baselines, by ``model``)."""
+
+    model: Literal["gp_mpc", "nmpc", "nominal"] = setting(
+        "gp_mpc", "gp_mpc: Eq. 1 with e_f and the GP mean (KinoJGM); nmpc: with e_f, no GP "
+                  "('Wu'); nominal: neither")
+    horizon: int = setting(20, "shooting intervals N", lo=2, hi=200)
+    dt_s: float = setting(0.05, "interval Ts", lo=0.005, hi=0.5)
+    qp_solver: Literal["qrqp", "osqp"] = setting(
+        "qrqp", "QP solver of the real-time iteration (both ship in the casadi wheel)")
+    max_state_age_s: float = setting(0.2, "a state estimate older than this is refused",
+                                     lo=0.001, hi=10.0)
+    weight_position: float = setting(60.0, "stage weight on position error", lo=0.0, hi=1e6)
+    weight_velocity: float = setting(4.0, "stage weight on velocity error", lo=0.0, hi=1e6)
+    weight_attitude: float = setting(2.0, "stage weight on quaternion error", lo=0.0, hi=1e6)
+    weight_rates: float = setting(0.2, "stage weight on body rates", lo=0.0, hi=1e6)
+    weight_thrust: float = setting(0.05, "stage weight on rotor thrust away from hover",
+                                   lo=0.0, hi=1e6)
+    terminal_scale: float = setting(5.0, "terminal weights = stage weights x this", lo=0.0,
+                                    hi=1e4)
+    corridor_faces: int = setting(16, "half-spaces per stage kept from the corridor", lo=1,
+                                  hi=200)
+    slack_weight: float = setting(1e3, "linear (exact) penalty on corridor slack; its "
+                                       "quadratic penalty is 1 % of it", lo=0.0,
+                                  hi=1e9)
+
+
+@dataclass(frozen=True)
 class ServiceConfig:
     """Root of config/default.yaml."""
 
     vehicle_name: str = setting("uav1", "vehicle name used in zenoh keys kinojgm/<name>/...")
     vehicle: VehicleParams = setting(VehicleParams(), "the vehicle's physical parameters")
     planning: PlanningSettings = setting(PlanningSettings(), "route search and mapping")
+    mpc: MPCSettings = setting(MPCSettings(), "the tracking MPC")
 
 
 def load_service_config(path: str | Path) -> ServiceConfig:

@@ -1,0 +1,96 @@
+"""GP-MPC: its dynamics are the model's, it tracks, stays in its corridor, fails safe."""
+
+import numpy as np
+import pytest
+
+from kinojgm_onboard.config import MPCSettings, VehicleParams
+from kinojgm_onboard.control.gp import GPResidual
+from kinojgm_onboard.control.mpc import GPMPC, Corridor, MPCStatus
+from kinojgm_onboard.model import hover_state, rk4_step
+
+VEH = VehicleParams()
+
+
+@pytest.fixture(scope="module")
+def nmpc():
+    return GPMPC(VEH, MPCSettings(model="nmpc"))
+
+
+def _hold(p, n=21):
+    return np.tile(hover_state(p), (n, 1))
+
+
+def test_ocp_dynamics_are_the_model(nmpc):
+    f = nmpc.discrete_dynamics()
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        x = hover_state(rng.normal(size=3))
+        x[3:6] = rng.normal(size=3)
+        x[10:13] = rng.normal(size=3) * 0.5
+        u, e_f = rng.uniform(1, 4, 4), rng.normal(size=3)
+        assert np.asarray(f(x, u, e_f)).ravel() == pytest.approx(
+            rk4_step(x, u, e_f, 0.05, VEH, normalize=False), abs=1e-10)
+
+
+def test_gp_mpc_dynamics_add_the_gp_mean():
+    rng = np.random.default_rng(1)
+    v = rng.uniform(-3, 3, (200, 3))
+    gp = GPResidual.fit(v, -0.3 * v, inducing=20, rng=rng)
+    mpc = GPMPC(VEH, MPCSettings(model="gp_mpc"), gp)
+    x = hover_state((0, 0, 1))
+    x[3:6] = [2.0, -1.0, 0.5]
+    u = np.full(4, VEH.mass_kg * 9.81 / 4)
+    with_gp = np.asarray(mpc.discrete_dynamics()(x, u, np.zeros(3))).ravel()
+    without = rk4_step(x, u, np.zeros(3), 0.05, VEH, normalize=False)
+    # the GP's -0.3 v drag slows the predicted velocity by about 0.3 v Ts
+    assert with_gp[3:6] - without[3:6] == pytest.approx(-0.3 * x[3:6] * 0.05, abs=4e-3)
+
+
+def test_tracks_a_step_and_refuses_bad_input(nmpc):
+    nmpc.reset()
+    x = hover_state((0, 0, 1))
+    for _ in range(60):
+        out = nmpc.step(x, _hold((1.0, -0.5, 1.5)), np.zeros(3))
+        assert out.status is MPCStatus.OK
+        x = rk4_step(x, out.rotor_thrusts_N, np.zeros(3), 0.05, VEH)
+    assert x[:3] == pytest.approx([1.0, -0.5, 1.5], abs=0.05)
+    for bad, why in [(dict(x_hat=np.full(13, np.nan)), "state estimate"),
+                     (dict(xref=_hold((0, 0, 1), 5)), "reference"),
+                     (dict(e_f=np.array([np.inf, 0, 0])), "force estimate"),
+                     (dict(state_age_s=0.5), "old")]:
+        args = {**dict(x_hat=x, xref=_hold((1.0, -0.5, 1.5)), e_f=np.zeros(3)), **bad}
+        out = nmpc.step(**args)
+        assert out.status is MPCStatus.REFUSED and why in out.reason
+        assert out.thrust == pytest.approx(VEH.hover_thrust)
+
+
+def test_predicted_path_stays_in_the_corridor_when_the_reference_leaves_it(nmpc):
+    nmpc.reset()
+    N = nmpc.N
+    wall = Corridor(np.zeros((N + 1, nmpc.K, 3)), np.full((N + 1, nmpc.K), 1e6))
+    A, b = wall.A.copy(), wall.b.copy()
+    A[:, 0] = [1.0, 0.0, 0.0]      # x <= 0.5
+    b[:, 0] = 0.5
+    corridor = Corridor(A, b)
+    x = hover_state((0, 0, 1))
+    for _ in range(40):
+        out = nmpc.step(x, _hold((2.0, 0.0, 1.0)), np.zeros(3), corridor)
+        x = rk4_step(x, out.rotor_thrusts_N, np.zeros(3), 0.05, VEH)
+    assert out.status is MPCStatus.OK
+    assert np.max(out.predicted_x[1:N, 0]) < 0.5 + 0.02
+    assert x[0] < 0.55 and x[0] > 0.3       # pressed against the wall, not beyond it
+
+
+def test_a_failed_step_falls_back_to_the_shifted_plan_then_hover(nmpc):
+    nmpc.reset()
+    x = hover_state((0, 0, 1))
+    good = nmpc.step(x, _hold((0.5, 0, 1)), np.zeros(3))
+    assert good.status is MPCStatus.OK
+    absurd = _hold((1e9, 0, 1))             # a reference no single step can reach
+    out = nmpc.step(x, absurd, np.zeros(3))
+    assert out.status is MPCStatus.SHIFTED and out.reason
+    assert np.all(np.isfinite(out.rotor_thrusts_N))
+    nmpc.reset()
+    out = nmpc.step(x, absurd, np.zeros(3))
+    assert out.status is MPCStatus.HOVER
+    assert out.thrust == pytest.approx(VEH.hover_thrust)

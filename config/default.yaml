@@ -87,8 +87,8 @@ mpc:
   horizon: 20
   # interval Ts [0.005 .. 0.5]
   dt_s: 0.05
-  # QP solver of the real-time iteration (both ship in the casadi wheel)
-  qp_solver: qrqp
+  # QP solver of the real-time iteration (all ship in the casadi wheel; hpipm exploits the stage structure)
+  qp_solver: hpipm
   # a state estimate older than this is refused [0.001 .. 10.0]
   max_state_age_s: 0.2
   # stage weight on position error [0.0 .. 1000000.0]

@@ -113,8 +113,9 @@ class MPCSettings:
                   "('Wu'); nominal: neither")
     horizon: int = setting(20, "shooting intervals N", lo=2, hi=200)
     dt_s: float = setting(0.05, "interval Ts", lo=0.005, hi=0.5)
-    qp_solver: Literal["qrqp", "osqp"] = setting(
-        "qrqp", "QP solver of the real-time iteration (both ship in the casadi wheel)")
+    qp_solver: Literal["hpipm", "qrqp", "osqp"] = setting(
+        "hpipm", "QP solver of the real-time iteration (all ship in the casadi wheel; hpipm "
+                 "exploits the stage structure)")
     max_state_age_s: float = setting(0.2, "a state estimate older than this is refused",
                                      lo=0.001, hi=10.0)
     weight_position: float = setting(60.0, "stage weight on position error", lo=0.0, hi=1e6)

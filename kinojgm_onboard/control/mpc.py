@@ -10,9 +10,9 @@ The ``model`` setting picks KinoJGM's GP-MPC (e_f and g), the 'Wu' NMPC (e_f onl
 nominal MPC (neither).
 
 Real-time iteration: each tick makes one Gauss-Newton SQP step from the previous solution
-shifted by one interval, as acados does. The step's QP (Hessian J^T J, gradient J^T r,
-linearised dynamics and corridor) is built and solved inside one CasADi function, so a
-tick is one call. A step whose result is not finite, or whose dynamics do not close, is
+shifted by one interval, as acados does. One CasADi function returns the step's whole QP
+(Hessian J^T J, gradient J^T r, linearised dynamics and corridor, in the stage-wise block
+structure), which the QP solver (HPIPM by default, structure-exploiting) then solves. A step whose result is not finite, or whose dynamics do not close, is
 rejected: the controller falls back to the shifted previous plan, then to a hover
 setpoint, and says so in its output.
 
@@ -146,8 +146,7 @@ class GPMPC:
         r = ca.vertcat(*res)
         # rows stage by stage (the block structure a structure-exploiting QP solver such as
         # HPIPM expects): the dynamics k -> k + 1 (A x_k + B u_k - x_{k+1}), then stage k's
-        # corridor on x_k and its slack s_k; x_0 is fixed by bounds. (CasADi 3.8.2's hpipm
-        # plugin accepts this structure but crashed in its first solve here: not offered.)
+        # corridor on x_k and its slack s_k; x_0 is fixed by bounds
         rows, is_eq = [], []
         for k in range(N):
             rows.append(F(xs[k], us[k], e_f) - xs[k + 1])
@@ -157,14 +156,16 @@ class GPMPC:
                 rows.append(ca.mtimes(A_k, xs[k][0:3]) - cb[:, k] - ss[k])
                 is_eq += [False] * K
         J = ca.jacobian(r, w)
-        H = ca.triu(ca.mtimes(J.T, J))
+        H = ca.mtimes(J.T, J)
+        if s.qp_solver != "hpipm":
+            H = ca.triu(H)
         grad = ca.mtimes(J.T, r) + ca.gradient(lin, w)
         G = ca.vertcat(*rows)
         A = ca.jacobian(G, w)
         eq_mask = np.array(is_eq)
         # bounds on w: thrusts and slack; the step is in dw = w_new - w
-        lbw = np.full(self.nw, -np.inf)
-        ubw = np.full(self.nw, np.inf)
+        lbw = np.full(self.nw, -BIG)
+        ubw = np.full(self.nw, BIG)
         for k in range(N):
             lbw[k * nz + NX:k * nz + NX + NU] = self.vehicle.rotor_thrust_min_N
             ubw[k * nz + NX:k * nz + NX + NU] = self.vehicle.rotor_thrust_max_N
@@ -176,29 +177,16 @@ class GPMPC:
         opts = {"error_on_fail": False}
         if s.qp_solver == "qrqp":
             opts.update({"print_iter": False, "print_header": False, "print_info": False})
+        elif s.qp_solver == "hpipm":
+            opts.update({"N": N, "nx": [NX] * (N + 1), "nu": [NU + 1] * N + [0],
+                         "ng": [0] + [K] * (N - 1) + [0]})
         elif s.qp_solver == "osqp":
             opts.update({"osqp": {"verbose": False, "eps_abs": 1e-5, "eps_rel": 1e-5,
                                   "max_iter": 4000, "polish": True}, "warm_start_primal": True})
         self.qp = ca.conic("qp", s.qp_solver, {"h": Hs, "a": As}, opts)
-        # one tick: QP data, the QP, the update, in one function
-        wm = ca.MX.sym("w", self.nw)
-        pm = ca.MX.sym("p", self.np_)
-        Hm, gm, Am, Gm, xh = qp_data(wm, pm)
-        lo_rows = ca.DM(np.where(eq_mask, 0.0, -np.inf))
-        lba = ca.if_else(ca.DM(eq_mask), -Gm, lo_rows)
-        uba = -Gm
-        x0_sel = np.zeros(self.nw)
-        x0_sel[:NX] = 1.0
-        lbx = ca.DM(lbw) - wm
-        ubx = ca.DM(ubw) - wm
-        fixed = ca.vertcat(xh - wm[:NX], ca.MX.zeros(self.nw - NX, 1))
-        lbx = ca.if_else(ca.DM(x0_sel) > 0, fixed, lbx)
-        ubx = ca.if_else(ca.DM(x0_sel) > 0, fixed, ubx)
-        sol = self.qp(h=Hm, g=gm, a=Am, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
-        w_next = wm + sol["x"]
-        G_next = qp_data(w_next, pm)[3]
-        defect = ca.norm_inf(ca.DM(eq_mask.astype(float)) * G_next)
-        self.rti = ca.Function("rti", [wm, pm], [w_next, defect])
+        self._eq_mask = eq_mask
+        # the dynamics defect of a candidate step, to accept or reject it
+        self.defect = ca.Function("defect", [w, p], [ca.norm_inf(G[np.flatnonzero(eq_mask)])])
 
     # ------------------------------------------------------------ running
     def pack(self, x_hat: np.ndarray, xref: np.ndarray, e_f: np.ndarray,
@@ -243,9 +231,8 @@ class GPMPC:
         w0 = self._shifted() if self._w is not None else self.initial_guess(x_hat, xref)
         w0[:NX] = x_hat
         try:
-            w_next, defect = self.rti(w0, p)
-            w_next = np.asarray(w_next).ravel()
-            defect = float(defect)
+            w_next = self._rti(w0, p, np.asarray(x_hat, float))
+            defect = float(self.defect(w_next, p))
         except RuntimeError as exc:
             return self._fallback(MPCStatus.SHIFTED, f"QP solver error: {exc}")
         if not np.all(np.isfinite(w_next)) or not np.isfinite(defect) or defect > 1.0:
@@ -253,6 +240,20 @@ class GPMPC:
                                                      f"{defect:.3g})")
         self._w = w_next
         return self._output(w_next, MPCStatus.OK)
+
+    def _rti(self, w0: np.ndarray, p: np.ndarray, x_hat: np.ndarray) -> np.ndarray:
+        """One Gauss-Newton SQP step from w0: the QP in dw = w - w0, then w0 + dw.
+
+        (The QP is called from here, not from inside one CasADi function: CasADi 3.8.2's
+        hpipm plugin crashed when embedded in an MX graph, and runs fine called directly.)
+        """
+        H, g, A, G, _ = self.qp_data(w0, p)
+        G = np.asarray(G).ravel()
+        lba = np.where(self._eq_mask, -G, -BIG)
+        lbx, ubx = self._lbw - w0, self._ubw - w0
+        lbx[:NX] = ubx[:NX] = x_hat - w0[:NX]                  # x_0 = x_hat
+        sol = self.qp(h=H, g=g, a=A, lba=lba, uba=-G, lbx=lbx, ubx=ubx)
+        return w0 + np.asarray(sol["x"]).ravel()
 
     def reset(self) -> None:
         """Forget the warm start (after a mode change or a long gap)."""

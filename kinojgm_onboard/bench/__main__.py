@@ -1,10 +1,10 @@
-"""`python -m kinojgm_onboard.bench <name>`: routes (Table I)."""
+"""`python -m kinojgm_onboard.bench <name>`: routes (Table I), mpc (GP-MPC speed, tracking)."""
 
 import sys
 
-from kinojgm_onboard.bench import routes
+from kinojgm_onboard.bench import mpc, routes
 
-BENCHES = {"routes": routes.main}
+BENCHES = {"routes": routes.main, "mpc": mpc.main}
 
 
 def main() -> int:

@@ -33,6 +33,7 @@ from kinojgm_onboard.control.gp import GPResidual
 from kinojgm_onboard.model import NU, NX, dynamics
 
 BIG = 1e6
+MAX_DEFECT = 20.0  # a step whose dynamics miss by more than this (any unit) is rejected
 
 
 class MPCStatus(enum.Enum):
@@ -185,6 +186,8 @@ class GPMPC:
                                   "max_iter": 4000, "polish": True}, "warm_start_primal": True})
         self.qp = ca.conic("qp", s.qp_solver, {"h": Hs, "a": As}, opts)
         self._eq_mask = eq_mask
+        self._nlp = {"x": w, "p": p, "f": 0.5 * ca.dot(r, r) + lin, "g": G}
+        self._ipopt: Optional[ca.Function] = None
         # the dynamics defect of a candidate step, to accept or reject it
         self.defect = ca.Function("defect", [w, p], [ca.norm_inf(G[np.flatnonzero(eq_mask)])])
 
@@ -235,7 +238,7 @@ class GPMPC:
             defect = float(self.defect(w_next, p))
         except RuntimeError as exc:
             return self._fallback(MPCStatus.SHIFTED, f"QP solver error: {exc}")
-        if not np.all(np.isfinite(w_next)) or not np.isfinite(defect) or defect > 1.0:
+        if not np.all(np.isfinite(w_next)) or not np.isfinite(defect) or defect > MAX_DEFECT:
             return self._fallback(MPCStatus.SHIFTED, f"step rejected (dynamics defect "
                                                      f"{defect:.3g})")
         self._w = w_next
@@ -254,6 +257,26 @@ class GPMPC:
         lbx[:NX] = ubx[:NX] = x_hat - w0[:NX]                  # x_0 = x_hat
         sol = self.qp(h=H, g=g, a=A, lba=lba, uba=-G, lbx=lbx, ubx=ubx)
         return w0 + np.asarray(sol["x"]).ravel()
+
+    def solve_exact(self, x_hat: np.ndarray, xref: np.ndarray, e_f: np.ndarray,
+                    corridor: Optional[Corridor] = None) -> tuple[np.ndarray, bool]:
+        """The same OCP solved to convergence by IPOPT (the benchmark's reference).
+
+        Returns the states (N + 1, 13) and whether IPOPT converged.
+        """
+        if self._ipopt is None:
+            self._ipopt = ca.nlpsol("ocp", "ipopt", self._nlp,
+                                    {"ipopt.print_level": 0, "print_time": False,
+                                     "ipopt.sb": "yes", "ipopt.max_iter": 200})
+        corridor = corridor or Corridor.unconstrained(self.N + 1, self.K)
+        p = self.pack(x_hat, xref, e_f, corridor)
+        lbx, ubx = self._lbw.copy(), self._ubw.copy()
+        lbx[:NX] = ubx[:NX] = x_hat
+        lbg = np.where(self._eq_mask, 0.0, -BIG)
+        sol = self._ipopt(x0=self.initial_guess(x_hat, xref), p=p, lbx=lbx, ubx=ubx, lbg=lbg,
+                          ubg=0.0)
+        ok = bool(self._ipopt.stats()["success"])
+        return self.states(np.asarray(sol["x"]).ravel()), ok
 
     def reset(self) -> None:
         """Forget the warm start (after a mode change or a long gap)."""

@@ -1,0 +1,249 @@
+"""`python -m kinojgm_onboard.bench mpc`: GP-MPC speed and tracking in the stepping SITL.
+
+1. Training (the paper's "aggressive trajectories", velocities up to 3 m/s): the NMPC
+   (e_f, no GP) flies figure-eights of growing speed through the SITL in wind; each tick
+   records the velocity and the residual acceleration, measured minus what Eq. 1 predicts
+   from the attitude, the commanded thrust and the force estimate. A GPResidual is fitted.
+2. Evaluation: a figure-eight peaking near 3 m/s in wind [0, 2, 0] plus noise, flown by
+   the GP-MPC (KinoJGM), the NMPC ("Wu": e_f, no GP) and a nominal MPC (neither). The SITL
+   has linear drag and rotor lag that no controller's model knows.
+   Errors count after the first SETTLE_S seconds (the flight starts at rest, the reference
+   at speed); the JSON also gives them including that take-up.
+3. Timing: every controller tick as Python sees it (state and reference in, setpoint out),
+   and full IPOPT solves of the same OCP in the same run.
+
+Writes (--json) {"machine", "commit", "tick_ms": {"median", "p99", "max"}, "ipopt_ms":
+{"median"}, "gp_inducing", "build_s", "cold_start_s", "tracking": {"rmse_gp_m",
+"rmse_nogp_m", "rmse_nominal_m"}, ...}; --plot DIR draws the references, the flown paths
+and the GP's learnt residual.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+from pathlib import Path
+from typing import Optional, Sequence
+
+import numpy as np
+from tqdm import tqdm
+
+from kinojgm_onboard.bench.report import format_table, write_json
+from kinojgm_onboard.config import G_MPS2, MPCSettings, VehicleParams
+from kinojgm_onboard.control.gp import GPResidual, ResidualBuffer
+from kinojgm_onboard.control.mpc import GPMPC, MPCStatus
+from kinojgm_onboard.model import hover_state
+from kinojgm_onboard.rotation import quat_to_rotmat, thrust_to_attitude
+from sitl.autopilot import MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE
+from sitl.config import DisturbanceSettings, SensorSettings, SimConfig
+from sitl.vehicle import SimVehicle
+
+CENTRE = np.array([0.0, 0.0, 2.0])
+SETTLE_S = 2.0   # tracking errors count from here: the flight starts at rest, the reference does not
+
+
+def figure_eight(t: np.ndarray, speed_mps: float, e_f: np.ndarray) -> np.ndarray:
+    """Reference states (n, 13) of a 6 x 3 m figure-eight whose peak speed is ~speed_mps."""
+    a_x, a_y = 6.0, 3.0
+    w = speed_mps / np.hypot(a_x, a_y)               # peak speed at the crossing
+    t = np.atleast_1d(t)
+    p = CENTRE + np.stack([a_x * np.sin(w * t), a_y * np.sin(2 * w * t), 0 * t], axis=1)
+    v = np.stack([a_x * w * np.cos(w * t), 2 * a_y * w * np.cos(2 * w * t), 0 * t], axis=1)
+    acc = np.stack([-a_x * w * w * np.sin(w * t), -4 * a_y * w * w * np.sin(2 * w * t), 0 * t],
+                   axis=1)
+    x = np.zeros((len(t), 13))
+    x[:, 0:3], x[:, 3:6] = p, v
+    for k in range(len(t)):
+        x[k, 6:10], _ = thrust_to_attitude(acc[k] - e_f + [0, 0, G_MPS2], 0.0)
+    return x
+
+
+def _sim(wind, noise, seed) -> SimVehicle:
+    cfg = SimConfig(disturbance=DisturbanceSettings(nominal_W_mps2=tuple(wind),
+                                                    noise_sigma_mps2=noise),
+                    sensor=SensorSettings(enabled=False))
+    cfg = dataclasses.replace(cfg, world=dataclasses.replace(cfg.world, seed=seed))
+    v = SimVehicle(cfg, start_W_m=CENTRE + np.array([0.0, 0.0, -2.0]))
+    v.xs[0:3] = figure_eight(np.array([0.0]), 0.5, np.zeros(3))[0, 0:3]   # start in the air
+    v.xs[13:] = v.physics.vehicle.mass_kg * G_MPS2 / 4
+    v.command(MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
+    for _ in range(3):
+        v.set_attitude_target([1.0, 0, 0, 0], v.physics.vehicle.hover_thrust)
+        v.advance(v.t_s + 0.02)
+    v.command(MAV_CMD_DO_SET_MODE, (1.0, 6.0, 0.0))
+    return v
+
+
+def fly(mpc: GPMPC, vehicle: VehicleParams, speed: float, seconds: float,
+        wind, noise, seed: int, buffer: Optional[ResidualBuffer] = None,
+        bar: Optional[tqdm] = None) -> dict:
+    """Fly a figure-eight of peak speed ``speed`` for ``seconds`` through the stepping SITL."""
+    sim = _sim(wind, noise, seed)
+    s = mpc.s
+    dt, N = s.dt_s, mpc.N
+    mpc.reset()
+    log = {"t": [], "p": [], "p_ref": [], "tick_ms": [], "status": []}
+    t0 = sim.t_s
+    t_end = t0 + seconds
+    while sim.t_s < t_end - 1e-9:
+        t = sim.t_s - t0
+        e_f = sim.force_estimate_W()
+        x_hat = sim.xs[:13].copy()
+        xref = figure_eight(t + dt * np.arange(N + 1), speed, e_f)
+        tick0 = time.perf_counter()
+        out = mpc.step(x_hat, xref, e_f)
+        log["tick_ms"].append((time.perf_counter() - tick0) * 1e3)
+        # body rates + thrust: the MPC plans the attitude motion itself, and a rate
+        # command leaves less of the flight controller's own attitude loop in the way
+        sim.set_attitude_target(out.q_WB, out.thrust, w_B_radps=out.w_B_radps)
+        v0 = sim.v_W_mps.copy()
+        sim.advance(sim.t_s + dt)
+        if buffer is not None:        # residual: measured minus Eq. 1's prediction
+            thrust_N = out.thrust * 4 * sim.physics.vehicle.rotor_thrust_max_N
+            a_model = quat_to_rotmat(x_hat[6:10])[:, 2] * thrust_N / vehicle.mass_kg \
+                - [0, 0, G_MPS2] + e_f
+            buffer.add(v0[None], ((sim.v_W_mps - v0) / dt - a_model)[None])
+        log["t"].append(sim.t_s)
+        log["p"].append(sim.p_W_m.copy())
+        log["p_ref"].append(figure_eight(np.array([sim.t_s - t0]), speed, e_f)[0, 0:3])
+        log["status"].append(out.status.value)
+        if bar is not None:
+            bar.update(dt)
+    for k in ("t", "p", "p_ref", "tick_ms"):
+        log[k] = np.array(log[k])
+    err = np.linalg.norm(log["p"] - log["p_ref"], axis=1)
+    settled = log["t"] - log["t"][0] >= SETTLE_S     # after the take-up from rest
+    log["rmse_m"] = float(np.sqrt(np.mean(err[settled] ** 2)))
+    log["rmse_all_m"] = float(np.sqrt(np.mean(err ** 2)))
+    log["collisions"] = sim.collisions
+    return log
+
+
+def run(quick: bool, seed: int) -> dict:
+    vehicle = VehicleParams()
+    wind, noise = (0.0, 2.0, 0.0), 0.25
+    train_speeds = [1.0, 2.0, 3.0] if quick else [0.8, 1.5, 2.2, 3.0, 3.5]
+    train_s = 12.0 if quick else 20.0
+    eval_s = 15.0 if quick else 40.0
+    total = train_s * len(train_speeds) + 3 * eval_s
+    with tqdm(total=total, desc="mpc", unit="sim s") as bar:
+        nmpc = GPMPC(vehicle, MPCSettings(model="nmpc"))
+        buffer = ResidualBuffer(cell_mps=0.2)
+        for i, speed in enumerate(train_speeds):
+            fly(nmpc, vehicle, speed, train_s, wind, noise, seed + 10 + i, buffer, bar)
+        Z, Y = buffer.data()
+        gp = GPResidual.fit(Z, Y, inducing=20, rng=np.random.default_rng(seed),
+                            provenance={"source": "bench mpc training flights",
+                                        "speeds_mps": train_speeds, "wind_mps2": list(wind)})
+        t0 = time.perf_counter()
+        gpmpc = GPMPC(vehicle, MPCSettings(model="gp_mpc"), gp)
+        build_s = time.perf_counter() - t0
+        x_hat = hover_state(CENTRE)
+        xref = figure_eight(0.05 * np.arange(gpmpc.N + 1), 3.0, np.array(wind))
+        t0 = time.perf_counter()
+        gpmpc.step(x_hat, xref, np.array(wind))
+        cold_start_s = build_s + time.perf_counter() - t0
+        flights = {}
+        for name, mpc in (("gp_mpc", gpmpc), ("nmpc", nmpc),
+                          ("nominal", GPMPC(vehicle, MPCSettings(model="nominal")))):
+            flights[name] = fly(mpc, vehicle, 3.0, eval_s, wind, noise, seed + 1, None, bar)
+    ipopt_ms = []
+    ticks = flights["gp_mpc"]["tick_ms"]
+    for k in range(0, len(flights["gp_mpc"]["t"]), max(1, len(ticks) // (5 if quick else 20))):
+        p = flights["gp_mpc"]["p"][k]
+        x = hover_state(p)
+        xref = figure_eight(flights["gp_mpc"]["t"][k] + 0.05 * np.arange(gpmpc.N + 1), 3.0,
+                            np.array(wind))
+        t0 = time.perf_counter()
+        gpmpc.solve_exact(x, xref, np.array(wind))
+        ipopt_ms.append((time.perf_counter() - t0) * 1e3)
+    statuses = {n: {s: int(np.sum(np.array(f["status"]) == s)) for s in
+                    {m.value for m in MPCStatus}} for n, f in flights.items()}
+    return {
+        "tick_ms": {"median": float(np.median(ticks)), "p99": float(np.percentile(ticks, 99)),
+                    "max": float(np.max(ticks))},
+        "tick_ms_by_model": {n: {"median": float(np.median(f["tick_ms"])),
+                                 "p99": float(np.percentile(f["tick_ms"], 99))}
+                             for n, f in flights.items()},
+        "ipopt_ms": {"median": float(np.median(ipopt_ms)), "n": len(ipopt_ms)},
+        "gp_inducing": gp.inducing, "gp_samples": len(Z),
+        "build_s": build_s, "cold_start_s": cold_start_s,
+        "tracking": {"rmse_gp_m": flights["gp_mpc"]["rmse_m"],
+                     "rmse_nogp_m": flights["nmpc"]["rmse_m"],
+                     "rmse_nominal_m": flights["nominal"]["rmse_m"],
+                     "settle_s": SETTLE_S,
+                     "rmse_including_take_up_m": {n: f["rmse_all_m"] for n, f in flights.items()}},
+        "statuses": statuses, "wind_mps2": list(wind), "noise_sigma_mps2": noise,
+        "_flights": flights, "_gp": gp, "_train": (Z, Y),
+    }
+
+
+def _plot(directory: str, report: dict) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    flights = report["_flights"]
+    fig, axes = plt.subplots(1, 3, figsize=(16, 5))
+    ref = flights["gp_mpc"]["p_ref"]
+    axes[0].plot(ref[:, 0], ref[:, 1], "k--", lw=1, label="reference")
+    for name, colour in (("gp_mpc", "tab:blue"), ("nmpc", "tab:orange"),
+                         ("nominal", "tab:red")):
+        f = flights[name]
+        axes[0].plot(f["p"][:, 0], f["p"][:, 1], color=colour, lw=1.2,
+                     label=f"{name} (RMSE {f['rmse_m']:.3f} m)")
+        axes[1].plot(f["t"], np.linalg.norm(f["p"] - f["p_ref"], axis=1), color=colour,
+                     label=name)
+    axes[0].set(aspect="equal", xlabel="x [m]", ylabel="y [m]",
+                title="figure-eight at 3 m/s, wind [0, 2, 0] + noise")
+    axes[0].legend(fontsize=8)
+    axes[1].set(xlabel="t [s]", ylabel="position error [m]", title="error over time")
+    axes[1].legend()
+    Z, Y = report["_train"]
+    gp = report["_gp"]
+    vs = np.linspace(-3.5, 3.5, 100)
+    for axis, colour in zip(range(2), ("tab:blue", "tab:green")):
+        grid = np.zeros((100, 3))
+        grid[:, axis] = vs
+        mean, var = gp.predict(grid)
+        axes[2].scatter(Z[:, axis], Y[:, axis], s=3, color=colour, alpha=0.3)
+        axes[2].plot(vs, mean[:, axis], color=colour, label=f"residual a_{'xy'[axis]}")
+        axes[2].fill_between(vs, mean[:, axis] - 2 * np.sqrt(var[:, axis]),
+                             mean[:, axis] + 2 * np.sqrt(var[:, axis]), color=colour,
+                             alpha=0.15)
+    axes[2].set(xlabel="velocity along the axis [m/s]", ylabel="residual [m/s^2]",
+                title="the GP's learnt residual (mean +- 2 sd), training samples")
+    axes[2].legend()
+    fig.tight_layout()
+    fig.savefig(out / "mpc_tracking.png", dpi=100)
+    plt.close(fig)
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m kinojgm_onboard.bench mpc", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--quick", action="store_true", help="shorter flights (under a minute)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json")
+    p.add_argument("--plot")
+    args = p.parse_args(argv)
+    report = run(args.quick, args.seed)
+    t, tr = report["tick_ms"], report["tracking"]
+    rows = [[name, v["median"], v["p99"], {"gp_mpc": tr["rmse_gp_m"], "nmpc": tr["rmse_nogp_m"],
+                                           "nominal": tr["rmse_nominal_m"]}[name]]
+            for name, v in report["tick_ms_by_model"].items()]
+    print(format_table(["controller", "tick median ms", "tick p99 ms", "RMSE m"], rows))
+    print(f"GP-MPC tick: median {t['median']:.2f} ms, p99 {t['p99']:.2f} ms, max "
+          f"{t['max']:.2f} ms; IPOPT on the same OCP: median {report['ipopt_ms']['median']:.1f} "
+          f"ms ({report['ipopt_ms']['median'] / t['median']:.0f}x the tick)")
+    print(f"GP: {report['gp_inducing']} inducing points per axis from {report['gp_samples']} "
+          f"samples; build {report['build_s']:.2f} s, cold start {report['cold_start_s']:.2f} s")
+    print(f"statuses: {report['statuses']}")
+    if args.plot:
+        _plot(args.plot, report)
+    if args.json:
+        write_json(args.json, {k: v for k, v in report.items() if not k.startswith("_")})
+        print(f"wrote {args.json}")
+    return 0

@@ -89,6 +89,8 @@ mpc:
   dt_s: 0.05
   # QP solver of the real-time iteration (all ship in the casadi wheel; hpipm exploits the stage structure)
   qp_solver: hpipm
+  # iteration limit of the QP solver; a QP that hits it is a failed step [1 .. 10000]
+  qp_max_iter: 100
   # a state estimate older than this is refused [0.001 .. 10.0]
   max_state_age_s: 0.2
   # stage weight on position error [0.0 .. 1000000.0]

@@ -116,6 +116,8 @@ class MPCSettings:
     qp_solver: Literal["hpipm", "qrqp", "osqp"] = setting(
         "hpipm", "QP solver of the real-time iteration (all ship in the casadi wheel; hpipm "
                  "exploits the stage structure)")
+    qp_max_iter: int = setting(100, "iteration limit of the QP solver; a QP that hits it is a "
+                                    "failed step", lo=1, hi=10000)
     max_state_age_s: float = setting(0.2, "a state estimate older than this is refused",
                                      lo=0.001, hi=10.0)
     weight_position: float = setting(60.0, "stage weight on position error", lo=0.0, hi=1e6)

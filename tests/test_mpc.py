@@ -42,8 +42,11 @@ def test_gp_mpc_dynamics_add_the_gp_mean():
     u = np.full(4, VEH.mass_kg * 9.81 / 4)
     with_gp = np.asarray(mpc.discrete_dynamics()(x, u, np.zeros(3))).ravel()
     without = rk4_step(x, u, np.zeros(3), 0.05, VEH, normalize=False)
-    # the GP's -0.3 v drag slows the predicted velocity by about 0.3 v Ts
-    assert with_gp[3:6] - without[3:6] == pytest.approx(-0.3 * x[3:6] * 0.05, abs=4e-3)
+    # Eq. 3: B_d g adds g Ts to the velocity and g Ts^2 / 2 to the position, g ~ -0.3 v
+    g = gp.predict(x[3:6][None])[0][0]
+    assert with_gp[3:6] - without[3:6] == pytest.approx(g * 0.05, abs=1e-9)
+    assert with_gp[0:3] - without[0:3] == pytest.approx(g * 0.05 ** 2 / 2, abs=1e-9)
+    assert g == pytest.approx(-0.3 * x[3:6], abs=0.1)
 
 
 def test_tracks_a_step_and_refuses_bad_input(nmpc):
@@ -81,16 +84,18 @@ def test_predicted_path_stays_in_the_corridor_when_the_reference_leaves_it(nmpc)
     assert x[0] < 0.55 and x[0] > 0.3       # pressed against the wall, not beyond it
 
 
-def test_a_failed_step_falls_back_to_the_shifted_plan_then_hover(nmpc):
-    nmpc.reset()
+def test_a_failed_step_falls_back_to_the_shifted_plan_then_hover():
+    # a QP solver allowed few iterations: fine near hover, fails on a far reference
+    mpc = GPMPC(VEH, MPCSettings(model="nmpc", qp_max_iter=4))
     x = hover_state((0, 0, 1))
-    good = nmpc.step(x, _hold((0.5, 0, 1)), np.zeros(3))
+    for _ in range(5):
+        good = mpc.step(x, _hold((0.0, 0, 1)), np.zeros(3))
     assert good.status is MPCStatus.OK
-    absurd = _hold((1e9, 0, 1))             # a reference no single step can reach
-    out = nmpc.step(x, absurd, np.zeros(3))
-    assert out.status is MPCStatus.SHIFTED and out.reason
-    assert np.all(np.isfinite(out.rotor_thrusts_N))
-    nmpc.reset()
-    out = nmpc.step(x, absurd, np.zeros(3))
+    far = _hold((40.0, -30.0, 4.0))
+    out = mpc.step(x, far, np.zeros(3))
+    assert out.status is MPCStatus.SHIFTED and "QP not solved" in out.reason
+    assert np.all(np.isfinite(out.rotor_thrusts_N)) and np.all(np.isfinite(out.q_WB))
+    mpc.reset()
+    out = mpc.step(x, far, np.zeros(3))
     assert out.status is MPCStatus.HOVER
     assert out.thrust == pytest.approx(VEH.hover_thrust)

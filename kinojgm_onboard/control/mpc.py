@@ -2,7 +2,7 @@
 
 Optimal control problem, N intervals of Ts (multiple shooting):
   min  sum_k |x_k - xref_k|^2_Q + |u_k - u_hover|^2_R + rho (s_k + s_k^2 / 100) + |x_N - xref_N|^2_QN
-  s.t. x_{k+1} = f_RK4(x_k, u_k, e_f + g(v_k))      Eq. 2 / Eq. 3 (g: the GP mean, Eq. 6)
+  s.t. x_{k+1} = f_RK4(x_k, u_k, e_f) + B_d g(v_k)   Eq. 2 / Eq. 3 (g: the GP mean, Eq. 6)
        x_0 = x_hat                                  the estimate
        T_min <= u_k <= T_max                        rotor thrusts
        A_k p_k <= b_k + s_k,  s_k >= 0              the safe corridor (Eq. 7), soft
@@ -97,17 +97,19 @@ class GPMPC:
 
     # ------------------------------------------------------------ building
     def discrete_dynamics(self) -> ca.Function:
-        """x_{k+1} = f_RK4(x_k, u_k, e_f) with the GP mean added to e_f (Eq. 2, 3)."""
+        """Eq. 3: x_{k+1} = f_RK4(x_k, u_k, e_f) + B_d g(v_k).
+
+        f_RK4 is Eq. 2 (with e_f unless the model is nominal); g is the GP's mean residual
+        acceleration at the stage's velocity, entering position and velocity through
+        B_d = [Ts^2 / 2 I; Ts I; 0] (held over the interval, as in Eq. 3).
+        """
         s, veh = self.s, self.vehicle
         x = ca.SX.sym("x", NX)
         u = ca.SX.sym("u", NU)
         e_f = ca.SX.sym("e_f", 3)
-        use_ef = 1.0 if s.model in ("gp_mpc", "nmpc") else 0.0
+        a = e_f if s.model in ("gp_mpc", "nmpc") else ca.SX.zeros(3)
 
         def f(xx):
-            a = use_ef * e_f
-            if self.gp is not None:
-                a = a + self.gp.casadi_mean(xx[3:6])
             return ca.vertcat(*dynamics(xx, u, a, veh))
 
         h = s.dt_s
@@ -115,7 +117,11 @@ class GPMPC:
         k2 = f(x + 0.5 * h * k1)
         k3 = f(x + 0.5 * h * k2)
         k4 = f(x + h * k3)
-        return ca.Function("f_disc", [x, u, e_f], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+        x_next = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        if self.gp is not None:
+            g = self.gp.casadi_mean(x[3:6])
+            x_next = x_next + ca.vertcat(0.5 * h * h * g, h * g, ca.SX.zeros(NX - 6))
+        return ca.Function("f_disc", [x, u, e_f], [x_next])
 
     def _build(self) -> None:
         s, N, K = self.s, self.N, self.K
@@ -177,13 +183,15 @@ class GPMPC:
         Hs, As = ca.Sparsity(H.sparsity()), ca.Sparsity(A.sparsity())
         opts = {"error_on_fail": False}
         if s.qp_solver == "qrqp":
-            opts.update({"print_iter": False, "print_header": False, "print_info": False})
+            opts.update({"print_iter": False, "print_header": False, "print_info": False,
+                         "max_iter": s.qp_max_iter})
         elif s.qp_solver == "hpipm":
             opts.update({"N": N, "nx": [NX] * (N + 1), "nu": [NU + 1] * N + [0],
-                         "ng": [0] + [K] * (N - 1) + [0]})
+                         "ng": [0] + [K] * (N - 1) + [0], "hpipm": {"iter_max": s.qp_max_iter}})
         elif s.qp_solver == "osqp":
             opts.update({"osqp": {"verbose": False, "eps_abs": 1e-5, "eps_rel": 1e-5,
-                                  "max_iter": 4000, "polish": True}, "warm_start_primal": True})
+                                  "max_iter": 40 * s.qp_max_iter, "polish": True},
+                         "warm_start_primal": True})
         self.qp = ca.conic("qp", s.qp_solver, {"h": Hs, "a": As}, opts)
         self._eq_mask = eq_mask
         self._nlp = {"x": w, "p": p, "f": 0.5 * ca.dot(r, r) + lin, "g": G}
@@ -224,6 +232,9 @@ class GPMPC:
         """One real-time iteration: x_hat (13,), xref (N + 1, 13), e_f (3,); state_age_s is
         how old the estimate is (the caller's clock)."""
         reason = _check_inputs(x_hat, xref, e_f, self.N)
+        if not reason and corridor is not None and not (
+                np.all(np.isfinite(corridor.A)) and not np.any(np.isnan(corridor.b))):
+            reason = "corridor has non-finite entries"
         if not reason and not state_age_s <= self.s.max_state_age_s:
             reason = f"state estimate is {state_age_s:.3f} s old"
         if reason:
@@ -237,7 +248,7 @@ class GPMPC:
             w_next = self._rti(w0, p, np.asarray(x_hat, float))
             defect = float(self.defect(w_next, p))
         except RuntimeError as exc:
-            return self._fallback(MPCStatus.SHIFTED, f"QP solver error: {exc}")
+            return self._fallback(MPCStatus.SHIFTED, f"QP solver failed: {exc}")
         if not np.all(np.isfinite(w_next)) or not np.isfinite(defect) or defect > MAX_DEFECT:
             return self._fallback(MPCStatus.SHIFTED, f"step rejected (dynamics defect "
                                                      f"{defect:.3g})")
@@ -256,6 +267,8 @@ class GPMPC:
         lbx, ubx = self._lbw - w0, self._ubw - w0
         lbx[:NX] = ubx[:NX] = x_hat - w0[:NX]                  # x_0 = x_hat
         sol = self.qp(h=H, g=g, a=A, lba=lba, uba=-G, lbx=lbx, ubx=ubx)
+        if not self.qp.stats().get("success", False):
+            raise RuntimeError(f"QP not solved ({self.qp.stats().get('return_status', '?')})")
         return w0 + np.asarray(sol["x"]).ravel()
 
     def solve_exact(self, x_hat: np.ndarray, xref: np.ndarray, e_f: np.ndarray,

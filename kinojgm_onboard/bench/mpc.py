@@ -228,8 +228,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json")
     p.add_argument("--plot")
+    p.add_argument("--save-gp", help="write the fitted GPResidual (with provenance) here")
     args = p.parse_args(argv)
     report = run(args.quick, args.seed)
+    if args.save_gp:
+        report["_gp"].save(args.save_gp)
+        print(f"GP model written to {args.save_gp}")
     t, tr = report["tick_ms"], report["tracking"]
     rows = [[name, v["median"], v["p99"], {"gp_mpc": tr["rmse_gp_m"], "nmpc": tr["rmse_nogp_m"],
                                            "nominal": tr["rmse_nominal_m"]}[name]]

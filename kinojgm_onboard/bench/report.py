@@ -28,14 +28,15 @@ def machine_info() -> dict[str, Any]:
 
 
 def git_commit(cwd: Path | None = None) -> str:
-    """The checkout's commit (with '+dirty' for uncommitted changes), or 'unknown'."""
+    """The checkout's commit, '+dirty(files)' naming uncommitted tracked changes, or 'unknown'."""
     cwd = cwd or Path(__file__).resolve().parents[2]
     try:
         sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True,
                              text=True, timeout=5, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                               cwd=cwd, capture_output=True, text=True, timeout=5).stdout.strip()
-        return sha + ("+dirty" if dirty else "")
+        status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                                cwd=cwd, capture_output=True, text=True, timeout=5).stdout
+        files = [line[3:] for line in status.splitlines() if len(line) > 3]
+        return sha + (f"+dirty({','.join(files)})" if files else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
 

@@ -29,6 +29,8 @@ from kinojgm_onboard.planning.route import KinoRoute
 from kinojgm_onboard.planning.search import RoutePlanner, SearchProblem
 from kinojgm_onboard.rotation import thrust_to_attitude
 
+CORRIDOR_DT_S = 0.25   # one corridor polyhedron per this much route time
+
 
 @dataclass(frozen=True)
 class Setpoint:
@@ -46,6 +48,7 @@ class AutonomyState:
     """What the core reports each tick (telemetry)."""
 
     route: Optional[KinoRoute] = None
+    next_route: Optional[KinoRoute] = None        # takes over at its t0_s (from point H)
     committed: Optional[np.ndarray] = None        # (n, 3)
     plans: int = 0
     plan_failures: int = 0
@@ -75,28 +78,39 @@ class Autonomy:
         self.state = AutonomyState()
         # planning time is bounded by a clock; the core takes it as an argument
         self._clock = clock or (lambda: 0.0)
-        self._corridor: Optional[Corridor] = None
-        self._corridor_route_t = -1.0
+        self._corridor_cache: dict[int, list] = {}   # id(route) -> its polyhedra
         self._next_plan_s = -np.inf
         self.plan_retry_s = 0.5   # after a failed plan, hold and try again this much later
+        self.commit_s = 0.3       # replans start this far along the committed route
 
     def set_goal(self, goal_W_m: np.ndarray) -> None:
         self.goal = np.asarray(goal_W_m, float)
         self.state.route = None
 
     # ------------------------------------------------------------------ plan
-    def _plan(self, t_s: float, x: np.ndarray, e_f: np.ndarray) -> None:
-        problem = SearchProblem(x[0:3].copy(), x[3:6].copy(), self.goal, e_f.copy(), t0_s=t_s)
+    def _plan(self, t_s: float, p: np.ndarray, v: np.ndarray, e_f: np.ndarray,
+              a: Optional[np.ndarray] = None) -> Optional[KinoRoute]:
+        """A route from (p, v) starting at t_s, or None (the failure is recorded)."""
+        problem = SearchProblem(p.copy(), v.copy(), self.goal, e_f.copy(),
+                                start_a=np.zeros(3) if a is None else a.copy(), t0_s=t_s)
         result = self.planner.plan(self.vmap, problem, self._clock)
         self.state.plans += 1
         self.state.last_plan_status = result.status.value + (f": {result.message}"
                                                               if result.message else "")
         if result.ok:
-            self.state.route = result.route
-            self._corridor = None
-        else:
-            self.state.plan_failures += 1
-            self.state.events.append((t_s, f"plan failed: {self.state.last_plan_status}"))
+            return result.route
+        self.state.plan_failures += 1
+        self.state.events.append((t_s, f"plan failed: {self.state.last_plan_status}"))
+        return None
+
+    def _replan_from_committed(self, t_s: float, e_f: np.ndarray) -> None:
+        """FASTER's rule: keep flying the committed route and plan on from its end H."""
+        route = self.state.route
+        t_h = min(t_s + self.commit_s, route.t0_s + route.duration_s)
+        p, v, a = (arr[0] for arr in route.state_at(np.array([t_h - route.t0_s])))
+        new = self._plan(t_h, p, v, e_f, a)
+        if new is not None:
+            self.state.next_route = new
 
     # ------------------------------------------------------------- reference
     def reference(self, t_s: float, x: np.ndarray, e_f: np.ndarray) -> np.ndarray:
@@ -108,28 +122,47 @@ class Autonomy:
             ref[:, 0:3] = x[0:3]
             ref[:, 6] = 1.0
             return ref
-        t_rel = t_s - route.t0_s + dt * np.arange(N + 1)
-        p, v, a = route.state_at(t_rel)
+        t_abs = t_s + dt * np.arange(N + 1)
+        p, v, a = route.state_at(t_abs - route.t0_s)
+        nxt = self.state.next_route
+        if nxt is not None:                       # the new route takes over at its start
+            later = t_abs >= nxt.t0_s
+            if np.any(later):
+                p2, v2, a2 = nxt.state_at(t_abs[later] - nxt.t0_s)
+                p[later], v[later], a[later] = p2, v2, a2
         ref[:, 0:3], ref[:, 3:6] = p, v
         for k in range(N + 1):
             ref[k, 6:10], _ = thrust_to_attitude(a[k] - e_f + [0.0, 0.0, G_MPS2], 0.0)
         return ref
 
-    def _corridor_for(self, route: KinoRoute, t_s: float, ref: np.ndarray) -> Corridor:
-        """Polyhedra around the reference polyline, rebuilt every 0.5 s of route time."""
-        if self._corridor is None or abs(t_s - self._corridor_route_t) > 0.5:
-            pts = ref[::5, 0:3]
-            if np.linalg.norm(pts[-1] - ref[-1, 0:3]) > 1e-6:
-                pts = np.vstack([pts, ref[-1, 0:3]])
-            if len(pts) < 2 or np.linalg.norm(pts[-1] - pts[0]) < 1e-3:
-                return Corridor.unconstrained(self.mpc.N + 1, self.mpc.K)
-            polys = safe_corridor(self.vmap, pts)
-            per_stage = [polys[min(k // 5, len(polys) - 1)] for k in range(self.mpc.N + 1)]
-            self._corridor = Corridor.from_polyhedra(
-                [p.shrunk(self.cfg.vehicle.radius_m) for p in per_stage], self.mpc.N + 1,
-                self.mpc.K)
-            self._corridor_route_t = t_s
-        return self._corridor
+    def _corridor(self, t_s: float) -> Corridor:
+        """Each MPC stage gets the polyhedron of its own route time (old or next route)."""
+        N, dt = self.mpc.N, self.mpc.s.dt_s
+        stages = []
+        for k in range(N + 1):
+            t = t_s + k * dt
+            route = self.state.route
+            if self.state.next_route is not None and t >= self.state.next_route.t0_s:
+                route = self.state.next_route
+            polys = self._polys_for(route)
+            j = int(np.clip((t - route.t0_s) // CORRIDOR_DT_S, 0, len(polys) - 1))
+            stages.append(polys[j])
+        return Corridor.from_polyhedra(stages, N + 1, self.mpc.K)
+
+    def _polys_for(self, route: KinoRoute) -> list:
+        cache = self._corridor_cache
+        if id(route) not in cache:
+            live = {id(r) for r in (self.state.route, self.state.next_route) if r is not None}
+            for k in [k for k in cache if k not in live]:
+                del cache[k]
+            t = np.append(np.arange(0.0, route.duration_s, CORRIDOR_DT_S), route.duration_s)
+            pts = route.state_at(t)[0]
+            step = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+            pts = np.vstack([pts[0], pts[1:][step > 1e-3]]) if np.any(step > 1e-3) else \
+                np.vstack([pts[0], pts[0] + [1e-3, 0, 0]])
+            cache[id(route)] = [p.shrunk(self.cfg.vehicle.radius_m)
+                                for p in safe_corridor(self.vmap, pts)]
+        return cache[id(route)]
 
     # ------------------------------------------------------------------ tick
     def step(self, t_s: float, x: np.ndarray, e_f: np.ndarray,
@@ -137,21 +170,30 @@ class Autonomy:
         """One control tick: x (13,) the estimate, e_f (3,) the force estimate."""
         x = np.asarray(x, float)
         e_f = np.asarray(e_f, float)
-        if self.goal is not None and np.all(np.isfinite(x)):
-            if self.state.route is None:
-                if t_s >= self._next_plan_s:
-                    self._plan(t_s, x, e_f)
-                    if self.state.route is None:
-                        self._next_plan_s = t_s + self.plan_retry_s
-            elif t_s - self.state.route.t0_s < self.state.route.duration_s:
-                local = self.local.step(self.state.route, x[0:3], self.vmap)
-                self.state.committed = local.committed_route.p_W_m
+        st = self.state
+        if st.next_route is not None and t_s >= st.next_route.t0_s:
+            st.route, st.next_route = st.next_route, None
+        if self.goal is not None and np.all(np.isfinite(x)) and t_s >= self._next_plan_s:
+            if st.route is None:
+                st.route = self._plan(t_s, x[0:3], x[3:6], e_f)
+                if st.route is None:
+                    self._next_plan_s = t_s + self.plan_retry_s
+            elif t_s - st.route.t0_s < st.route.duration_s and st.next_route is None:
+                local = self.local.step(st.route, x[0:3], self.vmap)
+                st.committed = local.committed_route.p_W_m
                 if local.replan_reason:
-                    self.state.replan_reason = local.replan_reason
-                    self._plan(t_s, x, e_f)
+                    st.replan_reason = local.replan_reason
+                    if "off the route" in local.replan_reason:   # start again from here
+                        new = self._plan(t_s, x[0:3], x[3:6], e_f)
+                        if new is not None:
+                            st.route = new
+                    else:
+                        self._replan_from_committed(t_s, e_f)
+                    if st.next_route is None and st.route is not None and \
+                            st.plan_failures and st.last_plan_status != "reached":
+                        self._next_plan_s = t_s + self.plan_retry_s
         ref = self.reference(t_s, x, e_f)
-        corridor = self._corridor_for(self.state.route, t_s, ref) if self.state.route \
-            is not None else None
+        corridor = self._corridor(t_s) if self.state.route is not None else None
         out = self.mpc.step(x, ref, e_f, corridor, state_age_s)
         self.state.mpc = out
         return Setpoint(t_s, out.q_WB, out.thrust, out.w_B_radps, out.status.value)

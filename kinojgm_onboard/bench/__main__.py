@@ -1,10 +1,10 @@
-"""`python -m kinojgm_onboard.bench <name>`: routes (Table I), mpc (GP-MPC speed, tracking)."""
+"""`python -m kinojgm_onboard.bench <name>`: routes (Table I), mpc (GP-MPC), flights (Table II)."""
 
 import sys
 
-from kinojgm_onboard.bench import mpc, routes
+from kinojgm_onboard.bench import flights, mpc, routes
 
-BENCHES = {"routes": routes.main, "mpc": mpc.main}
+BENCHES = {"routes": routes.main, "mpc": mpc.main, "flights": flights.main}
 
 
 def main() -> int:

@@ -120,22 +120,37 @@ def fly(mpc: GPMPC, vehicle: VehicleParams, speed: float, seconds: float,
     return log
 
 
+TRAIN_SPEEDS, TRAIN_SPEEDS_QUICK = [0.8, 1.5, 2.2, 3.0, 3.5], [1.0, 2.0, 3.0]
+TRAIN_S, TRAIN_S_QUICK = 20.0, 12.0
+
+
+def train_gp(vehicle: VehicleParams, quick: bool, seed: int, wind=(0.0, 2.0, 0.0),
+             noise: float = 0.25, bar: Optional[tqdm] = None) -> tuple[GPResidual, tuple]:
+    """The paper's training: aggressive figure-eights (up to 3.5 m/s) flown by the NMPC;
+    returns the fitted GPResidual and its training data (Z, Y)."""
+    speeds = TRAIN_SPEEDS_QUICK if quick else TRAIN_SPEEDS
+    nmpc = GPMPC(vehicle, MPCSettings(model="nmpc"))
+    buffer = ResidualBuffer(cell_mps=0.2)
+    for i, speed in enumerate(speeds):
+        fly(nmpc, vehicle, speed, TRAIN_S_QUICK if quick else TRAIN_S, wind, noise,
+            seed + 10 + i, buffer, bar)
+    Z, Y = buffer.data()
+    gp = GPResidual.fit(Z, Y, inducing=20, rng=np.random.default_rng(seed),
+                        provenance={"source": "SITL figure-eight training flights",
+                                    "speeds_mps": speeds, "wind_mps2": list(wind),
+                                    "seed": seed})
+    return gp, (Z, Y)
+
+
 def run(quick: bool, seed: int) -> dict:
     vehicle = VehicleParams()
     wind, noise = (0.0, 2.0, 0.0), 0.25
-    train_speeds = [1.0, 2.0, 3.0] if quick else [0.8, 1.5, 2.2, 3.0, 3.5]
-    train_s = 12.0 if quick else 20.0
+    train_s = (TRAIN_S_QUICK * len(TRAIN_SPEEDS_QUICK) if quick
+               else TRAIN_S * len(TRAIN_SPEEDS))
     eval_s = 15.0 if quick else 40.0
-    total = train_s * len(train_speeds) + 3 * eval_s
-    with tqdm(total=total, desc="mpc", unit="sim s") as bar:
+    with tqdm(total=train_s + 3 * eval_s, desc="mpc", unit="sim s") as bar:
         nmpc = GPMPC(vehicle, MPCSettings(model="nmpc"))
-        buffer = ResidualBuffer(cell_mps=0.2)
-        for i, speed in enumerate(train_speeds):
-            fly(nmpc, vehicle, speed, train_s, wind, noise, seed + 10 + i, buffer, bar)
-        Z, Y = buffer.data()
-        gp = GPResidual.fit(Z, Y, inducing=20, rng=np.random.default_rng(seed),
-                            provenance={"source": "bench mpc training flights",
-                                        "speeds_mps": train_speeds, "wind_mps2": list(wind)})
+        gp, (Z, Y) = train_gp(vehicle, quick, seed, wind, noise, bar)
         t0 = time.perf_counter()
         gpmpc = GPMPC(vehicle, MPCSettings(model="gp_mpc"), gp)
         build_s = time.perf_counter() - t0

@@ -87,7 +87,7 @@ def check_route(route: KinoRoute, goal: np.ndarray, case: Case, radius_m: float,
         return False, "leaves the map"
     if np.abs(v).max() > max_vel + 1e-6:
         return False, f"velocity {np.abs(v).max():.2f} m/s over the limit"
-    if np.abs(a - route.e_f_W_mps2).max() > max_acc + 1e-6:
+    if np.abs(a).max() > max_acc + 1e-6:
         return False, f"acceleration {np.abs(a).max():.2f} m/s^2 over the limit"
     b = case.boxes
     near = b[(b[:, 3] >= p[:, 0].min() - 1) & (b[:, 0] <= p[:, 0].max() + 1)

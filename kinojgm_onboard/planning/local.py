@@ -78,7 +78,9 @@ class LocalPlanner:
         inside = vmap.inside(p)
         n_whole = int(np.argmin(inside)) if not np.all(inside) else len(t)   # up to G'
         whole = RouteSlice(t[:n_whole], p[:n_whole], v[:n_whole])
-        clear = vmap.clearance(whole.p_W_m) >= self.clearance_m
+        # the search keeps the clearance at its own check points; allow one voxel of
+        # discretisation between those and these samples before calling the route blocked
+        clear = vmap.clearance(whole.p_W_m) >= self.clearance_m - vmap.resolution_m
         if known is not None and n_whole:
             idx = vmap.index(whole.p_W_m)
             seen = known[idx[:, 0], idx[:, 1], idx[:, 2]]

@@ -120,7 +120,7 @@ def shot(esdf, mp, prm, p0, v0, goal, e_f, t_star, coef_out):
             for d in range(3):
                 vel = coef_out[1, d] + 2 * coef_out[2, d] * t + 3 * coef_out[3, d] * t * t
                 acc = 2 * coef_out[2, d] + 6 * coef_out[3, d] * t
-                if abs(vel) > prm[P_VMAX] + 1e-9 or abs(acc - e_f[d]) > prm[P_FEA_AMAX] + 1e-9:
+                if abs(vel) > prm[P_VMAX] + 1e-9 or abs(acc) > prm[P_FEA_AMAX] + 1e-9:
                     ok = False
             if not ok:
                 break
@@ -364,7 +364,7 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
         for d in range(3):
             a = 2.0 * (NBP[q, d] - p0[d] - v0[d] * tau) / (tau * tau)
             motions[nm, d] = a - efc[d]
-            if abs(a - e_f[d]) > amax_j + 1e-9 or abs(v0[d] + a * tau) > vmax + 1e-9:
+            if abs(a) > amax_j + 1e-9 or abs(v0[d] + a * tau) > vmax + 1e-9:
                 ok = False
         if ok:
             nm += 1
@@ -398,7 +398,7 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
             cnt[C_JUMP] += 1
             feasible = True
             for d in range(3):                                  # checkFea
-                if abs(a[d] - e_f[d]) > prm[P_FEA_AMAX] + 1e-9:
+                if abs(a[d]) > prm[P_FEA_AMAX] + 1e-9:
                     feasible = False
             if not feasible or clearance(esdf, mp, p1[0], p1[1], p1[2]) == -np.inf:
                 break

@@ -1,0 +1,186 @@
+"""`python -m kinojgm_onboard.bench flights`: the paper's Table II in the stepping SITL.
+
+Three methods fly the same forests, starts and goals under the disturbances [0, 2, 0] and
+[-1, 2, 0] m/s^2 plus noise (std 0.25, bound 0.5), through the same core the service
+runs (kinojgm_onboard.autonomy):
+- KinoJGM: Kino-JSS + GP-MPC;
+- Wu: Kino-RS + NMPC (the MPC with e_f, no GP);
+- Zhou + GP-MPC: Kino-RS + GP-MPC.
+The GP is trained first by the MPC benchmark's figure-eight flights (bench/mpc.py). A
+flight succeeds when the vehicle comes to rest within 0.5 m of the goal inside the time
+limit without touching a pillar. Flight time counts to arrival; the position error is
+the mean distance to the planned route's reference point over the flight.
+
+Differences from the paper's setup, stated: the forest is known to the planner from the
+start (the sensed sliding-window map is the service's, issue 5); forests have 249 pillars
+on the 40 x 40 x 5 m map by default (--obstacles).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+from pathlib import Path
+from typing import Optional, Sequence
+
+import numpy as np
+from tqdm import tqdm
+
+from kinojgm_onboard.autonomy import Autonomy
+from kinojgm_onboard.bench.mpc import train_gp
+from kinojgm_onboard.bench.report import format_table, write_json
+from kinojgm_onboard.config import ServiceConfig, VehicleParams
+from kinojgm_onboard.mapping.voxel_map import VoxelMap
+from sitl.autopilot import MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE
+from sitl.config import DisturbanceSettings, SensorSettings, SimConfig, WorldSettings
+from sitl.vehicle import SimVehicle
+
+METHODS = {  # name: (planner, mpc model)
+    "KinoJGM": ("kino_jss", "gp_mpc"),
+    "Wu": ("kino_rs", "nmpc"),
+    "Zhou + GP-MPC": ("kino_rs", "gp_mpc"),
+}
+DISTURBANCES = [(0.0, 2.0, 0.0), (-1.0, 2.0, 0.0)]
+TICK_S = 0.05
+
+
+def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
+           limit_s: float, margin_m: float) -> dict:
+    planner, model = METHODS[method]
+    cfg = ServiceConfig()
+    cfg = dataclasses.replace(
+        cfg, mpc=dataclasses.replace(cfg.mpc, model=model),
+        planning=dataclasses.replace(cfg.planning, search=dataclasses.replace(
+            cfg.planning.search, margin_m=margin_m)))
+    sim = SimVehicle(SimConfig(
+        world=WorldSettings(obstacles=obstacles, seed=seed, start_W_m=tuple(start),
+                            goal_W_m=tuple(goal)),
+        disturbance=DisturbanceSettings(nominal_W_mps2=tuple(disturbance),
+                                        noise_sigma_mps2=0.25),
+        sensor=SensorSettings(enabled=False)))
+    sim.xs[2] = start[2]                                  # hovering at the start
+    sim.xs[13:] = sim.physics.vehicle.mass_kg * 9.81 / 4
+    sim.command(MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
+    for _ in range(3):
+        sim.set_attitude_target([1.0, 0, 0, 0], sim.physics.vehicle.hover_thrust)
+        sim.advance(sim.t_s + 0.02)
+    sim.command(MAV_CMD_DO_SET_MODE, (1.0, 6.0, 0.0))
+    world = sim.world
+    vmap = VoxelMap.from_boxes(world.boxes, world.origin_m, world.size_m,
+                               cfg.planning.map_resolution_m)
+    auto = Autonomy(cfg, vmap, gp if model == "gp_mpc" else None,
+                    np.random.default_rng(seed), planner=planner, clock=time.perf_counter)
+    auto.set_goal(np.asarray(goal, float))
+    t0 = sim.t_s
+    errors, path = [], []
+    arrived = False
+    while sim.t_s - t0 < limit_s:
+        sp = auto.step(sim.t_s, sim.xs[:13].copy(), sim.force_estimate_W())
+        sim.set_attitude_target(sp.q_WB, sp.thrust, w_B_radps=sp.w_B_radps)
+        sim.advance(sim.t_s + TICK_S)
+        path.append(sim.p_W_m.copy())
+        route = auto.state.route
+        if route is not None:
+            ref = route.state_at(np.array([sim.t_s - route.t0_s]))[0][0]
+            errors.append(float(np.linalg.norm(sim.p_W_m - ref)))
+        if sim.collisions:
+            break
+        if np.linalg.norm(sim.p_W_m - goal) < 0.5 and np.linalg.norm(sim.v_W_mps) < 0.5:
+            arrived = True
+            break
+    return {"method": method, "disturbance": list(disturbance), "seed": seed,
+            "success": bool(arrived and sim.collisions == 0),
+            "flight_time_s": float(sim.t_s - t0), "collisions": int(sim.collisions),
+            "mean_error_m": float(np.mean(errors)) if errors else None,
+            "min_clearance_m": float(sim.min_clearance_m), "plans": auto.state.plans,
+            "plan_failures": auto.state.plan_failures, "path": np.array(path),
+            "boxes": world.boxes}
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m kinojgm_onboard.bench flights",
+                                description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--flights", type=int, default=10, help="flights per method and "
+                                                            "disturbance")
+    p.add_argument("--quick", action="store_true", help="3 flights each, short GP training")
+    p.add_argument("--obstacles", type=int, default=249)
+    p.add_argument("--margin", type=float, default=0.2, help="planning clearance beyond the "
+                                                              "vehicle radius (m)")
+    p.add_argument("--limit", type=float, default=60.0, help="time limit per flight (s)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json")
+    p.add_argument("--plot")
+    args = p.parse_args(argv)
+    n = 3 if args.quick else args.flights
+    vehicle = VehicleParams()
+    gp, _ = train_gp(vehicle, args.quick, args.seed)
+    rng = np.random.default_rng(args.seed)
+    cases = [(int(args.seed * 1000 + i), np.array([-18.0, rng.uniform(-12, 12), 1.0]),
+              np.array([18.0, rng.uniform(-12, 12), 1.0])) for i in range(n)]
+    records = []
+    with tqdm(total=n * len(METHODS) * len(DISTURBANCES), desc="flights", unit="flight") as bar:
+        for dist in DISTURBANCES:
+            for method in METHODS:
+                for seed, start, goal in cases:
+                    records.append(flight(method, dist, args.obstacles, seed, start, goal, gp,
+                                          args.limit, args.margin))
+                    bar.update(1)
+    results = []
+    for dist in DISTURBANCES:
+        for method in METHODS:
+            rec = [r for r in records if r["method"] == method and r["disturbance"] == list(dist)]
+            ok = [r for r in rec if r["success"]]
+            errs = [r["mean_error_m"] for r in rec if r["mean_error_m"] is not None]
+            results.append({
+                "method": method, "disturbance": list(dist), "n": len(rec),
+                "success_rate": len(ok) / len(rec),
+                "flight_time_s": float(np.mean([r["flight_time_s"] for r in ok])) if ok else None,
+                "mean_error_m": float(np.mean(errs)) if errs else None,
+                "collisions": int(sum(r["collisions"] for r in rec)),
+            })
+    rows = [[str(r["disturbance"]), r["method"], r["n"], f"{100 * r['success_rate']:.0f}%",
+             "-" if r["flight_time_s"] is None else f"{r['flight_time_s']:.2f}",
+             "-" if r["mean_error_m"] is None else f"{r['mean_error_m']:.3f}", r["collisions"]]
+            for r in results]
+    print(format_table(["disturbance", "method", "n", "success", "time (s)", "err (m)",
+                        "collisions"], rows))
+    if args.json:
+        write_json(args.json, {"obstacles": args.obstacles, "margin_m": args.margin,
+                               "limit_s": args.limit, "gp_inducing": gp.inducing,
+                               "results": results,
+                               "flights": [{k: v for k, v in r.items()
+                                            if k not in ("path", "boxes")} for r in records]})
+        print(f"wrote {args.json}")
+    if args.plot:
+        _plot(args.plot, records, cases)
+    return 0
+
+
+def _plot(directory: str, records: list[dict], cases) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    colours = {"KinoJGM": "tab:blue", "Wu": "tab:orange", "Zhou + GP-MPC": "tab:green"}
+    for dist in DISTURBANCES:
+        seed = cases[0][0]
+        recs = [r for r in records if r["seed"] == seed and r["disturbance"] == list(dist)]
+        fig, ax = plt.subplots(figsize=(8, 8))
+        for b in recs[0]["boxes"]:
+            ax.add_patch(Rectangle((b[0], b[1]), b[3] - b[0], b[4] - b[1], color="0.6"))
+        for r in recs:
+            ax.plot(r["path"][:, 0], r["path"][:, 1], color=colours[r["method"]], lw=1.5,
+                    label=f"{r['method']}: {'ok' if r['success'] else 'fail'}, "
+                          f"{r['flight_time_s']:.1f} s, err {r['mean_error_m'] or 0:.2f} m")
+        ax.plot(*cases[0][1][:2], "go")
+        ax.plot(*cases[0][2][:2], "r*", ms=12)
+        ax.set(xlim=(-20, 20), ylim=(-20, 20), aspect="equal", xlabel="x [m]", ylabel="y [m]",
+               title=f"flights in disturbance {list(dist)} m/s^2 + noise")
+        ax.legend(loc="upper left", fontsize=8)
+        fig.tight_layout()
+        fig.savefig(out / f"flights_{dist[0]:+.0f}_{dist[1]:+.0f}.png", dpi=100)
+        plt.close(fig)

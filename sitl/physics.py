@@ -52,7 +52,7 @@ def _step_function(vehicle: VehicleParams, physics: PhysicsSettings,
     xs = ca.SX.sym("xs", NXS)
     cmd = ca.SX.sym("cmd", NCMD)
     a_ext = ca.SX.sym("a_ext", 3)
-    x, rotor = xs[0:NX], xs[NX:NXS]
+    x = xs[0:NX]
     q, w = x[6:10], x[10:13]
     J = np.asarray(vehicle.inertia_kgm2)
 

@@ -17,8 +17,10 @@ from typing import Optional
 
 import numpy as np
 
+from kinojgm_onboard.config import G_MPS2
 from kinojgm_onboard.model import hover_state
-from sitl.autopilot import AttitudeSetpoint, PositionSetpoint, Px4Autopilot
+from sitl.autopilot import (MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE,
+                            AttitudeSetpoint, PositionSetpoint, Px4Autopilot)
 from sitl.config import SimConfig
 from sitl.depth_sensor import DepthSensor
 from sitl.disturbance import Disturbance, force_estimate
@@ -95,6 +97,17 @@ class SimVehicle:
     def command(self, command: int, params: tuple[float, ...]) -> int:
         """A flight command (MAV_CMD number and params); returns its MAV_RESULT."""
         return self.autopilot.on_command(self.t_s, command, params)
+
+    def hover_in_offboard(self, p_W_m: np.ndarray) -> None:
+        """Put the vehicle hovering at p (3,), armed, in OFFBOARD with a setpoint stream
+        primed: where in-process flights and benchmarks start."""
+        self.xs[:13] = hover_state(np.asarray(p_W_m, float))
+        self.xs[13:] = self.physics.vehicle.mass_kg * G_MPS2 / 4.0
+        self.command(MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
+        for _ in range(3):
+            self.set_attitude_target([1.0, 0.0, 0.0, 0.0], self.physics.vehicle.hover_thrust)
+            self.advance(self.t_s + 0.02)
+        self.command(MAV_CMD_DO_SET_MODE, (1.0, 6.0, 0.0))
 
     # ------------------------------------------------------------------ time
     def advance(self, t_end_s: float) -> None:

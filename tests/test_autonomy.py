@@ -9,7 +9,6 @@ import numpy as np
 from kinojgm_onboard.autonomy import Autonomy
 from kinojgm_onboard.config import ServiceConfig
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
-from sitl.autopilot import MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE
 from sitl.config import DisturbanceSettings, SensorSettings, SimConfig, WorldSettings
 from sitl.vehicle import SimVehicle
 
@@ -22,13 +21,7 @@ def _airborne_sim(obstacles: int, wind) -> SimVehicle:
                             goal_W_m=tuple(GOAL)),
         disturbance=DisturbanceSettings(nominal_W_mps2=wind, noise_sigma_mps2=0.25),
         sensor=SensorSettings(enabled=False)))
-    sim.xs[2] = 1.0                                   # start hovering at 1 m
-    sim.xs[13:] = sim.physics.vehicle.mass_kg * 9.81 / 4
-    sim.command(MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
-    for _ in range(3):
-        sim.set_attitude_target([1, 0, 0, 0], sim.physics.vehicle.hover_thrust)
-        sim.advance(sim.t_s + 0.02)
-    sim.command(MAV_CMD_DO_SET_MODE, (1.0, 6.0, 0.0))
+    sim.hover_in_offboard(np.array([-18.0, 0.0, 1.0]))
     return sim
 
 

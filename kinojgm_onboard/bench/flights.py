@@ -32,7 +32,6 @@ from kinojgm_onboard.bench.mpc import train_gp
 from kinojgm_onboard.bench.report import format_table, write_json
 from kinojgm_onboard.config import ServiceConfig, VehicleParams
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
-from sitl.autopilot import MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE
 from sitl.config import DisturbanceSettings, SensorSettings, SimConfig, WorldSettings
 from sitl.vehicle import SimVehicle
 
@@ -59,13 +58,7 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
         disturbance=DisturbanceSettings(nominal_W_mps2=tuple(disturbance),
                                         noise_sigma_mps2=0.25),
         sensor=SensorSettings(enabled=False)))
-    sim.xs[2] = start[2]                                  # hovering at the start
-    sim.xs[13:] = sim.physics.vehicle.mass_kg * 9.81 / 4
-    sim.command(MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
-    for _ in range(3):
-        sim.set_attitude_target([1.0, 0, 0, 0], sim.physics.vehicle.hover_thrust)
-        sim.advance(sim.t_s + 0.02)
-    sim.command(MAV_CMD_DO_SET_MODE, (1.0, 6.0, 0.0))
+    sim.hover_in_offboard(start)
     world = sim.world
     vmap = VoxelMap.from_boxes(world.boxes, world.origin_m, world.size_m,
                                cfg.planning.map_resolution_m)

@@ -35,7 +35,6 @@ from kinojgm_onboard.control.gp import GPResidual, ResidualBuffer
 from kinojgm_onboard.control.mpc import GPMPC, MPCStatus
 from kinojgm_onboard.model import hover_state
 from kinojgm_onboard.rotation import quat_to_rotmat, thrust_to_attitude
-from sitl.autopilot import MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE
 from sitl.config import DisturbanceSettings, SensorSettings, SimConfig
 from sitl.vehicle import SimVehicle
 
@@ -65,13 +64,7 @@ def _sim(wind, noise, seed) -> SimVehicle:
                     sensor=SensorSettings(enabled=False))
     cfg = dataclasses.replace(cfg, world=dataclasses.replace(cfg.world, seed=seed))
     v = SimVehicle(cfg, start_W_m=CENTRE + np.array([0.0, 0.0, -2.0]))
-    v.xs[0:3] = figure_eight(np.array([0.0]), 0.5, np.zeros(3))[0, 0:3]   # start in the air
-    v.xs[13:] = v.physics.vehicle.mass_kg * G_MPS2 / 4
-    v.command(MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
-    for _ in range(3):
-        v.set_attitude_target([1.0, 0, 0, 0], v.physics.vehicle.hover_thrust)
-        v.advance(v.t_s + 0.02)
-    v.command(MAV_CMD_DO_SET_MODE, (1.0, 6.0, 0.0))
+    v.hover_in_offboard(CENTRE)          # the figure-eight starts at its centre
     return v
 
 

@@ -175,7 +175,6 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
         st = (*arrays, cnt, closed, open_index, taus)
         status = K.run(st, esdf, mp, dims, prm, exp.kind, goal, e_f, exp.inputs, init_acc,
                        moving, exp.tilts, exp.cuboid, noise, CHUNK, coef, tshot)
-        moving = moving and cnt[K.C_EXP] == 0
         if status == K.MEMORY:
             arrays = _grow(arrays)
             taus = np.concatenate([taus, np.empty(len(taus))])
@@ -198,7 +197,7 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
     if best >= 0:
         route = _route(problem, e_f, best, P, V, PAR, A0, AN, ACC, taus, None)
         return SearchResult(SearchStatus.NEAR_GOAL, route, **counts)
-    return SearchResult(SearchStatus.BUDGET if status in (K.BUDGET,) else SearchStatus.NO_PATH,
+    return SearchResult(SearchStatus.BUDGET if status == K.BUDGET else SearchStatus.NO_PATH,
                         None, **counts)
 
 

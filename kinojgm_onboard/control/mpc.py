@@ -163,9 +163,7 @@ class GPMPC:
                 rows.append(ca.mtimes(A_k, xs[k][0:3]) - cb[:, k] - ss[k])
                 is_eq += [False] * K
         J = ca.jacobian(r, w)
-        H = ca.mtimes(J.T, J)
-        if s.qp_solver != "hpipm":
-            H = ca.triu(H)
+        H = ca.mtimes(J.T, J)                      # Gauss-Newton Hessian, full symmetric
         grad = ca.mtimes(J.T, r) + ca.gradient(lin, w)
         G = ca.vertcat(*rows)
         A = ca.jacobian(G, w)

@@ -11,6 +11,7 @@ sockets or clocks: the service feeds it the wall clock, the benchmarks a simulat
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable, Optional
 
@@ -55,7 +56,7 @@ class AutonomyState:
     last_plan_status: str = ""
     replan_reason: str = ""
     mpc: Optional[MPCOutput] = None
-    events: list = field(default_factory=list)
+    events: deque = field(default_factory=lambda: deque(maxlen=64))   # (t_s, text)
 
 
 class Autonomy:
@@ -78,14 +79,15 @@ class Autonomy:
         self.state = AutonomyState()
         # planning time is bounded by a clock; the core takes it as an argument
         self._clock = clock or (lambda: 0.0)
-        self._corridor_cache: dict[int, list] = {}   # id(route) -> its polyhedra
+        self._corridor_cache: list[tuple[KinoRoute, list]] = []   # (route, its polyhedra)
         self._next_plan_s = -np.inf
         self.plan_retry_s = 0.5   # after a failed plan, hold and try again this much later
         self.commit_s = 0.3       # replans start this far along the committed route
 
     def set_goal(self, goal_W_m: np.ndarray) -> None:
         self.goal = np.asarray(goal_W_m, float)
-        self.state.route = None
+        self.state.route = self.state.next_route = None
+        self._next_plan_s = -np.inf
 
     # ------------------------------------------------------------------ plan
     def _plan(self, t_s: float, p: np.ndarray, v: np.ndarray, e_f: np.ndarray,
@@ -150,19 +152,20 @@ class Autonomy:
         return Corridor.from_polyhedra(stages, N + 1, self.mpc.K)
 
     def _polys_for(self, route: KinoRoute) -> list:
-        cache = self._corridor_cache
-        if id(route) not in cache:
-            live = {id(r) for r in (self.state.route, self.state.next_route) if r is not None}
-            for k in [k for k in cache if k not in live]:
-                del cache[k]
-            t = np.append(np.arange(0.0, route.duration_s, CORRIDOR_DT_S), route.duration_s)
-            pts = route.state_at(t)[0]
-            step = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-            pts = np.vstack([pts[0], pts[1:][step > 1e-3]]) if np.any(step > 1e-3) else \
-                np.vstack([pts[0], pts[0] + [1e-3, 0, 0]])
-            cache[id(route)] = [p.shrunk(self.cfg.vehicle.radius_m)
-                                for p in safe_corridor(self.vmap, pts)]
-        return cache[id(route)]
+        """The route's corridor polyhedra, built on first use; only live routes are kept."""
+        for cached, polys in self._corridor_cache:
+            if cached is route:
+                return polys
+        t = np.append(np.arange(0.0, route.duration_s, CORRIDOR_DT_S), route.duration_s)
+        pts = route.state_at(t)[0]
+        step = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        pts = np.vstack([pts[0], pts[1:][step > 1e-3]]) if np.any(step > 1e-3) else \
+            np.vstack([pts[0], pts[0] + [1e-3, 0, 0]])
+        polys = [p.shrunk(self.cfg.vehicle.radius_m) for p in safe_corridor(self.vmap, pts)]
+        live = (self.state.route, self.state.next_route)
+        self._corridor_cache = [(r, q) for r, q in self._corridor_cache
+                                if any(r is l for l in live)] + [(route, polys)]
+        return polys
 
     # ------------------------------------------------------------------ tick
     def step(self, t_s: float, x: np.ndarray, e_f: np.ndarray,

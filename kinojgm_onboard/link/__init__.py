@@ -1,0 +1,1 @@
+"""Link: MAVLink to and from the flight controller (sans-IO codec; transports to come)."""

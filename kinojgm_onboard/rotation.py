@@ -22,12 +22,6 @@ def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     ], axis=-1)
 
 
-def quat_conj(q: np.ndarray) -> np.ndarray:
-    """Conjugate (the inverse of a unit quaternion), shape (..., 4)."""
-    q = np.asarray(q, float)
-    return q * np.array([1.0, -1.0, -1.0, -1.0])
-
-
 def quat_normalize(q: np.ndarray) -> np.ndarray:
     """Unit quaternion with non-negative w, shape (..., 4)."""
     q = np.asarray(q, float)

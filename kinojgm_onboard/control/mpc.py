@@ -139,7 +139,6 @@ class GPMPC:
         cA = ca.SX.sym("cA", K * 3, N + 1)
         cb = ca.SX.sym("cb", K, N + 1)
         p = ca.vertcat(x_hat, ca.vec(xref), e_f, ca.vec(cA), ca.vec(cb))
-        self.np_ = p.shape[0]
         qd = np.concatenate([[s.weight_position] * 3, [s.weight_velocity] * 3,
                              [s.weight_attitude] * 4, [s.weight_rates] * 3])
         sq, sqN = np.sqrt(qd), np.sqrt(qd * s.terminal_scale)

@@ -112,10 +112,3 @@ class VoxelMap:
         safe = np.where(ok[..., None], idx, 0)
         d = esdf[safe[..., 0], safe[..., 1], safe[..., 2]].astype(float) - self.error_m
         return np.where(ok, d, -np.inf)
-
-    def is_occupied_index(self, idx: np.ndarray) -> np.ndarray:
-        """Occupancy of voxel indices (..., 3); outside the map counts as free."""
-        shape = np.asarray(self.shape)
-        ok = np.all((idx >= 0) & (idx < shape), axis=-1)
-        safe = np.where(ok[..., None], idx, 0)
-        return ok & self.occupied[safe[..., 0], safe[..., 1], safe[..., 2]]

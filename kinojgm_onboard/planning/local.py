@@ -36,10 +36,6 @@ class RouteSlice:
     def empty(self) -> bool:
         return len(self.t_s) < 2
 
-    @property
-    def end_m(self) -> np.ndarray:
-        return self.p_W_m[-1]
-
 
 @dataclass(frozen=True)
 class LocalPlan:

@@ -1,0 +1,34 @@
+"""Zenoh payloads: the documented layouts round-trip, and malformed payloads are refused."""
+
+import json
+
+import numpy as np
+import pytest
+
+from kinojgm_onboard.telemetry.payloads import (ForceEstimate, PayloadError, PointCloud,
+                                                decode_force, decode_points, encode_force,
+                                                encode_points)
+
+
+def test_point_cloud_round_trips_and_refuses_bad_payloads():
+    pts = np.random.default_rng(0).normal(size=(50, 3)).astype(np.float32)
+    cloud = PointCloud(1.5, np.array([1.0, 2.0, 3.0]), np.array([1.0, 0, 0, 0]), pts)
+    data = encode_points(cloud)
+    assert len(data) == 48 + 12 * 50
+    back = decode_points(data)
+    assert back.t_s == 1.5 and np.array_equal(back.points_W_m, pts)
+    assert back.p_W_m == pytest.approx([1.0, 2.0, 3.0])
+    for bad in (data[:20], b"XXXX" + data[4:], data[:-4]):
+        with pytest.raises(PayloadError):
+            decode_points(bad)
+
+
+def test_force_estimate_round_trips_and_refuses_bad_payloads():
+    est = decode_force(encode_force(ForceEstimate(2.0, np.array([0.0, 2.0, 0.0]), "sitl")))
+    assert est.e_f_W_mps2 == pytest.approx([0.0, 2.0, 0.0]) and est.source == "sitl"
+    for bad in (b"not json", json.dumps({"t_s": 1.0}).encode(),
+                json.dumps({"t_s": 1.0, "e_f_W_mps2": [0, 1]}).encode(),
+                json.dumps({"t_s": 1.0, "e_f_W_mps2": [0, "nan", 0]}).encode(),
+                json.dumps({"t_s": 1.0, "e_f_W_mps2": [0, 1, 0], "frame": "NED"}).encode()):
+        with pytest.raises(PayloadError):
+            decode_force(bad)

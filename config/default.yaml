@@ -109,3 +109,91 @@ mpc:
   corridor_faces: 16
   # linear (exact) penalty on corridor slack; its quadratic penalty is 1 % of it [0.0 .. 1000000000.0]
   slack_weight: 1000.0
+
+# the MAVLink link
+link:
+  # udpin:HOST:PORT (listen; reply to the flight controller's address), udpout:HOST:PORT (send there), or serial:/dev/ttyXXX:BAUD
+  url: udpin:127.0.0.1:14540
+  # setpoint and mode conventions: px4 (OFFBOARD, body rates + thrust) or ardupilot (GUIDED_NOGPS, attitude + rates + thrust; set GUID_OPTIONS bit 3 so thrust is thrust)
+  autopilot: px4
+  # the flight controller's system id (the service takes it too) [1 .. 255]
+  fc_sysid: 1
+  # the flight controller's component id [1 .. 255]
+  fc_compid: 1
+  # system ids whose goals and commands are accepted (255: QGroundControl / MAVProxy, 245: MAVSDK); anything else is counted and refused [1 .. 255]
+  gcs_sysids: [255, 245]
+  # MAVLink 2 signing: a file holding the 32-byte secret key (raw, or 64 hex digits). With a key, outgoing messages are signed and goals and commands must be signed with it
+  signing_key_file: null
+  # ODOMETRY rate requested from the flight controller [5.0 .. 500.0]
+  odometry_rate_hz: 100.0
+  # HIGHRES_IMU rate requested (the force observer) [1.0 .. 500.0]
+  imu_rate_hz: 50.0
+  # SET_ATTITUDE_TARGET stream rate (PX4 needs >= 2 Hz; the service keeps it up in every state while it controls) [5.0 .. 500.0]
+  setpoint_rate_hz: 100.0
+  # no HEARTBEAT from the flight controller this long: the link is lost [0.2 .. 30.0]
+  heartbeat_timeout_s: 1.5
+  # wait this long for a COMMAND_ACK before a retry [0.05 .. 10.0]
+  command_timeout_s: 0.5
+  # retries of an unacknowledged command [0 .. 20]
+  command_retries: 3
+
+# zenoh in and out
+zenoh:
+  # open a zenoh session
+  enabled: true
+  # endpoints to listen on, e.g. tcp/127.0.0.1:7447
+  listen: []
+  # endpoints to connect to
+  connect: []
+  # multicast scouting (off in tests)
+  multicast: true
+  # rate of the state, MPC and health streams [0.1 .. 100.0]
+  telemetry_rate_hz: 10.0
+
+# the service's map
+mapping:
+  # min corner of the mission area, ENU [-100000.0 .. 100000.0]
+  origin_m: [-20.0, -20.0, 0.0]
+  # extent of the mission area (also the geofence) [1.0 .. 10000.0]
+  size_m: [40.0, 40.0, 5.0]
+  # a world .npz (boxes, origin, size) loaded as known obstacles at start-up
+  prior_file: null
+  # the distance field is kept exactly up to this distance and capped beyond it (incremental updates) [0.3 .. 10.0]
+  esdf_max_m: 1.5
+
+# the force estimate
+estimation:
+  # an external estimate older than this is stale; the observer takes over [0.01 .. 10.0]
+  external_timeout_s: 0.3
+  # low-pass time constant of the built-in observer [0.01 .. 10.0]
+  observer_time_constant_s: 0.3
+  # estimates are clipped to this per axis [0.1 .. 50.0]
+  max_force_mps2: 8.0
+
+# failsafe escalation
+failsafe:
+  # odometry older than this is stale [0.01 .. 5.0]
+  odometry_timeout_s: 0.2
+  # time in HOVER (the service holds the vehicle itself) before escalating [0.0 .. 60.0]
+  hover_s: 2.0
+  # time in the flight controller's HOLD before LAND [0.0 .. 600.0]
+  hold_s: 5.0
+  # no route to the goal for this long: escalate [0.1 .. 600.0]
+  no_route_s: 3.0
+  # consecutive failed MPC steps that escalate [1 .. 10000]
+  solver_failures: 10
+  # the fence is the mission area shrunk by this [0.0 .. 100.0]
+  geofence_margin_m: 0.3
+  # a control tick slower than this is a missed deadline (its setpoint is still used) [0.005 .. 1.0]
+  control_deadline_s: 0.04
+
+# goals, take-off, arrival
+mission:
+  # on a goal while landed: stream, OFFBOARD, arm, climb
+  auto_takeoff: true
+  # climb to this height above the start first [0.3 .. 50.0]
+  takeoff_height_m: 1.0
+  # at rest this close to the goal: arrived [0.05 .. 10.0]
+  arrival_radius_m: 0.4
+  # GPResidual .npz (mpc.model gp_mpc needs one; train it with `kinojgm-onboard train-gp`)
+  gp_model_file: null

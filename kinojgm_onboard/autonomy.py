@@ -11,6 +11,7 @@ sockets or clocks: the service feeds it the wall clock, the benchmarks a simulat
 
 from __future__ import annotations
 
+import threading
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable, Optional
@@ -25,7 +26,7 @@ from kinojgm_onboard.model import NX
 from kinojgm_onboard.planning.corridor import safe_corridor
 from kinojgm_onboard.planning.kino_jss import KinoJSS
 from kinojgm_onboard.planning.kino_rs import KinoRS
-from kinojgm_onboard.planning.local import LocalPlanner
+from kinojgm_onboard.planning.local import LocalPlan, LocalPlanner
 from kinojgm_onboard.planning.route import KinoRoute
 from kinojgm_onboard.planning.search import RoutePlanner, SearchProblem
 from kinojgm_onboard.rotation import thrust_to_attitude
@@ -44,6 +45,20 @@ class Setpoint:
     mpc_status: str
 
 
+@dataclass(frozen=True)
+class PlanRequest:
+    """A search to run: from (p, v, a) at t_s towards goal; base is the route it replaces."""
+
+    kind: str                         # "start", "restart" or "from_committed"
+    t_s: float
+    p: np.ndarray
+    v: np.ndarray
+    a: Optional[np.ndarray]
+    e_f: np.ndarray
+    goal: np.ndarray
+    base: Optional[KinoRoute]
+
+
 @dataclass
 class AutonomyState:
     """What the core reports each tick (telemetry)."""
@@ -51,6 +66,7 @@ class AutonomyState:
     route: Optional[KinoRoute] = None
     next_route: Optional[KinoRoute] = None        # takes over at its t0_s (from point H)
     committed: Optional[np.ndarray] = None        # (n, 3)
+    local: Optional[LocalPlan] = None             # whole / safe / committed routes
     plans: int = 0
     plan_failures: int = 0
     last_plan_status: str = ""
@@ -76,57 +92,116 @@ class Autonomy:
                                   horizon_s=config.mpc.horizon * config.mpc.dt_s * 2)
         self.mpc = GPMPC(config.vehicle, config.mpc, gp)
         self.goal: Optional[np.ndarray] = None
+        self.hold_W_m: Optional[np.ndarray] = None    # with no goal: hold here (None: at x)
         self.state = AutonomyState()
         # planning time is bounded by a clock; the core takes it as an argument
         self._clock = clock or (lambda: 0.0)
         self._corridor_cache: list[tuple[KinoRoute, list]] = []   # (route, its polyhedra)
         self._next_plan_s = -np.inf
+        self._lock = threading.Lock()   # route swaps: the search may run on another thread
         self.plan_retry_s = 0.5   # after a failed plan, hold and try again this much later
         self.commit_s = 0.3       # replans start this far along the committed route
 
     def set_goal(self, goal_W_m: np.ndarray) -> None:
         self.goal = np.asarray(goal_W_m, float)
+        self.hold_W_m = None
         self.state.route = self.state.next_route = None
         self._next_plan_s = -np.inf
 
-    # ------------------------------------------------------------------ plan
-    def _plan(self, t_s: float, p: np.ndarray, v: np.ndarray, e_f: np.ndarray,
-              a: Optional[np.ndarray] = None) -> Optional[KinoRoute]:
-        """A route from (p, v) starting at t_s, or None (the failure is recorded)."""
-        problem = SearchProblem(p.copy(), v.copy(), self.goal, e_f.copy(),
-                                start_a=np.zeros(3) if a is None else a.copy(), t0_s=t_s)
-        result = self.planner.plan(self.vmap, problem, self._clock)
-        self.state.plans += 1
-        self.state.last_plan_status = result.status.value + (f": {result.message}"
-                                                              if result.message else "")
-        if result.ok:
-            return result.route
-        self.state.plan_failures += 1
-        self.state.events.append((t_s, f"plan failed: {self.state.last_plan_status}"))
-        return None
+    def hold(self, p_W_m: Optional[np.ndarray]) -> None:
+        """Drop the goal and its route; hold the point p (3,), or wherever the vehicle is."""
+        self.goal = None
+        self.hold_W_m = None if p_W_m is None else np.asarray(p_W_m, float).copy()
+        self.state.route = self.state.next_route = None
+        self.state.local = None
+        self.state.committed = None
 
-    def _replan_from_committed(self, t_s: float, e_f: np.ndarray) -> None:
-        """FASTER's rule: keep flying the committed route and plan on from its end H."""
-        route = self.state.route
+    # ------------------------------------------------------------------ plan
+    def plan_request(self, t_s: float, x: np.ndarray, e_f: np.ndarray) -> Optional[PlanRequest]:
+        """Whether a (re)plan is due now (the local planner's triggers), and from where.
+
+        Cheap; the search itself is :meth:`solve`, which may run on another thread."""
+        x = np.asarray(x, float)
+        st = self.state
+        with self._lock:
+            self._take_over(t_s)
+            route, nxt = st.route, st.next_route
+        if self.goal is None or not np.all(np.isfinite(x)) or t_s < self._next_plan_s:
+            return None
+        goal = self.goal
+        if route is None:
+            return PlanRequest("start", t_s, x[0:3].copy(), x[3:6].copy(), None, e_f, goal,
+                               None)
+        if t_s - route.t0_s >= route.duration_s or nxt is not None:
+            return None
+        local = self.local.step(route, x[0:3], self.vmap)
+        st.local = local
+        st.committed = local.committed_route.p_W_m
+        if not local.replan_reason:
+            return None
+        st.replan_reason = local.replan_reason
+        if "off the route" in local.replan_reason:          # start again from here
+            return PlanRequest("restart", t_s, x[0:3].copy(), x[3:6].copy(), None, e_f, goal,
+                               route)
+        # FASTER's rule: keep flying the committed route and plan on from its end H
         t_h = min(t_s + self.commit_s, route.t0_s + route.duration_s)
         p, v, a = (arr[0] for arr in route.state_at(np.array([t_h - route.t0_s])))
-        new = self._plan(t_h, p, v, e_f, a)
-        if new is not None:
-            self.state.next_route = new
+        return PlanRequest("from_committed", t_h, p, v, a, e_f, goal, route)
+
+    def solve(self, req: PlanRequest) -> Optional[KinoRoute]:
+        """Run the search for a request: a route starting at req.t_s, or None."""
+        problem = SearchProblem(req.p.copy(), req.v.copy(), req.goal, np.array(req.e_f, float),
+                                start_a=np.zeros(3) if req.a is None else req.a.copy(),
+                                t0_s=req.t_s)
+        result = self.planner.plan(self.vmap, problem, self._clock)
+        st = self.state
+        st.plans += 1
+        st.last_plan_status = result.status.value + (f": {result.message}"
+                                                     if result.message else "")
+        if result.ok:
+            return result.route
+        st.plan_failures += 1
+        st.events.append((req.t_s, f"plan failed: {st.last_plan_status}"))
+        return None
+
+    def accept(self, t_s: float, req: PlanRequest, route: Optional[KinoRoute]) -> None:
+        """Install a search's result (requests for an old goal or route are dropped)."""
+        st = self.state
+        with self._lock:
+            if self.goal is not req.goal or st.route is not req.base:
+                return
+            if req.kind == "start":
+                st.route = route
+                if route is None:
+                    self._next_plan_s = t_s + self.plan_retry_s
+                return
+            if route is not None:
+                if req.kind == "restart":
+                    st.route = route
+                else:
+                    st.next_route = route
+            if st.next_route is None and st.route is not None and st.plan_failures and \
+                    st.last_plan_status != "reached":
+                self._next_plan_s = t_s + self.plan_retry_s
+
+    def _take_over(self, t_s: float) -> None:
+        st = self.state
+        if st.next_route is not None and t_s >= st.next_route.t0_s:
+            st.route, st.next_route = st.next_route, None
 
     # ------------------------------------------------------------- reference
-    def reference(self, t_s: float, x: np.ndarray, e_f: np.ndarray) -> np.ndarray:
-        """MPC reference (N + 1, 13) from the route (time-based), or a hold at x."""
+    def reference(self, t_s: float, x: np.ndarray, e_f: np.ndarray,
+                  route: Optional[KinoRoute], nxt: Optional[KinoRoute]) -> np.ndarray:
+        """MPC reference (N + 1, 13) from the route and its successor (time-based), or a
+        hold (at hold_W_m, else at x)."""
         N, dt = self.mpc.N, self.mpc.s.dt_s
         ref = np.zeros((N + 1, NX))
-        route = self.state.route
         if route is None:
-            ref[:, 0:3] = x[0:3]
+            ref[:, 0:3] = x[0:3] if self.hold_W_m is None else self.hold_W_m
             ref[:, 6] = 1.0
             return ref
         t_abs = t_s + dt * np.arange(N + 1)
         p, v, a = route.state_at(t_abs - route.t0_s)
-        nxt = self.state.next_route
         if nxt is not None:                       # the new route takes over at its start
             later = t_abs >= nxt.t0_s
             if np.any(later):
@@ -137,21 +212,19 @@ class Autonomy:
             ref[k, 6:10], _ = thrust_to_attitude(a[k] - e_f + [0.0, 0.0, G_MPS2], 0.0)
         return ref
 
-    def _corridor(self, t_s: float) -> Corridor:
+    def _corridor(self, t_s: float, route: KinoRoute, nxt: Optional[KinoRoute]) -> Corridor:
         """Each MPC stage gets the polyhedron of its own route time (old or next route)."""
         N, dt = self.mpc.N, self.mpc.s.dt_s
         stages = []
         for k in range(N + 1):
             t = t_s + k * dt
-            route = self.state.route
-            if self.state.next_route is not None and t >= self.state.next_route.t0_s:
-                route = self.state.next_route
-            polys = self._polys_for(route)
-            j = int(np.clip((t - route.t0_s) // CORRIDOR_DT_S, 0, len(polys) - 1))
+            stage_route = nxt if nxt is not None and t >= nxt.t0_s else route
+            polys = self._polys_for(stage_route, (route, nxt))
+            j = int(np.clip((t - stage_route.t0_s) // CORRIDOR_DT_S, 0, len(polys) - 1))
             stages.append(polys[j])
         return Corridor.from_polyhedra(stages, N + 1, self.mpc.K)
 
-    def _polys_for(self, route: KinoRoute) -> list:
+    def _polys_for(self, route: KinoRoute, live: tuple) -> list:
         """The route's corridor polyhedra, built on first use; only live routes are kept."""
         for cached, polys in self._corridor_cache:
             if cached is route:
@@ -162,41 +235,31 @@ class Autonomy:
         pts = np.vstack([pts[0], pts[1:][step > 1e-3]]) if np.any(step > 1e-3) else \
             np.vstack([pts[0], pts[0] + [1e-3, 0, 0]])
         polys = [p.shrunk(self.cfg.vehicle.radius_m) for p in safe_corridor(self.vmap, pts)]
-        live = (self.state.route, self.state.next_route)
         self._corridor_cache = [(r, q) for r, q in self._corridor_cache
                                 if any(r is l for l in live)] + [(route, polys)]
         return polys
 
     # ------------------------------------------------------------------ tick
-    def step(self, t_s: float, x: np.ndarray, e_f: np.ndarray,
-             state_age_s: float = 0.0) -> Setpoint:
-        """One control tick: x (13,) the estimate, e_f (3,) the force estimate."""
+    def control(self, t_s: float, x: np.ndarray, e_f: np.ndarray,
+                state_age_s: float = 0.0) -> Setpoint:
+        """The MPC tick alone: reference and corridor from the current routes, one RTI."""
         x = np.asarray(x, float)
         e_f = np.asarray(e_f, float)
-        st = self.state
-        if st.next_route is not None and t_s >= st.next_route.t0_s:
-            st.route, st.next_route = st.next_route, None
-        if self.goal is not None and np.all(np.isfinite(x)) and t_s >= self._next_plan_s:
-            if st.route is None:
-                st.route = self._plan(t_s, x[0:3], x[3:6], e_f)
-                if st.route is None:
-                    self._next_plan_s = t_s + self.plan_retry_s
-            elif t_s - st.route.t0_s < st.route.duration_s and st.next_route is None:
-                local = self.local.step(st.route, x[0:3], self.vmap)
-                st.committed = local.committed_route.p_W_m
-                if local.replan_reason:
-                    st.replan_reason = local.replan_reason
-                    if "off the route" in local.replan_reason:   # start again from here
-                        new = self._plan(t_s, x[0:3], x[3:6], e_f)
-                        if new is not None:
-                            st.route = new
-                    else:
-                        self._replan_from_committed(t_s, e_f)
-                    if st.next_route is None and st.route is not None and \
-                            st.plan_failures and st.last_plan_status != "reached":
-                        self._next_plan_s = t_s + self.plan_retry_s
-        ref = self.reference(t_s, x, e_f)
-        corridor = self._corridor(t_s) if self.state.route is not None else None
+        with self._lock:
+            self._take_over(t_s)
+            route, nxt = self.state.route, self.state.next_route
+        ref = self.reference(t_s, x, e_f, route, nxt)
+        corridor = self._corridor(t_s, route, nxt) if route is not None else None
         out = self.mpc.step(x, ref, e_f, corridor, state_age_s)
         self.state.mpc = out
         return Setpoint(t_s, out.q_WB, out.thrust, out.w_B_radps, out.status.value)
+
+    def step(self, t_s: float, x: np.ndarray, e_f: np.ndarray,
+             state_age_s: float = 0.0) -> Setpoint:
+        """One synchronous tick (benchmarks): plan if due, then control; x (13,), e_f (3,).
+
+        The service runs the same three parts, the search on its own thread."""
+        req = self.plan_request(t_s, x, e_f)
+        if req is not None:
+            self.accept(t_s, req, self.solve(req))
+        return self.control(t_s, x, e_f, state_age_s)

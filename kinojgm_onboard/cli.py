@@ -1,9 +1,24 @@
-"""`kinojgm-onboard`: the service's command line."""
+"""`kinojgm-onboard`: the service's command line.
+
+    kinojgm-onboard run --config FILE        fly (systemd runs this)
+    kinojgm-onboard check-config FILE        validate a config file
+    kinojgm-onboard default-config           every key with its default and doc
+    kinojgm-onboard build-solver [--config]  compile and cache the MPC (and the search)
+    kinojgm-onboard train-gp --out FILE      fit the GP residual on SITL training flights
+
+Exit codes: 0 done, 1 runtime failure, 2 bad configuration or arguments.
+"""
 
 from __future__ import annotations
 
 import argparse
+import asyncio
+import json
+import logging
+import signal
 import sys
+import time
+from pathlib import Path
 from typing import Optional, Sequence
 
 from kinojgm_onboard.config import ServiceConfig, load_service_config
@@ -14,24 +29,122 @@ Units are SI; frames ENU (world) and FLU (body).
 Regenerate with: kinojgm-onboard default-config > config/default.yaml
 """
 
+log = logging.getLogger("kinojgm")
+
+
+def _load(path: Optional[str]) -> tuple[ServiceConfig, Path]:
+    if path is None:
+        return ServiceConfig(), Path.cwd()
+    return load_service_config(path), Path(path).resolve().parent
+
+
+async def _run(config: ServiceConfig, config_dir: Path, stats_json: Optional[str]) -> int:
+    from kinojgm_onboard.service.app import OnboardService
+    service = OnboardService(config, config_dir)
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    try:
+        await service.start()
+    except (ValueError, OSError) as exc:
+        print(f"kinojgm-onboard: cannot start: {exc}", file=sys.stderr)
+        await service.stop()
+        return 2 if isinstance(exc, ValueError) else 1
+    print("kinojgm-onboard: running", flush=True)
+    await stop.wait()
+    log.info("stopping")
+    report = service.report()
+    await service.stop()
+    if stats_json:
+        Path(stats_json).parent.mkdir(parents=True, exist_ok=True)
+        Path(stats_json).write_text(json.dumps(report, indent=2, default=str) + "\n")
+    return 0
+
+
+def _build_solver(config: ServiceConfig, config_dir: Path) -> int:
+    import numpy as np
+
+    from kinojgm_onboard.control.gp import GPResidual
+    from kinojgm_onboard.control.mpc import GPMPC
+    from kinojgm_onboard.mapping.voxel_map import VoxelMap
+    from kinojgm_onboard.planning.kino_jss import KinoJSS
+    from kinojgm_onboard.planning.search import SearchProblem
+    gp = None
+    if config.mpc.model == "gp_mpc" and config.mission.gp_model_file:
+        gp_path = Path(config.mission.gp_model_file)
+        gp = GPResidual.load(gp_path if gp_path.is_absolute() else config_dir / gp_path)
+    elif config.mpc.model == "gp_mpc":
+        config = _with_model(config, "nmpc")
+    t0 = time.perf_counter()
+    mpc = GPMPC(config.vehicle, config.mpc, gp)
+    x = np.zeros(13)
+    x[6] = 1.0
+    ref = np.tile(x, (mpc.N + 1, 1))
+    mpc.step(x, ref, np.zeros(3))
+    t_mpc = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    vmap = VoxelMap.empty(np.zeros(3), (6.0, 6.0, 3.0), config.planning.map_resolution_m)
+    s = config.planning.search
+    jss = KinoJSS(s, config.planning.kino_jss, config.vehicle.radius_m + s.margin_m,
+                  np.random.default_rng(0))
+    jss.plan(vmap, SearchProblem(np.array([1.0, 1.0, 1.5]), np.zeros(3),
+                                 np.array([5.0, 5.0, 1.5]), np.zeros(3)), time.perf_counter)
+    print(f"MPC ({config.mpc.model}, {config.mpc.qp_solver}) built and solved in {t_mpc:.2f} s;"
+          f" search compiled / loaded in {time.perf_counter() - t0:.2f} s")
+    return 0
+
+
+def _with_model(config: ServiceConfig, model: str) -> ServiceConfig:
+    import dataclasses
+    return dataclasses.replace(config, mpc=dataclasses.replace(config.mpc, model=model))
+
+
+def _train_gp(out: str, quick: bool, seed: int) -> int:
+    from kinojgm_onboard.bench.mpc import train_gp
+    gp, (Z, _) = train_gp(ServiceConfig().vehicle, quick, seed)
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    gp.save(out)
+    print(f"{out}: GP residual from {len(Z)} samples, {gp.inducing} inducing points")
+    return 0
+
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    parser = argparse.ArgumentParser(prog="kinojgm-onboard", description=__doc__)
+    parser = argparse.ArgumentParser(prog="kinojgm-onboard", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="run the service")
+    run.add_argument("--config", required=True)
+    run.add_argument("--log-level", default="INFO")
+    run.add_argument("--stats-json", help="write loop timings and counters here on exit")
     check = sub.add_parser("check-config", help="validate a config file and exit")
     check.add_argument("file")
     sub.add_parser("default-config", help="print every setting with its default and its doc")
+    build = sub.add_parser("build-solver", help="compile and cache the MPC and the search")
+    build.add_argument("--config")
+    train = sub.add_parser("train-gp", help="fit the GP residual on SITL training flights")
+    train.add_argument("--out", required=True)
+    train.add_argument("--quick", action="store_true")
+    train.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
+    if args.command == "default-config":
+        print(render_yaml(ServiceConfig(), DEFAULT_HEADER), end="")
+        return 0
+    if args.command == "train-gp":
+        return _train_gp(args.out, args.quick, args.seed)
+    try:
+        config, config_dir = _load(getattr(args, "config", None) or getattr(args, "file", None))
+    except ConfigError as exc:
+        print(f"kinojgm-onboard: config error: {exc}", file=sys.stderr)
+        return 2
     if args.command == "check-config":
-        try:
-            load_service_config(args.file)
-        except ConfigError as exc:
-            print(f"kinojgm-onboard: config error: {exc}", file=sys.stderr)
-            return 2
         print(f"{args.file}: OK")
         return 0
-    print(render_yaml(ServiceConfig(), DEFAULT_HEADER), end="")
-    return 0
+    if args.command == "build-solver":
+        return _build_solver(config, config_dir)
+    logging.basicConfig(level=args.log_level.upper(),
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    return asyncio.run(_run(config, config_dir, args.stats_json))
 
 
 if __name__ == "__main__":

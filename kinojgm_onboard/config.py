@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Literal, Optional
 
 from kinojgm_onboard.settings import load_yaml, setting
 
@@ -136,6 +136,115 @@ class MPCSettings:
 
 
 @dataclass(frozen=True)
+class LinkSettings:
+    """The MAVLink link to the flight controller (link/)."""
+
+    url: str = setting("udpin:127.0.0.1:14540", "udpin:HOST:PORT (listen; reply to the flight "
+                                                 "controller's address), udpout:HOST:PORT "
+                                                 "(send there), or serial:/dev/ttyXXX:BAUD")
+    autopilot: Literal["px4", "ardupilot"] = setting(
+        "px4", "setpoint and mode conventions: px4 (OFFBOARD, body rates + thrust) or ardupilot "
+               "(GUIDED_NOGPS, attitude + rates + thrust; set GUID_OPTIONS bit 3 so thrust is "
+               "thrust)")
+    fc_sysid: int = setting(1, "the flight controller's system id (the service takes it too)",
+                            lo=1, hi=255)
+    fc_compid: int = setting(1, "the flight controller's component id", lo=1, hi=255)
+    gcs_sysids: tuple[int, ...] = setting(
+        (255, 245), "system ids whose goals and commands are accepted (255: QGroundControl / "
+                    "MAVProxy, 245: MAVSDK); anything else is counted and refused", lo=1, hi=255)
+    signing_key_file: Optional[str] = setting(
+        None, "MAVLink 2 signing: a file holding the 32-byte secret key (raw, or 64 hex "
+              "digits). With a key, outgoing messages are signed and goals and commands must be "
+              "signed with it")
+    odometry_rate_hz: float = setting(100.0, "ODOMETRY rate requested from the flight "
+                                            "controller", lo=5.0, hi=500.0)
+    imu_rate_hz: float = setting(50.0, "HIGHRES_IMU rate requested (the force observer)",
+                                 lo=1.0, hi=500.0)
+    setpoint_rate_hz: float = setting(100.0, "SET_ATTITUDE_TARGET stream rate (PX4 needs "
+                                             ">= 2 Hz; the service keeps it up in every state "
+                                             "while it controls)", lo=5.0, hi=500.0)
+    heartbeat_timeout_s: float = setting(1.5, "no HEARTBEAT from the flight controller this "
+                                              "long: the link is lost", lo=0.2, hi=30.0)
+    command_timeout_s: float = setting(0.5, "wait this long for a COMMAND_ACK before a retry",
+                                       lo=0.05, hi=10.0)
+    command_retries: int = setting(3, "retries of an unacknowledged command", lo=0, hi=20)
+
+
+@dataclass(frozen=True)
+class ZenohSettings:
+    """Zenoh: point clouds and force estimates in, telemetry out (the service flies on
+    without it)."""
+
+    enabled: bool = setting(True, "open a zenoh session")
+    listen: tuple[str, ...] = setting((), "endpoints to listen on, e.g. tcp/127.0.0.1:7447")
+    connect: tuple[str, ...] = setting((), "endpoints to connect to")
+    multicast: bool = setting(True, "multicast scouting (off in tests)")
+    telemetry_rate_hz: float = setting(10.0, "rate of the state, MPC and health streams",
+                                       lo=0.1, hi=100.0)
+
+
+@dataclass(frozen=True)
+class MappingSettings:
+    """The service's map: a fixed mission area, fused from depth clouds (and a prior)."""
+
+    origin_m: tuple[float, float, float] = setting((-20.0, -20.0, 0.0), "min corner of the "
+                                                   "mission area, ENU", lo=-1e5, hi=1e5)
+    size_m: tuple[float, float, float] = setting((40.0, 40.0, 5.0), "extent of the mission "
+                                                 "area (also the geofence)", lo=1.0, hi=1e4)
+    prior_file: Optional[str] = setting(None, "a world .npz (boxes, origin, size) loaded as "
+                                              "known obstacles at start-up")
+    esdf_max_m: float = setting(1.5, "the distance field is kept exactly up to this "
+                                     "distance and capped beyond it (incremental updates)",
+                                lo=0.3, hi=10.0)
+
+
+@dataclass(frozen=True)
+class EstimationSettings:
+    """The force estimate e_f: external (zenoh, VID-Fusion's place) or the observer."""
+
+    external_timeout_s: float = setting(0.3, "an external estimate older than this is stale; "
+                                             "the observer takes over", lo=0.01, hi=10.0)
+    observer_time_constant_s: float = setting(0.3, "low-pass time constant of the built-in "
+                                                   "observer", lo=0.01, hi=10.0)
+    max_force_mps2: float = setting(8.0, "estimates are clipped to this per axis", lo=0.1,
+                                    hi=50.0)
+
+
+@dataclass(frozen=True)
+class FailsafeSettings:
+    """Escalation after the MRS UAV System: hover, then the FC's hold, then land."""
+
+    odometry_timeout_s: float = setting(0.2, "odometry older than this is stale", lo=0.01,
+                                        hi=5.0)
+    hover_s: float = setting(2.0, "time in HOVER (the service holds the vehicle itself) before "
+                                  "escalating", lo=0.0, hi=60.0)
+    hold_s: float = setting(5.0, "time in the flight controller's HOLD before LAND", lo=0.0,
+                            hi=600.0)
+    no_route_s: float = setting(3.0, "no route to the goal for this long: escalate", lo=0.1,
+                                hi=600.0)
+    solver_failures: int = setting(10, "consecutive failed MPC steps that escalate", lo=1,
+                                   hi=10000)
+    geofence_margin_m: float = setting(0.3, "the fence is the mission area shrunk by this",
+                                       lo=0.0, hi=100.0)
+    control_deadline_s: float = setting(0.04, "a control tick slower than this is a missed "
+                                              "deadline (its setpoint is still used)",
+                                        lo=0.005, hi=1.0)
+
+
+@dataclass(frozen=True)
+class MissionSettings:
+    """What the service does with a goal."""
+
+    auto_takeoff: bool = setting(True, "on a goal while landed: stream, OFFBOARD, arm, climb")
+    takeoff_height_m: float = setting(1.0, "climb to this height above the start first",
+                                      lo=0.3, hi=50.0)
+    arrival_radius_m: float = setting(0.4, "at rest this close to the goal: arrived", lo=0.05,
+                                      hi=10.0)
+    gp_model_file: Optional[str] = setting(None, "GPResidual .npz (mpc.model gp_mpc needs one; "
+                                                 "train it with `kinojgm-onboard train-gp`)")
+
+
+@dataclass(frozen=True)
 class ServiceConfig:
     """Root of config/default.yaml."""
 
@@ -143,6 +252,12 @@ class ServiceConfig:
     vehicle: VehicleParams = setting(VehicleParams(), "the vehicle's physical parameters")
     planning: PlanningSettings = setting(PlanningSettings(), "route search and mapping")
     mpc: MPCSettings = setting(MPCSettings(), "the tracking MPC")
+    link: LinkSettings = setting(LinkSettings(), "the MAVLink link")
+    zenoh: ZenohSettings = setting(ZenohSettings(), "zenoh in and out")
+    mapping: MappingSettings = setting(MappingSettings(), "the service's map")
+    estimation: EstimationSettings = setting(EstimationSettings(), "the force estimate")
+    failsafe: FailsafeSettings = setting(FailsafeSettings(), "failsafe escalation")
+    mission: MissionSettings = setting(MissionSettings(), "goals, take-off, arrival")
 
 
 def load_service_config(path: str | Path) -> ServiceConfig:

@@ -60,6 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="local address of the onboard link (PX4 SITL: 14580)")
     p.add_argument("--bind-gcs", default="127.0.0.1:18570",
                    help="local address of the GCS link (PX4 SITL: 18570)")
+    p.add_argument("--onboard-pty", action="store_true",
+                   help="make the onboard link a pseudo-terminal (a UART stand-in) and print "
+                        "its device instead of using UDP")
     p.add_argument("--vehicle", help="vehicle name in zenoh keys (default uav1)")
     p.add_argument("--no-zenoh", action="store_true", help="do not publish on zenoh")
     p.add_argument("--zenoh-listen", action="append", default=None, help="zenoh listen endpoint")
@@ -106,8 +109,8 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
     return cfg
 
 
-async def serve(cfg: SimConfig, bind: dict[str, tuple[str, int]], save_world: Optional[str]) \
-        -> int:
+async def serve(cfg: SimConfig, bind: dict[str, tuple[str, int]], save_world: Optional[str],
+                onboard_pty: bool = False) -> int:
     world = make_world(cfg)
     if save_world:
         world.save(save_world)
@@ -117,7 +120,9 @@ async def serve(cfg: SimConfig, bind: dict[str, tuple[str, int]], save_world: Op
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
-    await sitl.start(bind)
+    await sitl.start(bind, onboard_pty)
+    if sitl.pty_device:
+        print(f"sitl: MAVLink onboard link on serial {sitl.pty_device}", flush=True)
     for name, local in sitl.local_addresses.items():
         remote = cfg.link.onboard if name == "onboard" else cfg.link.gcs
         print(f"sitl: MAVLink {name} link listening on udp {local[0]}:{local[1]}, "
@@ -161,7 +166,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(f"sitl: error: {exc}", file=sys.stderr)
         return 2
     try:
-        return asyncio.run(serve(cfg, bind, args.save_world))
+        return asyncio.run(serve(cfg, bind, args.save_world, args.onboard_pty))
     except OSError as exc:
         print(f"sitl: error: {exc}", file=sys.stderr)
         return 2

@@ -93,6 +93,7 @@ class LinkStats:
     rx_unhandled: int = 0
     commands: int = 0
     acks_sent: int = 0
+    forwarded: int = 0
     tx_messages: int = 0
     by_type: dict[str, int] = field(default_factory=dict)
 
@@ -107,6 +108,7 @@ class _Link:
         self.next_due_s: dict[int, float] = {mid: 0.0 for mid in self.interval_s}
         self.stats = LinkStats()
         self.outbox: list[bytes] = []
+        self.stream_parser = _new_parser()       # serial links: frames span reads
 
     def send(self, msg: mavlink.MAVLink_message) -> None:
         self.outbox.append(msg.pack(self.encoder))
@@ -141,8 +143,7 @@ class MavlinkAutopilot:
         link = self.links[link_name]
         # A MAVLink frame never spans UDP datagrams: parse each one afresh, so a torn
         # frame cannot swallow the next datagram's messages.
-        parser = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
-        parser.robust_parsing = True
+        parser = _new_parser()
         try:
             msgs = parser.parse_buffer(data) or []
         except Exception:  # pymavlink raises on some framing errors even when robust
@@ -150,6 +151,18 @@ class MavlinkAutopilot:
             return
         if parser.buf_len() > 0:
             link.stats.rx_truncated += 1
+        for msg in msgs:
+            self._dispatch(link, msg, t_s)
+
+    def receive_stream(self, link_name: str, data: bytes, t_s: float) -> None:
+        """Handle bytes read from a serial link (frames may continue in the next read)."""
+        link = self.links[link_name]
+        try:
+            msgs = link.stream_parser.parse_buffer(data) or []
+        except Exception:
+            link.stats.rx_bad_frames += 1
+            link.stream_parser = _new_parser()
+            return
         for msg in msgs:
             self._dispatch(link, msg, t_s)
 
@@ -163,6 +176,8 @@ class MavlinkAutopilot:
             return
         link.stats.rx_messages += 1
         link.stats.by_type[kind] = link.stats.by_type.get(kind, 0) + 1
+        if self._forward(link, msg):
+            return
         handler = self._handlers.get(kind)
         if handler is None:
             if kind not in self._passive:
@@ -173,6 +188,22 @@ class MavlinkAutopilot:
         except (ValueError, TypeError, OverflowError, IndexError) as exc:
             link.stats.rx_malformed += 1
             log.debug("dropped malformed %s: %s", kind, exc)
+
+    def _forward(self, link: _Link, msg) -> bool:
+        """PX4's MAV_x_FORWARD: pass on what is not addressed to the autopilot alone (a
+        ground station's goal for the onboard computer, its heartbeats); returns True when
+        the message was for another component only."""
+        target_sys = getattr(msg, "target_system", 0)
+        target_comp = getattr(msg, "target_component", 0)
+        for_us_only = target_sys == SYSTEM_ID and target_comp == COMPONENT_ID
+        if for_us_only or len(self.links) < 2:
+            return False
+        data = bytes(msg.get_msgbuf())
+        for other in self.links.values():
+            if other is not link:
+                other.outbox.append(data)
+                other.stats.forwarded += 1
+        return target_sys not in (0, SYSTEM_ID) or target_comp not in (0, COMPONENT_ID)
 
     def _for_us(self, link: _Link, msg) -> bool:
         ok = msg.target_system in (0, SYSTEM_ID) and getattr(msg, "target_component", 0) in (
@@ -394,6 +425,12 @@ class MavlinkAutopilot:
 
     def stats(self) -> dict[str, LinkStats]:
         return {name: link.stats for name, link in self.links.items()}
+
+
+def _new_parser() -> mavlink.MAVLink:
+    parser = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
+    parser.robust_parsing = True
+    return parser
 
 
 def _ms(t_s: float) -> int:

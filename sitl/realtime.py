@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import os
 import time
+import tty
 from typing import Optional
 
 from kinojgm_onboard.telemetry.payloads import (ForceEstimate, PointCloud, encode_force,
@@ -65,6 +67,41 @@ class _UdpLink(asyncio.DatagramProtocol):
                 self.transport.sendto(data, peer)
 
 
+class _PtyLink:
+    """The onboard link as a pseudo-terminal: the SITL holds the master end; the service
+    opens ``device`` (the slave) as its UART."""
+
+    def __init__(self, sitl: "RealtimeSitl", name: str) -> None:
+        self.sitl, self.name = sitl, name
+        self.master, slave = os.openpty()
+        tty.setraw(slave)
+        self.device = os.ttyname(slave)
+        os.close(slave)                 # the service opens it by name
+        os.set_blocking(self.master, False)
+        self.dropped_bytes = 0
+        asyncio.get_running_loop().add_reader(self.master, self._readable)
+
+    def _readable(self) -> None:
+        try:
+            data = os.read(self.master, 4096)
+        except (BlockingIOError, OSError):   # EIO: no process has the slave open
+            return
+        self.sitl.endpoint.receive_stream(self.name, data, self.sitl.now_s())
+        self.sitl.flush()
+
+    def send(self, datagrams: list[bytes]) -> None:
+        for data in datagrams:
+            try:
+                n = os.write(self.master, data)
+            except (BlockingIOError, OSError):
+                n = 0
+            self.dropped_bytes += len(data) - n
+
+    def close(self) -> None:
+        asyncio.get_running_loop().remove_reader(self.master)
+        os.close(self.master)
+
+
 class RealtimeSitl:
     """The SITL process's body: start(), run until stopped, stop()."""
 
@@ -81,14 +118,21 @@ class RealtimeSitl:
         self._t0 = 0.0
         self._task: Optional[asyncio.Task] = None
         self.local_addresses: dict[str, tuple[str, int]] = {}
+        self.pty_device: Optional[str] = None
 
     def now_s(self) -> float:
         return time.monotonic() - self._t0
 
-    async def start(self, bind: Optional[dict[str, tuple[str, int]]] = None) -> None:
-        """Bind the links (default: ephemeral local ports) and start the loop."""
+    async def start(self, bind: Optional[dict[str, tuple[str, int]]] = None,
+                    onboard_pty: bool = False) -> None:
+        """Bind the links (default: ephemeral local ports) and start the loop; with
+        ``onboard_pty`` the onboard link is a pseudo-terminal (``self.pty_device``)."""
         loop = asyncio.get_running_loop()
-        remotes = {"onboard": parse_hostport(self.config.link.onboard, "link.onboard")}
+        remotes = {} if onboard_pty else {
+            "onboard": parse_hostport(self.config.link.onboard, "link.onboard")}
+        if onboard_pty:
+            self._udp["onboard"] = _PtyLink(self, "onboard")
+            self.pty_device = self._udp["onboard"].device
         if "gcs" in self.endpoint.links:
             remotes["gcs"] = parse_hostport(self.config.link.gcs, "link.gcs")
         for name, remote in remotes.items():
@@ -141,7 +185,9 @@ class RealtimeSitl:
                 pass
             self._task = None
         for proto in self._udp.values():
-            if proto.transport is not None:
+            if isinstance(proto, _PtyLink):
+                proto.close()
+            elif proto.transport is not None:
                 proto.transport.close()
         self._udp.clear()
         if self._zenoh is not None:

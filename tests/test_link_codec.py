@@ -69,7 +69,7 @@ def test_odometry_decodes_to_the_sitl_state_and_commands_fly_offboard():
             assert ack.result == mavlink.MAV_RESULT_ACCEPTED
             hover = sitl.vehicle.physics.vehicle.hover_thrust
             for _ in range(10):
-                link.transport.sendto(codec.rates_setpoint(0.0, np.zeros(3), hover), link.remote)
+                link.transport.sendto(codec.setpoint(0.0, np.array([1.0, 0, 0, 0]), np.zeros(3), hover), link.remote)
                 await asyncio.sleep(0.05)
             link.transport.sendto(codec.command(176, 1.0, 6.0, 0.0), link.remote)
             ack = await link.next(CommandAckEvent, lambda e: e.command == 176)
@@ -79,7 +79,7 @@ def test_odometry_decodes_to_the_sitl_state_and_commands_fly_offboard():
             assert hb.armed
             # a yaw-rate command in FLU turns the vehicle left (ENU yaw grows)
             for _ in range(10):
-                link.transport.sendto(codec.rates_setpoint(0.0, np.array([0, 0, 0.5]), hover),
+                link.transport.sendto(codec.setpoint(0.0, np.array([1.0, 0, 0, 0]), np.array([0, 0, 0.5]), hover),
                                       link.remote)
                 await asyncio.sleep(0.05)
             assert sitl.vehicle.w_B_radps[2] == pytest.approx(0.5, abs=0.1)

@@ -18,6 +18,8 @@ from typing import Optional
 import numpy as np
 from scipy import ndimage
 
+from kinojgm_onboard.mapping.esdf_update import lower_around
+
 
 @dataclass
 class VoxelMap:
@@ -27,6 +29,7 @@ class VoxelMap:
     resolution_m: float
     occupied: np.ndarray                 # (nx, ny, nz) bool
     walls: bool = True                   # the side faces count as obstacles
+    esdf_cap_m: Optional[float] = None   # cap the field here; points then update it in place
     _esdf: Optional[np.ndarray] = field(default=None, repr=False)
 
     @classmethod
@@ -68,15 +71,22 @@ class VoxelMap:
 
     def add_points(self, points_W_m: np.ndarray) -> int:
         """Mark the voxels of points (K, 3) occupied (non-finite and outside points are
-        skipped); returns how many points landed in the map."""
+        skipped); returns how many voxels became occupied. With ``esdf_cap_m`` the distance
+        field is updated around the new voxels instead of being recomputed."""
         pts = np.asarray(points_W_m, float).reshape(-1, 3)
         pts = pts[np.all(np.isfinite(pts), axis=1)]
-        idx = np.floor((pts - self.origin_m) / self.resolution_m).astype(int)
+        idx = np.floor((pts - self.origin_m) / self.resolution_m).astype(np.int64)
         inside = np.all((idx >= 0) & (idx < self.shape), axis=1)
         idx = idx[inside]
         if len(idx):
+            idx = np.unique(idx, axis=0)
+            idx = idx[~self.occupied[idx[:, 0], idx[:, 1], idx[:, 2]]]
+        if len(idx):
             self.occupied[idx[:, 0], idx[:, 1], idx[:, 2]] = True
-            self._esdf = None
+            if self.esdf_cap_m is not None and self._esdf is not None:
+                lower_around(self._esdf, idx, self.resolution_m, self.esdf_cap_m)
+            else:
+                self._esdf = None
         return int(len(idx))
 
     def esdf(self) -> np.ndarray:
@@ -87,7 +97,10 @@ class VoxelMap:
             padded = np.zeros((nx + 2 * w, ny + 2 * w, nz + 2), bool)
             padded[w:w + nx, w:w + ny, 1:-1] = ~self.occupied
             d = ndimage.distance_transform_edt(padded, sampling=self.resolution_m)
-            self._esdf = np.asarray(d[w:w + nx, w:w + ny, 1:-1], dtype=np.float32)
+            d = d[w:w + nx, w:w + ny, 1:-1]
+            if self.esdf_cap_m is not None:
+                d = np.minimum(d, self.esdf_cap_m)
+            self._esdf = np.ascontiguousarray(d, dtype=np.float32)
         return self._esdf
 
     def index(self, p_W_m: np.ndarray) -> np.ndarray:

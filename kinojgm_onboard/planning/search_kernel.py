@@ -37,7 +37,7 @@ MAX_SUCC = 160  # successors of one expansion at most (125 inputs; 9 layers + 2 
 SHOT_STRETCH = np.array([1.0, 1.25, 1.6, 2.0, 2.6])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def clearance(esdf, mp, x, y, z):
     """Lower bound on the distance from (x, y, z) to an obstacle; -inf outside the map."""
     i = int(math.floor((x - mp[0]) / mp[3]))
@@ -49,7 +49,7 @@ def clearance(esdf, mp, x, y, z):
     return esdf[i, j, k] - mp[4]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def edge_clear(esdf, mp, p, v, a, tau, clear_m, step_m):
     """An edge keeps clear_m: sphere tracing along it, samples at most step_m apart."""
     vb = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2) + \
@@ -70,7 +70,7 @@ def edge_clear(esdf, mp, p, v, a, tau, clear_m, step_m):
         t += max(c - clear_m, step_m) / vb
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def obvp(dpx, dpy, dpz, v0x, v0y, v0z, w_time, v_max):
     """Closed-form OBVP heuristic to (goal, v = 0): (cost, optimal time). See kinodynamic.py."""
     c1 = -36.0 * (dpx * dpx + dpy * dpy + dpz * dpz)
@@ -97,7 +97,7 @@ def obvp(dpx, dpy, dpz, v0x, v0y, v0z, w_time, v_max):
     return TIE_BREAKER * best, best_t
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def shot(esdf, mp, prm, p0, v0, goal, e_f, t_star, coef_out):
     """One-shot cubic to (goal, 0) within the limits and clearance; returns T or -1."""
     for s in range(SHOT_STRETCH.shape[0]):
@@ -138,7 +138,7 @@ def shot(esdf, mp, prm, p0, v0, goal, e_f, t_star, coef_out):
     return -1.0
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def key_of(mp, dims, keyres, x, y, z):
     i = min(max(int(math.floor((x - mp[0]) / keyres)), 0), dims[0] - 1)
     j = min(max(int(math.floor((y - mp[1]) / keyres)), 0), dims[1] - 1)
@@ -146,7 +146,7 @@ def key_of(mp, dims, keyres, x, y, z):
     return i + dims[0] * (j + dims[1] * k)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def heap_push(HF, HN, HS, cnt, f, node):
     i = cnt[C_HEAP]
     cnt[C_HEAP] += 1
@@ -161,7 +161,7 @@ def heap_push(HF, HN, HS, cnt, f, node):
     HF[i], HN[i], HS[i] = f, node, seq
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def heap_pop(HF, HN, HS, cnt):
     node = HN[0]
     n = cnt[C_HEAP] - 1
@@ -184,7 +184,7 @@ def heap_pop(HF, HN, HS, cnt):
     return node
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def push_successor(st, mp, dims, prm, goal, parent, p, v, g, accs, n_acc, tau, nbs, n_nb):
     """Algorithm 2 lines 8-16: open a successor unless its voxel is closed or already open
     at no higher cost. Returns False when the node store is full."""
@@ -220,7 +220,7 @@ def push_successor(st, mp, dims, prm, goal, parent, p, v, g, accs, n_acc, tau, n
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def expand_rs(st, esdf, mp, dims, prm, goal, node, inputs, init_acc, first):
     """Kino-RS: every input of the grid held for max_tau (the start acceleration for 20
     durations on a moving start's first expansion)."""
@@ -260,7 +260,7 @@ def expand_rs(st, esdf, mp, dims, prm, goal, node, inputs, init_acc, first):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def frame(hx, hy, hz):
     """Rows (d, e1, e2): unit heading, a horizontal lateral axis, and their cross product."""
     out = np.zeros((3, 3))
@@ -279,7 +279,7 @@ def frame(hx, hy, hz):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def occupied_around(esdf, mp, prm, p, v):
     """checkOccupiedAround (Alg. 2 line 6): an obstacle within clearance + around_m of the
     node or of the points its next step coasts through."""
@@ -292,7 +292,7 @@ def occupied_around(esdf, mp, prm, p, v):
     return False
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def jss_neighbor(esdf, mp, prm, cuboid, p, v, goal, out):
     """JSSNeighbor (Fig. 3): free points of the cuboid around where the node coasts to."""
     speed = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
@@ -319,7 +319,7 @@ def jss_neighbor(esdf, mp, prm, cuboid, p, v, goal, out):
     return n
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboid, noise):
     """KinoJSSRecursion (Alg. 2) with JSSMotion (Alg. 3); see kino_jss.py."""
     P, V, G, B0, BN, NBP, cnt, closed = st[0], st[1], st[2], st[6], st[7], st[9], st[13], st[14]
@@ -429,7 +429,7 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def run(st, esdf, mp, dims, prm, kind, goal, e_f, inputs, init_acc, moving_start, tilts,
         cuboid, noise, chunk, coef_out, tshot_out):
     """Algorithm 1 for up to ``chunk`` expansions: returns a status (RUNNING to go on)."""

@@ -17,6 +17,10 @@ Force estimates (``kinojgm/<vehicle>/estimation/force``), UTF-8 JSON::
     {"t_s": 12.3, "e_f_W_mps2": [0.0, 2.0, 0.0], "frame": "ENU", "source": "sitl"}
 
 e_f is the aerodynamic disturbance as a specific force (m/s^2, the paper's units).
+
+Goals (``kinojgm/<vehicle>/cmd/goal``), UTF-8 JSON: ``{"p_W_m": [18.0, 0.0, 1.0]}``
+(ENU metres; ``"frame"`` may say "ENU"). Landing (``kinojgm/<vehicle>/cmd/land``): any
+payload. Telemetry streams are JSON objects (see telemetry/publisher.py and README.md).
 """
 
 from __future__ import annotations
@@ -97,3 +101,22 @@ def decode_force(data: bytes) -> ForceEstimate:
     if frame != "ENU":
         raise PayloadError(f"force estimate frame {frame!r} is not ENU")
     return ForceEstimate(t_s, e_f, source)
+
+
+def decode_goal(data: bytes) -> np.ndarray:
+    """A goal position (3,) ENU from its JSON payload."""
+    try:
+        obj = json.loads(data)
+        p = np.array([float(v) for v in obj["p_W_m"]])
+        frame = obj.get("frame", "ENU")
+    except (ValueError, KeyError, TypeError) as exc:
+        raise PayloadError(f"bad goal: {exc}") from exc
+    if p.shape != (3,) or not np.all(np.isfinite(p)):
+        raise PayloadError("a goal is a finite 3-vector p_W_m")
+    if frame != "ENU":
+        raise PayloadError(f"goal frame {frame!r} is not ENU")
+    return p
+
+
+def encode_goal(p_W_m) -> bytes:
+    return json.dumps({"p_W_m": [float(v) for v in p_W_m], "frame": "ENU"}).encode()

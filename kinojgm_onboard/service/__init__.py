@@ -1,0 +1,1 @@
+"""The asyncio service and its pure supervisor (mission and failsafes)."""

@@ -1,0 +1,621 @@
+"""The onboard service: one asyncio process around the clock-free core.
+
+Tasks on the event loop:
+- link:      bytes from the flight controller -> codec events (odometry, IMU, heartbeat,
+             acks, goals); commands out with acks and retries; HEARTBEAT at 1 Hz;
+- control:   a tick every Ts (triggered by the first odometry after Ts has passed, so the
+             setpoint follows its state by one solve): supervisor -> GP-MPC on the
+             control thread, with a deadline; the setpoint is sent at once;
+- streamer:  the latest setpoint at link.setpoint_rate_hz whenever the service controls;
+             a setpoint older than SETPOINT_MAX_AGE_S is replaced by a level hover;
+- planner:   at PLAN_RATE_HZ, the local planner's triggers and the Kino-JSS search on the
+             planning thread (the search is numba nogil: it runs beside the control tick);
+- telemetry: zenoh JSON streams at zenoh.telemetry_rate_hz; systemd WATCHDOG=1 from the
+             control loop.
+Depth clouds and force estimates arrive on zenoh threads and go straight into the map
+and the force source (the map only gains obstacles while a search reads it; the local
+planner re-checks every route on the next cycle).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import logging
+import os
+import resource
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from kinojgm_onboard.autonomy import Autonomy, Setpoint
+from kinojgm_onboard.config import ServiceConfig
+from kinojgm_onboard.control.gp import GPResidual
+from kinojgm_onboard.estimation.force_observer import ForceObserver
+from kinojgm_onboard.estimation.force_source import ForceSource
+from kinojgm_onboard.link.codec import (CommandAckEvent, GcsCommandEvent, GoalEvent,
+                                        HeartbeatEvent, ImuEvent, LandedStateEvent,
+                                        MavlinkCodec, OdometryEvent, StatusTextEvent,
+                                        load_signing_key)
+from kinojgm_onboard.link.commands import CommandTracker
+from kinojgm_onboard.link.transport import open_transport
+from kinojgm_onboard.mapping.voxel_map import VoxelMap
+from kinojgm_onboard.planning.search import SearchProblem
+from kinojgm_onboard.rotation import euler_zyx_from_quat, quat_from_euler_zyx
+from kinojgm_onboard.service.notify import Notifier
+from kinojgm_onboard.service.supervisor import Control, Inputs, Phase, Supervisor
+from kinojgm_onboard.telemetry.payloads import (PayloadError, decode_force, decode_goal,
+                                                decode_points)
+from kinojgm_onboard.telemetry.publisher import ZenohBus, open_bus
+
+log = logging.getLogger("kinojgm")
+
+PLAN_RATE_HZ = 10.0
+SETPOINT_MAX_AGE_S = 0.25       # a setpoint this old is replaced by a level hover
+WINDOW = 2000                   # samples kept for the timing figures (ring buffers)
+MAV_LANDED_STATE_ON_GROUND = 1
+
+
+def percentile(values, q: float) -> float:
+    return float(np.percentile(np.asarray(values, float), q)) if len(values) else float("nan")
+
+
+@dataclass
+class ServiceStats:
+    """Counters and bounded timing windows (telemetry, the loop-back summary)."""
+
+    ticks: int = 0
+    missed_deadlines: int = 0
+    mpc_failures: int = 0
+    plans: int = 0
+    setpoints_sent: int = 0
+    zenoh_dropped: int = 0
+    goals_refused: int = 0
+    tick_ms: deque = field(default_factory=lambda: deque(maxlen=WINDOW))
+    plan_ms: deque = field(default_factory=lambda: deque(maxlen=WINDOW))
+    latency_ms: deque = field(default_factory=lambda: deque(maxlen=WINDOW))
+    period_ms: deque = field(default_factory=lambda: deque(maxlen=WINDOW))
+    error_m: deque = field(default_factory=lambda: deque(maxlen=100_000))
+
+    def summary(self) -> dict:
+        period = np.asarray(self.period_ms, float)
+        nominal = float(np.median(period)) if len(period) else float("nan")
+        return {
+            "ticks": self.ticks, "missed_deadlines": self.missed_deadlines,
+            "mpc_failures": self.mpc_failures, "plans": self.plans,
+            "setpoints_sent": self.setpoints_sent, "zenoh_dropped": self.zenoh_dropped,
+            "goals_refused": self.goals_refused,
+            "tick_ms": {"median": percentile(self.tick_ms, 50),
+                        "p99": percentile(self.tick_ms, 99),
+                        "max": float(max(self.tick_ms)) if self.tick_ms else float("nan")},
+            "plan_ms": {"median": percentile(self.plan_ms, 50),
+                        "max": float(max(self.plan_ms)) if self.plan_ms else float("nan")},
+            "latency_ms": {"median": percentile(self.latency_ms, 50),
+                           "p99": percentile(self.latency_ms, 99)},
+            "setpoint_period_ms": {"median": nominal,
+                                   "jitter_p99": percentile(np.abs(period - nominal), 99)
+                                   if len(period) else float("nan")},
+            "tracking_error_m": {"mean": float(np.mean(self.error_m)) if self.error_m
+                                 else float("nan"),
+                                 "max": float(max(self.error_m)) if self.error_m
+                                 else float("nan")},
+        }
+
+
+class OnboardService:
+    """start() -> run until stop() (or a signal, in cli.py); a bounded shutdown."""
+
+    def __init__(self, config: ServiceConfig, config_dir: Path = Path("."),
+                 clock: Callable[[], float] = time.monotonic,
+                 environ=os.environ) -> None:
+        self.cfg = config
+        self.dir = config_dir
+        self.clock = clock
+        self.environ = environ
+        self.stats = ServiceStats()
+        self.notifier = Notifier(environ)
+        self.supervisor = Supervisor(config.mission, config.failsafe,
+                                     config.link.heartbeat_timeout_s)
+        self.forces = ForceSource(config.estimation)
+        self.observer = ForceObserver(config.vehicle, config.estimation)
+        self.tracker = CommandTracker(config.link.command_timeout_s, config.link.command_retries)
+        self.autonomy: Optional[Autonomy] = None
+        self.codec: Optional[MavlinkCodec] = None
+        self.transport = None
+        self.bus: Optional[ZenohBus] = None
+        self.link_up = asyncio.Event()
+        self._tick_due = asyncio.Event()
+        self._tasks: list[asyncio.Task] = []
+        self._control_pool = concurrent.futures.ThreadPoolExecutor(1, "kinojgm-control")
+        self._plan_pool = concurrent.futures.ThreadPoolExecutor(1, "kinojgm-plan")
+        # latest inputs (event-loop thread only)
+        self.x: Optional[np.ndarray] = None
+        self.t_odometry = -np.inf
+        self.t_heartbeat = -np.inf
+        self.armed = False
+        self.fc_mode = "other"
+        self.landed = True
+        self.control = Control.NONE
+        self.setpoint: Optional[Setpoint] = None
+        self._setpoint_attitude = False      # send the attitude (level hover), not rates
+        self.t_setpoint = -np.inf
+        self._t_tick = -np.inf
+        self._tick_running = False
+        self._route_missing_since: Optional[float] = None
+        self._mpc_failures_in_row = 0
+        self._hold_applied: Optional[np.ndarray] = None
+        self._last_route = None
+        self._cpu0 = (0.0, 0.0)
+        self.events: deque = deque(maxlen=200)
+
+    # ------------------------------------------------------------ life-cycle
+    async def start(self) -> None:
+        """Build the core (map, GP, solver), open the link and zenoh, start the tasks."""
+        cfg = self.cfg
+        loop = asyncio.get_running_loop()
+        self.notifier.notify("STATUS=building the map and the solver")
+        gp = None
+        if cfg.mpc.model == "gp_mpc":
+            if cfg.mission.gp_model_file is None:
+                raise ValueError("mpc.model is gp_mpc but mission.gp_model_file is not set "
+                                 "(train one with `kinojgm-onboard train-gp`, or set "
+                                 "mpc.model: nmpc)")
+            gp = GPResidual.load(self._path(cfg.mission.gp_model_file))
+        vmap = await loop.run_in_executor(self._plan_pool, self._build_map)
+        self.autonomy = Autonomy(cfg, vmap, gp, np.random.default_rng(0),
+                                 planner="kino_jss", clock=time.perf_counter)
+        await loop.run_in_executor(self._control_pool, self._warm_up)
+        key = load_signing_key(self._path(cfg.link.signing_key_file)) \
+            if cfg.link.signing_key_file else None
+        self.codec = MavlinkCodec(cfg.link.fc_sysid, cfg.link.fc_compid, cfg.link.gcs_sysids,
+                                  cfg.link.autopilot, key, time.time())
+        self.transport = open_transport(cfg.link.url)
+        await self.transport.start(self._on_bytes)
+        self.bus = open_bus(cfg.vehicle_name, cfg.zenoh)
+        if self.bus is not None:
+            self.bus.subscribe("sensing", "points", self._on_points)
+            self.bus.subscribe("estimation", "force", self._on_force)
+            self.bus.subscribe("cmd", "goal", lambda data: loop.call_soon_threadsafe(
+                self._on_zenoh_goal, data))
+            self.bus.subscribe("cmd", "land", lambda data: loop.call_soon_threadsafe(
+                self._on_land, "zenoh"))
+        self._cpu0 = (time.process_time(), self.clock())
+        for name, coro in (("heartbeat", self._heartbeat_loop()),
+                           ("control", self._control_loop()),
+                           ("streamer", self._stream_loop()),
+                           ("planner", self._plan_loop()),
+                           ("telemetry", self._telemetry_loop()),
+                           ("ready", self._announce_ready())):
+            self._tasks.append(asyncio.create_task(coro, name=f"kinojgm-{name}"))
+        log.info("service started: link %s, zenoh %s", cfg.link.url,
+                 "on" if self.bus is not None else "off")
+
+    def _path(self, name: str) -> Path:
+        p = Path(name)
+        return p if p.is_absolute() else self.dir / p
+
+    def _build_map(self) -> VoxelMap:
+        m = self.cfg.mapping
+        vmap = VoxelMap.empty(m.origin_m, m.size_m, self.cfg.planning.map_resolution_m)
+        vmap.esdf_cap_m = m.esdf_max_m
+        if m.prior_file:
+            with np.load(self._path(m.prior_file)) as data:
+                vmap.add_boxes(np.asarray(data["boxes"], float))
+        vmap.esdf()
+        return vmap
+
+    def _warm_up(self) -> None:
+        """Load the compiled search and solver (cached on disk) before the link comes up,
+        so the first real plan and tick do not pay for it."""
+        vmap = VoxelMap.empty(np.zeros(3), (6.0, 6.0, 3.0), self.cfg.planning.map_resolution_m)
+        probe = SearchProblem(np.array([1.0, 1.0, 1.5]), np.zeros(3), np.array([5.0, 5.0, 1.5]),
+                              np.zeros(3))
+        self.autonomy.planner.plan(vmap, probe, time.perf_counter)
+        x = np.zeros(13)
+        x[6] = 1.0
+        x[0:3] = np.asarray(self.cfg.mapping.origin_m) + 0.5 * np.asarray(
+            self.cfg.mapping.size_m)
+        self.autonomy.hold(x[0:3])
+        self.autonomy.control(0.0, x, np.zeros(3))
+        self.autonomy.mpc.reset()
+        self.autonomy.hold(None)
+
+    async def _announce_ready(self) -> None:
+        await self.link_up.wait()
+        await self._request_streams()
+        self.notifier.notify("READY=1", "STATUS=flight controller link up")
+        log.info("flight controller link up")
+
+    async def _request_streams(self) -> None:
+        rates = {mavlink.MAVLINK_MSG_ID_ODOMETRY: self.cfg.link.odometry_rate_hz,
+                 mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: self.cfg.link.imu_rate_hz,
+                 mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0,
+                 mavlink.MAVLINK_MSG_ID_HEARTBEAT: 2.0}
+        for msg_id, hz in rates.items():
+            cmd, data = self.codec.message_interval(msg_id, hz)
+            # one pending command per id: send them one after another
+            self.transport.send(self.tracker.submit(self.clock(), cmd, data,
+                                                    f"interval:{msg_id}"))
+            for _ in range(40):
+                if cmd not in self.tracker.pending:
+                    break
+                self._resend_due()
+                await asyncio.sleep(0.025)
+
+    async def stop(self) -> None:
+        """Cancel the tasks (bounded wait), close the link and zenoh."""
+        self.notifier.notify("STOPPING=1")
+        for task in self._tasks:
+            task.cancel()
+        if self._tasks:
+            await asyncio.wait(self._tasks, timeout=2.0)
+        self._tasks.clear()
+        if self.transport is not None:
+            self.transport.close()
+        if self.bus is not None:
+            self.bus.close()
+            self.bus = None
+        self._control_pool.shutdown(wait=False, cancel_futures=True)
+        self._plan_pool.shutdown(wait=False, cancel_futures=True)
+        self.notifier.close()
+
+    def cpu_percent(self) -> float:
+        """Process CPU (all threads) per wall second since start, in % of one core."""
+        cpu0, wall0 = self._cpu0
+        wall = self.clock() - wall0
+        return 100.0 * (time.process_time() - cpu0) / wall if wall > 0 else float("nan")
+
+    def report(self) -> dict:
+        out = self.stats.summary()
+        usage = resource.getrusage(resource.RUSAGE_SELF)
+        out.update(cpu_percent=self.cpu_percent(), max_rss_mb=usage.ru_maxrss / 1024.0,
+                   phase=self.supervisor.phase.value, failsafe=self.supervisor.failsafe.value,
+                   codec=vars(self.codec.stats) if self.codec else {},
+                   events=list(self.events))
+        return out
+
+    # ------------------------------------------------------------------ link
+    def _on_bytes(self, data: bytes) -> bool:
+        """Handle received bytes; True when they carried the flight controller's messages."""
+        events = self.codec.feed(data) if self.transport.is_stream else self.codec.decode(data)
+        now = self.clock()
+        from_fc = False
+        for ev in events:
+            from_fc = from_fc or not isinstance(ev, (GoalEvent, GcsCommandEvent))
+            if isinstance(ev, OdometryEvent):
+                self.x, self.t_odometry = ev.x, now
+                if now - self._t_tick >= self._tick_period() and not self._tick_running:
+                    self._tick_due.set()
+            elif isinstance(ev, ImuEvent):
+                if self.x is not None:
+                    thrust = self.setpoint.thrust if self.setpoint is not None and \
+                        self.control is not Control.NONE else 0.0
+                    if self.armed and not self.landed:
+                        self.forces.observer(now, self.observer.update(
+                            ev.t_fc_s, ev.f_B_mps2, self.x[6:10], thrust))
+            elif isinstance(ev, HeartbeatEvent):
+                self.t_heartbeat = now
+                self.armed = ev.armed
+                self.fc_mode = next((m for m in ("offboard", "hold", "land")
+                                     if self.codec.is_mode(ev.custom_mode, m)), "other")
+                self.link_up.set()
+            elif isinstance(ev, LandedStateEvent):
+                self.landed = ev.landed_state == MAV_LANDED_STATE_ON_GROUND
+            elif isinstance(ev, CommandAckEvent):
+                self.tracker.on_ack(ev.command, ev.result)
+            elif isinstance(ev, StatusTextEvent):
+                self._event(f"FC: {ev.text}")
+            elif isinstance(ev, GoalEvent):
+                self._on_goal(ev.p_W_m, f"MAVLink {ev.sysid}/{ev.compid}")
+            elif isinstance(ev, GcsCommandEvent):
+                self._on_gcs_command(ev)
+        return from_fc
+
+    def _on_gcs_command(self, ev: GcsCommandEvent) -> None:
+        if ev.command == mavlink.MAV_CMD_NAV_LAND:
+            self._on_land(f"MAVLink {ev.sysid}/{ev.compid}")
+            result = mavlink.MAV_RESULT_ACCEPTED
+        else:
+            result = mavlink.MAV_RESULT_UNSUPPORTED
+        self.transport.send(self.codec.command_ack(ev.command, result, ev.sysid, ev.compid))
+
+    def _tick_period(self) -> float:
+        # tick on the first odometry after Ts, less a quarter odometry period of slack
+        return self.cfg.mpc.dt_s - 0.25 / self.cfg.link.odometry_rate_hz
+
+    def _event(self, text: str) -> None:
+        log.info(text)
+        self.events.append((round(self.clock(), 3), text))
+
+    def _send_requests(self, requests: list) -> None:
+        now = self.clock()
+        for kind, value in requests:
+            label = f"{kind}:{value}"
+            if kind == "mode":
+                cmd, data = self.codec.set_mode(value)
+            else:
+                cmd, data = self.codec.arm(bool(value))
+            self.transport.send(self.tracker.submit(now, cmd, data, label))
+            self._event(f"request {label}")
+
+    def _resend_due(self) -> None:
+        for data in self.tracker.due(self.clock()):
+            self.transport.send(data)
+        for result in self.tracker.drain():
+            if result.label.startswith(("mode:", "arm:")):
+                kind, value = result.label.split(":")
+                if not result.accepted:
+                    self._event(f"{result.label} failed (result {result.result})")
+                    self.supervisor.retry((kind, value if kind == "mode" else value == "True"))
+
+    # -------------------------------------------------------------- operator
+    def _on_goal(self, p_W_m: np.ndarray, source: str) -> None:
+        m = self.cfg.mapping
+        lo, hi = np.asarray(m.origin_m), np.asarray(m.origin_m) + np.asarray(m.size_m)
+        if not np.all((p_W_m > lo) & (p_W_m < hi)):
+            self.stats.goals_refused += 1
+            self._event(f"goal {np.round(p_W_m, 2).tolist()} from {source} refused: outside "
+                        "the mission area")
+            return
+        what = self.supervisor.set_goal(self.clock(), p_W_m)
+        self._event(f"goal {np.round(p_W_m, 2).tolist()} from {source}: {what}")
+
+    def _on_zenoh_goal(self, data: bytes) -> None:
+        try:
+            self._on_goal(decode_goal(data), "zenoh")
+        except PayloadError as exc:
+            self.stats.zenoh_dropped += 1
+            self._event(f"zenoh goal dropped: {exc}")
+
+    def _on_land(self, source: str) -> None:
+        self.supervisor.land(self.clock())
+        self._event(f"land requested by {source}")
+
+    # ---------------------------------------------------------- zenoh inputs
+    def _on_points(self, data: bytes) -> None:       # zenoh thread
+        try:
+            cloud = decode_points(data)
+        except PayloadError:
+            self.stats.zenoh_dropped += 1
+            return
+        if self.autonomy is not None:
+            self.autonomy.vmap.add_points(cloud.points_W_m)
+
+    def _on_force(self, data: bytes) -> None:        # zenoh thread
+        try:
+            est = decode_force(data)
+        except PayloadError:
+            self.stats.zenoh_dropped += 1
+            return
+        self.forces.external(self.clock(), est.e_f_W_mps2, est.source)
+
+    # --------------------------------------------------------------- control
+    def _inputs(self, now: float) -> Inputs:
+        auto = self.autonomy
+        has_route = auto.state.route is not None
+        if self.supervisor.phase is Phase.FLYING and not has_route:
+            if self._route_missing_since is None:
+                self._route_missing_since = now
+        else:
+            self._route_missing_since = None
+        m, fs = self.cfg.mapping, self.cfg.failsafe
+        lo = np.asarray(m.origin_m) + fs.geofence_margin_m
+        hi = np.asarray(m.origin_m) + np.asarray(m.size_m) - fs.geofence_margin_m
+        in_fence = self.x is None or bool(np.all(self.x[0:2] > lo[0:2]) and
+                                          np.all(self.x[0:2] < hi[0:2]) and self.x[2] < hi[2])
+        return Inputs(self.x, now - self.t_odometry, now - self.t_heartbeat, self.armed,
+                      self.fc_mode, self.landed, has_route,
+                      0.0 if self._route_missing_since is None else now -
+                      self._route_missing_since,
+                      self._mpc_failures_in_row, in_fence)
+
+    async def _control_loop(self) -> None:
+        loop = asyncio.get_running_loop()
+        period = self.cfg.mpc.dt_s
+        deadline = self.cfg.failsafe.control_deadline_s
+        while True:
+            try:
+                await asyncio.wait_for(self._tick_due.wait(), period)
+            except asyncio.TimeoutError:
+                pass                        # no odometry: tick anyway (failsafes run)
+            self._tick_due.clear()
+            now = self.clock()
+            self._t_tick = now
+            t_odo = self.t_odometry
+            self._resend_due()
+            decision = self.supervisor.update(now, self._inputs(now))
+            for text in decision.events:
+                self._event(text)
+                self.transport.send(self.codec.status_text(6, f"kinojgm: {text}"[:50]))
+            self._send_requests(decision.requests)
+            self._apply_control(decision)
+            if self.notifier.enabled:
+                self.notifier.notify("WATCHDOG=1")
+            if self.control is Control.LEVEL_HOVER:
+                self._set_setpoint(self._level_hover(now), attitude=True)
+            elif self.control in (Control.AUTONOMY, Control.HOLD_POINT) and \
+                    self.x is not None:
+                x, age = self.x.copy(), now - t_odo
+                e_f, _ = self.forces.current(now)
+                self._tick_running = True
+                t0 = time.perf_counter()
+                fut = loop.run_in_executor(self._control_pool, self.autonomy.control, now, x,
+                                           e_f, age)
+                try:
+                    sp = await asyncio.wait_for(asyncio.shield(fut), deadline)
+                except asyncio.TimeoutError:
+                    self.stats.missed_deadlines += 1
+                    sp = await fut                    # late, but still the best setpoint
+                finally:
+                    self._tick_running = False
+                self.stats.tick_ms.append((time.perf_counter() - t0) * 1e3)
+                self.stats.ticks += 1
+                failed = sp.mpc_status != "ok"
+                self._mpc_failures_in_row = self._mpc_failures_in_row + 1 if failed else 0
+                self.stats.mpc_failures += int(failed)
+                self._set_setpoint(sp, attitude=sp.mpc_status in ("refused",
+                                                                   "fallback_hover"))
+                self.stats.latency_ms.append((self.clock() - t_odo) * 1e3)
+                self._record_error(x)
+
+    def _apply_control(self, decision) -> None:
+        auto = self.autonomy
+        self.control = decision.control
+        if decision.control is Control.HOLD_POINT:
+            if self._hold_applied is None or not np.allclose(self._hold_applied,
+                                                            decision.hold_W_m):
+                auto.hold(decision.hold_W_m)
+                self._hold_applied = np.array(decision.hold_W_m, float)
+        elif decision.control is Control.AUTONOMY:
+            if self.supervisor.goal_changed or self._hold_applied is not None:
+                self.supervisor.goal_changed = False
+                self._hold_applied = None
+                if self.supervisor.goal_W_m is not None:
+                    auto.set_goal(self.supervisor.goal_W_m)
+        elif decision.control is Control.NONE:
+            self.setpoint = None
+
+    def _record_error(self, x: np.ndarray) -> None:
+        mpc = self.autonomy.state.mpc
+        route = self.autonomy.state.route
+        if mpc is not None and route is not None and self.supervisor.phase is Phase.FLYING:
+            ref = route.state_at(np.array([self.clock() - route.t0_s]))[0][0]
+            self.stats.error_m.append(float(np.linalg.norm(x[0:3] - ref)))
+
+    def _level_hover(self, now: float) -> Setpoint:
+        yaw = euler_zyx_from_quat(self.x[6:10])[2] if self.x is not None else 0.0
+        q = quat_from_euler_zyx(0.0, 0.0, yaw)
+        return Setpoint(now, q, self.cfg.vehicle.hover_thrust, np.zeros(3), "level_hover")
+
+    def _set_setpoint(self, sp: Setpoint, attitude: bool) -> None:
+        self.setpoint, self._setpoint_attitude = sp, attitude
+        self.t_setpoint = self.clock()
+        self._send_setpoint()
+
+    def _send_setpoint(self) -> None:
+        sp = self.setpoint
+        self.transport.send(self.codec.setpoint(self.clock(), sp.q_WB, sp.w_B_radps, sp.thrust,
+                                                attitude=self._setpoint_attitude))
+        self.stats.setpoints_sent += 1
+
+    async def _stream_loop(self) -> None:
+        period = 1.0 / self.cfg.link.setpoint_rate_hz
+        next_s = self.clock()
+        last_sent: Optional[float] = None
+        while True:
+            next_s += period
+            delay = next_s - self.clock()
+            if delay < -period:                 # fell behind (suspended): re-phase
+                next_s = self.clock()
+                delay = 0.0
+            await asyncio.sleep(max(delay, 0.0))
+            now = self.clock()
+            if self.control is Control.NONE or self.setpoint is None:
+                last_sent = None
+                continue
+            if now - self.t_setpoint > SETPOINT_MAX_AGE_S:
+                self.setpoint, self._setpoint_attitude = self._level_hover(now), True
+            self._send_setpoint()
+            if last_sent is not None:
+                self.stats.period_ms.append((now - last_sent) * 1e3)
+            last_sent = now
+
+    async def _heartbeat_loop(self) -> None:
+        while True:
+            self.transport.send(self.codec.heartbeat())
+            self._resend_due()
+            await asyncio.sleep(1.0)
+
+    # --------------------------------------------------------------- planner
+    async def _plan_loop(self) -> None:
+        loop = asyncio.get_running_loop()
+        auto = self.autonomy
+        while True:
+            await asyncio.sleep(1.0 / PLAN_RATE_HZ)
+            if self.control is not Control.AUTONOMY or self.x is None or auto.goal is None:
+                continue
+            now = self.clock()
+            x = self.x.copy()
+            e_f, _ = self.forces.current(now)
+
+            def job():
+                req = auto.plan_request(now, x, e_f)
+                if req is None:
+                    return None, None, 0.0
+                t0 = time.perf_counter()
+                route = auto.solve(req)
+                return req, route, (time.perf_counter() - t0) * 1e3
+
+            req, route, ms = await loop.run_in_executor(self._plan_pool, job)
+            if req is not None:
+                auto.accept(self.clock(), req, route)
+                self.stats.plans += 1
+                self.stats.plan_ms.append(ms)
+                if route is None:
+                    self._event(f"plan failed: {auto.state.last_plan_status}")
+
+    # ------------------------------------------------------------- telemetry
+    async def _telemetry_loop(self) -> None:
+        period = 1.0 / self.cfg.zenoh.telemetry_rate_hz
+        while True:
+            await asyncio.sleep(period)
+            if self.bus is None:
+                continue
+            self._publish()
+
+    def _publish(self) -> None:
+        bus, auto, now = self.bus, self.autonomy, self.clock()
+        sup = self.supervisor
+        e_f, source = self.forces.current(now)
+        x = self.x
+        bus.publish("state", {
+            "t_s": now, "p_W_m": x[0:3] if x is not None else None,
+            "v_W_mps": x[3:6] if x is not None else None,
+            "q_WB": x[6:10] if x is not None else None,
+            "odometry_age_s": now - self.t_odometry if x is not None else None,
+            "armed": self.armed, "fc_mode": self.fc_mode, "landed": self.landed,
+            "phase": sup.phase.value, "failsafe": sup.failsafe.value, "cause": sup.cause,
+            "control": self.control.value, "goal_W_m": sup.goal_W_m})
+        bus.publish("force", {"t_s": now, "e_f_W_mps2": e_f, "source": source})
+        mpc = auto.state.mpc
+        if mpc is not None:
+            bus.publish("mpc", {"t_s": now, "status": mpc.status.value, "reason": mpc.reason,
+                                "pred_p_W_m": mpc.predicted_x[:, 0:3], "thrust": mpc.thrust,
+                                "w_B_radps": mpc.w_B_radps})
+        if auto.mpc.gp is not None and x is not None:
+            mean, var = auto.mpc.gp.predict(x[3:6][None, :])
+            bus.publish("gp", {"t_s": now, "v_W_mps": x[3:6], "mean_mps2": mean[0],
+                               "var": var[0]})
+        route = auto.state.route
+        if route is not None and route is not self._last_route:
+            self._last_route = route
+            t = np.linspace(0.0, route.duration_s, 60)
+            bus.publish("route/global", {"t0_s": route.t0_s, "duration_s": route.duration_s,
+                                         "p_W_m": route.state_at(t)[0]})
+            polys = auto._polys_for(route, (route, auto.state.next_route))
+            bus.publish("corridor", {"t0_s": route.t0_s, "polyhedra": [
+                {"A": p.A, "b": p.b} for p in polys]})
+        local = auto.state.local
+        if local is not None:
+            for name in ("whole_route", "safe_route", "committed_route"):
+                piece = getattr(local, name)
+                bus.publish(f"route/{name.split('_')[0]}", {"t_s": now,
+                                                            "p_W_m": piece.p_W_m[::4]})
+        rep = self.stats.summary()
+        bus.publish("timing", {"t_s": now, "tick_ms": rep["tick_ms"], "plan_ms": rep["plan_ms"],
+                               "latency_ms": rep["latency_ms"],
+                               "setpoint_period_ms": rep["setpoint_period_ms"],
+                               "cpu_percent": self.cpu_percent()})
+        bus.publish("health", {"t_s": now, "link_up": now - self.t_heartbeat <
+                               self.cfg.link.heartbeat_timeout_s,
+                               "failsafe": sup.failsafe.value, "cause": sup.cause,
+                               "missed_deadlines": self.stats.missed_deadlines,
+                               "mpc_failures": self.stats.mpc_failures,
+                               "zenoh_dropped": self.stats.zenoh_dropped,
+                               "codec": vars(self.codec.stats),
+                               "plan_status": auto.state.last_plan_status})

@@ -1,0 +1,87 @@
+"""Zenoh telemetry out, and the service's zenoh inputs in (points, force, goals).
+
+Every stream is ``kinojgm/<vehicle>/telemetry/<stream>``, a UTF-8 JSON object (README.md
+lists each stream's fields). Publishing never raises into the service: a failed put is
+counted. Without zenoh (not installed, no network, disabled) the service flies on.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from typing import Callable, Optional
+
+import numpy as np
+
+from kinojgm_onboard.config import ZenohSettings
+from kinojgm_onboard.telemetry.zenoh_session import key
+
+log = logging.getLogger("kinojgm.telemetry")
+
+
+def _plain(value):
+    """JSON-ready: arrays to (nested) lists of floats rounded to 1 mm / 1e-4."""
+    if isinstance(value, np.ndarray):
+        return np.round(value.astype(float), 4).tolist()
+    if isinstance(value, (np.floating, float)):
+        return round(float(value), 6)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value
+
+
+class ZenohBus:
+    """One zenoh session: JSON telemetry publishers and the service's subscriptions."""
+
+    def __init__(self, vehicle: str, settings: ZenohSettings) -> None:
+        from kinojgm_onboard.telemetry.zenoh_session import open_session
+        self.vehicle = vehicle
+        self.session = open_session(settings.listen, settings.connect, settings.multicast)
+        self._pubs: dict = {}
+        self._subs: list = []
+        self.put_errors = 0
+        self.published = 0
+
+    def publish(self, stream: str, obj: dict) -> None:
+        """Put obj (JSON-able, numpy allowed) on kinojgm/<vehicle>/telemetry/<stream>."""
+        try:
+            pub = self._pubs.get(stream)
+            if pub is None:
+                pub = self._pubs[stream] = self.session.declare_publisher(
+                    key(self.vehicle, "telemetry", stream))
+            pub.put(json.dumps(_plain(obj)).encode())
+            self.published += 1
+        except Exception as exc:   # zenoh errors must not reach the control loop
+            self.put_errors += 1
+            log.debug("telemetry %s: %s", stream, exc)
+
+    def subscribe(self, area: str, stream: str, handler: Callable[[bytes], None]) -> None:
+        """handler(payload bytes) runs on a zenoh thread for each sample."""
+        def on_sample(sample) -> None:
+            handler(bytes(sample.payload.to_bytes()))
+        self._subs.append(self.session.declare_subscriber(key(self.vehicle, area, stream),
+                                                          on_sample))
+
+    def close(self) -> None:
+        for sub in self._subs:
+            try:
+                sub.undeclare()
+            except Exception:
+                pass
+        self._subs.clear()
+        self.session.close()
+
+
+def open_bus(vehicle: str, settings: ZenohSettings) -> Optional[ZenohBus]:
+    """A ZenohBus, or None (logged) when zenoh is disabled or cannot start."""
+    if not settings.enabled:
+        return None
+    try:
+        return ZenohBus(vehicle, settings)
+    except Exception as exc:
+        log.warning("zenoh unavailable, flying without telemetry: %s", exc)
+        return None

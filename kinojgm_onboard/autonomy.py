@@ -29,9 +29,11 @@ from kinojgm_onboard.planning.kino_rs import KinoRS
 from kinojgm_onboard.planning.local import LocalPlan, LocalPlanner
 from kinojgm_onboard.planning.route import KinoRoute
 from kinojgm_onboard.planning.search import RoutePlanner, SearchProblem
-from kinojgm_onboard.rotation import thrust_to_attitude
+from kinojgm_onboard.rotation import euler_zyx_from_quat, quat_from_euler_zyx, thrust_to_attitude
 
 CORRIDOR_DT_S = 0.25   # one corridor polyhedron per this much route time
+ROUTE_END_TOLERANCE_M = 0.3   # a route ending farther from the goal is followed by another
+HEADING_MIN_SPEED_MPS = 0.5   # below this the reference keeps its last yaw
 
 
 @dataclass(frozen=True)
@@ -57,6 +59,7 @@ class PlanRequest:
     e_f: np.ndarray
     goal: np.ndarray
     base: Optional[KinoRoute]
+    blocked: bool = False             # the base route runs into an obstacle
 
 
 @dataclass
@@ -93,6 +96,7 @@ class Autonomy:
         self.mpc = GPMPC(config.vehicle, config.mpc, gp)
         self.goal: Optional[np.ndarray] = None
         self.hold_W_m: Optional[np.ndarray] = None    # with no goal: hold here (None: at x)
+        self._yaw_W: Optional[float] = None           # the reference's last heading
         self.state = AutonomyState()
         # planning time is bounded by a clock; the core takes it as an argument
         self._clock = clock or (lambda: 0.0)
@@ -132,7 +136,13 @@ class Autonomy:
         if route is None:
             return PlanRequest("start", t_s, x[0:3].copy(), x[3:6].copy(), None, e_f, goal,
                                None)
-        if t_s - route.t0_s >= route.duration_s or nxt is not None:
+        if nxt is not None:
+            return None
+        if t_s - route.t0_s >= route.duration_s:
+            end = route.state_at(np.array([route.duration_s]))[0][0]
+            if np.linalg.norm(end - goal) > ROUTE_END_TOLERANCE_M:  # it stopped short
+                return PlanRequest("restart", t_s, x[0:3].copy(), x[3:6].copy(), None, e_f,
+                                   goal, route)
             return None
         local = self.local.step(route, x[0:3], self.vmap)
         st.local = local
@@ -146,14 +156,22 @@ class Autonomy:
         # FASTER's rule: keep flying the committed route and plan on from its end H
         t_h = min(t_s + self.commit_s, route.t0_s + route.duration_s)
         p, v, a = (arr[0] for arr in route.state_at(np.array([t_h - route.t0_s])))
-        return PlanRequest("from_committed", t_h, p, v, a, e_f, goal, route)
+        return PlanRequest("from_committed", t_h, p, v, a, e_f, goal, route,
+                           blocked="map changed" in local.replan_reason)
 
     def solve(self, req: PlanRequest) -> Optional[KinoRoute]:
         """Run the search for a request: a route starting at req.t_s, or None."""
         problem = SearchProblem(req.p.copy(), req.v.copy(), req.goal, np.array(req.e_f, float),
                                 start_a=np.zeros(3) if req.a is None else req.a.copy(),
                                 t0_s=req.t_s)
-        result = self.planner.plan(self.vmap, problem, self._clock)
+        # a vehicle pushed inside the margin (wind, a newly seen obstacle) may still leave:
+        # search with the clearance its start has, never below the vehicle's radius
+        start_clear = float(self.vmap.clearance(req.p))
+        radius = self.cfg.vehicle.radius_m
+        clearance = None
+        if radius <= start_clear < self.clearance_m:
+            clearance = start_clear - 1e-3
+        result = self.planner.plan(self.vmap, problem, self._clock, clearance)
         st = self.state
         st.plans += 1
         st.last_plan_status = result.status.value + (f": {result.message}"
@@ -172,6 +190,8 @@ class Autonomy:
                 return
             if req.kind == "start":
                 st.route = route
+                if route is not None:
+                    self.hold_W_m = None
                 if route is None:
                     self._next_plan_s = t_s + self.plan_retry_s
                 return
@@ -180,6 +200,17 @@ class Autonomy:
                     st.route = route
                 else:
                     st.next_route = route
+            elif req.kind == "from_committed" and req.blocked:
+                # FASTER's safety: no new route and the old one is blocked ahead: stop at
+                # the end of the committed route (it ends where braking still stops short
+                # of the obstacle) and search again from there
+                st.route = st.next_route = None
+                st.local = None
+                self.hold_W_m = st.committed[-1].copy() if st.committed is not None and \
+                    len(st.committed) else req.p.copy()
+                st.events.append((t_s, "route blocked and no new one: stopping"))
+                self._next_plan_s = t_s + self.plan_retry_s
+                return
             if st.next_route is None and st.route is not None and st.plan_failures and \
                     st.last_plan_status != "reached":
                 self._next_plan_s = t_s + self.plan_retry_s
@@ -198,7 +229,10 @@ class Autonomy:
         ref = np.zeros((N + 1, NX))
         if route is None:
             ref[:, 0:3] = x[0:3] if self.hold_W_m is None else self.hold_W_m
-            ref[:, 6] = 1.0
+            yaw = 0.0 if self.cfg.planning.heading == "fixed" else (
+                self._yaw_W if self._yaw_W is not None else euler_zyx_from_quat(x[6:10])[2])
+            q = quat_from_euler_zyx(0.0, 0.0, yaw)
+            ref[:, 6:10] = q if np.dot(q, x[6:10]) >= 0.0 else -q
             return ref
         t_abs = t_s + dt * np.arange(N + 1)
         p, v, a = route.state_at(t_abs - route.t0_s)
@@ -208,8 +242,17 @@ class Autonomy:
                 p2, v2, a2 = nxt.state_at(t_abs[later] - nxt.t0_s)
                 p[later], v[later], a[later] = p2, v2, a2
         ref[:, 0:3], ref[:, 3:6] = p, v
+        yaw = self._yaw_W if self._yaw_W is not None else euler_zyx_from_quat(x[6:10])[2]
         for k in range(N + 1):
-            ref[k, 6:10], _ = thrust_to_attitude(a[k] - e_f + [0.0, 0.0, G_MPS2], 0.0)
+            if self.cfg.planning.heading == "velocity":
+                if np.hypot(v[k, 0], v[k, 1]) > HEADING_MIN_SPEED_MPS:
+                    yaw = float(np.arctan2(v[k, 1], v[k, 0]))
+            else:
+                yaw = 0.0
+            q, _ = thrust_to_attitude(a[k] - e_f + [0.0, 0.0, G_MPS2], yaw)
+            ref[k, 6:10] = q if np.dot(q, x[6:10]) >= 0.0 else -q    # the same hemisphere
+            if k == 1:
+                self._yaw_W = yaw
         return ref
 
     def _corridor(self, t_s: float, route: KinoRoute, nxt: Optional[KinoRoute]) -> Corridor:

@@ -1,12 +1,15 @@
-"""Loop-back flight: the SITL as its own process, flown over MAVLink on 127.0.0.1.
+"""Loop-back flight: the SITL and the onboard service as two processes over MAVLink.
 
-Until the onboard service lands (issue 5) this flies the SITL alone: it starts
-``python -m sitl`` in a random forest in wind, and a plain pymavlink client arms the
-vehicle, takes off, hovers under the SITL's own position hold for --hover-s seconds and
-lands. It prints a summary, writes a plot of the flight over the map and, with --json,
-the figures.
+``python -m sitl`` simulates the vehicle in a random forest in wind and publishes depth
+points and force estimates on zenoh; ``kinojgm-onboard run`` flies it over MAVLink on
+127.0.0.1 (UDP, or a pseudo-terminal UART with --serial). This script is the ground
+station: on the SITL's GCS link it sends the goal (SET_POSITION_TARGET_LOCAL_NED to
+component 191, forwarded by the autopilot), watches the flight, sends MAV_CMD_NAV_LAND
+to the service on arrival, and waits for the landing. The service's route telemetry is
+read on zenoh. It prints a summary, writes a plot of the flight over the map and, with
+--json, the figures.
 
-    python sitl/run.py --obstacles 249 --wind 0,2,0 --plot out/flight.png
+    python sitl/run.py --obstacles 249 --wind 0,2,0 --plot out/flight.png --json out/run.json
 """
 
 from __future__ import annotations
@@ -14,10 +17,13 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+import signal
 import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Optional, Sequence
@@ -30,27 +36,33 @@ if str(ROOT) not in sys.path:  # runnable as a plain script from a checkout
 
 from pymavlink import mavutil  # noqa: E402
 
-from kinojgm_onboard.frames import ned_to_enu  # noqa: E402
+from kinojgm_onboard.frames import enu_to_ned, ned_to_enu  # noqa: E402
 from sitl.world import load_world  # noqa: E402
 
+SERVICE_COMPONENT = 191
+MAV_CMD_NAV_LAND = 21
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+RADIUS_M = 0.2
 
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+
+def free_port(kind: int = socket.SOCK_DGRAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
 
 
-class Flight:
-    """A pymavlink client on the SITL's onboard link, recording the position stream."""
+class GroundStation:
+    """A pymavlink client on the SITL's GCS link, recording what the vehicle does."""
 
     def __init__(self, port: int) -> None:
         self.mav = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255,
                                               source_component=190)
-        self.track: list[tuple[float, np.ndarray]] = []  # (wall s, p ENU)
-        self.texts: list[str] = []
+        self.track: list[tuple[float, np.ndarray]] = []   # (wall s, p ENU)
+        self.texts: list[tuple[float, int, str]] = []      # (wall s, component, text)
+        self.armed = False
+        self.landed_state = 0
 
-    def pump(self, until: float, want: Optional[str] = None):
-        """Read until the wall time `until`, or until a message of type `want` arrives."""
+    def pump(self, until: float, want=None):
         while time.monotonic() < until:
             msg = self.mav.recv_match(blocking=True, timeout=0.05)
             if msg is None:
@@ -59,89 +71,198 @@ class Flight:
             if kind == "LOCAL_POSITION_NED":
                 self.track.append((time.monotonic(), ned_to_enu([msg.x, msg.y, msg.z])))
             elif kind == "STATUSTEXT":
-                self.texts.append(msg.text)
-            if want is not None and kind == want:
+                self.texts.append((time.monotonic(), msg.get_srcComponent(), msg.text))
+            elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
+                self.armed = bool(msg.base_mode & 128)
+            elif kind == "EXTENDED_SYS_STATE":
+                self.landed_state = msg.landed_state
+            if want is not None and want(msg):
                 return msg
         return None
 
-    def command(self, cmd: int, *params: float, timeout_s: float = 3.0) -> int:
-        p = list(params) + [0.0] * (7 - len(params))
-        self.mav.mav.command_long_send(1, 1, cmd, 0, *p)
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            ack = self.pump(deadline, "COMMAND_ACK")
-            if ack is not None and ack.command == cmd:
-                return ack.result
-        raise TimeoutError(f"no COMMAND_ACK for command {cmd}")
+    def said(self, words: str, since: float) -> bool:
+        return any(t >= since and c == SERVICE_COMPONENT and words in text
+                   for t, c, text in self.texts)
 
-    def wait(self, predicate, timeout_s: float) -> bool:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            self.pump(time.monotonic() + 0.1)
-            if self.track and predicate(self.track[-1][1]):
-                return True
-        return False
+    def send_goal(self, goal_W_m: np.ndarray) -> None:
+        n, e, d = enu_to_ned(goal_W_m)
+        self.mav.mav.set_position_target_local_ned_send(
+            0, 1, SERVICE_COMPONENT, 1, 0b0000_1111_1111_1000, n, e, d, 0, 0, 0, 0, 0, 0, 0, 0)
+
+    def command_service(self, cmd: int, timeout_s: float = 3.0) -> Optional[int]:
+        self.mav.mav.command_long_send(1, SERVICE_COMPONENT, cmd, 0, 0, 0, 0, 0, 0, 0, 0)
+        ack = self.pump(time.monotonic() + timeout_s,
+                        lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd)
+        return None if ack is None else int(ack.result)
 
 
-def fly(args: argparse.Namespace) -> dict:
-    port = _free_udp_port()
-    workdir = Path(tempfile.mkdtemp(prefix="kinojgm-run-"))
-    world_file = workdir / "world.npz"
-    cmd = [sys.executable, "-m", "sitl", "--obstacles", str(args.obstacles), "--seed",
-           str(args.seed), "--wind", args.wind, "--onboard", f"127.0.0.1:{port}", "--gcs", "",
-           "--bind-onboard", "127.0.0.1:0", "--no-zenoh", "--save-world", str(world_file),
-           "--log-level", "WARNING"]
-    sitl = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True)
-    try:
-        for line in sitl.stdout:
-            if "ready" in line:
-                break
-        else:
-            raise RuntimeError("the SITL exited before it was ready")
-        flight = Flight(port)
-        if flight.pump(time.monotonic() + 5.0, "HEARTBEAT") is None:
-            raise RuntimeError("no heartbeat from the SITL")
-        t0 = time.monotonic()
-        results = {"arm": flight.command(400, 1.0),
-                   "takeoff": flight.command(22, *[math.nan] * 6, math.nan)}
-        reached = flight.wait(lambda p: p[2] > args.height - 0.15, 20.0)
-        t_hover = time.monotonic()
-        flight.pump(t_hover + args.hover_s)
-        hover = np.array([p for t, p in flight.track if t >= t_hover])
-        results["land"] = flight.command(21)
-        landed = flight.wait(lambda p: p[2] < 0.05, 30.0)
-        flight.pump(time.monotonic() + 1.0)
-        t = np.array([t for t, _ in flight.track]) - t0
-        track = np.array([p for _, p in flight.track])
-    finally:
-        sitl.terminate()
+class RouteListener:
+    """Zenoh subscriber to the service's telemetry: routes, timing and health."""
+
+    def __init__(self, endpoint: str) -> None:
+        from kinojgm_onboard.telemetry.zenoh_session import open_session
+        self.routes: list[np.ndarray] = []
+        self.counts: dict[str, int] = {}
+        self._lock = threading.Lock()
+        self.session = open_session(connect=[endpoint], multicast=False)
+        self.sub = self.session.declare_subscriber("kinojgm/uav1/telemetry/**", self._on)
+
+    def _on(self, sample) -> None:
+        stream = str(sample.key_expr).split("/telemetry/", 1)[1]
+        with self._lock:
+            self.counts[stream] = self.counts.get(stream, 0) + 1
+            if stream == "route/global":
+                self.routes.append(np.array(json.loads(bytes(sample.payload.to_bytes()))
+                                            ["p_W_m"]))
+
+    def close(self) -> None:
+        self.sub.undeclare()
+        self.session.close()
+
+
+def _start(cmd: list[str], ready: str, timeout_s: float, log_path: Path) -> tuple:
+    """Start a process; wait for a line containing `ready`; return (process, lines)."""
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, bufsize=1)
+    lines: list[str] = []
+    got = threading.Event()
+
+    def reader() -> None:
+        with open(log_path, "w") as log:
+            for line in proc.stdout:
+                log.write(line)
+                log.flush()
+                lines.append(line.rstrip())
+                if ready in line:
+                    got.set()
+
+    threading.Thread(target=reader, daemon=True).start()
+    if not got.wait(timeout_s):
+        proc.kill()
+        raise RuntimeError(f"{cmd[2]} did not start in {timeout_s:.0f} s: see {log_path}")
+    return proc, lines
+
+
+def _stop(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
         try:
-            sitl.communicate(timeout=10)
+            proc.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
-            sitl.kill()
-    start = track[0] if len(track) else np.zeros(3)
-    drift = np.linalg.norm(hover[:, :2] - hover[0, :2], axis=1) if len(hover) else np.array([0])
-    world = load_world(world_file)
-    clearance = float(world.signed_distance(track).min()) - 0.2 if len(world.boxes) else math.inf
+            proc.kill()
+            proc.wait()
+
+
+def fly(args: argparse.Namespace, seed: int, workdir: Path) -> dict:
+    """One loop-back flight; returns its summary."""
+    onboard, gcs, zenoh_port = free_port(), free_port(), free_port(socket.SOCK_STREAM)
+    world_file = workdir / f"world_{seed}.npz"
+    stats_file = workdir / f"service_{seed}.json"
+    sitl_cmd = [sys.executable, "-m", "sitl", "--obstacles", str(args.obstacles), "--seed",
+                str(seed), "--wind", args.wind, "--gcs", f"127.0.0.1:{gcs}",
+                "--bind-gcs", "127.0.0.1:0", "--bind-onboard", "127.0.0.1:0",
+                "--save-world", str(world_file), "--no-multicast",
+                "--zenoh-connect", f"tcp/127.0.0.1:{zenoh_port}", "--log-level", "WARNING"]
+    if args.serial:
+        sitl_cmd.append("--onboard-pty")
+    else:
+        sitl_cmd += ["--onboard", f"127.0.0.1:{onboard}"]
+    sitl, sitl_lines = _start(sitl_cmd, "ready", 60.0, workdir / f"sitl_{seed}.log")
+    service = listener = None
+    try:
+        if args.serial:
+            device = next(ln.rsplit(" ", 1)[1] for ln in sitl_lines if "on serial" in ln)
+            url = f"serial:{device}:921600"
+        else:
+            url = f"udpin:127.0.0.1:{onboard}"
+        config = workdir / f"service_{seed}.yaml"
+        gp = (ROOT / "config" / "gp_sitl.npz").resolve()
+        config.write_text(json.dumps({
+            "link": {"url": url},
+            "zenoh": {"multicast": False, "listen": [f"tcp/127.0.0.1:{zenoh_port}"]},
+            "mpc": {"model": args.model},
+            "mission": {"gp_model_file": str(gp)},
+            "mapping": {"prior_file": str(world_file) if args.prior_map else None},
+            "planning": {"search": {"margin_m": 0.2}}}))
+        service, _ = _start([sys.executable, "-m", "kinojgm_onboard.cli", "run", "--config",
+                             str(config), "--stats-json", str(stats_file)],
+                            "running", 120.0, workdir / f"service_{seed}.log")
+        listener = RouteListener(f"tcp/127.0.0.1:{zenoh_port}")
+        gs = GroundStation(gcs)
+        if gs.pump(time.monotonic() + 10.0, lambda m: m.get_type() == "HEARTBEAT") is None:
+            raise RuntimeError("no heartbeat on the GCS link")
+        gs.mav.mav.command_long_send(1, 1, MAV_CMD_SET_MESSAGE_INTERVAL, 0, 32, 50_000,
+                                     0, 0, 0, 0, 0)                  # positions at 20 Hz
+        # the service says it is up: its heartbeat (component 191) is forwarded here
+        if gs.pump(time.monotonic() + 10.0, lambda m: m.get_type() == "HEARTBEAT" and
+                   m.get_srcComponent() == SERVICE_COMPONENT) is None:
+            raise RuntimeError("the service's heartbeat never reached the ground station")
+        world = load_world(world_file)
+        goal = np.asarray(world.goal_W_m, float)
+        t_goal = time.monotonic()
+        gs.send_goal(goal)
+        arrived = False
+        deadline = t_goal + args.timeout
+        while time.monotonic() < deadline and not arrived:
+            gs.pump(time.monotonic() + 0.2)
+            arrived = gs.said("arrived", t_goal)
+            if gs.said("failsafe", t_goal) and gs.said("landed", t_goal):
+                break
+        t_arrive = time.monotonic()
+        land_ack = gs.command_service(MAV_CMD_NAV_LAND)
+        gs.pump(time.monotonic() + 1.0)
+        landed = False
+        t_end = time.monotonic() + 30.0
+        while time.monotonic() < t_end and not landed:
+            gs.pump(time.monotonic() + 0.2)
+            landed = gs.landed_state == 1 and not gs.armed
+    finally:
+        if listener is not None:
+            listener.close()
+        if service is not None:
+            _stop(service)
+        _stop(sitl)
+    stats = json.loads(stats_file.read_text()) if stats_file.exists() else {}
+    t = np.array([tt for tt, _ in gs.track]) - t_goal
+    track = np.array([p for _, p in gs.track])
+    flown = track[(t >= 0) & (t <= t_arrive - t_goal)] if len(track) else track
+    clearance = float(world.signed_distance(track).min()) - RADIUS_M \
+        if len(world.boxes) and len(track) else math.inf
     summary = {
-        "mode": "sitl-only hover (the onboard service is not wired in yet)",
-        "success": bool(reached and landed and all(r == 0 for r in results.values())),
-        "commands": results, "takeoff_reached": bool(reached), "landed": bool(landed),
-        "flight_time_s": float(t[-1]) if len(t) else 0.0,
-        "hover_height_error_max_m": float(np.max(np.abs(hover[:, 2] - args.height)))
-        if len(hover) else math.nan,
-        "hover_drift_max_m": float(drift.max()),
+        "success": bool(arrived and landed and clearance > 0),
+        "seed": seed, "obstacles": args.obstacles, "wind_mps2": args.wind,
+        "link": "serial (pty, 921600 baud)" if args.serial else "udp",
+        "mpc_model": args.model, "map": "prior + sensed" if args.prior_map else "sensed",
+        "arrived": bool(arrived), "landed": bool(landed), "land_ack": land_ack,
+        "flight_time_s": float(t_arrive - t_goal) if arrived else None,
+        "path_length_m": float(np.sum(np.linalg.norm(np.diff(flown, axis=0), axis=1)))
+        if len(flown) > 1 else 0.0,
+        "mean_error_m": stats.get("tracking_error_m", {}).get("mean"),
+        "max_error_m": stats.get("tracking_error_m", {}).get("max"),
         "min_clearance_m": clearance,
-        "statustext": flight.texts,
-        "obstacles": args.obstacles, "wind_mps2": args.wind, "seed": args.seed,
+        "solve_ms_median": stats.get("tick_ms", {}).get("median"),
+        "solve_ms_p99": stats.get("tick_ms", {}).get("p99"),
+        "plan_ms_median": stats.get("plan_ms", {}).get("median"),
+        "setpoint_period_ms": stats.get("setpoint_period_ms", {}).get("median"),
+        "setpoint_jitter_p99_ms": stats.get("setpoint_period_ms", {}).get("jitter_p99"),
+        "latency_p99_ms": stats.get("latency_ms", {}).get("p99"),
+        "cpu_percent": stats.get("cpu_percent"),
+        "max_rss_mb": stats.get("max_rss_mb"),
+        "missed_deadlines": stats.get("missed_deadlines"),
+        "mpc_failures": stats.get("mpc_failures"),
+        "plans": stats.get("plans"),
+        "telemetry_received": dict(listener.counts) if listener is not None else {},
+        "service_events": [text for _, text in stats.get("events", [])][-30:],
     }
     if args.plot:
-        _plot(args.plot, world, t, track, start, summary)
+        plot_path = args.plot if args.flights == 1 else \
+            str(Path(args.plot).with_name(f"{Path(args.plot).stem}_{seed}.png"))
+        _plot(plot_path, world, t, track, listener.routes if listener else [], goal, summary)
+        summary["plot"] = plot_path
     return summary
 
 
-def _plot(path: str, world, t: np.ndarray, track: np.ndarray, start: np.ndarray,
+def _plot(path: str, world, t: np.ndarray, track: np.ndarray, routes: list, goal: np.ndarray,
           summary: dict) -> None:
     try:
         import matplotlib
@@ -151,19 +272,32 @@ def _plot(path: str, world, t: np.ndarray, track: np.ndarray, start: np.ndarray,
     except ImportError:
         print("(matplotlib is not installed: pip install '.[plot]' for the plot)")
         return
-    fig, (ax_map, ax_z) = plt.subplots(1, 2, figsize=(12, 5), gridspec_kw={"width_ratios": [1, 1.3]})
+    fig, (ax_map, ax_z) = plt.subplots(1, 2, figsize=(13, 5.5),
+                                       gridspec_kw={"width_ratios": [1, 1.2]})
     for b in world.boxes:
         ax_map.add_patch(Rectangle((b[0], b[1]), b[3] - b[0], b[4] - b[1], color="0.6"))
-    ax_map.plot(track[:, 0], track[:, 1], "b-", lw=1.5, label="flown")
-    ax_map.plot(*start[:2], "go", label="start")
+    for i, r in enumerate(routes):
+        ax_map.plot(r[:, 0], r[:, 1], "-", color="tab:orange", lw=0.8, alpha=0.6,
+                    label="planned routes (zenoh)" if i == 0 else None)
+    if len(track):
+        ax_map.plot(track[:, 0], track[:, 1], "b-", lw=1.6, label="flown")
+        ax_map.plot(*track[0, :2], "go", label="start")
+    ax_map.plot(*goal[:2], "r*", ms=12, label="goal")
     lo, hi = world.origin_m, world.origin_m + world.size_m
     ax_map.set(xlim=(lo[0], hi[0]), ylim=(lo[1], hi[1]), aspect="equal", xlabel="x east [m]",
-               ylabel="y north [m]", title=f"{len(world.boxes)} pillars, wind {summary['wind_mps2']}")
-    ax_map.legend(loc="upper right")
-    ax_z.plot(t, track[:, 2], label="z up [m]")
-    ax_z.plot(t, track[:, 0] - start[0], label="x - x0 [m]")
-    ax_z.plot(t, track[:, 1] - start[1], label="y - y0 [m]")
-    ax_z.set(xlabel="time [s]", ylabel="m", title="take-off, hover, land")
+               ylabel="y north [m]",
+               title=f"{len(world.boxes)} pillars, wind {summary['wind_mps2']} m/s^2, "
+                     f"{'success' if summary['success'] else 'FAILED'}")
+    ax_map.legend(loc="upper right", fontsize=8)
+    if len(track):
+        ax_z.plot(t, track[:, 2], label="z up [m]")
+        speed = np.linalg.norm(np.diff(track, axis=0), axis=1) / np.maximum(np.diff(t), 1e-3)
+        ax_z.plot(t[1:], speed, label="speed [m/s]", alpha=0.7)
+    ax_z.axvline(0.0, color="k", ls=":", lw=0.8)
+    ax_z.set(xlabel="time since the goal [s]", title=(
+        f"flight {summary['flight_time_s'] or float('nan'):.1f} s, tracking error mean "
+        f"{summary['mean_error_m'] or float('nan'):.3f} m, clearance "
+        f"{summary['min_clearance_m']:.2f} m"))
     ax_z.grid(True)
     ax_z.legend()
     Path(path).parent.mkdir(parents=True, exist_ok=True)
@@ -172,29 +306,50 @@ def _plot(path: str, world, t: np.ndarray, track: np.ndarray, start: np.ndarray,
     plt.close(fig)
 
 
+KEYS = ("success", "link", "map", "flight_time_s", "path_length_m", "mean_error_m",
+        "max_error_m", "min_clearance_m", "solve_ms_median", "solve_ms_p99", "plan_ms_median",
+        "setpoint_jitter_p99_ms", "latency_p99_ms", "cpu_percent", "max_rss_mb",
+        "missed_deadlines", "plot")
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     p = argparse.ArgumentParser(prog="sitl/run.py", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--obstacles", type=int, default=249)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--wind", default="0,2,0", help="nominal disturbance X,Y,Z m/s^2, ENU")
-    p.add_argument("--hover-s", type=float, default=8.0)
-    p.add_argument("--height", type=float, default=2.5, help="the SITL's takeoff height")
+    p.add_argument("--flights", type=int, default=1, help="flights, seeds seed, seed+1, ...")
+    p.add_argument("--serial", action="store_true",
+                   help="fly over a pseudo-terminal UART at 921600 baud instead of UDP")
+    p.add_argument("--prior-map", action="store_true",
+                   help="give the service the forest up front (default: it maps from depth)")
+    p.add_argument("--model", default="gp_mpc", choices=["gp_mpc", "nmpc", "nominal"])
+    p.add_argument("--timeout", type=float, default=90.0, help="seconds to reach the goal")
     p.add_argument("--plot", default="out/flight.png")
     p.add_argument("--json")
     args = p.parse_args(argv)
-    summary = fly(args)
-    for key in ("mode", "success", "flight_time_s", "hover_height_error_max_m",
-                "hover_drift_max_m", "min_clearance_m"):
-        value = summary[key]
-        print(f"{key:>26}: {value:.3f}" if isinstance(value, float) else f"{key:>26}: {value}")
-    if args.plot:
-        print(f"{'plot':>26}: {args.plot}")
+    workdir = Path(tempfile.mkdtemp(prefix="kinojgm-run-"))
+    results = []
+    for i in range(args.flights):
+        seed = args.seed + i
+        print(f"flight {i + 1}/{args.flights} (seed {seed}) ...", flush=True)
+        s = fly(args, seed, workdir)
+        results.append(s)
+        for key in KEYS:
+            value = s.get(key)
+            print(f"{key:>24}: {value:.3f}" if isinstance(value, float) else
+                  f"{key:>24}: {value}")
+    ok = sum(r["success"] for r in results)
+    if args.flights > 1:
+        print(f"{ok}/{args.flights} flights succeeded")
+    print(f"{'logs':>24}: {workdir}")
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(summary, indent=2) + "\n")
-    return 0 if summary["success"] else 1
+        from kinojgm_onboard.bench.report import write_json
+        write_json(args.json, results[0] if args.flights == 1 else {
+            "flights": results, "success_rate": ok / args.flights})
+    return 0 if ok == args.flights else 1
 
 
 if __name__ == "__main__":
+    os.environ.setdefault("PYTHONUNBUFFERED", "1")
     sys.exit(main())

@@ -37,7 +37,7 @@ heuristic weighted by lambda_heu.
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import Callable, Optional
 
 import numpy as np
 
@@ -75,6 +75,7 @@ class KinoJSS:
             axis_to_goal=jss.pyramid_axis == "goal",
             noise_sigma=jss.force_noise_mps2, rng=rng)
 
-    def plan(self, vmap: VoxelMap, problem: SearchProblem,
-             clock: Callable[[], float]) -> SearchResult:
-        return run_search(vmap, problem, self.s, self.clearance_m, self.expansion, clock)
+    def plan(self, vmap: VoxelMap, problem: SearchProblem, clock: Callable[[], float],
+             clearance_m: Optional[float] = None) -> SearchResult:
+        return run_search(vmap, problem, self.s, clearance_m or self.clearance_m,
+                          self.expansion, clock)

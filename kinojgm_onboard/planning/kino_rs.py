@@ -20,7 +20,7 @@ use the disturbance estimate: it plans as if E_f were zero.
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import Callable, Optional
 
 import numpy as np
 
@@ -50,6 +50,7 @@ class KinoRS:
                                    tilts=np.zeros((0, 2)), cuboid=np.zeros((0, 3)),
                                    use_force=False)
 
-    def plan(self, vmap: VoxelMap, problem: SearchProblem,
-             clock: Callable[[], float]) -> SearchResult:
-        return run_search(vmap, problem, self.s, self.clearance_m, self.expansion, clock)
+    def plan(self, vmap: VoxelMap, problem: SearchProblem, clock: Callable[[], float],
+             clearance_m: Optional[float] = None) -> SearchResult:
+        return run_search(vmap, problem, self.s, clearance_m or self.clearance_m,
+                          self.expansion, clock)

@@ -66,8 +66,9 @@ class RoutePlanner(Protocol):
 
     name: str
 
-    def plan(self, vmap: VoxelMap, problem: SearchProblem,
-             clock: Callable[[], float]) -> SearchResult: ...
+    def plan(self, vmap: VoxelMap, problem: SearchProblem, clock: Callable[[], float],
+             clearance_m: Optional[float] = None) -> SearchResult:
+        """A route for the problem; clearance_m overrides the planner's own clearance."""
 
 
 @dataclass

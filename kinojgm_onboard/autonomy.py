@@ -33,7 +33,8 @@ from kinojgm_onboard.rotation import euler_zyx_from_quat, quat_from_euler_zyx, t
 
 CORRIDOR_DT_S = 0.25   # one corridor polyhedron per this much route time
 ROUTE_END_TOLERANCE_M = 0.3   # a route ending farther from the goal is followed by another
-HEADING_MIN_SPEED_MPS = 0.5   # below this the reference keeps its last yaw
+HEADING_MIN_SPEED_MPS = 0.5
+ESCAPE_S = 1.0                # time given to back off an obstacle before searching   # below this the reference keeps its last yaw
 
 
 @dataclass(frozen=True)
@@ -134,6 +135,8 @@ class Autonomy:
             return None
         goal = self.goal
         if route is None:
+            if self._escape(t_s, x):
+                return None
             return PlanRequest("start", t_s, x[0:3].copy(), x[3:6].copy(), None, e_f, goal,
                                None)
         if nxt is not None:
@@ -141,8 +144,7 @@ class Autonomy:
         if t_s - route.t0_s >= route.duration_s:
             end = route.state_at(np.array([route.duration_s]))[0][0]
             if np.linalg.norm(end - goal) > ROUTE_END_TOLERANCE_M:  # it stopped short
-                return PlanRequest("restart", t_s, x[0:3].copy(), x[3:6].copy(), None, e_f,
-                                   goal, route)
+                return self._restart(t_s, x, e_f, route)
             return None
         local = self.local.step(route, x[0:3], self.vmap)
         st.local = local
@@ -150,14 +152,46 @@ class Autonomy:
         if not local.replan_reason:
             return None
         st.replan_reason = local.replan_reason
+        st.events.append((t_s, f"replan: {local.replan_reason}"))
         if "off the route" in local.replan_reason:          # start again from here
-            return PlanRequest("restart", t_s, x[0:3].copy(), x[3:6].copy(), None, e_f, goal,
-                               route)
+            return self._restart(t_s, x, e_f, route)
         # FASTER's rule: keep flying the committed route and plan on from its end H
         t_h = min(t_s + self.commit_s, route.t0_s + route.duration_s)
         p, v, a = (arr[0] for arr in route.state_at(np.array([t_h - route.t0_s])))
         return PlanRequest("from_committed", t_h, p, v, a, e_f, goal, route,
                            blocked="map changed" in local.replan_reason)
+
+    def _restart(self, t_s: float, x: np.ndarray, e_f: np.ndarray,
+                 route: KinoRoute) -> Optional[PlanRequest]:
+        """A search from the vehicle itself (it left the route, or the route stopped short),
+        after backing off an obstacle it is too close to."""
+        if self._escape(t_s, x):
+            with self._lock:
+                self.state.route = self.state.next_route = None
+            return None
+        return PlanRequest("restart", t_s, x[0:3].copy(), x[3:6].copy(), None, e_f, self.goal,
+                           route)
+
+    def _escape(self, t_s: float, x: np.ndarray) -> bool:
+        """A vehicle closer to an obstacle than the vehicle's radius allows cannot start a
+        search: hold a point pushed away from the obstacle (along the distance field's
+        gradient) first, and search from there."""
+        p = x[0:3]
+        clear = float(self.vmap.clearance(p))
+        if clear >= self.cfg.vehicle.radius_m or not np.isfinite(clear):
+            return False
+        h = self.vmap.resolution_m
+        grad = np.array([(self.vmap.clearance(p + h * e) - self.vmap.clearance(p - h * e))
+                         / (2 * h) for e in np.eye(3)], float)
+        grad = np.where(np.isfinite(grad), grad, 0.0)
+        if np.linalg.norm(grad) < 1e-6:
+            return False
+        push = self.clearance_m - clear + 0.1
+        self.hold_W_m = p + push * grad / np.linalg.norm(grad)
+        self._next_plan_s = t_s + ESCAPE_S
+        self.state.events.append((t_s, f"{clear:.2f} m from an obstacle: backing off "
+                                       f"{push:.2f} m before planning"))
+        return True
 
     def solve(self, req: PlanRequest) -> Optional[KinoRoute]:
         """Run the search for a request: a route starting at req.t_s, or None."""

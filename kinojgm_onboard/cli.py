@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import faulthandler
 import json
 import logging
 import signal
@@ -144,6 +145,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return _build_solver(config, config_dir)
     logging.basicConfig(level=args.log_level.upper(),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    faulthandler.enable()          # a crash in native code leaves every thread's traceback
     return asyncio.run(_run(config, config_dir, args.stats_json))
 
 

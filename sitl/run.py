@@ -61,6 +61,7 @@ class GroundStation:
         self.texts: list[tuple[float, int, str]] = []      # (wall s, component, text)
         self.armed = False
         self.landed_state = 0
+        self.modes: list[int] = []                          # the autopilot's custom_mode
 
     def pump(self, until: float, want=None):
         while time.monotonic() < until:
@@ -74,6 +75,7 @@ class GroundStation:
                 self.texts.append((time.monotonic(), msg.get_srcComponent(), msg.text))
             elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
                 self.armed = bool(msg.base_mode & 128)
+                self.modes.append(msg.custom_mode)
             elif kind == "EXTENDED_SYS_STATE":
                 self.landed_state = msg.landed_state
             if want is not None and want(msg):
@@ -120,10 +122,12 @@ class RouteListener:
         self.session.close()
 
 
-def _start(cmd: list[str], ready: str, timeout_s: float, log_path: Path) -> tuple:
-    """Start a process; wait for a line containing `ready`; return (process, lines)."""
+def start_process(cmd: list[str], ready: str, timeout_s: float, log_path: Path,
+                  env: Optional[dict] = None) -> tuple[subprocess.Popen, list[str]]:
+    """Start a process; wait for a line containing `ready`; return (process, its lines so
+    far, still growing)."""
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True, bufsize=1)
+                            text=True, bufsize=1, env=env)
     lines: list[str] = []
     got = threading.Event()
 
@@ -139,11 +143,13 @@ def _start(cmd: list[str], ready: str, timeout_s: float, log_path: Path) -> tupl
     threading.Thread(target=reader, daemon=True).start()
     if not got.wait(timeout_s):
         proc.kill()
-        raise RuntimeError(f"{cmd[2]} did not start in {timeout_s:.0f} s: see {log_path}")
+        raise RuntimeError(f"{' '.join(cmd[1:4])} did not start in {timeout_s:.0f} s: see "
+                           f"{log_path}")
     return proc, lines
 
 
-def _stop(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
+def stop_process(proc: subprocess.Popen, timeout_s: float = 10.0) -> Optional[int]:
+    """SIGTERM, a bounded wait, then SIGKILL; returns the exit code."""
     if proc.poll() is None:
         proc.send_signal(signal.SIGTERM)
         try:
@@ -151,54 +157,121 @@ def _stop(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+    return proc.returncode
+
+
+class Loopback:
+    """The SITL and the service as two processes on 127.0.0.1, with free ports.
+
+    ``start()`` brings both up; ``gcs_port`` is where a ground station listens (the
+    SITL's GCS link sends there), ``zenoh_endpoint`` where the service's zenoh listens.
+    """
+
+    def __init__(self, workdir: Path, seed: int = 0, obstacles: int = 249,
+                 wind: str = "0,2,0", serial: bool = False, prior_map: bool = False,
+                 model: str = "gp_mpc", service_settings: Optional[dict] = None,
+                 sitl_args: Sequence[str] = (), env: Optional[dict] = None) -> None:
+        self.workdir, self.seed = workdir, seed
+        self.obstacles, self.wind, self.serial = obstacles, wind, serial
+        self.prior_map, self.model = prior_map, model
+        self.service_settings = service_settings or {}
+        self.sitl_args, self.env = list(sitl_args), env
+        self.onboard_port, self.gcs_port = free_port(), free_port()
+        self.zenoh_endpoint = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
+        self.world_file = workdir / f"world_{seed}.npz"
+        self.stats_file = workdir / f"service_{seed}.json"
+        self.config_file = workdir / f"service_{seed}.yaml"
+        self.sitl: Optional[subprocess.Popen] = None
+        self.service: Optional[subprocess.Popen] = None
+        self.sitl_lines: list[str] = []
+        self.service_lines: list[str] = []
+        self.sitl_onboard_port = 0           # where the SITL's onboard link listens
+
+    def start_sitl(self) -> None:
+        cmd = [sys.executable, "-m", "sitl", "--obstacles", str(self.obstacles), "--seed",
+               str(self.seed), "--wind", self.wind, "--gcs", f"127.0.0.1:{self.gcs_port}",
+               "--bind-gcs", "127.0.0.1:0", "--bind-onboard", "127.0.0.1:0",
+               "--save-world", str(self.world_file), "--no-multicast",
+               "--zenoh-connect", self.zenoh_endpoint, "--log-level", "WARNING",
+               *self.sitl_args]
+        cmd += ["--onboard-pty"] if self.serial else ["--onboard",
+                                                      f"127.0.0.1:{self.onboard_port}"]
+        self.sitl, self.sitl_lines = start_process(cmd, "ready", 60.0,
+                                                   self.workdir / f"sitl_{self.seed}.log")
+        for line in self.sitl_lines:
+            if "onboard link listening on udp" in line:
+                self.sitl_onboard_port = int(line.split(",")[0].rsplit(":", 1)[1])
+
+    def write_config(self) -> Path:
+        if self.serial:
+            device = next(ln.rsplit(" ", 1)[1] for ln in self.sitl_lines if "on serial" in ln)
+            url = f"serial:{device}:921600"
+        else:
+            url = f"udpin:127.0.0.1:{self.onboard_port}"
+        settings = {
+            "link": {"url": url},
+            "zenoh": {"multicast": False, "listen": [self.zenoh_endpoint]},
+            "mpc": {"model": self.model},
+            "mission": {"gp_model_file": str((ROOT / "config" / "gp_sitl.npz").resolve())},
+            "mapping": {"prior_file": str(self.world_file) if self.prior_map else None},
+            "planning": {"search": {"margin_m": 0.2}}}
+        for section, values in self.service_settings.items():
+            settings.setdefault(section, {}).update(values)
+        self.config_file.write_text(json.dumps(settings))
+        return self.config_file
+
+    def start_service(self) -> None:
+        self.write_config()
+        self.service, self.service_lines = start_process(
+            [sys.executable, "-m", "kinojgm_onboard.cli", "run", "--config",
+             str(self.config_file), "--stats-json", str(self.stats_file)],
+            "running", 120.0, self.workdir / f"service_{self.seed}.log", self.env)
+
+    def start(self) -> "Loopback":
+        self.start_sitl()
+        try:
+            self.start_service()
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def stop(self) -> dict:
+        """Stop both (service first); returns the service's stats (empty if it had none)."""
+        if self.service is not None:
+            stop_process(self.service)
+        if self.sitl is not None:
+            stop_process(self.sitl)
+        return json.loads(self.stats_file.read_text()) if self.stats_file.exists() else {}
+
+    def __enter__(self) -> "Loopback":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
 
 
 def fly(args: argparse.Namespace, seed: int, workdir: Path) -> dict:
     """One loop-back flight; returns its summary."""
-    onboard, gcs, zenoh_port = free_port(), free_port(), free_port(socket.SOCK_STREAM)
-    world_file = workdir / f"world_{seed}.npz"
-    stats_file = workdir / f"service_{seed}.json"
-    sitl_cmd = [sys.executable, "-m", "sitl", "--obstacles", str(args.obstacles), "--seed",
-                str(seed), "--wind", args.wind, "--gcs", f"127.0.0.1:{gcs}",
-                "--bind-gcs", "127.0.0.1:0", "--bind-onboard", "127.0.0.1:0",
-                "--save-world", str(world_file), "--no-multicast",
-                "--zenoh-connect", f"tcp/127.0.0.1:{zenoh_port}", "--log-level", "WARNING"]
-    if args.serial:
-        sitl_cmd.append("--onboard-pty")
-    else:
-        sitl_cmd += ["--onboard", f"127.0.0.1:{onboard}"]
-    sitl, sitl_lines = _start(sitl_cmd, "ready", 60.0, workdir / f"sitl_{seed}.log")
-    service = listener = None
+    rig = Loopback(workdir, seed, args.obstacles, args.wind, args.serial, args.prior_map,
+                   args.model)
+    listener = None
+    rig.start()
     try:
-        if args.serial:
-            device = next(ln.rsplit(" ", 1)[1] for ln in sitl_lines if "on serial" in ln)
-            url = f"serial:{device}:921600"
-        else:
-            url = f"udpin:127.0.0.1:{onboard}"
-        config = workdir / f"service_{seed}.yaml"
-        gp = (ROOT / "config" / "gp_sitl.npz").resolve()
-        config.write_text(json.dumps({
-            "link": {"url": url},
-            "zenoh": {"multicast": False, "listen": [f"tcp/127.0.0.1:{zenoh_port}"]},
-            "mpc": {"model": args.model},
-            "mission": {"gp_model_file": str(gp)},
-            "mapping": {"prior_file": str(world_file) if args.prior_map else None},
-            "planning": {"search": {"margin_m": 0.2}}}))
-        service, _ = _start([sys.executable, "-m", "kinojgm_onboard.cli", "run", "--config",
-                             str(config), "--stats-json", str(stats_file)],
-                            "running", 120.0, workdir / f"service_{seed}.log")
-        listener = RouteListener(f"tcp/127.0.0.1:{zenoh_port}")
-        gs = GroundStation(gcs)
+        listener = RouteListener(rig.zenoh_endpoint)
+        gs = GroundStation(rig.gcs_port)
         if gs.pump(time.monotonic() + 10.0, lambda m: m.get_type() == "HEARTBEAT") is None:
             raise RuntimeError("no heartbeat on the GCS link")
         gs.mav.mav.command_long_send(1, 1, MAV_CMD_SET_MESSAGE_INTERVAL, 0, 32, 50_000,
                                      0, 0, 0, 0, 0)                  # positions at 20 Hz
-        # the service says it is up: its heartbeat (component 191) is forwarded here
+        # the service is up: its heartbeat (component 191) is forwarded here
         if gs.pump(time.monotonic() + 10.0, lambda m: m.get_type() == "HEARTBEAT" and
                    m.get_srcComponent() == SERVICE_COMPONENT) is None:
             raise RuntimeError("the service's heartbeat never reached the ground station")
-        world = load_world(world_file)
-        goal = np.asarray(world.goal_W_m, float)
+        world = load_world(rig.world_file)
+        goal = np.asarray(args.goal if args.goal is not None else world.goal_W_m, float)
+        if len(world.boxes) and float(world.signed_distance(goal[None, :])[0]) < 1.0:
+            raise RuntimeError(f"goal {goal.tolist()} is within 1 m of a pillar of this forest")
         t_goal = time.monotonic()
         gs.send_goal(goal)
         arrived = False
@@ -206,7 +279,7 @@ def fly(args: argparse.Namespace, seed: int, workdir: Path) -> dict:
         while time.monotonic() < deadline and not arrived:
             gs.pump(time.monotonic() + 0.2)
             arrived = gs.said("arrived", t_goal)
-            if gs.said("failsafe", t_goal) and gs.said("landed", t_goal):
+            if gs.said("landed in failsafe", t_goal):
                 break
         t_arrive = time.monotonic()
         land_ack = gs.command_service(MAV_CMD_NAV_LAND)
@@ -219,10 +292,7 @@ def fly(args: argparse.Namespace, seed: int, workdir: Path) -> dict:
     finally:
         if listener is not None:
             listener.close()
-        if service is not None:
-            _stop(service)
-        _stop(sitl)
-    stats = json.loads(stats_file.read_text()) if stats_file.exists() else {}
+        stats = rig.stop()
     t = np.array([tt for tt, _ in gs.track]) - t_goal
     track = np.array([p for _, p in gs.track])
     flown = track[(t >= 0) & (t <= t_arrive - t_goal)] if len(track) else track
@@ -312,6 +382,13 @@ KEYS = ("success", "link", "map", "flight_time_s", "path_length_m", "mean_error_
         "missed_deadlines", "plot")
 
 
+def _vector3(text: str) -> tuple[float, float, float]:
+    parts = text.split(",")
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError(f"expected X,Y,Z, got {text!r}")
+    return tuple(float(v) for v in parts)  # type: ignore[return-value]
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     p = argparse.ArgumentParser(prog="sitl/run.py", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -324,6 +401,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--prior-map", action="store_true",
                    help="give the service the forest up front (default: it maps from depth)")
     p.add_argument("--model", default="gp_mpc", choices=["gp_mpc", "nmpc", "nominal"])
+    p.add_argument("--goal", type=_vector3, help="goal X,Y,Z ENU (default: the world's)")
     p.add_argument("--timeout", type=float, default=90.0, help="seconds to reach the goal")
     p.add_argument("--plot", default="out/flight.png")
     p.add_argument("--json")

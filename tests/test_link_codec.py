@@ -7,12 +7,15 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from conftest import free_udp_port, run
-from kinojgm_onboard.link.codec import (COMPONENT_ID, CommandAckEvent, HeartbeatEvent,
-                                        MavlinkCodec, OdometryEvent)
+from kinojgm_onboard.link.codec import (COMPONENT_ID, CommandAckEvent, GcsCommandEvent,
+                                        GoalEvent, HeartbeatEvent, ImuEvent, MavlinkCodec,
+                                        OdometryEvent, load_signing_key)
 from kinojgm_onboard.rotation import quat_from_euler_zyx
 from sitl.autopilot import FlightMode
 from sitl.config import DisturbanceSettings, LinkSettings, SimConfig
 from sitl.realtime import RealtimeSitl
+
+IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
 
 
 class _Port(asyncio.DatagramProtocol):
@@ -69,7 +72,7 @@ def test_odometry_decodes_to_the_sitl_state_and_commands_fly_offboard():
             assert ack.result == mavlink.MAV_RESULT_ACCEPTED
             hover = sitl.vehicle.physics.vehicle.hover_thrust
             for _ in range(10):
-                link.transport.sendto(codec.setpoint(0.0, np.array([1.0, 0, 0, 0]), np.zeros(3), hover), link.remote)
+                link.transport.sendto(codec.setpoint(0.0, IDENTITY, np.zeros(3), hover), link.remote)
                 await asyncio.sleep(0.05)
             link.transport.sendto(codec.command(176, 1.0, 6.0, 0.0), link.remote)
             ack = await link.next(CommandAckEvent, lambda e: e.command == 176)
@@ -79,7 +82,7 @@ def test_odometry_decodes_to_the_sitl_state_and_commands_fly_offboard():
             assert hb.armed
             # a yaw-rate command in FLU turns the vehicle left (ENU yaw grows)
             for _ in range(10):
-                link.transport.sendto(codec.setpoint(0.0, np.array([1.0, 0, 0, 0]), np.array([0, 0, 0.5]), hover),
+                link.transport.sendto(codec.setpoint(0.0, IDENTITY, np.array([0, 0, 0.5]), hover),
                                       link.remote)
                 await asyncio.sleep(0.05)
             assert sitl.vehicle.w_B_radps[2] == pytest.approx(0.5, abs=0.1)
@@ -100,3 +103,114 @@ def test_foreign_garbage_and_malformed_messages_are_counted_and_dropped():
     assert codec.stats.rx_foreign == 1 and codec.stats.rx_malformed == 1
     assert codec.stats.rx_bad >= 1
     assert COMPONENT_ID == 191
+
+
+def _gcs(sysid=255, key=None, stamp=3 * 10**13):
+    gcs = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=190)
+    if key is not None:
+        gcs.signing.secret_key = key
+        gcs.signing.sign_outgoing = True
+        gcs.signing.timestamp = stamp
+    return gcs
+
+
+def _goal_bytes(gcs, n=2.0, e=1.0, d=-1.5, target=(1, COMPONENT_ID)):
+    return gcs.set_position_target_local_ned_encode(0, *target, 1, 0b1111_1111_1000, n, e, d,
+                                                    0, 0, 0, 0, 0, 0, 0, 0).pack(gcs)
+
+
+def test_goals_and_commands_come_only_from_ground_stations_addressed_to_us():
+    codec = MavlinkCodec(gcs_sysids=(255,))
+    (goal,) = codec.decode(_goal_bytes(_gcs()))
+    assert isinstance(goal, GoalEvent)
+    assert goal.p_W_m == pytest.approx([1.0, 2.0, 1.5])                  # NED -> ENU
+    assert codec.decode(_goal_bytes(_gcs(sysid=77))) == []                # unknown system
+    assert codec.decode(_goal_bytes(_gcs(), target=(1, 1))) == []         # for the autopilot
+    gcs = _gcs()
+    (cmd,) = codec.decode(gcs.command_long_encode(1, COMPONENT_ID, 21, 0, 0, 0, 0, 0, 0, 0,
+                                                  0).pack(gcs))
+    assert isinstance(cmd, GcsCommandEvent) and cmd.command == 21 and cmd.sysid == 255
+    assert codec.stats.rx_foreign == 2
+
+
+def test_with_a_signing_key_only_signed_commands_pass_and_ours_are_signed(tmp_path):
+    key = bytes(range(1, 33))
+    path = tmp_path / "key"
+    path.write_text(key.hex() + "\n")
+    assert load_signing_key(str(path)) == key
+    codec = MavlinkCodec(signing_key=key, signing_time_s=1.7e9)
+    assert codec.decode(_goal_bytes(_gcs())) == []                        # unsigned
+    assert codec.decode(_goal_bytes(_gcs(key=bytes(32)))) == []           # wrong key
+    assert codec.stats.rx_unsigned == 2          # a bad signature counts as none
+    (goal,) = codec.decode(_goal_bytes(_gcs(key=key, stamp=3 * 10**13 + 100)))
+    assert isinstance(goal, GoalEvent)
+    # a replay of that signed frame is refused (its timestamp is not newer)
+    assert codec.decode(_goal_bytes(_gcs(key=key, stamp=3 * 10**13 + 100))) == []
+    # the flight controller's telemetry is taken signed or not
+    fc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    assert len(codec.decode(fc.heartbeat_encode(2, 12, 0, 0, 3).pack(fc))) == 1
+    # what we send carries a valid signature
+    check = mavlink.MAVLink(None)
+    check.signing.secret_key = key
+    (msg,) = check.parse_buffer(codec.heartbeat())
+    assert msg.get_signed()
+    path.write_bytes(b"short")
+    with pytest.raises(ValueError, match="32 raw bytes"):
+        load_signing_key(str(path))
+
+
+def test_a_byte_stream_parses_across_reads_and_recovers_from_garbage():
+    codec = MavlinkCodec()
+    fc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    imu = fc.highres_imu_encode(1_000_000, 0.1, 0.2, -9.8, 0.01, 0.02, 0.03, 0, 0, 0, 1013,
+                                0, 0, 25, 0x1FFF).pack(fc)
+    beat = fc.heartbeat_encode(2, 12, 0, 0, 3)
+    stream = (b"\x00junk" + imu + beat.pack(fc) + b"\xfd\x03zz"   # a false start of frame
+              + beat.pack(fc) + beat.pack(fc) + beat.pack(fc))
+    events = []
+    for i in range(0, len(stream), 7):                  # 7-byte reads: frames span reads
+        events += codec.feed(stream[i:i + 7])
+    kinds = [type(e) for e in events]
+    assert kinds[:2] == [ImuEvent, HeartbeatEvent]
+    assert kinds[-1] is HeartbeatEvent and len(kinds) >= 4    # back in step after it
+    assert events[0].f_B_mps2 == pytest.approx([0.1, -0.2, 9.8])        # FRD -> FLU
+
+
+def test_local_position_with_attitude_stands_in_for_odometry():
+    codec = MavlinkCodec()
+    fc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    q_ned = [0.7071068, 0.0, 0.0, 0.7071068]            # yaw 90 deg NED = ENU identity
+    assert codec.decode(fc.attitude_quaternion_encode(1000, *q_ned, 0, 0, 0, [0, 0, 0, 0])
+                        .pack(fc)) == []
+    (odo,) = codec.decode(fc.local_position_ned_encode(1010, 1.0, 2.0, -3.0, 0.5, 0, 0)
+                          .pack(fc))
+    assert odo.x[0:3] == pytest.approx([2.0, 1.0, 3.0])
+    assert odo.x[3:6] == pytest.approx([0.0, 0.5, 0.0])
+    assert odo.x[6:10] == pytest.approx([1.0, 0, 0, 0], abs=1e-6)
+    # a position without a recent attitude gives nothing
+    assert codec.decode(fc.local_position_ned_encode(5000, 1, 2, -3, 0, 0, 0).pack(fc)) == []
+
+
+def test_px4_and_ardupilot_setpoint_and_mode_conventions():
+    parse = mavlink.MAVLink(None)
+    q = np.array([0.9238795, 0.0, 0.0, 0.3826834])     # yaw 45 deg ENU
+    px4, ardu = MavlinkCodec(autopilot="px4"), MavlinkCodec(autopilot="ardupilot")
+    (m,) = parse.parse_buffer(px4.setpoint(0.0, q, np.array([0.1, 0.2, 0.3]), 0.6))
+    assert m.type_mask == 0b1000_0000                    # rates + thrust
+    assert [m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate] == pytest.approx(
+        [0.1, -0.2, -0.3])
+    (m,) = parse.parse_buffer(px4.setpoint(0.0, q, np.zeros(3), 0.6, attitude=True))
+    assert m.type_mask == 0b0000_0111 and abs(np.linalg.norm(m.q) - 1) < 1e-6
+    (m,) = parse.parse_buffer(ardu.setpoint(0.0, q, np.array([0.1, 0.2, 0.3]), 0.6))
+    assert m.type_mask == 0 and m.thrust == pytest.approx(0.6)          # attitude + rates
+    cmd, data = px4.set_mode("offboard")
+    (m,) = parse.parse_buffer(data)
+    assert (m.command, m.param2, m.param3) == (176, 6, 0)
+    (m,) = parse.parse_buffer(px4.set_mode("land")[1])
+    assert (m.param2, m.param3) == (4, 6)
+    (m,) = parse.parse_buffer(ardu.set_mode("offboard")[1])
+    assert m.param2 == 20                                 # GUIDED_NOGPS
+    assert px4.is_mode((6 << 16), "offboard") and not px4.is_mode((4 << 16) | (3 << 24), "land")
+    assert ardu.is_mode(9, "land")
+    with pytest.raises(ValueError):
+        MavlinkCodec(autopilot="betaflight")

@@ -43,7 +43,7 @@ from kinojgm_onboard.link.codec import (CommandAckEvent, GcsCommandEvent, GoalEv
                                         MavlinkCodec, OdometryEvent, StatusTextEvent,
                                         load_signing_key)
 from kinojgm_onboard.link.commands import CommandTracker
-from kinojgm_onboard.link.transport import open_transport
+from kinojgm_onboard.link.transport import open_transport, parse_url
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.planning.search import SearchProblem
 from kinojgm_onboard.rotation import euler_zyx_from_quat, quat_from_euler_zyx
@@ -158,6 +158,7 @@ class OnboardService:
         """Build the core (map, GP, solver), open the link and zenoh, start the tasks."""
         cfg = self.cfg
         loop = asyncio.get_running_loop()
+        parse_url(cfg.link.url)                      # a bad URL fails before the slow part
         self.notifier.notify("STATUS=building the map and the solver")
         gp = None
         if cfg.mpc.model == "gp_mpc":
@@ -332,6 +333,11 @@ class OnboardService:
         log.info(text)
         self.events.append((round(self.clock(), 3), text))
 
+    def _say(self, text: str, severity: int = 6) -> None:
+        """An event the ground station should see too (STATUSTEXT, 50 characters)."""
+        self._event(text)
+        self.transport.send(self.codec.status_text(severity, f"kinojgm: {text}"[:50]))
+
     def _send_requests(self, requests: list) -> None:
         now = self.clock()
         for kind, value in requests:
@@ -359,11 +365,12 @@ class OnboardService:
         lo, hi = np.asarray(m.origin_m), np.asarray(m.origin_m) + np.asarray(m.size_m)
         if not np.all((p_W_m > lo) & (p_W_m < hi)):
             self.stats.goals_refused += 1
-            self._event(f"goal {np.round(p_W_m, 2).tolist()} from {source} refused: outside "
+            self._say(f"goal {np.round(p_W_m, 2).tolist()} from {source} refused: outside "
                         "the mission area")
             return
         what = self.supervisor.set_goal(self.clock(), p_W_m)
-        self._event(f"goal {np.round(p_W_m, 2).tolist()} from {source}: {what}")
+        self._say(f"goal {np.round(p_W_m, 1).tolist()}: {what}")
+        self._event(f"(goal from {source})")
 
     def _on_zenoh_goal(self, data: bytes) -> None:
         try:
@@ -430,8 +437,7 @@ class OnboardService:
             self._resend_due()
             decision = self.supervisor.update(now, self._inputs(now))
             for text in decision.events:
-                self._event(text)
-                self.transport.send(self.codec.status_text(6, f"kinojgm: {text}"[:50]))
+                self._say(text, 4 if text.startswith("failsafe") else 6)
             self._send_requests(decision.requests)
             self._apply_control(decision)
             if self.notifier.enabled:
@@ -556,8 +562,9 @@ class OnboardService:
                 auto.accept(self.clock(), req, route)
                 self.stats.plans += 1
                 self.stats.plan_ms.append(ms)
-                if route is None:
-                    self._event(f"plan failed: {auto.state.last_plan_status}")
+            while auto.state.events:
+                _, text = auto.state.events.popleft()
+                self._event(text)
 
     # ------------------------------------------------------------- telemetry
     async def _telemetry_loop(self) -> None:

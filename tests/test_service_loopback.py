@@ -1,0 +1,282 @@
+"""The service and the SITL as separate processes over real loopback MAVLink and zenoh.
+
+Each test starts ``python -m sitl`` and ``kinojgm-onboard run`` (sitl/run.py's Loopback)
+and talks to them as a ground station would: pymavlink or MAVSDK on the SITL's GCS link,
+zenoh on the service's endpoint. Every wait is bounded.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+from pymavlink import mavutil
+
+from conftest import run
+from sitl.config import SimConfig, WorldSettings
+from sitl.run import GroundStation, Loopback, fly
+from sitl.vehicle import make_world
+
+PX4_HOLD = (4 << 16) | (3 << 24)
+PX4_LAND = (4 << 16) | (6 << 24)
+SEED, OBSTACLES = 3, 149
+
+
+def short_goal(seed: int = SEED, obstacles: int = OBSTACLES) -> tuple[float, float, float]:
+    """A goal about 12 m into the same forest the SITL will generate, 1 m clear of pillars."""
+    world = make_world(SimConfig(world=WorldSettings(obstacles=obstacles, seed=seed)))
+    for y in (0.0, 2.0, -2.0, 4.0, -4.0):
+        goal = np.array([-6.0, y, 1.2])
+        if world.signed_distance(goal[None, :])[0] > 1.0:
+            return tuple(goal)
+    raise AssertionError("no clear goal in this forest")
+
+
+def flight_args(**overrides) -> argparse.Namespace:
+    args = dict(obstacles=OBSTACLES, wind="0,2,0", serial=False, prior_map=False,
+                model="gp_mpc", goal=short_goal(), timeout=45.0, plot=None, flights=1)
+    args.update(overrides)
+    return argparse.Namespace(**args)
+
+
+def check_flight(summary: dict) -> None:
+    assert summary["arrived"], summary["service_events"]
+    assert summary["landed"], summary["service_events"]
+    assert summary["min_clearance_m"] > 0.0          # never touched a pillar
+    assert summary["land_ack"] == mavlink.MAV_RESULT_ACCEPTED
+    assert summary["mean_error_m"] < 0.5
+    assert summary["success"]
+    # the setpoint stream kept its 100 Hz rhythm, and zenoh carried the telemetry
+    assert 9.0 < summary["setpoint_period_ms"] < 11.0
+    assert summary["telemetry_received"].get("route/global", 0) >= 1
+
+
+def test_loopback_flight_reaches_its_goal_through_a_forest_in_wind(tmp_path):
+    check_flight(fly(flight_args(), SEED, tmp_path))
+
+
+def test_the_same_flight_over_a_serial_link(tmp_path):
+    """Hardware-in-the-loop style: MAVLink over a pseudo-terminal UART at 921600 baud."""
+    summary = fly(flight_args(serial=True), SEED, tmp_path)
+    assert summary["link"].startswith("serial")
+    check_flight(summary)
+
+
+def wait_for(predicate, timeout_s: float, what: str, pump=None) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if pump is not None:
+            pump(time.monotonic() + 0.1)
+        else:
+            time.sleep(0.05)
+        if predicate():
+            return
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+def test_mavsdk_ground_station_sees_the_vehicle_arm_fly_and_land(tmp_path):
+    """MAVSDK on the GCS link watches; the goal and the landing go in over zenoh, and an
+    independent zenoh subscriber receives the service's telemetry."""
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    from kinojgm_onboard.telemetry.payloads import encode_goal
+    from kinojgm_onboard.telemetry.zenoh_session import open_session
+
+    async def body(rig: Loopback) -> dict:
+        streams: dict[str, list] = {}
+        session = open_session(connect=[rig.zenoh_endpoint], multicast=False)
+
+        def on_sample(sample) -> None:
+            name = str(sample.key_expr).split("/telemetry/", 1)[1]
+            streams.setdefault(name, []).append(json.loads(bytes(sample.payload.to_bytes())))
+
+        sub = session.declare_subscriber("kinojgm/uav1/telemetry/**", on_sample)
+        mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+        seen = {"armed": False, "in_air": False}
+        try:
+            await mavsdk.add_any_connection(f"udpin://127.0.0.1:{rig.gcs_port}")
+            system = await mavsdk.first_autopilot(timeout_s=10.0)
+            assert system is not None
+            telemetry = TelemetryAsync(system)
+
+            async def watch_armed():
+                async for armed in telemetry.armed():
+                    seen["armed"] = seen["armed"] or armed
+                    if seen["armed"] and not armed:
+                        return
+
+            async def watch_in_air():
+                async for in_air in telemetry.in_air():
+                    seen["in_air"] = seen["in_air"] or in_air
+
+            watchers = [asyncio.create_task(watch_armed()), asyncio.create_task(watch_in_air())]
+            await asyncio.sleep(2.0)                # zenoh links up
+            session.put("kinojgm/uav1/cmd/goal", encode_goal(short_goal()))
+            deadline = time.monotonic() + 45.0
+            while time.monotonic() < deadline:
+                states = streams.get("state", [])
+                if states and states[-1]["phase"] == "arrived":
+                    break
+                await asyncio.sleep(0.2)
+            assert streams["state"][-1]["phase"] == "arrived"
+            assert seen["armed"] and seen["in_air"]
+            session.put("kinojgm/uav1/cmd/land", b"{}")
+            await asyncio.wait_for(watchers[0], 30.0)   # disarmed after landing
+            watchers[1].cancel()
+            return streams
+        finally:
+            sub.undeclare()
+            session.close()
+            mavsdk.destroy()
+
+    with Loopback(tmp_path, SEED, OBSTACLES) as rig:
+        streams = run(body(rig), 120.0)
+    for name in ("state", "force", "mpc", "gp", "route/global", "corridor", "route/committed",
+                 "timing", "health"):
+        assert streams.get(name), f"no telemetry on {name}"
+    assert streams["force"][-1]["source"].startswith("external")   # the SITL's estimate
+    assert len(streams["mpc"][-1]["pred_p_W_m"]) == 21
+    assert all(s["failsafe"] == "none" for s in streams["state"])
+
+
+def test_unknown_systems_and_unsigned_commands_are_refused(tmp_path):
+    key = bytes(range(32))
+    key_file = tmp_path / "signing.key"
+    key_file.write_text(key.hex())
+    rig = Loopback(tmp_path, SEED, OBSTACLES,
+                   service_settings={"link": {"signing_key_file": str(key_file)}})
+    with rig:
+        gs = GroundStation(rig.gcs_port)
+        assert gs.pump(time.monotonic() + 10, lambda m: m.get_type() == "HEARTBEAT" and
+                       m.get_srcComponent() == 191) is not None
+        # an unknown system, straight at the service's port
+        stranger = mavutil.mavlink_connection(f"udpout:127.0.0.1:{rig.onboard_port}",
+                                              source_system=77, source_component=190)
+        stranger.mav.command_long_send(1, 191, mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0,
+                                       0)
+        gs.send_goal(np.array(short_goal()))               # trusted id, but unsigned
+        assert gs.command_service(mavlink.MAV_CMD_NAV_LAND, timeout_s=1.5) is None
+        assert not gs.armed
+        gs.mav.setup_signing(key, sign_outgoing=True)        # now signed with the key
+        assert gs.command_service(mavlink.MAV_CMD_NAV_LAND) == mavlink.MAV_RESULT_ACCEPTED
+        gs.send_goal(np.array(short_goal()))
+        wait_for(lambda: gs.armed, 10.0, "the signed goal to arm the vehicle", gs.pump)
+        stranger.close()
+    stats = rig.stop()
+    assert stats["codec"]["rx_foreign"] >= 1
+    assert stats["codec"]["rx_unsigned"] >= 2
+
+
+def test_killing_the_service_mid_flight_hands_the_vehicle_to_the_offboard_failsafe(tmp_path):
+    rig = Loopback(tmp_path, SEED, OBSTACLES)
+    with rig:
+        gs = GroundStation(rig.gcs_port)
+        pump = gs.pump
+        assert pump(time.monotonic() + 10, lambda m: m.get_type() == "HEARTBEAT" and
+                    m.get_srcComponent() == 191) is not None
+        gs.send_goal(np.array(short_goal()))
+        wait_for(lambda: gs.track and gs.track[-1][1][2] > 0.8 and gs.armed, 15.0,
+                 "take-off", pump)
+        rig.service.kill()                                   # no goodbye, no setpoints
+        rig.service.wait(5)
+        wait_for(lambda: PX4_HOLD in gs.modes, 5.0, "the SITL's HOLD failsafe", pump)
+        wait_for(lambda: PX4_LAND in gs.modes, 10.0, "LAND after HOLD", pump)
+        wait_for(lambda: gs.landed_state == 1 and not gs.armed, 20.0, "landed and disarmed",
+                 pump)
+        assert any("offboard signal lost" in text for _, c, text in gs.texts if c == 1)
+
+
+def test_stale_odometry_makes_the_service_hover_then_land_and_systemd_hears_it(tmp_path):
+    sock_path = str(tmp_path / "notify.sock")
+    notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    notify.bind(sock_path)
+    notify.settimeout(0.2)
+    heard: list[str] = []
+    stop = threading.Event()
+
+    def listen() -> None:
+        while not stop.is_set():
+            try:
+                heard.extend(notify.recv(4096).decode().split("\n"))
+            except socket.timeout:
+                pass
+
+    listener = threading.Thread(target=listen, daemon=True)
+    listener.start()
+    env = dict(os.environ, NOTIFY_SOCKET=sock_path, WATCHDOG_USEC="2000000")
+    rig = Loopback(tmp_path, SEED, OBSTACLES, env=env)
+    try:
+        with rig:
+            gs = GroundStation(rig.gcs_port)
+            assert gs.pump(time.monotonic() + 10, lambda m: m.get_type() == "HEARTBEAT" and
+                           m.get_srcComponent() == 191) is not None
+            assert "READY=1" in heard
+            gs.send_goal(np.array(short_goal()))
+            wait_for(lambda: gs.said("take-off done", 0.0), 15.0, "take-off", gs.pump)
+            assert "WATCHDOG=1" in heard
+            # the flight controller's estimator output stops reaching the service: turn
+            # off ODOMETRY and LOCAL_POSITION_NED on the onboard link the service uses
+            fault = mavutil.mavlink_connection(f"udpout:127.0.0.1:{rig.sitl_onboard_port}",
+                                               source_system=255, source_component=190)
+            for msg_id in (mavlink.MAVLINK_MSG_ID_ODOMETRY,
+                           mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED):
+                fault.mav.command_long_send(1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                            msg_id, -1, 0, 0, 0, 0, 0)
+            wait_for(lambda: gs.said("failsafe hover: stale odometry", 0.0), 5.0,
+                     "the hover failsafe", gs.pump)
+            wait_for(lambda: gs.said("failsafe land", 0.0), 10.0, "escalation to land",
+                     gs.pump)
+            wait_for(lambda: gs.landed_state == 1 and not gs.armed, 25.0,
+                     "landed and disarmed", gs.pump)
+            fault.close()
+        stats = rig.stop()
+    finally:
+        stop.set()
+        listener.join(2)
+        notify.close()
+    texts = [t for _, t in stats["events"]]
+    hover = next(i for i, t in enumerate(texts) if t.startswith("failsafe hover"))
+    land = next(i for i, t in enumerate(texts) if t.startswith("failsafe land"))
+    assert hover < land
+    assert not any(t.startswith("failsafe hold") for t in texts[hover:land])
+
+
+@pytest.mark.parametrize("text, where", [
+    ("mpc:\n  horizon: twenty\n", "mpc.horizon"),
+    ("link:\n  url: tcp:1.2.3.4\n  colour: red\n", "link.colour"),
+])
+def test_a_bad_config_exits_2_naming_the_key(tmp_path, text, where):
+    import subprocess
+    import sys
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(text)
+    res = subprocess.run([sys.executable, "-m", "kinojgm_onboard.cli", "run", "--config",
+                          str(bad)], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2
+    assert where in res.stderr
+
+
+def test_a_config_the_service_cannot_fly_exits_2(tmp_path):
+    import subprocess
+    import sys
+    cfg = tmp_path / "no_gp.yaml"
+    cfg.write_text("link:\n  url: udpin:127.0.0.1:0\nzenoh:\n  enabled: false\n")
+    res = subprocess.run([sys.executable, "-m", "kinojgm_onboard.cli", "run", "--config",
+                          str(cfg)], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2
+    assert "gp_model_file" in res.stderr
+    cfg.write_text("link:\n  url: serial/dev/ttyS0\nmpc:\n  model: nmpc\n"
+                   "zenoh:\n  enabled: false\n")
+    res = subprocess.run([sys.executable, "-m", "kinojgm_onboard.cli", "run", "--config",
+                          str(cfg)], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2
+    assert "link url" in res.stderr

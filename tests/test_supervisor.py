@@ -1,0 +1,131 @@
+"""The mission and failsafe state machine, on a simulated clock (no I/O)."""
+
+import numpy as np
+import pytest
+
+from kinojgm_onboard.config import FailsafeSettings, MissionSettings
+from kinojgm_onboard.service.supervisor import Control, Failsafe, Inputs, Phase, Supervisor
+
+FS = FailsafeSettings()
+GOAL = np.array([5.0, 0.0, 1.0])
+
+
+def inputs(**kw) -> Inputs:
+    x = np.zeros(13)
+    x[6] = 1.0
+    base = dict(x=x, odometry_age_s=0.01, heartbeat_age_s=0.1, armed=False, fc_mode="other",
+                landed=True, has_route=True, route_missing_s=0.0, solver_failures=0,
+                in_geofence=True)
+    base.update(kw)
+    return Inputs(**base)
+
+
+def airborne(z: float = 1.0, **kw) -> Inputs:
+    x = np.zeros(13)
+    x[6], x[2] = 1.0, z
+    return inputs(**{"x": x, "armed": True, "fc_mode": "offboard", "landed": False, **kw})
+
+
+def flying_supervisor() -> tuple[Supervisor, float]:
+    sup = Supervisor(MissionSettings(), FS, heartbeat_timeout_s=1.5)
+    t = 0.0
+    sup.set_goal(t, GOAL)
+    for _ in range(200):
+        t += 0.05
+        if sup.phase is Phase.STARTING:
+            state = inputs(fc_mode="offboard" if t > 1.0 else "other", armed=t > 1.5)
+        else:
+            state = airborne()
+        sup.update(t, state)
+        if sup.phase is Phase.FLYING:
+            return sup, t
+    raise AssertionError(f"never got to FLYING ({sup.phase})")
+
+
+def test_a_goal_on_the_ground_streams_first_then_offboard_then_arms_then_climbs():
+    sup = Supervisor(MissionSettings(), FS, heartbeat_timeout_s=1.5)
+    assert sup.set_goal(0.0, GOAL) == "taking off"
+    d = sup.update(0.1, inputs())
+    assert d.control is Control.HOLD_POINT and d.requests == []      # PX4: stream first
+    assert d.hold_W_m[2] == pytest.approx(MissionSettings().takeoff_height_m)
+    d = sup.update(0.7, inputs())
+    assert d.requests == [("mode", "offboard")]
+    assert sup.update(0.8, inputs()).requests == []                    # asked once
+    d = sup.update(0.9, inputs(fc_mode="offboard"))
+    assert d.requests == [("arm", True)]
+    d = sup.update(1.0, inputs(fc_mode="offboard", armed=True))
+    assert sup.phase is Phase.TAKEOFF and d.control is Control.HOLD_POINT
+    sup.update(2.0, airborne(z=0.95))
+    assert sup.phase is Phase.FLYING
+    at_goal = airborne()
+    at_goal.x[0:3] = GOAL + [0.1, 0.0, 0.0]
+    sup.update(5.0, at_goal)
+    assert sup.phase is Phase.ARRIVED
+
+
+def test_a_denied_request_is_asked_again():
+    sup = Supervisor(MissionSettings(), FS, heartbeat_timeout_s=1.5)
+    sup.set_goal(0.0, GOAL)
+    assert sup.update(0.6, inputs()).requests == [("mode", "offboard")]
+    sup.retry(("mode", "offboard"))
+    assert sup.update(0.7, inputs()).requests == [("mode", "offboard")]
+
+
+def test_stale_odometry_hovers_level_then_lands_without_a_hold():
+    sup, t = flying_supervisor()
+    d = sup.update(t + 0.05, airborne(odometry_age_s=0.5))
+    assert sup.failsafe is Failsafe.HOVER and d.control is Control.LEVEL_HOVER
+    d = sup.update(t + FS.hover_s - 0.1, airborne(odometry_age_s=2.0))
+    assert sup.failsafe is Failsafe.HOVER and d.requests == []
+    d = sup.update(t + FS.hover_s + 0.1, airborne(odometry_age_s=2.5))
+    assert sup.failsafe is Failsafe.LAND and d.requests == [("mode", "land")]
+    assert d.control is Control.LEVEL_HOVER          # streaming until the FC has it
+    d = sup.update(t + FS.hover_s + 0.3, airborne(odometry_age_s=2.5, fc_mode="land"))
+    assert d.control is Control.NONE
+    sup.update(t + 9.0, inputs(fc_mode="land", odometry_age_s=0.01))
+    assert sup.phase is Phase.IDLE and sup.failsafe is Failsafe.NONE
+
+
+def test_no_route_escalates_hover_hold_land_and_a_cause_that_clears_returns():
+    sup, t = flying_supervisor()
+    sup.update(t + 0.05, airborne(has_route=False, route_missing_s=1.0))
+    assert sup.failsafe is Failsafe.NONE                              # not yet no_route_s
+    d = sup.update(t + 0.1, airborne(has_route=False, route_missing_s=FS.no_route_s + 0.1))
+    assert sup.failsafe is Failsafe.HOVER and d.control is Control.HOLD_POINT
+    d = sup.update(t + 0.2, airborne())                               # a route again
+    assert sup.failsafe is Failsafe.NONE and d.control is Control.AUTONOMY
+    stuck = dict(has_route=False, route_missing_s=FS.no_route_s + 1.0)
+    sup.update(t + 1.0, airborne(**stuck))
+    d = sup.update(t + 1.0 + FS.hover_s + 0.05, airborne(**stuck))
+    assert sup.failsafe is Failsafe.HOLD and d.requests == [("mode", "hold")]
+    d = sup.update(t + 1.0 + FS.hover_s + 0.1, airborne(fc_mode="hold", **stuck))
+    assert d.control is Control.NONE                                  # the FC holds
+    d = sup.update(t + 1.0 + FS.hover_s + FS.hold_s + 0.2, airborne(fc_mode="hold", **stuck))
+    assert sup.failsafe is Failsafe.LAND and d.requests == [("mode", "land")]
+
+
+def test_a_geofence_breach_goes_straight_to_hold():
+    sup, t = flying_supervisor()
+    d = sup.update(t + 0.05, airborne(in_geofence=False))
+    assert sup.failsafe is Failsafe.HOLD and d.requests == [("mode", "hold")]
+
+
+def test_solver_failures_escalate_and_link_loss_only_waits():
+    sup, t = flying_supervisor()
+    sup.update(t + 0.05, airborne(solver_failures=FS.solver_failures))
+    assert sup.failsafe is Failsafe.HOVER and sup.cause == "MPC solver failures"
+    sup2, t2 = flying_supervisor()
+    d = sup2.update(t2 + 0.05, airborne(heartbeat_age_s=5.0))
+    assert sup2.failsafe is Failsafe.LINK_LOST and d.requests == []
+    assert d.control is Control.HOLD_POINT                            # keep streaming
+    sup2.update(t2 + 0.1, airborne())
+    assert sup2.failsafe is Failsafe.NONE
+
+
+def test_operator_landing_hands_over_to_the_flight_controller():
+    sup, t = flying_supervisor()
+    sup.land(t)
+    d = sup.update(t + 0.05, airborne())
+    assert sup.phase is Phase.LANDING and d.requests == [("mode", "land")]
+    sup.update(t + 8.0, inputs(fc_mode="land"))
+    assert sup.phase is Phase.IDLE

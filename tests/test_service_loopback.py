@@ -109,13 +109,13 @@ def test_mavsdk_ground_station_sees_the_vehicle_arm_fly_and_land(tmp_path):
             telemetry = TelemetryAsync(system)
 
             async def watch_armed():
-                async for armed in telemetry.armed():
+                async for armed in telemetry.subscribe_armed():
                     seen["armed"] = seen["armed"] or armed
                     if seen["armed"] and not armed:
                         return
 
             async def watch_in_air():
-                async for in_air in telemetry.in_air():
+                async for in_air in telemetry.subscribe_in_air():
                     seen["in_air"] = seen["in_air"] or in_air
 
             watchers = [asyncio.create_task(watch_armed()), asyncio.create_task(watch_in_air())]
@@ -166,7 +166,9 @@ def test_unknown_systems_and_unsigned_commands_are_refused(tmp_path):
         gs.send_goal(np.array(short_goal()))               # trusted id, but unsigned
         assert gs.command_service(mavlink.MAV_CMD_NAV_LAND, timeout_s=1.5) is None
         assert not gs.armed
-        gs.mav.setup_signing(key, sign_outgoing=True)        # now signed with the key
+        # now signed with the key (and still reading the unsigned SITL)
+        gs.mav.setup_signing(key, sign_outgoing=True,
+                             allow_unsigned_callback=lambda _mav, _msg_id: True)
         assert gs.command_service(mavlink.MAV_CMD_NAV_LAND) == mavlink.MAV_RESULT_ACCEPTED
         gs.send_goal(np.array(short_goal()))
         wait_for(lambda: gs.armed, 10.0, "the signed goal to arm the vehicle", gs.pump)

@@ -380,8 +380,8 @@ class OnboardService:
             self._event(f"zenoh goal dropped: {exc}")
 
     def _on_land(self, source: str) -> None:
-        self.supervisor.land(self.clock())
-        self._event(f"land requested by {source}")
+        what = self.supervisor.land(self.clock())
+        self._say(f"land ({source}): {what}")
 
     # ---------------------------------------------------------- zenoh inputs
     def _on_points(self, data: bytes) -> None:       # zenoh thread

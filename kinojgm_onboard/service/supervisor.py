@@ -108,6 +108,7 @@ class Supervisor:
         """A new goal; returns what happens to it."""
         self.goal_W_m = np.asarray(goal_W_m, float)
         self.goal_changed = True
+        self.land_requested = False
         if self.failsafe is Failsafe.LAND:
             return "refused: landing in failsafe"
         if self.failsafe in (Failsafe.HOLD, Failsafe.HOVER):
@@ -121,8 +122,12 @@ class Supervisor:
             return "taking off"
         return f"goal stored ({self.phase.value})"
 
-    def land(self, t_s: float) -> None:
+    def land(self, t_s: float) -> str:
+        """The operator asks for a landing (handed to the flight controller)."""
+        if self.phase is Phase.IDLE:
+            return "nothing to land: on the ground"
         self.land_requested = True
+        return "landing"
 
     # ---------------------------------------------------------------- tick
     def update(self, t_s: float, inp: Inputs) -> Decision:

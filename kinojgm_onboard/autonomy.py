@@ -101,7 +101,8 @@ class Autonomy:
         self.state = AutonomyState()
         # planning time is bounded by a clock; the core takes it as an argument
         self._clock = clock or (lambda: 0.0)
-        self._corridor_cache: list[tuple[KinoRoute, list]] = []   # (route, its polyhedra)
+        # id(route) -> (route, its polyhedra); the route is kept so an id is never reused
+        self._corridor_cache: dict[int, tuple[KinoRoute, list]] = {}
         self._next_plan_s = -np.inf
         self._lock = threading.Lock()   # route swaps: the search may run on another thread
         self.plan_retry_s = 0.5   # after a failed plan, hold and try again this much later
@@ -211,6 +212,7 @@ class Autonomy:
         st.last_plan_status = result.status.value + (f": {result.message}"
                                                      if result.message else "")
         if result.ok:
+            self._polys_for(result.route)     # here, not in the next control tick
             return result.route
         st.plan_failures += 1
         st.events.append((req.t_s, f"plan failed: {st.last_plan_status}"))
@@ -218,41 +220,46 @@ class Autonomy:
 
     def accept(self, t_s: float, req: PlanRequest, route: Optional[KinoRoute]) -> None:
         """Install a search's result (requests for an old goal or route are dropped)."""
-        st = self.state
         with self._lock:
-            if self.goal is not req.goal or st.route is not req.base:
-                return
-            if req.kind == "start":
-                st.route = route
-                if route is not None:
-                    self.hold_W_m = None
-                if route is None:
-                    self._next_plan_s = t_s + self.plan_retry_s
-                return
+            self._accept(t_s, req, route)
+            self._prune_corridors()
+
+    def _accept(self, t_s: float, req: PlanRequest, route: Optional[KinoRoute]) -> None:
+        st = self.state
+        if self.goal is not req.goal or st.route is not req.base:
+            return
+        if req.kind == "start":
+            st.route = route
             if route is not None:
-                if req.kind == "restart":
-                    st.route = route
-                else:
-                    st.next_route = route
-            elif req.kind == "from_committed" and req.blocked:
-                # FASTER's safety: no new route and the old one is blocked ahead: stop at
-                # the end of the committed route (it ends where braking still stops short
-                # of the obstacle) and search again from there
-                st.route = st.next_route = None
-                st.local = None
-                self.hold_W_m = st.committed[-1].copy() if st.committed is not None and \
-                    len(st.committed) else req.p.copy()
-                st.events.append((t_s, "route blocked and no new one: stopping"))
+                self.hold_W_m = None
+            if route is None:
                 self._next_plan_s = t_s + self.plan_retry_s
-                return
-            if st.next_route is None and st.route is not None and st.plan_failures and \
-                    st.last_plan_status != "reached":
-                self._next_plan_s = t_s + self.plan_retry_s
+            return
+        if route is not None:
+            if req.kind == "restart":
+                st.route = route
+            else:
+                st.next_route = route
+        elif req.kind == "from_committed" and req.blocked:
+            # FASTER's safety: no new route and the old one is blocked ahead: stop at
+            # the end of the committed route (it ends where braking still stops short
+            # of the obstacle) and search again from there
+            st.route = st.next_route = None
+            st.local = None
+            self.hold_W_m = st.committed[-1].copy() if st.committed is not None and \
+                len(st.committed) else req.p.copy()
+            st.events.append((t_s, "route blocked and no new one: stopping"))
+            self._next_plan_s = t_s + self.plan_retry_s
+            return
+        if st.next_route is None and st.route is not None and st.plan_failures and \
+                st.last_plan_status != "reached":
+            self._next_plan_s = t_s + self.plan_retry_s
 
     def _take_over(self, t_s: float) -> None:
         st = self.state
         if st.next_route is not None and t_s >= st.next_route.t0_s:
             st.route, st.next_route = st.next_route, None
+            self._prune_corridors()
 
     # ------------------------------------------------------------- reference
     def reference(self, t_s: float, x: np.ndarray, e_f: np.ndarray,
@@ -296,25 +303,34 @@ class Autonomy:
         for k in range(N + 1):
             t = t_s + k * dt
             stage_route = nxt if nxt is not None and t >= nxt.t0_s else route
-            polys = self._polys_for(stage_route, (route, nxt))
+            polys = self._polys_for(stage_route)
             j = int(np.clip((t - stage_route.t0_s) // CORRIDOR_DT_S, 0, len(polys) - 1))
             stages.append(polys[j])
         return Corridor.from_polyhedra(stages, N + 1, self.mpc.K)
 
-    def _polys_for(self, route: KinoRoute, live: tuple) -> list:
-        """The route's corridor polyhedra, built on first use; only live routes are kept."""
-        for cached, polys in self._corridor_cache:
-            if cached is route:
-                return polys
+    def _polys_for(self, route: KinoRoute) -> list:
+        """The route's corridor polyhedra (built by the search's thread when it can)."""
+        entry = self._corridor_cache.get(id(route))
+        if entry is not None and entry[0] is route:
+            return entry[1]
         t = np.append(np.arange(0.0, route.duration_s, CORRIDOR_DT_S), route.duration_s)
         pts = route.state_at(t)[0]
         step = np.linalg.norm(np.diff(pts, axis=0), axis=1)
         pts = np.vstack([pts[0], pts[1:][step > 1e-3]]) if np.any(step > 1e-3) else \
             np.vstack([pts[0], pts[0] + [1e-3, 0, 0]])
         polys = [p.shrunk(self.cfg.vehicle.radius_m) for p in safe_corridor(self.vmap, pts)]
-        self._corridor_cache = [(r, q) for r, q in self._corridor_cache
-                                if any(r is l for l in live)] + [(route, polys)]
+        self._corridor_cache[id(route)] = (route, polys)
         return polys
+
+    def corridor_of(self, route: KinoRoute) -> Optional[list]:
+        """The route's polyhedra if built (telemetry), else None."""
+        entry = self._corridor_cache.get(id(route))
+        return entry[1] if entry is not None and entry[0] is route else None
+
+    def _prune_corridors(self) -> None:
+        live = {id(r) for r in (self.state.route, self.state.next_route) if r is not None}
+        for key in [k for k in self._corridor_cache if k not in live]:
+            self._corridor_cache.pop(key, None)
 
     # ------------------------------------------------------------------ tick
     def control(self, t_s: float, x: np.ndarray, e_f: np.ndarray,

@@ -31,6 +31,7 @@ Regenerate with: kinojgm-onboard default-config > config/default.yaml
 """
 
 log = logging.getLogger("kinojgm")
+SWITCH_INTERVAL_S = 0.0005
 
 
 def _load(path: Optional[str]) -> tuple[ServiceConfig, Path]:
@@ -146,6 +147,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     logging.basicConfig(level=args.log_level.upper(),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     faulthandler.enable()          # a crash in native code leaves every thread's traceback
+    # the control thread should get the GIL back within a fraction of a tick, not after
+    # Python's default 5 ms
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     return asyncio.run(_run(config, config_dir, args.stats_json))
 
 

@@ -604,7 +604,7 @@ class OnboardService:
             t = np.linspace(0.0, route.duration_s, 60)
             bus.publish("route/global", {"t0_s": route.t0_s, "duration_s": route.duration_s,
                                          "p_W_m": route.state_at(t)[0]})
-            polys = auto._polys_for(route, (route, auto.state.next_route))
+            polys = auto.corridor_of(route) or []
             bus.publish("corridor", {"t0_s": route.t0_s, "polyhedra": [
                 {"A": p.A, "b": p.b} for p in polys]})
         local = auto.state.local

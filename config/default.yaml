@@ -91,6 +91,8 @@ mpc:
   dt_s: 0.05
   # QP solver of the real-time iteration (all ship in the casadi wheel; hpipm exploits the stage structure)
   qp_solver: hpipm
+  # HPIPM's preset (iterations and tolerances): one SQP step per tick does not need robust's accuracy, and speed takes ~20 % less time on this problem
+  hpipm_mode: speed
   # iteration limit of the QP solver; a QP that hits it is a failed step [1 .. 10000]
   qp_max_iter: 100
   # a state estimate older than this is refused [0.001 .. 10.0]

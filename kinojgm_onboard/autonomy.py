@@ -29,7 +29,7 @@ from kinojgm_onboard.planning.kino_rs import KinoRS
 from kinojgm_onboard.planning.local import LocalPlan, LocalPlanner
 from kinojgm_onboard.planning.route import KinoRoute
 from kinojgm_onboard.planning.search import RoutePlanner, SearchProblem
-from kinojgm_onboard.rotation import euler_zyx_from_quat, quat_from_euler_zyx, thrust_to_attitude
+from kinojgm_onboard.rotation import euler_zyx_from_quat, quat_from_euler_zyx, thrust_to_attitudes
 
 CORRIDOR_DT_S = 0.25   # one corridor polyhedron per this much route time
 ROUTE_END_TOLERANCE_M = 0.3   # a route ending farther from the goal is followed by another
@@ -109,18 +109,20 @@ class Autonomy:
         self.commit_s = 0.3       # replans start this far along the committed route
 
     def set_goal(self, goal_W_m: np.ndarray) -> None:
-        self.goal = np.asarray(goal_W_m, float)
-        self.hold_W_m = None
-        self.state.route = self.state.next_route = None
-        self._next_plan_s = -np.inf
+        with self._lock:
+            self.goal = np.asarray(goal_W_m, float)
+            self.hold_W_m = None
+            self.state.route = self.state.next_route = None
+            self._next_plan_s = -np.inf
 
     def hold(self, p_W_m: Optional[np.ndarray]) -> None:
         """Drop the goal and its route; hold the point p (3,), or wherever the vehicle is."""
-        self.goal = None
-        self.hold_W_m = None if p_W_m is None else np.asarray(p_W_m, float).copy()
-        self.state.route = self.state.next_route = None
-        self.state.local = None
-        self.state.committed = None
+        with self._lock:
+            self.goal = None
+            self.hold_W_m = None if p_W_m is None else np.asarray(p_W_m, float).copy()
+            self.state.route = self.state.next_route = None
+            self.state.local = None
+            self.state.committed = None
 
     # ------------------------------------------------------------------ plan
     def plan_request(self, t_s: float, x: np.ndarray, e_f: np.ndarray) -> Optional[PlanRequest]:
@@ -283,17 +285,18 @@ class Autonomy:
                 p2, v2, a2 = nxt.state_at(t_abs[later] - nxt.t0_s)
                 p[later], v[later], a[later] = p2, v2, a2
         ref[:, 0:3], ref[:, 3:6] = p, v
-        yaw = self._yaw_W if self._yaw_W is not None else euler_zyx_from_quat(x[6:10])[2]
-        for k in range(N + 1):
-            if self.cfg.planning.heading == "velocity":
-                if np.hypot(v[k, 0], v[k, 1]) > HEADING_MIN_SPEED_MPS:
-                    yaw = float(np.arctan2(v[k, 1], v[k, 0]))
-            else:
-                yaw = 0.0
-            q, _ = thrust_to_attitude(a[k] - e_f + [0.0, 0.0, G_MPS2], yaw)
-            ref[k, 6:10] = q if np.dot(q, x[6:10]) >= 0.0 else -q    # the same hemisphere
-            if k == 1:
-                self._yaw_W = yaw
+        if self.cfg.planning.heading == "velocity":
+            # along the horizontal velocity; where it is too slow, the last heading holds
+            last = self._yaw_W if self._yaw_W is not None else euler_zyx_from_quat(x[6:10])[2]
+            moving = np.hypot(v[:, 0], v[:, 1]) > HEADING_MIN_SPEED_MPS
+            idx = np.maximum.accumulate(np.where(moving, np.arange(N + 1), -1))
+            yaw = np.where(idx >= 0, np.arctan2(v[np.maximum(idx, 0), 1],
+                                                v[np.maximum(idx, 0), 0]), last)
+            self._yaw_W = float(yaw[1])
+        else:
+            yaw = np.zeros(N + 1)
+        q = thrust_to_attitudes(a - e_f + [0.0, 0.0, G_MPS2], yaw)
+        ref[:, 6:10] = np.where((q @ x[6:10] >= 0.0)[:, None], q, -q)   # x's hemisphere
         return ref
 
     def _corridor(self, t_s: float, route: KinoRoute, nxt: Optional[KinoRoute]) -> Corridor:

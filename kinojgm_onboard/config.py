@@ -119,6 +119,9 @@ class MPCSettings:
     qp_solver: Literal["hpipm", "qrqp", "osqp"] = setting(
         "hpipm", "QP solver of the real-time iteration (all ship in the casadi wheel; hpipm "
                  "exploits the stage structure)")
+    hpipm_mode: Literal["speed_abs", "speed", "balance", "robust"] = setting(
+        "speed", "HPIPM's preset (iterations and tolerances): one SQP step per tick does not "
+                 "need robust's accuracy, and speed takes ~20 % less time on this problem")
     qp_max_iter: int = setting(100, "iteration limit of the QP solver; a QP that hits it is a "
                                     "failed step", lo=1, hi=10000)
     max_state_age_s: float = setting(0.2, "a state estimate older than this is refused",

@@ -106,3 +106,48 @@ def thrust_to_attitude(a_W: np.ndarray, yaw: float) -> tuple[np.ndarray, float]:
     xx, xy, xz = yy * zz - yz * zy, yz * zx - yx * zz, yx * zy - yy * zx
     R = np.array([[xx, yx, zx], [xy, yy, zy], [xz, yz, zz]])
     return rotmat_to_quat(R), norm
+
+
+def thrust_to_attitudes(a_W: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """thrust_to_attitude for many stages at once: a_W (n, 3), yaw (n,) -> q_WB (n, 4)."""
+    a = np.asarray(a_W, float)
+    yaw = np.asarray(yaw, float)
+    norm = np.linalg.norm(a, axis=1, keepdims=True)
+    z = np.where(norm > 1e-6, a / np.maximum(norm, 1e-12), [0.0, 0.0, 1.0])
+    c = np.stack([np.cos(yaw), np.sin(yaw), np.zeros_like(yaw)], axis=1)
+    y = np.cross(z, c)
+    n = np.linalg.norm(y, axis=1, keepdims=True)
+    y = np.where(n > 1e-6, y / np.maximum(n, 1e-12), np.stack([-c[:, 1], c[:, 0], c[:, 2]], 1))
+    x = np.cross(y, z)
+    R = np.stack([x, y, z], axis=2)                  # columns: body axes in the world
+    return rotmats_to_quats(R)
+
+
+def rotmats_to_quats(R: np.ndarray) -> np.ndarray:
+    """Unit quaternions (w >= 0) of rotation matrices (n, 3, 3) -> (n, 4) (Shepperd)."""
+    R = np.asarray(R, float)
+    d = np.stack([R[:, 0, 0] + R[:, 1, 1] + R[:, 2, 2], R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]], 1)
+    best = np.argmax(d, axis=1)
+    q = np.empty((len(R), 4))
+    for case in range(4):
+        m = best == case
+        if not np.any(m):
+            continue
+        r = R[m]
+        if case == 0:
+            s = 2.0 * np.sqrt(1.0 + d[m, 0])
+            q[m] = np.stack([0.25 * s, (r[:, 2, 1] - r[:, 1, 2]) / s,
+                             (r[:, 0, 2] - r[:, 2, 0]) / s, (r[:, 1, 0] - r[:, 0, 1]) / s], 1)
+        elif case == 1:
+            s = 2.0 * np.sqrt(1.0 + r[:, 0, 0] - r[:, 1, 1] - r[:, 2, 2])
+            q[m] = np.stack([(r[:, 2, 1] - r[:, 1, 2]) / s, 0.25 * s,
+                             (r[:, 0, 1] + r[:, 1, 0]) / s, (r[:, 0, 2] + r[:, 2, 0]) / s], 1)
+        elif case == 2:
+            s = 2.0 * np.sqrt(1.0 + r[:, 1, 1] - r[:, 0, 0] - r[:, 2, 2])
+            q[m] = np.stack([(r[:, 0, 2] - r[:, 2, 0]) / s, (r[:, 0, 1] + r[:, 1, 0]) / s,
+                             0.25 * s, (r[:, 1, 2] + r[:, 2, 1]) / s], 1)
+        else:
+            s = 2.0 * np.sqrt(1.0 + r[:, 2, 2] - r[:, 0, 0] - r[:, 1, 1])
+            q[m] = np.stack([(r[:, 1, 0] - r[:, 0, 1]) / s, (r[:, 0, 2] + r[:, 2, 0]) / s,
+                             (r[:, 1, 2] + r[:, 2, 1]) / s, 0.25 * s], 1)
+    return quat_normalize(q)

@@ -184,7 +184,8 @@ class GPMPC:
                          "max_iter": s.qp_max_iter})
         elif s.qp_solver == "hpipm":
             opts.update({"N": N, "nx": [NX] * (N + 1), "nu": [NU + 1] * N + [0],
-                         "ng": [0] + [K] * (N - 1) + [0], "hpipm": {"iter_max": s.qp_max_iter}})
+                         "ng": [0] + [K] * (N - 1) + [0], "hpipm": {"iter_max": s.qp_max_iter,
+                                                                "mode": s.hpipm_mode}})
         elif s.qp_solver == "osqp":
             opts.update({"osqp": {"verbose": False, "eps_abs": 1e-5, "eps_rel": 1e-5,
                                   "max_iter": 40 * s.qp_max_iter, "polish": True},

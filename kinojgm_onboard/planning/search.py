@@ -146,6 +146,9 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
     prm[K.P_LAYERS] = exp.pyramid_layers
     prm[K.P_AXIS_GOAL] = 1.0 if exp.axis_to_goal else 0.0
     prm[K.P_MAX_EXP], prm[K.P_FEA_AMAX] = s.max_expansions, exp.fea_amax or s.max_acc_mps2
+    # the time weight the heuristic sees: holding against E_f costs |E_f|^2 every second
+    # of a Kino-JSS edge (its cost is the thrust's |m|^2 = |a - E_f|^2), so time costs more
+    prm[K.P_WHEU] = s.w_time + (float(e_f @ e_f) if exp.use_force else 0.0)
 
     arrays = _store(INITIAL_NODES, INITIAL_NODES * max(2, exp.jump_steps),
                     INITIAL_NODES * 8)

@@ -29,8 +29,8 @@ C_NODES, C_ACC, C_NB, C_HEAP, C_EXP, C_INS, C_JUMP, C_SEQ, C_BEST, C_GOALNODE = 
 # prm indices (float parameters)
 (P_VMAX, P_AMAX, P_TAU, P_INIT_TAU, P_WTIME, P_LAMBDA, P_KEYRES, P_STEP, P_SHOT_R,
  P_GOAL_TOL, P_CLEAR, P_AROUND, P_JSS_AMAX, P_JUMP_STEPS, P_LAYERS, P_MAX_EXP,
- P_FEA_AMAX, P_AXIS_GOAL) = range(18)
-N_PRM = 18
+ P_FEA_AMAX, P_AXIS_GOAL, P_WHEU) = range(19)
+N_PRM = 19
 
 TIE_BREAKER = 1.0 + 1e-4
 MAX_SUCC = 160  # successors of one expansion at most (125 inputs; 9 layers + 2 + 26 jumps)
@@ -213,7 +213,7 @@ def push_successor(st, mp, dims, prm, goal, parent, p, v, g, accs, n_acc, tau, n
     cnt[C_NB] += n_nb
     cnt[C_NODES] = n + 1
     h, _ = obvp(goal[0] - p[0], goal[1] - p[1], goal[2] - p[2], v[0], v[1], v[2],
-                prm[P_WTIME], prm[P_VMAX])
+                prm[P_WHEU], prm[P_VMAX])
     open_index[key] = n
     heap_push(HF, HN, HS, cnt, g + prm[P_LAMBDA] * h, n)
     cnt[C_INS] += 1
@@ -348,15 +348,17 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
             my = F[0, 1] + tilts[t, 0] * F[1, 1] + tilts[t, 1] * F[2, 1]
             mz = F[0, 2] + tilts[t, 0] * F[1, 2] + tilts[t, 1] * F[2, 2]
             inf = max(abs(mx), abs(my), abs(mz))
-            motions[nm, 0], motions[nm, 1], motions[nm, 2] = (mag * mx / inf, mag * my / inf,
-                                                              mag * mz / inf)
+            # the pyramid is the route's acceleration; the thrust adds it less E_fcor
+            motions[nm, 0] = mag * mx / inf - efc[0]
+            motions[nm, 1] = mag * my / inf - efc[1]
+            motions[nm, 2] = mag * mz / inf - efc[2]
             nm += 1
     motions[nm, :] = -efc                                       # coast: kinematic a = 0
     nm += 1
     if speed > 0.3:
         vinf = max(abs(v0[0]), abs(v0[1]), abs(v0[2]))
         for d in range(3):
-            motions[nm, d] = -v0[d] / vinf * amax_j              # brake
+            motions[nm, d] = -v0[d] / vinf * amax_j - efc[d]     # brake
         nm += 1
     # Alg. 3 lines 6-13: the forced neighbours as motions (posToMotion + checkFea)
     for q in range(B0[node], B0[node] + n_nb):
@@ -452,7 +454,7 @@ def run(st, esdf, mp, dims, prm, kind, goal, e_f, inputs, init_acc, moving_start
         dist = math.sqrt(dx * dx + dy * dy + dz * dz)
         if dist <= prm[P_SHOT_R]:                                # Alg. 1 lines 6-7
             _, t_star = obvp(-dx, -dy, -dz, V[node, 0], V[node, 1], V[node, 2],
-                             prm[P_WTIME], prm[P_VMAX])
+                             prm[P_WHEU], prm[P_VMAX])
             T = shot(esdf, mp, prm, P[node], V[node], goal, e_f, t_star, coef_out)
             if T > 0:
                 tshot_out[0] = T

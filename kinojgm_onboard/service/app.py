@@ -41,7 +41,7 @@ from kinojgm_onboard.estimation.force_source import ForceSource
 from kinojgm_onboard.link.codec import (CommandAckEvent, GcsCommandEvent, GoalEvent,
                                         HeartbeatEvent, ImuEvent, LandedStateEvent,
                                         MavlinkCodec, OdometryEvent, StatusTextEvent,
-                                        load_signing_key)
+                                        SysStatusEvent, load_signing_key)
 from kinojgm_onboard.link.commands import CommandTracker
 from kinojgm_onboard.link.transport import open_transport, parse_url
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
@@ -140,6 +140,7 @@ class OnboardService:
         self.armed = False
         self.fc_mode = "other"
         self.landed = True
+        self.battery: Optional[tuple[int, float]] = None   # (% remaining, volts)
         self.control = Control.NONE
         self.setpoint: Optional[Setpoint] = None
         self._setpoint_attitude = False      # send the attitude (level hover), not rates
@@ -305,6 +306,8 @@ class OnboardService:
                 self.fc_mode = next((m for m in ("offboard", "hold", "land")
                                      if self.codec.is_mode(ev.custom_mode, m)), "other")
                 self.link_up.set()
+            elif isinstance(ev, SysStatusEvent):
+                self.battery = (ev.battery_remaining_pct, ev.voltage_V)
             elif isinstance(ev, LandedStateEvent):
                 self.landed = ev.landed_state == MAV_LANDED_STATE_ON_GROUND
             elif isinstance(ev, CommandAckEvent):
@@ -625,4 +628,5 @@ class OnboardService:
                                "mpc_failures": self.stats.mpc_failures,
                                "zenoh_dropped": self.stats.zenoh_dropped,
                                "codec": vars(self.codec.stats),
+                               "battery_pct_V": self.battery,
                                "plan_status": auto.state.last_plan_status})

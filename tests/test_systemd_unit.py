@@ -1,0 +1,49 @@
+"""The shipped unit runs the real CLI under systemd's notify protocol, hardened."""
+
+import configparser
+import shlex
+from pathlib import Path
+
+from kinojgm_onboard import cli
+
+UNIT = Path(__file__).resolve().parents[1] / "systemd" / "kinojgm-onboard.service"
+
+
+def test_the_unit_is_a_hardened_notify_service_running_the_cli(capsys):
+    unit = configparser.ConfigParser(strict=False, interpolation=None)
+    unit.optionxform = str
+    unit.read_string(UNIT.read_text())
+    svc = unit["Service"]
+    assert svc["Type"] == "notify" and int(svc["WatchdogSec"]) >= 1
+    assert svc["Restart"] == "on-failure" and svc["RestartPreventExitStatus"] == "2"
+    for key, value in (("NoNewPrivileges", "yes"), ("ProtectSystem", "strict"),
+                       ("DevicePolicy", "closed")):
+        assert svc[key] == value
+    assert "dialout" in svc["SupplementaryGroups"] and svc["StateDirectory"]
+    assert "DeviceAllow" in svc and "NUMBA_CACHE_DIR" in UNIT.read_text()
+    # ExecStart is a command line the CLI accepts
+    argv = shlex.split(svc["ExecStart"])
+    assert argv[0].endswith("kinojgm-onboard") and argv[1:3] == ["run", "--config"]
+    pre = shlex.split(svc["ExecStartPre"])
+    assert pre[1] == "check-config" and pre[2] == argv[3]
+    assert cli.main(["check-config", str(Path(__file__).resolve().parents[1] / "config" /
+                                         "default.yaml")]) == 0
+    assert "OK" in capsys.readouterr().out
+
+
+def test_build_solver_prepares_the_configured_controller_and_search(capsys):
+    config = Path(__file__).resolve().parents[1] / "config" / "sitl.yaml"
+    assert cli.main(["build-solver", "--config", str(config)]) == 0
+    out = capsys.readouterr().out
+    assert "MPC (gp_mpc, hpipm) built and solved" in out and "search compiled" in out
+
+
+def test_every_shipped_vehicle_config_loads_and_says_what_it_is_for():
+    from kinojgm_onboard.config import load_service_config
+    root = Path(__file__).resolve().parents[1] / "config"
+    px4 = load_service_config(root / "px4.yaml")
+    ardu = load_service_config(root / "ardupilot.yaml")
+    sitl = load_service_config(root / "sitl.yaml")
+    assert px4.link.autopilot == "px4" and px4.link.url.startswith("serial:")
+    assert ardu.link.autopilot == "ardupilot"
+    assert (root / sitl.mission.gp_model_file).exists()

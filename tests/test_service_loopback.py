@@ -11,6 +11,7 @@ import argparse
 import asyncio
 import json
 import os
+import signal
 import socket
 import threading
 import time
@@ -195,6 +196,25 @@ def test_killing_the_service_mid_flight_hands_the_vehicle_to_the_offboard_failsa
         wait_for(lambda: gs.landed_state == 1 and not gs.armed, 20.0, "landed and disarmed",
                  pump)
         assert any("offboard signal lost" in text for _, c, text in gs.texts if c == 1)
+
+
+def test_stopping_the_service_in_flight_hands_the_vehicle_to_hold_first(tmp_path):
+    """systemctl stop (SIGTERM) while flying: HOLD is asked for while setpoints still flow,
+    so the flight controller never sees the offboard stream die under it."""
+    rig = Loopback(tmp_path, SEED, OBSTACLES)
+    with rig:
+        gs = GroundStation(rig.gcs_port)
+        assert gs.pump(time.monotonic() + 10, lambda m: m.get_type() == "HEARTBEAT" and
+                       m.get_srcComponent() == 191) is not None
+        gs.send_goal(np.array(short_goal()))
+        wait_for(lambda: gs.said("take-off done", 0.0), 15.0, "take-off", gs.pump)
+        t_stop = time.monotonic()
+        rig.service.send_signal(signal.SIGTERM)
+        assert rig.service.wait(10) == 0
+        wait_for(lambda: PX4_HOLD in gs.modes, 3.0, "HOLD", gs.pump)
+        assert gs.said("handing the vehicle", t_stop)
+        assert not any("offboard signal lost" in text for t, c, text in gs.texts
+                       if c == 1 and t >= t_stop)
 
 
 def test_stale_odometry_makes_the_service_hover_then_land_and_systemd_hears_it(tmp_path):

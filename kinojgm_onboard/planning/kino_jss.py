@@ -10,10 +10,16 @@ module sets it up. The choices the paper leaves open:
   direction at rest); its nine edges are d tilted by +-pyramid_half_angle_deg towards
   two lateral axes and scaled to max_acc in the infinity norm. Two more motions close
   the set: coasting (zero kinematic acceleration) and braking against the velocity.
-  A motion m is the acceleration the thrust adds; the route accelerates at m + E_fcor, so
-  the wind shifts the reachable set and motions it helps cost less (the edge cost is
-  |m|^2). checkFea bounds the route's own velocity and acceleration (per axis), as the
-  tracker must follow them; the pyramid's magnitude is max_acc less 2.5 noise std.
+  The pyramid is laid out in the route's own (kinematic) acceleration a; the motion m,
+  the acceleration the thrust adds, is a - E_fcor: the thrust inputs are the pyramid
+  shifted by the disturbance, and the edge cost |m|^2 makes what the wind helps cheap and
+  what it opposes dear. (Shifting the route's accelerations instead, a = m + E_f with |m|
+  bounded, was measured first: under a 2 m/s^2 crosswind no motion could accelerate
+  along the route without drifting downwind, and routes took ~50 % longer than
+  Kino-RS's.) Every second against E_f costs |E_f|^2, so the heuristic's time weight is
+  w_time + |E_f|^2. checkFea bounds the route's own velocity and acceleration (per
+  axis), as the tracker must follow them; the pyramid's magnitude is max_acc less 2.5
+  noise std.
 - Jumping (Alg. 2, lines 3-6 and 18): each motion is propagated for max_tau steps
   without inserting anything in the open set. The jump keeps its motion while the
   velocity limit allows and coasts at constant velocity after that. It stops and

@@ -250,8 +250,12 @@ class OnboardService:
                 await asyncio.sleep(0.025)
 
     async def stop(self) -> None:
-        """Cancel the tasks (bounded wait), close the link and zenoh."""
+        """Hand a flying vehicle to the flight controller's HOLD, cancel the tasks (bounded
+        waits), close the link and zenoh."""
         self.notifier.notify("STOPPING=1")
+        if self.codec is not None and self.transport is not None and self.armed and \
+                self.fc_mode == "offboard":
+            await self._hand_over()
         for task in self._tasks:
             task.cancel()
         if self._tasks:
@@ -265,6 +269,16 @@ class OnboardService:
         self._control_pool.shutdown(wait=False, cancel_futures=True)
         self._plan_pool.shutdown(wait=False, cancel_futures=True)
         self.notifier.close()
+
+    async def _hand_over(self, timeout_s: float = 1.0) -> None:
+        """Ask for HOLD while still streaming, so the vehicle is never without a controller."""
+        cmd, data = self.codec.set_mode("hold")
+        self.transport.send(self.tracker.submit(self.clock(), cmd, data, "mode:hold"))
+        self._say("stopping: handing the vehicle to the flight controller's hold", 4)
+        deadline = self.clock() + timeout_s
+        while self.clock() < deadline and self.fc_mode != "hold":
+            self._resend_due()
+            await asyncio.sleep(0.02)
 
     def cpu_percent(self) -> float:
         """Process CPU (all threads) per wall second since start, in % of one core."""

@@ -31,10 +31,11 @@ from kinojgm_onboard.planning.route import KinoRoute
 from kinojgm_onboard.planning.search import RoutePlanner, SearchProblem
 from kinojgm_onboard.rotation import euler_zyx_from_quat, quat_from_euler_zyx, thrust_to_attitudes
 
-CORRIDOR_DT_S = 0.25   # one corridor polyhedron per this much route time
+CORRIDOR_DT_S = 0.25          # one corridor polyhedron per this much route time
 ROUTE_END_TOLERANCE_M = 0.3   # a route ending farther from the goal is followed by another
-HEADING_MIN_SPEED_MPS = 0.5
-ESCAPE_S = 1.0                # time given to back off an obstacle before searching   # below this the reference keeps its last yaw
+HEADING_MIN_SPEED_MPS = 0.5   # below this the reference keeps its last yaw
+MAX_BUDGET_SCALE = 16.0       # the longest search: 16 x planning.search.max_time_s
+ESCAPE_S = 1.0                # time given to back off an obstacle before searching
 
 
 @dataclass(frozen=True)
@@ -98,6 +99,7 @@ class Autonomy:
         self.goal: Optional[np.ndarray] = None
         self.hold_W_m: Optional[np.ndarray] = None    # with no goal: hold here (None: at x)
         self._yaw_W: Optional[float] = None           # the reference's last heading
+        self._budget_failures = 0                     # consecutive start searches out of budget
         self.state = AutonomyState()
         # planning time is bounded by a clock; the core takes it as an argument
         self._clock = clock or (lambda: 0.0)
@@ -208,7 +210,14 @@ class Autonomy:
         clearance = None
         if radius <= start_clear < self.clearance_m:
             clearance = start_clear - 1e-3
-        result = self.planner.plan(self.vmap, problem, self._clock, clearance)
+        # a start that keeps failing for want of budget (the vehicle holds meanwhile) gets
+        # a doubled budget each time, up to MAX_BUDGET_SCALE
+        scale = min(2.0 ** self._budget_failures, MAX_BUDGET_SCALE) if req.kind == "start" \
+            else 1.0
+        result = self.planner.plan(self.vmap, problem, self._clock, clearance, scale)
+        if req.kind == "start":
+            self._budget_failures = self._budget_failures + 1 \
+                if result.status.value == "budget" else 0
         st = self.state
         st.plans += 1
         st.last_plan_status = result.status.value + (f": {result.message}"

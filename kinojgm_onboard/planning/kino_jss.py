@@ -82,6 +82,6 @@ class KinoJSS:
             noise_sigma=jss.force_noise_mps2, rng=rng)
 
     def plan(self, vmap: VoxelMap, problem: SearchProblem, clock: Callable[[], float],
-             clearance_m: Optional[float] = None) -> SearchResult:
+             clearance_m: Optional[float] = None, budget_scale: float = 1.0) -> SearchResult:
         return run_search(vmap, problem, self.s, clearance_m or self.clearance_m,
-                          self.expansion, clock)
+                          self.expansion, clock, budget_scale)

@@ -67,8 +67,9 @@ class RoutePlanner(Protocol):
     name: str
 
     def plan(self, vmap: VoxelMap, problem: SearchProblem, clock: Callable[[], float],
-             clearance_m: Optional[float] = None) -> SearchResult:
-        """A route for the problem; clearance_m overrides the planner's own clearance."""
+             clearance_m: Optional[float] = None, budget_scale: float = 1.0) -> SearchResult:
+        """A route for the problem; clearance_m overrides the planner's own clearance,
+        budget_scale multiplies its time and expansion bounds."""
 
 
 @dataclass
@@ -124,12 +125,14 @@ def _grow(st: list, factor: int = 2) -> list:
 
 
 def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, clearance_m: float,
-               exp: Expansion, clock: Callable[[], float]) -> SearchResult:
-    """Algorithm 1 with the given expansion, bounded by s.max_expansions and s.max_time_s."""
+               exp: Expansion, clock: Callable[[], float],
+               budget_scale: float = 1.0) -> SearchResult:
+    """Algorithm 1 with the given expansion, bounded by s.max_expansions and s.max_time_s
+    (both times budget_scale)."""
     error = validate(vmap, problem, clearance_m)
     if error:
         return SearchResult(SearchStatus.INVALID, message=error)
-    deadline = clock() + s.max_time_s
+    deadline = clock() + s.max_time_s * budget_scale
     e_f = np.asarray(problem.e_f, float) if exp.use_force else np.zeros(3)
     goal = np.asarray(problem.goal_p, float)
     esdf = vmap.esdf()
@@ -145,7 +148,8 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
     prm[K.P_JSS_AMAX], prm[K.P_JUMP_STEPS] = exp.jss_amax, exp.jump_steps
     prm[K.P_LAYERS] = exp.pyramid_layers
     prm[K.P_AXIS_GOAL] = 1.0 if exp.axis_to_goal else 0.0
-    prm[K.P_MAX_EXP], prm[K.P_FEA_AMAX] = s.max_expansions, exp.fea_amax or s.max_acc_mps2
+    prm[K.P_MAX_EXP] = int(s.max_expansions * budget_scale)
+    prm[K.P_FEA_AMAX] = exp.fea_amax or s.max_acc_mps2
     # the time weight the heuristic sees: holding against E_f costs |E_f|^2 every second
     # of a Kino-JSS edge (its cost is the thrust's |m|^2 = |a - E_f|^2), so time costs more
     prm[K.P_WHEU] = s.w_time + (float(e_f @ e_f) if exp.use_force else 0.0)

@@ -1,21 +1,29 @@
-"""sitl/run.py, the README's flight command, flies and reports (short hover)."""
+"""sitl/run.py, the README's flight command: SITL and service processes over UDP fly a goal
+through a forest in wind; the script prints, plots and writes the issue's JSON keys."""
 
 import json
 import subprocess
 import sys
 from pathlib import Path
 
+from loopback_cases import OBSTACLES, SEED, check_flight, short_goal
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_loopback_flight_script_succeeds_and_writes_its_outputs(tmp_path):
+def test_the_loopback_flight_script_reaches_its_goal_and_reports(tmp_path):
     out_json, out_png = tmp_path / "run.json", tmp_path / "flight.png"
-    proc = subprocess.run([sys.executable, str(ROOT / "sitl" / "run.py"), "--obstacles", "149",
-                           "--hover-s", "2", "--json", str(out_json), "--plot", str(out_png)],
-                          capture_output=True, text=True, timeout=90, cwd=tmp_path)
+    goal = ",".join(str(c) for c in short_goal())
+    proc = subprocess.run([sys.executable, str(ROOT / "sitl" / "run.py"), "--obstacles",
+                           str(OBSTACLES), "--seed", str(SEED), "--wind", "0,2,0",
+                           f"--goal={goal}", "--timeout", "45", "--json", str(out_json), "--plot",
+                           str(out_png)],
+                          capture_output=True, text=True, timeout=180, cwd=tmp_path)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     summary = json.loads(out_json.read_text())
-    assert summary["success"] and summary["landed"]
-    assert summary["hover_height_error_max_m"] < 0.3
-    assert summary["min_clearance_m"] > 0
-    assert out_png.stat().st_size > 10_000
+    check_flight(summary)
+    for key in ("success", "flight_time_s", "mean_error_m", "max_error_m", "min_clearance_m",
+                "setpoint_jitter_p99_ms", "latency_p99_ms", "cpu_percent"):
+        assert summary[key] is not None, key
+    assert summary["machine"] and summary["commit"]
+    assert "latency_p99_ms" in proc.stdout and out_png.stat().st_size > 10_000

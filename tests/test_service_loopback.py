@@ -7,7 +7,6 @@ zenoh on the service's endpoint. Every wait is bounded.
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import json
 import os
@@ -22,50 +21,13 @@ from pymavlink.dialects.v20 import common as mavlink
 from pymavlink import mavutil
 
 from conftest import run
-from sitl.config import SimConfig, WorldSettings
+from loopback_cases import (OBSTACLES, PX4_HOLD, PX4_LAND, SEED, check_flight, flight_args,
+                            short_goal)
 from sitl.run import GroundStation, Loopback, fly
-from sitl.vehicle import make_world
 
-PX4_HOLD = (4 << 16) | (3 << 24)
-PX4_LAND = (4 << 16) | (6 << 24)
-SEED, OBSTACLES = 3, 149
-
-
-def short_goal(seed: int = SEED, obstacles: int = OBSTACLES) -> tuple[float, float, float]:
-    """A goal about 12 m into the same forest the SITL will generate, 1 m clear of pillars."""
-    world = make_world(SimConfig(world=WorldSettings(obstacles=obstacles, seed=seed)))
-    for y in (0.0, 2.0, -2.0, 4.0, -4.0):
-        goal = np.array([-6.0, y, 1.2])
-        if world.signed_distance(goal[None, :])[0] > 1.0:
-            return tuple(goal)
-    raise AssertionError("no clear goal in this forest")
-
-
-def flight_args(**overrides) -> argparse.Namespace:
-    args = dict(obstacles=OBSTACLES, wind="0,2,0", serial=False, prior_map=False,
-                model="gp_mpc", goal=short_goal(), timeout=45.0, plot=None, flights=1)
-    args.update(overrides)
-    return argparse.Namespace(**args)
-
-
-def check_flight(summary: dict) -> None:
-    assert summary["arrived"], summary["service_events"]
-    assert summary["landed"], summary["service_events"]
-    assert summary["min_clearance_m"] > 0.0          # never touched a pillar
-    assert summary["land_ack"] == mavlink.MAV_RESULT_ACCEPTED
-    assert summary["mean_error_m"] < 0.5
-    assert summary["success"]
-    # the setpoint stream kept its 100 Hz rhythm, and zenoh carried the telemetry
-    assert 9.0 < summary["setpoint_period_ms"] < 11.0
-    assert summary["telemetry_received"].get("route/global", 0) >= 1
-
-
-def test_loopback_flight_reaches_its_goal_through_a_forest_in_wind(tmp_path):
-    check_flight(fly(flight_args(), SEED, tmp_path))
-
-
-def test_the_same_flight_over_a_serial_link(tmp_path):
-    """Hardware-in-the-loop style: MAVLink over a pseudo-terminal UART at 921600 baud."""
+def test_the_loopback_flight_over_a_serial_link(tmp_path):
+    """Hardware-in-the-loop style: MAVLink over a pseudo-terminal UART at 921600 baud (the
+    same flight over UDP is tests/test_loopback_run.py, through the script itself)."""
     summary = fly(flight_args(serial=True), SEED, tmp_path)
     assert summary["link"].startswith("serial")
     check_flight(summary)
@@ -121,6 +83,10 @@ def test_mavsdk_ground_station_sees_the_vehicle_arm_fly_and_land(tmp_path):
 
             watchers = [asyncio.create_task(watch_armed()), asyncio.create_task(watch_in_air())]
             await asyncio.sleep(2.0)                # zenoh links up
+            # malformed zenoh input is counted and dropped; the service flies on
+            session.put("kinojgm/uav1/cmd/goal", b"{not json")
+            session.put("kinojgm/uav1/sensing/points", b"KJPC\x01\x00 torn")
+            session.put("kinojgm/uav1/estimation/force", b'{"t_s": 1, "e_f_W_mps2": [1]}')
             session.put("kinojgm/uav1/cmd/goal", encode_goal(short_goal()))
             deadline = time.monotonic() + 45.0
             while time.monotonic() < deadline:
@@ -147,6 +113,7 @@ def test_mavsdk_ground_station_sees_the_vehicle_arm_fly_and_land(tmp_path):
     assert streams["force"][-1]["source"].startswith("external")   # the SITL's estimate
     assert len(streams["mpc"][-1]["pred_p_W_m"]) == 21
     assert all(s["failsafe"] == "none" for s in streams["state"])
+    assert streams["health"][-1]["zenoh_dropped"] >= 3
 
 
 def test_unknown_systems_and_unsigned_commands_are_refused(tmp_path):

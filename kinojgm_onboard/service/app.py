@@ -70,6 +70,8 @@ class ServiceStats:
     """Counters and bounded timing windows (telemetry, the loop-back summary)."""
 
     ticks: int = 0
+    tick_errors: int = 0
+    plan_errors: int = 0
     missed_deadlines: int = 0
     mpc_failures: int = 0
     plans: int = 0
@@ -86,7 +88,8 @@ class ServiceStats:
         period = np.asarray(self.period_ms, float)
         nominal = float(np.median(period)) if len(period) else float("nan")
         return {
-            "ticks": self.ticks, "missed_deadlines": self.missed_deadlines,
+            "ticks": self.ticks, "tick_errors": self.tick_errors,
+            "plan_errors": self.plan_errors, "missed_deadlines": self.missed_deadlines,
             "mpc_failures": self.mpc_failures, "plans": self.plans,
             "setpoints_sent": self.setpoints_sent, "zenoh_dropped": self.zenoh_dropped,
             "goals_refused": self.goals_refused,
@@ -474,6 +477,12 @@ class OnboardService:
                 except asyncio.TimeoutError:
                     self.stats.missed_deadlines += 1
                     sp = await fut                    # late, but still the best setpoint
+                except Exception as exc:             # a bug must not end the control loop
+                    log.exception("control tick failed")
+                    self.stats.tick_errors += 1
+                    hover = self._level_hover(now)
+                    sp = Setpoint(now, hover.q_WB, hover.thrust, hover.w_B_radps,
+                                  f"error: {exc}")
                 finally:
                     self._tick_running = False
                 self.stats.tick_ms.append((time.perf_counter() - t0) * 1e3)
@@ -481,8 +490,8 @@ class OnboardService:
                 failed = sp.mpc_status != "ok"
                 self._mpc_failures_in_row = self._mpc_failures_in_row + 1 if failed else 0
                 self.stats.mpc_failures += int(failed)
-                self._set_setpoint(sp, attitude=sp.mpc_status in ("refused",
-                                                                   "fallback_hover"))
+                self._set_setpoint(sp, attitude=sp.mpc_status in ("refused", "fallback_hover")
+                                   or sp.mpc_status.startswith("error"))
                 self.stats.latency_ms.append((self.clock() - t_odo) * 1e3)
                 self._record_error(x)
 
@@ -574,7 +583,12 @@ class OnboardService:
                 route = auto.solve(req)
                 return req, route, (time.perf_counter() - t0) * 1e3
 
-            req, route, ms = await loop.run_in_executor(self._plan_pool, job)
+            try:
+                req, route, ms = await loop.run_in_executor(self._plan_pool, job)
+            except Exception:                      # a bug must not end the planning loop
+                log.exception("planning failed")
+                self.stats.plan_errors += 1
+                continue
             if req is not None:
                 auto.accept(self.clock(), req, route)
                 self.stats.plans += 1

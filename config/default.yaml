@@ -78,6 +78,8 @@ planning:
     neighbour_scales: [1.0]
     # std of the Gaussian noise added to E_f in JSSMotion (Alg. 3 line 1) [0.0 .. 5.0]
     force_noise_mps2: 0.1
+  # when Kino-JSS finds no route from the vehicle itself (a standstill next to obstacles), search once more with Kino-RS's input grid
+  recovery_planner: kino_rs
   # reference yaw: along the route's horizontal velocity (the forward depth camera looks where the vehicle flies), or fixed at 0 (east)
   heading: velocity
 

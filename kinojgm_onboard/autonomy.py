@@ -93,6 +93,10 @@ class Autonomy:
         self.planner: RoutePlanner = (
             KinoJSS(s, config.planning.kino_jss, self.clearance_m, rng) if planner == "kino_jss"
             else KinoRS(s, self.clearance_m))
+        # when Kino-JSS finds nothing from a standstill, Kino-RS's dense input grid may
+        self.recovery: Optional[RoutePlanner] = (
+            KinoRS(s, self.clearance_m) if planner == "kino_jss" and
+            config.planning.recovery_planner == "kino_rs" else None)
         self.local = LocalPlanner(self.clearance_m, s.max_acc_mps2,
                                   horizon_s=config.mpc.horizon * config.mpc.dt_s * 2)
         self.mpc = GPMPC(config.vehicle, config.mpc, gp)
@@ -215,6 +219,11 @@ class Autonomy:
         scale = min(2.0 ** self._budget_failures, MAX_BUDGET_SCALE) if req.kind == "start" \
             else 1.0
         result = self.planner.plan(self.vmap, problem, self._clock, clearance, scale)
+        if not result.ok and self.recovery is not None and req.kind != "from_committed" \
+                and result.status.value in ("no_path", "budget"):
+            self.state.events.append((req.t_s, f"{self.planner.name}: {result.status.value}; "
+                                               f"recovery search with {self.recovery.name}"))
+            result = self.recovery.plan(self.vmap, problem, self._clock, clearance, scale)
         if req.kind == "start":
             self._budget_failures = self._budget_failures + 1 \
                 if result.status.value == "budget" else 0

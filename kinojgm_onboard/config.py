@@ -102,6 +102,9 @@ class PlanningSettings:
     map_resolution_m: float = setting(0.1, "voxel size of the occupancy map", lo=0.02, hi=1.0)
     search: SearchSettings = setting(SearchSettings(), "shared search settings")
     kino_jss: KinoJSSSettings = setting(KinoJSSSettings(), "Kino-JSS settings")
+    recovery_planner: Literal["kino_rs", "none"] = setting(
+        "kino_rs", "when Kino-JSS finds no route from the vehicle itself (a standstill next "
+                   "to obstacles), search once more with Kino-RS's input grid")
     heading: Literal["velocity", "fixed"] = setting(
         "velocity", "reference yaw: along the route's horizontal velocity (the forward depth "
                     "camera looks where the vehicle flies), or fixed at 0 (east)")

@@ -12,7 +12,7 @@ limit without touching a pillar. Flight time counts to arrival; the position err
 the mean distance to the planned route's reference point over the flight.
 
 Differences from the paper's setup, stated: the forest is known to the planner from the
-start (the sensed sliding-window map is the service's, issue 5); forests have 249 pillars
+start (the service maps from depth clouds instead: sitl/run.py); forests have 249 pillars
 on the 40 x 40 x 5 m map by default (--obstacles).
 """
 

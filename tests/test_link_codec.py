@@ -214,3 +214,13 @@ def test_px4_and_ardupilot_setpoint_and_mode_conventions():
     assert ardu.is_mode(9, "land")
     with pytest.raises(ValueError):
         MavlinkCodec(autopilot="betaflight")
+
+
+def test_odometry_is_preferred_to_the_position_and_attitude_pair():
+    codec = MavlinkCodec()
+    fc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    odo = fc.odometry_encode(1_000_000, 1, 12, 1, 2, -3, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0,
+                             [0] * 21, [0] * 21).pack(fc)
+    assert len(codec.decode(odo)) == 1
+    codec.decode(fc.attitude_quaternion_encode(1000, 1, 0, 0, 0, 0, 0, 0, [0] * 4).pack(fc))
+    assert codec.decode(fc.local_position_ned_encode(1010, 1, 2, -3, 0, 0, 0).pack(fc)) == []

@@ -32,6 +32,7 @@ SIGNING_EPOCH_S = 1420070400.0                          # 2015-01-01, the signin
 PX4_MODES = {"offboard": (6, 0), "hold": (4, 3), "land": (4, 6)}
 ARDUPILOT_MODES = {"offboard": 20, "hold": 17, "land": 9}   # GUIDED_NOGPS, BRAKE, LAND
 ATTITUDE_FRESH_S = 0.1    # LOCAL_POSITION_NED pairs with an ATTITUDE_QUATERNION this recent
+ODOMETRY_PREFERRED_S = 0.5  # ... but only when no ODOMETRY came this recently
 
 
 @dataclass(frozen=True)
@@ -157,6 +158,7 @@ class MavlinkCodec:
             self._signing.allow_unsigned_callback = lambda _mav, _msg_id: True
         self._stream = self._parser()
         self._attitude: Optional[tuple[float, np.ndarray, np.ndarray]] = None  # t, q, w
+        self._t_odometry_fc = -np.inf
         self.stats = CodecStats()
 
     def _parser(self) -> mavlink.MAVLink:
@@ -232,7 +234,8 @@ class MavlinkCodec:
             x[3:6] = quat_to_rotmat(x[6:10]) @ frames.frd_to_flu(v_frd)   # body -> world
             x[10:13] = frames.frd_to_flu(_finite([msg.rollspeed, msg.pitchspeed,
                                                   msg.yawspeed]))
-            return OdometryEvent(msg.time_usec * 1e-6, x)
+            self._t_odometry_fc = msg.time_usec * 1e-6
+            return OdometryEvent(self._t_odometry_fc, x)
         if kind == "ATTITUDE_QUATERNION":
             q = frames.q_ned_frd_to_enu_flu(_unit_quaternion([msg.q1, msg.q2, msg.q3, msg.q4]))
             w = frames.frd_to_flu(_finite([msg.rollspeed, msg.pitchspeed, msg.yawspeed]))
@@ -240,7 +243,8 @@ class MavlinkCodec:
             return None
         if kind == "LOCAL_POSITION_NED":   # odometry for flight controllers without ODOMETRY
             t = msg.time_boot_ms * 1e-3
-            if self._attitude is None or abs(t - self._attitude[0]) > ATTITUDE_FRESH_S:
+            if self._attitude is None or abs(t - self._attitude[0]) > ATTITUDE_FRESH_S or \
+                    abs(t - self._t_odometry_fc) < ODOMETRY_PREFERRED_S:
                 return None
             x = np.zeros(13)
             x[0:3] = frames.ned_to_enu(_finite([msg.x, msg.y, msg.z]))
@@ -326,9 +330,10 @@ class MavlinkCodec:
         cmd = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
         return cmd, self.command(cmd, 1.0 if arm else 0.0)
 
-    def message_interval(self, msg_id: int, rate_hz: float) -> tuple[int, bytes]:
+    def message_interval(self, msg_id: int, rate_hz: Optional[float]) -> tuple[int, bytes]:
+        """SET_MESSAGE_INTERVAL for a message at rate_hz, or off (None)."""
         cmd = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
-        return cmd, self.command(cmd, msg_id, 1e6 / rate_hz)
+        return cmd, self.command(cmd, msg_id, -1.0 if rate_hz is None else 1e6 / rate_hz)
 
     def command_ack(self, command: int, result: int, sysid: int, compid: int) -> bytes:
         return self._pack(self._enc.command_ack_encode(command, result, 255, 0, sysid, compid))

@@ -47,7 +47,10 @@ def obstacle_points(vmap: VoxelMap, p1: np.ndarray, p2: np.ndarray, bbox_m: floa
     hi = vmap.index(np.maximum(p1, p2) + bbox_m) + 1
     lo = np.clip(lo, 0, vmap.shape)
     hi = np.clip(hi, 0, vmap.shape)
-    sub = vmap.occupied[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
+    # a private copy: the service's map gains voxels on another thread, and argwhere
+    # counts the true voxels before it writes them (a count that changes in between
+    # overruns its buffer)
+    sub = vmap.occupied[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]].copy()
     idx = np.argwhere(sub) + lo
     return vmap.origin_m + (idx + 0.5) * vmap.resolution_m
 

@@ -156,6 +156,7 @@ class OnboardService:
         self._last_route = None
         self._cpu0 = (0.0, 0.0)
         self.events: deque = deque(maxlen=200)
+        self._interval_results: dict = {}
 
     # ------------------------------------------------------------ life-cycle
     async def start(self) -> None:
@@ -237,20 +238,37 @@ class OnboardService:
         log.info("flight controller link up")
 
     async def _request_streams(self) -> None:
-        rates = {mavlink.MAVLINK_MSG_ID_ODOMETRY: self.cfg.link.odometry_rate_hz,
-                 mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: self.cfg.link.imu_rate_hz,
-                 mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0,
-                 mavlink.MAVLINK_MSG_ID_HEARTBEAT: 2.0}
-        for msg_id, hz in rates.items():
-            cmd, data = self.codec.message_interval(msg_id, hz)
-            # one pending command per id: send them one after another
-            self.transport.send(self.tracker.submit(self.clock(), cmd, data,
-                                                    f"interval:{msg_id}"))
-            for _ in range(40):
-                if cmd not in self.tracker.pending:
-                    break
-                self._resend_due()
-                await asyncio.sleep(0.025)
+        """Ask for what the service reads at the rates it needs, and turn off what it does
+        not read (less to parse on the link's thread). Without ODOMETRY, the pair
+        LOCAL_POSITION_NED + ATTITUDE_QUATERNION is asked for at the odometry rate."""
+        link = self.cfg.link
+        M = mavlink
+        ok = await self._interval(M.MAVLINK_MSG_ID_ODOMETRY, link.odometry_rate_hz)
+        pair_hz = 5.0 if ok else link.odometry_rate_hz
+        if not ok:
+            self._event("no ODOMETRY stream: using LOCAL_POSITION_NED + ATTITUDE_QUATERNION")
+        for msg_id, hz in ((M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, pair_hz),
+                           (M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, pair_hz),
+                           (M.MAVLINK_MSG_ID_HIGHRES_IMU, link.imu_rate_hz),
+                           (M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0),
+                           (M.MAVLINK_MSG_ID_HEARTBEAT, 2.0),
+                           (M.MAVLINK_MSG_ID_ATTITUDE, None),
+                           (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, None)):
+            await self._interval(msg_id, hz)
+
+    async def _interval(self, msg_id: int, rate_hz: Optional[float]) -> bool:
+        """SET_MESSAGE_INTERVAL (None: off), waiting for its ack; True when accepted."""
+        cmd, data = self.codec.message_interval(msg_id, rate_hz)
+        label = f"interval:{msg_id}"
+        self.transport.send(self.tracker.submit(self.clock(), cmd, data, label))
+        for _ in range(80):                   # one pending command per id: one at a time
+            if cmd not in self.tracker.pending:
+                break
+            self._resend_due()
+            await asyncio.sleep(0.025)
+        self._resend_due()
+        result = self._interval_results.pop(label, None)
+        return result is not None and result.accepted
 
     async def stop(self) -> None:
         """Hand a flying vehicle to the flight controller's HOLD, cancel the tasks (bounded
@@ -373,6 +391,8 @@ class OnboardService:
         for data in self.tracker.due(self.clock()):
             self.transport.send(data)
         for result in self.tracker.drain():
+            if result.label.startswith("interval:"):
+                self._interval_results[result.label] = result
             if result.label.startswith(("mode:", "arm:")):
                 kind, value = result.label.split(":")
                 if not result.accepted:

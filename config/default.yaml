@@ -93,8 +93,8 @@ mpc:
   dt_s: 0.05
   # QP solver of the real-time iteration (all ship in the casadi wheel; hpipm exploits the stage structure)
   qp_solver: hpipm
-  # HPIPM's preset (iterations and tolerances): one SQP step per tick does not need robust's accuracy, and speed takes ~20 % less time on this problem
-  hpipm_mode: speed
+  # HPIPM's preset (iterations and tolerances). speed is ~7 % faster per tick (docs/bench/mpc_hpipm_speed.json) but one loop-back flight in seven with it fell to the ground after an 'ok' step, none in twelve with robust
+  hpipm_mode: robust
   # iteration limit of the QP solver; a QP that hits it is a failed step [1 .. 10000]
   qp_max_iter: 100
   # a state estimate older than this is refused [0.001 .. 10.0]
@@ -188,8 +188,8 @@ failsafe:
   no_route_s: 3.0
   # consecutive failed MPC steps that escalate [1 .. 10000]
   solver_failures: 10
-  # the fence is the mission area shrunk by this [0.0 .. 100.0]
-  geofence_margin_m: 0.3
+  # the fence is the mission area shrunk by this (routes keep their clearance from its faces) [0.0 .. 100.0]
+  geofence_margin_m: 0.0
   # a control tick slower than this is a missed deadline (its setpoint is still used) [0.005 .. 1.0]
   control_deadline_s: 0.04
 

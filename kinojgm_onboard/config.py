@@ -123,8 +123,9 @@ class MPCSettings:
         "hpipm", "QP solver of the real-time iteration (all ship in the casadi wheel; hpipm "
                  "exploits the stage structure)")
     hpipm_mode: Literal["speed_abs", "speed", "balance", "robust"] = setting(
-        "speed", "HPIPM's preset (iterations and tolerances): one SQP step per tick does not "
-                 "need robust's accuracy, and speed takes ~20 % less time on this problem")
+        "robust", "HPIPM's preset (iterations and tolerances). speed is ~7 % faster per tick "
+                  "(docs/bench/mpc_hpipm_speed.json) but one loop-back flight in seven with "
+                  "it fell to the ground after an 'ok' step, none in twelve with robust")
     qp_max_iter: int = setting(100, "iteration limit of the QP solver; a QP that hits it is a "
                                     "failed step", lo=1, hi=10000)
     max_state_age_s: float = setting(0.2, "a state estimate older than this is refused",
@@ -233,7 +234,8 @@ class FailsafeSettings:
                                 hi=600.0)
     solver_failures: int = setting(10, "consecutive failed MPC steps that escalate", lo=1,
                                    hi=10000)
-    geofence_margin_m: float = setting(0.3, "the fence is the mission area shrunk by this",
+    geofence_margin_m: float = setting(0.0, "the fence is the mission area shrunk by this "
+                                            "(routes keep their clearance from its faces)",
                                        lo=0.0, hi=100.0)
     control_deadline_s: float = setting(0.04, "a control tick slower than this is a missed "
                                               "deadline (its setpoint is still used)",

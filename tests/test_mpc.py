@@ -86,7 +86,7 @@ def test_predicted_path_stays_in_the_corridor_when_the_reference_leaves_it(nmpc)
 
 def test_a_failed_step_falls_back_to_the_shifted_plan_then_hover():
     # a QP solver allowed few iterations: fine near hover, fails on a far reference
-    mpc = GPMPC(VEH, MPCSettings(model="nmpc", qp_max_iter=6))
+    mpc = GPMPC(VEH, MPCSettings(model="nmpc", qp_max_iter=4))
     x = hover_state((0, 0, 1))
     for _ in range(5):
         good = mpc.step(x, _hold((0.0, 0, 1)), np.zeros(3))

@@ -24,6 +24,7 @@ import concurrent.futures
 import logging
 import os
 import resource
+import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -56,9 +57,18 @@ from kinojgm_onboard.telemetry.publisher import ZenohBus, open_bus
 log = logging.getLogger("kinojgm")
 
 PLAN_RATE_HZ = 10.0
+PLAN_NICE = 10                  # the planning thread's niceness
 SETPOINT_MAX_AGE_S = 0.25       # a setpoint this old is replaced by a level hover
 WINDOW = 2000                   # samples kept for the timing figures (ring buffers)
 MAV_LANDED_STATE_ON_GROUND = 1
+
+
+def _lower_priority() -> None:
+    """The search yields the CPU to the control thread and the link (nice +10, Linux)."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), PLAN_NICE)
+    except (AttributeError, OSError):
+        pass
 
 
 def percentile(values, q: float) -> float:
@@ -135,7 +145,8 @@ class OnboardService:
         self._tick_due = asyncio.Event()
         self._tasks: list[asyncio.Task] = []
         self._control_pool = concurrent.futures.ThreadPoolExecutor(1, "kinojgm-control")
-        self._plan_pool = concurrent.futures.ThreadPoolExecutor(1, "kinojgm-plan")
+        self._plan_pool = concurrent.futures.ThreadPoolExecutor(1, "kinojgm-plan",
+                                                                initializer=_lower_priority)
         # latest inputs (event-loop thread only)
         self.x: Optional[np.ndarray] = None
         self.t_odometry = -np.inf

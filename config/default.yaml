@@ -93,7 +93,7 @@ mpc:
   dt_s: 0.05
   # QP solver of the real-time iteration (all ship in the casadi wheel; hpipm exploits the stage structure)
   qp_solver: hpipm
-  # HPIPM's preset (iterations and tolerances). speed is ~7 % faster per tick (docs/bench/mpc_hpipm_speed.json) but one loop-back flight in seven with it fell to the ground after an 'ok' step, none in twelve with robust
+  # HPIPM's preset (iterations and tolerances). speed is a little faster (docs/bench/mpc_hpipm_speed.json), but one loop-back flight in seven with it fell while every step reported success (cause not isolated)
   hpipm_mode: robust
   # iteration limit of the QP solver; a QP that hits it is a failed step [1 .. 10000]
   qp_max_iter: 100

@@ -123,9 +123,9 @@ class MPCSettings:
         "hpipm", "QP solver of the real-time iteration (all ship in the casadi wheel; hpipm "
                  "exploits the stage structure)")
     hpipm_mode: Literal["speed_abs", "speed", "balance", "robust"] = setting(
-        "robust", "HPIPM's preset (iterations and tolerances). speed is ~7 % faster per tick "
-                  "(docs/bench/mpc_hpipm_speed.json) but one loop-back flight in seven with "
-                  "it fell to the ground after an 'ok' step, none in twelve with robust")
+        "robust", "HPIPM's preset (iterations and tolerances). speed is a little faster "
+                  "(docs/bench/mpc_hpipm_speed.json), but one loop-back flight in seven with "
+                  "it fell while every step reported success (cause not isolated)")
     qp_max_iter: int = setting(100, "iteration limit of the QP solver; a QP that hits it is a "
                                     "failed step", lo=1, hi=10000)
     max_state_age_s: float = setting(0.2, "a state estimate older than this is refused",

@@ -11,6 +11,7 @@ sockets or clocks: the service feeds it the wall clock, the benchmarks a simulat
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 from collections import deque
 from dataclasses import dataclass, field
@@ -36,6 +37,7 @@ ROUTE_END_TOLERANCE_M = 0.3   # a route ending farther from the goal is followed
 HEADING_MIN_SPEED_MPS = 0.5   # below this the reference keeps its last yaw
 MAX_BUDGET_SCALE = 16.0       # the longest search: 16 x planning.search.max_time_s
 ESCAPE_S = 1.0                # time given to back off an obstacle before searching
+MAX_LATE_S = 0.3              # a replan found this long after its start state is dropped
 
 
 @dataclass(frozen=True)
@@ -248,6 +250,17 @@ class Autonomy:
         st = self.state
         if self.goal is not req.goal or st.route is not req.base:
             return
+        late_s = t_s - req.t_s
+        if route is not None and req.kind != "from_committed" and late_s > 0.0:
+            # the search ran while the vehicle held (or drifted from) its start, maybe for
+            # long (a doubled budget, the recovery search): the route starts now, or the
+            # reference would run ahead of the vehicle by the search's time
+            route = dataclasses.replace(route, t0_s=t_s)
+        elif route is not None and late_s > MAX_LATE_S:
+            # a successor from H found after the vehicle passed H: treat it as not found
+            st.events.append((t_s, f"route dropped: found {late_s:.2f} s after the point "
+                                   "it starts from"))
+            route = None
         if req.kind == "start":
             st.route = route
             if route is not None:

@@ -129,3 +129,23 @@ def test_operator_landing_hands_over_to_the_flight_controller():
     assert sup.phase is Phase.LANDING and d.requests == [("mode", "land")]
     sup.update(t + 8.0, inputs(fc_mode="land"))
     assert sup.phase is Phase.IDLE
+
+
+def test_a_pilot_taking_the_vehicle_makes_the_service_stand_by():
+    sup, t = flying_supervisor()
+    d = sup.update(t + 0.05, airborne(fc_mode="other"))          # POSCTL from the RC
+    assert sup.phase is Phase.IDLE and d.control is Control.NONE and d.requests == []
+    assert any("left OFFBOARD" in e for e in d.events)
+
+
+def test_a_new_goal_during_a_hold_takes_the_vehicle_back_into_offboard():
+    sup, t = flying_supervisor()
+    geo = airborne(in_geofence=False)
+    sup.update(t + 0.05, geo)
+    sup.update(t + 0.1, airborne(in_geofence=False, fc_mode="hold"))
+    assert sup.failsafe is Failsafe.HOLD
+    assert sup.set_goal(t + 0.2, GOAL) == "flying to the new goal"
+    d = sup.update(t + 0.25, airborne(fc_mode="hold"))
+    assert d.requests == [("mode", "offboard")] and d.control is Control.AUTONOMY
+    d = sup.update(t + 0.3, airborne())                        # OFFBOARD again
+    assert sup.phase is Phase.FLYING and d.requests == []

@@ -102,6 +102,8 @@ class Supervisor:
         self.land_requested = False
         self._fs_hold: Optional[np.ndarray] = None     # where a failsafe hover holds
         self._next_level = Failsafe.HOLD               # after HOVER, for this cause
+        self._seen_offboard = False                    # OFFBOARD since this take-off
+        self._resume = False                           # re-entering OFFBOARD after a HOLD
 
     # ------------------------------------------------------------ operator
     def set_goal(self, t_s: float, goal_W_m: np.ndarray) -> str:
@@ -111,14 +113,17 @@ class Supervisor:
         self.land_requested = False
         if self.failsafe is Failsafe.LAND:
             return "refused: landing in failsafe"
+        resume = self.failsafe is Failsafe.HOLD
         if self.failsafe in (Failsafe.HOLD, Failsafe.HOVER):
             self._clear_failsafe()
         if self.phase in (Phase.FLYING, Phase.ARRIVED):
             self._enter(t_s, Phase.FLYING)
+            self._resume = resume           # the FC holds: ask for OFFBOARD again
             return "flying to the new goal"
         if self.phase in (Phase.IDLE, Phase.LANDING) and self.m.auto_takeoff:
             self._enter(t_s, Phase.STARTING)
             self.hold_W_m = None
+            self._seen_offboard = False
             return "taking off"
         return f"goal stored ({self.phase.value})"
 
@@ -138,12 +143,27 @@ class Supervisor:
                 self._enter(t_s, Phase.LANDING)
                 d.events.append("landing (operator)")
         airborne_ours = self.phase in (Phase.TAKEOFF, Phase.FLYING, Phase.ARRIVED)
+        if airborne_ours and self._left_offboard(inp):
+            d.events.append("the flight controller left OFFBOARD (pilot or its failsafe): "
+                            "standing by")
+            self._enter(t_s, Phase.IDLE)
+            self._clear_failsafe()
+            return d
         if airborne_ours:
             self._check_failsafes(t_s, inp, d)
         getattr(self, f"_{self.phase.value}")(t_s, inp, d)
         if self.failsafe is not Failsafe.NONE and airborne_ours:
             self._failsafe_control(t_s, inp, d)
         return d
+
+    def _left_offboard(self, inp: Inputs) -> bool:
+        """Someone else took the vehicle: OFFBOARD was on, is off, and we did not ask."""
+        if inp.fc_mode == "offboard":
+            self._seen_offboard, self._resume = True, False
+            return False
+        ours = self._resume or self.failsafe in (Failsafe.HOLD, Failsafe.LAND,
+                                                 Failsafe.LINK_LOST)
+        return self._seen_offboard and not ours
 
     def _enter(self, t_s: float, phase: Phase) -> None:
         self.phase, self._since_s = phase, t_s
@@ -188,6 +208,8 @@ class Supervisor:
 
     def _flying(self, t_s: float, inp: Inputs, d: Decision) -> None:
         d.control = Control.AUTONOMY
+        if self._resume:
+            self._request(d, ("mode", "offboard"))
         if inp.x is not None and self.goal_W_m is not None and \
                 np.linalg.norm(inp.x[0:3] - self.goal_W_m) < self.m.arrival_radius_m and \
                 np.linalg.norm(inp.x[3:6]) < ARRIVAL_SPEED_MPS:

@@ -24,7 +24,6 @@ import concurrent.futures
 import logging
 import os
 import resource
-import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -57,18 +56,9 @@ from kinojgm_onboard.telemetry.publisher import ZenohBus, open_bus
 log = logging.getLogger("kinojgm")
 
 PLAN_RATE_HZ = 10.0
-PLAN_NICE = 10                  # the planning thread's niceness
 SETPOINT_MAX_AGE_S = 0.25       # a setpoint this old is replaced by a level hover
 WINDOW = 2000                   # samples kept for the timing figures (ring buffers)
 MAV_LANDED_STATE_ON_GROUND = 1
-
-
-def _lower_priority() -> None:
-    """The search yields the CPU to the control thread and the link (nice +10, Linux)."""
-    try:
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), PLAN_NICE)
-    except (AttributeError, OSError):
-        pass
 
 
 def percentile(values, q: float) -> float:
@@ -145,8 +135,7 @@ class OnboardService:
         self._tick_due = asyncio.Event()
         self._tasks: list[asyncio.Task] = []
         self._control_pool = concurrent.futures.ThreadPoolExecutor(1, "kinojgm-control")
-        self._plan_pool = concurrent.futures.ThreadPoolExecutor(1, "kinojgm-plan",
-                                                                initializer=_lower_priority)
+        self._plan_pool = concurrent.futures.ThreadPoolExecutor(1, "kinojgm-plan")
         # latest inputs (event-loop thread only)
         self.x: Optional[np.ndarray] = None
         self.t_odometry = -np.inf
@@ -168,6 +157,7 @@ class OnboardService:
         self._cpu0 = (0.0, 0.0)
         self.events: deque = deque(maxlen=200)
         self._interval_results: dict = {}
+        self._last_mpc_status = "ok"
 
     # ------------------------------------------------------------ life-cycle
     async def start(self) -> None:
@@ -518,6 +508,11 @@ class OnboardService:
                     self._tick_running = False
                 self.stats.tick_ms.append((time.perf_counter() - t0) * 1e3)
                 self.stats.ticks += 1
+                if sp.mpc_status != self._last_mpc_status:
+                    mpc = self.autonomy.state.mpc
+                    self._event(f"MPC {sp.mpc_status}" + (f": {mpc.reason}" if mpc is not None
+                                                           and mpc.reason else ""))
+                    self._last_mpc_status = sp.mpc_status
                 failed = sp.mpc_status != "ok"
                 self._mpc_failures_in_row = self._mpc_failures_in_row + 1 if failed else 0
                 self.stats.mpc_failures += int(failed)

@@ -37,7 +37,7 @@ ROUTE_END_TOLERANCE_M = 0.3   # a route ending farther from the goal is followed
 HEADING_MIN_SPEED_MPS = 0.5   # below this the reference keeps its last yaw
 MAX_BUDGET_SCALE = 16.0       # the longest search: 16 x planning.search.max_time_s
 ESCAPE_S = 1.0                # time given to back off an obstacle before searching
-MAX_LATE_S = 0.3              # a replan found this long after its start state is dropped
+MAX_LATE_S = 0.3              # a successor from H found this long after H is not used
 
 
 @dataclass(frozen=True)

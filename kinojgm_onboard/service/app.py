@@ -56,6 +56,7 @@ from kinojgm_onboard.telemetry.publisher import ZenohBus, open_bus
 log = logging.getLogger("kinojgm")
 
 PLAN_RATE_HZ = 10.0
+STOPPED_CLOCK_JUMP_S = 1e9      # past any search's deadline
 SETPOINT_MAX_AGE_S = 0.25       # a setpoint this old is replaced by a level hover
 WINDOW = 2000                   # samples kept for the timing figures (ring buffers)
 MAV_LANDED_STATE_ON_GROUND = 1
@@ -158,6 +159,7 @@ class OnboardService:
         self.events: deque = deque(maxlen=200)
         self._interval_results: dict = {}
         self._last_mpc_status = "ok"
+        self._stopping = False
 
     # ------------------------------------------------------------ life-cycle
     async def start(self) -> None:
@@ -175,7 +177,7 @@ class OnboardService:
             gp = GPResidual.load(self._path(cfg.mission.gp_model_file))
         vmap = await loop.run_in_executor(self._plan_pool, self._build_map)
         self.autonomy = Autonomy(cfg, vmap, gp, np.random.default_rng(0),
-                                 planner="kino_jss", clock=time.perf_counter)
+                                 planner="kino_jss", clock=self._search_clock)
         await loop.run_in_executor(self._control_pool, self._warm_up)
         key = load_signing_key(self._path(cfg.link.signing_key_file)) \
             if cfg.link.signing_key_file else None
@@ -201,6 +203,11 @@ class OnboardService:
             self._tasks.append(asyncio.create_task(coro, name=f"kinojgm-{name}"))
         log.info("service started: link %s, zenoh %s", cfg.link.url,
                  "on" if self.bus is not None else "off")
+
+    def _search_clock(self) -> float:
+        """The searches' budget clock: it runs out at once when the service stops, so a
+        long search cannot hold up the exit (worker threads are joined at exit)."""
+        return time.perf_counter() + (STOPPED_CLOCK_JUMP_S if self._stopping else 0.0)
 
     def _path(self, name: str) -> Path:
         p = Path(name)
@@ -275,6 +282,7 @@ class OnboardService:
         """Hand a flying vehicle to the flight controller's HOLD, cancel the tasks (bounded
         waits), close the link and zenoh."""
         self.notifier.notify("STOPPING=1")
+        self._stopping = True
         if self.codec is not None and self.transport is not None and self.armed and \
                 self.fc_mode == "offboard":
             await self._hand_over()
@@ -595,7 +603,8 @@ class OnboardService:
         auto = self.autonomy
         while True:
             await asyncio.sleep(1.0 / PLAN_RATE_HZ)
-            if self.control is not Control.AUTONOMY or self.x is None or auto.goal is None:
+            if self.control is not Control.AUTONOMY or self.x is None or auto.goal is None \
+                    or self._stopping:
                 continue
             now = self.clock()
             x = self.x.copy()

@@ -6,7 +6,7 @@ import time
 
 import numpy as np
 
-from kinojgm_onboard.autonomy import Autonomy
+from kinojgm_onboard.autonomy import Autonomy, PlanRequest
 from kinojgm_onboard.config import ServiceConfig
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from sitl.config import DisturbanceSettings, SensorSettings, SimConfig, WorldSettings
@@ -63,3 +63,42 @@ def test_without_a_route_the_vehicle_holds_and_failed_plans_are_rate_limited():
     assert np.linalg.norm(sim.p_W_m - start) < 0.2
     assert auto.state.route is None and "outside the map" in auto.state.last_plan_status
     assert auto.state.plans <= 5                       # 2 s of ticks, one try per 0.5 s
+
+
+def _hovering_autonomy(obstacles: int = 0):
+    cfg = ServiceConfig()
+    cfg = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, model="nmpc"))
+    sim = _airborne_sim(obstacles, (0.0, 0.0, 0.0))
+    vmap = VoxelMap.from_boxes(sim.world.boxes, sim.world.origin_m, sim.world.size_m, 0.1)
+    return Autonomy(cfg, vmap, None, np.random.default_rng(0), clock=time.perf_counter), sim
+
+
+def test_a_route_found_after_a_long_search_starts_when_it_is_accepted():
+    """The service's search runs on its own thread: a route asked for at t = 10 s and
+    found at t = 14 s must not put the reference 4 s down the route."""
+    auto, sim = _hovering_autonomy()
+    auto.set_goal(np.array([-10.0, 0.0, 1.0]))
+    x = sim.xs[:13].copy()
+    req = auto.plan_request(10.0, x, np.zeros(3))
+    assert req is not None and req.kind == "start"
+    route = auto.solve(req)
+    assert route is not None and route.t0_s == 10.0
+    auto.accept(14.0, req, route)
+    assert auto.state.route.t0_s == 14.0
+    ref = auto.reference(14.0, x, np.zeros(3), auto.state.route, None)
+    assert np.linalg.norm(ref[0, 0:3] - x[0:3]) < 0.05          # starts where it holds
+
+
+def test_a_successor_found_after_its_start_point_passed_is_not_used():
+    auto, sim = _hovering_autonomy()
+    auto.set_goal(np.array([-10.0, 0.0, 1.0]))
+    x = sim.xs[:13].copy()
+    req = auto.plan_request(0.0, x, np.zeros(3))
+    auto.accept(0.0, req, auto.solve(req))
+    first = auto.state.route
+    # a replan from H (0.3 s ahead), found 1 s after H
+    p, v, a = (arr[0] for arr in first.state_at(np.array([0.3])))
+    late = PlanRequest("from_committed", 0.3, p, v, a, np.zeros(3), auto.goal, first)
+    auto.accept(1.3, late, auto.solve(late))
+    assert auto.state.route is first and auto.state.next_route is None
+    assert any("route dropped" in text for _, text in auto.state.events)

@@ -157,6 +157,8 @@ def test_with_a_signing_key_only_signed_commands_pass_and_ours_are_signed(tmp_pa
     path.write_bytes(b"short")
     with pytest.raises(ValueError, match="32 raw bytes"):
         load_signing_key(str(path))
+    with pytest.raises(ValueError, match="signing_key_file: cannot read"):
+        load_signing_key(str(tmp_path / "missing.key"))
 
 
 def test_a_byte_stream_parses_across_reads_and_recovers_from_garbage():

@@ -118,8 +118,11 @@ class CodecStats:
 
 def load_signing_key(path: str) -> bytes:
     """A 32-byte MAVLink 2 secret key from a file: raw bytes or 64 hex digits."""
-    with open(path, "rb") as fh:
-        data = fh.read()
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read()
+    except OSError as exc:
+        raise ValueError(f"link.signing_key_file: cannot read {path}: {exc.strerror}") from exc
     text = data.strip()
     if len(text) == 64:
         try:

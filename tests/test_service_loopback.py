@@ -116,6 +116,22 @@ def test_mavsdk_ground_station_sees_the_vehicle_arm_fly_and_land(tmp_path):
     assert streams["health"][-1]["zenoh_dropped"] >= 3
 
 
+def test_without_zenoh_the_service_flies_on_a_prior_map(tmp_path):
+    """zenoh off (no clouds, no force estimate, no telemetry): the forest comes from a
+    prior map file and e_f from the built-in observer; the flight still reaches its goal."""
+    rig = Loopback(tmp_path, SEED, OBSTACLES, prior_map=True,
+                   service_settings={"zenoh": {"enabled": False}})
+    with rig:
+        gs = GroundStation(rig.gcs_port)
+        assert gs.pump(time.monotonic() + 10, lambda m: m.get_type() == "HEARTBEAT" and
+                       m.get_srcComponent() == 191) is not None
+        gs.send_goal(np.array(short_goal()))
+        wait_for(lambda: gs.said("arrived", 0.0), 45.0, "arrival", gs.pump)
+    stats = rig.stop()
+    assert any("zenoh off" in line for line in rig.service_lines)
+    assert stats["force_source"] == "observer"         # still hovering at the goal
+
+
 def test_unknown_systems_and_unsigned_commands_are_refused(tmp_path):
     key = bytes(range(32))
     key_file = tmp_path / "signing.key"

@@ -320,6 +320,7 @@ class OnboardService:
         out = self.stats.summary()
         usage = resource.getrusage(resource.RUSAGE_SELF)
         out.update(cpu_percent=self.cpu_percent(), max_rss_mb=usage.ru_maxrss / 1024.0,
+                   force_source=self.forces.current(self.clock())[1],
                    phase=self.supervisor.phase.value, failsafe=self.supervisor.failsafe.value,
                    codec=vars(self.codec.stats) if self.codec else {},
                    events=list(self.events))

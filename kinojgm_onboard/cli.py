@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import faulthandler
+import gc
 import json
 import logging
 import signal
@@ -53,6 +54,11 @@ async def _run(config: ServiceConfig, config_dir: Path, stats_json: Optional[str
         print(f"kinojgm-onboard: cannot start: {exc}", file=sys.stderr)
         await service.stop()
         return 2 if isinstance(exc, ValueError) else 1
+    # everything built so far (CasADi functions, numba dispatchers, the map) lives for the
+    # whole run: keep the collector from walking it again (a full pass takes ~25 ms here,
+    # and it stalls the control loop while it runs)
+    gc.collect()
+    gc.freeze()
     print("kinojgm-onboard: running", flush=True)
     await stop.wait()
     log.info("stopping")

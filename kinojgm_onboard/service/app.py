@@ -82,8 +82,11 @@ class ServiceStats:
     tick_ms: deque = field(default_factory=lambda: deque(maxlen=WINDOW))
     plan_ms: deque = field(default_factory=lambda: deque(maxlen=WINDOW))
     latency_ms: deque = field(default_factory=lambda: deque(maxlen=WINDOW))
+    wake_ms: deque = field(default_factory=lambda: deque(maxlen=WINDOW))
     period_ms: deque = field(default_factory=lambda: deque(maxlen=WINDOW))
-    error_m: deque = field(default_factory=lambda: deque(maxlen=100_000))
+    error_sum_m: float = 0.0        # tracking error while flying: running sum, count, max
+    error_n: int = 0
+    error_max_m: float = 0.0
 
     def summary(self) -> dict:
         period = np.asarray(self.period_ms, float)
@@ -101,13 +104,14 @@ class ServiceStats:
                         "max": float(max(self.plan_ms)) if self.plan_ms else float("nan")},
             "latency_ms": {"median": percentile(self.latency_ms, 50),
                            "p99": percentile(self.latency_ms, 99)},
+            "wake_ms": {"median": percentile(self.wake_ms, 50),
+                        "p99": percentile(self.wake_ms, 99)},
             "setpoint_period_ms": {"median": nominal,
                                    "jitter_p99": percentile(np.abs(period - nominal), 99)
                                    if len(period) else float("nan")},
-            "tracking_error_m": {"mean": float(np.mean(self.error_m)) if self.error_m
+            "tracking_error_m": {"mean": self.error_sum_m / self.error_n if self.error_n
                                  else float("nan"),
-                                 "max": float(max(self.error_m)) if self.error_m
-                                 else float("nan")},
+                                 "max": self.error_max_m if self.error_n else float("nan")},
         }
 
 
@@ -137,6 +141,7 @@ class OnboardService:
         self._tasks: list[asyncio.Task] = []
         self._control_pool = concurrent.futures.ThreadPoolExecutor(1, "kinojgm-control")
         self._plan_pool = concurrent.futures.ThreadPoolExecutor(1, "kinojgm-plan")
+        self._telemetry_pool = concurrent.futures.ThreadPoolExecutor(1, "kinojgm-telemetry")
         # latest inputs (event-loop thread only)
         self.x: Optional[np.ndarray] = None
         self.t_odometry = -np.inf
@@ -298,6 +303,7 @@ class OnboardService:
             self.bus = None
         self._control_pool.shutdown(wait=False, cancel_futures=True)
         self._plan_pool.shutdown(wait=False, cancel_futures=True)
+        self._telemetry_pool.shutdown(wait=False, cancel_futures=True)
         self.notifier.close()
 
     async def _hand_over(self, timeout_s: float = 1.0) -> None:
@@ -484,6 +490,7 @@ class OnboardService:
             now = self.clock()
             self._t_tick = now
             t_odo = self.t_odometry
+            wake_ms = (now - t_odo) * 1e3            # odometry in -> this tick awake
             self._resend_due()
             decision = self.supervisor.update(now, self._inputs(now))
             for text in decision.events:
@@ -528,6 +535,7 @@ class OnboardService:
                 self._set_setpoint(sp, attitude=sp.mpc_status in ("refused", "fallback_hover")
                                    or sp.mpc_status.startswith("error"))
                 self.stats.latency_ms.append((self.clock() - t_odo) * 1e3)
+                self.stats.wake_ms.append(wake_ms)
                 self._record_error(x)
 
     def _apply_control(self, decision) -> None:
@@ -552,7 +560,10 @@ class OnboardService:
         route = self.autonomy.state.route
         if mpc is not None and route is not None and self.supervisor.phase is Phase.FLYING:
             ref = route.state_at(np.array([self.clock() - route.t0_s]))[0][0]
-            self.stats.error_m.append(float(np.linalg.norm(x[0:3] - ref)))
+            err = float(np.linalg.norm(x[0:3] - ref))
+            self.stats.error_sum_m += err
+            self.stats.error_n += 1
+            self.stats.error_max_m = max(self.stats.error_max_m, err)
 
     def _level_hover(self, now: float) -> Setpoint:
         yaw = euler_zyx_from_quat(self.x[6:10])[2] if self.x is not None else 0.0
@@ -635,12 +646,18 @@ class OnboardService:
 
     # ------------------------------------------------------------- telemetry
     async def _telemetry_loop(self) -> None:
+        """Encoding routes and corridors to JSON takes milliseconds: it runs on its own
+        thread, so the event loop (odometry in, setpoints out) is not held up by it."""
+        loop = asyncio.get_running_loop()
         period = 1.0 / self.cfg.zenoh.telemetry_rate_hz
         while True:
             await asyncio.sleep(period)
             if self.bus is None:
                 continue
-            self._publish()
+            try:
+                await loop.run_in_executor(self._telemetry_pool, self._publish)
+            except Exception:                      # telemetry must never stop the service
+                log.exception("telemetry failed")
 
     def _publish(self) -> None:
         bus, auto, now = self.bus, self.autonomy, self.clock()
@@ -682,7 +699,7 @@ class OnboardService:
                                                             "p_W_m": piece.p_W_m[::4]})
         rep = self.stats.summary()
         bus.publish("timing", {"t_s": now, "tick_ms": rep["tick_ms"], "plan_ms": rep["plan_ms"],
-                               "latency_ms": rep["latency_ms"],
+                               "latency_ms": rep["latency_ms"], "wake_ms": rep["wake_ms"],
                                "setpoint_period_ms": rep["setpoint_period_ms"],
                                "cpu_percent": self.cpu_percent()})
         bus.publish("health", {"t_s": now, "link_up": now - self.t_heartbeat <

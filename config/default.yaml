@@ -118,7 +118,7 @@ mpc:
 
 # the MAVLink link
 link:
-  # udpin:HOST:PORT (listen; reply to the flight controller's address), udpout:HOST:PORT (send there), or serial:/dev/ttyXXX:BAUD
+  # udpin:HOST:PORT (listen; reply to the flight controller's address), udpout:HOST:PORT (send there), or serial:DEVICE:BAUD, e.g. serial:/dev/ttyTHS2:921600
   url: udpin:127.0.0.1:14540
   # setpoint and mode conventions: px4 (OFFBOARD, body rates + thrust) or ardupilot (GUIDED_NOGPS, attitude + rates + thrust; set GUID_OPTIONS bit 3 so thrust is thrust)
   autopilot: px4

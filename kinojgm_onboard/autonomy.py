@@ -116,6 +116,21 @@ class Autonomy:
         self.plan_retry_s = 0.5   # after a failed plan, hold and try again this much later
         self.commit_s = 0.3       # replans start this far along the committed route
 
+    def warm_up(self, x_W_m: np.ndarray) -> None:
+        """Load the compiled search and solver (cached on disk) with one search on a small
+        empty map and one tick holding x_W_m (3,), then forget both, so the first real plan
+        and tick do not pay for it."""
+        vmap = VoxelMap.empty(np.zeros(3), (6.0, 6.0, 3.0), self.vmap.resolution_m)
+        probe = SearchProblem(np.array([1.0, 1.0, 1.5]), np.zeros(3), np.array([5.0, 5.0, 1.5]),
+                              np.zeros(3))
+        self.planner.plan(vmap, probe, self._clock)
+        x = np.zeros(NX)
+        x[0:3], x[6] = x_W_m, 1.0
+        self.hold(x[0:3])
+        self.control(0.0, x, np.zeros(3))
+        self.mpc.reset()
+        self.hold(None)
+
     def set_goal(self, goal_W_m: np.ndarray) -> None:
         with self._lock:
             self.goal = np.asarray(goal_W_m, float)

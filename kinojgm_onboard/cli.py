@@ -55,7 +55,7 @@ async def _run(config: ServiceConfig, config_dir: Path, stats_json: Optional[str
         await service.stop()
         return 2 if isinstance(exc, ValueError) else 1
     # everything built so far (CasADi functions, numba dispatchers, the map) lives for the
-    # whole run: keep the collector from walking it again (a full pass takes ~25 ms here,
+    # whole run: keep the collector from walking it again (a full pass takes tens of ms,
     # and it stalls the control loop while it runs)
     gc.collect()
     gc.freeze()
@@ -73,33 +73,25 @@ async def _run(config: ServiceConfig, config_dir: Path, stats_json: Optional[str
 def _build_solver(config: ServiceConfig, config_dir: Path) -> int:
     import numpy as np
 
-    from kinojgm_onboard.control.gp import GPResidual
-    from kinojgm_onboard.control.mpc import GPMPC
+    from kinojgm_onboard.autonomy import Autonomy
     from kinojgm_onboard.mapping.voxel_map import VoxelMap
-    from kinojgm_onboard.planning.kino_jss import KinoJSS
-    from kinojgm_onboard.planning.search import SearchProblem
-    gp = None
-    if config.mpc.model == "gp_mpc" and config.mission.gp_model_file:
-        gp_path = Path(config.mission.gp_model_file)
-        gp = GPResidual.load(gp_path if gp_path.is_absolute() else config_dir / gp_path)
-    elif config.mpc.model == "gp_mpc":
-        config = _with_model(config, "nmpc")
-    t0 = time.perf_counter()
-    mpc = GPMPC(config.vehicle, config.mpc, gp)
-    x = np.zeros(13)
-    x[6] = 1.0
-    ref = np.tile(x, (mpc.N + 1, 1))
-    mpc.step(x, ref, np.zeros(3))
-    t_mpc = time.perf_counter() - t0
+    from kinojgm_onboard.service.app import load_gp
+    if config.mpc.model == "gp_mpc" and not config.mission.gp_model_file:
+        config = _with_model(config, "nmpc")      # nothing to build the GP term from
+    try:
+        gp = load_gp(config, config_dir)
+    except ValueError as exc:
+        print(f"kinojgm-onboard: {exc}", file=sys.stderr)
+        return 2
     t0 = time.perf_counter()
     vmap = VoxelMap.empty(np.zeros(3), (6.0, 6.0, 3.0), config.planning.map_resolution_m)
-    s = config.planning.search
-    jss = KinoJSS(s, config.planning.kino_jss, config.vehicle.radius_m + s.margin_m,
-                  np.random.default_rng(0))
-    jss.plan(vmap, SearchProblem(np.array([1.0, 1.0, 1.5]), np.zeros(3),
-                                 np.array([5.0, 5.0, 1.5]), np.zeros(3)), time.perf_counter)
-    print(f"MPC ({config.mpc.model}, {config.mpc.qp_solver}) built and solved in {t_mpc:.2f} s;"
-          f" search compiled / loaded in {time.perf_counter() - t0:.2f} s")
+    auto = Autonomy(config, vmap, gp, np.random.default_rng(0), clock=time.perf_counter)
+    t_build = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    auto.warm_up(np.array([3.0, 3.0, 1.5]))
+    print(f"MPC ({config.mpc.model}, {config.mpc.qp_solver}) built and solved, search "
+          f"compiled / loaded: {t_build:.2f} s to build, {time.perf_counter() - t0:.2f} s "
+          "for the first search and tick")
     return 0
 
 

@@ -151,7 +151,8 @@ class LinkSettings:
 
     url: str = setting("udpin:127.0.0.1:14540", "udpin:HOST:PORT (listen; reply to the flight "
                                                  "controller's address), udpout:HOST:PORT "
-                                                 "(send there), or serial:/dev/ttyXXX:BAUD")
+                                                 "(send there), or serial:DEVICE:BAUD, e.g. "
+                                                 "serial:/dev/ttyTHS2:921600")
     autopilot: Literal["px4", "ardupilot"] = setting(
         "px4", "setpoint and mode conventions: px4 (OFFBOARD, body rates + thrust) or ardupilot "
                "(GUIDED_NOGPS, attitude + rates + thrust; set GUID_OPTIONS bit 3 so thrust is "

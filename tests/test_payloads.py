@@ -18,7 +18,7 @@ def test_point_cloud_round_trips_and_refuses_bad_payloads():
     back = decode_points(data)
     assert back.t_s == 1.5 and np.array_equal(back.points_W_m, pts)
     assert back.p_W_m == pytest.approx([1.0, 2.0, 3.0])
-    for bad in (data[:20], b"XXXX" + data[4:], data[:-4]):
+    for bad in (data[:20], b"NOPE" + data[4:], data[:-4]):
         with pytest.raises(PayloadError):
             decode_points(bad)
 

@@ -33,6 +33,14 @@ def test_the_loopback_flight_over_a_serial_link(tmp_path):
     check_flight(summary)
 
 
+def service_ground_station(rig: Loopback) -> GroundStation:
+    """A ground station on the SITL's GCS link that has heard the service's heartbeat."""
+    gs = GroundStation(rig.gcs_port)
+    assert gs.pump(time.monotonic() + 10, lambda m: m.get_type() == "HEARTBEAT" and
+                   m.get_srcComponent() == 191) is not None
+    return gs
+
+
 def wait_for(predicate, timeout_s: float, what: str, pump=None) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -122,9 +130,7 @@ def test_without_zenoh_the_service_flies_on_a_prior_map(tmp_path):
     rig = Loopback(tmp_path, SEED, OBSTACLES, prior_map=True,
                    service_settings={"zenoh": {"enabled": False}})
     with rig:
-        gs = GroundStation(rig.gcs_port)
-        assert gs.pump(time.monotonic() + 10, lambda m: m.get_type() == "HEARTBEAT" and
-                       m.get_srcComponent() == 191) is not None
+        gs = service_ground_station(rig)
         gs.send_goal(np.array(short_goal()))
         wait_for(lambda: gs.said("arrived", 0.0), 45.0, "arrival", gs.pump)
     stats = rig.stop()
@@ -139,9 +145,7 @@ def test_unknown_systems_and_unsigned_commands_are_refused(tmp_path):
     rig = Loopback(tmp_path, SEED, OBSTACLES,
                    service_settings={"link": {"signing_key_file": str(key_file)}})
     with rig:
-        gs = GroundStation(rig.gcs_port)
-        assert gs.pump(time.monotonic() + 10, lambda m: m.get_type() == "HEARTBEAT" and
-                       m.get_srcComponent() == 191) is not None
+        gs = service_ground_station(rig)
         # an unknown system, straight at the service's port
         stranger = mavutil.mavlink_connection(f"udpout:127.0.0.1:{rig.onboard_port}",
                                               source_system=77, source_component=190)
@@ -165,10 +169,8 @@ def test_unknown_systems_and_unsigned_commands_are_refused(tmp_path):
 def test_killing_the_service_mid_flight_hands_the_vehicle_to_the_offboard_failsafe(tmp_path):
     rig = Loopback(tmp_path, SEED, OBSTACLES)
     with rig:
-        gs = GroundStation(rig.gcs_port)
+        gs = service_ground_station(rig)
         pump = gs.pump
-        assert pump(time.monotonic() + 10, lambda m: m.get_type() == "HEARTBEAT" and
-                    m.get_srcComponent() == 191) is not None
         gs.send_goal(np.array(short_goal()))
         wait_for(lambda: gs.track and gs.track[-1][1][2] > 0.8 and gs.armed, 15.0,
                  "take-off", pump)
@@ -186,9 +188,7 @@ def test_stopping_the_service_in_flight_hands_the_vehicle_to_hold_first(tmp_path
     so the flight controller never sees the offboard stream die under it."""
     rig = Loopback(tmp_path, SEED, OBSTACLES)
     with rig:
-        gs = GroundStation(rig.gcs_port)
-        assert gs.pump(time.monotonic() + 10, lambda m: m.get_type() == "HEARTBEAT" and
-                       m.get_srcComponent() == 191) is not None
+        gs = service_ground_station(rig)
         gs.send_goal(np.array(short_goal()))
         wait_for(lambda: gs.said("take-off done", 0.0), 15.0, "take-off", gs.pump)
         t_stop = time.monotonic()
@@ -221,9 +221,7 @@ def test_stale_odometry_makes_the_service_hover_then_land_and_systemd_hears_it(t
     rig = Loopback(tmp_path, SEED, OBSTACLES, env=env)
     try:
         with rig:
-            gs = GroundStation(rig.gcs_port)
-            assert gs.pump(time.monotonic() + 10, lambda m: m.get_type() == "HEARTBEAT" and
-                           m.get_srcComponent() == 191) is not None
+            gs = service_ground_station(rig)
             assert "READY=1" in heard
             gs.send_goal(np.array(short_goal()))
             wait_for(lambda: gs.said("take-off done", 0.0), 15.0, "take-off", gs.pump)

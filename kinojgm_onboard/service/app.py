@@ -45,7 +45,6 @@ from kinojgm_onboard.link.codec import (CommandAckEvent, GcsCommandEvent, GoalEv
 from kinojgm_onboard.link.commands import CommandTracker
 from kinojgm_onboard.link.transport import open_transport, parse_url
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
-from kinojgm_onboard.planning.search import SearchProblem
 from kinojgm_onboard.rotation import euler_zyx_from_quat, quat_from_euler_zyx
 from kinojgm_onboard.service.notify import Notifier
 from kinojgm_onboard.service.supervisor import Control, Inputs, Phase, Supervisor
@@ -60,6 +59,18 @@ STOPPED_CLOCK_JUMP_S = 1e9      # past any search's deadline
 SETPOINT_MAX_AGE_S = 0.25       # a setpoint this old is replaced by a level hover
 WINDOW = 2000                   # samples kept for the timing figures (ring buffers)
 MAV_LANDED_STATE_ON_GROUND = 1
+
+
+def load_gp(cfg: ServiceConfig, config_dir: Path) -> Optional[GPResidual]:
+    """The GP residual mpc.model gp_mpc needs (path relative to the config's directory);
+    raises ValueError when it is missing or not a GPResidual file."""
+    if cfg.mpc.model != "gp_mpc":
+        return None
+    if cfg.mission.gp_model_file is None:
+        raise ValueError("mpc.model is gp_mpc but mission.gp_model_file is not set (train one "
+                         "with `kinojgm-onboard train-gp`, or set mpc.model: nmpc)")
+    path = Path(cfg.mission.gp_model_file)
+    return GPResidual.load(path if path.is_absolute() else config_dir / path)
 
 
 def percentile(values, q: float) -> float:
@@ -165,6 +176,9 @@ class OnboardService:
         self._interval_results: dict = {}
         self._last_mpc_status = "ok"
         self._stopping = False
+        m, margin = config.mapping, config.failsafe.geofence_margin_m
+        self._fence_lo = np.asarray(m.origin_m, float) + margin       # (3,) ENU
+        self._fence_hi = np.asarray(m.origin_m, float) + np.asarray(m.size_m) - margin
 
     # ------------------------------------------------------------ life-cycle
     async def start(self) -> None:
@@ -173,13 +187,7 @@ class OnboardService:
         loop = asyncio.get_running_loop()
         parse_url(cfg.link.url)                      # a bad URL fails before the slow part
         self.notifier.notify("STATUS=building the map and the solver")
-        gp = None
-        if cfg.mpc.model == "gp_mpc":
-            if cfg.mission.gp_model_file is None:
-                raise ValueError("mpc.model is gp_mpc but mission.gp_model_file is not set "
-                                 "(train one with `kinojgm-onboard train-gp`, or set "
-                                 "mpc.model: nmpc)")
-            gp = GPResidual.load(self._path(cfg.mission.gp_model_file))
+        gp = load_gp(cfg, self.dir)
         vmap = await loop.run_in_executor(self._plan_pool, self._build_map)
         self.autonomy = Autonomy(cfg, vmap, gp, np.random.default_rng(0),
                                  planner="kino_jss", clock=self._search_clock)
@@ -229,20 +237,8 @@ class OnboardService:
         return vmap
 
     def _warm_up(self) -> None:
-        """Load the compiled search and solver (cached on disk) before the link comes up,
-        so the first real plan and tick do not pay for it."""
-        vmap = VoxelMap.empty(np.zeros(3), (6.0, 6.0, 3.0), self.cfg.planning.map_resolution_m)
-        probe = SearchProblem(np.array([1.0, 1.0, 1.5]), np.zeros(3), np.array([5.0, 5.0, 1.5]),
-                              np.zeros(3))
-        self.autonomy.planner.plan(vmap, probe, time.perf_counter)
-        x = np.zeros(13)
-        x[6] = 1.0
-        x[0:3] = np.asarray(self.cfg.mapping.origin_m) + 0.5 * np.asarray(
-            self.cfg.mapping.size_m)
-        self.autonomy.hold(x[0:3])
-        self.autonomy.control(0.0, x, np.zeros(3))
-        self.autonomy.mpc.reset()
-        self.autonomy.hold(None)
+        m = self.cfg.mapping
+        self.autonomy.warm_up(np.asarray(m.origin_m) + 0.5 * np.asarray(m.size_m))
 
     async def _announce_ready(self) -> None:
         await self.link_up.wait()
@@ -466,9 +462,7 @@ class OnboardService:
                 self._route_missing_since = now
         else:
             self._route_missing_since = None
-        m, fs = self.cfg.mapping, self.cfg.failsafe
-        lo = np.asarray(m.origin_m) + fs.geofence_margin_m
-        hi = np.asarray(m.origin_m) + np.asarray(m.size_m) - fs.geofence_margin_m
+        lo, hi = self._fence_lo, self._fence_hi
         in_fence = self.x is None or bool(np.all(self.x[0:2] > lo[0:2]) and
                                           np.all(self.x[0:2] < hi[0:2]) and self.x[2] < hi[2])
         return Inputs(self.x, now - self.t_odometry, now - self.t_heartbeat, self.armed,
@@ -500,7 +494,7 @@ class OnboardService:
             if self.notifier.enabled:
                 self.notifier.notify("WATCHDOG=1")
             if self.control is Control.LEVEL_HOVER:
-                self._set_setpoint(self._level_hover(now), attitude=True)
+                self._set_setpoint(self._open_loop_hover(now), attitude=True)
             elif self.control in (Control.AUTONOMY, Control.HOLD_POINT) and \
                     self.x is not None:
                 x, age = self.x.copy(), now - t_odo
@@ -517,7 +511,7 @@ class OnboardService:
                 except Exception as exc:             # a bug must not end the control loop
                     log.exception("control tick failed")
                     self.stats.tick_errors += 1
-                    hover = self._level_hover(now)
+                    hover = self._open_loop_hover(now)
                     sp = Setpoint(now, hover.q_WB, hover.thrust, hover.w_B_radps,
                                   f"error: {exc}")
                 finally:
@@ -565,7 +559,7 @@ class OnboardService:
             self.stats.error_n += 1
             self.stats.error_max_m = max(self.stats.error_max_m, err)
 
-    def _level_hover(self, now: float) -> Setpoint:
+    def _open_loop_hover(self, now: float) -> Setpoint:
         yaw = euler_zyx_from_quat(self.x[6:10])[2] if self.x is not None else 0.0
         q = quat_from_euler_zyx(0.0, 0.0, yaw)
         return Setpoint(now, q, self.cfg.vehicle.hover_thrust, np.zeros(3), "level_hover")
@@ -597,7 +591,7 @@ class OnboardService:
                 last_sent = None
                 continue
             if now - self.t_setpoint > SETPOINT_MAX_AGE_S:
-                self.setpoint, self._setpoint_attitude = self._level_hover(now), True
+                self.setpoint, self._setpoint_attitude = self._open_loop_hover(now), True
             self._send_setpoint()
             if last_sent is not None:
                 self.stats.period_ms.append((now - last_sent) * 1e3)

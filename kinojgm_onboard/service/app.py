@@ -34,7 +34,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from kinojgm_onboard.autonomy import Autonomy, Setpoint
-from kinojgm_onboard.config import ServiceConfig
+from kinojgm_onboard.config import G_MPS2, ServiceConfig
 from kinojgm_onboard.control.gp import GPResidual
 from kinojgm_onboard.estimation.force_observer import ForceObserver
 from kinojgm_onboard.estimation.force_source import ForceSource
@@ -45,7 +45,7 @@ from kinojgm_onboard.link.codec import (CommandAckEvent, GcsCommandEvent, GoalEv
 from kinojgm_onboard.link.commands import CommandTracker
 from kinojgm_onboard.link.transport import open_transport, parse_url
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
-from kinojgm_onboard.rotation import euler_zyx_from_quat, quat_from_euler_zyx
+from kinojgm_onboard.rotation import euler_zyx_from_quat, thrust_to_attitude
 from kinojgm_onboard.service.notify import Notifier
 from kinojgm_onboard.service.supervisor import Control, Inputs, Phase, Supervisor
 from kinojgm_onboard.telemetry.payloads import (PayloadError, decode_force, decode_goal,
@@ -560,9 +560,14 @@ class OnboardService:
             self.stats.error_max_m = max(self.stats.error_max_m, err)
 
     def _open_loop_hover(self, now: float) -> Setpoint:
+        """The open-loop hover (no usable state): the attitude and thrust that cancel
+        gravity and the force estimate e_f (Eq. 1 at a = 0), level when there is none, so
+        the wind does not carry the vehicle off while it waits."""
         yaw = euler_zyx_from_quat(self.x[6:10])[2] if self.x is not None else 0.0
-        q = quat_from_euler_zyx(0.0, 0.0, yaw)
-        return Setpoint(now, q, self.cfg.vehicle.hover_thrust, np.zeros(3), "level_hover")
+        e_f, _ = self.forces.current(now)
+        q, a = thrust_to_attitude(np.array([0.0, 0.0, G_MPS2]) - e_f, yaw)
+        thrust = min(self.cfg.vehicle.hover_thrust * a / G_MPS2, 1.0)
+        return Setpoint(now, q, thrust, np.zeros(3), "level_hover")
 
     def _set_setpoint(self, sp: Setpoint, attitude: bool) -> None:
         self.setpoint, self._setpoint_attitude = sp, attitude

@@ -5,7 +5,7 @@ TAKEOFF (climb to the take-off point) -> FLYING (Kino-JSS + local planner + GP-M
 ARRIVED (holding at the goal) -> LANDING (the flight controller's LAND) -> IDLE.
 
 Failsafes escalate like the MRS UAV System's: HOVER (the service holds the vehicle
-itself: the MPC at a fixed point, or a level attitude at hover thrust when the state is
+itself: the MPC at a fixed point, or, open loop, the attitude and thrust that cancel gravity and e_f when the state is
 stale) -> HOLD (the flight controller's own hold mode) -> LAND. A cause that clears while
 hovering returns to nominal flight; HOLD and LAND are not left without a new goal.
 - stale odometry: HOVER (level, open loop) -> LAND; a hold needs the very estimate that
@@ -58,7 +58,7 @@ class Control(enum.Enum):
     NONE = "none"                  # no stream (on the ground, or the FC flies itself)
     AUTONOMY = "autonomy"          # route + MPC to the goal
     HOLD_POINT = "hold_point"      # the MPC holding a point
-    LEVEL_HOVER = "level_hover"    # level attitude at hover thrust, open loop
+    LEVEL_HOVER = "level_hover"    # open loop: cancel gravity and e_f (no state needed)
 
 
 @dataclass(frozen=True)

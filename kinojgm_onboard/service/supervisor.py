@@ -5,8 +5,8 @@ TAKEOFF (climb to the take-off point) -> FLYING (Kino-JSS + local planner + GP-M
 ARRIVED (holding at the goal) -> LANDING (the flight controller's LAND) -> IDLE.
 
 Failsafes escalate like the MRS UAV System's: HOVER (the service holds the vehicle
-itself: the MPC at a fixed point, or, open loop, the attitude and thrust that cancel gravity and e_f when the state is
-stale) -> HOLD (the flight controller's own hold mode) -> LAND. A cause that clears while
+itself: the MPC at a fixed point, or, open loop, the attitude and thrust that cancel
+gravity and e_f when the state is stale) -> HOLD (the flight controller's own hold mode) -> LAND. A cause that clears while
 hovering returns to nominal flight; HOLD and LAND are not left without a new goal.
 - stale odometry: HOVER (level, open loop) -> LAND; a hold needs the very estimate that
   failed, so it is skipped;

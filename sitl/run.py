@@ -43,6 +43,7 @@ SERVICE_COMPONENT = 191
 MAV_CMD_NAV_LAND = 21
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 RADIUS_M = 0.2
+LOG_TAIL = 40                     # lines of each log a failed test shows
 
 
 def free_port(kind: int = socket.SOCK_DGRAM) -> int:
@@ -247,8 +248,11 @@ class Loopback:
     def __enter__(self) -> "Loopback":
         return self.start()
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, exc_type, exc, tb) -> None:
         self.stop()
+        if exc_type is not None:              # a failed test shows what both processes said
+            for name, lines in (("sitl", self.sitl_lines), ("service", self.service_lines)):
+                print(f"--- last lines of the {name} log ---", *lines[-LOG_TAIL:], sep="\n")
 
 
 def fly(args: argparse.Namespace, seed: int, workdir: Path) -> dict:

@@ -14,6 +14,8 @@ from sitl.vehicle import make_world
 PX4_HOLD = (4 << 16) | (3 << 24)
 PX4_LAND = (4 << 16) | (6 << 24)
 SEED, OBSTACLES = 3, 149
+# a ~10 s flight; the bound is generous for a loaded CI machine (a failure prints the logs)
+ARRIVAL_TIMEOUT_S = 90.0
 
 
 def short_goal(seed: int = SEED, obstacles: int = OBSTACLES) -> tuple[float, float, float]:
@@ -28,7 +30,8 @@ def short_goal(seed: int = SEED, obstacles: int = OBSTACLES) -> tuple[float, flo
 
 def flight_args(**overrides) -> argparse.Namespace:
     args = dict(obstacles=OBSTACLES, wind="0,2,0", serial=False, prior_map=False,
-                model="gp_mpc", goal=short_goal(), timeout=45.0, plot=None, flights=1)
+                model="gp_mpc", goal=short_goal(), timeout=ARRIVAL_TIMEOUT_S, plot=None,
+                flights=1)
     args.update(overrides)
     return argparse.Namespace(**args)
 

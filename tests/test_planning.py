@@ -55,11 +55,14 @@ def test_kino_jss_jumps_through_free_space_without_inserting_nodes(forest):
     problem = SearchProblem(np.array([-18.0, 0.0, 1.0]), np.zeros(3), np.array([18.0, 3.0, 1.0]))
     free = jss.plan(empty, problem, time.perf_counter)
     busy = jss.plan(cluttered, problem, time.perf_counter)
-    assert free.ok and busy.ok
-    # In free space one expansion's jumps cross the map: every propagation but the jump
-    # ends stays out of the open set.
-    assert free.expansions <= 2
-    assert free.jump_steps > 5 * free.insertions
+    grid = KinoRS(SETTINGS, RADIUS).plan(empty, problem, time.perf_counter)
+    assert free.ok and busy.ok and grid.ok
+    # In free space a few jumps cross the 36 m map (accelerate to the velocity limit, a
+    # node, coast): every propagation but the jump ends stays out of the open set, where
+    # Kino-RS inserts every step. Obstacles make it insert.
+    assert free.expansions <= 5
+    assert free.jump_steps > 2 * free.insertions
+    assert grid.insertions > 5 * free.insertions
     assert busy.insertions > 3 * free.insertions
 
 

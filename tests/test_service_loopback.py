@@ -21,8 +21,8 @@ from pymavlink.dialects.v20 import common as mavlink
 from pymavlink import mavutil
 
 from conftest import run
-from loopback_cases import (OBSTACLES, PX4_HOLD, PX4_LAND, SEED, check_flight, flight_args,
-                            short_goal)
+from loopback_cases import (ARRIVAL_TIMEOUT_S, OBSTACLES, PX4_HOLD, PX4_LAND, SEED,
+                            check_flight, flight_args, short_goal)
 from sitl.run import GroundStation, Loopback, fly
 
 def test_the_loopback_flight_over_a_serial_link(tmp_path):
@@ -96,7 +96,7 @@ def test_mavsdk_ground_station_sees_the_vehicle_arm_fly_and_land(tmp_path):
             session.put("kinojgm/uav1/sensing/points", b"KJPC\x01\x00 torn")
             session.put("kinojgm/uav1/estimation/force", b'{"t_s": 1, "e_f_W_mps2": [1]}')
             session.put("kinojgm/uav1/cmd/goal", encode_goal(short_goal()))
-            deadline = time.monotonic() + 45.0
+            deadline = time.monotonic() + ARRIVAL_TIMEOUT_S
             while time.monotonic() < deadline:
                 states = streams.get("state", [])
                 if states and states[-1]["phase"] == "arrived":
@@ -114,7 +114,7 @@ def test_mavsdk_ground_station_sees_the_vehicle_arm_fly_and_land(tmp_path):
             mavsdk.destroy()
 
     with Loopback(tmp_path, SEED, OBSTACLES) as rig:
-        streams = run(body(rig), 120.0)
+        streams = run(body(rig), ARRIVAL_TIMEOUT_S + 60.0)
     for name in ("state", "force", "mpc", "gp", "route/global", "corridor", "route/committed",
                  "timing", "health"):
         assert streams.get(name), f"no telemetry on {name}"
@@ -132,7 +132,7 @@ def test_without_zenoh_the_service_flies_on_a_prior_map(tmp_path):
     with rig:
         gs = service_ground_station(rig)
         gs.send_goal(np.array(short_goal()))
-        wait_for(lambda: gs.said("arrived", 0.0), 45.0, "arrival", gs.pump)
+        wait_for(lambda: gs.said("arrived", 0.0), ARRIVAL_TIMEOUT_S, "arrival", gs.pump)
     stats = rig.stop()
     assert any("zenoh off" in line for line in rig.service_lines)
     assert stats["force_source"] == "observer"         # still hovering at the goal
@@ -222,7 +222,8 @@ def test_stale_odometry_makes_the_service_hover_then_land_and_systemd_hears_it(t
     try:
         with rig:
             gs = service_ground_station(rig)
-            assert "READY=1" in heard
+            # READY=1 follows the stream requests, which may outlast the first heartbeat
+            wait_for(lambda: "READY=1" in heard, 10.0, "READY=1")
             gs.send_goal(np.array(short_goal()))
             wait_for(lambda: gs.said("take-off done", 0.0), 15.0, "take-off", gs.pump)
             assert "WATCHDOG=1" in heard

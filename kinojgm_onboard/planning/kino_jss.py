@@ -21,13 +21,18 @@ module sets it up. The choices the paper leaves open:
   axis), as the tracker must follow them; the pyramid's magnitude is max_acc less 2.5
   noise std.
 - Jumping (Alg. 2, lines 3-6 and 18): each motion is propagated for max_tau steps
-  without inserting anything in the open set. The jump keeps its motion while the
-  velocity limit allows and coasts at constant velocity after that. It stops and
+  without inserting anything in the open set. An axis whose next step would pass the
+  velocity limit reaches the limit exactly and holds it; the other axes keep the motion
+  (so a route at full speed still turns). (Coasting on all axes once any would pass the
+  limit was measured first: a node at 2.1 m/s along x could never reach 3 m/s, and
+  routes took 37 % longer than Kino-RS's on the Table I maps.) The edge cost counts the
+  acceleration each step really applies. The jump inserts a node where an axis reaches its
+  limit, so the search chooses afresh there (coast, turn, brake). It stops and
   inserts one node where checkOccupiedAround finds an obstacle within clearance +
   around_m of the node or of the points its next step coasts through (three ESDF
-  lookups), or where its next step would collide, where it comes within shot_radius_m of the goal, or after
-  jump_max_steps; it is dropped where an edge would collide, leave the map, exceed a
-  limit (checkFea) or end in a closed voxel.
+  lookups), or where its next step would collide, where it comes within shot_radius_m
+  of the goal, or after jump_max_steps; it is dropped where an edge would collide, leave
+  the map, exceed a limit (checkFea) or end in a closed voxel.
 - JSSNeighbor and posToMotion (Alg. 2 line 7, Alg. 3 lines 6-13): at a node inserted
   because of an obstacle, the forced neighbours are the free points of a cuboid around
   it (Fig. 3); each becomes the constant acceleration that reaches it in max_tau, kept

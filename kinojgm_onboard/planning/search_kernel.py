@@ -384,19 +384,14 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
         m = motions[j].copy()
         cost = G[node]
         for step in range(max_steps):
-            over = False
+            limited = False
             for d in range(3):
                 a[d] = m[d] + efc[d]
-                p1[d] = p[d] + v[d] * tau + 0.5 * a[d] * tau * tau
+                if abs(v[d] + a[d] * tau) > vmax + 1e-9:   # this axis reaches its limit
+                    a[d] = ((vmax if a[d] > 0 else -vmax) - v[d]) / tau   # and holds it
+                    limited = abs(a[d]) > 1e-9 or limited
                 v1[d] = v[d] + a[d] * tau
-                if abs(v1[d]) > vmax + 1e-9:
-                    over = True
-            if over:                                            # keep the speed: coast
-                for d in range(3):
-                    m[d] = -efc[d]
-                    a[d] = 0.0
-                    p1[d] = p[d] + v[d] * tau
-                    v1[d] = v[d]
+                p1[d] = p[d] + v[d] * tau + 0.5 * a[d] * tau * tau
             cnt[C_JUMP] += 1
             feasible = True
             for d in range(3):                                  # checkFea
@@ -416,13 +411,14 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
                 break
             p[:] = p1
             v[:] = v1
-            cost += (m[0] ** 2 + m[1] ** 2 + m[2] ** 2 + prm[P_WTIME]) * tau
+            cost += ((a[0] - efc[0]) ** 2 + (a[1] - efc[1]) ** 2 + (a[2] - efc[2]) ** 2 +
+                     prm[P_WTIME]) * tau
             pieces[step, :] = a
             around = occupied_around(esdf, mp, prm, p, v)
             dgoal = math.sqrt((p[0] - goal[0]) ** 2 + (p[1] - goal[1]) ** 2 +
                               (p[2] - goal[2]) ** 2)
             stopped = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2) < 0.05
-            if around or dgoal <= prm[P_SHOT_R] or stopped or step == max_steps - 1:
+            if around or dgoal <= prm[P_SHOT_R] or stopped or step == max_steps - 1 or limited:
                 nn = jss_neighbor(esdf, mp, prm, cuboid, p, v, goal, nbs) if around else 0
                 if not push_successor(st, mp, dims, prm, goal, node, p, v, cost, pieces,
                                       step + 1, tau, nbs, nn):

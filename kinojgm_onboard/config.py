@@ -81,8 +81,9 @@ class KinoJSSSettings:
         "velocity", "the pyramid's axis: the node's velocity, or the direction to the goal")
     vertical_tilt_scale: float = setting(0.3, "the pyramid's spread vertically, as a fraction "
                                               "of its horizontal spread", lo=0.0, hi=1.0)
-    pyramid_layers: int = setting(1, "nested pyramids at max_acc, max_acc / 2, ... (1: the "
-                                     "paper's single pyramid)", lo=1, hi=4)
+    pyramid_layers: int = setting(2, "nested pyramids at max_acc, max_acc / 2, ..., the inner "
+                                     "ones tilted horizontally only (1: the paper's single "
+                                     "pyramid)", lo=1, hi=4)
     around_m: float = setting(0.45, "checkOccupiedAround: a jump stops where an obstacle is "
                                     "this close beyond the clearance", lo=0.0, hi=5.0)
     jump_max_steps: int = setting(12, "longest jump, in expansions of max_tau_s", lo=1, hi=1000)

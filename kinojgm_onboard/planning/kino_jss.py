@@ -17,7 +17,12 @@ module sets it up. The choices the paper leaves open:
   bounded, was measured first: under a 2 m/s^2 crosswind no motion could accelerate
   along the route without drifting downwind, and routes took ~50 % longer than
   Kino-RS's.) Every second against E_f costs |E_f|^2, so the heuristic's time weight is
-  w_time + |E_f|^2. checkFea bounds the route's own velocity and acceleration (per
+  w_time + |E_f|^2. Inside the pyramid, a second at half magnitude with the three
+  horizontal tilts only gives the search gentler accelerations: on 20 Table I cases per
+  density, the paper's single pyramid gave control costs 7-10 % above Kino-RS's, the full
+  nested pyramid (nine more motions) costs below Kino-RS's at about twice the search
+  time, and these three keep the costs below Kino-RS's at 1.4-1.6x the single pyramid's
+  time. checkFea bounds the route's own velocity and acceleration (per
   axis), as the tracker must follow them; the pyramid's magnitude is max_acc less 2.5
   noise std.
 - Jumping (Alg. 2, lines 3-6 and 18): each motion is propagated for max_tau steps

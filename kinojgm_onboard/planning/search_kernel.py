@@ -344,6 +344,8 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
     for layer in range(layers):                       # layer 0: max_acc; then max_acc / 2 ...
         mag = amax_j / (layer + 1)
         for t in range(tilts.shape[0]):
+            if layer > 0 and tilts[t, 1] != 0.0:      # inner layers: horizontal tilts only
+                continue
             mx = F[0, 0] + tilts[t, 0] * F[1, 0] + tilts[t, 1] * F[2, 0]
             my = F[0, 1] + tilts[t, 0] * F[1, 1] + tilts[t, 1] * F[2, 1]
             mz = F[0, 2] + tilts[t, 0] * F[1, 2] + tilts[t, 1] * F[2, 2]

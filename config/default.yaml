@@ -66,6 +66,8 @@ planning:
     pyramid_axis: velocity
     # the pyramid's spread vertically, as a fraction of its horizontal spread [0.0 .. 1.0]
     vertical_tilt_scale: 0.3
+    # search with the pyramid's horizontal tilts only first, and with the vertical ones too only where that search runs out of nodes
+    flat_first: true
     # nested pyramids at max_acc, max_acc / 2, ..., the inner ones tilted horizontally only (1: the paper's single pyramid) [1 .. 4]
     pyramid_layers: 2
     # checkOccupiedAround: a jump stops where an obstacle is this close beyond the clearance [0.0 .. 5.0]

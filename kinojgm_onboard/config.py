@@ -81,6 +81,9 @@ class KinoJSSSettings:
         "velocity", "the pyramid's axis: the node's velocity, or the direction to the goal")
     vertical_tilt_scale: float = setting(0.3, "the pyramid's spread vertically, as a fraction "
                                               "of its horizontal spread", lo=0.0, hi=1.0)
+    flat_first: bool = setting(True, "search with the pyramid's horizontal tilts only first, and "
+                                     "with the vertical ones too only where that search runs "
+                                     "out of nodes")
     pyramid_layers: int = setting(2, "nested pyramids at max_acc, max_acc / 2, ..., the inner "
                                      "ones tilted horizontally only (1: the paper's single "
                                      "pyramid)", lo=1, hi=4)

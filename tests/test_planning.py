@@ -5,7 +5,7 @@ import time
 import numpy as np
 import pytest
 
-from kinojgm_onboard.bench.routes import Case, check_route
+from kinojgm_onboard.bench.routes import Case, check_route, generate_cases
 from kinojgm_onboard.config import KinoJSSSettings, SearchSettings
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.planning.kino_jss import KinoJSS
@@ -124,3 +124,20 @@ def test_every_search_is_bounded_in_expansions_and_time(forest):
     fake_clock = iter(np.arange(0.0, 100.0, 0.3)).__next__
     result = KinoRS(SearchSettings(max_time_s=1.0), RADIUS).plan(vm, problem, fake_clock)
     assert result.status is SearchStatus.BUDGET and result.expansions <= 4 * CHUNK
+
+
+def test_kino_jss_searches_with_vertical_tilts_where_the_flat_pyramid_runs_out():
+    """A start among 499 pillars that the flat pyramid cannot turn out of (its open set
+    runs empty): the search is repeated with the vertical tilts and finds the route."""
+    case = generate_cases(499, 5, 4, 0)[0]
+    vmap = VoxelMap.from_boxes(case.boxes, case.origin, case.size, 0.1)
+    problem = SearchProblem(case.starts[0], np.zeros(3), case.goals[0])
+    flat_only = KinoJSS(SETTINGS, KinoJSSSettings(vertical_tilt_scale=0.0), RADIUS,
+                        np.random.default_rng(0)).plan(vmap, problem, time.perf_counter)
+    both = KinoJSS(SETTINGS, KinoJSSSettings(), RADIUS, np.random.default_rng(0))
+    result = both.plan(vmap, problem, time.perf_counter)
+    assert flat_only.status is SearchStatus.NO_PATH
+    assert result.ok and result.expansions > flat_only.expansions
+    ok, why = check_route(result.route, case.goals[0], case, RADIUS, SETTINGS.max_vel_mps,
+                          SETTINGS.max_acc_mps2)
+    assert ok, why

@@ -22,7 +22,13 @@ module sets it up. The choices the paper leaves open:
   density, the paper's single pyramid gave control costs 7-10 % above Kino-RS's, the full
   nested pyramid (nine more motions) costs below Kino-RS's at about twice the search
   time, and these three keep the costs below Kino-RS's at 1.4-1.6x the single pyramid's
-  time. checkFea bounds the route's own velocity and acceleration (per
+  time. The search runs first with the pyramid's horizontal tilts only (flat_first) and
+  again with the vertical ones where that search's open set runs empty. In the pillar
+  forests the vertical tilts made routes climb and sink for nothing, and the GP (trained
+  on level flights) tracked them poorly: on one Table II flight the mean error was 0.065 m
+  with them and 0.019 m without; on 20 Table I cases per density the flat search took
+  12.0 / 3.8 / 2.6 ms against 31 ms at 499 pillars with a 0.05 vertical scale, but left 2
+  of 20 starts at 499 pillars boxed in, which the second search frees. checkFea bounds the route's own velocity and acceleration (per
   axis), as the tracker must follow them; the pyramid's magnitude is max_acc less 2.5
   noise std.
 - Jumping (Alg. 2, lines 3-6 and 18): each motion is propagated for max_tau steps
@@ -53,6 +59,7 @@ heuristic weighted by lambda_heu.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Callable, Optional
 
 import numpy as np
@@ -60,7 +67,8 @@ import numpy as np
 from kinojgm_onboard.config import KinoJSSSettings, SearchSettings
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.planning import search_kernel as K
-from kinojgm_onboard.planning.search import Expansion, SearchProblem, SearchResult, run_search
+from kinojgm_onboard.planning.search import (Expansion, SearchProblem, SearchResult,
+                                             SearchStatus, run_search)
 
 
 class KinoJSS:
@@ -75,6 +83,7 @@ class KinoJSS:
         t = np.tan(np.radians(jss.pyramid_half_angle_deg))
         tv = t * jss.vertical_tilt_scale
         tilts = np.array([(i * t, j * tv) for i in (-1, 0, 1) for j in (-1, 0, 1)])
+        flat = np.array([(i * t, 0.0) for i in (-1, 0, 1)])
         # Fig. 3 cuboid in the node's (d, e1, e2) frame, centred where the node coasts to
         # in max_tau: its 26 surface points, scaled to what max_acc reaches in max_tau.
         reach = 0.5 * settings.max_acc_mps2 * settings.max_tau_s ** 2
@@ -90,8 +99,22 @@ class KinoJSS:
             jump_steps=jss.jump_max_steps, pyramid_layers=jss.pyramid_layers,
             axis_to_goal=jss.pyramid_axis == "goal",
             noise_sigma=jss.force_noise_mps2, rng=rng)
+        self.flat_expansion = dataclasses.replace(self.expansion, tilts=flat) \
+            if jss.flat_first and jss.vertical_tilt_scale > 0 else None
 
     def plan(self, vmap: VoxelMap, problem: SearchProblem, clock: Callable[[], float],
              clearance_m: Optional[float] = None, budget_scale: float = 1.0) -> SearchResult:
-        return run_search(vmap, problem, self.s, clearance_m or self.clearance_m,
-                          self.expansion, clock, budget_scale)
+        clear = clearance_m or self.clearance_m
+        if self.flat_expansion is None:
+            return run_search(vmap, problem, self.s, clear, self.expansion, clock,
+                              budget_scale)
+        flat = run_search(vmap, problem, self.s, clear, self.flat_expansion, clock,
+                          budget_scale)
+        if flat.status is not SearchStatus.NO_PATH:
+            return flat
+        # the flat pyramid ran out of nodes (a pocket it cannot turn out of): search again
+        # with the vertical tilts, which branch more
+        full = run_search(vmap, problem, self.s, clear, self.expansion, clock, budget_scale)
+        return dataclasses.replace(full, expansions=flat.expansions + full.expansions,
+                                   insertions=flat.insertions + full.insertions,
+                                   jump_steps=flat.jump_steps + full.jump_steps)

@@ -22,7 +22,7 @@ Frames: ENU/FLU. Inputs are validated; arrays carry their shapes in the docstrin
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Optional
 
 import casadi as ca
@@ -54,6 +54,7 @@ class MPCOutput:
     predicted_x: np.ndarray     # (N + 1, 13)
     status: MPCStatus
     reason: str = ""
+    qp_iterations: int = 0      # interior-point iterations of the tick's QP (0: no QP)
 
 
 @dataclass(frozen=True)
@@ -251,7 +252,8 @@ class GPMPC:
             return self._fallback(MPCStatus.SHIFTED, f"step rejected (dynamics defect "
                                                      f"{defect:.3g})")
         self._w = w_next
-        return self._output(w_next, MPCStatus.OK)
+        return replace(self._output(w_next, MPCStatus.OK),
+                       qp_iterations=int(self.qp.stats().get("iter_count", 0)))
 
     def _rti(self, w0: np.ndarray, p: np.ndarray, x_hat: np.ndarray) -> np.ndarray:
         """One Gauss-Newton SQP step from w0: the QP in dw = w - w0, then w0 + dw.

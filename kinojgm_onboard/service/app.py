@@ -94,6 +94,7 @@ class ServiceStats:
     plan_ms: deque = field(default_factory=lambda: deque(maxlen=WINDOW))
     latency_ms: deque = field(default_factory=lambda: deque(maxlen=WINDOW))
     wake_ms: deque = field(default_factory=lambda: deque(maxlen=WINDOW))
+    qp_iterations: deque = field(default_factory=lambda: deque(maxlen=WINDOW))
     period_ms: deque = field(default_factory=lambda: deque(maxlen=WINDOW))
     error_sum_m: float = 0.0        # tracking error while flying: running sum, count, max
     error_n: int = 0
@@ -117,6 +118,8 @@ class ServiceStats:
                            "p99": percentile(self.latency_ms, 99)},
             "wake_ms": {"median": percentile(self.wake_ms, 50),
                         "p99": percentile(self.wake_ms, 99)},
+            "qp_iterations": {"median": percentile(self.qp_iterations, 50),
+                              "p99": percentile(self.qp_iterations, 99)},
             "setpoint_period_ms": {"median": nominal,
                                    "jitter_p99": percentile(np.abs(period - nominal), 99)
                                    if len(period) else float("nan")},
@@ -517,9 +520,11 @@ class OnboardService:
                 finally:
                     self._tick_running = False
                 self.stats.tick_ms.append((time.perf_counter() - t0) * 1e3)
+                mpc = self.autonomy.state.mpc
+                if mpc is not None and mpc.qp_iterations:
+                    self.stats.qp_iterations.append(mpc.qp_iterations)
                 self.stats.ticks += 1
                 if sp.mpc_status != self._last_mpc_status:
-                    mpc = self.autonomy.state.mpc
                     self._event(f"MPC {sp.mpc_status}" + (f": {mpc.reason}" if mpc is not None
                                                            and mpc.reason else ""))
                     self._last_mpc_status = sp.mpc_status
@@ -676,6 +681,7 @@ class OnboardService:
         if mpc is not None:
             bus.publish("mpc", {"t_s": now, "status": mpc.status.value, "reason": mpc.reason,
                                 "pred_p_W_m": mpc.predicted_x[:, 0:3], "thrust": mpc.thrust,
+                                "qp_iterations": mpc.qp_iterations,
                                 "w_B_radps": mpc.w_B_radps})
         if auto.mpc.gp is not None and x is not None:
             mean, var = auto.mpc.gp.predict(x[3:6][None, :])

@@ -21,7 +21,7 @@ import numpy as np
 
 from kinojgm_onboard.config import G_MPS2, ServiceConfig
 from kinojgm_onboard.control.gp import GPResidual
-from kinojgm_onboard.control.mpc import GPMPC, Corridor, MPCOutput
+from kinojgm_onboard.control.mpc import GPMPC, Corridor, MPCOutput, MPCStatus
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.model import NX
 from kinojgm_onboard.planning.corridor import safe_corridor
@@ -37,6 +37,7 @@ ROUTE_END_TOLERANCE_M = 0.3   # a route ending farther from the goal is followed
 HEADING_MIN_SPEED_MPS = 0.5   # below this the reference keeps its last yaw
 MAX_BUDGET_SCALE = 16.0       # the longest search: 16 x planning.search.max_time_s
 ESCAPE_S = 1.0                # time given to back off an obstacle before searching
+PREPARED_MAX_SHIFT_S = 0.005  # a QP prepared for a tick this close to the real one is used
 MAX_LATE_S = 0.3              # a successor from H found this long after H is not used
 
 
@@ -107,6 +108,8 @@ class Autonomy:
         self._yaw_W: Optional[float] = None           # the reference's last heading
         self._budget_failures = 0                     # consecutive start searches out of budget
         self.state = AutonomyState()
+        self._t_last_tick: Optional[float] = None     # the last control() tick's time
+        self._prepared_for: Optional[tuple] = None    # (t_s, inputs key) of prepare()
         # planning time is bounded by a clock; the core takes it as an argument
         self._clock = clock or (lambda: 0.0)
         # id(route) -> (route, its polyhedra); the route is kept so an id is never reused
@@ -129,6 +132,7 @@ class Autonomy:
         self.hold(x[0:3])
         self.control(0.0, x, np.zeros(3))
         self.mpc.reset()
+        self._t_last_tick = self._prepared_for = None
         self.hold(None)
 
     def set_goal(self, goal_W_m: np.ndarray) -> None:
@@ -382,18 +386,59 @@ class Autonomy:
             self._corridor_cache.pop(key, None)
 
     # ------------------------------------------------------------------ tick
+    def prepare(self, t_s: float, e_f: np.ndarray) -> bool:
+        """The MPC's preparation phase for a tick expected at t_s, run between ticks: the
+        reference and corridor at t_s and the QP linearised at the state the last solution
+        predicts for t_s, so that control() at t_s only solves the QP. False when there
+        is nothing to predict from (no successful tick before)."""
+        last, t_last = self.state.mpc, self._t_last_tick
+        dt = self.mpc.s.dt_s
+        if last is None or last.status is not MPCStatus.OK or t_last is None:
+            return False
+        k = int(round((t_s - t_last) / dt))
+        if not 1 <= k <= self.mpc.N:
+            return False
+        x_pred = last.predicted_x[k]
+        e_f = np.asarray(e_f, float)
+        with self._lock:
+            route, nxt = self.state.route, self.state.next_route
+            if nxt is not None and t_s >= nxt.t0_s:     # the take-over control() will do
+                route, nxt = nxt, None
+            key = self._inputs_key(route, nxt)
+        ref = self.reference(t_s, x_pred, e_f, route, nxt)
+        corridor = self._corridor(t_s, route, nxt) if route is not None else None
+        if self.mpc.prepare(ref, e_f, corridor, x_pred):
+            return False
+        self._prepared_for = (t_s, key)
+        return True
+
+    def _inputs_key(self, route: Optional[KinoRoute], nxt: Optional[KinoRoute]) -> tuple:
+        """What a prepared QP was built for besides the time (under the lock)."""
+        hold = None if self.hold_W_m is None else tuple(self.hold_W_m)
+        goal = None if self.goal is None else tuple(self.goal)
+        return id(route), id(nxt), hold, goal
+
     def control(self, t_s: float, x: np.ndarray, e_f: np.ndarray,
                 state_age_s: float = 0.0) -> Setpoint:
-        """The MPC tick alone: reference and corridor from the current routes, one RTI."""
+        """The MPC tick: the prepared QP solved with x when prepare() ran for this tick's
+        time and inputs, else one whole RTI with the reference and corridor from the
+        current routes."""
         x = np.asarray(x, float)
         e_f = np.asarray(e_f, float)
         with self._lock:
             self._take_over(t_s)
             route, nxt = self.state.route, self.state.next_route
-        ref = self.reference(t_s, x, e_f, route, nxt)
-        corridor = self._corridor(t_s, route, nxt) if route is not None else None
-        out = self.mpc.step(x, ref, e_f, corridor, state_age_s)
+            key = self._inputs_key(route, nxt)
+        prepared, self._prepared_for = self._prepared_for, None
+        if prepared is not None and prepared[1] == key and self.mpc.is_prepared and \
+                abs(t_s - prepared[0]) <= PREPARED_MAX_SHIFT_S:
+            out = self.mpc.feedback(x, state_age_s)
+        else:
+            ref = self.reference(t_s, x, e_f, route, nxt)
+            corridor = self._corridor(t_s, route, nxt) if route is not None else None
+            out = self.mpc.step(x, ref, e_f, corridor, state_age_s)
         self.state.mpc = out
+        self._t_last_tick = t_s
         return Setpoint(t_s, out.q_WB, out.thrust, out.w_B_radps, out.status.value)
 
     def step(self, t_s: float, x: np.ndarray, e_f: np.ndarray,

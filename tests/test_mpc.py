@@ -99,3 +99,29 @@ def test_a_failed_step_falls_back_to_the_shifted_plan_then_hover():
     out = mpc.step(x, far, np.zeros(3))
     assert out.status is MPCStatus.HOVER
     assert out.thrust == pytest.approx(VEH.hover_thrust)
+
+
+def test_prepared_then_fed_back_is_the_whole_step_and_tracks_from_a_predicted_state():
+    """The RTI split: prepare() before the state arrives, feedback() with it. With the
+    state the preparation assumed it is exactly one step(); with a state 5 cm off the
+    prediction the setpoint still pulls towards the reference, and an unprepared
+    feedback is refused with a reason."""
+    a, b = GPMPC(VEH, MPCSettings(model="nmpc")), GPMPC(VEH, MPCSettings(model="nmpc"))
+    x = hover_state((0.0, 0.0, 1.0))
+    ref = _hold((0.5, 0.0, 1.0))
+    e_f = np.array([0.0, 1.0, 0.0])
+    for _ in range(3):                                    # the same warm starts in both
+        whole = a.step(x, ref, e_f)
+        assert b.prepare(ref, e_f, None, x) == "" and b.is_prepared
+        split = b.feedback(x)
+        assert not b.is_prepared
+        assert split.status is whole.status is MPCStatus.OK
+        assert split.q_WB == pytest.approx(whole.q_WB, abs=1e-9)
+        assert split.thrust == pytest.approx(whole.thrust, abs=1e-9)
+    b.prepare(ref, e_f, None, x)
+    off = b.feedback(x + np.r_[-0.05, 0.0, 0.0, np.zeros(10)])
+    assert off.status is MPCStatus.OK
+    assert off.predicted_x[0, 0] == pytest.approx(-0.05)          # x_0 is the measured state
+    assert off.predicted_x[-1, 0] > off.predicted_x[0, 0] + 0.1  # heading for the reference
+    refused = b.feedback(x)
+    assert refused.status is MPCStatus.REFUSED and "prepared" in refused.reason

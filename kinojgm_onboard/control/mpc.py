@@ -95,6 +95,7 @@ class GPMPC:
         self.hover_rotor_N = vehicle.mass_kg * G_MPS2 / 4.0
         self._build()
         self._w: Optional[np.ndarray] = None
+        self._prepared: Optional[tuple] = None     # (w0, p, H, g, A, G) from prepare()
 
     # ------------------------------------------------------------ building
     def discrete_dynamics(self) -> ca.Function:
@@ -229,22 +230,59 @@ class GPMPC:
     def step(self, x_hat: np.ndarray, xref: np.ndarray, e_f: np.ndarray,
              corridor: Optional[Corridor] = None, state_age_s: float = 0.0) -> MPCOutput:
         """One real-time iteration: x_hat (13,), xref (N + 1, 13), e_f (3,); state_age_s is
-        how old the estimate is (the caller's clock)."""
+        how old the estimate is (the caller's clock). Both RTI phases at once."""
         reason = _check_inputs(x_hat, xref, e_f, self.N)
+        if not reason:
+            reason = self.prepare(xref, e_f, corridor, x_hat)
+        if reason:
+            self._prepared = None
+            return self._fallback(MPCStatus.REFUSED, reason)
+        return self.feedback(x_hat, state_age_s)
+
+    def prepare(self, xref: np.ndarray, e_f: np.ndarray, corridor: Optional[Corridor],
+                x_pred: np.ndarray) -> str:
+        """The RTI's preparation phase, run before the state arrives: the QP linearised at
+        the shifted last solution (its first state set to x_pred (13,), the state
+        expected at the tick) for the tick's reference xref (N + 1, 13), e_f (3,) and
+        corridor. Returns why it was refused, or ""."""
+        self._prepared = None
+        reason = _check_inputs(x_pred, xref, e_f, self.N)
         if not reason and corridor is not None and not (
                 np.all(np.isfinite(corridor.A)) and not np.any(np.isnan(corridor.b))):
             reason = "corridor has non-finite entries"
+        if reason:
+            return reason
+        x_pred, xref = np.asarray(x_pred, float), np.asarray(xref, float)
+        corridor = corridor or Corridor.unconstrained(self.N + 1, self.K)
+        p = self.pack(x_pred, xref, np.asarray(e_f, float), corridor)
+        w0 = self._shifted() if self._w is not None else self.initial_guess(x_pred, xref)
+        w0[:NX] = x_pred
+        self._prepared = (w0, p, *self.qp_data(w0, p)[:4])
+        return ""
+
+    @property
+    def is_prepared(self) -> bool:
+        """A prepared QP waits for feedback()."""
+        return self._prepared is not None
+
+    def feedback(self, x_hat: np.ndarray, state_age_s: float = 0.0) -> MPCOutput:
+        """The RTI's feedback phase: the prepared QP solved with the measured x_hat (13,)
+        as x_0 (the initial-value embedding), then the setpoint. Only this phase lies
+        between an odometry message and its setpoint."""
+        prepared, self._prepared = self._prepared, None
+        reason = "" if prepared is not None else "no prepared QP"
+        x_hat = np.asarray(x_hat, float)
+        if not reason and (x_hat.shape != (NX,) or not np.all(np.isfinite(x_hat))):
+            reason = "state estimate is not a finite 13-vector"
+        if not reason and abs(np.linalg.norm(x_hat[6:10]) - 1.0) > 0.1:
+            reason = "state attitude is not a unit quaternion"
         if not reason and not state_age_s <= self.s.max_state_age_s:
             reason = f"state estimate is {state_age_s:.3f} s old"
         if reason:
             return self._fallback(MPCStatus.REFUSED, reason)
-        corridor = corridor or Corridor.unconstrained(self.N + 1, self.K)
-        p = self.pack(np.asarray(x_hat, float), np.asarray(xref, float),
-                      np.asarray(e_f, float), corridor)
-        w0 = self._shifted() if self._w is not None else self.initial_guess(x_hat, xref)
-        w0[:NX] = x_hat
+        w0, p, H, g, A, G = prepared
         try:
-            w_next = self._rti(w0, p, np.asarray(x_hat, float))
+            w_next = self._qp_step(w0, H, g, A, G, x_hat)
             defect = float(self.defect(w_next, p))
         except RuntimeError as exc:
             return self._fallback(MPCStatus.SHIFTED, f"QP solver failed: {exc}")
@@ -255,13 +293,12 @@ class GPMPC:
         return replace(self._output(w_next, MPCStatus.OK),
                        qp_iterations=int(self.qp.stats().get("iter_count", 0)))
 
-    def _rti(self, w0: np.ndarray, p: np.ndarray, x_hat: np.ndarray) -> np.ndarray:
+    def _qp_step(self, w0: np.ndarray, H, g, A, G, x_hat: np.ndarray) -> np.ndarray:
         """One Gauss-Newton SQP step from w0: the QP in dw = w - w0, then w0 + dw.
 
         (The QP is called from here, not from inside one CasADi function: CasADi 3.8.2's
         hpipm plugin crashed when embedded in an MX graph, and runs fine called directly.)
         """
-        H, g, A, G, _ = self.qp_data(w0, p)
         G = np.asarray(G).ravel()
         lba = np.where(self._eq_mask, -G, -BIG)
         lbx, ubx = self._lbw - w0, self._ubw - w0
@@ -294,6 +331,7 @@ class GPMPC:
     def reset(self) -> None:
         """Forget the warm start (after a mode change or a long gap)."""
         self._w = None
+        self._prepared = None
 
     def _output(self, w: np.ndarray, status: MPCStatus, reason: str = "") -> MPCOutput:
         X = self.states(w)

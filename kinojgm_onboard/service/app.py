@@ -57,6 +57,7 @@ log = logging.getLogger("kinojgm")
 PLAN_RATE_HZ = 10.0
 STOPPED_CLOCK_JUMP_S = 1e9      # past any search's deadline
 SETPOINT_MAX_AGE_S = 0.25       # a setpoint this old is replaced by a level hover
+PREPARE_LEAD_S = 0.006          # the MPC's preparation runs this long before the next tick
 WINDOW = 2000                   # samples kept for the timing figures (ring buffers)
 MAV_LANDED_STATE_ON_GROUND = 1
 
@@ -170,6 +171,7 @@ class OnboardService:
         self.t_setpoint = -np.inf
         self._t_tick = -np.inf
         self._tick_running = False
+        self._prepare_task: Optional[asyncio.Task] = None
         self._route_missing_since: Optional[float] = None
         self._mpc_failures_in_row = 0
         self._hold_applied: Optional[np.ndarray] = None
@@ -290,6 +292,8 @@ class OnboardService:
         if self.codec is not None and self.transport is not None and self.armed and \
                 self.fc_mode == "offboard":
             await self._hand_over()
+        if self._prepare_task is not None:
+            self._prepare_task.cancel()
         for task in self._tasks:
             task.cancel()
         if self._tasks:
@@ -536,6 +540,28 @@ class OnboardService:
                 self.stats.latency_ms.append((self.clock() - t_odo) * 1e3)
                 self.stats.wake_ms.append(wake_ms)
                 self._record_error(x)
+                self._schedule_prepare(now + period)
+
+    def _schedule_prepare(self, t_next: float) -> None:
+        if self._prepare_task is not None:
+            self._prepare_task.cancel()
+        self._prepare_task = asyncio.create_task(self._prepare(t_next),
+                                                 name="kinojgm-prepare")
+
+    async def _prepare(self, t_next: float) -> None:
+        """The MPC's preparation phase shortly before the next tick (the RTI's split): the
+        tick then only solves the QP with the new state, and finds the solver's code and
+        data still in the caches (a tick after 45 ms idle took 3.98 ms at the median
+        against 2.74 ms back to back)."""
+        await asyncio.sleep(max(0.0, t_next - PREPARE_LEAD_S - self.clock()))
+        if self.control not in (Control.AUTONOMY, Control.HOLD_POINT) or self._tick_running:
+            return
+        e_f, _ = self.forces.current(self.clock())
+        try:
+            await asyncio.get_running_loop().run_in_executor(
+                self._control_pool, self.autonomy.prepare, t_next, e_f)
+        except Exception:                      # the tick then runs a whole RTI
+            log.exception("MPC preparation failed")
 
     def _apply_control(self, decision) -> None:
         auto = self.autonomy

@@ -10,11 +10,13 @@
    Errors count after the first SETTLE_S seconds (the flight starts at rest, the reference
    at speed); the JSON also gives them including that take-up.
 3. Timing: every controller tick as Python sees it (state and reference in, setpoint out),
-   and full IPOPT solves of the same OCP in the same run.
+   and full IPOPT solves of the same OCP in the same run; then the GP-MPC once more as the
+   service runs it (each tick's QP prepared before its state arrives), timing the
+   feedback phase, the part between odometry and setpoint.
 
 Writes (--json) {"machine", "commit", "tick_ms": {"median", "p99", "max"}, "ipopt_ms":
-{"median"}, "gp_inducing", "build_s", "cold_start_s", "tracking": {"rmse_gp_m",
-"rmse_nogp_m", "rmse_nominal_m"}, ...}; --plot DIR draws the references, the flown paths
+{"median"}, "gp_inducing", "build_s", "cold_start_s", "feedback_ms": {"median", "p99",
+"rmse_m"}, "tracking": {"rmse_gp_m", "rmse_nogp_m", "rmse_nominal_m"}, ...}; --plot DIR draws the references, the flown paths
 and the GP's learnt residual.
 """
 
@@ -70,8 +72,11 @@ def _sim(wind, noise, seed) -> SimVehicle:
 
 def fly(mpc: GPMPC, vehicle: VehicleParams, speed: float, seconds: float,
         wind, noise, seed: int, buffer: Optional[ResidualBuffer] = None,
-        bar: Optional[tqdm] = None) -> dict:
-    """Fly a figure-eight of peak speed ``speed`` for ``seconds`` through the stepping SITL."""
+        bar: Optional[tqdm] = None, split: bool = False) -> dict:
+    """Fly a figure-eight of peak speed ``speed`` for ``seconds`` through the stepping SITL.
+
+    With ``split``, as the service runs it: the next tick's QP is prepared after each tick
+    (at the state the solution predicts), and the timed tick is the feedback phase only."""
     sim = _sim(wind, noise, seed)
     s = mpc.s
     dt, N = s.dt_s, mpc.N
@@ -85,8 +90,11 @@ def fly(mpc: GPMPC, vehicle: VehicleParams, speed: float, seconds: float,
         x_hat = sim.xs[:13].copy()
         xref = figure_eight(t + dt * np.arange(N + 1), speed, e_f)
         tick0 = time.perf_counter()
-        out = mpc.step(x_hat, xref, e_f)
+        out = mpc.feedback(x_hat) if split and mpc.is_prepared else mpc.step(x_hat, xref, e_f)
         log["tick_ms"].append((time.perf_counter() - tick0) * 1e3)
+        if split and out.status is MPCStatus.OK:
+            mpc.prepare(figure_eight(t + dt + dt * np.arange(N + 1), speed, e_f), e_f, None,
+                        out.predicted_x[1])
         # body rates + thrust: the MPC plans the attitude motion itself, and a rate
         # command leaves less of the flight controller's own attitude loop in the way
         sim.set_attitude_target(out.q_WB, out.thrust, w_B_radps=out.w_B_radps)
@@ -141,7 +149,7 @@ def run(quick: bool, seed: int) -> dict:
     train_s = (TRAIN_S_QUICK * len(TRAIN_SPEEDS_QUICK) if quick
                else TRAIN_S * len(TRAIN_SPEEDS))
     eval_s = 15.0 if quick else 40.0
-    with tqdm(total=train_s + 3 * eval_s, desc="mpc", unit="sim s") as bar:
+    with tqdm(total=train_s + 4 * eval_s, desc="mpc", unit="sim s") as bar:
         nmpc = GPMPC(vehicle, MPCSettings(model="nmpc"))
         gp, (Z, Y) = train_gp(vehicle, quick, seed, wind, noise, bar)
         t0 = time.perf_counter()
@@ -156,6 +164,8 @@ def run(quick: bool, seed: int) -> dict:
         for name, mpc in (("gp_mpc", gpmpc), ("nmpc", nmpc),
                           ("nominal", GPMPC(vehicle, MPCSettings(model="nominal")))):
             flights[name] = fly(mpc, vehicle, 3.0, eval_s, wind, noise, seed + 1, None, bar)
+        flights["gp_mpc_split"] = fly(gpmpc, vehicle, 3.0, eval_s, wind, noise, seed + 1, None,
+                                      bar, split=True)
     ipopt_ms = []
     ticks = flights["gp_mpc"]["tick_ms"]
     for k in range(0, len(flights["gp_mpc"]["t"]), max(1, len(ticks) // (5 if quick else 20))):
@@ -177,6 +187,10 @@ def run(quick: bool, seed: int) -> dict:
         "ipopt_ms": {"median": float(np.median(ipopt_ms)), "n": len(ipopt_ms)},
         "gp_inducing": gp.inducing, "gp_samples": len(Z),
         "build_s": build_s, "cold_start_s": cold_start_s,
+        # the service's rhythm: the feedback phase alone lies between odometry and setpoint
+        "feedback_ms": {"median": float(np.median(flights["gp_mpc_split"]["tick_ms"])),
+                        "p99": float(np.percentile(flights["gp_mpc_split"]["tick_ms"], 99)),
+                        "rmse_m": flights["gp_mpc_split"]["rmse_m"]},
         "tracking": {"rmse_gp_m": flights["gp_mpc"]["rmse_m"],
                      "rmse_nogp_m": flights["nmpc"]["rmse_m"],
                      "rmse_nominal_m": flights["nominal"]["rmse_m"],
@@ -243,8 +257,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         report["_gp"].save(args.save_gp)
         print(f"GP model written to {args.save_gp}")
     t, tr = report["tick_ms"], report["tracking"]
-    rows = [[name, v["median"], v["p99"], {"gp_mpc": tr["rmse_gp_m"], "nmpc": tr["rmse_nogp_m"],
-                                           "nominal": tr["rmse_nominal_m"]}[name]]
+    rmse = {"gp_mpc": tr["rmse_gp_m"], "nmpc": tr["rmse_nogp_m"],
+            "nominal": tr["rmse_nominal_m"], "gp_mpc_split": report["feedback_ms"]["rmse_m"]}
+    rows = [[name, v["median"], v["p99"], rmse[name]]
             for name, v in report["tick_ms_by_model"].items()]
     print(format_table(["controller", "tick median ms", "tick p99 ms", "RMSE m"], rows))
     print(f"GP-MPC tick: median {t['median']:.2f} ms, p99 {t['p99']:.2f} ms, max "
@@ -252,6 +267,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
           f"ms ({report['ipopt_ms']['median'] / t['median']:.0f}x the tick)")
     print(f"GP: {report['gp_inducing']} inducing points per axis from {report['gp_samples']} "
           f"samples; build {report['build_s']:.2f} s, cold start {report['cold_start_s']:.2f} s")
+    fb = report["feedback_ms"]
+    print(f"GP-MPC as the service runs it (the next tick's QP prepared between ticks): the "
+          f"feedback phase median {fb['median']:.2f} ms, p99 {fb['p99']:.2f} ms, RMSE "
+          f"{fb['rmse_m']:.3f} m")
     print(f"statuses: {report['statuses']}")
     if args.plot:
         _plot(args.plot, report)

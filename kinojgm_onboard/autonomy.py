@@ -37,7 +37,9 @@ ROUTE_END_TOLERANCE_M = 0.3   # a route ending farther from the goal is followed
 HEADING_MIN_SPEED_MPS = 0.5   # below this the reference keeps its last yaw
 MAX_BUDGET_SCALE = 16.0       # the longest search: 16 x planning.search.max_time_s
 ESCAPE_S = 1.0                # time given to back off an obstacle before searching
-PREPARED_MAX_SHIFT_S = 0.005  # a QP prepared for a tick this close to the real one is used
+PREPARED_MAX_SHIFT_S = 0.005  # a QP prepared for a tick this close to the real one is used,
+PREPARED_MAX_MISS_M = 0.1     # and for a state this close to the measured one (else the
+PREPARED_MAX_MISS_MPS = 0.5   # tick linearises at the measured state itself)
 MAX_LATE_S = 0.3              # a successor from H found this long after H is not used
 
 
@@ -109,7 +111,7 @@ class Autonomy:
         self._budget_failures = 0                     # consecutive start searches out of budget
         self.state = AutonomyState()
         self._t_last_tick: Optional[float] = None     # the last control() tick's time
-        self._prepared_for: Optional[tuple] = None    # (t_s, inputs key) of prepare()
+        self._prepared_for: Optional[tuple] = None    # (t_s, inputs key, x_pred) of prepare()
         # planning time is bounded by a clock; the core takes it as an argument
         self._clock = clock or (lambda: 0.0)
         # id(route) -> (route, its polyhedra); the route is kept so an id is never reused
@@ -409,7 +411,7 @@ class Autonomy:
         corridor = self._corridor(t_s, route, nxt) if route is not None else None
         if self.mpc.prepare(ref, e_f, corridor, x_pred):
             return False
-        self._prepared_for = (t_s, key)
+        self._prepared_for = (t_s, key, x_pred.copy())
         return True
 
     def _inputs_key(self, route: Optional[KinoRoute], nxt: Optional[KinoRoute]) -> tuple:
@@ -431,7 +433,9 @@ class Autonomy:
             key = self._inputs_key(route, nxt)
         prepared, self._prepared_for = self._prepared_for, None
         if prepared is not None and prepared[1] == key and self.mpc.is_prepared and \
-                abs(t_s - prepared[0]) <= PREPARED_MAX_SHIFT_S:
+                abs(t_s - prepared[0]) <= PREPARED_MAX_SHIFT_S and \
+                np.linalg.norm(x[0:3] - prepared[2][0:3]) <= PREPARED_MAX_MISS_M and \
+                np.linalg.norm(x[3:6] - prepared[2][3:6]) <= PREPARED_MAX_MISS_MPS:
             out = self.mpc.feedback(x, state_age_s)
         else:
             ref = self.reference(t_s, x, e_f, route, nxt)

@@ -281,17 +281,29 @@ class GPMPC:
         if reason:
             return self._fallback(MPCStatus.REFUSED, reason)
         w0, p, H, g, A, G = prepared
+        w_next, why = self._sqp_step(w0, p, H, g, A, G, x_hat)
+        if w_next is None and not np.array_equal(w0[:NX], x_hat):
+            # linearised at a predicted state too far from the measured one: once more at it
+            w0 = w0.copy()
+            w0[:NX] = x_hat
+            w_next, why = self._sqp_step(w0, p, *self.qp_data(w0, p)[:4], x_hat)
+        if w_next is None:
+            return self._fallback(MPCStatus.SHIFTED, why)
+        self._w = w_next
+        return replace(self._output(w_next, MPCStatus.OK),
+                       qp_iterations=int(self.qp.stats().get("iter_count", 0)))
+
+    def _sqp_step(self, w0: np.ndarray, p: np.ndarray, H, g, A, G,
+                  x_hat: np.ndarray) -> tuple[Optional[np.ndarray], str]:
+        """The step and "", or None and why it is not taken (solver failure, a defect)."""
         try:
             w_next = self._qp_step(w0, H, g, A, G, x_hat)
             defect = float(self.defect(w_next, p))
         except RuntimeError as exc:
-            return self._fallback(MPCStatus.SHIFTED, f"QP solver failed: {exc}")
+            return None, f"QP solver failed: {exc}"
         if not np.all(np.isfinite(w_next)) or not np.isfinite(defect) or defect > MAX_DEFECT:
-            return self._fallback(MPCStatus.SHIFTED, f"step rejected (dynamics defect "
-                                                     f"{defect:.3g})")
-        self._w = w_next
-        return replace(self._output(w_next, MPCStatus.OK),
-                       qp_iterations=int(self.qp.stats().get("iter_count", 0)))
+            return None, f"step rejected (dynamics defect {defect:.3g})"
+        return w_next, ""
 
     def _qp_step(self, w0: np.ndarray, H, g, A, G, x_hat: np.ndarray) -> np.ndarray:
         """One Gauss-Newton SQP step from w0: the QP in dw = w - w0, then w0 + dw.

@@ -5,6 +5,7 @@ import dataclasses
 import time
 
 import numpy as np
+import pytest
 
 from kinojgm_onboard.autonomy import Autonomy, PlanRequest
 from kinojgm_onboard.config import ServiceConfig
@@ -25,7 +26,12 @@ def _airborne_sim(obstacles: int, wind) -> SimVehicle:
     return sim
 
 
-def test_kinojgm_flies_through_a_forest_in_wind_to_the_goal():
+@pytest.mark.parametrize("rhythm", ["one_call", "prepared"])
+def test_kinojgm_flies_through_a_forest_in_wind_to_the_goal(rhythm):
+    """Both ways of running a tick: step() at once (the benchmarks), and the service's
+    rhythm, prepare() for the next tick between ticks and control() with the measured
+    state, where the prepared QP is used (only its solve lies between state and
+    setpoint)."""
     cfg = ServiceConfig()
     cfg = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, model="nmpc"),
                               planning=dataclasses.replace(cfg.planning, search=dataclasses.replace(
@@ -35,10 +41,15 @@ def test_kinojgm_flies_through_a_forest_in_wind_to_the_goal():
     auto = Autonomy(cfg, vmap, None, np.random.default_rng(0), clock=time.perf_counter)
     auto.set_goal(GOAL)
     arrived = False
+    prepared = ticks = 0
     for _ in range(int(45 / 0.05)):
-        setpoint = auto.step(sim.t_s, sim.xs[:13].copy(), sim.force_estimate_W())
+        x, e_f = sim.xs[:13].copy(), sim.force_estimate_W()
+        setpoint = auto.step(sim.t_s, x, e_f)
+        ticks += 1
         assert np.all(np.isfinite(setpoint.q_WB)) and 0.0 <= setpoint.thrust <= 1.0
         sim.set_attitude_target(setpoint.q_WB, setpoint.thrust, w_B_radps=setpoint.w_B_radps)
+        if rhythm == "prepared":
+            prepared += auto.prepare(sim.t_s + 0.05, e_f)
         sim.advance(sim.t_s + 0.05)
         if np.linalg.norm(sim.p_W_m - GOAL) < 0.3 and np.linalg.norm(sim.v_W_mps) < 0.3:
             arrived = True
@@ -46,6 +57,8 @@ def test_kinojgm_flies_through_a_forest_in_wind_to_the_goal():
     assert arrived, (sim.p_W_m, auto.state.last_plan_status)
     assert sim.collisions == 0 and sim.min_clearance_m > 0.0
     assert auto.state.plans >= 1
+    if rhythm == "prepared":
+        assert prepared > 0.9 * ticks
 
 
 def test_without_a_route_the_vehicle_holds_and_failed_plans_are_rate_limited():
@@ -102,38 +115,6 @@ def test_a_successor_found_after_its_start_point_passed_is_not_used():
     auto.accept(1.3, late, auto.solve(late))
     assert auto.state.route is first and auto.state.next_route is None
     assert any("route dropped" in text for _, text in auto.state.events)
-
-
-def test_the_service_rhythm_prepare_then_control_flies_the_forest():
-    """As the service runs the MPC: prepare() for the next tick between ticks, control()
-    with the measured state at the tick. The prepared QP is used (only the QP solve lies
-    between state and setpoint) and the flight arrives as the one-call ticks do."""
-    cfg = ServiceConfig()
-    cfg = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, model="nmpc"),
-                              planning=dataclasses.replace(cfg.planning, search=dataclasses.replace(
-                                  cfg.planning.search, margin_m=0.1)))
-    sim = _airborne_sim(149, (0.0, 2.0, 0.0))
-    vmap = VoxelMap.from_boxes(sim.world.boxes, sim.world.origin_m, sim.world.size_m, 0.1)
-    auto = Autonomy(cfg, vmap, None, np.random.default_rng(0), clock=time.perf_counter)
-    auto.set_goal(GOAL)
-    prepared = ticks = 0
-    arrived = False
-    for _ in range(int(45 / 0.05)):
-        x, e_f = sim.xs[:13].copy(), sim.force_estimate_W()
-        req = auto.plan_request(sim.t_s, x, e_f)
-        if req is not None:
-            auto.accept(sim.t_s, req, auto.solve(req))
-        setpoint = auto.control(sim.t_s, x, e_f)
-        ticks += 1
-        sim.set_attitude_target(setpoint.q_WB, setpoint.thrust, w_B_radps=setpoint.w_B_radps)
-        prepared += auto.prepare(sim.t_s + 0.05, e_f)
-        sim.advance(sim.t_s + 0.05)
-        if np.linalg.norm(sim.p_W_m - GOAL) < 0.3 and np.linalg.norm(sim.v_W_mps) < 0.3:
-            arrived = True
-            break
-    assert arrived, (sim.p_W_m, auto.state.last_plan_status)
-    assert sim.collisions == 0 and sim.min_clearance_m > 0.0
-    assert prepared > 0.9 * ticks
 
 
 def test_a_prepared_tick_is_not_used_once_the_hold_point_moves():

@@ -415,10 +415,15 @@ class Autonomy:
         return True
 
     def _inputs_key(self, route: Optional[KinoRoute], nxt: Optional[KinoRoute]) -> tuple:
-        """What a prepared QP was built for besides the time (under the lock)."""
+        """What a prepared QP was built for besides the time (under the lock): the route
+        objects themselves (compared by identity) and the hold point and goal."""
         hold = None if self.hold_W_m is None else tuple(self.hold_W_m)
         goal = None if self.goal is None else tuple(self.goal)
-        return id(route), id(nxt), hold, goal
+        return route, nxt, hold, goal
+
+    @staticmethod
+    def _same_inputs(a: tuple, b: tuple) -> bool:
+        return a[0] is b[0] and a[1] is b[1] and a[2:] == b[2:]
 
     def control(self, t_s: float, x: np.ndarray, e_f: np.ndarray,
                 state_age_s: float = 0.0) -> Setpoint:
@@ -432,7 +437,8 @@ class Autonomy:
             route, nxt = self.state.route, self.state.next_route
             key = self._inputs_key(route, nxt)
         prepared, self._prepared_for = self._prepared_for, None
-        if prepared is not None and prepared[1] == key and self.mpc.is_prepared and \
+        if prepared is not None and self._same_inputs(prepared[1], key) and \
+                self.mpc.is_prepared and \
                 abs(t_s - prepared[0]) <= PREPARED_MAX_SHIFT_S and \
                 np.linalg.norm(x[0:3] - prepared[2][0:3]) <= PREPARED_MAX_MISS_M and \
                 np.linalg.norm(x[3:6] - prepared[2][3:6]) <= PREPARED_MAX_MISS_MPS:

@@ -26,6 +26,15 @@ def _airborne_sim(obstacles: int, wind) -> SimVehicle:
     return sim
 
 
+def _nmpc_in_free_space() -> tuple[SimVehicle, Autonomy]:
+    """The vehicle airborne in an empty, calm world, and the core with the plain NMPC."""
+    cfg = ServiceConfig()
+    cfg = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, model="nmpc"))
+    sim = _airborne_sim(0, (0.0, 0.0, 0.0))
+    vmap = VoxelMap.from_boxes(sim.world.boxes, sim.world.origin_m, sim.world.size_m, 0.1)
+    return sim, Autonomy(cfg, vmap, None, np.random.default_rng(0), clock=time.perf_counter)
+
+
 @pytest.mark.parametrize("rhythm", ["one_call", "prepared"])
 def test_kinojgm_flies_through_a_forest_in_wind_to_the_goal(rhythm):
     """Both ways of running a tick: step() at once (the benchmarks), and the service's
@@ -62,11 +71,7 @@ def test_kinojgm_flies_through_a_forest_in_wind_to_the_goal(rhythm):
 
 
 def test_without_a_route_the_vehicle_holds_and_failed_plans_are_rate_limited():
-    cfg = ServiceConfig()
-    cfg = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, model="nmpc"))
-    sim = _airborne_sim(0, (0.0, 0.0, 0.0))
-    vmap = VoxelMap.from_boxes(sim.world.boxes, sim.world.origin_m, sim.world.size_m, 0.1)
-    auto = Autonomy(cfg, vmap, None, np.random.default_rng(0), clock=time.perf_counter)
+    sim, auto = _nmpc_in_free_space()
     auto.set_goal(np.array([50.0, 0.0, 1.0]))         # outside the map: no route
     start = sim.p_W_m.copy()
     for _ in range(40):
@@ -119,11 +124,7 @@ def test_a_successor_found_after_its_start_point_passed_is_not_used():
 
 def test_a_prepared_tick_is_not_used_once_the_hold_point_moves():
     """A QP prepared for one hold point must not steer to it after the hold moved."""
-    cfg = ServiceConfig()
-    cfg = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, model="nmpc"))
-    sim = _airborne_sim(0, (0.0, 0.0, 0.0))
-    vmap = VoxelMap.from_boxes(sim.world.boxes, sim.world.origin_m, sim.world.size_m, 0.1)
-    auto = Autonomy(cfg, vmap, None, np.random.default_rng(0), clock=time.perf_counter)
+    sim, auto = _nmpc_in_free_space()
     here = sim.p_W_m.copy()
     auto.hold(here)
     auto.control(sim.t_s, sim.xs[:13].copy(), np.zeros(3))

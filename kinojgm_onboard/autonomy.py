@@ -28,7 +28,7 @@ from kinojgm_onboard.planning.corridor import safe_corridor
 from kinojgm_onboard.planning.kino_jss import KinoJSS
 from kinojgm_onboard.planning.kino_rs import KinoRS
 from kinojgm_onboard.planning.local import LocalPlan, LocalPlanner
-from kinojgm_onboard.planning.route import KinoRoute
+from kinojgm_onboard.planning.route import KinoRoute, constant_acc_coef
 from kinojgm_onboard.planning.search import RoutePlanner, SearchProblem
 from kinojgm_onboard.rotation import euler_zyx_from_quat, quat_from_euler_zyx, thrust_to_attitudes
 
@@ -295,19 +295,38 @@ class Autonomy:
             else:
                 st.next_route = route
         elif req.kind == "from_committed" and req.blocked:
-            # FASTER's safety: no new route and the old one is blocked ahead: stop at
-            # the end of the committed route (it ends where braking still stops short
-            # of the obstacle) and search again from there
-            st.route = st.next_route = None
+            # FASTER's safety: no new route and the old one is blocked ahead: brake now,
+            # from where the reference is (the committed route is clear that far), and
+            # search again from where the vehicle stops. (Holding the committed route's
+            # end instead put a still point up to 2 s of flight ahead into the reference,
+            # and the MPC lunged for it: speeds of 6 m/s were seen.)
+            st.route = self._braking_route(t_s, req.base)
+            st.next_route = None
             st.local = None
-            self.hold_W_m = st.committed[-1].copy() if st.committed is not None and \
-                len(st.committed) else req.p.copy()
+            if st.route is None:                      # braking would hit something: hold
+                self.hold_W_m = req.base.state_at(np.array([t_s - req.base.t0_s]))[0][0]
             st.events.append((t_s, "route blocked and no new one: stopping"))
             self._next_plan_s = t_s + self.plan_retry_s
             return
         if st.next_route is None and st.route is not None and st.plan_failures and \
                 st.last_plan_status != "reached":
             self._next_plan_s = t_s + self.plan_retry_s
+
+    def _braking_route(self, t_s: float, route: KinoRoute) -> Optional[KinoRoute]:
+        """A straight stop from the route's state at t_s: the constant deceleration that
+        keeps every axis within max_acc, to rest; None where that path is not clear."""
+        p, v, _ = (arr[0] for arr in route.state_at(np.array([t_s - route.t0_s])))
+        v_inf = float(np.max(np.abs(v)))
+        if v_inf < 1e-3:
+            return None
+        a_max = self.cfg.planning.search.max_acc_mps2
+        T = v_inf / a_max
+        brake = KinoRoute(t_s, constant_acc_coef(p, v, -v * a_max / v_inf)[None],
+                          np.array([T]), route.e_f_W_mps2)
+        path = brake.sample(0.02)[1]
+        if np.any(self.vmap.clearance(path) < self.cfg.vehicle.radius_m):
+            return None
+        return brake
 
     def _take_over(self, t_s: float) -> None:
         st = self.state

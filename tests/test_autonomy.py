@@ -133,3 +133,37 @@ def test_a_prepared_tick_is_not_used_once_the_hold_point_moves():
     auto.control(sim.t_s + 0.05, sim.xs[:13].copy(), np.zeros(3))
     pred = auto.state.mpc.predicted_x
     assert pred[-1, 0] > here[0] + 0.3                 # heading for the new point
+
+
+def test_a_blocked_route_with_no_successor_brakes_from_the_reference_without_a_lunge():
+    """FASTER's stop: the route is blocked ahead and no new one is found. The reference
+    brakes from where it is to rest (continuous, within max_acc), and the vehicle slows
+    down instead of lunging for a still point ahead."""
+    sim, auto = _nmpc_in_free_space()
+    auto.set_goal(np.array([15.0, 0.0, 1.0]))
+    for _ in range(60):                                # 3 s: up to speed on its route
+        sp = auto.step(sim.t_s, sim.xs[:13].copy(), np.zeros(3))
+        sim.set_attitude_target(sp.q_WB, sp.thrust, w_B_radps=sp.w_B_radps)
+        sim.advance(sim.t_s + 0.05)
+    route, t = auto.state.route, sim.t_s
+    p, v, a = (arr[0] for arr in route.state_at(np.array([t + 0.3 - route.t0_s])))
+    speed0 = float(np.linalg.norm(sim.v_W_mps))
+    assert speed0 > 1.5
+    blocked = PlanRequest("from_committed", t + 0.3, p, v, a, np.zeros(3), auto.goal, route,
+                          blocked=True)
+    auto.accept(t, blocked, None)
+    brake = auto.state.route
+    p0, v0, _ = (arr[0] for arr in brake.state_at(np.array([0.0])))
+    p_ref, v_ref, _ = (arr[0] for arr in route.state_at(np.array([t - route.t0_s])))
+    assert p0 == pytest.approx(p_ref) and v0 == pytest.approx(v_ref)
+    _, _, v_end, a_all = brake.sample(0.05)
+    assert np.abs(v_end[-1]).max() < 1e-9
+    assert np.abs(a_all).max() <= auto.cfg.planning.search.max_acc_mps2 + 1e-9
+    speeds = []
+    for _ in range(40):
+        sp = auto.control(sim.t_s, sim.xs[:13].copy(), np.zeros(3))
+        sim.set_attitude_target(sp.q_WB, sp.thrust, w_B_radps=sp.w_B_radps)
+        sim.advance(sim.t_s + 0.05)
+        speeds.append(float(np.linalg.norm(sim.v_W_mps)))
+    assert max(speeds) < speed0 + 0.3                  # no lunge
+    assert speeds[-1] < 0.3                            # at rest

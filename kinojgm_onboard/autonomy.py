@@ -300,11 +300,12 @@ class Autonomy:
             # search again from where the vehicle stops. (Holding the committed route's
             # end instead put a still point up to 2 s of flight ahead into the reference,
             # and the MPC lunged for it: speeds of 6 m/s were seen.)
-            st.route = self._braking_route(t_s, req.base)
+            p, v, _ = (arr[0] for arr in req.base.state_at(np.array([t_s - req.base.t0_s])))
+            st.route = self._braking_route(t_s, p, v, req.base.e_f_W_mps2)
             st.next_route = None
             st.local = None
             if st.route is None:                      # braking would hit something: hold
-                self.hold_W_m = req.base.state_at(np.array([t_s - req.base.t0_s]))[0][0]
+                self.hold_W_m = p
             st.events.append((t_s, "route blocked and no new one: stopping"))
             self._next_plan_s = t_s + self.plan_retry_s
             return
@@ -312,26 +313,34 @@ class Autonomy:
                 st.last_plan_status != "reached":
             self._next_plan_s = t_s + self.plan_retry_s
 
-    def _braking_route(self, t_s: float, route: KinoRoute) -> Optional[KinoRoute]:
-        """A straight stop from the route's state at t_s: the constant deceleration that
-        keeps every axis within max_acc, to rest; None where that path is not clear."""
-        p, v, _ = (arr[0] for arr in route.state_at(np.array([t_s - route.t0_s])))
+    def _braking_route(self, t_s: float, p: np.ndarray, v: np.ndarray,
+                       e_f: np.ndarray) -> Optional[KinoRoute]:
+        """A straight stop from p, v (3,) at t_s: the constant deceleration that keeps
+        every axis within max_acc, to rest; None where that path is not clear."""
         v_inf = float(np.max(np.abs(v)))
         if v_inf < 1e-3:
             return None
         a_max = self.cfg.planning.search.max_acc_mps2
         T = v_inf / a_max
         brake = KinoRoute(t_s, constant_acc_coef(p, v, -v * a_max / v_inf)[None],
-                          np.array([T]), route.e_f_W_mps2)
+                          np.array([T]), e_f)
         path = brake.sample(0.02)[1]
         if np.any(self.vmap.clearance(path) < self.cfg.vehicle.radius_m):
             return None
         return brake
 
-    def _take_over(self, t_s: float) -> None:
+    def _routes_at(self, t_s: float) -> tuple[Optional[KinoRoute], Optional[KinoRoute]]:
+        """(route, next route) as they stand at t_s: the next one takes over at its start."""
         st = self.state
         if st.next_route is not None and t_s >= st.next_route.t0_s:
-            st.route, st.next_route = st.next_route, None
+            return st.next_route, None
+        return st.route, st.next_route
+
+    def _take_over(self, t_s: float) -> None:
+        st = self.state
+        route, nxt = self._routes_at(t_s)
+        if route is not st.route:
+            st.route, st.next_route = route, nxt
             self._prune_corridors()
 
     # ------------------------------------------------------------- reference
@@ -422,9 +431,7 @@ class Autonomy:
         x_pred = last.predicted_x[k]
         e_f = np.asarray(e_f, float)
         with self._lock:
-            route, nxt = self.state.route, self.state.next_route
-            if nxt is not None and t_s >= nxt.t0_s:     # the take-over control() will do
-                route, nxt = nxt, None
+            route, nxt = self._routes_at(t_s)           # the take-over control() will do
             key = self._inputs_key(route, nxt)
         ref = self.reference(t_s, x_pred, e_f, route, nxt)
         corridor = self._corridor(t_s, route, nxt) if route is not None else None

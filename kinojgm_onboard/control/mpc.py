@@ -231,11 +231,8 @@ class GPMPC:
              corridor: Optional[Corridor] = None, state_age_s: float = 0.0) -> MPCOutput:
         """One real-time iteration: x_hat (13,), xref (N + 1, 13), e_f (3,); state_age_s is
         how old the estimate is (the caller's clock). Both RTI phases at once."""
-        reason = _check_inputs(x_hat, xref, e_f, self.N)
-        if not reason:
-            reason = self.prepare(xref, e_f, corridor, x_hat)
+        reason = self.prepare(xref, e_f, corridor, x_hat)
         if reason:
-            self._prepared = None
             return self._fallback(MPCStatus.REFUSED, reason)
         return self.feedback(x_hat, state_age_s)
 
@@ -246,7 +243,7 @@ class GPMPC:
         expected at the tick) for the tick's reference xref (N + 1, 13), e_f (3,) and
         corridor. Returns why it was refused, or ""."""
         self._prepared = None
-        reason = _check_inputs(x_pred, xref, e_f, self.N)
+        reason = _check_state(x_pred) or _check_reference(xref, e_f, self.N)
         if not reason and corridor is not None and not (
                 np.all(np.isfinite(corridor.A)) and not np.any(np.isnan(corridor.b))):
             reason = "corridor has non-finite entries"
@@ -257,8 +254,12 @@ class GPMPC:
         p = self.pack(x_pred, xref, np.asarray(e_f, float), corridor)
         w0 = self._shifted() if self._w is not None else self.initial_guess(x_pred, xref)
         w0[:NX] = x_pred
-        self._prepared = (w0, p, *self.qp_data(w0, p)[:4])
+        self._prepared = self._linearise(w0, p)
         return ""
+
+    def _linearise(self, w0: np.ndarray, p: np.ndarray) -> tuple:
+        """(w0, p, H, g, A, G): the Gauss-Newton QP at w0."""
+        return (w0, p, *self.qp_data(w0, p)[:4])
 
     @property
     def is_prepared(self) -> bool:
@@ -270,32 +271,29 @@ class GPMPC:
         as x_0 (the initial-value embedding), then the setpoint. Only this phase lies
         between an odometry message and its setpoint."""
         prepared, self._prepared = self._prepared, None
-        reason = "" if prepared is not None else "no prepared QP"
-        x_hat = np.asarray(x_hat, float)
-        if not reason and (x_hat.shape != (NX,) or not np.all(np.isfinite(x_hat))):
-            reason = "state estimate is not a finite 13-vector"
-        if not reason and abs(np.linalg.norm(x_hat[6:10]) - 1.0) > 0.1:
-            reason = "state attitude is not a unit quaternion"
+        reason = "no prepared QP" if prepared is None else _check_state(x_hat)
         if not reason and not state_age_s <= self.s.max_state_age_s:
             reason = f"state estimate is {state_age_s:.3f} s old"
         if reason:
             return self._fallback(MPCStatus.REFUSED, reason)
-        w0, p, H, g, A, G = prepared
-        w_next, why = self._sqp_step(w0, p, H, g, A, G, x_hat)
+        x_hat = np.asarray(x_hat, float)
+        w_next, why = self._sqp_step(prepared, x_hat)
+        w0, p = prepared[0], prepared[1]
         if w_next is None and not np.array_equal(w0[:NX], x_hat):
             # linearised at a predicted state too far from the measured one: once more at it
             w0 = w0.copy()
             w0[:NX] = x_hat
-            w_next, why = self._sqp_step(w0, p, *self.qp_data(w0, p)[:4], x_hat)
+            w_next, why = self._sqp_step(self._linearise(w0, p), x_hat)
         if w_next is None:
             return self._fallback(MPCStatus.SHIFTED, why)
         self._w = w_next
         return replace(self._output(w_next, MPCStatus.OK),
                        qp_iterations=int(self.qp.stats().get("iter_count", 0)))
 
-    def _sqp_step(self, w0: np.ndarray, p: np.ndarray, H, g, A, G,
-                  x_hat: np.ndarray) -> tuple[Optional[np.ndarray], str]:
-        """The step and "", or None and why it is not taken (solver failure, a defect)."""
+    def _sqp_step(self, qp: tuple, x_hat: np.ndarray) -> tuple[Optional[np.ndarray], str]:
+        """The step of the linearised QP qp (from _linearise) with x_0 = x_hat, and "", or
+        None and why it is not taken (solver failure, a dynamics defect)."""
+        w0, p, H, g, A, G = qp
         try:
             w_next = self._qp_step(w0, H, g, A, G, x_hat)
             defect = float(self.defect(w_next, p))
@@ -364,12 +362,17 @@ class GPMPC:
                          MPCStatus.HOVER if status is not MPCStatus.REFUSED else status, reason)
 
 
-def _check_inputs(x_hat, xref, e_f, N: int) -> str:
-    x_hat, xref, e_f = (np.asarray(a, float) for a in (x_hat, xref, e_f))
+def _check_state(x_hat) -> str:
+    x_hat = np.asarray(x_hat, float)
     if x_hat.shape != (NX,) or not np.all(np.isfinite(x_hat)):
         return "state estimate is not a finite 13-vector"
     if abs(np.linalg.norm(x_hat[6:10]) - 1.0) > 0.1:
         return "state attitude is not a unit quaternion"
+    return ""
+
+
+def _check_reference(xref, e_f, N: int) -> str:
+    xref, e_f = np.asarray(xref, float), np.asarray(e_f, float)
     if xref.shape != (N + 1, NX) or not np.all(np.isfinite(xref)):
         return f"reference must be a finite ({N + 1}, 13) array"
     if e_f.shape != (3,) or not np.all(np.isfinite(e_f)):

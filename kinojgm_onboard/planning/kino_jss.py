@@ -28,9 +28,9 @@ module sets it up. The choices the paper leaves open:
   on level flights) tracked them poorly: on one Table II flight the mean error was 0.065 m
   with them and 0.019 m without; on 20 Table I cases per density the flat search took
   12.0 / 3.8 / 2.6 ms against 31 ms at 499 pillars with a 0.05 vertical scale, but left 2
-  of 20 starts at 499 pillars boxed in, which the second search frees. checkFea bounds the route's own velocity and acceleration (per
-  axis), as the tracker must follow them; the pyramid's magnitude is max_acc less 2.5
-  noise std.
+  of 20 starts at 499 pillars boxed in, which the second search frees. checkFea bounds
+  the route's own velocity and acceleration (per axis), as the tracker must follow them;
+  the pyramid's magnitude is max_acc less 2.5 noise std.
 - Jumping (Alg. 2, lines 3-6 and 18): each motion is propagated for max_tau steps
   without inserting anything in the open set. An axis whose next step would pass the
   velocity limit reaches the limit exactly and holds it; the other axes keep the motion
@@ -104,17 +104,18 @@ class KinoJSS:
 
     def plan(self, vmap: VoxelMap, problem: SearchProblem, clock: Callable[[], float],
              clearance_m: Optional[float] = None, budget_scale: float = 1.0) -> SearchResult:
-        clear = clearance_m or self.clearance_m
+        def search(expansion: Expansion) -> SearchResult:
+            return run_search(vmap, problem, self.s, clearance_m or self.clearance_m,
+                              expansion, clock, budget_scale)
+
         if self.flat_expansion is None:
-            return run_search(vmap, problem, self.s, clear, self.expansion, clock,
-                              budget_scale)
-        flat = run_search(vmap, problem, self.s, clear, self.flat_expansion, clock,
-                          budget_scale)
+            return search(self.expansion)
+        flat = search(self.flat_expansion)
         if flat.status is not SearchStatus.NO_PATH:
             return flat
         # the flat pyramid ran out of nodes (a pocket it cannot turn out of): search again
         # with the vertical tilts, which branch more
-        full = run_search(vmap, problem, self.s, clear, self.expansion, clock, budget_scale)
+        full = search(self.expansion)
         return dataclasses.replace(full, expansions=flat.expansions + full.expansions,
                                    insertions=flat.insertions + full.insertions,
                                    jump_steps=flat.jump_steps + full.jump_steps)

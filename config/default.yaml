@@ -117,6 +117,10 @@ mpc:
   corridor_faces: 16
   # linear (exact) penalty on corridor slack; its quadratic penalty is 1 % of it [0.0 .. 1000000000.0]
   slack_weight: 1000.0
+  # the MPC's QP data compiled to C and cached (kinojgm_onboard/compiled.py): background: fly on CasADi's interpreter until the compiled library is built or found; startup: build it before READY=1; off: never
+  solver_build: background
+  # where compiled solvers are kept, relative to this file (null: $KINOJGM_CACHE_DIR, else ~/.cache/kinojgm-onboard)
+  solver_cache_dir: null
 
 # the MAVLink link
 link:

@@ -75,7 +75,7 @@ def _build_solver(config: ServiceConfig, config_dir: Path) -> int:
 
     from kinojgm_onboard.autonomy import Autonomy
     from kinojgm_onboard.mapping.voxel_map import VoxelMap
-    from kinojgm_onboard.service.app import load_gp
+    from kinojgm_onboard.service.app import load_gp, solver_cache
     if config.mpc.model == "gp_mpc" and not config.mission.gp_model_file:
         config = _with_model(config, "nmpc")      # nothing to build the GP term from
     try:
@@ -86,12 +86,22 @@ def _build_solver(config: ServiceConfig, config_dir: Path) -> int:
     t0 = time.perf_counter()
     vmap = VoxelMap.empty(np.zeros(3), (6.0, 6.0, 3.0), config.planning.map_resolution_m)
     auto = Autonomy(config, vmap, gp, np.random.default_rng(0), clock=time.perf_counter)
+    compiled = "interpreted (mpc.solver_build: off)"
+    if config.mpc.solver_build != "off":
+        try:
+            auto.mpc.use_compiled(solver_cache(config, config_dir), build=True)
+        except RuntimeError as exc:
+            print(f"kinojgm-onboard: the MPC cannot be compiled: {exc}", file=sys.stderr)
+            return 1
+        c = auto.mpc.compiled
+        compiled = (f"compiled into {c.path} in {c.compile_s:.1f} s" if c.built_now
+                    else f"found compiled in {c.path}")
     t_build = time.perf_counter() - t0
     t0 = time.perf_counter()
     auto.warm_up(np.array([3.0, 3.0, 1.5]))
-    print(f"MPC ({config.mpc.model}, {config.mpc.qp_solver}) built and solved, search "
-          f"compiled / loaded: {t_build:.2f} s to build, {time.perf_counter() - t0:.2f} s "
-          "for the first search and tick")
+    print(f"MPC ({config.mpc.model}, {config.mpc.qp_solver}) {compiled}; search compiled / "
+          f"loaded: {t_build:.2f} s to build, {time.perf_counter() - t0:.2f} s for the first "
+          "search and tick")
     return 0
 
 

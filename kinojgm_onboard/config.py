@@ -147,6 +147,13 @@ class MPCSettings:
     slack_weight: float = setting(1e3, "linear (exact) penalty on corridor slack; its "
                                        "quadratic penalty is 1 % of it", lo=0.0,
                                   hi=1e9)
+    solver_build: Literal["background", "startup", "off"] = setting(
+        "background", "the MPC's QP data compiled to C and cached (kinojgm_onboard/compiled.py): "
+                      "background: fly on CasADi's interpreter until the compiled library "
+                      "is built or found; startup: build it before READY=1; off: never")
+    solver_cache_dir: Optional[str] = setting(
+        None, "where compiled solvers are kept, relative to this file (null: "
+              "$KINOJGM_CACHE_DIR, else ~/.cache/kinojgm-onboard)")
 
 
 @dataclass(frozen=True)

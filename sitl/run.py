@@ -212,7 +212,7 @@ class Loopback:
         settings = {
             "link": {"url": url},
             "zenoh": {"multicast": False, "listen": [self.zenoh_endpoint]},
-            "mpc": {"model": self.model},
+            "mpc": {"model": self.model, "solver_build": "startup"},
             "mission": {"gp_model_file": str((ROOT / "config" / "gp_sitl.npz").resolve())},
             "mapping": {"prior_file": str(self.world_file) if self.prior_map else None},
             "planning": {"search": {"margin_m": 0.2}}}

@@ -1,12 +1,20 @@
-"""Shared test helpers: loopback ports and bounded asyncio runs."""
+"""Shared test helpers: loopback ports, bounded asyncio runs, the compiled MPC cache."""
 
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
+import os
 import socket
+from pathlib import Path
 from typing import Awaitable, TypeVar
 
 import pytest
+
+from kinojgm_onboard.config import MPCSettings, VehicleParams
+from kinojgm_onboard.compiled import ENV_CACHE_DIR, SolverCache
+from kinojgm_onboard.control.gp import GPResidual
+from kinojgm_onboard.control.mpc import GPMPC
 
 T = TypeVar("T")
 
@@ -32,3 +40,23 @@ def run(coro: Awaitable[T], timeout_s: float = 60.0) -> T:
 @pytest.fixture
 def udp_port() -> int:
     return free_udp_port()
+
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="session", autouse=True)
+def compiled_solvers():
+    """The MPC libraries the services under test use (GP-MPC with the shipped GP, and the
+    NMPC, default settings), compiled once into a cache shared by the whole session and
+    its subprocesses, so no service compiles in the background while a test flies."""
+    os.environ.setdefault(ENV_CACHE_DIR, str(ROOT / ".pytest_cache" / "kinojgm-solver"))
+    vehicle = VehicleParams()
+    gp = GPResidual.load(ROOT / "config" / "gp_sitl.npz")
+    mpcs = [GPMPC(vehicle, MPCSettings(model="gp_mpc"), gp),
+            GPMPC(vehicle, MPCSettings(model="nmpc"))]
+    cache = SolverCache()
+    with concurrent.futures.ThreadPoolExecutor(len(mpcs)) as pool:   # one compiler per core
+        built = list(pool.map(lambda m: m.use_compiled(cache, build=True), mpcs))
+    assert all(built)
+    return cache

@@ -40,7 +40,7 @@ def test_gp_mpc_dynamics_add_the_gp_mean():
     x = hover_state((0, 0, 1))
     x[3:6] = [2.0, -1.0, 0.5]
     u = np.full(4, VEH.mass_kg * 9.81 / 4)
-    with_gp = np.asarray(mpc.discrete_dynamics()(x, u, np.zeros(3))).ravel()
+    with_gp = np.asarray(mpc.discrete_dynamics()(x, u, np.zeros(3), mpc.gp_parameters)).ravel()
     without = rk4_step(x, u, np.zeros(3), 0.05, VEH, normalize=False)
     # Eq. 3: B_d g adds g Ts to the velocity and g Ts^2 / 2 to the position, g ~ -0.3 v
     g = gp.predict(x[3:6][None])[0][0]

@@ -24,8 +24,11 @@ def test_the_unit_is_a_hardened_notify_service_running_the_cli(capsys):
     # ExecStart is a command line the CLI accepts
     argv = shlex.split(svc["ExecStart"])
     assert argv[0].endswith("kinojgm-onboard") and argv[1:3] == ["run", "--config"]
-    pre = shlex.split(svc["ExecStartPre"])
-    assert pre[1] == "check-config" and pre[2] == argv[3]
+    pre = [shlex.split(line.split("=", 1)[1]) for line in UNIT.read_text().splitlines()
+           if line.startswith("ExecStartPre=")]
+    assert [p[1:] for p in pre] == [["check-config", argv[3]],
+                                    ["build-solver", "--config", argv[3]]]
+    assert "KINOJGM_CACHE_DIR" in UNIT.read_text()
     assert cli.main(["check-config", str(Path(__file__).resolve().parents[1] / "config" /
                                          "default.yaml")]) == 0
     assert "OK" in capsys.readouterr().out
@@ -34,8 +37,8 @@ def test_the_unit_is_a_hardened_notify_service_running_the_cli(capsys):
 def test_build_solver_prepares_the_configured_controller_and_search(capsys):
     config = Path(__file__).resolve().parents[1] / "config" / "sitl.yaml"
     assert cli.main(["build-solver", "--config", str(config)]) == 0
-    out = capsys.readouterr().out
-    assert "MPC (gp_mpc, hpipm) built and solved" in out and "search compiled" in out
+    out = capsys.readouterr().out      # the session's fixture compiled it: found in the cache
+    assert "MPC (gp_mpc, hpipm) found compiled in" in out and "search compiled" in out
 
 
 def test_every_shipped_vehicle_config_loads_and_says_what_it_is_for():

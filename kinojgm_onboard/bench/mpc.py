@@ -14,10 +14,11 @@
    service runs it (each tick's QP prepared before its state arrives), timing the
    feedback phase, the part between odometry and setpoint.
 
-Writes (--json) {"machine", "commit", "tick_ms": {"median", "p99", "max"}, "ipopt_ms":
-{"median"}, "gp_inducing", "build_s", "cold_start_s", "feedback_ms": {"median", "p99",
-"rmse_m"}, "tracking": {"rmse_gp_m", "rmse_nogp_m", "rmse_nominal_m"}, ...}; --plot DIR draws the references, the flown paths
-and the GP's learnt residual.
+The controllers run compiled (kinojgm_onboard/compiled.py, cached; --interpreted for CasADi's
+interpreter). Writes (--json) {"machine", "commit", "tick_ms": {"median", "p99", "max"},
+"ipopt_ms": {"median"}, "gp_inducing", "build_s", "cold_start_s", "solver", "feedback_ms":
+{"median", "p99", "rmse_m"}, "tracking": {"rmse_gp_m", "rmse_nogp_m", "rmse_nominal_m"},
+...}; --plot DIR draws the references, the flown paths and the GP's learnt residual.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from tqdm import tqdm
 
 from kinojgm_onboard.bench.report import format_table, write_json
 from kinojgm_onboard.config import G_MPS2, MPCSettings, VehicleParams
+from kinojgm_onboard.compiled import SolverCache
 from kinojgm_onboard.control.gp import GPResidual, ResidualBuffer
 from kinojgm_onboard.control.mpc import GPMPC, MPCStatus
 from kinojgm_onboard.model import hover_state
@@ -126,11 +128,12 @@ TRAIN_S, TRAIN_S_QUICK = 20.0, 12.0
 
 
 def train_gp(vehicle: VehicleParams, quick: bool, seed: int, wind=(0.0, 2.0, 0.0),
-             noise: float = 0.25, bar: Optional[tqdm] = None) -> tuple[GPResidual, tuple]:
+             noise: float = 0.25, bar: Optional[tqdm] = None,
+             nmpc: Optional[GPMPC] = None) -> tuple[GPResidual, tuple]:
     """The paper's training: aggressive figure-eights (up to 3.5 m/s) flown by the NMPC;
     returns the fitted GPResidual and its training data (Z, Y)."""
     speeds = TRAIN_SPEEDS_QUICK if quick else TRAIN_SPEEDS
-    nmpc = GPMPC(vehicle, MPCSettings(model="nmpc"))
+    nmpc = nmpc or GPMPC(vehicle, MPCSettings(model="nmpc"))
     buffer = ResidualBuffer(cell_mps=0.2)
     for i, speed in enumerate(speeds):
         fly(nmpc, vehicle, speed, TRAIN_S_QUICK if quick else TRAIN_S, wind, noise,
@@ -143,26 +146,39 @@ def train_gp(vehicle: VehicleParams, quick: bool, seed: int, wind=(0.0, 2.0, 0.0
     return gp, (Z, Y)
 
 
-def run(quick: bool, seed: int) -> dict:
+def run(quick: bool, seed: int, settings: MPCSettings = MPCSettings(),
+        cache: Optional[SolverCache] = None) -> dict:
+    """Train, fly and time; the controllers run compiled from ``cache`` (built if missing)
+    unless it is None."""
     vehicle = VehicleParams()
     wind, noise = (0.0, 2.0, 0.0), 0.25
+
+    def controller(model: str, gp: Optional[GPResidual] = None) -> GPMPC:
+        mpc = GPMPC(vehicle, dataclasses.replace(settings, model=model), gp)
+        if cache is not None:
+            mpc.use_compiled(cache, build=True)
+        return mpc
+
     train_s = (TRAIN_S_QUICK * len(TRAIN_SPEEDS_QUICK) if quick
                else TRAIN_S * len(TRAIN_SPEEDS))
     eval_s = 15.0 if quick else 40.0
     with tqdm(total=train_s + 4 * eval_s, desc="mpc", unit="sim s") as bar:
-        nmpc = GPMPC(vehicle, MPCSettings(model="nmpc"))
-        gp, (Z, Y) = train_gp(vehicle, quick, seed, wind, noise, bar)
+        nmpc = controller("nmpc")
+        gp, (Z, Y) = train_gp(vehicle, quick, seed, wind, noise, bar, nmpc)
         t0 = time.perf_counter()
-        gpmpc = GPMPC(vehicle, MPCSettings(model="gp_mpc"), gp)
-        build_s = time.perf_counter() - t0
+        gpmpc = controller("gp_mpc", gp)
+        build_s = time.perf_counter() - t0           # with the compilation, if it ran now
+        compiled = gpmpc.compiled
+        # cold start, the cache warm: build the OCP, load the library, first tick
+        t0 = time.perf_counter()
+        cold = controller("gp_mpc", gp)
         x_hat = hover_state(CENTRE)
-        xref = figure_eight(0.05 * np.arange(gpmpc.N + 1), 3.0, np.array(wind))
-        t0 = time.perf_counter()
-        gpmpc.step(x_hat, xref, np.array(wind))
-        cold_start_s = build_s + time.perf_counter() - t0
+        xref = figure_eight(0.05 * np.arange(cold.N + 1), 3.0, np.array(wind))
+        cold.step(x_hat, xref, np.array(wind))
+        cold_start_s = time.perf_counter() - t0
         flights = {}
         for name, mpc in (("gp_mpc", gpmpc), ("nmpc", nmpc),
-                          ("nominal", GPMPC(vehicle, MPCSettings(model="nominal")))):
+                          ("nominal", controller("nominal"))):
             flights[name] = fly(mpc, vehicle, 3.0, eval_s, wind, noise, seed + 1, None, bar)
         flights["gp_mpc_split"] = fly(gpmpc, vehicle, 3.0, eval_s, wind, noise, seed + 1, None,
                                       bar, split=True)
@@ -187,6 +203,10 @@ def run(quick: bool, seed: int) -> dict:
         "ipopt_ms": {"median": float(np.median(ipopt_ms)), "n": len(ipopt_ms)},
         "gp_inducing": gp.inducing, "gp_samples": len(Z),
         "build_s": build_s, "cold_start_s": cold_start_s,
+        "solver": {"compiled": compiled is not None, "qp_solver": settings.qp_solver,
+                   "hpipm_mode": settings.hpipm_mode,
+                   "compile_s": compiled.compile_s if compiled else None,
+                   "compiled_in_this_run": bool(compiled and compiled.built_now)},
         # the service's rhythm: the feedback phase alone lies between odometry and setpoint
         "feedback_ms": {"median": float(np.median(flights["gp_mpc_split"]["tick_ms"])),
                         "p99": float(np.percentile(flights["gp_mpc_split"]["tick_ms"], 99)),
@@ -251,8 +271,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--json")
     p.add_argument("--plot")
     p.add_argument("--save-gp", help="write the fitted GPResidual (with provenance) here")
+    p.add_argument("--interpreted", action="store_true",
+                   help="CasADi's interpreter instead of the compiled, cached solver")
+    p.add_argument("--hpipm-mode", choices=["speed_abs", "speed", "balance", "robust"],
+                   default=MPCSettings().hpipm_mode)
     args = p.parse_args(argv)
-    report = run(args.quick, args.seed)
+    report = run(args.quick, args.seed, MPCSettings(hpipm_mode=args.hpipm_mode),
+                 None if args.interpreted else SolverCache())
     if args.save_gp:
         report["_gp"].save(args.save_gp)
         print(f"GP model written to {args.save_gp}")
@@ -265,8 +290,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     print(f"GP-MPC tick: median {t['median']:.2f} ms, p99 {t['p99']:.2f} ms, max "
           f"{t['max']:.2f} ms; IPOPT on the same OCP: median {report['ipopt_ms']['median']:.1f} "
           f"ms ({report['ipopt_ms']['median'] / t['median']:.0f}x the tick)")
+    sv = report["solver"]
+    how = (f"compiled ({sv['compile_s']:.1f} s to compile"
+           + (", in this run)" if sv["compiled_in_this_run"] else ", cached)")
+           if sv["compiled"] else "interpreted")
     print(f"GP: {report['gp_inducing']} inducing points per axis from {report['gp_samples']} "
-          f"samples; build {report['build_s']:.2f} s, cold start {report['cold_start_s']:.2f} s")
+          f"samples; solver {how}, hpipm {sv['hpipm_mode']}; build {report['build_s']:.2f} s, "
+          f"cold start with the cache warm {report['cold_start_s']:.2f} s")
     fb = report["feedback_ms"]
     print(f"GP-MPC as the service runs it (the next tick's QP prepared between ticks): the "
           f"feedback phase median {fb['median']:.2f} ms, p99 {fb['p99']:.2f} ms, RMSE "

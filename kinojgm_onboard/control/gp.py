@@ -131,14 +131,39 @@ class SparseGP:
         return mean, np.maximum(var, 0.0)
 
     def casadi_mean(self, z: ca.SX | ca.MX) -> ca.SX | ca.MX:
-        """The mean as a CasADi expression of a (D, 1) feature."""
+        """The mean as a CasADi expression of a (D, 1) feature, this model's numbers fixed."""
+        return rq_mean_expr(z, ca.DM(self.parameters(len(self.Z_m))), len(self.Z_m))
+
+    def parameters(self, inducing: int) -> np.ndarray:
+        """The mean's numbers as rq_mean_expr takes them, padded to ``inducing`` points
+        (a padded point has weight 0): (inducing * (D + 1) + D + 3,)."""
+        m, dim = self.Z_m.shape
+        if m > inducing:
+            raise ValueError(f"the GP has {m} inducing points, the layout holds {inducing}")
         h = self.hyper
-        total = 0
-        for zm, wi in zip(self.Z_m, self.w):
-            d = (z - ca.DM(zm)) / ca.DM(h.length)
-            r2 = ca.dot(d, d)
-            total += wi * h.sigma_f ** 2 * (1.0 + r2 / (2.0 * h.alpha)) ** (-h.alpha)
-        return total + self.mean_offset
+        Z_m = np.zeros((inducing, dim))
+        Z_m[:m] = self.Z_m
+        w = np.zeros(inducing)
+        w[:m] = self.w * h.sigma_f ** 2
+        return np.concatenate([Z_m.ravel(), w, 1.0 / h.length,
+                               [1.0 / (2.0 * h.alpha), -h.alpha, self.mean_offset]])
+
+
+def rq_mean_expr(z: ca.SX | ca.MX, theta: ca.SX | ca.MX | ca.DM, inducing: int,
+                 dim: int = 3) -> ca.SX | ca.MX:
+    """Eq. 6's sparse mean, sum_i w_i sf^2 (1 + |L^-1 (z - z_i)|^2 / (2 alpha))^-alpha +
+    offset, of a (D, 1) feature z with the model's numbers in theta (SparseGP.parameters),
+    so a compiled MPC takes a refitted GP without recompiling."""
+    m = inducing
+    Z_m = ca.reshape(theta[:m * dim], dim, m)          # column i: inducing point i
+    w = theta[m * dim:m * (dim + 1)]
+    inv_len = theta[m * (dim + 1):m * (dim + 1) + dim]
+    c, neg_alpha, offset = (theta[m * (dim + 1) + dim + i] for i in range(3))
+    total = offset
+    for i in range(m):
+        d = (z - Z_m[:, i]) * inv_len
+        total += w[i] * (1.0 + c * ca.dot(d, d)) ** neg_alpha
+    return total
 
 
 @dataclass
@@ -209,9 +234,29 @@ class GPResidual:
         """The (3, 1) mean residual as a CasADi expression of the velocity (3, 1)."""
         return ca.vertcat(*[o.casadi_mean(z) for o in self.outputs])
 
+    def parameters(self, inducing: int) -> np.ndarray:
+        """All three outputs' numbers for casadi_mean_of, each padded to ``inducing``."""
+        return np.concatenate([o.parameters(inducing) for o in self.outputs])
+
+    @staticmethod
+    def n_parameters(inducing: int, dim: int = 3) -> int:
+        return 3 * (inducing * (dim + 1) + dim + 3)
+
+    @staticmethod
+    def casadi_mean_of(z: ca.SX | ca.MX, theta: ca.SX | ca.MX, inducing: int) -> ca.SX | ca.MX:
+        """The (3, 1) mean residual at velocity z (3, 1) with the numbers theta
+        (parameters(inducing)) as symbols: the MPC's form."""
+        n = GPResidual.n_parameters(inducing) // 3
+        return ca.vertcat(*[rq_mean_expr(z, theta[i * n:(i + 1) * n], inducing)
+                            for i in range(3)])
+
     @property
     def inducing(self) -> int:
         return min(len(o.Z_m) for o in self.outputs)
+
+    @property
+    def max_inducing(self) -> int:
+        return max(len(o.Z_m) for o in self.outputs)
 
     def save(self, path: str | Path) -> None:
         """Write the model as .npz with a JSON provenance record."""

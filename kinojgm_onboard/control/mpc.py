@@ -12,9 +12,12 @@ nominal MPC (neither).
 Real-time iteration: each tick makes one Gauss-Newton SQP step from the previous solution
 shifted by one interval, as acados does. One CasADi function returns the step's whole QP
 (Hessian J^T J, gradient J^T r, linearised dynamics and corridor, in the stage-wise block
-structure), which the QP solver (HPIPM by default, structure-exploiting) then solves. A step whose result is not finite, or whose dynamics do not close, is
-rejected: the controller falls back to the shifted previous plan, then to a hover
-setpoint, and says so in its output.
+structure), which the QP solver (HPIPM by default, structure-exploiting) then solves.
+That function and the defect check run compiled to C when use_compiled() is given a cache
+(kinojgm_onboard/compiled.py); the reference, e_f, the corridor and the GP's numbers are
+its parameters, so neither a new route nor a GP refit (set_gp) recompiles. A step whose
+result is not finite, or whose dynamics do not close, is rejected: the controller falls
+back to the shifted previous plan, then to a hover setpoint, and says so in its output.
 
 Frames: ENU/FLU. Inputs are validated; arrays carry their shapes in the docstrings.
 """
@@ -23,7 +26,7 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass, replace
-from typing import Optional
+from typing import TYPE_CHECKING, Optional
 
 import casadi as ca
 import numpy as np
@@ -31,6 +34,9 @@ import numpy as np
 from kinojgm_onboard.config import G_MPS2, MPCSettings, VehicleParams
 from kinojgm_onboard.control.gp import GPResidual
 from kinojgm_onboard.model import NU, NX, dynamics
+
+if TYPE_CHECKING:                     # the cache does I/O; the core only takes one
+    from kinojgm_onboard.compiled import CompiledSet, SolverCache
 
 BIG = 1e6
 MAX_DEFECT = 20.0  # a step whose dynamics miss by more than this (any unit) is rejected
@@ -92,10 +98,15 @@ class GPMPC:
         self.vehicle, self.s = vehicle, settings
         self.gp = gp if settings.model == "gp_mpc" else None
         self.N, self.K = settings.horizon, settings.corridor_faces
+        # the GP's numbers are parameters of the OCP, laid out for this many points
+        self.gp_inducing = self.gp.max_inducing if self.gp is not None else 0
+        self.gp_parameters = (self.gp.parameters(self.gp_inducing) if self.gp is not None
+                              else np.zeros(0))
         self.hover_rotor_N = vehicle.mass_kg * G_MPS2 / 4.0
         self._build()
         self._w: Optional[np.ndarray] = None
-        self._prepared: Optional[tuple] = None     # (w0, p, H, g, A, G) from prepare()
+        self._prepared: Optional[tuple] = None     # _linearise() of prepare()
+        self.compiled: Optional["CompiledSet"] = None  # set by use_compiled()
 
     # ------------------------------------------------------------ building
     def discrete_dynamics(self) -> ca.Function:
@@ -103,7 +114,8 @@ class GPMPC:
 
         f_RK4 is Eq. 2 (with e_f unless the model is nominal); g is the GP's mean residual
         acceleration at the stage's velocity, entering position and velocity through
-        B_d = [Ts^2 / 2 I; Ts I; 0] (held over the interval, as in Eq. 3).
+        B_d = [Ts^2 / 2 I; Ts I; 0] (held over the interval, as in Eq. 3). Inputs x, u,
+        e_f and, for gp_mpc, the GP's numbers (``gp_parameters``).
         """
         s, veh = self.s, self.vehicle
         x = ca.SX.sym("x", NX)
@@ -120,10 +132,12 @@ class GPMPC:
         k3 = f(x + 0.5 * h * k2)
         k4 = f(x + h * k3)
         x_next = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        if self.gp is not None:
-            g = self.gp.casadi_mean(x[3:6])
-            x_next = x_next + ca.vertcat(0.5 * h * h * g, h * g, ca.SX.zeros(NX - 6))
-        return ca.Function("f_disc", [x, u, e_f], [x_next])
+        if self.gp is None:
+            return ca.Function("f_disc", [x, u, e_f], [x_next])
+        theta = ca.SX.sym("gp", len(self.gp_parameters))
+        g = GPResidual.casadi_mean_of(x[3:6], theta, self.gp_inducing)
+        x_next = x_next + ca.vertcat(0.5 * h * h * g, h * g, ca.SX.zeros(NX - 6))
+        return ca.Function("f_disc", [x, u, e_f, theta], [x_next])
 
     def _build(self) -> None:
         s, N, K = self.s, self.N, self.K
@@ -134,13 +148,15 @@ class GPMPC:
         xs = [w[k * nz:k * nz + NX] for k in range(N)] + [w[N * nz:N * nz + NX]]
         us = [w[k * nz + NX:k * nz + NX + NU] for k in range(N)]
         ss = [w[k * nz + NX + NU] for k in range(N)]
-        # parameters: x_hat, references, e_f, corridor
-        x_hat = ca.SX.sym("x_hat", NX)
+        # parameters in three groups, by how often they change: the reference and e_f
+        # (every tick), the corridor (with the route), the GP's numbers (with a refit)
         xref = ca.SX.sym("xref", NX, N + 1)
         e_f = ca.SX.sym("e_f", 3)
         cA = ca.SX.sym("cA", K * 3, N + 1)
         cb = ca.SX.sym("cb", K, N + 1)
-        p = ca.vertcat(x_hat, ca.vec(xref), e_f, ca.vec(cA), ca.vec(cb))
+        theta = ca.SX.sym("gp", len(self.gp_parameters))
+        params = [ca.vertcat(ca.vec(xref), e_f), ca.vertcat(ca.vec(cA), ca.vec(cb)), theta]
+        stage = [e_f, theta] if self.gp is not None else [e_f]
         qd = np.concatenate([[s.weight_position] * 3, [s.weight_velocity] * 3,
                              [s.weight_attitude] * 4, [s.weight_rates] * 3])
         sq, sqN = np.sqrt(qd), np.sqrt(qd * s.terminal_scale)
@@ -157,7 +173,7 @@ class GPMPC:
         # corridor on x_k and its slack s_k; x_0 is fixed by bounds
         rows, is_eq = [], []
         for k in range(N):
-            rows.append(F(xs[k], us[k], e_f) - xs[k + 1])
+            rows.append(F(xs[k], us[k], *stage) - xs[k + 1])
             is_eq += [True] * NX
             if k > 0:
                 A_k = ca.reshape(cA[:, k], K, 3)
@@ -168,7 +184,7 @@ class GPMPC:
         grad = ca.mtimes(J.T, r) + ca.gradient(lin, w)
         G = ca.vertcat(*rows)
         A = ca.jacobian(G, w)
-        eq_mask = np.array(is_eq)
+        eq = np.array(is_eq, float)
         # bounds on w: thrusts and slack; the step is in dw = w_new - w
         lbw = np.full(self.nw, -BIG)
         ubw = np.full(self.nw, BIG)
@@ -177,8 +193,10 @@ class GPMPC:
             ubw[k * nz + NX:k * nz + NX + NU] = self.vehicle.rotor_thrust_max_N
             lbw[k * nz + NX + NU] = 0.0
         self._lbw, self._ubw, self._nz = lbw, ubw, nz
-        qp_data = ca.Function("qp_data", [w, p], [H, grad, A, G, x_hat])
-        self.qp_data = qp_data
+        # the QP in dw as the solver takes it; the bounds on dx_0 come in feedback()
+        qp_data = ca.Function("qp_data", [w, *params], [
+            H, ca.densify(grad), A, ca.densify(-G * eq - BIG * (1 - eq)), ca.densify(-G),
+            (lbw - w)[NX:], (ubw - w)[NX:]])
         Hs, As = ca.Sparsity(H.sparsity()), ca.Sparsity(A.sparsity())
         opts = {"error_on_fail": False}
         if s.qp_solver == "qrqp":
@@ -193,19 +211,52 @@ class GPMPC:
                                   "max_iter": 40 * s.qp_max_iter, "polish": True},
                          "warm_start_primal": True})
         self.qp = ca.conic("qp", s.qp_solver, {"h": Hs, "a": As}, opts)
-        self._eq_mask = eq_mask
-        self._nlp = {"x": w, "p": p, "f": 0.5 * ca.dot(r, r) + lin, "g": G}
+        self._eq_mask = eq.astype(bool)
+        self._nlp = {"x": w, "p": ca.vertcat(*params), "f": 0.5 * ca.dot(r, r) + lin, "g": G}
         self._ipopt: Optional[ca.Function] = None
         # the dynamics defect of a candidate step, to accept or reject it
-        self.defect = ca.Function("defect", [w, p], [ca.norm_inf(G[np.flatnonzero(eq_mask)])])
+        defect = ca.Function("defect", [w, *params],
+                             [ca.norm_inf(G[np.flatnonzero(self._eq_mask)])])
+        self._interpreted = {"qp_data": qp_data, "defect": defect}
+        self.qp_data, self.defect = qp_data, defect
+        self._corridor_dm: Optional[tuple[np.ndarray, ca.DM]] = None
+        self._gp_dm = ca.DM(self.gp_parameters)
+
+    def use_compiled(self, cache: "SolverCache", build: bool = True) -> bool:
+        """Evaluate the QP data and the defect by their compiled twins from ``cache``
+        (compiling them first if ``build``; see kinojgm_onboard/compiled.py). Both forms
+        compute the same numbers. Returns whether the compiled ones are now in use. Safe to call
+        from another thread while ticks run: each tick reads the functions once."""
+        found = cache.build(list(self._interpreted.values())) if build else \
+            cache.load(list(self._interpreted.values()))
+        if found is not None:
+            self.compiled = found
+            self.qp_data, self.defect = found.functions["qp_data"], found.functions["defect"]
+        return found is not None
+
+    def set_gp(self, gp: GPResidual) -> None:
+        """Swap in a refitted GP (no rebuild: its numbers are OCP parameters). It may have
+        at most ``gp_inducing`` points per output."""
+        if self.gp is None:
+            raise ValueError(f"mpc.model is {self.s.model}: it has no GP term")
+        self.gp_parameters = gp.parameters(self.gp_inducing)
+        self._gp_dm = ca.DM(self.gp_parameters)
+        self.gp = gp
 
     # ------------------------------------------------------------ running
-    def pack(self, x_hat: np.ndarray, xref: np.ndarray, e_f: np.ndarray,
-             corridor: Corridor) -> np.ndarray:
-        """Parameters: x_hat (13,), xref (N + 1, 13), e_f (3,), corridor A (N+1, K, 3), b."""
+    # Numbers cross into CasADi once: numpy -> DM converts element by element (0.09 ms for
+    # the corridor's 1,344 numbers), so the RTI's data stay DMs from prepare() to
+    # feedback(), and the corridor and the GP are converted only when they change.
+    # (CasADi's zero-copy FunctionBuffer is no way round: with the hpipm plugin its
+    # second evaluation returns a wrong step.)
+    def _params(self, xref: np.ndarray, e_f: np.ndarray, corridor: Corridor) -> list:
+        """The OCP's parameters as DMs: xref (N + 1, 13), e_f (3,), the corridor."""
+        flat = np.concatenate([np.ascontiguousarray(corridor.A.transpose(0, 2, 1)).ravel(),
+                               corridor.b.ravel()])
         # CasADi's vec() is column-major: stage k's (K, 3) block is A_k in Fortran order
-        cA = np.concatenate([A_k.flatten(order="F") for A_k in corridor.A])
-        return np.concatenate([x_hat, xref.reshape(-1), e_f, cA, corridor.b.reshape(-1)])
+        if self._corridor_dm is None or not np.array_equal(self._corridor_dm[0], flat):
+            self._corridor_dm = (flat, ca.DM(flat))
+        return [ca.DM(np.concatenate([xref.ravel(), e_f])), self._corridor_dm[1], self._gp_dm]
 
     def initial_guess(self, x_hat: np.ndarray, xref: np.ndarray) -> np.ndarray:
         w = np.zeros(self.nw)
@@ -251,15 +302,16 @@ class GPMPC:
             return reason
         x_pred, xref = np.asarray(x_pred, float), np.asarray(xref, float)
         corridor = corridor or Corridor.unconstrained(self.N + 1, self.K)
-        p = self.pack(x_pred, xref, np.asarray(e_f, float), corridor)
+        params = self._params(xref, np.asarray(e_f, float), corridor)
         w0 = self._shifted() if self._w is not None else self.initial_guess(x_pred, xref)
         w0[:NX] = x_pred
-        self._prepared = self._linearise(w0, p)
+        self._prepared = self._linearise(w0, params)
         return ""
 
-    def _linearise(self, w0: np.ndarray, p: np.ndarray) -> tuple:
-        """(w0, p, H, g, A, G): the Gauss-Newton QP at w0."""
-        return (w0, p, *self.qp_data(w0, p)[:4])
+    def _linearise(self, w0: np.ndarray, params: list) -> tuple:
+        """(w0, params, QP data): the Gauss-Newton QP at w0 (13,), as DMs."""
+        w0_dm = ca.DM(w0)
+        return (w0, w0_dm, params, self.qp_data(w0_dm, *params))
 
     @property
     def is_prepared(self) -> bool:
@@ -278,12 +330,12 @@ class GPMPC:
             return self._fallback(MPCStatus.REFUSED, reason)
         x_hat = np.asarray(x_hat, float)
         w_next, why = self._sqp_step(prepared, x_hat)
-        w0, p = prepared[0], prepared[1]
+        w0, params = prepared[0], prepared[2]
         if w_next is None and not np.array_equal(w0[:NX], x_hat):
             # linearised at a predicted state too far from the measured one: once more at it
             w0 = w0.copy()
             w0[:NX] = x_hat
-            w_next, why = self._sqp_step(self._linearise(w0, p), x_hat)
+            w_next, why = self._sqp_step(self._linearise(w0, params), x_hat)
         if w_next is None:
             return self._fallback(MPCStatus.SHIFTED, why)
         self._w = w_next
@@ -291,32 +343,24 @@ class GPMPC:
                        qp_iterations=int(self.qp.stats().get("iter_count", 0)))
 
     def _sqp_step(self, qp: tuple, x_hat: np.ndarray) -> tuple[Optional[np.ndarray], str]:
-        """The step of the linearised QP qp (from _linearise) with x_0 = x_hat, and "", or
-        None and why it is not taken (solver failure, a dynamics defect)."""
-        w0, p, H, g, A, G = qp
-        try:
-            w_next = self._qp_step(w0, H, g, A, G, x_hat)
-            defect = float(self.defect(w_next, p))
-        except RuntimeError as exc:
-            return None, f"QP solver failed: {exc}"
+        """One Gauss-Newton SQP step: the linearised QP qp (from _linearise) in
+        dw = w - w0 with x_0 = x_hat (13,), then w0 + dw; or None and why it is not taken
+        (solver failure, a dynamics defect)."""
+        w0, w0_dm, params, (H, g, A, lba, uba, lbx, ubx) = qp
+        dx0 = ca.DM(x_hat - w0[:NX])
+        # (The QP is called from here, not from inside one CasADi function: CasADi 3.8.2's
+        # hpipm plugin crashed when embedded in an MX graph, and runs fine called directly.)
+        sol = self.qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=ca.vertcat(dx0, lbx),
+                      ubx=ca.vertcat(dx0, ubx))
+        stats = self.qp.stats()
+        if not stats.get("success", False):
+            return None, f"QP solver failed: QP not solved ({stats.get('return_status', '?')})"
+        w_next = w0_dm + sol["x"]
+        defect = float(self.defect(w_next, *params))
+        w_next = w_next.full().ravel()
         if not np.all(np.isfinite(w_next)) or not np.isfinite(defect) or defect > MAX_DEFECT:
             return None, f"step rejected (dynamics defect {defect:.3g})"
         return w_next, ""
-
-    def _qp_step(self, w0: np.ndarray, H, g, A, G, x_hat: np.ndarray) -> np.ndarray:
-        """One Gauss-Newton SQP step from w0: the QP in dw = w - w0, then w0 + dw.
-
-        (The QP is called from here, not from inside one CasADi function: CasADi 3.8.2's
-        hpipm plugin crashed when embedded in an MX graph, and runs fine called directly.)
-        """
-        G = np.asarray(G).ravel()
-        lba = np.where(self._eq_mask, -G, -BIG)
-        lbx, ubx = self._lbw - w0, self._ubw - w0
-        lbx[:NX] = ubx[:NX] = x_hat - w0[:NX]                  # x_0 = x_hat
-        sol = self.qp(h=H, g=g, a=A, lba=lba, uba=-G, lbx=lbx, ubx=ubx)
-        if not self.qp.stats().get("success", False):
-            raise RuntimeError(f"QP not solved ({self.qp.stats().get('return_status', '?')})")
-        return w0 + np.asarray(sol["x"]).ravel()
 
     def solve_exact(self, x_hat: np.ndarray, xref: np.ndarray, e_f: np.ndarray,
                     corridor: Optional[Corridor] = None) -> tuple[np.ndarray, bool]:
@@ -329,7 +373,8 @@ class GPMPC:
                                     {"ipopt.print_level": 0, "print_time": False,
                                      "ipopt.sb": "yes", "ipopt.max_iter": 200})
         corridor = corridor or Corridor.unconstrained(self.N + 1, self.K)
-        p = self.pack(x_hat, xref, e_f, corridor)
+        p = ca.vertcat(*self._params(np.asarray(xref, float), np.asarray(e_f, float),
+                                     corridor))
         lbx, ubx = self._lbw.copy(), self._ubw.copy()
         lbx[:NX] = ubx[:NX] = x_hat
         lbg = np.where(self._eq_mask, 0.0, -BIG)

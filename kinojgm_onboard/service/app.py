@@ -35,6 +35,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from kinojgm_onboard.autonomy import Autonomy, Setpoint
 from kinojgm_onboard.config import G_MPS2, ServiceConfig
+from kinojgm_onboard.compiled import SolverCache
 from kinojgm_onboard.control.gp import GPResidual
 from kinojgm_onboard.estimation.force_observer import ForceObserver
 from kinojgm_onboard.estimation.force_source import ForceSource
@@ -60,6 +61,12 @@ SETPOINT_MAX_AGE_S = 0.25       # a setpoint this old is replaced by a level hov
 PREPARE_LEAD_S = 0.006          # the MPC's preparation runs this long before the next tick
 WINDOW = 2000                   # samples kept for the timing figures (ring buffers)
 MAV_LANDED_STATE_ON_GROUND = 1
+
+
+def solver_cache(cfg: ServiceConfig, config_dir: Path, niceness: int = 0) -> SolverCache:
+    """The compiled-solver cache of mpc.solver_cache_dir (relative to the config file)."""
+    d = cfg.mpc.solver_cache_dir
+    return SolverCache((config_dir / d) if d else None, niceness=niceness)
 
 
 def load_gp(cfg: ServiceConfig, config_dir: Path) -> Optional[GPResidual]:
@@ -100,6 +107,7 @@ class ServiceStats:
     error_sum_m: float = 0.0        # tracking error while flying: running sum, count, max
     error_n: int = 0
     error_max_m: float = 0.0
+    solver: str = "interpreted"     # the MPC's QP data: interpreted, or compiled (cached C)
 
     def summary(self) -> dict:
         period = np.asarray(self.period_ms, float)
@@ -109,7 +117,7 @@ class ServiceStats:
             "plan_errors": self.plan_errors, "missed_deadlines": self.missed_deadlines,
             "mpc_failures": self.mpc_failures, "plans": self.plans,
             "setpoints_sent": self.setpoints_sent, "zenoh_dropped": self.zenoh_dropped,
-            "goals_refused": self.goals_refused,
+            "goals_refused": self.goals_refused, "solver": self.solver,
             "tick_ms": {"median": percentile(self.tick_ms, 50),
                         "p99": percentile(self.tick_ms, 99),
                         "max": float(max(self.tick_ms)) if self.tick_ms else float("nan")},
@@ -172,6 +180,7 @@ class OnboardService:
         self._t_tick = -np.inf
         self._tick_running = False
         self._prepare_task: Optional[asyncio.Task] = None
+        self._solver_cache: Optional[SolverCache] = None
         self._route_missing_since: Optional[float] = None
         self._mpc_failures_in_row = 0
         self._hold_applied: Optional[np.ndarray] = None
@@ -196,6 +205,7 @@ class OnboardService:
         vmap = await loop.run_in_executor(self._plan_pool, self._build_map)
         self.autonomy = Autonomy(cfg, vmap, gp, np.random.default_rng(0),
                                  planner="kino_jss", clock=self._search_clock)
+        await self._load_solver(loop)
         await loop.run_in_executor(self._control_pool, self._warm_up)
         key = load_signing_key(self._path(cfg.link.signing_key_file)) \
             if cfg.link.signing_key_file else None
@@ -240,6 +250,40 @@ class OnboardService:
                 vmap.add_boxes(np.asarray(data["boxes"], float))
         vmap.esdf()
         return vmap
+
+    async def _load_solver(self, loop: asyncio.AbstractEventLoop) -> None:
+        """The compiled QP data from the cache (kinojgm_onboard/compiled.py); when missing, built
+        now (solver_build: startup) or in the background while the interpreted functions
+        fly (background). Without a compiler the interpreted ones fly on."""
+        mode, mpc = self.cfg.mpc.solver_build, self.autonomy.mpc
+        if mode == "off":
+            return
+        cache = solver_cache(self.cfg, self.dir, niceness=10 if mode == "background" else 0)
+        self._solver_cache = cache
+        if await loop.run_in_executor(self._control_pool, mpc.use_compiled, cache, False):
+            self._solver_ready(mpc)
+        elif mode == "startup":
+            self.notifier.notify("STATUS=compiling the MPC solver (once; cached)")
+            await self._build_solver(loop, cache)
+        else:
+            self._tasks.append(asyncio.create_task(self._build_solver(loop, cache),
+                                                   name="kinojgm-build-solver"))
+
+    async def _build_solver(self, loop: asyncio.AbstractEventLoop, cache: SolverCache) -> None:
+        mpc = self.autonomy.mpc
+        log.info("compiling the MPC solver into %s (once; the interpreter flies meanwhile)",
+                 cache.directory)
+        try:
+            await asyncio.to_thread(mpc.use_compiled, cache, True)
+        except (RuntimeError, OSError) as exc:
+            log.warning("the MPC stays interpreted: %s", exc)
+            return
+        self._solver_ready(mpc)
+
+    def _solver_ready(self, mpc) -> None:
+        self.stats.solver = "compiled"
+        log.info("MPC: compiled solver in use (%s, compiled in %.1f s)", mpc.compiled.path,
+                 mpc.compiled.compile_s)
 
     def _warm_up(self) -> None:
         m = self.cfg.mapping
@@ -294,6 +338,8 @@ class OnboardService:
             await self._hand_over()
         if self._prepare_task is not None:
             self._prepare_task.cancel()
+        if self._solver_cache is not None:
+            self._solver_cache.cancel()        # a compiler still running must not hold the exit
         for task in self._tasks:
             task.cancel()
         if self._tasks:

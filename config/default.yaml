@@ -72,6 +72,10 @@ planning:
     pyramid_layers: 2
     # checkOccupiedAround: a jump stops where an obstacle is this close beyond the clearance [0.0 .. 5.0]
     around_m: 0.45
+    # Kino-JSS's own heuristic weight (null: search.lambda_heu, Fast-Planner's 5) [0.0 .. 100.0]
+    lambda_heu: null
+    # checkOccupiedAround also looks where the node coasts in this many expansions [0.0 .. 10.0]
+    around_lookahead_steps: 1.0
     # longest jump, in expansions of max_tau_s [1 .. 1000]
     jump_max_steps: 12
     # JSSNeighbor: largest half-size of the forced-neighbour cuboid (Fig. 3) [0.1 .. 10.0]

@@ -89,6 +89,12 @@ class KinoJSSSettings:
                                      "pyramid)", lo=1, hi=4)
     around_m: float = setting(0.45, "checkOccupiedAround: a jump stops where an obstacle is "
                                     "this close beyond the clearance", lo=0.0, hi=5.0)
+    lambda_heu: Optional[float] = setting(None, "Kino-JSS's own heuristic weight (null: "
+                                                "search.lambda_heu, Fast-Planner's 5)", lo=0.0,
+                                          hi=100.0)
+    around_lookahead_steps: float = setting(1.0, "checkOccupiedAround also looks where the "
+                                                 "node coasts in this many expansions",
+                                            lo=0.0, hi=10.0)
     jump_max_steps: int = setting(12, "longest jump, in expansions of max_tau_s", lo=1, hi=1000)
     neighbour_offset_m: float = setting(0.8, "JSSNeighbor: largest half-size of the "
                                              "forced-neighbour cuboid (Fig. 3)", lo=0.1, hi=10.0)

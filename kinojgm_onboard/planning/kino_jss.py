@@ -96,6 +96,7 @@ class KinoJSS:
             kind=K.KIND_JSS, inputs=np.zeros((0, 3)), tilts=tilts, cuboid=cuboid,
             jss_amax=max(0.5 * settings.max_acc_mps2, settings.max_acc_mps2 - margin),
             fea_amax=settings.max_acc_mps2, around_m=jss.around_m,
+            around_lookahead=jss.around_lookahead_steps, lambda_heu=jss.lambda_heu,
             jump_steps=jss.jump_max_steps, pyramid_layers=jss.pyramid_layers,
             axis_to_goal=jss.pyramid_axis == "goal",
             noise_sigma=jss.force_noise_mps2, rng=rng)

@@ -83,6 +83,8 @@ class Expansion:
     jss_amax: float = 0.0           # Kino-JSS pyramid magnitude
     fea_amax: float = 0.0           # checkFea limit on |a - E_f|
     around_m: float = 0.0
+    around_lookahead: float = 1.0   # checkOccupiedAround looks this many steps ahead
+    lambda_heu: Optional[float] = None   # the heuristic's weight (None: the search's)
     jump_steps: int = 1
     pyramid_layers: int = 1
     axis_to_goal: bool = False
@@ -146,6 +148,9 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
     prm[K.P_GOAL_TOL], prm[K.P_CLEAR], prm[K.P_AROUND] = s.goal_tolerance_m, clearance_m, \
         exp.around_m
     prm[K.P_JSS_AMAX], prm[K.P_JUMP_STEPS] = exp.jss_amax, exp.jump_steps
+    prm[K.P_LOOKAHEAD] = exp.around_lookahead
+    if exp.lambda_heu is not None:
+        prm[K.P_LAMBDA] = exp.lambda_heu
     prm[K.P_LAYERS] = exp.pyramid_layers
     prm[K.P_AXIS_GOAL] = 1.0 if exp.axis_to_goal else 0.0
     prm[K.P_MAX_EXP] = int(s.max_expansions * budget_scale)

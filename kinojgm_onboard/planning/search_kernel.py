@@ -29,8 +29,8 @@ C_NODES, C_ACC, C_NB, C_HEAP, C_EXP, C_INS, C_JUMP, C_SEQ, C_BEST, C_GOALNODE = 
 # prm indices (float parameters)
 (P_VMAX, P_AMAX, P_TAU, P_INIT_TAU, P_WTIME, P_LAMBDA, P_KEYRES, P_STEP, P_SHOT_R,
  P_GOAL_TOL, P_CLEAR, P_AROUND, P_JSS_AMAX, P_JUMP_STEPS, P_LAYERS, P_MAX_EXP,
- P_FEA_AMAX, P_AXIS_GOAL, P_WHEU) = range(19)
-N_PRM = 19
+ P_FEA_AMAX, P_AXIS_GOAL, P_WHEU, P_LOOKAHEAD) = range(20)
+N_PRM = 20
 
 TIE_BREAKER = 1.0 + 1e-4
 MAX_SUCC = 160  # successors of one expansion at most (125 inputs; 9 layers + 2 + 26 jumps)
@@ -282,12 +282,13 @@ def frame(hx, hy, hz):
 @njit(cache=True, nogil=True)
 def occupied_around(esdf, mp, prm, p, v):
     """checkOccupiedAround (Alg. 2 line 6): an obstacle within clearance + around_m of the
-    node or of the points its next step coasts through."""
+    node or of the points it coasts through in its next P_LOOKAHEAD steps (every half
+    step)."""
     lim = prm[P_CLEAR] + prm[P_AROUND]
     tau = prm[P_TAU]
-    for s in (0.0, 0.5, 1.0):
-        if clearance(esdf, mp, p[0] + s * tau * v[0], p[1] + s * tau * v[1],
-                     p[2] + s * tau * v[2]) < lim:
+    for i in range(int(2 * prm[P_LOOKAHEAD]) + 1):
+        s = 0.5 * i * tau
+        if clearance(esdf, mp, p[0] + s * v[0], p[1] + s * v[1], p[2] + s * v[2]) < lim:
             return True
     return False
 

@@ -72,6 +72,8 @@ planning:
     pyramid_layers: 2
     # checkOccupiedAround: a jump stops where an obstacle is this close beyond the clearance [0.0 .. 5.0]
     around_m: 0.45
+    # the edge cost's acceleration: the thrust's a - E_f (what the wind helps is cheap) or the route's own a, as Kino-RS's
+    edge_cost: thrust
     # Kino-JSS's own heuristic weight (null: search.lambda_heu, Fast-Planner's 5) [0.0 .. 100.0]
     lambda_heu: null
     # checkOccupiedAround also looks where the node coasts in this many expansions [0.0 .. 10.0]

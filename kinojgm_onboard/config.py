@@ -89,6 +89,9 @@ class KinoJSSSettings:
                                      "pyramid)", lo=1, hi=4)
     around_m: float = setting(0.45, "checkOccupiedAround: a jump stops where an obstacle is "
                                     "this close beyond the clearance", lo=0.0, hi=5.0)
+    edge_cost: Literal["thrust", "kinematic"] = setting(
+        "thrust", "the edge cost's acceleration: the thrust's a - E_f (what the wind helps is "
+                  "cheap) or the route's own a, as Kino-RS's")
     lambda_heu: Optional[float] = setting(None, "Kino-JSS's own heuristic weight (null: "
                                                 "search.lambda_heu, Fast-Planner's 5)", lo=0.0,
                                           hi=100.0)

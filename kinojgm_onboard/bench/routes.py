@@ -7,7 +7,7 @@ heuristic code. A trial succeeds only when the route reaches the goal and, sampl
 10 ms (the final one-shot included), keeps the vehicle radius from every true pillar,
 stays in the map and within the velocity and acceleration limits. Planning time is wall
 time of ``plan()`` (the map and its distance field are built beforehand, as a mapping
-thread would); control cost is the integral of |a|^2 dt.
+thread would); control cost is the integral of |a|^2 dt; "route s" is the route's duration.
 
 --cases FILE runs an external set instead: an .npz with ``boxes`` (maps, M, 6),
 ``starts`` and ``goals`` (maps, K, 3), ``size`` (3) and ``origin`` (3).
@@ -139,6 +139,7 @@ def run(cases_by_density: dict[int, list[Case]], planners: list[RoutePlanner],
                             "pair": k, "time_ms": elapsed * 1e3, "success": ok,
                             "status": result.status.value, "why": "" if ok else why,
                             "ctrl_cost": cost, "expansions": result.expansions,
+                            "duration_s": result.route.duration_s if ok else None,
                             "insertions": result.insertions, "route": result.route})
                         bar.update(1)
     rows = []
@@ -151,6 +152,7 @@ def run(cases_by_density: dict[int, list[Case]], planners: list[RoutePlanner],
             rows.append({
                 "planner": planner.name, "obstacles": density, "n": len(rec),
                 "time_ms": _stats(times), "ctrl_cost": _stats(costs),
+                "duration_s": _stats(np.array([r["duration_s"] for r in rec if r["success"]])),
                 "success_rate": float(np.mean([r["success"] for r in rec])) if rec else 0.0,
                 "expansions_mean": float(np.mean([r["expansions"] for r in rec])),
                 "insertions_mean": float(np.mean([r["insertions"] for r in rec])),
@@ -215,9 +217,11 @@ def _table(rows: list[dict]) -> str:
     body = [[r["obstacles"], r["planner"], r["n"], f(r["time_ms"]["mean"]), f(r["time_ms"]["std"]),
              f(r["time_ms"]["max"]), f(r["ctrl_cost"]["mean"]), f(r["ctrl_cost"]["std"]),
              f(r["ctrl_cost"]["max"]), f"{100 * r['success_rate']:.1f}%",
-             f"{r['expansions_mean']:.0f}", f"{r['insertions_mean']:.0f}"] for r in rows]
+             f(r["duration_s"]["mean"]), f"{r['expansions_mean']:.0f}",
+             f"{r['insertions_mean']:.0f}"] for r in rows]
     return format_table(["obstacles", "planner", "n", "time mean ms", "std", "max",
-                         "ctrl cost mean", "std", "max", "success", "expanded", "inserted"], body)
+                         "ctrl cost mean", "std", "max", "success", "route s", "expanded",
+                         "inserted"], body)
 
 
 def _plot(directory: str, records: list[dict], cases_by_density: dict[int, list[Case]],

@@ -97,6 +97,7 @@ class KinoJSS:
             jss_amax=max(0.5 * settings.max_acc_mps2, settings.max_acc_mps2 - margin),
             fea_amax=settings.max_acc_mps2, around_m=jss.around_m,
             around_lookahead=jss.around_lookahead_steps, lambda_heu=jss.lambda_heu,
+            thrust_cost=jss.edge_cost == "thrust",
             jump_steps=jss.jump_max_steps, pyramid_layers=jss.pyramid_layers,
             axis_to_goal=jss.pyramid_axis == "goal",
             noise_sigma=jss.force_noise_mps2, rng=rng)

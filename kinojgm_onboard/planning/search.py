@@ -85,6 +85,7 @@ class Expansion:
     around_m: float = 0.0
     around_lookahead: float = 1.0   # checkOccupiedAround looks this many steps ahead
     lambda_heu: Optional[float] = None   # the heuristic's weight (None: the search's)
+    thrust_cost: bool = True        # Kino-JSS edge cost |a - E_f|^2 (False: |a|^2)
     jump_steps: int = 1
     pyramid_layers: int = 1
     axis_to_goal: bool = False
@@ -157,7 +158,9 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
     prm[K.P_FEA_AMAX] = exp.fea_amax or s.max_acc_mps2
     # the time weight the heuristic sees: holding against E_f costs |E_f|^2 every second
     # of a Kino-JSS edge (its cost is the thrust's |m|^2 = |a - E_f|^2), so time costs more
-    prm[K.P_WHEU] = s.w_time + (float(e_f @ e_f) if exp.use_force else 0.0)
+    thrust_cost = exp.use_force and exp.thrust_cost
+    prm[K.P_COST_EF] = 1.0 if thrust_cost else 0.0
+    prm[K.P_WHEU] = s.w_time + (float(e_f @ e_f) if thrust_cost else 0.0)
 
     arrays = _store(INITIAL_NODES, INITIAL_NODES * max(2, exp.jump_steps),
                     INITIAL_NODES * 8)

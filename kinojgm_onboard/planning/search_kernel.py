@@ -29,8 +29,8 @@ C_NODES, C_ACC, C_NB, C_HEAP, C_EXP, C_INS, C_JUMP, C_SEQ, C_BEST, C_GOALNODE = 
 # prm indices (float parameters)
 (P_VMAX, P_AMAX, P_TAU, P_INIT_TAU, P_WTIME, P_LAMBDA, P_KEYRES, P_STEP, P_SHOT_R,
  P_GOAL_TOL, P_CLEAR, P_AROUND, P_JSS_AMAX, P_JUMP_STEPS, P_LAYERS, P_MAX_EXP,
- P_FEA_AMAX, P_AXIS_GOAL, P_WHEU, P_LOOKAHEAD) = range(20)
-N_PRM = 20
+ P_FEA_AMAX, P_AXIS_GOAL, P_WHEU, P_LOOKAHEAD, P_COST_EF) = range(21)
+N_PRM = 21
 
 TIE_BREAKER = 1.0 + 1e-4
 MAX_SUCC = 160  # successors of one expansion at most (125 inputs; 9 layers + 2 + 26 jumps)
@@ -414,8 +414,9 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
                 break
             p[:] = p1
             v[:] = v1
-            cost += ((a[0] - efc[0]) ** 2 + (a[1] - efc[1]) ** 2 + (a[2] - efc[2]) ** 2 +
-                     prm[P_WTIME]) * tau
+            c = prm[P_COST_EF]         # 1: the thrust's |a - E_f|^2; 0: the route's |a|^2
+            cost += ((a[0] - c * efc[0]) ** 2 + (a[1] - c * efc[1]) ** 2 +
+                     (a[2] - c * efc[2]) ** 2 + prm[P_WTIME]) * tau
             pieces[step, :] = a
             around = occupied_around(esdf, mp, prm, p, v)
             dgoal = math.sqrt((p[0] - goal[0]) ** 2 + (p[1] - goal[1]) ** 2 +

@@ -54,7 +54,17 @@ module sets it up. The choices the paper leaves open:
   near an obstacle carries forced neighbours too.
 
 Edge cost and heuristic are Kino-RS's: (|m|^2 + w_time) tau per step and the OBVP
-heuristic weighted by lambda_heu.
+heuristic weighted by lambda_heu (edge_cost: kinematic puts the route's |a|^2 there
+instead, as Kino-RS does).
+
+Route duration, measured (`bench routes`, 100 cases per density): with Fast-Planner's
+heuristic weight 5, Kino-JSS's routes take 23.8 / 18.0 / 17.3 s at 499 / 249 / 149
+pillars against Kino-RS's 18.1 / 15.1 / 14.4 s (docs/bench/routes.json). Greedy at that
+weight, a jump that meets a pillar brakes more often than it swerves. Kino-JSS's own
+weight 2 (lambda_heu) with checkOccupiedAround looking two expansions ahead
+(around_lookahead_steps) gives 19.0 / 15.8 / 15.5 s at a lower control cost (36.9 / 22.8
+/ 19.4 against 51.9 / 29.9 / 25.0), but takes 84 ms at 499 pillars (3.9x) with 97 %
+success (docs/bench/routes_jss_lambda2_lookahead2.json), so the defaults stay.
 """
 
 from __future__ import annotations

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from typing import Callable, Optional, Protocol
 
 import numpy as np
+import numba
 from numba import types
 from numba.typed import Dict
 
@@ -189,7 +190,7 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
         noise = (exp.rng.normal(0.0, exp.noise_sigma, (CHUNK, 3))
                  if exp.noise_sigma > 0 and exp.rng is not None else np.zeros((CHUNK, 3)))
         st = (*arrays, cnt, closed, open_index, taus)
-        status = K.run(st, esdf, mp, dims, prm, exp.kind, goal, e_f, exp.inputs, init_acc,
+        status = _run(st, esdf, mp, dims, prm, exp.kind, goal, e_f, exp.inputs, init_acc,
                        moving, exp.tilts, exp.cuboid, noise, CHUNK, coef, tshot)
         if status == K.MEMORY:
             arrays = _grow(arrays)
@@ -218,24 +219,55 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
 
 
 def _route(problem, e_f, node, P, V, PAR, A0, AN, ACC, taus, shot) -> KinoRoute:
-    chain = []
-    while node >= 0:
-        chain.append(node)
-        node = int(PAR[node])
-    chain.reverse()
-    coefs, durations = [], []
-    for n in chain[1:]:
-        parent = int(PAR[n])
-        p, v = P[parent].copy(), V[parent].copy()
-        for i in range(int(A0[n]), int(A0[n] + AN[n])):
-            a, tau = ACC[i], float(taus[i])
-            coefs.append(constant_acc_coef(p, v, a))
-            durations.append(tau)
-            p, v = p + v * tau + 0.5 * a * tau * tau, v + a * tau
+    size = 64
+    while True:
+        coefs, durations = np.empty((size + 1, 4, 3)), np.empty(size + 1)
+        n = _route_pieces(node, P, V, PAR, A0, AN, ACC, taus, coefs, durations)
+        if n >= 0:
+            break
+        size *= 4
     if shot is not None:
-        coefs.append(shot[0])
-        durations.append(shot[1])
-    if not coefs:
-        coefs.append(constant_acc_coef(P[chain[0]], V[chain[0]], np.zeros(3)))
-        durations.append(1e-3)
-    return KinoRoute(problem.t0_s, np.array(coefs), np.array(durations, float), e_f.copy())
+        coefs[n], durations[n] = shot
+        n += 1
+    if n == 0:
+        coefs[0] = constant_acc_coef(P[0], V[0], np.zeros(3))
+        durations[0], n = 1e-3, 1
+    return KinoRoute(problem.t0_s, coefs[:n].copy(), durations[:n].copy(), e_f.copy())
+
+
+class _EntryPoint:
+    """A numba function called straight through its compiled entry point.
+
+    numba's dispatcher types every argument on every call: 0.13 ms for run()'s, as long as
+    a whole small search's kernel. The first call goes through the dispatcher (which
+    compiles or loads the cache); later calls whose argument types match it (Python
+    types, array dtypes, dimensions and contiguity) skip the typing. A memo only: the
+    results are the dispatcher's.
+    """
+
+    def __init__(self, dispatcher) -> None:
+        self.dispatcher = dispatcher
+        self._key: Optional[tuple] = None
+        self._entry = None
+
+    def __call__(self, *args):
+        key = _type_key(args)
+        if key == self._key:
+            return self._entry(*args)
+        out = self.dispatcher(*args)
+        sig = tuple(numba.typeof(a) for a in args)
+        if sig in self.dispatcher.overloads:
+            self._key, self._entry = key, self.dispatcher.overloads[sig].entry_point
+        return out
+
+
+def _type_key(a):
+    if isinstance(a, np.ndarray):
+        return (a.dtype.num, a.ndim, a.flags.c_contiguous)
+    if isinstance(a, tuple):
+        return tuple(_type_key(x) for x in a)
+    return type(a)
+
+
+_run = _EntryPoint(K.run)
+_route_pieces = _EntryPoint(K.route_pieces)

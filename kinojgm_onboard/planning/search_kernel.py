@@ -480,3 +480,37 @@ def run(st, esdf, mp, dims, prm, kind, goal, e_f, inputs, init_acc, moving_start
         if done >= chunk:
             return RUNNING
     return NO_PATH
+
+
+@njit(cache=True, nogil=True)
+def route_pieces(node, P, V, PAR, A0, AN, ACC, taus, coefs, durations):
+    """The route to ``node``: the constant-acceleration cubic of every jump step from the
+    start, into coefs (n, 4, 3) and durations (n,); returns n (-1: the arrays are short)."""
+    chain = np.empty(PAR.shape[0], np.int64)
+    m = 0
+    while node >= 0:
+        chain[m] = node
+        m += 1
+        node = PAR[node]
+    n = 0
+    for c in range(m - 2, -1, -1):                 # from the start's first child on
+        child = chain[c]
+        parent = PAR[child]
+        px, py, pz = P[parent, 0], P[parent, 1], P[parent, 2]
+        vx, vy, vz = V[parent, 0], V[parent, 1], V[parent, 2]
+        for i in range(A0[child], A0[child] + AN[child]):
+            if n >= coefs.shape[0]:
+                return -1
+            ax, ay, az, tau = ACC[i, 0], ACC[i, 1], ACC[i, 2], taus[i]
+            coefs[n, 0, 0], coefs[n, 0, 1], coefs[n, 0, 2] = px, py, pz
+            coefs[n, 1, 0], coefs[n, 1, 1], coefs[n, 1, 2] = vx, vy, vz
+            coefs[n, 2, 0], coefs[n, 2, 1], coefs[n, 2, 2] = 0.5 * ax, 0.5 * ay, 0.5 * az
+            coefs[n, 3, :] = 0.0
+            durations[n] = tau
+            px, py, pz = (px + vx * tau + 0.5 * ax * tau * tau,
+                          py + vy * tau + 0.5 * ay * tau * tau,
+                          pz + vz * tau + 0.5 * az * tau * tau)
+            vx, vy, vz = vx + ax * tau, vy + ay * tau, vz + az * tau
+            n += 1
+    return n
+

@@ -89,6 +89,24 @@ def test_obvp_heuristic_never_overestimates_a_brute_force_search():
         assert t_star >= t_min - 1e-9
 
 
+def test_the_closed_form_quartic_finds_the_heuristics_real_roots():
+    """The OBVP heuristic's stationary times (Ferrari's method) are numpy's real roots of
+    the same quartic, over start states from a few mm to 100 m from the goal."""
+    rng = np.random.default_rng(5)
+    out = np.empty(4)
+    for _ in range(2000):
+        dp = rng.normal(0, 10 ** rng.uniform(-3, 2), 3)
+        v0 = rng.normal(0, 2, 3) * (rng.random() > 0.1)
+        w = 10.0
+        p, q, r = -4 * v0 @ v0 / w, 24 * v0 @ dp / w, -36 * dp @ dp / w
+        ref = np.roots([1.0, 0.0, p, q, r])
+        ref = np.sort(ref[np.abs(ref.imag) <= 1e-6 * (1 + np.abs(ref))].real)
+        mine = np.sort(out[:search_kernel.depressed_quartic_roots(p, q, r, out)])
+        positive = ref[ref > 1e-6 * (1 + np.abs(ref).max())]
+        for t in positive:                    # every positive stationary time is found
+            assert np.min(np.abs(mine - t)) <= 1e-6 * (1 + t)
+
+
 @pytest.mark.parametrize("planner", _planners(), ids=lambda p: p.name)
 def test_bad_input_gives_a_clear_result_not_a_hang(forest, planner):
     world, vmap = forest

@@ -70,9 +70,66 @@ def edge_clear(esdf, mp, p, v, a, tau, clear_m, step_m):
         t += max(c - clear_m, step_m) / vb
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _largest_cubic_root(a, b, c):
+    """The largest real root of m^3 + a m^2 + b m + c (Cardano / the trigonometric form),
+    polished by two Newton steps."""
+    P = b - a * a / 3.0
+    Q = 2.0 * a * a * a / 27.0 - a * b / 3.0 + c
+    disc = 0.25 * Q * Q + P * P * P / 27.0
+    if disc >= 0.0:
+        sq = math.sqrt(disc)
+        u, w = -0.5 * Q + sq, -0.5 * Q - sq
+        y = math.copysign(abs(u) ** (1.0 / 3.0), u) + math.copysign(abs(w) ** (1.0 / 3.0), w)
+    else:                                       # three real roots: the largest
+        rho = math.sqrt(-P / 3.0)
+        arg = max(-1.0, min(1.0, -0.5 * Q / (rho * rho * rho)))
+        y = 2.0 * rho * math.cos(math.acos(arg) / 3.0)
+    m = y - a / 3.0
+    for _ in range(2):
+        f = ((m + a) * m + b) * m + c
+        df = (3.0 * m + 2.0 * a) * m + b
+        if df != 0.0:
+            m -= f / df
+    return m
+
+
+@njit(cache=True, nogil=True)
+def depressed_quartic_roots(p, q, r, out):
+    """Real roots of T^4 + p T^2 + q T + r into out (4,), by Ferrari's method; returns how
+    many. (np.linalg.eigvals on the companion matrix took 5.5 us per heuristic, a third of
+    Kino-JSS's time at 499 pillars and more of Kino-RS's; this is closed form.)"""
+    n = 0
+    m = _largest_cubic_root(p, 0.25 * p * p - r, -0.125 * q * q)
+    if m <= 1e-12 * (1.0 + abs(p) + abs(r)):    # q ~ 0: T^4 + p T^2 + r, in u = T^2
+        d = p * p - 4.0 * r
+        if d < 0.0:
+            return 0
+        for u in (0.5 * (-p + math.sqrt(d)), 0.5 * (-p - math.sqrt(d))):
+            if u >= 0.0:
+                out[n] = math.sqrt(u)
+                out[n + 1] = -math.sqrt(u)
+                n += 2
+        return n
+    s = math.sqrt(2.0 * m)
+    for sign in (1.0, -1.0):                    # T^2 -+ s T + (p / 2 + m +- q / (2 s))
+        b = -sign * s
+        c0 = 0.5 * p + m + sign * q / (2.0 * s)
+        d = b * b - 4.0 * c0
+        if d >= 0.0:
+            sq = math.sqrt(d)
+            out[n] = 0.5 * (-b + sq)
+            out[n + 1] = 0.5 * (-b - sq)
+            n += 2
+    return n
+
+
 @njit(cache=True, nogil=True)
 def obvp(dpx, dpy, dpz, v0x, v0y, v0z, w_time, v_max):
-    """Closed-form OBVP heuristic to (goal, v = 0): (cost, optimal time). See kinodynamic.py."""
+    """Closed-form OBVP heuristic to (goal, v = 0): (cost, optimal time). See kinodynamic.py.
+
+    J(T) = -c1 / (3 T^3) - c2 / (2 T^2) - c3 / T + w T is least where T >= t_bar (the
+    velocity limit's bound) at t_bar or at a root of J'(T) T^4 / w, a depressed quartic."""
     c1 = -36.0 * (dpx * dpx + dpy * dpy + dpz * dpz)
     c2 = 24.0 * (v0x * dpx + v0y * dpy + v0z * dpz)
     c3 = -4.0 * (v0x * v0x + v0y * v0y + v0z * v0z)
@@ -80,17 +137,11 @@ def obvp(dpx, dpy, dpz, v0x, v0y, v0z, w_time, v_max):
     best_t = t_bar
     best = -c1 / (3 * t_bar ** 3) - c2 / (2 * t_bar ** 2) - c3 / t_bar + w_time * t_bar
     if w_time > 0:
-        comp = np.zeros((4, 4))
-        comp[1, 0] = 1.0
-        comp[2, 1] = 1.0
-        comp[3, 2] = 1.0
-        comp[0, 3] = -c1 / w_time
-        comp[1, 3] = -c2 / w_time
-        comp[2, 3] = -c3 / w_time
-        roots = np.linalg.eigvals(comp.astype(np.complex128))
-        for r in roots:
-            if abs(r.imag) < 1e-8 and r.real >= t_bar:
-                t = r.real
+        roots = np.empty(4)
+        n = depressed_quartic_roots(c3 / w_time, c2 / w_time, c1 / w_time, roots)
+        for i in range(n):
+            t = roots[i]
+            if t >= t_bar:
                 c = -c1 / (3 * t ** 3) - c2 / (2 * t ** 2) - c3 / t + w_time * t
                 if c < best:
                     best, best_t = c, t

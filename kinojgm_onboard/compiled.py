@@ -7,8 +7,8 @@ parameters, so new routes and GP refits never recompile. A library is written un
 temporary name and renamed, so two processes compiling at once cannot leave a torn file.
 
 Measured for the GP-MPC's QP data (20 stages, a 20-point GP, 3.3 MB of C): gcc -O1 took
-16 s, -O2 26 s, and both evaluate in 0.20 ms against 0.44 ms for CasADi's SX virtual
-machine, so -O1.
+16 s and -O2 26 s for the same speed, so -O1; compiled, they evaluate in 0.09 ms against
+0.36 ms in CasADi's SX virtual machine.
 """
 
 from __future__ import annotations

@@ -37,6 +37,7 @@ from kinojgm_onboard.autonomy import Autonomy, Setpoint
 from kinojgm_onboard.config import G_MPS2, ServiceConfig
 from kinojgm_onboard.compiled import SolverCache
 from kinojgm_onboard.control.gp import GPResidual
+from kinojgm_onboard.control.mpc import GPMPC
 from kinojgm_onboard.estimation.force_observer import ForceObserver
 from kinojgm_onboard.estimation.force_source import ForceSource
 from kinojgm_onboard.link.codec import (CommandAckEvent, GcsCommandEvent, GoalEvent,
@@ -252,9 +253,9 @@ class OnboardService:
         return vmap
 
     async def _load_solver(self, loop: asyncio.AbstractEventLoop) -> None:
-        """The compiled QP data from the cache (kinojgm_onboard/compiled.py); when missing, built
-        now (solver_build: startup) or in the background while the interpreted functions
-        fly (background). Without a compiler the interpreted ones fly on."""
+        """The MPC's compiled QP data from the cache (kinojgm_onboard/compiled.py); when
+        missing, built now (solver_build: startup) or in the background while the
+        interpreted functions fly (background). Without a compiler those fly on."""
         mode, mpc = self.cfg.mpc.solver_build, self.autonomy.mpc
         if mode == "off":
             return
@@ -280,7 +281,7 @@ class OnboardService:
             return
         self._solver_ready(mpc)
 
-    def _solver_ready(self, mpc) -> None:
+    def _solver_ready(self, mpc: GPMPC) -> None:
         self.stats.solver = "compiled"
         log.info("MPC: compiled solver in use (%s, compiled in %.1f s)", mpc.compiled.path,
                  mpc.compiled.compile_s)

@@ -30,7 +30,8 @@ from tqdm import tqdm
 from kinojgm_onboard.autonomy import Autonomy
 from kinojgm_onboard.bench.mpc import train_gp
 from kinojgm_onboard.bench.report import format_table, write_json
-from kinojgm_onboard.config import ServiceConfig, VehicleParams
+from kinojgm_onboard.bench.routes import with_overrides
+from kinojgm_onboard.config import PlanningSettings, ServiceConfig, VehicleParams
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from sitl.config import DisturbanceSettings, SensorSettings, SimConfig, WorldSettings
 from sitl.vehicle import SimVehicle
@@ -45,13 +46,15 @@ TICK_S = 0.05
 
 
 def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
-           limit_s: float, margin_m: float) -> dict:
+           limit_s: float, margin_m: float,
+           planning: Optional[PlanningSettings] = None) -> dict:
     planner, model = METHODS[method]
     cfg = ServiceConfig()
+    planning = planning or cfg.planning
     cfg = dataclasses.replace(
         cfg, mpc=dataclasses.replace(cfg.mpc, model=model),
-        planning=dataclasses.replace(cfg.planning, search=dataclasses.replace(
-            cfg.planning.search, margin_m=margin_m)))
+        planning=dataclasses.replace(planning, search=dataclasses.replace(
+            planning.search, margin_m=margin_m)))
     sim = SimVehicle(SimConfig(
         world=WorldSettings(obstacles=obstacles, seed=seed, start_W_m=tuple(start),
                             goal_W_m=tuple(goal)),
@@ -105,7 +108,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json")
     p.add_argument("--plot")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a planning setting for every method, as bench routes' "
+                        "--set (e.g. kino_jss.lambda_heu=2)")
     args = p.parse_args(argv)
+    planning = with_overrides(PlanningSettings(), args.set)
     n = 3 if args.quick else args.flights
     vehicle = VehicleParams()
     gp, _ = train_gp(vehicle, args.quick, args.seed)
@@ -118,7 +125,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             for method in METHODS:
                 for seed, start, goal in cases:
                     records.append(flight(method, dist, args.obstacles, seed, start, goal, gp,
-                                          args.limit, args.margin))
+                                          args.limit, args.margin, planning))
                     bar.update(1)
     results = []
     for dist in DISTURBANCES:
@@ -142,7 +149,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if args.json:
         write_json(args.json, {"obstacles": args.obstacles, "margin_m": args.margin,
                                "limit_s": args.limit, "gp_inducing": gp.inducing,
-                               "results": results,
+                               "overrides": args.set, "results": results,
                                "flights": [{k: v for k, v in r.items()
                                             if k not in ("path", "boxes")} for r in records]})
         print(f"wrote {args.json}")

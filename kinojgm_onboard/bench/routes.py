@@ -256,7 +256,7 @@ def _plot(directory: str, records: list[dict], cases_by_density: dict[int, list[
             plt.close(fig)
 
 
-def _with_overrides(planning: PlanningSettings, items: Sequence[str]) -> PlanningSettings:
+def with_overrides(planning: PlanningSettings, items: Sequence[str]) -> PlanningSettings:
     """planning with KEY=VALUE overrides, validated like a config file."""
     data: dict = {}
     for item in items:
@@ -293,7 +293,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                         "search.max_time_s=2 (YAML values; keys as in config/default.yaml "
                         "under planning)")
     args = p.parse_args(argv)
-    planning = _with_overrides(PlanningSettings(), args.set)
+    planning = with_overrides(PlanningSettings(), args.set)
     vehicle = VehicleParams()
     clearance = vehicle.radius_m + planning.search.margin_m
     planners = [KinoJSS(planning.search, planning.kino_jss, clearance,

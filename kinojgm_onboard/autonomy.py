@@ -107,6 +107,7 @@ class Autonomy:
         self.mpc = GPMPC(config.vehicle, config.mpc, gp)
         self.goal: Optional[np.ndarray] = None
         self.hold_W_m: Optional[np.ndarray] = None    # with no goal: hold here (None: at x)
+        self._hold_where_stopping = False             # the next tick holds where x is
         self._yaw_W: Optional[float] = None           # the reference's last heading
         self._budget_failures = 0                     # consecutive start searches out of budget
         self.state = AutonomyState()
@@ -140,7 +141,7 @@ class Autonomy:
     def set_goal(self, goal_W_m: np.ndarray) -> None:
         with self._lock:
             self.goal = np.asarray(goal_W_m, float)
-            self.hold_W_m = None
+            self.hold_W_m, self._hold_where_stopping = None, False
             self.state.route = self.state.next_route = None
             self._next_plan_s = -np.inf
 
@@ -149,6 +150,7 @@ class Autonomy:
         with self._lock:
             self.goal = None
             self.hold_W_m = None if p_W_m is None else np.asarray(p_W_m, float).copy()
+            self._hold_where_stopping = False
             self.state.route = self.state.next_route = None
             self.state.local = None
             self.state.committed = None
@@ -282,10 +284,10 @@ class Autonomy:
             st.events.append((t_s, f"route dropped: found {late_s:.2f} s after the point "
                                    "it starts from"))
             route = None
+        if route is not None:            # a route to fly: no hold point is left behind
+            self.hold_W_m, self._hold_where_stopping = None, False
         if req.kind == "start":
             st.route = route
-            if route is not None:
-                self.hold_W_m = None
             if route is None:
                 self._next_plan_s = t_s + self.plan_retry_s
             return
@@ -304,8 +306,13 @@ class Autonomy:
             st.route = self._braking_route(t_s, p, v, req.base.e_f_W_mps2)
             st.next_route = None
             st.local = None
-            if st.route is None:                      # braking would hit something: hold
-                self.hold_W_m = p
+            if st.route is None:
+                # braking straight would hit something: hold where the vehicle is at the
+                # next tick, so the MPC brakes as hard as it can there. (Holding the
+                # reference's point p instead pulled a vehicle that lagged its route
+                # towards the obstacle ahead: a loop-back flight sped up to 4-5 m/s and
+                # touched a pillar.)
+                self._hold_where_stopping = True
             st.events.append((t_s, "route blocked and no new one: stopping"))
             self._next_plan_s = t_s + self.plan_retry_s
             return
@@ -460,6 +467,8 @@ class Autonomy:
         e_f = np.asarray(e_f, float)
         with self._lock:
             self._take_over(t_s)
+            if self._hold_where_stopping and self.state.route is None:
+                self.hold_W_m, self._hold_where_stopping = x[0:3].copy(), False
             route, nxt = self.state.route, self.state.next_route
             key = self._inputs_key(route, nxt)
         prepared, self._prepared_for = self._prepared_for, None

@@ -167,3 +167,40 @@ def test_a_blocked_route_with_no_successor_brakes_from_the_reference_without_a_l
         speeds.append(float(np.linalg.norm(sim.v_W_mps)))
     assert max(speeds) < speed0 + 0.3                  # no lunge
     assert speeds[-1] < 0.3                            # at rest
+
+
+def test_a_blocked_stop_with_no_clear_braking_path_holds_where_the_vehicle_is():
+    """No successor and even braking straight would hit something: the vehicle holds the
+    point where it is at the next tick (not the reference's point ahead, which pulled a
+    lagging vehicle towards the obstacle), and a route found later clears that hold."""
+    sim, auto = _nmpc_in_free_space()
+    auto.set_goal(np.array([15.0, 0.0, 1.0]))
+    for _ in range(60):
+        sp = auto.step(sim.t_s, sim.xs[:13].copy(), np.zeros(3))
+        sim.set_attitude_target(sp.q_WB, sp.thrust, w_B_radps=sp.w_B_radps)
+        sim.advance(sim.t_s + 0.05)
+    route, t = auto.state.route, sim.t_s
+    p_ref, v_ref, _ = (arr[0] for arr in route.state_at(np.array([t - route.t0_s])))
+    ahead = p_ref + 1.2 * v_ref / np.linalg.norm(v_ref)      # a wall inside the stop
+    auto.vmap.add_boxes(np.concatenate([ahead - [0.2, 3.0, 3.0], ahead + [0.2, 3.0, 3.0]]))
+    auto.vmap.esdf()
+    p, v, a = (arr[0] for arr in route.state_at(np.array([t + 0.3 - route.t0_s])))
+    auto.accept(t, PlanRequest("from_committed", t + 0.3, p, v, a, np.zeros(3), auto.goal,
+                               route, blocked=True), None)
+    assert auto.state.route is None and auto.hold_W_m is None
+    x = sim.xs[:13].copy()
+    speed0 = float(np.linalg.norm(x[3:6]))
+    auto.control(sim.t_s, x, np.zeros(3))
+    assert auto.hold_W_m == pytest.approx(x[0:3])           # where the vehicle was
+    speeds = []
+    for _ in range(40):
+        sp = auto.control(sim.t_s, sim.xs[:13].copy(), np.zeros(3))
+        sim.set_attitude_target(sp.q_WB, sp.thrust, w_B_radps=sp.w_B_radps)
+        sim.advance(sim.t_s + 0.05)
+        speeds.append(float(np.linalg.norm(sim.v_W_mps)))
+    assert max(speeds) <= speed0 + 0.1 and speeds[-1] < 0.3
+    assert sim.collisions == 0
+    req = PlanRequest("start", sim.t_s, sim.p_W_m.copy(), sim.v_W_mps.copy(), None,
+                      np.zeros(3), auto.goal, None)
+    auto.accept(sim.t_s, req, dataclasses.replace(route, t0_s=sim.t_s))   # any route found
+    assert auto.state.route is not None and auto.hold_W_m is None

@@ -159,3 +159,25 @@ def test_kino_jss_searches_with_vertical_tilts_where_the_flat_pyramid_runs_out()
     ok, why = check_route(result.route, case.goals[0], case, RADIUS, SETTINGS.max_vel_mps,
                           SETTINGS.max_acc_mps2)
     assert ok, why
+
+
+def test_a_long_route_is_rebuilt_piece_by_piece_with_its_one_shot():
+    """The route from the search's node store: every jump step's cubic, continuous in
+    position and velocity, then the one-shot; more pieces than the first buffer holds."""
+    from kinojgm_onboard.planning.search import SearchProblem, _route
+    n_steps, tau = 70, 0.5
+    P, V = np.zeros((2, 3)), np.zeros((2, 3))
+    V[0] = [1.0, 0.0, 0.0]
+    PAR, A0, AN = np.array([-1, 0]), np.array([0, 0]), np.array([0, n_steps])
+    ACC = np.tile([0.2, -0.1, 0.0], (n_steps, 1))
+    taus = np.full(n_steps, tau)
+    shot = (np.zeros((4, 3)), 1.5)
+    route = _route(SearchProblem(P[0], V[0], np.ones(3)), np.zeros(3), 1, P, V, PAR, A0, AN,
+                   ACC, taus, shot)
+    assert len(route.durations_s) == n_steps + 1
+    assert route.duration_s == pytest.approx(n_steps * tau + 1.5)
+    t = tau * np.arange(n_steps + 1)
+    p, v, _ = route.state_at(t[:-1])
+    a = ACC[0]
+    assert p == pytest.approx(V[0] * t[:-1, None] + 0.5 * a * t[:-1, None] ** 2)
+    assert v == pytest.approx(V[0] + a * t[:-1, None])

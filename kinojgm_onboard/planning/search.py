@@ -222,7 +222,8 @@ def _route(problem, e_f, node, P, V, PAR, A0, AN, ACC, taus, shot) -> KinoRoute:
     size = 64
     while True:
         coefs, durations = np.empty((size + 1, 4, 3)), np.empty(size + 1)
-        n = _route_pieces(node, P, V, PAR, A0, AN, ACC, taus, coefs, durations)
+        # the jump steps into the first ``size`` rows; the last is the one-shot's
+        n = _route_pieces(node, P, V, PAR, A0, AN, ACC, taus, coefs[:size], durations[:size])
         if n >= 0:
             break
         size *= 4

@@ -122,6 +122,7 @@ def test_mavsdk_ground_station_sees_the_vehicle_arm_fly_and_land(tmp_path):
     assert len(streams["mpc"][-1]["pred_p_W_m"]) == 21
     assert all(s["failsafe"] == "none" for s in streams["state"])
     assert streams["health"][-1]["zenoh_dropped"] >= 3
+    assert streams["health"][-1]["solver"] == "compiled"          # built before READY
 
 
 def test_without_zenoh_the_service_flies_on_a_prior_map(tmp_path):

@@ -788,4 +788,5 @@ class OnboardService:
                                "zenoh_dropped": self.stats.zenoh_dropped,
                                "codec": vars(self.codec.stats),
                                "battery_pct_V": self.battery,
-                               "plan_status": auto.state.last_plan_status})
+                               "plan_status": auto.state.last_plan_status,
+                               "solver": self.stats.solver})

@@ -313,7 +313,9 @@ class Autonomy:
                 # towards the obstacle ahead: a loop-back flight sped up to 4-5 m/s and
                 # touched a pillar.)
                 self._hold_where_stopping = True
-            st.events.append((t_s, "route blocked and no new one: stopping"))
+            how = (f"braking from {np.round(p, 2).tolist()} at {np.round(v, 2).tolist()} m/s"
+                   if st.route is not None else "braking blocked: holding where it is")
+            st.events.append((t_s, f"route blocked and no new one: stopping ({how})"))
             self._next_plan_s = t_s + self.plan_retry_s
             return
         if st.next_route is None and st.route is not None and st.plan_failures and \
@@ -469,6 +471,8 @@ class Autonomy:
             self._take_over(t_s)
             if self._hold_where_stopping and self.state.route is None:
                 self.hold_W_m, self._hold_where_stopping = x[0:3].copy(), False
+                self.state.events.append((t_s, f"holding at {np.round(x[0:3], 2).tolist()}, "
+                                               f"{np.linalg.norm(x[3:6]):.2f} m/s"))
             route, nxt = self.state.route, self.state.next_route
             key = self._inputs_key(route, nxt)
         prepared, self._prepared_for = self._prepared_for, None

@@ -29,6 +29,8 @@ def test_the_unit_is_a_hardened_notify_service_running_the_cli(capsys):
     assert [p[1:] for p in pre] == [["check-config", argv[3]],
                                     ["build-solver", "--config", argv[3]]]
     assert "KINOJGM_CACHE_DIR" in UNIT.read_text()
+    # a machine without a C compiler still starts the service (it flies interpreted)
+    assert pre[1][0].startswith("-/") and not pre[0][0].startswith("-")
     assert cli.main(["check-config", str(Path(__file__).resolve().parents[1] / "config" /
                                          "default.yaml")]) == 0
     assert "OK" in capsys.readouterr().out

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 import numpy as np
+import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # runnable as a plain script from a checkout
@@ -216,8 +217,7 @@ class Loopback:
             "mission": {"gp_model_file": str((ROOT / "config" / "gp_sitl.npz").resolve())},
             "mapping": {"prior_file": str(self.world_file) if self.prior_map else None},
             "planning": {"search": {"margin_m": 0.2}}}
-        for section, values in self.service_settings.items():
-            settings.setdefault(section, {}).update(values)
+        _merge(settings, self.service_settings)
         self.config_file.write_text(json.dumps(settings))
         return self.config_file
 
@@ -255,10 +255,34 @@ class Loopback:
                 print(f"--- last lines of the {name} log ---", *lines[-LOG_TAIL:], sep="\n")
 
 
+def _merge(into: dict, extra: dict) -> None:
+    """Nested settings merged into ``into`` (a key of ``extra`` wins, sections merge)."""
+    for key, value in extra.items():
+        if isinstance(value, dict) and isinstance(into.get(key), dict):
+            _merge(into[key], value)
+        else:
+            into[key] = value
+
+
+def _settings_from(items: Sequence[str]) -> dict:
+    """--set KEY=VALUE items as nested settings (the service validates them)."""
+    out: dict = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--set expects KEY=VALUE, got {item!r}")
+        *parents, leaf = key.split(".")
+        node = out
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = yaml.safe_load(value)
+    return out
+
+
 def fly(args: argparse.Namespace, seed: int, workdir: Path) -> dict:
     """One loop-back flight; returns its summary."""
     rig = Loopback(workdir, seed, args.obstacles, args.wind, args.serial, args.prior_map,
-                   args.model)
+                   args.model, service_settings=_settings_from(args.set))
     listener = None
     rig.start()
     try:
@@ -409,6 +433,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--timeout", type=float, default=90.0, help="seconds to reach the goal")
     p.add_argument("--plot", default="out/flight.png")
     p.add_argument("--json")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a service setting for the flight, e.g. planning.search.max_vel_mps=2 "
+                        "(keys as in config/default.yaml, YAML values)")
     args = p.parse_args(argv)
     workdir = Path(tempfile.mkdtemp(prefix="kinojgm-run-"))
     results = []

@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from loopback_cases import OBSTACLES, SEED, check_flight, short_goal
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -27,3 +28,17 @@ def test_the_loopback_flight_script_reaches_its_goal_and_reports(tmp_path):
         assert summary[key] is not None, key
     assert summary["machine"] and summary["commit"]
     assert "latency_p99_ms" in proc.stdout and out_png.stat().st_size > 10_000
+
+
+def test_set_flags_become_nested_settings_merged_into_the_flights_config():
+    from sitl.run import _merge, _settings_from
+    extra = _settings_from(["planning.search.max_vel_mps=2", "mpc.model=nmpc",
+                            "zenoh.listen=[tcp/127.0.0.1:7447]"])
+    base = {"planning": {"search": {"margin_m": 0.2}}, "mpc": {"model": "gp_mpc",
+                                                                "solver_build": "startup"}}
+    _merge(base, extra)
+    assert base == {"planning": {"search": {"margin_m": 0.2, "max_vel_mps": 2}},
+                    "mpc": {"model": "nmpc", "solver_build": "startup"},
+                    "zenoh": {"listen": ["tcp/127.0.0.1:7447"]}}
+    with pytest.raises(SystemExit, match="KEY=VALUE"):
+        _settings_from(["no-equals-sign"])

@@ -62,9 +62,16 @@ class SolverCache:
         self.niceness = niceness     # > 0: the compiler runs under nice (a flying service)
         self._compiler_proc: Optional[subprocess.Popen] = None
         self._cancelled = False
+        self._last_source: Optional[tuple] = None   # (functions, (key, source))
 
     def _source(self, functions: Sequence[ca.Function]) -> tuple[str, str]:
-        """(key, C source) of the library holding ``functions``."""
+        """(key, C source) of the library holding ``functions``, generated once for the
+        same functions (the service loads, then builds on a miss: 0.27 s each for the
+        GP-MPC's)."""
+        last = self._last_source
+        if last is not None and len(last[0]) == len(functions) and \
+                all(a is b for a, b in zip(last[0], functions)):
+            return last[1]
         cg = ca.CodeGenerator("kinojgm_solver.c", {"with_header": False})
         for f in functions:
             cg.add(f)
@@ -73,7 +80,8 @@ class SolverCache:
         for part in (source, ca.__version__, self.compiler, *CFLAGS):
             digest.update(part.encode())
             digest.update(b"\0")
-        return digest.hexdigest()[:24], source
+        self._last_source = (tuple(functions), (digest.hexdigest()[:24], source))
+        return self._last_source[1]
 
     def path_of(self, key: str) -> Path:
         return self.directory / f"kinojgm_{key}.so"

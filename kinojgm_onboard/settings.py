@@ -29,6 +29,22 @@ class ConfigError(ValueError):
         super().__init__(f"{source}: {key_path or '<root>'}: {message}")
 
 
+def mapping_from_assignments(items: typing.Sequence[str], source: str = "--set") -> dict:
+    """Command-line KEY=VALUE items (dotted keys, YAML values) as a nested mapping, for
+    from_mapping or a config file; ConfigError names an item without '='."""
+    out: dict = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise ConfigError(source, "", f"expects KEY=VALUE, got {item!r}")
+        *parents, leaf = key.split(".")
+        node = out
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = yaml.safe_load(value)
+    return out
+
+
 def setting(default: Any, doc: str, *, lo: float | None = None, hi: float | None = None,
             length: int | None = None) -> Any:
     """A dataclass field with its documentation and valid range [lo, hi]."""

@@ -29,7 +29,6 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 import numpy as np
-import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # runnable as a plain script from a checkout
@@ -38,6 +37,7 @@ if str(ROOT) not in sys.path:  # runnable as a plain script from a checkout
 from pymavlink import mavutil  # noqa: E402
 
 from kinojgm_onboard.frames import enu_to_ned, ned_to_enu  # noqa: E402
+from kinojgm_onboard.settings import ConfigError, mapping_from_assignments  # noqa: E402
 from sitl.world import load_world  # noqa: E402
 
 SERVICE_COMPONENT = 191
@@ -266,17 +266,10 @@ def _merge(into: dict, extra: dict) -> None:
 
 def _settings_from(items: Sequence[str]) -> dict:
     """--set KEY=VALUE items as nested settings (the service validates them)."""
-    out: dict = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise SystemExit(f"--set expects KEY=VALUE, got {item!r}")
-        *parents, leaf = key.split(".")
-        node = out
-        for part in parents:
-            node = node.setdefault(part, {})
-        node[leaf] = yaml.safe_load(value)
-    return out
+    try:
+        return mapping_from_assignments(items)
+    except ConfigError as exc:
+        raise SystemExit(str(exc)) from exc
 
 
 def fly(args: argparse.Namespace, seed: int, workdir: Path) -> dict:

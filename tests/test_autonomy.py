@@ -135,16 +135,26 @@ def test_a_prepared_tick_is_not_used_once_the_hold_point_moves():
     assert pred[-1, 0] > here[0] + 0.3                 # heading for the new point
 
 
+def _fly(sim: SimVehicle, auto: Autonomy, ticks: int, plan: bool = True) -> list[float]:
+    """Ticks of the core (with its searches, or the control tick alone) flying the SITL in
+    calm air; the vehicle's speed after each (m/s)."""
+    speeds = []
+    for _ in range(ticks):
+        tick = auto.step if plan else auto.control
+        sp = tick(sim.t_s, sim.xs[:13].copy(), np.zeros(3))
+        sim.set_attitude_target(sp.q_WB, sp.thrust, w_B_radps=sp.w_B_radps)
+        sim.advance(sim.t_s + 0.05)
+        speeds.append(float(np.linalg.norm(sim.v_W_mps)))
+    return speeds
+
+
 def test_a_blocked_route_with_no_successor_brakes_from_the_reference_without_a_lunge():
     """FASTER's stop: the route is blocked ahead and no new one is found. The reference
     brakes from where it is to rest (continuous, within max_acc), and the vehicle slows
     down instead of lunging for a still point ahead."""
     sim, auto = _nmpc_in_free_space()
     auto.set_goal(np.array([15.0, 0.0, 1.0]))
-    for _ in range(60):                                # 3 s: up to speed on its route
-        sp = auto.step(sim.t_s, sim.xs[:13].copy(), np.zeros(3))
-        sim.set_attitude_target(sp.q_WB, sp.thrust, w_B_radps=sp.w_B_radps)
-        sim.advance(sim.t_s + 0.05)
+    _fly(sim, auto, 60)                                # 3 s: up to speed on its route
     route, t = auto.state.route, sim.t_s
     p, v, a = (arr[0] for arr in route.state_at(np.array([t + 0.3 - route.t0_s])))
     speed0 = float(np.linalg.norm(sim.v_W_mps))
@@ -159,12 +169,7 @@ def test_a_blocked_route_with_no_successor_brakes_from_the_reference_without_a_l
     _, _, v_end, a_all = brake.sample(0.05)
     assert np.abs(v_end[-1]).max() < 1e-9
     assert np.abs(a_all).max() <= auto.cfg.planning.search.max_acc_mps2 + 1e-9
-    speeds = []
-    for _ in range(40):
-        sp = auto.control(sim.t_s, sim.xs[:13].copy(), np.zeros(3))
-        sim.set_attitude_target(sp.q_WB, sp.thrust, w_B_radps=sp.w_B_radps)
-        sim.advance(sim.t_s + 0.05)
-        speeds.append(float(np.linalg.norm(sim.v_W_mps)))
+    speeds = _fly(sim, auto, 40, plan=False)
     assert max(speeds) < speed0 + 0.3                  # no lunge
     assert speeds[-1] < 0.3                            # at rest
 
@@ -175,10 +180,7 @@ def test_a_blocked_stop_with_no_clear_braking_path_holds_where_the_vehicle_is():
     lagging vehicle towards the obstacle), and a route found later clears that hold."""
     sim, auto = _nmpc_in_free_space()
     auto.set_goal(np.array([15.0, 0.0, 1.0]))
-    for _ in range(60):
-        sp = auto.step(sim.t_s, sim.xs[:13].copy(), np.zeros(3))
-        sim.set_attitude_target(sp.q_WB, sp.thrust, w_B_radps=sp.w_B_radps)
-        sim.advance(sim.t_s + 0.05)
+    _fly(sim, auto, 60)                                # 3 s: up to speed on its route
     route, t = auto.state.route, sim.t_s
     p_ref, v_ref, _ = (arr[0] for arr in route.state_at(np.array([t - route.t0_s])))
     ahead = p_ref + 1.2 * v_ref / np.linalg.norm(v_ref)      # a wall inside the stop
@@ -192,12 +194,7 @@ def test_a_blocked_stop_with_no_clear_braking_path_holds_where_the_vehicle_is():
     speed0 = float(np.linalg.norm(x[3:6]))
     auto.control(sim.t_s, x, np.zeros(3))
     assert auto.hold_W_m == pytest.approx(x[0:3])           # where the vehicle was
-    speeds = []
-    for _ in range(40):
-        sp = auto.control(sim.t_s, sim.xs[:13].copy(), np.zeros(3))
-        sim.set_attitude_target(sp.q_WB, sp.thrust, w_B_radps=sp.w_B_radps)
-        sim.advance(sim.t_s + 0.05)
-        speeds.append(float(np.linalg.norm(sim.v_W_mps)))
+    speeds = _fly(sim, auto, 40, plan=False)
     assert max(speeds) <= speed0 + 0.1 and speeds[-1] < 0.3
     assert sim.collisions == 0
     req = PlanRequest("start", sim.t_s, sim.p_W_m.copy(), sim.v_W_mps.copy(), None,

@@ -22,7 +22,6 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 import numpy as np
-import yaml
 from tqdm import tqdm
 
 from kinojgm_onboard.bench.report import format_table, write_json
@@ -32,7 +31,7 @@ from kinojgm_onboard.planning.kino_jss import KinoJSS
 from kinojgm_onboard.planning.kino_rs import KinoRS
 from kinojgm_onboard.planning.route import KinoRoute
 from kinojgm_onboard.planning.search import RoutePlanner, SearchProblem, SearchStatus
-from kinojgm_onboard.settings import ConfigError, from_mapping
+from kinojgm_onboard.settings import ConfigError, from_mapping, mapping_from_assignments
 from sitl.world import box_signed_distance, random_forest
 
 SIZE = np.array([40.0, 40.0, 5.0])
@@ -258,20 +257,10 @@ def _plot(directory: str, records: list[dict], cases_by_density: dict[int, list[
 
 def with_overrides(planning: PlanningSettings, items: Sequence[str]) -> PlanningSettings:
     """planning with KEY=VALUE overrides, validated like a config file."""
-    data: dict = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise SystemExit(f"--set expects KEY=VALUE, got {item!r}")
-        node = data
-        *parents, leaf = key.split(".")
-        for part in parents:
-            node = node.setdefault(part, {})
-        node[leaf] = yaml.safe_load(value)
-    if not data:
-        return planning
     try:
-        return from_mapping(PlanningSettings, data, source="--set", path="planning")
+        data = mapping_from_assignments(items)
+        return from_mapping(PlanningSettings, data, source="--set", path="planning") \
+            if data else planning
     except ConfigError as exc:
         raise SystemExit(str(exc)) from exc
 

@@ -6,9 +6,9 @@ GP's size) gives a new file; the reference, the corridor, e_f and the GP's numbe
 parameters, so new routes and GP refits never recompile. A library is written under a
 temporary name and renamed, so two processes compiling at once cannot leave a torn file.
 
-Measured for the GP-MPC's QP data (20 stages, a 20-point GP, 3.3 MB of C): gcc -O1 took
-16 s and -O2 26 s for the same speed, so -O1; compiled, they evaluate in 0.09 ms against
-0.36 ms in CasADi's SX virtual machine.
+The GP-MPC's QP data (20 stages, a 20-point GP) are 3.6 MB of C; `bench mpc` records
+their compile time (solver.compile_s in docs/bench/mpc.json), and `--interpreted` runs the
+same benchmark without them. -O1: -O2 compiled longer for no faster code in a trial.
 """
 
 from __future__ import annotations

@@ -99,7 +99,7 @@ mpc:
   horizon: 20
   # interval Ts [0.005 .. 0.5]
   dt_s: 0.05
-  # QP solver of the real-time iteration (all ship in the casadi wheel; hpipm exploits the stage structure)
+  # QP solver of the real-time iteration: HPIPM (it ships in the casadi wheel), called directly on the stage-structured QP (control/hpipm.py)
   qp_solver: hpipm
   # HPIPM's preset (iterations and tolerances). speed is a little faster (docs/bench/mpc_hpipm_speed.json), but one loop-back flight in seven with it fell while every step reported success (cause not isolated)
   hpipm_mode: robust

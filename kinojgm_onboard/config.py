@@ -132,9 +132,9 @@ class MPCSettings:
                   "('Wu'); nominal: neither")
     horizon: int = setting(20, "shooting intervals N", lo=2, hi=200)
     dt_s: float = setting(0.05, "interval Ts", lo=0.005, hi=0.5)
-    qp_solver: Literal["hpipm", "qrqp", "osqp"] = setting(
-        "hpipm", "QP solver of the real-time iteration (all ship in the casadi wheel; hpipm "
-                 "exploits the stage structure)")
+    qp_solver: Literal["hpipm"] = setting(
+        "hpipm", "QP solver of the real-time iteration: HPIPM (it ships in the casadi wheel), "
+                 "called directly on the stage-structured QP (control/hpipm.py)")
     hpipm_mode: Literal["speed_abs", "speed", "balance", "robust"] = setting(
         "robust", "HPIPM's preset (iterations and tolerances). speed is a little faster "
                   "(docs/bench/mpc_hpipm_speed.json), but one loop-back flight in seven with "

@@ -1,7 +1,8 @@
 """GP-MPC: the paper's Eq. 7 over the full model of Eq. 1, by real-time iteration.
 
 Optimal control problem, N intervals of Ts (multiple shooting):
-  min  sum_k |x_k - xref_k|^2_Q + |u_k - u_hover|^2_R + rho (s_k + s_k^2 / 100) + |x_N - xref_N|^2_QN
+  min  sum_k 1/2 |x_k - xref_k|^2_Q + 1/2 |u_k - u_hover|^2_R + rho (s_k + s_k^2 / 200)
+       + 1/2 |x_N - xref_N|^2_QN
   s.t. x_{k+1} = f_RK4(x_k, u_k, e_f) + B_d g(v_k)   Eq. 2 / Eq. 3 (g: the GP mean, Eq. 6)
        x_0 = x_hat                                  the estimate
        T_min <= u_k <= T_max                        rotor thrusts
@@ -10,9 +11,10 @@ The ``model`` setting picks KinoJGM's GP-MPC (e_f and g), the 'Wu' NMPC (e_f onl
 nominal MPC (neither).
 
 Real-time iteration: each tick makes one Gauss-Newton SQP step from the previous solution
-shifted by one interval, as acados does. One CasADi function returns the step's whole QP
-(Hessian J^T J, gradient J^T r, linearised dynamics and corridor, in the stage-wise block
-structure), which the QP solver (HPIPM by default, structure-exploiting) then solves.
+shifted by one interval, as acados does. One CasADi function (``ocp_qp``: one stage's
+linearisation mapped over the horizon) writes the step's QP in HPIPM's stage-wise form
+straight into the buffers HPIPM solves from (control/hpipm.py); the Gauss-Newton Hessian
+of this cost is constant and diagonal, so only the dynamics, gradients and bounds change.
 That function and the defect check run compiled to C when use_compiled() is given a cache
 (kinojgm_onboard/compiled.py); the reference, e_f, the corridor and the GP's numbers are
 its parameters, so neither a new route nor a GP refit (set_gp) recompiles. A step whose
@@ -25,17 +27,19 @@ Frames: ENU/FLU. Inputs are validated; arrays carry their shapes in the docstrin
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Optional
 
 import casadi as ca
 import numpy as np
 
+from kinojgm_onboard.compiled import InterpretedCall, NativeCall
 from kinojgm_onboard.config import G_MPS2, MPCSettings, VehicleParams
 from kinojgm_onboard.control.gp import GPResidual
+from kinojgm_onboard.control.hpipm import STATUS, HpipmOcpQp, OcpQpDims
 from kinojgm_onboard.model import NU, NX, dynamics
 
-if TYPE_CHECKING:                     # the cache does I/O; the core only takes one
+if TYPE_CHECKING:                     # the cache does I/O; the core is only given one
     from kinojgm_onboard.compiled import CompiledSet, SolverCache
 
 BIG = 1e6
@@ -65,7 +69,8 @@ class MPCOutput:
 
 @dataclass(frozen=True)
 class Corridor:
-    """Per-stage half-spaces A p <= b: A (N + 1, K, 3), b (N + 1, K)."""
+    """Per-stage half-spaces A p <= b: A (N + 1, K, 3), b (N + 1, K). Not changed once
+    made: the MPC recognises a corridor it has already loaded by identity."""
 
     A: np.ndarray
     b: np.ndarray
@@ -104,8 +109,9 @@ class GPMPC:
                               else np.zeros(0))
         self.hover_rotor_N = vehicle.mass_kg * G_MPS2 / 4.0
         self._build()
-        self._w: Optional[np.ndarray] = None
-        self._prepared: Optional[tuple] = None     # _linearise() of prepare()
+        self._w: Optional[np.ndarray] = None       # the last solution
+        self._prepared = False                     # prepare() filled the QP's buffers
+        self.qp_iterations = 0                     # of the last QP
         self.compiled: Optional["CompiledSet"] = None  # set by use_compiled()
 
     # ------------------------------------------------------------ building
@@ -142,96 +148,145 @@ class GPMPC:
     def _build(self) -> None:
         s, N, K = self.s, self.N, self.K
         F = self.discrete_dynamics()
-        nz = NX + NU + 1                              # per stage: x, u, slack
-        self.nw = N * nz + NX
-        w = ca.SX.sym("w", self.nw)
-        xs = [w[k * nz:k * nz + NX] for k in range(N)] + [w[N * nz:N * nz + NX]]
-        us = [w[k * nz + NX:k * nz + NX + NU] for k in range(N)]
-        ss = [w[k * nz + NX + NU] for k in range(N)]
-        # parameters in three groups, by how often they change: the reference and e_f
-        # (every tick), the corridor (with the route), the GP's numbers (with a refit)
-        xref = ca.SX.sym("xref", NX, N + 1)
-        e_f = ca.SX.sym("e_f", 3)
-        cA = ca.SX.sym("cA", K * 3, N + 1)
-        cb = ca.SX.sym("cb", K, N + 1)
-        theta = ca.SX.sym("gp", len(self.gp_parameters))
-        params = [ca.vertcat(ca.vec(xref), e_f), ca.vertcat(ca.vec(cA), ca.vec(cb)), theta]
+        nu = NU + 1                                   # per stage: rotor thrusts, slack
+        nz = NX + nu
+        self.nw, self._nz = N * nz + NX, nz
+        n_gp = len(self.gp_parameters)
+        # one stage of Eq. 3, linearised (Gauss-Newton: the dynamics' Jacobians), as one
+        # function mapped over the horizon: small C, the same loop acados runs
+        x, xn = ca.SX.sym("x", NX), ca.SX.sym("xn", NX)
+        u, e_f = ca.SX.sym("u", nu), ca.SX.sym("e_f", 3)
+        theta = ca.SX.sym("gp", n_gp)
         stage = [e_f, theta] if self.gp is not None else [e_f]
+        f = F(x, u[:NU], *stage)
+        lin = ca.Function("stage_lin", [x, u, xn, *stage], [
+            ca.densify(ca.jacobian(f, x)), ca.densify(ca.jacobian(f, u)), f - xn])
+        gap = ca.Function("stage_gap", [x, u, xn, *stage], [f - xn])
+        shared = list(range(3, 3 + len(stage)))          # e_f and the GP: one per horizon
+        lin_n = lin.map("stage_lin_n", "serial", N, shared, [])
+        gap_n = gap.map("stage_gap_n", "serial", N, shared, [])
+        # the decision vector w = [x_0, u_0, s_0, ..., x_{N-1}, u_{N-1}, s_{N-1}, x_N] and
+        # the parameters, in three groups by how often they change: the reference and e_f
+        # (every tick), the corridor (with the route), the GP's numbers (with a refit)
+        w = ca.MX.sym("w", self.nw)
+        p_tick = ca.MX.sym("p_tick", NX * (N + 1) + 3)
+        p_corr = ca.MX.sym("p_corr", 4 * K * (N + 1))
+        p_gp = ca.MX.sym("p_gp", n_gp)
+        W = ca.reshape(w[:N * nz], nz, N)
+        X, U, x_N = W[:NX, :], W[NX:, :], w[N * nz:]
+        X_next = ca.horzcat(X[:, 1:], x_N)
+        xref = ca.reshape(p_tick[:NX * (N + 1)], NX, N + 1)
+        e_f_mx = p_tick[NX * (N + 1):]
+        stage_mx = [e_f_mx, p_gp] if self.gp is not None else [e_f_mx]
+        A, B, b = lin_n(X, U, X_next, *stage_mx)
+        # the cost's Gauss-Newton Hessian is constant and diagonal (set once, below); its
+        # gradient at w:  Q (x_k - xref_k), R (u_k - u_hover), rho + rho s_k / 100
         qd = np.concatenate([[s.weight_position] * 3, [s.weight_velocity] * 3,
                              [s.weight_attitude] * 4, [s.weight_rates] * 3])
-        sq, sqN = np.sqrt(qd), np.sqrt(qd * s.terminal_scale)
-        sr = np.sqrt(s.weight_thrust)
-        res, lin = [], 0
-        for k in range(N):
-            res += [sq * (xs[k] - xref[:, k]), sr * (us[k] - self.hover_rotor_N),
-                    np.sqrt(0.01 * s.slack_weight) * ss[k]]
-            lin += s.slack_weight * ss[k]
-        res.append(sqN * (xs[N] - xref[:, N]))
-        r = ca.vertcat(*res)
-        # rows stage by stage (the block structure a structure-exploiting QP solver such as
-        # HPIPM expects): the dynamics k -> k + 1 (A x_k + B u_k - x_{k+1}), then stage k's
-        # corridor on x_k and its slack s_k; x_0 is fixed by bounds
-        rows, is_eq = [], []
-        for k in range(N):
-            rows.append(F(xs[k], us[k], *stage) - xs[k + 1])
-            is_eq += [True] * NX
-            if k > 0:
-                A_k = ca.reshape(cA[:, k], K, 3)
-                rows.append(ca.mtimes(A_k, xs[k][0:3]) - cb[:, k] - ss[k])
-                is_eq += [False] * K
-        J = ca.jacobian(r, w)
-        H = ca.mtimes(J.T, J)                      # Gauss-Newton Hessian, full symmetric
-        grad = ca.mtimes(J.T, r) + ca.gradient(lin, w)
-        G = ca.vertcat(*rows)
-        A = ca.jacobian(G, w)
-        eq = np.array(is_eq, float)
-        # bounds on w: thrusts and slack; the step is in dw = w_new - w
-        lbw = np.full(self.nw, -BIG)
-        ubw = np.full(self.nw, BIG)
-        for k in range(N):
-            lbw[k * nz + NX:k * nz + NX + NU] = self.vehicle.rotor_thrust_min_N
-            ubw[k * nz + NX:k * nz + NX + NU] = self.vehicle.rotor_thrust_max_N
-            lbw[k * nz + NX + NU] = 0.0
-        self._lbw, self._ubw, self._nz = lbw, ubw, nz
-        # the QP in dw as the solver takes it; the bounds on dx_0 come in feedback()
-        qp_data = ca.Function("qp_data", [w, *params], [
-            H, ca.densify(grad), A, ca.densify(-G * eq - BIG * (1 - eq)), ca.densify(-G),
-            (lbw - w)[NX:], (ubw - w)[NX:]])
-        Hs, As = ca.Sparsity(H.sparsity()), ca.Sparsity(A.sparsity())
-        opts = {"error_on_fail": False}
-        if s.qp_solver == "qrqp":
-            opts.update({"print_iter": False, "print_header": False, "print_info": False,
-                         "max_iter": s.qp_max_iter})
-        elif s.qp_solver == "hpipm":
-            opts.update({"N": N, "nx": [NX] * (N + 1), "nu": [NU + 1] * N + [0],
-                         "ng": [0] + [K] * (N - 1) + [0], "hpipm": {"iter_max": s.qp_max_iter,
-                                                                "mode": s.hpipm_mode}})
-        elif s.qp_solver == "osqp":
-            opts.update({"osqp": {"verbose": False, "eps_abs": 1e-5, "eps_rel": 1e-5,
-                                  "max_iter": 40 * s.qp_max_iter, "polish": True},
-                         "warm_start_primal": True})
-        self.qp = ca.conic("qp", s.qp_solver, {"h": Hs, "a": As}, opts)
-        self._eq_mask = eq.astype(bool)
-        self._nlp = {"x": w, "p": ca.vertcat(*params), "f": 0.5 * ca.dot(r, r) + lin, "g": G}
-        self._ipopt: Optional[ca.Function] = None
+        q = ca.horzcat(ca.repmat(ca.DM(qd), 1, N) * (X - xref[:, :N]),
+                       qd * s.terminal_scale * (x_N - xref[:, N]))
+        rho = s.slack_weight
+        r = ca.vertcat(s.weight_thrust * (U[:NU, :] - self.hover_rotor_N),
+                       rho + 0.01 * rho * U[NU, :])
+        # bounds on the step du: rotor thrusts, and the slack's s >= 0 (no upper bound)
+        veh = self.vehicle
+        lbu = ca.vertcat(veh.rotor_thrust_min_N - U[:NU, :], -U[NU, :])
+        ubu = ca.vertcat(veh.rotor_thrust_max_N - U[:NU, :], ca.MX.zeros(1, N))
+        # Eq. 7's corridor at stages 1..N-1, soft: A_k p_k <= b_k + s_k, linearised as
+        # [A_k 0] dx_k - ds_k <= b_k + s_k - A_k p_k
+        cA = ca.reshape(p_corr[:3 * K * (N + 1)], 3 * K, N + 1)
+        cb = ca.reshape(p_corr[3 * K * (N + 1):], K, N + 1)
+        Ap = sum(cA[j * K:(j + 1) * K, 1:N] * ca.repmat(X[j, 1:N], K, 1) for j in range(3))
+        ug = cb[:, 1:N] + ca.repmat(U[NU, 1:N], K, 1) - Ap
+        params = [p_tick, p_corr] + ([p_gp] if self.gp is not None else [])
+        ocp_qp = ca.Function("ocp_qp", [w, *params], [A, B, b, q, r, lbu, ubu, ug])
         # the dynamics defect of a candidate step, to accept or reject it
         defect = ca.Function("defect", [w, *params],
-                             [ca.norm_inf(G[np.flatnonzero(self._eq_mask)])])
-        self._interpreted = {"qp_data": qp_data, "defect": defect}
-        self.qp_data, self.defect = qp_data, defect
-        self._corridor_dm: Optional[tuple[np.ndarray, ca.DM]] = None
-        self._gp_dm = ca.DM(self.gp_parameters)
+                             [ca.norm_inf(gap_n(X, U, X_next, *stage_mx))])
+        self._interpreted = {"ocp_qp": ocp_qp, "defect": defect}
+        # numpy buffers: the functions' inputs, HPIPM's QP, the step it returns
+        self._w0 = np.zeros(self.nw)                  # the linearisation point
+        self._w_try = np.zeros(self.nw)               # a candidate w0 + dw
+        self._dw = np.zeros(self.nw)
+        self._p = [np.zeros(NX * (N + 1) + 3), np.zeros(4 * K * (N + 1))] + \
+            ([self.gp_parameters.copy()] if self.gp is not None else [])
+        self._defect_out = np.zeros(1)
+        ubu_free = np.zeros((N + 1, nu), bool)
+        ubu_free[:, NU] = True
+        self.qp = HpipmOcpQp(
+            OcpQpDims(nx=[NX] * (N + 1), nu=[nu] * N + [0], nbx=[NX] + [0] * N,
+                      nbu=[nu] * N + [0], ng=[0] + [K] * (N - 1) + [0]),
+            self._dw, [k * nz for k in range(N + 1)], [k * nz + NX for k in range(N)] + [0],
+            mode=s.hpipm_mode, iter_max=s.qp_max_iter, ubu_free=ubu_free,
+            lg_free=np.ones((N + 1, K), bool))
+        qp = self.qp
+        qp.Q[:N] = np.diag(qd)
+        qp.Q[N] = np.diag(qd * s.terminal_scale)
+        qp.R[:N] = np.diag([s.weight_thrust] * NU + [0.01 * rho])
+        qp.D[1:N, NU, :] = -1.0                       # the slack's column of D_k
+        qp.set_diagonal_hessian()
+        self._qp_out = [qp.A, qp.B, qp.b, qp.q, qp.r[:N], qp.lbu[:N], qp.ubu[:N], qp.ug[1:N]]
+        self._calls = self._bind(None)
+        self._corridor_key: Optional[np.ndarray] = None
+        self._corridor_last: Optional[Corridor] = None
+        self._unconstrained = Corridor.unconstrained(N + 1, K)
+        self._nlp = self._exact_nlp(F)
+        self._ipopt: Optional[ca.Function] = None
+        self._lbw = np.full(self.nw, -BIG)
+        self._ubw = np.full(self.nw, BIG)
+        for k in range(N):
+            self._lbw[k * nz + NX:k * nz + NX + NU] = veh.rotor_thrust_min_N
+            self._ubw[k * nz + NX:k * nz + NX + NU] = veh.rotor_thrust_max_N
+            self._lbw[k * nz + NX + NU] = 0.0
+
+    def _bind(self, compiled: Optional["CompiledSet"]) -> dict:
+        """The QP-data and defect calls on the buffers: compiled, or interpreted."""
+        ins = [self._w0, *self._p]
+        ins_try = [self._w_try, *self._p]
+        f = self._interpreted
+        if compiled is None:
+            return {"ocp_qp": InterpretedCall(f["ocp_qp"], ins, self._qp_out),
+                    "defect": InterpretedCall(f["defect"], ins_try, [self._defect_out])}
+        return {"ocp_qp": NativeCall(compiled.path, f["ocp_qp"], ins, self._qp_out),
+                "defect": NativeCall(compiled.path, f["defect"], ins_try, [self._defect_out])}
+
+    def _exact_nlp(self, F: ca.Function) -> dict:
+        """The same OCP as an NLP for IPOPT (the benchmark's converged reference)."""
+        s, N, K, nz = self.s, self.N, self.K, self._nz
+        w = ca.SX.sym("w", self.nw)
+        p_tick = ca.SX.sym("p_tick", NX * (N + 1) + 3)
+        p_corr = ca.SX.sym("p_corr", 4 * K * (N + 1))
+        p_gp = ca.SX.sym("p_gp", len(self.gp_parameters))
+        xref = ca.reshape(p_tick[:NX * (N + 1)], NX, N + 1)
+        stage = [p_tick[NX * (N + 1):]] + ([p_gp] if self.gp is not None else [])
+        cA = ca.reshape(p_corr[:3 * K * (N + 1)], 3 * K, N + 1)
+        cb = ca.reshape(p_corr[3 * K * (N + 1):], K, N + 1)
+        qd = np.diag(self.qp.Q[0])
+        J, G = 0, []
+        for k in range(N):
+            xk, uk, sk = w[k * nz:k * nz + NX], w[k * nz + NX:k * nz + NX + NU], w[k * nz + nz - 1]
+            x_next = w[(k + 1) * nz:(k + 1) * nz + NX]
+            J += 0.5 * ca.sum1(qd * (xk - xref[:, k]) ** 2) + 0.5 * s.weight_thrust * \
+                ca.sumsqr(uk - self.hover_rotor_N) + s.slack_weight * (sk + 0.005 * sk ** 2)
+            G.append(F(xk, uk, *stage) - x_next)
+            if k > 0:
+                G.append(ca.reshape(cA[:, k], K, 3) @ xk[0:3] - cb[:, k] - sk)
+        J += 0.5 * ca.sum1(qd * s.terminal_scale * (w[N * nz:] - xref[:, N]) ** 2)
+        self._eq_mask = np.concatenate([np.r_[np.ones(NX), np.zeros(K if k else 0)]
+                                        for k in range(N)]).astype(bool)
+        params = [p_tick, p_corr] + ([p_gp] if self.gp is not None else [])
+        return {"x": w, "p": ca.vertcat(*params), "f": J, "g": ca.vertcat(*G)}
 
     def use_compiled(self, cache: "SolverCache", build: bool = True) -> bool:
         """Evaluate the QP data and the defect by their compiled twins from ``cache``
         (compiling them first if ``build``; see kinojgm_onboard/compiled.py). Both forms
-        compute the same numbers. Returns whether the compiled ones are now in use. Safe to call
-        from another thread while ticks run: each tick reads the functions once."""
+        compute the same numbers. Returns whether the compiled ones are now in use. Safe to
+        call from another thread while ticks run: each tick reads the calls once."""
         found = cache.build(list(self._interpreted.values())) if build else \
             cache.load(list(self._interpreted.values()))
         if found is not None:
+            self._calls = self._bind(found)
             self.compiled = found
-            self.qp_data, self.defect = found.functions["qp_data"], found.functions["defect"]
         return found is not None
 
     def set_gp(self, gp: GPResidual) -> None:
@@ -240,23 +295,27 @@ class GPMPC:
         if self.gp is None:
             raise ValueError(f"mpc.model is {self.s.model}: it has no GP term")
         self.gp_parameters = gp.parameters(self.gp_inducing)
-        self._gp_dm = ca.DM(self.gp_parameters)
+        self._p[2][:] = self.gp_parameters
         self.gp = gp
 
     # ------------------------------------------------------------ running
-    # Numbers cross into CasADi once: numpy -> DM converts element by element (0.09 ms for
-    # the corridor's 1,344 numbers), so the RTI's data stay DMs from prepare() to
-    # feedback(), and the corridor and the GP are converted only when they change.
-    # (CasADi's zero-copy FunctionBuffer is no way round: with the hpipm plugin its
-    # second evaluation returns a wrong step.)
-    def _params(self, xref: np.ndarray, e_f: np.ndarray, corridor: Corridor) -> list:
-        """The OCP's parameters as DMs: xref (N + 1, 13), e_f (3,), the corridor."""
+    # The RTI's numbers live in numpy buffers that the compiled functions and HPIPM read
+    # and write in place: a tick converts nothing (NativeCall, HpipmOcpQp).
+    def _set_params(self, xref: np.ndarray, e_f: np.ndarray, corridor: Corridor) -> None:
+        """xref (N + 1, 13), e_f (3,) and the corridor into the parameter buffers."""
+        N = self.N
+        self._p[0][:NX * (N + 1)] = xref.ravel()
+        self._p[0][NX * (N + 1):] = e_f
+        if corridor is self._corridor_last:          # (a Corridor's arrays are not changed)
+            return
+        self._corridor_last = corridor
         flat = np.concatenate([np.ascontiguousarray(corridor.A.transpose(0, 2, 1)).ravel(),
                                corridor.b.ravel()])
-        # CasADi's vec() is column-major: stage k's (K, 3) block is A_k in Fortran order
-        if self._corridor_dm is None or not np.array_equal(self._corridor_dm[0], flat):
-            self._corridor_dm = (flat, ca.DM(flat))
-        return [ca.DM(np.concatenate([xref.ravel(), e_f])), self._corridor_dm[1], self._gp_dm]
+        # CasADi's reshape is column-major: stage k's (K, 3) block is A_k in Fortran order
+        if self._corridor_key is None or not np.array_equal(self._corridor_key, flat):
+            self._corridor_key = flat
+            self._p[1][:] = flat
+            self.qp.C[1:N, 0:3, :] = corridor.A[1:N].transpose(0, 2, 1)   # C_k^T blocks
 
     def initial_guess(self, x_hat: np.ndarray, xref: np.ndarray) -> np.ndarray:
         w = np.zeros(self.nw)
@@ -275,8 +334,11 @@ class GPMPC:
         return w
 
     def states(self, w: np.ndarray) -> np.ndarray:
-        nz = self._nz
-        return np.array([w[k * nz:k * nz + NX] for k in range(self.N)] + [w[self.N * nz:]])
+        """The states (N + 1, 13) of a decision vector w (nw,)."""
+        X = np.empty((self.N + 1, NX))
+        X[:self.N] = w[:self.N * self._nz].reshape(self.N, self._nz)[:, :NX]
+        X[self.N] = w[self.N * self._nz:]
+        return X
 
     def step(self, x_hat: np.ndarray, xref: np.ndarray, e_f: np.ndarray,
              corridor: Optional[Corridor] = None, state_age_s: float = 0.0) -> MPCOutput:
@@ -293,74 +355,66 @@ class GPMPC:
         the shifted last solution (its first state set to x_pred (13,), the state
         expected at the tick) for the tick's reference xref (N + 1, 13), e_f (3,) and
         corridor. Returns why it was refused, or ""."""
-        self._prepared = None
+        self._prepared = False
         reason = _check_state(x_pred) or _check_reference(xref, e_f, self.N)
         if not reason and corridor is not None and not (
                 np.all(np.isfinite(corridor.A)) and not np.any(np.isnan(corridor.b))):
             reason = "corridor has non-finite entries"
         if reason:
             return reason
-        x_pred, xref = np.asarray(x_pred, float), np.asarray(xref, float)
-        corridor = corridor or Corridor.unconstrained(self.N + 1, self.K)
-        params = self._params(xref, np.asarray(e_f, float), corridor)
-        w0 = self._shifted() if self._w is not None else self.initial_guess(x_pred, xref)
-        w0[:NX] = x_pred
-        self._prepared = self._linearise(w0, params)
+        self._set_params(np.asarray(xref, float), np.asarray(e_f, float),
+                         corridor or self._unconstrained)
+        self._w0[:] = self._shifted() if self._w is not None else \
+            self.initial_guess(np.asarray(x_pred, float), xref)
+        self._w0[:NX] = x_pred
+        self._calls["ocp_qp"]()              # the Gauss-Newton QP at w0, into HPIPM's buffers
+        self._prepared = True
         return ""
-
-    def _linearise(self, w0: np.ndarray, params: list) -> tuple:
-        """(w0, params, QP data): the Gauss-Newton QP at w0 (13,), as DMs."""
-        w0_dm = ca.DM(w0)
-        return (w0, w0_dm, params, self.qp_data(w0_dm, *params))
 
     @property
     def is_prepared(self) -> bool:
         """A prepared QP waits for feedback()."""
-        return self._prepared is not None
+        return self._prepared
 
     def feedback(self, x_hat: np.ndarray, state_age_s: float = 0.0) -> MPCOutput:
         """The RTI's feedback phase: the prepared QP solved with the measured x_hat (13,)
         as x_0 (the initial-value embedding), then the setpoint. Only this phase lies
         between an odometry message and its setpoint."""
-        prepared, self._prepared = self._prepared, None
-        reason = "no prepared QP" if prepared is None else _check_state(x_hat)
+        prepared, self._prepared = self._prepared, False
+        reason = "" if prepared else "no prepared QP"
+        reason = reason or _check_state(x_hat)
         if not reason and not state_age_s <= self.s.max_state_age_s:
             reason = f"state estimate is {state_age_s:.3f} s old"
         if reason:
             return self._fallback(MPCStatus.REFUSED, reason)
         x_hat = np.asarray(x_hat, float)
-        w_next, why = self._sqp_step(prepared, x_hat)
-        w0, params = prepared[0], prepared[2]
-        if w_next is None and not np.array_equal(w0[:NX], x_hat):
+        why = self._sqp_step(x_hat)
+        if why and not np.array_equal(self._w0[:NX], x_hat):
             # linearised at a predicted state too far from the measured one: once more at it
-            w0 = w0.copy()
-            w0[:NX] = x_hat
-            w_next, why = self._sqp_step(self._linearise(w0, params), x_hat)
-        if w_next is None:
+            self._w0[:NX] = x_hat
+            self._calls["ocp_qp"]()
+            why = self._sqp_step(x_hat)
+        if why:
             return self._fallback(MPCStatus.SHIFTED, why)
-        self._w = w_next
-        return replace(self._output(w_next, MPCStatus.OK),
-                       qp_iterations=int(self.qp.stats().get("iter_count", 0)))
+        self._w = self._w_try.copy()
+        return self._output(self._w, MPCStatus.OK, qp_iterations=self.qp_iterations)
 
-    def _sqp_step(self, qp: tuple, x_hat: np.ndarray) -> tuple[Optional[np.ndarray], str]:
-        """One Gauss-Newton SQP step: the linearised QP qp (from _linearise) in
-        dw = w - w0 with x_0 = x_hat (13,), then w0 + dw; or None and why it is not taken
-        (solver failure, a dynamics defect)."""
-        w0, w0_dm, params, (H, g, A, lba, uba, lbx, ubx) = qp
-        dx0 = ca.DM(x_hat - w0[:NX])
-        # (The QP is called from here, not from inside one CasADi function: CasADi 3.8.2's
-        # hpipm plugin crashed when embedded in an MX graph, and runs fine called directly.)
-        sol = self.qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=ca.vertcat(dx0, lbx),
-                      ubx=ca.vertcat(dx0, ubx))
-        stats = self.qp.stats()
-        if not stats.get("success", False):
-            return None, f"QP solver failed: QP not solved ({stats.get('return_status', '?')})"
-        w_next = w0_dm + sol["x"]
-        defect = float(self.defect(w_next, *params))
-        w_next = w_next.full().ravel()
-        if not np.all(np.isfinite(w_next)) or not np.isfinite(defect) or defect > MAX_DEFECT:
-            return None, f"step rejected (dynamics defect {defect:.3g})"
-        return w_next, ""
+    def _sqp_step(self, x_hat: np.ndarray) -> str:
+        """One Gauss-Newton SQP step from the prepared QP: dw with dx_0 = x_hat (13,) - x0,
+        then w0 + dw into _w_try; or why it is not taken (solver failure, a dynamics
+        defect)."""
+        qp = self.qp
+        qp.lbx[0] = qp.ubx[0] = x_hat - self._w0[:NX]
+        status, self.qp_iterations = qp.solve()
+        if status != 0:
+            return f"QP solver failed: QP not solved ({STATUS.get(status, status)})"
+        np.add(self._w0, self._dw, out=self._w_try)
+        self._calls["defect"]()
+        defect = float(self._defect_out[0])
+        if not np.all(np.isfinite(self._w_try)) or not np.isfinite(defect) or \
+                defect > MAX_DEFECT:
+            return f"step rejected (dynamics defect {defect:.3g})"
+        return ""
 
     def solve_exact(self, x_hat: np.ndarray, xref: np.ndarray, e_f: np.ndarray,
                     corridor: Optional[Corridor] = None) -> tuple[np.ndarray, bool]:
@@ -372,9 +426,10 @@ class GPMPC:
             self._ipopt = ca.nlpsol("ocp", "ipopt", self._nlp,
                                     {"ipopt.print_level": 0, "print_time": False,
                                      "ipopt.sb": "yes", "ipopt.max_iter": 200})
-        corridor = corridor or Corridor.unconstrained(self.N + 1, self.K)
-        p = ca.vertcat(*self._params(np.asarray(xref, float), np.asarray(e_f, float),
-                                     corridor))
+        self._set_params(np.asarray(xref, float), np.asarray(e_f, float),
+                         corridor or self._unconstrained)
+        self._prepared = False                   # the parameter buffers were overwritten
+        p = np.concatenate(self._p)
         lbx, ubx = self._lbw.copy(), self._ubw.copy()
         lbx[:NX] = ubx[:NX] = x_hat
         lbg = np.where(self._eq_mask, 0.0, -BIG)
@@ -386,14 +441,15 @@ class GPMPC:
     def reset(self) -> None:
         """Forget the warm start (after a mode change or a long gap)."""
         self._w = None
-        self._prepared = None
+        self._prepared = False
 
-    def _output(self, w: np.ndarray, status: MPCStatus, reason: str = "") -> MPCOutput:
+    def _output(self, w: np.ndarray, status: MPCStatus, reason: str = "",
+                qp_iterations: int = 0) -> MPCOutput:
         X = self.states(w)
-        u0 = w[NX:NX + NU]
+        u0 = w[NX:NX + NU].copy()
         q = X[1, 6:10] / np.linalg.norm(X[1, 6:10])
-        thrust = float(np.clip(u0.sum() / (4 * self.vehicle.rotor_thrust_max_N), 0.0, 1.0))
-        return MPCOutput(q, thrust, X[1, 10:13].copy(), u0.copy(), X, status, reason)
+        thrust = min(max(float(u0.sum()) / (4 * self.vehicle.rotor_thrust_max_N), 0.0), 1.0)
+        return MPCOutput(q, thrust, X[1, 10:13].copy(), u0, X, status, reason, qp_iterations)
 
     def _fallback(self, status: MPCStatus, reason: str) -> MPCOutput:
         if status is not MPCStatus.REFUSED and self._w is not None:

@@ -101,7 +101,7 @@ mpc:
   dt_s: 0.05
   # QP solver of the real-time iteration: HPIPM (it ships in the casadi wheel), called directly on the stage-structured QP (control/hpipm.py)
   qp_solver: hpipm
-  # HPIPM's preset (iterations and tolerances). speed is a little faster (docs/bench/mpc_hpipm_speed.json), but one loop-back flight in seven with it fell while every step reported success (cause not isolated)
+  # HPIPM's preset (iterations and tolerances); the benchmarks fly robust. speed once let one loop-back flight in seven fall while every step reported success (through CasADi's plugin, docs/bench/mpc_hpipm_speed.json; cause not isolated)
   hpipm_mode: robust
   # iteration limit of the QP solver; a QP that hits it is a failed step [1 .. 10000]
   qp_max_iter: 100

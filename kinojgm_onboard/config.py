@@ -136,9 +136,10 @@ class MPCSettings:
         "hpipm", "QP solver of the real-time iteration: HPIPM (it ships in the casadi wheel), "
                  "called directly on the stage-structured QP (control/hpipm.py)")
     hpipm_mode: Literal["speed_abs", "speed", "balance", "robust"] = setting(
-        "robust", "HPIPM's preset (iterations and tolerances). speed is a little faster "
-                  "(docs/bench/mpc_hpipm_speed.json), but one loop-back flight in seven with "
-                  "it fell while every step reported success (cause not isolated)")
+        "robust", "HPIPM's preset (iterations and tolerances); the benchmarks fly robust. "
+                  "speed once let one loop-back flight in seven fall while every step "
+                  "reported success (through CasADi's plugin, docs/bench/mpc_hpipm_speed.json;"
+                  " cause not isolated)")
     qp_max_iter: int = setting(100, "iteration limit of the QP solver; a QP that hits it is a "
                                     "failed step", lo=1, hi=10000)
     max_state_age_s: float = setting(0.2, "a state estimate older than this is refused",

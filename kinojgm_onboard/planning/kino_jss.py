@@ -63,8 +63,9 @@ pillars against Kino-RS's 18.1 / 15.1 / 14.4 s (docs/bench/routes.json). Greedy 
 weight, a jump that meets a pillar brakes more often than it swerves. Kino-JSS's own
 weight 2 (lambda_heu) with checkOccupiedAround looking two expansions ahead
 (around_lookahead_steps) gives 19.0 / 15.8 / 15.5 s at a lower control cost (36.9 / 22.8
-/ 19.4 against 51.9 / 29.9 / 25.0), but takes 84 ms at 499 pillars (3.9x) with 97 %
-success (docs/bench/routes_jss_lambda2_lookahead2.json), so the defaults stay.
+/ 19.4 against 51.9 / 29.9 / 25.0), but takes 32.0 ms at 499 pillars against the
+defaults' 8.72 ms, with 97 % success (docs/bench/routes_jss_lambda2_lookahead2.json,
+commit ef298804eb), so the defaults stay.
 """
 
 from __future__ import annotations

@@ -74,12 +74,14 @@ planning:
     around_m: 0.45
     # the edge cost's acceleration: the thrust's a - E_f (what the wind helps is cheap) or the route's own a, as Kino-RS's
     edge_cost: thrust
-    # Kino-JSS's own heuristic weight (null: search.lambda_heu, Fast-Planner's 5) [0.0 .. 100.0]
-    lambda_heu: null
+    # Kino-JSS's own heuristic weight (null: search.lambda_heu, Fast-Planner's 5): less greedy, for faster routes [0.0 .. 100.0]
+    lambda_heu: 3.0
     # checkOccupiedAround also looks where the node coasts in this many expansions [0.0 .. 10.0]
-    around_lookahead_steps: 1.0
+    around_lookahead_steps: 2.0
     # longest jump, in expansions of max_tau_s [1 .. 1000]
     jump_max_steps: 12
+    # longest jump of the inner pyramid layers' gentler motions, in expansions (a greedy search takes a long gentle jump for the ground it covers) [1 .. 1000]
+    inner_jump_steps: 1
     # JSSNeighbor: largest half-size of the forced-neighbour cuboid (Fig. 3) [0.1 .. 10.0]
     neighbour_offset_m: 0.8
     # JSSNeighbor: nested cuboids, as fractions of what max_acc reaches in max_tau (more give cheaper routes and slower searches) [0.05 .. 1.0]

@@ -92,13 +92,16 @@ class KinoJSSSettings:
     edge_cost: Literal["thrust", "kinematic"] = setting(
         "thrust", "the edge cost's acceleration: the thrust's a - E_f (what the wind helps is "
                   "cheap) or the route's own a, as Kino-RS's")
-    lambda_heu: Optional[float] = setting(None, "Kino-JSS's own heuristic weight (null: "
-                                                "search.lambda_heu, Fast-Planner's 5)", lo=0.0,
-                                          hi=100.0)
-    around_lookahead_steps: float = setting(1.0, "checkOccupiedAround also looks where the "
+    lambda_heu: Optional[float] = setting(3.0, "Kino-JSS's own heuristic weight (null: "
+                                               "search.lambda_heu, Fast-Planner's 5): less "
+                                               "greedy, for faster routes", lo=0.0, hi=100.0)
+    around_lookahead_steps: float = setting(2.0, "checkOccupiedAround also looks where the "
                                                  "node coasts in this many expansions",
                                             lo=0.0, hi=10.0)
     jump_max_steps: int = setting(12, "longest jump, in expansions of max_tau_s", lo=1, hi=1000)
+    inner_jump_steps: int = setting(
+        1, "longest jump of the inner pyramid layers' gentler motions, in expansions (a "
+           "greedy search takes a long gentle jump for the ground it covers)", lo=1, hi=1000)
     neighbour_offset_m: float = setting(0.8, "JSSNeighbor: largest half-size of the "
                                              "forced-neighbour cuboid (Fig. 3)", lo=0.1, hi=10.0)
     neighbour_scales: tuple[float, ...] = setting(

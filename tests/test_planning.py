@@ -1,5 +1,6 @@
 """Kino-JSS and Kino-RS: feasible collision-free routes, the JSS jump, the heuristic, bad input."""
 
+import dataclasses
 import time
 
 import numpy as np
@@ -64,6 +65,20 @@ def test_kino_jss_jumps_through_free_space_without_inserting_nodes(forest):
     assert free.jump_steps > 2 * free.insertions
     assert grid.insertions > 5 * free.insertions
     assert busy.insertions > 3 * free.insertions
+
+
+@pytest.mark.parametrize("planner", _planners(), ids=lambda p: p.name)
+def test_a_route_through_free_space_is_close_to_time_optimal(planner):
+    """From rest to rest 27 m along x the per-axis limits allow 10.5 s (2 m/s^2 up to
+    3 m/s, cruise, brake). Both searches come within 10 % of it. Kino-JSS once took 11.8 s:
+    greedy, it took its gentle inner pyramid for the ground those long jumps covered, and
+    it stopped by a slow one-shot from too close to the goal."""
+    vmap = VoxelMap.empty(ORIGIN, SIZE, 0.1)
+    result = planner.plan(vmap, SearchProblem(np.array([-15.0, 0.0, 1.0]), np.zeros(3),
+                                              np.array([12.0, 0.0, 1.0])), time.perf_counter)
+    assert result.status is SearchStatus.REACHED
+    best = 27.0 / SETTINGS.max_vel_mps + SETTINGS.max_vel_mps / SETTINGS.max_acc_mps2
+    assert best <= result.route.duration_s <= 1.1 * best
 
 
 def test_obvp_heuristic_never_overestimates_a_brute_force_search():
@@ -146,13 +161,16 @@ def test_every_search_is_bounded_in_expansions_and_time(forest):
 
 def test_kino_jss_searches_with_vertical_tilts_where_the_flat_pyramid_runs_out():
     """A start among 499 pillars that the flat pyramid cannot turn out of (its open set
-    runs empty): the search is repeated with the vertical tilts and finds the route."""
+    runs empty): the search is repeated with the vertical tilts and finds the route. (With
+    Fast-Planner's heuristic weight and long inner jumps; the defaults' short inner jumps
+    branch enough that no start of 40 at 499 pillars boxed them in.)"""
+    greedy = KinoJSSSettings(lambda_heu=None, around_lookahead_steps=1.0, inner_jump_steps=12)
     case = generate_cases(499, 5, 4, 0)[0]
     vmap = VoxelMap.from_boxes(case.boxes, case.origin, case.size, 0.1)
     problem = SearchProblem(case.starts[0], np.zeros(3), case.goals[0])
-    flat_only = KinoJSS(SETTINGS, KinoJSSSettings(vertical_tilt_scale=0.0), RADIUS,
+    flat_only = KinoJSS(SETTINGS, dataclasses.replace(greedy, vertical_tilt_scale=0.0), RADIUS,
                         np.random.default_rng(0)).plan(vmap, problem, time.perf_counter)
-    both = KinoJSS(SETTINGS, KinoJSSSettings(), RADIUS, np.random.default_rng(0))
+    both = KinoJSS(SETTINGS, greedy, RADIUS, np.random.default_rng(0))
     result = both.plan(vmap, problem, time.perf_counter)
     assert flat_only.status is SearchStatus.NO_PATH
     assert result.ok and result.expansions > flat_only.expansions

@@ -41,9 +41,13 @@ module sets it up. The choices the paper leaves open:
   limit, so the search chooses afresh there (coast, turn, brake). It stops and
   inserts one node where checkOccupiedAround finds an obstacle within clearance +
   around_m of the node or of the points its next step coasts through (three ESDF
-  lookups), or where its next step would collide, where it comes within shot_radius_m
-  of the goal, or after jump_max_steps; it is dropped where an edge would collide, leave
-  the map, exceed a limit (checkFea) or end in a closed voxel.
+  lookups), or where its next step would collide, where its next step would enter
+  shot_radius_m of the goal (the one-shot region: a node at speed one step inside it can
+  be too close to stop by a cubic), or after jump_max_steps; it is dropped where an edge
+  would collide, leave the map, exceed a limit (checkFea) or end in a closed voxel. The
+  inner pyramids' gentler motions jump at most inner_jump_steps: at Fast-Planner's greedy
+  heuristic weight a long gentle jump wins for the ground it covers, and routes then
+  crept up to speed at half the acceleration.
 - JSSNeighbor and posToMotion (Alg. 2 line 7, Alg. 3 lines 6-13): at a node inserted
   because of an obstacle, the forced neighbours are the free points of a cuboid around
   it (Fig. 3); each becomes the constant acceleration that reaches it in max_tau, kept
@@ -57,15 +61,13 @@ Edge cost and heuristic are Kino-RS's: (|m|^2 + w_time) tau per step and the OBV
 heuristic weighted by lambda_heu (edge_cost: kinematic puts the route's |a|^2 there
 instead, as Kino-RS does).
 
-Route duration, measured (`bench routes`, 100 cases per density): with Fast-Planner's
-heuristic weight 5, Kino-JSS's routes take 23.8 / 18.0 / 17.3 s at 499 / 249 / 149
-pillars against Kino-RS's 18.1 / 15.1 / 14.4 s (docs/bench/routes.json). Greedy at that
-weight, a jump that meets a pillar brakes more often than it swerves. Kino-JSS's own
-weight 2 (lambda_heu) with checkOccupiedAround looking two expansions ahead
-(around_lookahead_steps) gives 19.0 / 15.8 / 15.5 s at a lower control cost (36.9 / 22.8
-/ 19.4 against 51.9 / 29.9 / 25.0), but takes 32.0 ms at 499 pillars against the
-defaults' 8.72 ms, with 97 % success (docs/bench/routes_jss_lambda2_lookahead2.json,
-commit ef298804eb), so the defaults stay.
+Route duration (`bench routes`; README, Table I, for the figures): at Fast-Planner's
+heuristic weight 5 with long inner jumps, Kino-JSS's routes took 23.8 / 18.0 / 17.3 s at
+499 / 249 / 149 pillars against Kino-RS's 18.1 / 15.1 / 14.4 s (docs/bench/routes.json as
+committed in 7400f03). Greedy at that weight, a jump that met a pillar braked more often
+than it swerved, and the search preferred the gentle inner pyramid. The defaults now are
+Kino-JSS's own weight 3 (lambda_heu), checkOccupiedAround looking two expansions ahead
+(around_lookahead_steps) and one-step inner jumps (inner_jump_steps).
 """
 
 from __future__ import annotations
@@ -109,7 +111,8 @@ class KinoJSS:
             fea_amax=settings.max_acc_mps2, around_m=jss.around_m,
             around_lookahead=jss.around_lookahead_steps, lambda_heu=jss.lambda_heu,
             thrust_cost=jss.edge_cost == "thrust",
-            jump_steps=jss.jump_max_steps, pyramid_layers=jss.pyramid_layers,
+            jump_steps=jss.jump_max_steps, inner_jump_steps=jss.inner_jump_steps,
+            pyramid_layers=jss.pyramid_layers,
             axis_to_goal=jss.pyramid_axis == "goal",
             noise_sigma=jss.force_noise_mps2, rng=rng)
         self.flat_expansion = dataclasses.replace(self.expansion, tilts=flat) \

@@ -88,6 +88,7 @@ class Expansion:
     lambda_heu: Optional[float] = None   # the heuristic's weight (None: the search's)
     thrust_cost: bool = True        # Kino-JSS edge cost |a - E_f|^2 (False: |a|^2)
     jump_steps: int = 1
+    inner_jump_steps: int = 1       # the inner pyramid layers' jumps, at most
     pyramid_layers: int = 1
     axis_to_goal: bool = False
     noise_sigma: float = 0.0
@@ -150,6 +151,7 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
     prm[K.P_GOAL_TOL], prm[K.P_CLEAR], prm[K.P_AROUND] = s.goal_tolerance_m, clearance_m, \
         exp.around_m
     prm[K.P_JSS_AMAX], prm[K.P_JUMP_STEPS] = exp.jss_amax, exp.jump_steps
+    prm[K.P_INNER_STEPS] = exp.inner_jump_steps
     prm[K.P_LOOKAHEAD] = exp.around_lookahead
     if exp.lambda_heu is not None:
         prm[K.P_LAMBDA] = exp.lambda_heu

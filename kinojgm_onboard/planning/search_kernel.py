@@ -29,12 +29,14 @@ C_NODES, C_ACC, C_NB, C_HEAP, C_EXP, C_INS, C_JUMP, C_SEQ, C_BEST, C_GOALNODE = 
 # prm indices (float parameters)
 (P_VMAX, P_AMAX, P_TAU, P_INIT_TAU, P_WTIME, P_LAMBDA, P_KEYRES, P_STEP, P_SHOT_R,
  P_GOAL_TOL, P_CLEAR, P_AROUND, P_JSS_AMAX, P_JUMP_STEPS, P_LAYERS, P_MAX_EXP,
- P_FEA_AMAX, P_AXIS_GOAL, P_WHEU, P_LOOKAHEAD, P_COST_EF) = range(21)
-N_PRM = 21
+ P_FEA_AMAX, P_AXIS_GOAL, P_WHEU, P_LOOKAHEAD, P_COST_EF, P_INNER_STEPS) = range(22)
+N_PRM = 22
 
 TIE_BREAKER = 1.0 + 1e-4
 MAX_SUCC = 160  # successors of one expansion at most (125 inputs; 9 layers + 2 + 26 jumps)
-SHOT_STRETCH = np.array([1.0, 1.25, 1.6, 2.0, 2.6])
+# the one-shot's durations, as multiples of the OBVP's optimal time: fine enough that a
+# stop from speed finds a duration near the shortest its acceleration limit allows
+SHOT_STRETCH = np.array([1.0, 1.1, 1.2, 1.32, 1.45, 1.6, 1.76, 1.94, 2.13, 2.35, 2.6])
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -161,6 +163,12 @@ def shot(esdf, mp, prm, p0, v0, goal, e_f, t_star, coef_out):
             coef_out[2, d] = 0.5 * (6.0 / T ** 2 * dp - 2.0 / T * dv)
             coef_out[1, d] = v0[d]
             coef_out[0, d] = p0[d]
+            # the acceleration is linear in t: over the limit at an end, over it somewhere
+            if abs(2 * coef_out[2, d]) > prm[P_FEA_AMAX] + 1e-9 or \
+                    abs(2 * coef_out[2, d] + 6 * coef_out[3, d] * T) > prm[P_FEA_AMAX] + 1e-9:
+                ok = False
+        if not ok:
+            continue
         speed = 0.0
         for d in range(3):
             speed = max(speed, abs(coef_out[1, d]) + 2 * abs(coef_out[2, d]) * T +
@@ -393,6 +401,7 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
     motions = np.zeros((layers * tilts.shape[0] + 2 + n_nb, 3))
     nm = 0
     amax_j = prm[P_JSS_AMAX]
+    n_outer = tilts.shape[0]                          # motions [n_outer, inner_end): inner
     for layer in range(layers):                       # layer 0: max_acc; then max_acc / 2 ...
         mag = amax_j / (layer + 1)
         for t in range(tilts.shape[0]):
@@ -407,6 +416,7 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
             motions[nm, 1] = mag * my / inf - efc[1]
             motions[nm, 2] = mag * mz / inf - efc[2]
             nm += 1
+    inner_end = nm
     motions[nm, :] = -efc                                       # coast: kinematic a = 0
     nm += 1
     if speed > 0.3:
@@ -432,12 +442,16 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
     p1 = np.zeros(3)
     v1 = np.zeros(3)
     a = np.zeros(3)
+    inner_steps = min(max_steps, max(1, int(prm[P_INNER_STEPS])))
     for j in range(nm):
         p[:] = p0
         v[:] = v0
         m = motions[j].copy()
         cost = G[node]
-        for step in range(max_steps):
+        # the inner pyramids' gentler motions jump less far: a greedy search would prefer
+        # them for the ground their longer way to the velocity limit covers
+        steps_j = inner_steps if n_outer <= j < inner_end else max_steps
+        for step in range(steps_j):
             limited = False
             for d in range(3):
                 a[d] = m[d] + efc[d]
@@ -472,8 +486,12 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
             around = occupied_around(esdf, mp, prm, p, v)
             dgoal = math.sqrt((p[0] - goal[0]) ** 2 + (p[1] - goal[1]) ** 2 +
                               (p[2] - goal[2]) ** 2)
-            stopped = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2) < 0.05
-            if around or dgoal <= prm[P_SHOT_R] or stopped or step == max_steps - 1 or limited:
+            speed1 = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
+            stopped = speed1 < 0.05
+            # the one-shot's region: where the next step would enter shot_radius (a jump
+            # at 3 m/s moves 1.8 m a step; the first point inside can be too close to stop)
+            near_goal = dgoal <= prm[P_SHOT_R] + speed1 * tau
+            if around or near_goal or stopped or step == steps_j - 1 or limited:
                 nn = jss_neighbor(esdf, mp, prm, cuboid, p, v, goal, nbs) if around else 0
                 if not push_successor(st, mp, dims, prm, goal, node, p, v, cost, pieces,
                                       step + 1, tau, nbs, nn):
@@ -503,7 +521,11 @@ def run(st, esdf, mp, dims, prm, kind, goal, e_f, inputs, init_acc, moving_start
             continue                                             # closed, or a stale entry
         dx, dy, dz = P[node, 0] - goal[0], P[node, 1] - goal[1], P[node, 2] - goal[2]
         dist = math.sqrt(dx * dx + dy * dy + dz * dz)
-        if dist <= prm[P_SHOT_R]:                                # Alg. 1 lines 6-7
+        shot_r = prm[P_SHOT_R]
+        if kind != KIND_RS:            # Kino-JSS: the region its jumps stop at (expand_jss)
+            shot_r += prm[P_TAU] * math.sqrt(V[node, 0] ** 2 + V[node, 1] ** 2 +
+                                             V[node, 2] ** 2)
+        if dist <= shot_r:                                       # Alg. 1 lines 6-7
             _, t_star = obvp(-dx, -dy, -dz, V[node, 0], V[node, 1], V[node, 2],
                              prm[P_WHEU], prm[P_VMAX])
             T = shot(esdf, mp, prm, P[node], V[node], goal, e_f, t_star, coef_out)

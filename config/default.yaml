@@ -75,7 +75,7 @@ planning:
     # the edge cost's acceleration: the thrust's a - E_f (what the wind helps is cheap) or the route's own a, as Kino-RS's
     edge_cost: thrust
     # Kino-JSS's own heuristic weight (null: search.lambda_heu, Fast-Planner's 5): less greedy, for faster routes [0.0 .. 100.0]
-    lambda_heu: 3.0
+    lambda_heu: 4.0
     # checkOccupiedAround also looks where the node coasts in this many expansions [0.0 .. 10.0]
     around_lookahead_steps: 2.0
     # longest jump, in expansions of max_tau_s [1 .. 1000]

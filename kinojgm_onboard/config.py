@@ -92,7 +92,7 @@ class KinoJSSSettings:
     edge_cost: Literal["thrust", "kinematic"] = setting(
         "thrust", "the edge cost's acceleration: the thrust's a - E_f (what the wind helps is "
                   "cheap) or the route's own a, as Kino-RS's")
-    lambda_heu: Optional[float] = setting(3.0, "Kino-JSS's own heuristic weight (null: "
+    lambda_heu: Optional[float] = setting(4.0, "Kino-JSS's own heuristic weight (null: "
                                                "search.lambda_heu, Fast-Planner's 5): less "
                                                "greedy, for faster routes", lo=0.0, hi=100.0)
     around_lookahead_steps: float = setting(2.0, "checkOccupiedAround also looks where the "

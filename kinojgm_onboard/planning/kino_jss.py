@@ -66,7 +66,7 @@ heuristic weight 5 with long inner jumps, Kino-JSS's routes took 23.8 / 18.0 / 1
 499 / 249 / 149 pillars against Kino-RS's 18.1 / 15.1 / 14.4 s (docs/bench/routes.json as
 committed in 7400f03). Greedy at that weight, a jump that met a pillar braked more often
 than it swerved, and the search preferred the gentle inner pyramid. The defaults now are
-Kino-JSS's own weight 3 (lambda_heu), checkOccupiedAround looking two expansions ahead
+Kino-JSS's own weight 4 (lambda_heu), checkOccupiedAround looking two expansions ahead
 (around_lookahead_steps) and one-step inner jumps (inner_jump_steps).
 """
 

@@ -165,7 +165,6 @@ class SolverCache:
         return CompiledSet(loaded, path, compile_s, built_now)
 
 
-
 class NativeCall:
     """A compiled CasADi function called in place: it reads its inputs from, and writes its
     outputs into, numpy buffers fixed at construction, so a call converts nothing.

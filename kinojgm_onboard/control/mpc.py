@@ -204,7 +204,15 @@ class GPMPC:
         defect = ca.Function("defect", [w, *params],
                              [ca.norm_inf(gap_n(X, U, X_next, *stage_mx))])
         self._interpreted = {"ocp_qp": ocp_qp, "defect": defect}
-        # numpy buffers: the functions' inputs, HPIPM's QP, the step it returns
+        self._allocate(qd)
+        self._nlp = self._exact_nlp(F)
+        self._ipopt: Optional[ca.Function] = None
+
+    def _allocate(self, qd: np.ndarray) -> None:
+        """The numpy buffers: the QP functions' inputs, HPIPM's QP (its constant Hessian
+        set here, qd (13,) the state weights) and the step it returns."""
+        s, N, K, nz, nu = self.s, self.N, self.K, self._nz, NU + 1
+        rho, veh = s.slack_weight, self.vehicle
         self._w0 = np.zeros(self.nw)                  # the linearisation point
         self._w_try = np.zeros(self.nw)               # a candidate w0 + dw
         self._dw = np.zeros(self.nw)
@@ -230,8 +238,6 @@ class GPMPC:
         self._corridor_key: Optional[np.ndarray] = None
         self._corridor_last: Optional[Corridor] = None
         self._unconstrained = Corridor.unconstrained(N + 1, K)
-        self._nlp = self._exact_nlp(F)
-        self._ipopt: Optional[ca.Function] = None
         self._lbw = np.full(self.nw, -BIG)
         self._ubw = np.full(self.nw, BIG)
         for k in range(N):

@@ -120,7 +120,9 @@ def test_mavsdk_ground_station_sees_the_vehicle_arm_fly_and_land(tmp_path):
         assert streams.get(name), f"no telemetry on {name}"
     assert streams["force"][-1]["source"].startswith("external")   # the SITL's estimate
     assert len(streams["mpc"][-1]["pred_p_W_m"]) == 21
-    assert all(s["failsafe"] == "none" for s in streams["state"])
+    failsafes = sorted({(s["failsafe"], str(s["cause"])) for s in streams["state"]
+                        if s["failsafe"] != "none"})
+    assert not failsafes, failsafes                      # (which failsafe, and why)
     assert streams["health"][-1]["zenoh_dropped"] >= 3
     assert streams["health"][-1]["solver"] == "compiled"          # built before READY
 

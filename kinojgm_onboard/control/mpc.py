@@ -33,10 +33,10 @@ from typing import TYPE_CHECKING, Optional
 import casadi as ca
 import numpy as np
 
-from kinojgm_onboard.compiled import InterpretedCall, NativeCall
 from kinojgm_onboard.config import G_MPS2, MPCSettings, VehicleParams
 from kinojgm_onboard.control.gp import GPResidual
 from kinojgm_onboard.control.hpipm import STATUS, HpipmOcpQp, OcpQpDims
+from kinojgm_onboard.control.native_call import InterpretedCall, NativeCall
 from kinojgm_onboard.model import NU, NX, dynamics
 
 if TYPE_CHECKING:                     # the cache does I/O; the core is only given one

@@ -70,7 +70,7 @@ def test_kino_jss_jumps_through_free_space_without_inserting_nodes(forest):
 @pytest.mark.parametrize("planner", _planners(), ids=lambda p: p.name)
 def test_a_route_through_free_space_is_close_to_time_optimal(planner):
     """From rest to rest 27 m along x the per-axis limits allow 10.5 s (2 m/s^2 up to
-    3 m/s, cruise, brake). Both searches come within 10 % of it. Kino-JSS once took 11.8 s:
+    3 m/s, cruise, brake). Both searches come within 10 % of it. Kino-JSS once did not:
     greedy, it took its gentle inner pyramid for the ground those long jumps covered, and
     it stopped by a slow one-shot from too close to the goal."""
     vmap = VoxelMap.empty(ORIGIN, SIZE, 0.1)

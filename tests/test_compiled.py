@@ -76,3 +76,22 @@ def test_a_refitted_gp_is_swapped_in_without_a_rebuild(compiled_solvers):
         twin.step(x, ref, np.zeros(3)).predicted_x, abs=1e-8)
     with pytest.raises(ValueError, match="inducing points"):
         mpc.set_gp(GPResidual.fit(v, v, inducing=30, rng=rng))
+
+
+def test_a_compiled_function_runs_in_place_on_its_buffers_and_refuses_bad_ones(tmp_path):
+    from kinojgm_onboard.control.native_call import InterpretedCall, NativeCall
+    functions = _tiny()
+    built = SolverCache(tmp_path).build(functions)
+    x, y, n = np.array([0.5, 1.0]), np.zeros(2), np.zeros(1)
+    native = NativeCall(built.path, functions[0], [x], [y])
+    slow = InterpretedCall(functions[1], [x], [n])
+    for value in ([0.5, 1.0], [-2.0, 3.0]):
+        x[:] = value                       # the calls read the buffers as they are now
+        native()
+        slow()
+        assert y == pytest.approx(2 * np.sin(value))
+        assert n[0] == pytest.approx(np.dot(value, value))
+    with pytest.raises(ValueError, match="buffer of 2 numbers"):
+        NativeCall(built.path, functions[0], [np.zeros(3)], [y])
+    with pytest.raises(ValueError, match="takes 1 inputs"):
+        InterpretedCall(functions[1], [x, x], [n])

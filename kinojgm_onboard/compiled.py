@@ -6,9 +6,10 @@ GP's size) gives a new file; the reference, the corridor, e_f and the GP's numbe
 parameters, so new routes and GP refits never recompile. A library is written under a
 temporary name and renamed, so two processes compiling at once cannot leave a torn file.
 
-The GP-MPC's QP data (20 stages, a 20-point GP) are 3.6 MB of C; `bench mpc` records
-their compile time (solver.compile_s in docs/bench/mpc.json), and `--interpreted` runs the
-same benchmark without them. -O1: -O2 compiled longer for no faster code in a trial.
+The GP-MPC's QP data are one stage's linearisation mapped over the horizon, so their C
+is small; `bench mpc` records the compile time (solver.compile_s in docs/bench/mpc.json),
+and `--interpreted` runs the same benchmark without them. The compiled functions are
+called in place by control/native_call.py.
 """
 
 from __future__ import annotations

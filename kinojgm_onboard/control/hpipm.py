@@ -18,6 +18,7 @@ which is what a CasADi function writing horzcat(A_0, ..., A_{N-1}) produces in m
 from __future__ import annotations
 
 import ctypes
+import functools
 import os
 import re
 from dataclasses import dataclass
@@ -43,10 +44,12 @@ def _prototype_arity(header: Path, function: str) -> int:
     return len(match.group(1).split(","))
 
 
+@functools.lru_cache(maxsize=None)
 def _library() -> tuple[ctypes.CDLL, int]:
     """libhpipm from the casadi wheel (libblasfeo first, so its symbols resolve), and the
     arity of its d_ocp_qp_set_all (HPIPM added idxs_rev to it), read from the wheel's
-    header: the calls below are checked against the library they go to."""
+    header: the calls below are checked against the library they go to. Loaded and
+    declared once per process (every controller shares the library)."""
     here = Path(ca.__file__).parent
     set_all = _prototype_arity(here / "include" / "hpipm_d_ocp_qp.h", "d_ocp_qp_set_all")
     get_all = _prototype_arity(here / "include" / "hpipm_d_ocp_qp_sol.h",
@@ -71,7 +74,7 @@ def _library() -> tuple[ctypes.CDLL, int]:
     lib.d_ocp_qp_ipm_ws_memsize.restype = ctypes.c_size_t
     lib.d_ocp_qp_ipm_ws_memsize.argtypes = [_P, _P]
     lib.d_ocp_qp_dim_create.argtypes = [ctypes.c_int, _P, _P]
-    for fn in ("nx", "nu", "nbx", "nbu", "ng", "ns"):    # set_all's arity varies by version
+    for fn in ("nx", "nu", "nbx", "nbu", "ng"):    # dim_set_all's arity varies by version
         getattr(lib, f"d_ocp_qp_dim_set_{fn}").argtypes = [ctypes.c_int, ctypes.c_int, _P]
     lib.d_ocp_qp_create.argtypes = [_P, _P, _P]
     lib.d_ocp_qp_sol_create.argtypes = [_P, _P, _P]

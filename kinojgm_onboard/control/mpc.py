@@ -181,8 +181,7 @@ class GPMPC:
         A, B, b = lin_n(X, U, X_next, *stage_mx)
         # the cost's Gauss-Newton Hessian is constant and diagonal (set once, below); its
         # gradient at w:  Q (x_k - xref_k), R (u_k - u_hover), rho + rho s_k / 100
-        qd = np.concatenate([[s.weight_position] * 3, [s.weight_velocity] * 3,
-                             [s.weight_attitude] * 4, [s.weight_rates] * 3])
+        qd = self._state_weights()
         q = ca.horzcat(ca.repmat(ca.DM(qd), 1, N) * (X - xref[:, :N]),
                        qd * s.terminal_scale * (x_N - xref[:, N]))
         rho = s.slack_weight
@@ -205,19 +204,24 @@ class GPMPC:
                              [ca.norm_inf(gap_n(X, U, X_next, *stage_mx))])
         self._interpreted = {"ocp_qp": ocp_qp, "defect": defect}
         self._allocate(qd)
-        self._nlp = self._exact_nlp(F)
-        self._ipopt: Optional[ca.Function] = None
+        self._exact: Optional[tuple] = None           # solve_exact()'s IPOPT, built on use
+
+    def _state_weights(self) -> np.ndarray:
+        """The stage weights (13,) on position, velocity, attitude and body rates."""
+        s = self.s
+        return np.concatenate([[s.weight_position] * 3, [s.weight_velocity] * 3,
+                               [s.weight_attitude] * 4, [s.weight_rates] * 3])
 
     def _allocate(self, qd: np.ndarray) -> None:
         """The numpy buffers: the QP functions' inputs, HPIPM's QP (its constant Hessian
         set here, qd (13,) the state weights) and the step it returns."""
         s, N, K, nz, nu = self.s, self.N, self.K, self._nz, NU + 1
-        rho, veh = s.slack_weight, self.vehicle
+        rho = s.slack_weight
         self._w0 = np.zeros(self.nw)                  # the linearisation point
         self._w_try = np.zeros(self.nw)               # a candidate w0 + dw
         self._dw = np.zeros(self.nw)
         self._p = [np.zeros(NX * (N + 1) + 3), np.zeros(4 * K * (N + 1))] + \
-            ([self.gp_parameters.copy()] if self.gp is not None else [])
+            ([self.gp_parameters] if self.gp is not None else [])   # set_gp writes it
         self._defect_out = np.zeros(1)
         ubu_free = np.zeros((N + 1, nu), bool)
         ubu_free[:, NU] = True
@@ -238,12 +242,6 @@ class GPMPC:
         self._corridor_key: Optional[np.ndarray] = None
         self._corridor_last: Optional[Corridor] = None
         self._unconstrained = Corridor.unconstrained(N + 1, K)
-        self._lbw = np.full(self.nw, -BIG)
-        self._ubw = np.full(self.nw, BIG)
-        for k in range(N):
-            self._lbw[k * nz + NX:k * nz + NX + NU] = veh.rotor_thrust_min_N
-            self._ubw[k * nz + NX:k * nz + NX + NU] = veh.rotor_thrust_max_N
-            self._lbw[k * nz + NX + NU] = 0.0
 
     def _bind(self, compiled: Optional["CompiledSet"]) -> dict:
         """The QP-data and defect calls on the buffers: compiled, or interpreted."""
@@ -256,9 +254,11 @@ class GPMPC:
         return {"ocp_qp": NativeCall(compiled.path, f["ocp_qp"], ins, self._qp_out),
                 "defect": NativeCall(compiled.path, f["defect"], ins_try, [self._defect_out])}
 
-    def _exact_nlp(self, F: ca.Function) -> dict:
-        """The same OCP as an NLP for IPOPT (the benchmark's converged reference)."""
+    def _exact_solver(self) -> tuple:
+        """The same OCP as an NLP, for IPOPT (the benchmark's converged reference): the
+        solver, the bounds on w (nw,) and the mask (n_g,) of the equality rows."""
         s, N, K, nz = self.s, self.N, self.K, self._nz
+        F = self.discrete_dynamics()
         w = ca.SX.sym("w", self.nw)
         p_tick = ca.SX.sym("p_tick", NX * (N + 1) + 3)
         p_corr = ca.SX.sym("p_corr", 4 * K * (N + 1))
@@ -267,10 +267,11 @@ class GPMPC:
         stage = [p_tick[NX * (N + 1):]] + ([p_gp] if self.gp is not None else [])
         cA = ca.reshape(p_corr[:3 * K * (N + 1)], 3 * K, N + 1)
         cb = ca.reshape(p_corr[3 * K * (N + 1):], K, N + 1)
-        qd = np.diag(self.qp.Q[0])
+        qd = self._state_weights()
         J, G = 0, []
         for k in range(N):
-            xk, uk, sk = w[k * nz:k * nz + NX], w[k * nz + NX:k * nz + NX + NU], w[k * nz + nz - 1]
+            xk, uk = w[k * nz:k * nz + NX], w[k * nz + NX:k * nz + NX + NU]
+            sk = w[k * nz + nz - 1]
             x_next = w[(k + 1) * nz:(k + 1) * nz + NX]
             J += 0.5 * ca.sum1(qd * (xk - xref[:, k]) ** 2) + 0.5 * s.weight_thrust * \
                 ca.sumsqr(uk - self.hover_rotor_N) + s.slack_weight * (sk + 0.005 * sk ** 2)
@@ -278,10 +279,19 @@ class GPMPC:
             if k > 0:
                 G.append(ca.reshape(cA[:, k], K, 3) @ xk[0:3] - cb[:, k] - sk)
         J += 0.5 * ca.sum1(qd * s.terminal_scale * (w[N * nz:] - xref[:, N]) ** 2)
-        self._eq_mask = np.concatenate([np.r_[np.ones(NX), np.zeros(K if k else 0)]
-                                        for k in range(N)]).astype(bool)
+        eq = np.concatenate([np.r_[np.ones(NX), np.zeros(K if k else 0)]
+                             for k in range(N)]).astype(bool)
         params = [p_tick, p_corr] + ([p_gp] if self.gp is not None else [])
-        return {"x": w, "p": ca.vertcat(*params), "f": J, "g": ca.vertcat(*G)}
+        solver = ca.nlpsol("ocp", "ipopt", {"x": w, "p": ca.vertcat(*params), "f": J,
+                                            "g": ca.vertcat(*G)},
+                           {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                            "ipopt.max_iter": 200})
+        lbw, ubw = np.full(self.nw, -BIG), np.full(self.nw, BIG)
+        for k in range(N):
+            lbw[k * nz + NX:k * nz + NX + NU] = self.vehicle.rotor_thrust_min_N
+            ubw[k * nz + NX:k * nz + NX + NU] = self.vehicle.rotor_thrust_max_N
+            lbw[k * nz + NX + NU] = 0.0
+        return solver, lbw, ubw, eq
 
     def use_compiled(self, cache: "SolverCache", build: bool = True) -> bool:
         """Evaluate the QP data and the defect by their compiled twins from ``cache``
@@ -300,8 +310,7 @@ class GPMPC:
         at most ``gp_inducing`` points per output."""
         if self.gp is None:
             raise ValueError(f"mpc.model is {self.s.model}: it has no GP term")
-        self.gp_parameters = gp.parameters(self.gp_inducing)
-        self._p[2][:] = self.gp_parameters
+        self.gp_parameters[:] = gp.parameters(self.gp_inducing)   # the OCP's buffer
         self.gp = gp
 
     # ------------------------------------------------------------ running
@@ -428,20 +437,18 @@ class GPMPC:
 
         Returns the states (N + 1, 13) and whether IPOPT converged.
         """
-        if self._ipopt is None:
-            self._ipopt = ca.nlpsol("ocp", "ipopt", self._nlp,
-                                    {"ipopt.print_level": 0, "print_time": False,
-                                     "ipopt.sb": "yes", "ipopt.max_iter": 200})
+        if self._exact is None:
+            self._exact = self._exact_solver()
+        ipopt, lbw, ubw, eq = self._exact
         self._set_params(np.asarray(xref, float), np.asarray(e_f, float),
                          corridor or self._unconstrained)
         self._prepared = False                   # the parameter buffers were overwritten
         p = np.concatenate(self._p)
-        lbx, ubx = self._lbw.copy(), self._ubw.copy()
+        lbx, ubx = lbw.copy(), ubw.copy()
         lbx[:NX] = ubx[:NX] = x_hat
-        lbg = np.where(self._eq_mask, 0.0, -BIG)
-        sol = self._ipopt(x0=self.initial_guess(x_hat, xref), p=p, lbx=lbx, ubx=ubx, lbg=lbg,
-                          ubg=0.0)
-        ok = bool(self._ipopt.stats()["success"])
+        sol = ipopt(x0=self.initial_guess(x_hat, xref), p=p, lbx=lbx, ubx=ubx,
+                    lbg=np.where(eq, 0.0, -BIG), ubg=0.0)
+        ok = bool(ipopt.stats()["success"])
         return self.states(np.asarray(sol["x"]).ravel()), ok
 
     def reset(self) -> None:

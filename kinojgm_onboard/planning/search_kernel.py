@@ -178,8 +178,7 @@ def shot(esdf, mp, prm, p0, v0, goal, e_f, t_star, coef_out):
             t = T * i / (k - 1)
             for d in range(3):
                 vel = coef_out[1, d] + 2 * coef_out[2, d] * t + 3 * coef_out[3, d] * t * t
-                acc = 2 * coef_out[2, d] + 6 * coef_out[3, d] * t
-                if abs(vel) > prm[P_VMAX] + 1e-9 or abs(acc) > prm[P_FEA_AMAX] + 1e-9:
+                if abs(vel) > prm[P_VMAX] + 1e-9:          # (the acceleration: checked above)
                     ok = False
             if not ok:
                 break
@@ -195,6 +194,16 @@ def shot(esdf, mp, prm, p0, v0, goal, e_f, t_star, coef_out):
         if ok:
             return T
     return -1.0
+
+
+@njit(cache=True, nogil=True, inline="always")
+def in_shot_region(prm, kind, dist, vx, vy, vz):
+    """Whether a node ``dist`` from the goal tries the one-shot (Alg. 1 lines 6-7). For
+    Kino-JSS the region reaches one step further at the node's speed, where its jumps stop
+    (expand_jss): a jump at 3 m/s moves 1.8 m a step, and the first point inside
+    shot_radius can be too close to stop by a cubic. Kino-RS keeps Fast-Planner's radius."""
+    reach = 0.0 if kind == KIND_RS else prm[P_TAU] * math.sqrt(vx * vx + vy * vy + vz * vz)
+    return dist <= prm[P_SHOT_R] + reach
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -486,11 +495,8 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
             around = occupied_around(esdf, mp, prm, p, v)
             dgoal = math.sqrt((p[0] - goal[0]) ** 2 + (p[1] - goal[1]) ** 2 +
                               (p[2] - goal[2]) ** 2)
-            speed1 = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
-            stopped = speed1 < 0.05
-            # the one-shot's region: where the next step would enter shot_radius (a jump
-            # at 3 m/s moves 1.8 m a step; the first point inside can be too close to stop)
-            near_goal = dgoal <= prm[P_SHOT_R] + speed1 * tau
+            stopped = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2) < 0.05
+            near_goal = in_shot_region(prm, KIND_JSS, dgoal, v[0], v[1], v[2])
             if around or near_goal or stopped or step == steps_j - 1 or limited:
                 nn = jss_neighbor(esdf, mp, prm, cuboid, p, v, goal, nbs) if around else 0
                 if not push_successor(st, mp, dims, prm, goal, node, p, v, cost, pieces,
@@ -521,11 +527,7 @@ def run(st, esdf, mp, dims, prm, kind, goal, e_f, inputs, init_acc, moving_start
             continue                                             # closed, or a stale entry
         dx, dy, dz = P[node, 0] - goal[0], P[node, 1] - goal[1], P[node, 2] - goal[2]
         dist = math.sqrt(dx * dx + dy * dy + dz * dz)
-        shot_r = prm[P_SHOT_R]
-        if kind != KIND_RS:            # Kino-JSS: the region its jumps stop at (expand_jss)
-            shot_r += prm[P_TAU] * math.sqrt(V[node, 0] ** 2 + V[node, 1] ** 2 +
-                                             V[node, 2] ** 2)
-        if dist <= shot_r:                                       # Alg. 1 lines 6-7
+        if in_shot_region(prm, kind, dist, V[node, 0], V[node, 1], V[node, 2]):
             _, t_star = obvp(-dx, -dy, -dz, V[node, 0], V[node, 1], V[node, 2],
                              prm[P_WHEU], prm[P_VMAX])
             T = shot(esdf, mp, prm, P[node], V[node], goal, e_f, t_star, coef_out)

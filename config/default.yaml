@@ -92,6 +92,8 @@ planning:
   recovery_planner: kino_rs
   # reference yaw: along the route's horizontal velocity (the forward depth camera looks where the vehicle flies), or fixed at 0 (east)
   heading: velocity
+  # with heading velocity: the yaw points to where the route will be this much later (0: along the velocity), so the camera sees a turn before it is flown [0.0 .. 5.0]
+  heading_lookahead_s: 1.0
 
 # the tracking MPC
 mpc:
@@ -180,6 +182,16 @@ mapping:
   prior_file: null
   # the distance field is kept exactly up to this distance and capped beyond it (incremental updates) [0.3 .. 10.0]
   esdf_max_m: 1.5
+  # keep the safe route in space the depth camera has seen, and stop along the route before unobserved space (off: unobserved space counts as free; on with a prior map: the prior counts as seen)
+  track_observed: true
+  # the depth camera's horizontal and vertical field of view [1.0 .. 180.0]
+  camera_fov_deg: [90.0, 60.0]
+  # its rays (pixels) horizontally and vertically, evenly spread over the field of view [1 .. 4000]
+  camera_pixels: [48, 32]
+  # its range: a ray with no return saw free space this far [0.1 .. 100.0]
+  camera_range_m: 5.0
+  # cell size of the observed-space grid [0.02 .. 2.0]
+  observed_cell_m: 0.2
 
 # the force estimate
 estimation:

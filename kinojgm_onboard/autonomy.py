@@ -3,10 +3,12 @@
 ``Autonomy.step(t_s, estimate, e_f)`` runs the KinoJGM chain of Fig. 1 once per control
 tick: it (re)plans the global route with Kino-JSS when there is none or the local planner
 asks for one, slices it into whole / safe / committed routes, builds the MPC reference
-from the committed route (position, velocity and the attitude that produces the route's
+from the route (position, velocity and the attitude that produces the route's
 acceleration under e_f), constrains the MPC to the safe corridor around it, and returns
-the MPC's setpoint. Without a goal or a route it holds its position. It knows nothing of
-sockets or clocks: the service feeds it the wall clock, the benchmarks a simulated one.
+the MPC's setpoint. Where the route runs into space the camera has not observed too
+close to stop, it stops along the route and turns to look. Without a goal or a route it
+holds its position. It knows nothing of sockets or clocks: the service feeds it the wall
+clock, the benchmarks a simulated one.
 """
 
 from __future__ import annotations
@@ -22,13 +24,14 @@ import numpy as np
 from kinojgm_onboard.config import G_MPS2, ServiceConfig
 from kinojgm_onboard.control.gp import GPResidual
 from kinojgm_onboard.control.mpc import GPMPC, Corridor, MPCOutput, MPCStatus
+from kinojgm_onboard.mapping.observed_space import ObservedSpace
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.model import NX
 from kinojgm_onboard.planning.corridor import safe_corridor
 from kinojgm_onboard.planning.kino_jss import KinoJSS
 from kinojgm_onboard.planning.kino_rs import KinoRS
 from kinojgm_onboard.planning.local import LocalPlan, LocalPlanner
-from kinojgm_onboard.planning.route import KinoRoute, constant_acc_coef
+from kinojgm_onboard.planning.route import KinoRoute, constant_acc_coef, stop_along
 from kinojgm_onboard.planning.search import RoutePlanner, SearchProblem
 from kinojgm_onboard.rotation import euler_zyx_from_quat, quat_from_euler_zyx, thrust_to_attitudes
 
@@ -41,6 +44,12 @@ PREPARED_MAX_SHIFT_S = 0.005  # a QP prepared for a tick this close to the real 
 PREPARED_MAX_MISS_M = 0.1     # and for a state this close to the measured one (else the
 PREPARED_MAX_MISS_MPS = 0.5   # tick linearises at the measured state itself)
 MAX_LATE_S = 0.3              # a successor from H found this long after H is not used
+STOP_REACTION_S = 0.3         # unobserved space this far ahead (at speed) plus the braking
+STOP_DECEL_FRACTION = 0.75    # distance at this fraction of max_acc: stop along the route
+NEAR_FIELD_M = 0.6            # at the first search for a goal, the ball around the vehicle
+                              # counts as seen (the frustum misses it, and no earlier frame
+                              # saw it from farther back); once only, since marking the space
+                              # around the vehicle as it moves would let it creep on unseen
 
 
 @dataclass(frozen=True)
@@ -90,9 +99,11 @@ class Autonomy:
 
     def __init__(self, config: ServiceConfig, vmap: VoxelMap, gp: Optional[GPResidual],
                  rng: np.random.Generator, planner: str = "kino_jss",
-                 clock: Optional[Callable[[], float]] = None) -> None:
+                 clock: Optional[Callable[[], float]] = None,
+                 observed: Optional[ObservedSpace] = None) -> None:
         self.cfg = config
         self.vmap = vmap
+        self.observed = observed       # the space the camera has seen (None: all of it)
         s = config.planning.search
         self.clearance_m = config.vehicle.radius_m + s.margin_m
         self.planner: RoutePlanner = (
@@ -103,7 +114,13 @@ class Autonomy:
             KinoRS(s, self.clearance_m) if planner == "kino_jss" and
             config.planning.recovery_planner == "kino_rs" else None)
         self.local = LocalPlanner(self.clearance_m, s.max_acc_mps2,
-                                  horizon_s=config.mpc.horizon * config.mpc.dt_s * 2)
+                                  horizon_s=config.mpc.horizon * config.mpc.dt_s * 2,
+                                  brake_mps2=STOP_DECEL_FRACTION * s.max_acc_mps2,
+                                  reaction_s=STOP_REACTION_S,
+                                  body_radius_m=config.vehicle.radius_m)
+        self._stop: Optional[KinoRoute] = None        # the stop before unobserved space
+        self._look_at_W: Optional[np.ndarray] = None  # while stopped there: where to look
+        self._near_field_pending = False              # see NEAR_FIELD_M
         self.mpc = GPMPC(config.vehicle, config.mpc, gp)
         self.goal: Optional[np.ndarray] = None
         self.hold_W_m: Optional[np.ndarray] = None    # with no goal: hold here (None: at x)
@@ -141,6 +158,7 @@ class Autonomy:
     def set_goal(self, goal_W_m: np.ndarray) -> None:
         with self._lock:
             self.goal = np.asarray(goal_W_m, float)
+            self._near_field_pending, self._look_at_W = True, None
             self.hold_W_m, self._hold_where_stopping = None, False
             self.state.route = self.state.next_route = None
             self._next_plan_s = -np.inf
@@ -171,6 +189,9 @@ class Autonomy:
         if route is None:
             if self._escape(t_s, x):
                 return None
+            if self.observed is not None and self._near_field_pending:
+                self.observed.mark_sphere(x[0:3], NEAR_FIELD_M)
+                self._near_field_pending = False
             return PlanRequest("start", t_s, x[0:3].copy(), x[3:6].copy(), None, e_f, goal,
                                None)
         if nxt is not None:
@@ -180,12 +201,15 @@ class Autonomy:
             if np.linalg.norm(end - goal) > ROUTE_END_TOLERANCE_M:  # it stopped short
                 return self._restart(t_s, x, e_f, route)
             return None
-        local = self.local.step(route, x[0:3], self.vmap)
+        local = self.local.step(route, x[0:3], self.vmap, self.observed)
         st.local = local
         st.committed = local.committed_route.p_W_m
         if not local.replan_reason:
             return None
         st.replan_reason = local.replan_reason
+        if local.replan_reason == "unobserved space ahead":
+            self._stop_before_unobserved(t_s, route, local)
+            return None
         st.events.append((t_s, f"replan: {local.replan_reason}"))
         if "off the route" in local.replan_reason:          # start again from here
             return self._restart(t_s, x, e_f, route)
@@ -194,6 +218,36 @@ class Autonomy:
         p, v, a = (arr[0] for arr in route.state_at(np.array([t_h - route.t0_s])))
         return PlanRequest("from_committed", t_h, p, v, a, e_f, goal, route,
                            blocked="map changed" in local.replan_reason)
+
+    def _stop_before_unobserved(self, t_s: float, route: KinoRoute, local: LocalPlan) -> None:
+        """FASTER's fallback: the route runs on into space the camera has not seen, too
+        close to stop before it: brake along the route's own path (cleared by the search)
+        from where the reference is now, looking at where the unseen part begins. When
+        the stop ends, a new search starts from the vehicle, which has seen more by then."""
+        self._look_at_W = local.unobserved_W_m
+        if route is self._stop:
+            return                                         # already stopping
+        stop = stop_along(route, t_s - route.t0_s, STOP_DECEL_FRACTION *
+                          self.cfg.planning.search.max_acc_mps2, t_s)
+        with self._lock:
+            if self.state.route is not route:
+                return
+            self.state.route, self.state.next_route = stop, None
+            self._stop = stop
+            if stop is None:
+                self._hold_where_stopping = True
+        self.state.events.append((t_s, "unobserved space ahead: stopping along the route"))
+
+    def _starts_unobserved(self, route: KinoRoute) -> bool:
+        """Whether a route from the vehicle runs into unobserved space too soon to stop
+        before it (the local planner's rule, at the route's start); sets where to look."""
+        if self.observed is None:
+            return False
+        local = self.local.step(route, route.knots[0], self.vmap, self.observed)
+        if local.replan_reason != "unobserved space ahead":
+            return False
+        self._look_at_W = local.unobserved_W_m
+        return True
 
     def _restart(self, t_s: float, x: np.ndarray, e_f: np.ndarray,
                  route: KinoRoute) -> Optional[PlanRequest]:
@@ -256,6 +310,12 @@ class Autonomy:
         st.plans += 1
         st.last_plan_status = result.status.value + (f": {result.message}"
                                                      if result.message else "")
+        if result.ok and req.kind != "from_committed" and self._starts_unobserved(result.route):
+            # flying it would stop again within a tick or two, a little farther on each
+            # time: hold instead, and look
+            st.events.append((req.t_s, "the route starts into unobserved space: holding, "
+                                       "looking along it"))
+            return None
         if result.ok:
             self._polys_for(result.route)     # here, not in the next control tick
             return result.route
@@ -286,6 +346,7 @@ class Autonomy:
             route = None
         if route is not None:            # a route to fly: no hold point is left behind
             self.hold_W_m, self._hold_where_stopping = None, False
+            self._look_at_W = None
         if req.kind == "start":
             st.route = route
             if route is None:
@@ -296,6 +357,8 @@ class Autonomy:
                 st.route = route
             else:
                 st.next_route = route
+        elif req.kind == "restart":
+            self._next_plan_s = t_s + self.plan_retry_s
         elif req.kind == "from_committed" and req.blocked:
             # FASTER's safety: no new route and the old one is blocked ahead: brake now,
             # from where the reference is (the committed route is clear that far), and
@@ -303,7 +366,7 @@ class Autonomy:
             # end instead put a still point up to 2 s of flight ahead into the reference,
             # and the MPC lunged for it: speeds of 6 m/s were seen.)
             p, v, _ = (arr[0] for arr in req.base.state_at(np.array([t_s - req.base.t0_s])))
-            st.route = self._braking_route(t_s, p, v, req.base.e_f_W_mps2)
+            st.route = self._braking_route(t_s, req.base)
             st.next_route = None
             st.local = None
             if st.route is None:
@@ -322,21 +385,23 @@ class Autonomy:
                 st.last_plan_status != "reached":
             self._next_plan_s = t_s + self.plan_retry_s
 
-    def _braking_route(self, t_s: float, p: np.ndarray, v: np.ndarray,
-                       e_f: np.ndarray) -> Optional[KinoRoute]:
-        """A straight stop from p, v (3,) at t_s: the constant deceleration that keeps
-        every axis within max_acc, to rest; None where that path is not clear."""
+    def _braking_route(self, t_s: float, route: KinoRoute) -> Optional[KinoRoute]:
+        """A stop from where route's reference is at t_s, to rest at max_acc: along the
+        route's path (searched, and seen) where that stop is clear, else straight (the
+        constant deceleration that keeps every axis within max_acc); None where neither
+        is clear."""
+        p, v, _ = (arr[0] for arr in route.state_at(np.array([t_s - route.t0_s])))
+        a_max = self.cfg.planning.search.max_acc_mps2
         v_inf = float(np.max(np.abs(v)))
         if v_inf < 1e-3:
             return None
-        a_max = self.cfg.planning.search.max_acc_mps2
-        T = v_inf / a_max
-        brake = KinoRoute(t_s, constant_acc_coef(p, v, -v * a_max / v_inf)[None],
-                          np.array([T]), e_f)
-        path = brake.sample(0.02)[1]
-        if np.any(self.vmap.clearance(path) < self.cfg.vehicle.radius_m):
-            return None
-        return brake
+        straight = KinoRoute(t_s, constant_acc_coef(p, v, -v * a_max / v_inf)[None],
+                             np.array([v_inf / a_max]), route.e_f_W_mps2)
+        for brake in (stop_along(route, t_s - route.t0_s, a_max, t_s), straight):
+            if brake is not None and np.all(self.vmap.clearance(brake.sample(0.02)[1]) >=
+                                            self.cfg.vehicle.radius_m):
+                return brake
+        return None
 
     def _routes_at(self, t_s: float) -> tuple[Optional[KinoRoute], Optional[KinoRoute]]:
         """(route, next route) as they stand at t_s: the next one takes over at its start."""
@@ -359,6 +424,13 @@ class Autonomy:
         hold (at hold_W_m, else at x)."""
         N, dt = self.mpc.N, self.mpc.s.dt_s
         ref = np.zeros((N + 1, NX))
+        look_at = self._look_at_W if route is None or route is self._stop else None
+        if look_at is not None and self.cfg.planning.heading == "velocity" and \
+                np.hypot(*(look_at - x[0:3])[:2]) > HEADING_MIN_SPEED_MPS:
+            # stopped before unobserved space: turn the camera to it
+            self._yaw_W = float(np.arctan2(look_at[1] - x[1], look_at[0] - x[0]))
+        else:
+            look_at = None
         if route is None:
             ref[:, 0:3] = x[0:3] if self.hold_W_m is None else self.hold_W_m
             yaw = 0.0 if self.cfg.planning.heading == "fixed" else (
@@ -367,20 +439,30 @@ class Autonomy:
             ref[:, 6:10] = q if np.dot(q, x[6:10]) >= 0.0 else -q
             return ref
         t_abs = t_s + dt * np.arange(N + 1)
-        p, v, a = route.state_at(t_abs - route.t0_s)
-        if nxt is not None:                       # the new route takes over at its start
-            later = t_abs >= nxt.t0_s
-            if np.any(later):
-                p2, v2, a2 = nxt.state_at(t_abs[later] - nxt.t0_s)
-                p[later], v[later], a[later] = p2, v2, a2
+
+        def at(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            p, v, a = route.state_at(t - route.t0_s)
+            if nxt is not None:                   # the new route takes over at its start
+                later = t >= nxt.t0_s
+                if np.any(later):
+                    p[later], v[later], a[later] = nxt.state_at(t[later] - nxt.t0_s)
+            return p, v, a
+
+        p, v, a = at(t_abs)
         ref[:, 0:3], ref[:, 3:6] = p, v
-        if self.cfg.planning.heading == "velocity":
-            # along the horizontal velocity; where it is too slow, the last heading holds
+        if look_at is not None:
+            yaw = np.full(N + 1, self._yaw_W)
+        elif self.cfg.planning.heading == "velocity":
+            # towards where the route will be heading_lookahead_s later (along the
+            # velocity at 0), so the forward camera sees a turn before the vehicle takes
+            # it; where the route moves too little, the last heading holds
+            look = self.cfg.planning.heading_lookahead_s
+            d = at(t_abs + look)[0] - p if look > 0 else v
             last = self._yaw_W if self._yaw_W is not None else euler_zyx_from_quat(x[6:10])[2]
-            moving = np.hypot(v[:, 0], v[:, 1]) > HEADING_MIN_SPEED_MPS
+            moving = np.hypot(d[:, 0], d[:, 1]) > HEADING_MIN_SPEED_MPS * (look or 1.0)
             idx = np.maximum.accumulate(np.where(moving, np.arange(N + 1), -1))
-            yaw = np.where(idx >= 0, np.arctan2(v[np.maximum(idx, 0), 1],
-                                                v[np.maximum(idx, 0), 0]), last)
+            yaw = np.where(idx >= 0, np.arctan2(d[np.maximum(idx, 0), 1],
+                                                d[np.maximum(idx, 0), 0]), last)
             self._yaw_W = float(yaw[1])
         else:
             yaw = np.zeros(N + 1)

@@ -124,6 +124,10 @@ class PlanningSettings:
     heading: Literal["velocity", "fixed"] = setting(
         "velocity", "reference yaw: along the route's horizontal velocity (the forward depth "
                     "camera looks where the vehicle flies), or fixed at 0 (east)")
+    heading_lookahead_s: float = setting(
+        1.0, "with heading velocity: the yaw points to where the route will be this much "
+             "later (0: along the velocity), so the camera sees a turn before it is flown",
+        lo=0.0, hi=5.0)
 
 
 @dataclass(frozen=True)
@@ -231,6 +235,20 @@ class MappingSettings:
     esdf_max_m: float = setting(1.5, "the distance field is kept exactly up to this "
                                      "distance and capped beyond it (incremental updates)",
                                 lo=0.3, hi=10.0)
+    track_observed: bool = setting(True, "keep the safe route in space the depth camera has "
+                                         "seen, and stop along the route before unobserved "
+                                         "space (off: unobserved space counts as free; on "
+                                         "with a prior map: the prior counts as seen)")
+    camera_fov_deg: tuple[float, float] = setting((90.0, 60.0), "the depth camera's horizontal "
+                                                  "and vertical field of view", lo=1.0,
+                                                  hi=180.0)
+    camera_pixels: tuple[int, int] = setting((48, 32), "its rays (pixels) horizontally and "
+                                             "vertically, evenly spread over the field of view",
+                                             lo=1, hi=4000)
+    camera_range_m: float = setting(5.0, "its range: a ray with no return saw free space this "
+                                         "far", lo=0.1, hi=100.0)
+    observed_cell_m: float = setting(0.2, "cell size of the observed-space grid", lo=0.02,
+                                     hi=2.0)
 
 
 @dataclass(frozen=True)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from kinojgm_onboard.mapping.observed_space import DepthCamera
 from kinojgm_onboard.rotation import quat_to_rotmat
 from sitl.config import SensorSettings
 from sitl.world import World
@@ -20,12 +21,9 @@ class DepthSensor:
     def __init__(self, settings: SensorSettings, world: World) -> None:
         self.settings = settings
         self.world = world
-        nh, nv = settings.pixels
-        az = np.deg2rad(np.linspace(-settings.fov_deg[0] / 2, settings.fov_deg[0] / 2, nh))
-        el = np.deg2rad(np.linspace(-settings.fov_deg[1] / 2, settings.fov_deg[1] / 2, nv))
-        A, E = np.meshgrid(az, el)
-        self.rays_B = np.stack([np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)],
-                               axis=-1).reshape(-1, 3)  # (P, 3) unit rays in FLU
+        # the service's camera model, so that it knows which rays returned nothing
+        self.camera = DepthCamera(settings.fov_deg, settings.pixels, settings.range_m)
+        self.rays_B = self.camera.rays_B()  # (P, 3) unit rays in FLU
 
     def scan(self, p_W_m: np.ndarray, q_WB: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Surface points (K, 3) seen from pose (p_W_m (3,), q_WB (4,))."""

@@ -9,6 +9,7 @@ import pytest
 
 from kinojgm_onboard.autonomy import Autonomy, PlanRequest
 from kinojgm_onboard.config import ServiceConfig
+from kinojgm_onboard.mapping.observed_space import ObservedSpace
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from sitl.config import DisturbanceSettings, SensorSettings, SimConfig, WorldSettings
 from sitl.vehicle import SimVehicle
@@ -201,3 +202,31 @@ def test_a_blocked_stop_with_no_clear_braking_path_holds_where_the_vehicle_is():
                       np.zeros(3), auto.goal, None)
     auto.accept(sim.t_s, req, dataclasses.replace(route, t0_s=sim.t_s))   # any route found
     assert auto.state.route is not None and auto.hold_W_m is None
+
+
+def test_a_route_into_unobserved_space_stops_along_its_path_before_it_and_flies_on_once_seen():
+    """FASTER's safe route: the camera has seen the space up to x = -8 m only. The route
+    (searched with unobserved space as free) runs on past it, so the core stops along the
+    route before that line, holds there while nothing more is seen, and flies on to the
+    goal once the space ahead has been seen."""
+    sim, auto = _nmpc_in_free_space()
+    observed = ObservedSpace(sim.world.origin_m, sim.world.size_m, cell_m=0.2)
+    observed.seen_cells[:60] = True                             # x < -8 m
+    auto.observed = observed
+    goal = np.array([15.0, 0.0, 1.0])
+    auto.set_goal(goal)
+    x_max, speeds = -np.inf, []
+    for _ in range(200):                                        # 10 s
+        speeds += _fly(sim, auto, 1)
+        x_max = max(x_max, sim.p_W_m[0])
+    events = [text for _, text in auto.state.events]
+    assert "unobserved space ahead: stopping along the route" in events
+    assert max(speeds) > 1.5                                    # it flew, then stopped
+    assert x_max < -8.0 - auto.cfg.vehicle.radius_m             # its body stayed in seen space
+    assert speeds[-1] < 0.3
+    observed.seen_cells[:] = True                               # the camera sees the rest
+    for _ in range(int(30 / 0.05)):
+        _fly(sim, auto, 1)
+        if np.linalg.norm(sim.p_W_m - goal) < 0.5 and np.linalg.norm(sim.v_W_mps) < 0.5:
+            break
+    assert np.linalg.norm(sim.p_W_m - goal) < 0.5

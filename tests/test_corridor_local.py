@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from kinojgm_onboard.config import KinoJSSSettings, SearchSettings
+from kinojgm_onboard.mapping.observed_space import ObservedSpace
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.planning.corridor import safe_corridor
 from kinojgm_onboard.planning.kino_jss import KinoJSS
@@ -59,10 +60,17 @@ def test_local_planner_slices_and_asks_to_replan(planned):
     assert len(w.t_s) >= len(s.t_s) >= len(c.t_s) >= 2
     assert c.t_s[-1] - c.t_s[0] <= 1.0 + 1e-9
     # only part of the map observed: the safe route stops where knowledge ends
-    known = np.zeros(vmap.shape, bool)
-    known[: vmap.index(np.array([-12.0, 0, 0]))[0]] = True
-    part = planner.step(route, route.knots[0], vmap, known)
+    observed = ObservedSpace(ORIGIN, SIZE, cell_m=0.2)
+    observed.seen_cells[:40] = True                              # x < -12 m
+    part = planner.step(route, route.knots[0], vmap, observed)
     assert part.safe_route.p_W_m[:, 0].max() < -11.9
+    assert part.replan_reason is None        # at rest, 6 m short of the unobserved space
+    # flying at speed just short of it: the route cannot stop in time
+    t_near = route.sample(0.05)[0][np.argmax(route.sample(0.05)[1][:, 0] > -13.0)]
+    p_near, v_near, _ = route.state_at(np.array([t_near]))
+    assert np.linalg.norm(v_near) > 1.0
+    near = planner.step(route, p_near[0], vmap, observed)
+    assert near.replan_reason == "unobserved space ahead"
     # an obstacle appears on the route: the planner asks for a new one
     changed = VoxelMap(vmap.origin_m, vmap.resolution_m, vmap.occupied.copy())
     mid = route.state_at(np.array([route.duration_s / 2]))[0][0]

@@ -32,9 +32,10 @@ from kinojgm_onboard.bench.mpc import train_gp
 from kinojgm_onboard.bench.report import format_table, write_json
 from kinojgm_onboard.bench.routes import with_overrides
 from kinojgm_onboard.config import PlanningSettings, ServiceConfig, VehicleParams
+from kinojgm_onboard.mapping.observed_space import ObservedSpace
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from sitl.config import DisturbanceSettings, SensorSettings, SimConfig, WorldSettings
-from sitl.vehicle import SimVehicle
+from sitl.vehicle import DepthFrame, SimVehicle
 
 METHODS = {  # name: (planner, mpc model)
     "KinoJGM": ("kino_jss", "gp_mpc"),
@@ -47,7 +48,7 @@ TICK_S = 0.05
 
 def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
            limit_s: float, margin_m: float,
-           planning: Optional[PlanningSettings] = None) -> dict:
+           planning: Optional[PlanningSettings] = None, sensed: bool = False) -> dict:
     planner, model = METHODS[method]
     cfg = ServiceConfig()
     planning = planning or cfg.planning
@@ -60,18 +61,33 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
                             goal_W_m=tuple(goal)),
         disturbance=DisturbanceSettings(nominal_W_mps2=tuple(disturbance),
                                         noise_sigma_mps2=0.25),
-        sensor=SensorSettings(enabled=False)))
+        sensor=SensorSettings(enabled=sensed)))
     sim.hover_in_offboard(start)
     world = sim.world
-    vmap = VoxelMap.from_boxes(world.boxes, world.origin_m, world.size_m,
-                               cfg.planning.map_resolution_m)
+    observed = None
+    if sensed:      # as the service maps: an empty map that the depth frames fill
+        vmap = VoxelMap.empty(world.origin_m, world.size_m, cfg.planning.map_resolution_m)
+        vmap.esdf_cap_m = cfg.mapping.esdf_max_m
+        if cfg.mapping.track_observed:
+            observed = ObservedSpace(world.origin_m, world.size_m, cfg.mapping.observed_cell_m)
+        sim.frames.append(DepthFrame(sim.t_s, sim.p_W_m, sim.q_WB, sim.sensor.scan(
+            sim.p_W_m, sim.q_WB, np.random.default_rng(seed))))
+    else:
+        vmap = VoxelMap.from_boxes(world.boxes, world.origin_m, world.size_m,
+                                   cfg.planning.map_resolution_m)
     auto = Autonomy(cfg, vmap, gp if model == "gp_mpc" else None,
-                    np.random.default_rng(seed), planner=planner, clock=time.perf_counter)
+                    np.random.default_rng(seed), planner=planner, clock=time.perf_counter,
+                    observed=observed)
     auto.set_goal(np.asarray(goal, float))
     t0 = sim.t_s
     errors, path = [], []
     arrived = False
     while sim.t_s - t0 < limit_s:
+        while sim.frames:
+            frame = sim.frames.popleft()
+            vmap.add_points(frame.points_W_m)
+            if observed is not None:
+                observed.observe(sim.sensor.camera, frame.p_W_m, frame.q_WB, frame.points_W_m)
         sp = auto.step(sim.t_s, sim.xs[:13].copy(), sim.force_estimate_W())
         sim.set_attitude_target(sp.q_WB, sp.thrust, w_B_radps=sp.w_B_radps)
         sim.advance(sim.t_s + TICK_S)
@@ -106,6 +122,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                                                               "vehicle radius (m)")
     p.add_argument("--limit", type=float, default=60.0, help="time limit per flight (s)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--map", choices=("known", "sensed"), default="known",
+                   help="known: the planner has the forest from the start; sensed: it maps "
+                        "the forest from the SITL's depth frames as it flies, as the "
+                        "service does")
     p.add_argument("--json")
     p.add_argument("--plot")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -125,7 +145,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             for method in METHODS:
                 for seed, start, goal in cases:
                     records.append(flight(method, dist, args.obstacles, seed, start, goal, gp,
-                                          args.limit, args.margin, planning))
+                                          args.limit, args.margin, planning,
+                                          args.map == "sensed"))
                     bar.update(1)
     results = []
     for dist in DISTURBANCES:
@@ -147,7 +168,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     print(format_table(["disturbance", "method", "n", "success", "time (s)", "err (m)",
                         "collisions"], rows))
     if args.json:
-        write_json(args.json, {"obstacles": args.obstacles, "margin_m": args.margin,
+        write_json(args.json, {"map": args.map, "obstacles": args.obstacles, "margin_m": args.margin,
                                "limit_s": args.limit, "gp_inducing": gp.inducing,
                                "overrides": args.set, "results": results,
                                "flights": [{k: v for k, v in r.items()

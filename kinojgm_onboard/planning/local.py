@@ -3,14 +3,19 @@
 From the global route and the vehicle's progress along it (point A):
 - the whole route A -> G' runs to where the global route leaves the sliding window (or
   to the goal G when it is inside);
-- the safe route A -> S is its prefix through space the map has observed and found free
-  (``known`` voxels, clearance kept);
+- the safe route A -> S is its prefix that keeps its clearance in the map and whose
+  every point has the vehicle's body in space the camera has observed (ObservedSpace;
+  the route search itself counts unobserved space as free);
 - the committed route A -> H is the prefix of the safe route from whose end the vehicle
-  can still stop inside the safe route (braking distance v^2 / (2 a_max)), capped at the
-  MPC horizon. The tracker only ever follows the committed route.
+  can still stop inside the safe route (braking distance v^2 / (2 a_max)), capped at
+  twice the MPC horizon: replans start from H.
 Replanning is asked for when the map changes under the whole route, when the vehicle
 deviates from the route by more than ``max_deviation_m``, or when the committed route
-has shrunk to nothing while the goal is not reached.
+has shrunk to nothing while the goal is not reached. Where S is where unobserved space
+begins and the route at A could no longer stop ``stop_margin_m`` before S (braking at
+``brake_mps2`` after ``reaction_s``), the reason is "unobserved space ahead": the
+caller stops along the route (FASTER's fallback to its safe trajectory), since a search
+in a map that counts unobserved space as free would find the same route again.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from typing import Optional
 
 import numpy as np
 
+from kinojgm_onboard.mapping.observed_space import ObservedSpace
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.planning.route import KinoRoute
 
@@ -43,15 +49,23 @@ class LocalPlan:
     safe_route: RouteSlice
     committed_route: RouteSlice
     replan_reason: Optional[str]     # None while the global route is still good
+    unobserved_W_m: Optional[np.ndarray] = None   # (3,) where the route enters unobserved
+                                                  # space, when that ends the safe route
 
 
 class LocalPlanner:
     """Slices a global KinoRoute into whole / safe / committed routes each tick."""
 
     def __init__(self, clearance_m: float, max_acc_mps2: float, horizon_s: float = 1.0,
-                 max_deviation_m: float = 1.0, sample_dt_s: float = 0.05) -> None:
+                 max_deviation_m: float = 1.0, sample_dt_s: float = 0.05,
+                 brake_mps2: Optional[float] = None, reaction_s: float = 0.3,
+                 body_radius_m: Optional[float] = None, stop_margin_m: float = 0.3) -> None:
         self.clearance_m = clearance_m
+        self.body_radius_m = clearance_m if body_radius_m is None else body_radius_m
         self.max_acc = max_acc_mps2
+        self.brake_mps2 = brake_mps2 or 0.75 * max_acc_mps2
+        self.reaction_s = reaction_s
+        self.stop_margin_m = stop_margin_m
         self.horizon_s = horizon_s
         self.max_deviation_m = max_deviation_m
         self.dt = sample_dt_s
@@ -64,9 +78,9 @@ class LocalPlanner:
         return float(t[k]), float(d[k])
 
     def step(self, route: KinoRoute, p_W_m: np.ndarray, vmap: VoxelMap,
-             known: Optional[np.ndarray] = None) -> LocalPlan:
-        """The three routes from the vehicle at p (3,); ``known`` (map shape, bool) marks
-        observed voxels (None: everything in the map is known)."""
+             observed: Optional[ObservedSpace] = None) -> LocalPlan:
+        """The three routes from the vehicle at p (3,); ``observed`` is the space the
+        camera has seen (None: everything in the map is known)."""
         t_a, deviation = self.progress(route, np.asarray(p_W_m, float))
         t = np.arange(t_a, route.duration_s, self.dt)
         t = np.append(t, route.duration_s)
@@ -77,11 +91,9 @@ class LocalPlanner:
         # the search keeps the clearance at its own check points; allow one voxel of
         # discretisation between those and these samples before calling the route blocked
         clear = vmap.clearance(whole.p_W_m) >= self.clearance_m - vmap.resolution_m
-        if known is not None and n_whole:
-            idx = vmap.index(whole.p_W_m)
-            seen = known[idx[:, 0], idx[:, 1], idx[:, 2]]
-        else:
-            seen = np.ones(n_whole, bool)
+        # the vehicle's whole body must pass through seen space, not only its centre
+        seen = observed.seen(whole.p_W_m, self.body_radius_m) if observed is not None and \
+            n_whole else np.ones(n_whole, bool)
         good = clear & seen
         n_safe = int(np.argmin(good)) if not np.all(good) else n_whole        # up to S
         safe = RouteSlice(t[:n_safe], p[:n_safe], v[:n_safe])
@@ -101,10 +113,19 @@ class LocalPlanner:
                 n_commit = max(n_commit, int(np.sum(within)))
         committed = RouteSlice(t[:n_commit], p[:n_commit], v[:n_commit])
         reason = None
+        unseen_ahead = n_safe < n_whole and not seen[n_safe]   # S: unobserved space begins
+        unobserved = whole.p_W_m[n_safe].copy() if unseen_ahead else None
+        if unseen_ahead:
+            speed = float(np.linalg.norm(v[0]))
+            to_s = arc[-1] if n_safe else 0.0
+            unseen_ahead = to_s < speed ** 2 / (2 * self.brake_mps2) + \
+                speed * self.reaction_s + self.stop_margin_m
         if deviation > self.max_deviation_m:
             reason = f"vehicle {deviation:.2f} m off the route"
         elif not np.all(clear):
             reason = "the map changed under the route"
+        elif unseen_ahead:
+            reason = "unobserved space ahead"
         elif committed.empty and t_a < route.duration_s - self.dt:
             reason = "no committed route left"
-        return LocalPlan(whole, safe, committed, reason)
+        return LocalPlan(whole, safe, committed, reason, unobserved)

@@ -7,6 +7,7 @@ a full cubic. Positions are ENU metres, times seconds.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Optional
 
 import numpy as np
 
@@ -65,3 +66,38 @@ def _eval(coef: np.ndarray, tau: float) -> tuple[np.ndarray, np.ndarray]:
 def constant_acc_coef(p0: np.ndarray, v0: np.ndarray, a: np.ndarray) -> np.ndarray:
     """The cubic coefficients (4, 3) of p0 + v0 t + a t^2 / 2."""
     return np.stack([p0, v0, 0.5 * np.asarray(a, float), np.zeros(3)])
+
+
+def stop_along(route: KinoRoute, t_rel_s: float, decel_mps2: float, t0_s: float,
+               dt_s: float = 0.05) -> Optional[KinoRoute]:
+    """A route that follows ``route``'s path from its time t_rel_s and brakes along it at
+    decel_mps2 (harder where the path ends sooner) to rest, starting at t0_s; None when
+    the route is already at rest there. Pieces are cubic Hermite curves through the
+    stop's samples every dt_s, so the stop stays on the path the route has cleared."""
+    t, p, v, _ = route.sample(0.01)
+    k0 = int(np.searchsorted(t, t_rel_s))
+    t, p, v = t[k0:], p[k0:], v[k0:]
+    if len(t) < 2:
+        return None
+    p0, v0 = route.state_at(np.array([t_rel_s]))[:2]
+    t, p, v = np.append(t_rel_s, t), np.vstack([p0, p]), np.vstack([v0, v])
+    speed = float(np.linalg.norm(v0[0]))
+    if speed < 1e-3:
+        return None
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    decel = max(decel_mps2, speed ** 2 / (2 * max(arc[-1], 1e-6)))
+    T = speed / decel
+    n = max(int(np.ceil(T / dt_s)), 1)
+    ts = np.linspace(0.0, T, n + 1)
+    s = np.minimum(speed * ts - 0.5 * decel * ts ** 2, arc[-1])       # arc of the stop
+    tau = np.interp(s, arc, t)                                          # route time there
+    ps, vs = route.state_at(tau)[:2]
+    tangent = vs / np.maximum(np.linalg.norm(vs, axis=1, keepdims=True), 1e-9)
+    vs = tangent * (speed - decel * ts)[:, None]
+    vs[-1] = 0.0
+    h = T / n
+    dp = ps[1:] - ps[:-1]
+    coefs = np.stack([ps[:-1], vs[:-1],
+                      (3 * dp / h - 2 * vs[:-1] - vs[1:]) / h,
+                      (-2 * dp / h + vs[:-1] + vs[1:]) / h ** 2], axis=1)   # (n, 4, 3)
+    return KinoRoute(t0_s, coefs, np.full(n, h), route.e_f_W_mps2)

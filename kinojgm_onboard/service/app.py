@@ -46,6 +46,7 @@ from kinojgm_onboard.link.codec import (CommandAckEvent, GcsCommandEvent, GoalEv
                                         SysStatusEvent, load_signing_key)
 from kinojgm_onboard.link.commands import CommandTracker
 from kinojgm_onboard.link.transport import open_transport, parse_url
+from kinojgm_onboard.mapping.observed_space import DepthCamera, ObservedSpace
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.rotation import euler_zyx_from_quat, thrust_to_attitude
 from kinojgm_onboard.service.notify import Notifier
@@ -157,6 +158,8 @@ class OnboardService:
         self.observer = ForceObserver(config.vehicle, config.estimation)
         self.tracker = CommandTracker(config.link.command_timeout_s, config.link.command_retries)
         self.autonomy: Optional[Autonomy] = None
+        m = config.mapping
+        self.camera = DepthCamera(m.camera_fov_deg, m.camera_pixels, m.camera_range_m)
         self.codec: Optional[MavlinkCodec] = None
         self.transport = None
         self.bus: Optional[ZenohBus] = None
@@ -204,8 +207,13 @@ class OnboardService:
         self.notifier.notify("STATUS=building the map and the solver")
         gp = load_gp(cfg, self.dir)
         vmap = await loop.run_in_executor(self._plan_pool, self._build_map)
+        m = cfg.mapping
+        # with a prior map, the whole mission area counts as seen
+        observed = ObservedSpace(m.origin_m, m.size_m, m.observed_cell_m) \
+            if m.track_observed and not m.prior_file else None
         self.autonomy = Autonomy(cfg, vmap, gp, np.random.default_rng(0),
-                                 planner="kino_jss", clock=self._search_clock)
+                                 planner="kino_jss", clock=self._search_clock,
+                                 observed=observed)
         await self._load_solver(loop)
         await loop.run_in_executor(self._control_pool, self._warm_up)
         key = load_signing_key(self._path(cfg.link.signing_key_file)) \
@@ -289,6 +297,9 @@ class OnboardService:
     def _warm_up(self) -> None:
         m = self.cfg.mapping
         self.autonomy.warm_up(np.asarray(m.origin_m) + 0.5 * np.asarray(m.size_m))
+        # load the compiled ray marking before the first depth cloud needs it
+        ObservedSpace(np.zeros(3), (1.0, 1.0, 1.0)).observe(
+            self.camera, np.full(3, 0.5), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros((0, 3)))
 
     async def _announce_ready(self) -> None:
         await self.link_up.wait()
@@ -498,6 +509,9 @@ class OnboardService:
             return
         if self.autonomy is not None:
             self.autonomy.vmap.add_points(cloud.points_W_m)
+            if self.autonomy.observed is not None:
+                self.autonomy.observed.observe(self.camera, cloud.p_W_m, cloud.q_WB,
+                                               cloud.points_W_m)
 
     def _on_force(self, data: bytes) -> None:        # zenoh thread
         try:

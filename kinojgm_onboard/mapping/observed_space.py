@@ -1,0 +1,137 @@
+"""Observed space: the part of the mission area a depth camera has seen (after FASTER).
+
+The local planner's safe route A -> S (Fig. 2) runs only through space the map has
+observed; the route search may pass through unobserved space, as if it were free. A depth
+cloud carries only the points that returned, so the camera model (MappingSettings'
+camera_*) says which rays saw nothing within range: every pixel sees along its ray to its
+nearest return, or to the range where nothing returned. Those rays are marked observed,
+on a grid of ``cell_m`` (coarser than the occupancy map, so the fan of rays at the far end
+of the range leaves no unmarked cells between neighbouring rays).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from kinojgm_onboard.rotation import quat_to_rotmat
+
+
+@dataclass(frozen=True)
+class DepthCamera:
+    """A depth camera at the body origin looking along body x (FLU): a grid of rays."""
+
+    fov_deg: tuple[float, float]     # horizontal, vertical
+    pixels: tuple[int, int]          # rays horizontally, vertically
+    range_m: float
+
+    def rays_B(self) -> np.ndarray:
+        """Unit rays (P, 3) in FLU, row-major over (vertical, horizontal) pixels."""
+        az, el = self._angles()
+        A, E = np.meshgrid(az, el)
+        return np.stack([np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)],
+                        axis=-1).reshape(-1, 3)
+
+    def _angles(self) -> tuple[np.ndarray, np.ndarray]:
+        nh, nv = self.pixels
+        return (np.deg2rad(np.linspace(-self.fov_deg[0] / 2, self.fov_deg[0] / 2, nh)),
+                np.deg2rad(np.linspace(-self.fov_deg[1] / 2, self.fov_deg[1] / 2, nv)))
+
+    def depths(self, p_W_m: np.ndarray, q_WB: np.ndarray, points_W_m: np.ndarray) -> np.ndarray:
+        """Each pixel's depth (P,) m: its nearest return among points (K, 3) seen from the
+        pose (p_W_m (3,), q_WB (4,)), else the range."""
+        nh, nv = self.pixels
+        depth = np.full(nh * nv, self.range_m)
+        pts = np.asarray(points_W_m, float).reshape(-1, 3)
+        if not len(pts):
+            return depth
+        d_B = (pts - p_W_m) @ quat_to_rotmat(q_WB)           # rows: R^T (pt - p)
+        dist = np.linalg.norm(d_B, axis=1)
+        az = np.arctan2(d_B[:, 1], d_B[:, 0])
+        el = np.arctan2(d_B[:, 2], np.hypot(d_B[:, 0], d_B[:, 1]))
+        az_grid, el_grid = self._angles()
+        i = _nearest(az_grid, az)
+        j = _nearest(el_grid, el)
+        inside = (i >= 0) & (j >= 0)
+        np.minimum.at(depth, j[inside] * nh + i[inside], dist[inside])
+        return depth
+
+
+def _nearest(grid: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Index of the grid angle nearest x, or -1 beyond half a step past either end."""
+    if len(grid) == 1:
+        return np.where(np.abs(x - grid[0]) < 1e-6, 0, -1)
+    step = grid[1] - grid[0]
+    k = np.rint((x - grid[0]) / step).astype(np.int64)
+    return np.where((k >= 0) & (k < len(grid)), k, -1)
+
+
+class ObservedSpace:
+    """Which cells of [origin_m, origin_m + size_m) a camera has seen; starts unseen."""
+
+    def __init__(self, origin_m, size_m, cell_m: float = 0.2) -> None:
+        self.origin_m = np.asarray(origin_m, float)
+        self.cell_m = float(cell_m)
+        shape = np.maximum(np.ceil(np.asarray(size_m, float) / self.cell_m), 1).astype(int)
+        self.seen_cells = np.zeros(tuple(shape), bool)
+
+    def _index(self, p_W_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        idx = np.floor((np.asarray(p_W_m, float).reshape(-1, 3) - self.origin_m)
+                       / self.cell_m).astype(np.int64)
+        inside = np.all((idx >= 0) & (idx < self.seen_cells.shape), axis=1)
+        return idx, inside
+
+    def mark(self, points_W_m: np.ndarray) -> None:
+        """Mark the cells of points (K, 3) seen (points outside are skipped)."""
+        idx, inside = self._index(points_W_m)
+        idx = idx[inside]
+        self.seen_cells[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+
+    def mark_sphere(self, centre_W_m: np.ndarray, radius_m: float) -> None:
+        """Mark a ball seen: where the vehicle is (its body fills it)."""
+        r = np.arange(-radius_m, radius_m + 1e-9, self.cell_m / 2)
+        g = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
+        self.mark(np.asarray(centre_W_m, float) + g[np.linalg.norm(g, axis=1) <= radius_m])
+
+    def observe(self, camera: DepthCamera, p_W_m: np.ndarray, q_WB: np.ndarray,
+                points_W_m: np.ndarray) -> None:
+        """Mark what one depth frame saw: every ray up to its depth, the return included."""
+        p = np.asarray(p_W_m, float)
+        depth = camera.depths(p, q_WB, points_W_m)                     # (P,)
+        rays_W = camera.rays_B() @ quat_to_rotmat(q_WB).T              # (P, 3)
+        _mark_rays(self.seen_cells, self.origin_m, self.cell_m, p, rays_W, depth,
+                   self.cell_m / 2)
+
+    def seen(self, p_W_m: np.ndarray, radius_m: float = 0.0) -> np.ndarray:
+        """Whether points (n, 3) lie in seen cells (outside the area: unseen), (n,); with
+        radius_m, whether their balls do (the centre and 14 points on the sphere)."""
+        p = np.asarray(p_W_m, float).reshape(-1, 3)
+        offsets = _BALL * radius_m if radius_m > 0 else np.zeros((1, 3))
+        idx, inside = self._index((p[:, None, :] + offsets[None]).reshape(-1, 3))
+        out = np.zeros(len(idx), bool)
+        k = idx[inside]
+        out[inside] = self.seen_cells[k[:, 0], k[:, 1], k[:, 2]]
+        return out.reshape(len(p), len(offsets)).all(axis=1)
+
+
+@njit(cache=True, nogil=True)
+def _mark_rays(seen, origin, cell, p, rays, depth, step):
+    """Mark the cells along each ray (P, 3) from p to its depth (P,), every step m."""
+    nx, ny, nz = seen.shape
+    for r in range(rays.shape[0]):
+        n = int(depth[r] / step) + 1
+        for k in range(n + 1):
+            s = min(k * step, depth[r])
+            i = int(math.floor((p[0] + rays[r, 0] * s - origin[0]) / cell))
+            j = int(math.floor((p[1] + rays[r, 1] * s - origin[1]) / cell))
+            m = int(math.floor((p[2] + rays[r, 2] * s - origin[2]) / cell))
+            if 0 <= i < nx and 0 <= j < ny and 0 <= m < nz:
+                seen[i, j, m] = True
+
+
+_BALL = np.vstack([np.zeros(3), np.eye(3), -np.eye(3),
+                   np.array([(i, j, k) for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)])
+                   / np.sqrt(3.0)])                       # (15, 3): centre, axes, diagonals

@@ -9,11 +9,14 @@ runs (kinojgm_onboard.autonomy):
 The GP is trained first by the MPC benchmark's figure-eight flights (bench/mpc.py). A
 flight succeeds when the vehicle comes to rest within 0.5 m of the goal inside the time
 limit without touching a pillar. Flight time counts to arrival; the position error is
-the mean distance to the planned route's reference point over the flight.
+the mean distance to the planned route's reference point over the flight. The time is
+also given over the cases that every method completed.
 
-Differences from the paper's setup, stated: the forest is known to the planner from the
-start (the service maps from depth clouds instead: sitl/run.py); forests have 249 pillars
-on the 40 x 40 x 5 m map by default (--obstacles).
+Differences from the paper's setup, stated: with --map known (the default) the forest is
+known to the planner from the start; --map sensed maps it from the SITL's depth frames as
+the service does (unobserved space free for the search, the safe route only through
+observed space); forests have 249 pillars on the 40 x 40 x 5 m map by default
+(--obstacles).
 """
 
 from __future__ import annotations
@@ -150,23 +153,35 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                     bar.update(1)
     results = []
     for dist in DISTURBANCES:
+        here = [r for r in records if r["disturbance"] == list(dist)]
+        # the cases every method completed: times over each method's own successes favour
+        # a method that fails the hard cases
+        common = {seed for seed, _, _ in cases
+                  if all(r["success"] for r in here if r["seed"] == seed)}
         for method in METHODS:
-            rec = [r for r in records if r["method"] == method and r["disturbance"] == list(dist)]
+            rec = [r for r in here if r["method"] == method]
             ok = [r for r in rec if r["success"]]
             errs = [r["mean_error_m"] for r in rec if r["mean_error_m"] is not None]
+            both = [r["flight_time_s"] for r in ok if r["seed"] in common]
             results.append({
                 "method": method, "disturbance": list(dist), "n": len(rec),
                 "success_rate": len(ok) / len(rec),
                 "flight_time_s": float(np.mean([r["flight_time_s"] for r in ok])) if ok else None,
+                "common_n": len(common),
+                "flight_time_common_s": float(np.mean(both)) if both else None,
                 "mean_error_m": float(np.mean(errs)) if errs else None,
                 "collisions": int(sum(r["collisions"] for r in rec)),
             })
+
+    def f(x, fmt):
+        return "-" if x is None else format(x, fmt)
+
     rows = [[str(r["disturbance"]), r["method"], r["n"], f"{100 * r['success_rate']:.0f}%",
-             "-" if r["flight_time_s"] is None else f"{r['flight_time_s']:.2f}",
-             "-" if r["mean_error_m"] is None else f"{r['mean_error_m']:.3f}", r["collisions"]]
+             f(r["flight_time_s"], ".2f"), f"{f(r['flight_time_common_s'], '.2f')} "
+             f"({r['common_n']})", f(r["mean_error_m"], ".3f"), r["collisions"]]
             for r in results]
-    print(format_table(["disturbance", "method", "n", "success", "time (s)", "err (m)",
-                        "collisions"], rows))
+    print(format_table(["disturbance", "method", "n", "success", "time (s)",
+                        "time, cases all completed (s)", "err (m)", "collisions"], rows))
     if args.json:
         write_json(args.json, {"map": args.map, "obstacles": args.obstacles, "margin_m": args.margin,
                                "limit_s": args.limit, "gp_inducing": gp.inducing,

@@ -168,7 +168,7 @@ class Autonomy:
         with self._lock:
             self.goal = None
             self.hold_W_m = None if p_W_m is None else np.asarray(p_W_m, float).copy()
-            self._hold_where_stopping = False
+            self._hold_where_stopping, self._look_at_W = False, None
             self.state.route = self.state.next_route = None
             self.state.local = None
             self.state.committed = None

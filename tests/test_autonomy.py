@@ -11,6 +11,7 @@ from kinojgm_onboard.autonomy import Autonomy, PlanRequest
 from kinojgm_onboard.config import ServiceConfig
 from kinojgm_onboard.mapping.observed_space import ObservedSpace
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
+from kinojgm_onboard.rotation import euler_zyx_from_quat
 from sitl.config import DisturbanceSettings, SensorSettings, SimConfig, WorldSettings
 from sitl.vehicle import SimVehicle
 
@@ -230,3 +231,19 @@ def test_a_route_into_unobserved_space_stops_along_its_path_before_it_and_flies_
         if np.linalg.norm(sim.p_W_m - goal) < 0.5 and np.linalg.norm(sim.v_W_mps) < 0.5:
             break
     assert np.linalg.norm(sim.p_W_m - goal) < 0.5
+
+
+def test_a_hold_forgets_where_a_stop_before_unobserved_space_looked():
+    """While stopped before unobserved space the reference yaw turns to it; a hold (the
+    operator's, or a failsafe's) keeps the heading the vehicle has instead."""
+    sim, auto = _nmpc_in_free_space()
+    x = sim.xs[:13].copy()                                      # at rest, facing east
+    auto.set_goal(np.array([15.0, 0.0, 1.0]))
+    auto._look_at_W = x[0:3] + [0.0, 5.0, 0.0]                  # stopped: look north
+    ref = auto.reference(sim.t_s, x, np.zeros(3), None, None)
+    assert euler_zyx_from_quat(ref[0, 6:10])[2] == pytest.approx(np.pi / 2, abs=1e-6)
+    auto.hold(x[0:3])
+    auto._yaw_W = None
+    ref = auto.reference(sim.t_s, x, np.zeros(3), None, None)
+    assert euler_zyx_from_quat(ref[0, 6:10])[2] == pytest.approx(
+        euler_zyx_from_quat(x[6:10])[2], abs=1e-6)

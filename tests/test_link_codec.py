@@ -7,6 +7,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from conftest import free_udp_port, run
+from kinojgm_onboard.config import G_MPS2
 from kinojgm_onboard.link.codec import (COMPONENT_ID, CommandAckEvent, GcsCommandEvent,
                                         GoalEvent, HeartbeatEvent, ImuEvent, MavlinkCodec,
                                         OdometryEvent, load_signing_key)
@@ -55,13 +56,18 @@ def test_odometry_decodes_to_the_sitl_state_and_commands_fly_offboard():
             sitl.vehicle.xs[6:10] = quat_from_euler_zyx(0.1, -0.2, 0.7)
             sitl.vehicle.xs[10:13] = [0.05, -0.1, 0.2]
             truth, t_set = sitl.vehicle.xs[:13].copy(), sitl.vehicle.t_s
-            # the first odometry sent after the change (the vehicle, disarmed, has moved on
-            # for at most a few tens of milliseconds: free fall, so loose on velocity)
+            # the first odometry sent after the change: the vehicle, disarmed, has fallen
+            # freely since, for as long as the SITL's loop took to send it (tens of ms,
+            # more on a loaded machine), so the truth is carried forward by that time
             odo = await link.next(OdometryEvent, lambda e: e.t_fc_s > t_set + 1e-6)
-            assert odo.t_fc_s - t_set < 0.05
-            assert odo.x[0:3] == pytest.approx(truth[0:3], abs=0.1)
-            assert odo.x[6:10] == pytest.approx(truth[6:10], abs=0.02)
-            assert odo.x[3:6] == pytest.approx(truth[3:6], abs=0.5)
+            dt = odo.t_fc_s - t_set
+            assert dt < 0.25
+            g = np.array([0.0, 0.0, -G_MPS2])
+            p_then = truth[0:3] + truth[3:6] * dt + 0.5 * g * dt ** 2
+            v_then = truth[3:6] + g * dt
+            assert odo.x[0:3] == pytest.approx(p_then, abs=0.02 + 0.1 * dt)   # drag aside
+            assert odo.x[3:6] == pytest.approx(v_then, abs=0.05 + 1.0 * dt)
+            assert odo.x[6:10] == pytest.approx(truth[6:10], abs=0.01 + 0.3 * dt)
             assert odo.x[10:13] == pytest.approx(truth[10:13], abs=0.05)
             sitl.vehicle.xs[:13] = 0.0
             sitl.vehicle.xs[6] = 1.0

@@ -10,3 +10,5 @@ zenoh:
   listen: [tcp/127.0.0.1:7447]
 mission:
   gp_model_file: /var/lib/kinojgm-onboard/gp_residual.npz
+# mapping.camera_fov_deg / camera_pixels / camera_range_m describe the depth camera whose
+# clouds arrive on zenoh (README, "Map"); the defaults are the SITL camera's. Set them to yours.

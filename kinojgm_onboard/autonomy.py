@@ -24,7 +24,7 @@ import numpy as np
 from kinojgm_onboard.config import G_MPS2, ServiceConfig
 from kinojgm_onboard.control.gp import GPResidual
 from kinojgm_onboard.control.mpc import GPMPC, Corridor, MPCOutput, MPCStatus
-from kinojgm_onboard.mapping.observed_space import ObservedSpace
+from kinojgm_onboard.mapping.observed_space import DepthCamera, ObservedSpace
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.model import NX
 from kinojgm_onboard.planning.corridor import safe_corridor
@@ -44,8 +44,6 @@ PREPARED_MAX_SHIFT_S = 0.005  # a QP prepared for a tick this close to the real 
 PREPARED_MAX_MISS_M = 0.1     # and for a state this close to the measured one (else the
 PREPARED_MAX_MISS_MPS = 0.5   # tick linearises at the measured state itself)
 MAX_LATE_S = 0.3              # a successor from H found this long after H is not used
-STOP_REACTION_S = 0.3         # unobserved space this far ahead (at speed) plus the braking
-STOP_DECEL_FRACTION = 0.75    # distance at this fraction of max_acc: stop along the route
 NEAR_FIELD_M = 0.6            # at the first search for a goal, the ball around the vehicle
                               # counts as seen (the frustum misses it, and no earlier frame
                               # saw it from farther back); once only, since marking the space
@@ -115,8 +113,6 @@ class Autonomy:
             config.planning.recovery_planner == "kino_rs" else None)
         self.local = LocalPlanner(self.clearance_m, s.max_acc_mps2,
                                   horizon_s=config.mpc.horizon * config.mpc.dt_s * 2,
-                                  brake_mps2=STOP_DECEL_FRACTION * s.max_acc_mps2,
-                                  reaction_s=STOP_REACTION_S,
                                   body_radius_m=config.vehicle.radius_m)
         self._stop: Optional[KinoRoute] = None        # the stop before unobserved space
         self._look_at_W: Optional[np.ndarray] = None  # while stopped there: where to look
@@ -162,6 +158,14 @@ class Autonomy:
             self.hold_W_m, self._hold_where_stopping = None, False
             self.state.route = self.state.next_route = None
             self._next_plan_s = -np.inf
+
+    def add_depth_frame(self, camera: DepthCamera, p_W_m: np.ndarray, q_WB: np.ndarray,
+                        points_W_m: np.ndarray) -> None:
+        """Fuse one depth frame, its returns (K, 3) seen from the pose (p_W_m (3,), q_WB
+        (4,)): the obstacles into the map, what the camera saw into the observed space."""
+        self.vmap.add_points(points_W_m)
+        if self.observed is not None:
+            self.observed.observe(camera, p_W_m, q_WB, points_W_m)
 
     def hold(self, p_W_m: Optional[np.ndarray]) -> None:
         """Drop the goal and its route; hold the point p (3,), or wherever the vehicle is."""
@@ -227,8 +231,8 @@ class Autonomy:
         self._look_at_W = local.unobserved_W_m
         if route is self._stop:
             return                                         # already stopping
-        stop = stop_along(route, t_s - route.t0_s, STOP_DECEL_FRACTION *
-                          self.cfg.planning.search.max_acc_mps2, t_s)
+        # the deceleration the local planner's rule assumed
+        stop = stop_along(route, t_s - route.t0_s, self.local.brake_mps2, t_s)
         with self._lock:
             if self.state.route is not route:
                 return
@@ -425,12 +429,10 @@ class Autonomy:
         N, dt = self.mpc.N, self.mpc.s.dt_s
         ref = np.zeros((N + 1, NX))
         look_at = self._look_at_W if route is None or route is self._stop else None
-        if look_at is not None and self.cfg.planning.heading == "velocity" and \
-                np.hypot(*(look_at - x[0:3])[:2]) > HEADING_MIN_SPEED_MPS:
-            # stopped before unobserved space: turn the camera to it
+        looking = look_at is not None and self.cfg.planning.heading == "velocity" and \
+            np.hypot(*(look_at - x[0:3])[:2]) > HEADING_MIN_SPEED_MPS
+        if looking:            # stopped before unobserved space: turn the camera to it
             self._yaw_W = float(np.arctan2(look_at[1] - x[1], look_at[0] - x[0]))
-        else:
-            look_at = None
         if route is None:
             ref[:, 0:3] = x[0:3] if self.hold_W_m is None else self.hold_W_m
             yaw = 0.0 if self.cfg.planning.heading == "fixed" else (
@@ -450,7 +452,7 @@ class Autonomy:
 
         p, v, a = at(t_abs)
         ref[:, 0:3], ref[:, 3:6] = p, v
-        if look_at is not None:
+        if looking:
             yaw = np.full(N + 1, self._yaw_W)
         elif self.cfg.planning.heading == "velocity":
             # towards where the route will be heading_lookahead_s later (along the

@@ -23,7 +23,7 @@ class DepthSensor:
         self.world = world
         # the service's camera model, so that it knows which rays returned nothing
         self.camera = DepthCamera(settings.fov_deg, settings.pixels, settings.range_m)
-        self.rays_B = self.camera.rays_B()  # (P, 3) unit rays in FLU
+        self.rays_B = self.camera.rays_B   # (P, 3) unit rays in FLU
 
     def scan(self, p_W_m: np.ndarray, q_WB: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Surface points (K, 3) seen from pose (p_W_m (3,), q_WB (4,))."""

@@ -125,9 +125,14 @@ class SimVehicle:
             self.t_s += n * dt
             if self.sensor is not None and self.t_s >= self._next_frame_s:
                 self._next_frame_s += 1.0 / self.config.sensor.rate_hz
-                pts = self.sensor.scan(self.xs[0:3], self.xs[6:10], self._rng_sensor)
-                self.frames.append(DepthFrame(self.t_s, self.xs[0:3].copy(),
-                                              self.xs[6:10].copy(), pts))
+                self.capture_frame()
+
+    def capture_frame(self) -> None:
+        """Scan now and queue the frame in ``frames`` (the sensor's own rhythm calls this
+        from advance()); needs the sensor enabled."""
+        pts = self.sensor.scan(self.xs[0:3], self.xs[6:10], self._rng_sensor)
+        self.frames.append(DepthFrame(self.t_s, self.xs[0:3].copy(), self.xs[6:10].copy(),
+                                      pts))
 
     def _check_collision(self, states: np.ndarray) -> None:
         r = self.config.vehicle.radius_m

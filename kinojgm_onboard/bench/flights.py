@@ -38,7 +38,7 @@ from kinojgm_onboard.config import PlanningSettings, ServiceConfig, VehicleParam
 from kinojgm_onboard.mapping.observed_space import ObservedSpace
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from sitl.config import DisturbanceSettings, SensorSettings, SimConfig, WorldSettings
-from sitl.vehicle import DepthFrame, SimVehicle
+from sitl.vehicle import SimVehicle
 
 METHODS = {  # name: (planner, mpc model)
     "KinoJGM": ("kino_jss", "gp_mpc"),
@@ -73,8 +73,7 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
         vmap.esdf_cap_m = cfg.mapping.esdf_max_m
         if cfg.mapping.track_observed:
             observed = ObservedSpace(world.origin_m, world.size_m, cfg.mapping.observed_cell_m)
-        sim.frames.append(DepthFrame(sim.t_s, sim.p_W_m, sim.q_WB, sim.sensor.scan(
-            sim.p_W_m, sim.q_WB, np.random.default_rng(seed))))
+        sim.capture_frame()                           # what the camera sees at the start
     else:
         vmap = VoxelMap.from_boxes(world.boxes, world.origin_m, world.size_m,
                                    cfg.planning.map_resolution_m)
@@ -88,9 +87,7 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
     while sim.t_s - t0 < limit_s:
         while sim.frames:
             frame = sim.frames.popleft()
-            vmap.add_points(frame.points_W_m)
-            if observed is not None:
-                observed.observe(sim.sensor.camera, frame.p_W_m, frame.q_WB, frame.points_W_m)
+            auto.add_depth_frame(sim.sensor.camera, frame.p_W_m, frame.q_WB, frame.points_W_m)
         sp = auto.step(sim.t_s, sim.xs[:13].copy(), sim.force_estimate_W())
         sim.set_attitude_target(sp.q_WB, sp.thrust, w_B_radps=sp.w_B_radps)
         sim.advance(sim.t_s + TICK_S)

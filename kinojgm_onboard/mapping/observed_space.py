@@ -11,6 +11,7 @@ of the range leaves no unmarked cells between neighbouring rays).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -28,14 +29,17 @@ class DepthCamera:
     pixels: tuple[int, int]          # rays horizontally, vertically
     range_m: float
 
+    @functools.cached_property
     def rays_B(self) -> np.ndarray:
         """Unit rays (P, 3) in FLU, row-major over (vertical, horizontal) pixels."""
-        az, el = self._angles()
+        az, el = self._angles
         A, E = np.meshgrid(az, el)
         return np.stack([np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)],
                         axis=-1).reshape(-1, 3)
 
+    @functools.cached_property
     def _angles(self) -> tuple[np.ndarray, np.ndarray]:
+        """The pixels' azimuths (nh,) and elevations (nv,), rad."""
         nh, nv = self.pixels
         return (np.deg2rad(np.linspace(-self.fov_deg[0] / 2, self.fov_deg[0] / 2, nh)),
                 np.deg2rad(np.linspace(-self.fov_deg[1] / 2, self.fov_deg[1] / 2, nv)))
@@ -52,7 +56,7 @@ class DepthCamera:
         dist = np.linalg.norm(d_B, axis=1)
         az = np.arctan2(d_B[:, 1], d_B[:, 0])
         el = np.arctan2(d_B[:, 2], np.hypot(d_B[:, 0], d_B[:, 1]))
-        az_grid, el_grid = self._angles()
+        az_grid, el_grid = self._angles
         i = _nearest(az_grid, az)
         j = _nearest(el_grid, el)
         inside = (i >= 0) & (j >= 0)
@@ -101,7 +105,7 @@ class ObservedSpace:
         """Mark what one depth frame saw: every ray up to its depth, the return included."""
         p = np.asarray(p_W_m, float)
         depth = camera.depths(p, q_WB, points_W_m)                     # (P,)
-        rays_W = camera.rays_B() @ quat_to_rotmat(q_WB).T              # (P, 3)
+        rays_W = camera.rays_B @ quat_to_rotmat(q_WB).T                # (P, 3)
         _mark_rays(self.seen_cells, self.origin_m, self.cell_m, p, rays_W, depth,
                    self.cell_m / 2)
 

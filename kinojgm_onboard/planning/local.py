@@ -13,9 +13,10 @@ Replanning is asked for when the map changes under the whole route, when the veh
 deviates from the route by more than ``max_deviation_m``, or when the committed route
 has shrunk to nothing while the goal is not reached. Where S is where unobserved space
 begins and the route at A could no longer stop ``stop_margin_m`` before S (braking at
-``brake_mps2`` after ``reaction_s``), the reason is "unobserved space ahead": the
-caller stops along the route (FASTER's fallback to its safe trajectory), since a search
-in a map that counts unobserved space as free would find the same route again.
+``brake_fraction`` of max_acc after ``reaction_s``), the reason is "unobserved space
+ahead": the caller stops along the route at ``brake_mps2`` (FASTER's fallback to its
+safe trajectory), since a search in a map that counts unobserved space as free would
+find the same route again.
 """
 
 from __future__ import annotations
@@ -58,12 +59,12 @@ class LocalPlanner:
 
     def __init__(self, clearance_m: float, max_acc_mps2: float, horizon_s: float = 1.0,
                  max_deviation_m: float = 1.0, sample_dt_s: float = 0.05,
-                 brake_mps2: Optional[float] = None, reaction_s: float = 0.3,
+                 brake_fraction: float = 0.75, reaction_s: float = 0.3,
                  body_radius_m: Optional[float] = None, stop_margin_m: float = 0.3) -> None:
         self.clearance_m = clearance_m
         self.body_radius_m = clearance_m if body_radius_m is None else body_radius_m
         self.max_acc = max_acc_mps2
-        self.brake_mps2 = brake_mps2 or 0.75 * max_acc_mps2
+        self.brake_mps2 = brake_fraction * max_acc_mps2   # the stop it plans for
         self.reaction_s = reaction_s
         self.stop_margin_m = stop_margin_m
         self.horizon_s = horizon_s

@@ -74,14 +74,13 @@ def stop_along(route: KinoRoute, t_rel_s: float, decel_mps2: float, t0_s: float,
     decel_mps2 (harder where the path ends sooner) to rest, starting at t0_s; None when
     the route is already at rest there. Pieces are cubic Hermite curves through the
     stop's samples every dt_s, so the stop stays on the path the route has cleared."""
-    t, p, v, _ = route.sample(0.01)
-    k0 = int(np.searchsorted(t, t_rel_s))
-    t, p, v = t[k0:], p[k0:], v[k0:]
-    if len(t) < 2:
+    grid = np.append(np.arange(0.0, route.duration_s, 0.01), route.duration_s)
+    ahead = grid[int(np.searchsorted(grid, t_rel_s)):]   # the 0.01 s grid past t_rel_s
+    if len(ahead) < 2:
         return None
-    p0, v0 = route.state_at(np.array([t_rel_s]))[:2]
-    t, p, v = np.append(t_rel_s, t), np.vstack([p0, p]), np.vstack([v0, v])
-    speed = float(np.linalg.norm(v0[0]))
+    t = np.append(t_rel_s, ahead)
+    p, v, _ = route.state_at(t)                          # only the part still to fly
+    speed = float(np.linalg.norm(v[0]))
     if speed < 1e-3:
         return None
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])

@@ -297,9 +297,11 @@ class OnboardService:
     def _warm_up(self) -> None:
         m = self.cfg.mapping
         self.autonomy.warm_up(np.asarray(m.origin_m) + 0.5 * np.asarray(m.size_m))
-        # load the compiled ray marking before the first depth cloud needs it
-        ObservedSpace(np.zeros(3), (1.0, 1.0, 1.0)).observe(
-            self.camera, np.full(3, 0.5), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros((0, 3)))
+        if self.autonomy.observed is not None:
+            # load the compiled ray marking before the first depth cloud needs it
+            ObservedSpace(np.zeros(3), (1.0, 1.0, 1.0)).observe(
+                self.camera, np.full(3, 0.5), np.array([1.0, 0.0, 0.0, 0.0]),
+                np.zeros((0, 3)))
 
     async def _announce_ready(self) -> None:
         await self.link_up.wait()
@@ -508,10 +510,8 @@ class OnboardService:
             self.stats.zenoh_dropped += 1
             return
         if self.autonomy is not None:
-            self.autonomy.vmap.add_points(cloud.points_W_m)
-            if self.autonomy.observed is not None:
-                self.autonomy.observed.observe(self.camera, cloud.p_W_m, cloud.q_WB,
-                                               cloud.points_W_m)
+            self.autonomy.add_depth_frame(self.camera, cloud.p_W_m, cloud.q_WB,
+                                          cloud.points_W_m)
 
     def _on_force(self, data: bytes) -> None:        # zenoh thread
         try:

@@ -542,10 +542,15 @@ class OnboardService:
     async def _control_loop(self) -> None:
         loop = asyncio.get_running_loop()
         period = self.cfg.mpc.dt_s
+        # odometry wakes the tick; without it the tick runs on its own two odometry periods
+        # late. (A timeout of one Ts raced the odometry it waited for: a tick woke before
+        # the due message and flew on one up to an odometry period old, and the
+        # odometry-to-setpoint latency's p99 was 13-15 ms against a tick p99 of 6-9 ms.)
+        timeout = period + 2.0 / self.cfg.link.odometry_rate_hz
         deadline = self.cfg.failsafe.control_deadline_s
         while True:
             try:
-                await asyncio.wait_for(self._tick_due.wait(), period)
+                await asyncio.wait_for(self._tick_due.wait(), timeout)
             except asyncio.TimeoutError:
                 pass                        # no odometry: tick anyway (failsafes run)
             self._tick_due.clear()

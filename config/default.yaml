@@ -84,7 +84,7 @@ planning:
     inner_jump_steps: 1
     # JSSNeighbor: largest half-size of the forced-neighbour cuboid (Fig. 3) [0.1 .. 10.0]
     neighbour_offset_m: 0.8
-    # JSSNeighbor: nested cuboids, as fractions of what max_acc reaches in max_tau (more give cheaper routes and slower searches) [0.05 .. 1.0]
+    # JSSNeighbor: nested world-aligned cuboids, as fractions of what the pyramid's magnitude reaches in max_tau (more give cheaper routes and slower searches) [0.05 .. 1.0]
     neighbour_scales: [1.0]
     # std of the Gaussian noise added to E_f in JSSMotion (Alg. 3 line 1) [0.0 .. 5.0]
     force_noise_mps2: 0.1

@@ -105,8 +105,9 @@ class KinoJSSSettings:
     neighbour_offset_m: float = setting(0.8, "JSSNeighbor: largest half-size of the "
                                              "forced-neighbour cuboid (Fig. 3)", lo=0.1, hi=10.0)
     neighbour_scales: tuple[float, ...] = setting(
-        (1.0,), "JSSNeighbor: nested cuboids, as fractions of what max_acc reaches in max_tau "
-                "(more give cheaper routes and slower searches)", lo=0.05, hi=1.0)
+        (1.0,), "JSSNeighbor: nested world-aligned cuboids, as fractions of what the "
+                "pyramid's magnitude reaches in max_tau (more give cheaper routes and slower "
+                "searches)", lo=0.05, hi=1.0)
     force_noise_mps2: float = setting(0.1, "std of the Gaussian noise added to E_f in JSSMotion "
                                            "(Alg. 3 line 1)", lo=0.0, hi=5.0)
 

@@ -12,7 +12,7 @@ from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.planning.kino_jss import KinoJSS
 from kinojgm_onboard.planning.kino_rs import KinoRS
 from kinojgm_onboard.planning import search_kernel
-from kinojgm_onboard.planning.search import CHUNK, SearchProblem, SearchStatus
+from kinojgm_onboard.planning.search import CHUNK, SearchProblem, SearchStatus, run_search
 from sitl.world import random_forest
 
 RADIUS = 0.2
@@ -159,24 +159,52 @@ def test_every_search_is_bounded_in_expansions_and_time(forest):
     assert result.status is SearchStatus.BUDGET and result.expansions <= 4 * CHUNK
 
 
+@pytest.mark.parametrize("heading_deg", [0.0, 22.5, 45.0, 90.0, 180.0])
+def test_every_forced_neighbour_is_a_feasible_motion_whatever_the_heading(heading_deg):
+    """JSSNeighbor's cuboid (Fig. 3) gives a node by an obstacle the motions the pyramid
+    lacks, braking while turning among them. All of its points pass checkFea (Alg. 3
+    line 10) at any heading: laid out in the heading's frame and sized to max_acc, the
+    cuboid once lost every point at a heading along a world axis."""
+    jss = KinoJSS(SETTINGS, KinoJSSSettings(), RADIUS, np.random.default_rng(0))
+    vmap = VoxelMap.empty(ORIGIN, SIZE, 0.1)
+    mp = np.array([*vmap.origin_m, vmap.resolution_m, vmap.error_m])
+    prm = np.zeros(search_kernel.N_PRM)
+    prm[search_kernel.P_TAU], prm[search_kernel.P_CLEAR] = SETTINGS.max_tau_s, RADIUS
+    p = np.array([0.0, 0.0, 2.5])
+    h = np.radians(heading_deg)
+    v = 2.5 * np.array([np.cos(h), np.sin(h), 0.0])
+    tau, amax = SETTINGS.max_tau_s, jss.expansion.jss_amax
+    for expansion, points in ((jss.expansion, 26), (jss.flat_expansion, 8)):
+        out = np.zeros((expansion.cuboid.shape[0], 3))
+        n = search_kernel.jss_neighbor(vmap.esdf(), mp, prm, expansion.cuboid, p, v, out)
+        assert n == points                      # free space: every point is free
+        a = 2.0 * (out[:n] - p - v * tau) / tau ** 2          # posToMotion
+        assert np.all(np.abs(a) <= amax + 1e-9)               # checkFea's bound on a
+        # braking while turning: against the velocity on one axis, across it on another
+        assert np.any((a[:, 0] * v[0] + a[:, 1] * v[1] < 0) & (np.abs(a[:, 0] * v[1] -
+                                                                     a[:, 1] * v[0]) > 1.0))
+
+
 def test_kino_jss_searches_with_vertical_tilts_where_the_flat_pyramid_runs_out():
-    """A start among 499 pillars that the flat pyramid cannot turn out of (its open set
-    runs empty): the search is repeated with the vertical tilts and finds the route. (With
-    Fast-Planner's heuristic weight and long inner jumps; the defaults' short inner jumps
-    branch enough that no start of 40 at 499 pillars boxed them in.)"""
-    greedy = KinoJSSSettings(lambda_heu=None, around_lookahead_steps=1.0, inner_jump_steps=12)
-    case = generate_cases(499, 5, 4, 0)[0]
-    vmap = VoxelMap.from_boxes(case.boxes, case.origin, case.size, 0.1)
-    problem = SearchProblem(case.starts[0], np.zeros(3), case.goals[0])
-    flat_only = KinoJSS(SETTINGS, dataclasses.replace(greedy, vertical_tilt_scale=0.0), RADIUS,
-                        np.random.default_rng(0)).plan(vmap, problem, time.perf_counter)
-    both = KinoJSS(SETTINGS, greedy, RADIUS, np.random.default_rng(0))
-    result = both.plan(vmap, problem, time.perf_counter)
+    """A start walled in on every side by a 2.5 m wall: the flat pyramid and the cuboid's
+    horizontal ring cannot leave it (the open set runs empty), so the search is repeated
+    with the vertical tilts and the whole cuboid, which climb over."""
+    walls = np.array([[-3.0, -3.0, 0.0, 3.0, -2.6, 2.5], [-3.0, 2.6, 0.0, 3.0, 3.0, 2.5],
+                      [-3.0, -3.0, 0.0, -2.6, 3.0, 2.5], [2.6, -3.0, 0.0, 3.0, 3.0, 2.5]])
+    vmap = VoxelMap.from_boxes(walls, ORIGIN, SIZE, 0.1)
+    start, goal = np.array([0.0, 0.0, 1.0]), np.array([10.0, 0.0, 1.0])
+    problem = SearchProblem(start, np.zeros(3), goal)
+    jss = KinoJSS(SETTINGS, KinoJSSSettings(), RADIUS, np.random.default_rng(0))
+    flat_only = run_search(vmap, problem, SETTINGS, RADIUS, jss.flat_expansion,
+                           time.perf_counter)
+    result = jss.plan(vmap, problem, time.perf_counter)
     assert flat_only.status is SearchStatus.NO_PATH
     assert result.ok and result.expansions > flat_only.expansions
-    ok, why = check_route(result.route, case.goals[0], case, RADIUS, SETTINGS.max_vel_mps,
+    case = Case(walls, start[None], goal[None], ORIGIN, SIZE, len(walls))
+    ok, why = check_route(result.route, goal, case, RADIUS, SETTINGS.max_vel_mps,
                           SETTINGS.max_acc_mps2)
     assert ok, why
+    assert result.route.sample(0.01)[1][:, 2].max() > 2.5 + RADIUS    # over the wall
 
 
 def test_a_long_route_is_rebuilt_piece_by_piece_with_its_one_shot():

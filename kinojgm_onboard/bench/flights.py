@@ -80,6 +80,9 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
     auto = Autonomy(cfg, vmap, gp if model == "gp_mpc" else None,
                     np.random.default_rng(seed), planner=planner, clock=time.perf_counter,
                     observed=observed)
+    # as the service starts: load the compiled search and MPC before the clock runs, so
+    # the first search's budget is not spent loading (or compiling) them
+    auto.warm_up(np.asarray(start, float))
     auto.set_goal(np.asarray(goal, float))
     t0 = sim.t_s
     errors, path = [], []

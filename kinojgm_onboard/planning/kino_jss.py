@@ -52,10 +52,18 @@ module sets it up. The choices the paper leaves open:
   because of an obstacle, the forced neighbours are the free points of a cuboid around
   it (Fig. 3); each becomes the constant acceleration that reaches it in max_tau, kept
   when checkFea passes, and joins the node's motion set when the node is expanded. The
-  cuboid is centred where the node would coast to in max_tau and sized to what max_acc
-  reaches in that time (at most neighbour_offset_m), so near obstacles the node branches
-  as widely as Kino-RS's input grid while in free space it keeps to the pyramid. A start
-  near an obstacle carries forced neighbours too.
+  cuboid is centred where the node would coast to in max_tau, aligned with the world's
+  axes and sized to what the pyramid's magnitude reaches in that time (at most
+  neighbour_offset_m): every point is a motion of +-that magnitude or 0 per axis, the
+  corners of Kino-RS's input grid, among them braking while turning, which the pyramid
+  lacks. The flat search keeps the cuboid's horizontal ring of 8 points. A start near an
+  obstacle carries forced neighbours too. (The cuboid was first laid out in the node's
+  heading frame and sized to max_acc: every point then had an axis at or past the
+  pyramid's magnitude in the heading frame, so at a heading along a world axis checkFea
+  dropped all 26, and elsewhere most. Near pillars a node had only the pyramid, coasting
+  and braking: routes braked almost to a stop where they had to swerve, and searches from
+  a moving start could run out of nodes. README, Table I and Table II, for the figures
+  before and after.)
 
 Edge cost and heuristic are Kino-RS's: (|m|^2 + w_time) tau per step and the OBVP
 heuristic weighted by lambda_heu (edge_cost: kinematic puts the route's |a|^2 there
@@ -97,17 +105,21 @@ class KinoJSS:
         tv = t * jss.vertical_tilt_scale
         tilts = np.array([(i * t, j * tv) for i in (-1, 0, 1) for j in (-1, 0, 1)])
         flat = np.array([(i * t, 0.0) for i in (-1, 0, 1)])
-        # Fig. 3 cuboid in the node's (d, e1, e2) frame, centred where the node coasts to
-        # in max_tau: its 26 surface points, scaled to what max_acc reaches in max_tau.
-        reach = 0.5 * settings.max_acc_mps2 * settings.max_tau_s ** 2
+        # the pyramid's magnitude: max_acc less 2.5 noise std, so that a motion shifted
+        # by the noise still passes checkFea
+        jss_amax = max(0.5 * settings.max_acc_mps2,
+                       settings.max_acc_mps2 - 2.5 * jss.force_noise_mps2)
+        # Fig. 3 cuboid in world axes, centred where the node coasts to in max_tau: its 26
+        # surface points, scaled to what jss_amax reaches in max_tau, so that every point
+        # is a feasible motion (posToMotion gives +-jss_amax or 0 per axis)
+        reach = 0.5 * jss_amax * settings.max_tau_s ** 2
         unit = np.array([(f, i, j) for f in (-1, 0, 1) for i in (-1, 0, 1)
                          for j in (-1, 0, 1) if (f, i, j) != (0, 0, 0)], float)
         cuboid = np.vstack([unit * min(jss.neighbour_offset_m, reach * scale)
                             for scale in jss.neighbour_scales])
-        margin = 2.5 * jss.force_noise_mps2
         self.expansion = Expansion(
             kind=K.KIND_JSS, inputs=np.zeros((0, 3)), tilts=tilts, cuboid=cuboid,
-            jss_amax=max(0.5 * settings.max_acc_mps2, settings.max_acc_mps2 - margin),
+            jss_amax=jss_amax,
             fea_amax=settings.max_acc_mps2, around_m=jss.around_m,
             around_lookahead=jss.around_lookahead_steps, lambda_heu=jss.lambda_heu,
             thrust_cost=jss.edge_cost == "thrust",
@@ -115,7 +127,9 @@ class KinoJSS:
             pyramid_layers=jss.pyramid_layers,
             axis_to_goal=jss.pyramid_axis == "goal",
             noise_sigma=jss.force_noise_mps2, rng=rng)
-        self.flat_expansion = dataclasses.replace(self.expansion, tilts=flat) \
+        # the flat search keeps the cuboid's horizontal ring (8 points per scale)
+        self.flat_expansion = dataclasses.replace(
+            self.expansion, tilts=flat, cuboid=cuboid[cuboid[:, 2] == 0.0]) \
             if jss.flat_first and jss.vertical_tilt_scale > 0 else None
 
     def plan(self, vmap: VoxelMap, problem: SearchProblem, clock: Callable[[], float],

@@ -177,7 +177,7 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
     B0[0], BN[0] = 0, 0
     taus = np.empty(ACC.shape[0])
     if exp.kind == K.KIND_JSS and K.occupied_around(esdf, mp, prm, P[0], V[0]):
-        BN[0] = K.jss_neighbor(esdf, mp, prm, exp.cuboid, P[0], V[0], goal, NBP)
+        BN[0] = K.jss_neighbor(esdf, mp, prm, exp.cuboid, P[0], V[0], NBP)
         cnt[K.C_NB] = BN[0]
     cnt[K.C_NODES] = 1
     key0 = K.key_of(mp, dims, s.resolution_m, *P[0])

@@ -362,26 +362,15 @@ def occupied_around(esdf, mp, prm, p, v):
 
 
 @njit(cache=True, nogil=True)
-def jss_neighbor(esdf, mp, prm, cuboid, p, v, goal, out):
-    """JSSNeighbor (Fig. 3): free points of the cuboid around where the node coasts to."""
-    speed = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
-    if speed > 0.3:
-        F = frame(v[0], v[1], v[2])
-    else:
-        hx, hy, hz = goal[0] - p[0], goal[1] - p[1], goal[2] - p[2]
-        if hx * hx + hy * hy + hz * hz < 1e-12:
-            return 0
-        F = frame(hx, hy, hz)
+def jss_neighbor(esdf, mp, prm, cuboid, p, v, out):
+    """JSSNeighbor (Fig. 3): free points of the world-aligned cuboid around where the node
+    coasts to in max_tau (see kino_jss.py)."""
     n = 0
     tau = prm[P_TAU]
     for i in range(cuboid.shape[0]):
-        x = p[0] + v[0] * tau
-        y = p[1] + v[1] * tau
-        z = p[2] + v[2] * tau
-        for r in range(3):
-            x += cuboid[i, r] * F[r, 0]
-            y += cuboid[i, r] * F[r, 1]
-            z += cuboid[i, r] * F[r, 2]
+        x = p[0] + v[0] * tau + cuboid[i, 0]
+        y = p[1] + v[1] * tau + cuboid[i, 1]
+        z = p[2] + v[2] * tau + cuboid[i, 2]
         if clearance(esdf, mp, x, y, z) >= prm[P_CLEAR]:
             out[n, 0], out[n, 1], out[n, 2] = x, y, z
             n += 1
@@ -481,7 +470,7 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
                 break
             if not edge_clear(esdf, mp, p, v, a, tau, prm[P_CLEAR], prm[P_STEP]):
                 if step > 0:                                    # the jump point before it
-                    nn = jss_neighbor(esdf, mp, prm, cuboid, p, v, goal, nbs)
+                    nn = jss_neighbor(esdf, mp, prm, cuboid, p, v, nbs)
                     if not push_successor(st, mp, dims, prm, goal, node, p, v, cost, pieces,
                                           step, tau, nbs, nn):
                         return False
@@ -498,7 +487,7 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
             stopped = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2) < 0.05
             near_goal = in_shot_region(prm, KIND_JSS, dgoal, v[0], v[1], v[2])
             if around or near_goal or stopped or step == steps_j - 1 or limited:
-                nn = jss_neighbor(esdf, mp, prm, cuboid, p, v, goal, nbs) if around else 0
+                nn = jss_neighbor(esdf, mp, prm, cuboid, p, v, nbs) if around else 0
                 if not push_successor(st, mp, dims, prm, goal, node, p, v, cost, pieces,
                                       step + 1, tau, nbs, nn):
                     return False

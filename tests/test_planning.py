@@ -1,12 +1,11 @@
 """Kino-JSS and Kino-RS: feasible collision-free routes, the JSS jump, the heuristic, bad input."""
 
-import dataclasses
 import time
 
 import numpy as np
 import pytest
 
-from kinojgm_onboard.bench.routes import Case, check_route, generate_cases
+from kinojgm_onboard.bench.routes import Case, check_route
 from kinojgm_onboard.config import KinoJSSSettings, SearchSettings
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.planning.kino_jss import KinoJSS

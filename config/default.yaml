@@ -84,8 +84,10 @@ planning:
     inner_jump_steps: 1
     # JSSNeighbor: largest half-size of the forced-neighbour cuboid (Fig. 3) [0.1 .. 10.0]
     neighbour_offset_m: 0.8
-    # JSSNeighbor: nested world-aligned cuboids, as fractions of what the pyramid's magnitude reaches in max_tau (more give cheaper routes and slower searches) [0.05 .. 1.0]
+    # JSSNeighbor: nested cuboids, as fractions of the reach neighbour_cuboid sizes them to (more give cheaper routes and slower searches) [0.05 .. 1.0]
     neighbour_scales: [1.0]
+    # JSSNeighbor's cuboid: heading (in the node's heading frame, sized to what max_acc reaches; checkFea then drops most of its points, all at a heading along a world axis) or world (world-aligned, sized to what the pyramid's magnitude reaches: every point feasible; faster searches and routes, but fewer sensed Table II flights reached the goal: README, Table II)
+    neighbour_cuboid: heading
     # std of the Gaussian noise added to E_f in JSSMotion (Alg. 3 line 1) [0.0 .. 5.0]
     force_noise_mps2: 0.1
   # when Kino-JSS finds no route from the vehicle itself (a standstill next to obstacles), search once more with Kino-RS's input grid

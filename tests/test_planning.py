@@ -160,22 +160,25 @@ def test_every_search_is_bounded_in_expansions_and_time(forest):
 
 @pytest.mark.parametrize("heading_deg", [0.0, 22.5, 45.0, 90.0, 180.0])
 def test_every_forced_neighbour_is_a_feasible_motion_whatever_the_heading(heading_deg):
-    """JSSNeighbor's cuboid (Fig. 3) gives a node by an obstacle the motions the pyramid
-    lacks, braking while turning among them. All of its points pass checkFea (Alg. 3
-    line 10) at any heading: laid out in the heading's frame and sized to max_acc, the
-    cuboid once lost every point at a heading along a world axis."""
-    jss = KinoJSS(SETTINGS, KinoJSSSettings(), RADIUS, np.random.default_rng(0))
+    """With neighbour_cuboid: world, JSSNeighbor's cuboid (Fig. 3) gives a node by an
+    obstacle the motions the pyramid lacks, braking while turning among them, and all of
+    its points pass checkFea (Alg. 3 line 10) at any heading. (The heading layout, in
+    the heading's frame and sized to max_acc, loses every point at a heading along a world
+    axis.)"""
+    jss = KinoJSS(SETTINGS, KinoJSSSettings(neighbour_cuboid="world"), RADIUS,
+                  np.random.default_rng(0))
     vmap = VoxelMap.empty(ORIGIN, SIZE, 0.1)
     mp = np.array([*vmap.origin_m, vmap.resolution_m, vmap.error_m])
     prm = np.zeros(search_kernel.N_PRM)
     prm[search_kernel.P_TAU], prm[search_kernel.P_CLEAR] = SETTINGS.max_tau_s, RADIUS
+    goal = np.array([10.0, 0.0, 2.5])
     p = np.array([0.0, 0.0, 2.5])
     h = np.radians(heading_deg)
     v = 2.5 * np.array([np.cos(h), np.sin(h), 0.0])
     tau, amax = SETTINGS.max_tau_s, jss.expansion.jss_amax
     for expansion, points in ((jss.expansion, 26), (jss.flat_expansion, 8)):
         out = np.zeros((expansion.cuboid.shape[0], 3))
-        n = search_kernel.jss_neighbor(vmap.esdf(), mp, prm, expansion.cuboid, p, v, out)
+        n = search_kernel.jss_neighbor(vmap.esdf(), mp, prm, expansion.cuboid, p, v, goal, out)
         assert n == points                      # free space: every point is free
         a = 2.0 * (out[:n] - p - v * tau) / tau ** 2          # posToMotion
         assert np.all(np.abs(a) <= amax + 1e-9)               # checkFea's bound on a
@@ -185,9 +188,9 @@ def test_every_forced_neighbour_is_a_feasible_motion_whatever_the_heading(headin
 
 
 def test_kino_jss_searches_with_vertical_tilts_where_the_flat_pyramid_runs_out():
-    """A start walled in on every side by a 2.5 m wall: the flat pyramid and the cuboid's
-    horizontal ring cannot leave it (the open set runs empty), so the search is repeated
-    with the vertical tilts and the whole cuboid, which climb over."""
+    """A start walled in on every side by a 2.5 m wall: the flat search cannot leave it
+    (its open set runs empty), so the search is repeated with the vertical tilts, which
+    climb over."""
     walls = np.array([[-3.0, -3.0, 0.0, 3.0, -2.6, 2.5], [-3.0, 2.6, 0.0, 3.0, 3.0, 2.5],
                       [-3.0, -3.0, 0.0, -2.6, 3.0, 2.5], [2.6, -3.0, 0.0, 3.0, 3.0, 2.5]])
     vmap = VoxelMap.from_boxes(walls, ORIGIN, SIZE, 0.1)

@@ -52,18 +52,21 @@ module sets it up. The choices the paper leaves open:
   because of an obstacle, the forced neighbours are the free points of a cuboid around
   it (Fig. 3); each becomes the constant acceleration that reaches it in max_tau, kept
   when checkFea passes, and joins the node's motion set when the node is expanded. The
-  cuboid is centred where the node would coast to in max_tau, aligned with the world's
-  axes and sized to what the pyramid's magnitude reaches in that time (at most
-  neighbour_offset_m): every point is a motion of +-that magnitude or 0 per axis, the
-  corners of Kino-RS's input grid, among them braking while turning, which the pyramid
-  lacks. The flat search keeps the cuboid's horizontal ring of 8 points. A start near an
-  obstacle carries forced neighbours too. (The cuboid was first laid out in the node's
-  heading frame and sized to max_acc: every point then had an axis at or past the
-  pyramid's magnitude in the heading frame, so at a heading along a world axis checkFea
-  dropped all 26, and elsewhere most. Near pillars a node had only the pyramid, coasting
-  and braking: routes braked almost to a stop where they had to swerve, and searches from
-  a moving start could run out of nodes. README, Table I and Table II, for the figures
-  before and after.)
+  cuboid is centred where the node would coast to in max_tau. A start near an obstacle
+  carries forced neighbours too. Two layouts (neighbour_cuboid):
+  - heading (the default, as first built): in the node's heading frame, sized to what
+    max_acc reaches in max_tau (at most neighbour_offset_m). checkFea bounds the motions
+    at the pyramid's magnitude, below max_acc, so every point with a heading-frame axis
+    at +-1 has that axis past it: at a heading along a world axis all 26 points fail, at
+    others most. Next to a pillar a node then has mostly the pyramid, coasting and
+    braking, and routes brake almost to a stop where they must swerve.
+  - world: world-aligned and sized to what the pyramid's magnitude reaches, so every
+    point is a feasible motion (+-that magnitude or 0 per axis, the corners of Kino-RS's
+    input grid, braking while turning among them); the flat search keeps its horizontal
+    ring of 8. Searches are faster and routes shorter in time (Table I), and on the
+    sensed Table II flights are faster too, but fewer reached the goal: three of forty
+    ran out of time holding before space the camera could not see, and one touched a
+    pillar (README, Table II). It stays an option until that is understood.
 
 Edge cost and heuristic are Kino-RS's: (|m|^2 + w_time) tau per step and the OBVP
 heuristic weighted by lambda_heu (edge_cost: kinematic puts the route's |a|^2 there
@@ -109,10 +112,12 @@ class KinoJSS:
         # by the noise still passes checkFea
         jss_amax = max(0.5 * settings.max_acc_mps2,
                        settings.max_acc_mps2 - 2.5 * jss.force_noise_mps2)
-        # Fig. 3 cuboid in world axes, centred where the node coasts to in max_tau: its 26
-        # surface points, scaled to what jss_amax reaches in max_tau, so that every point
-        # is a feasible motion (posToMotion gives +-jss_amax or 0 per axis)
-        reach = 0.5 * jss_amax * settings.max_tau_s ** 2
+        # Fig. 3 cuboid, centred where the node coasts to in max_tau: its 26 surface
+        # points, world-aligned and scaled to what jss_amax reaches in max_tau, so that
+        # every point is a feasible motion (posToMotion gives +-jss_amax or 0 per axis);
+        # or, as first built, in the node's heading frame and scaled to max_acc's reach
+        world = jss.neighbour_cuboid == "world"
+        reach = 0.5 * (jss_amax if world else settings.max_acc_mps2) * settings.max_tau_s ** 2
         unit = np.array([(f, i, j) for f in (-1, 0, 1) for i in (-1, 0, 1)
                          for j in (-1, 0, 1) if (f, i, j) != (0, 0, 0)], float)
         cuboid = np.vstack([unit * min(jss.neighbour_offset_m, reach * scale)
@@ -125,11 +130,11 @@ class KinoJSS:
             thrust_cost=jss.edge_cost == "thrust",
             jump_steps=jss.jump_max_steps, inner_jump_steps=jss.inner_jump_steps,
             pyramid_layers=jss.pyramid_layers,
-            axis_to_goal=jss.pyramid_axis == "goal",
+            axis_to_goal=jss.pyramid_axis == "goal", cuboid_in_heading=not world,
             noise_sigma=jss.force_noise_mps2, rng=rng)
-        # the flat search keeps the cuboid's horizontal ring (8 points per scale)
+        # the flat search keeps a world cuboid's horizontal ring (8 points per scale)
         self.flat_expansion = dataclasses.replace(
-            self.expansion, tilts=flat, cuboid=cuboid[cuboid[:, 2] == 0.0]) \
+            self.expansion, tilts=flat, cuboid=cuboid[cuboid[:, 2] == 0.0] if world else cuboid) \
             if jss.flat_first and jss.vertical_tilt_scale > 0 else None
 
     def plan(self, vmap: VoxelMap, problem: SearchProblem, clock: Callable[[], float],

@@ -91,6 +91,7 @@ class Expansion:
     inner_jump_steps: int = 1       # the inner pyramid layers' jumps, at most
     pyramid_layers: int = 1
     axis_to_goal: bool = False
+    cuboid_in_heading: bool = False   # the cuboid in the node's heading frame (else world)
     noise_sigma: float = 0.0
     rng: Optional[np.random.Generator] = None
     use_force: bool = True          # Kino-RS plans as if E_f were zero
@@ -157,6 +158,7 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
         prm[K.P_LAMBDA] = exp.lambda_heu
     prm[K.P_LAYERS] = exp.pyramid_layers
     prm[K.P_AXIS_GOAL] = 1.0 if exp.axis_to_goal else 0.0
+    prm[K.P_CUBOID_HEADING] = 1.0 if exp.cuboid_in_heading else 0.0
     prm[K.P_MAX_EXP] = int(s.max_expansions * budget_scale)
     prm[K.P_FEA_AMAX] = exp.fea_amax or s.max_acc_mps2
     # the time weight the heuristic sees: holding against E_f costs |E_f|^2 every second
@@ -177,7 +179,7 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
     B0[0], BN[0] = 0, 0
     taus = np.empty(ACC.shape[0])
     if exp.kind == K.KIND_JSS and K.occupied_around(esdf, mp, prm, P[0], V[0]):
-        BN[0] = K.jss_neighbor(esdf, mp, prm, exp.cuboid, P[0], V[0], NBP)
+        BN[0] = K.jss_neighbor(esdf, mp, prm, exp.cuboid, P[0], V[0], goal, NBP)
         cnt[K.C_NB] = BN[0]
     cnt[K.C_NODES] = 1
     key0 = K.key_of(mp, dims, s.resolution_m, *P[0])

@@ -29,8 +29,9 @@ C_NODES, C_ACC, C_NB, C_HEAP, C_EXP, C_INS, C_JUMP, C_SEQ, C_BEST, C_GOALNODE = 
 # prm indices (float parameters)
 (P_VMAX, P_AMAX, P_TAU, P_INIT_TAU, P_WTIME, P_LAMBDA, P_KEYRES, P_STEP, P_SHOT_R,
  P_GOAL_TOL, P_CLEAR, P_AROUND, P_JSS_AMAX, P_JUMP_STEPS, P_LAYERS, P_MAX_EXP,
- P_FEA_AMAX, P_AXIS_GOAL, P_WHEU, P_LOOKAHEAD, P_COST_EF, P_INNER_STEPS) = range(22)
-N_PRM = 22
+ P_FEA_AMAX, P_AXIS_GOAL, P_WHEU, P_LOOKAHEAD, P_COST_EF, P_INNER_STEPS,
+ P_CUBOID_HEADING) = range(23)
+N_PRM = 23
 
 TIE_BREAKER = 1.0 + 1e-4
 MAX_SUCC = 160  # successors of one expansion at most (125 inputs; 9 layers + 2 + 26 jumps)
@@ -362,15 +363,29 @@ def occupied_around(esdf, mp, prm, p, v):
 
 
 @njit(cache=True, nogil=True)
-def jss_neighbor(esdf, mp, prm, cuboid, p, v, out):
-    """JSSNeighbor (Fig. 3): free points of the world-aligned cuboid around where the node
-    coasts to in max_tau (see kino_jss.py)."""
+def jss_neighbor(esdf, mp, prm, cuboid, p, v, goal, out):
+    """JSSNeighbor (Fig. 3): free points of the cuboid around where the node coasts to in
+    max_tau, in world axes or (P_CUBOID_HEADING) in the frame of the node's heading (see
+    kino_jss.py)."""
+    F = np.eye(3)
+    if prm[P_CUBOID_HEADING] > 0.5:
+        if math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2) > 0.3:
+            F = frame(v[0], v[1], v[2])
+        else:
+            hx, hy, hz = goal[0] - p[0], goal[1] - p[1], goal[2] - p[2]
+            if hx * hx + hy * hy + hz * hz < 1e-12:
+                return 0
+            F = frame(hx, hy, hz)
     n = 0
     tau = prm[P_TAU]
     for i in range(cuboid.shape[0]):
-        x = p[0] + v[0] * tau + cuboid[i, 0]
-        y = p[1] + v[1] * tau + cuboid[i, 1]
-        z = p[2] + v[2] * tau + cuboid[i, 2]
+        x = p[0] + v[0] * tau
+        y = p[1] + v[1] * tau
+        z = p[2] + v[2] * tau
+        for r in range(3):
+            x += cuboid[i, r] * F[r, 0]
+            y += cuboid[i, r] * F[r, 1]
+            z += cuboid[i, r] * F[r, 2]
         if clearance(esdf, mp, x, y, z) >= prm[P_CLEAR]:
             out[n, 0], out[n, 1], out[n, 2] = x, y, z
             n += 1
@@ -470,7 +485,7 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
                 break
             if not edge_clear(esdf, mp, p, v, a, tau, prm[P_CLEAR], prm[P_STEP]):
                 if step > 0:                                    # the jump point before it
-                    nn = jss_neighbor(esdf, mp, prm, cuboid, p, v, nbs)
+                    nn = jss_neighbor(esdf, mp, prm, cuboid, p, v, goal, nbs)
                     if not push_successor(st, mp, dims, prm, goal, node, p, v, cost, pieces,
                                           step, tau, nbs, nn):
                         return False
@@ -487,7 +502,7 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
             stopped = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2) < 0.05
             near_goal = in_shot_region(prm, KIND_JSS, dgoal, v[0], v[1], v[2])
             if around or near_goal or stopped or step == steps_j - 1 or limited:
-                nn = jss_neighbor(esdf, mp, prm, cuboid, p, v, nbs) if around else 0
+                nn = jss_neighbor(esdf, mp, prm, cuboid, p, v, goal, nbs) if around else 0
                 if not push_successor(st, mp, dims, prm, goal, node, p, v, cost, pieces,
                                       step + 1, tau, nbs, nn):
                     return False

@@ -185,7 +185,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if args.json:
         write_json(args.json, {"map": args.map, "obstacles": args.obstacles,
                                "margin_m": args.margin, "limit_s": args.limit,
-                               "gp_inducing": gp.inducing, "overrides": args.set, "results": results,
+                               "gp_inducing": gp.inducing, "overrides": args.set,
+                               "results": results,
                                "flights": [{k: v for k, v in r.items()
                                             if k not in ("path", "boxes")} for r in records]})
         print(f"wrote {args.json}")

@@ -48,6 +48,11 @@ NEAR_FIELD_M = 0.6            # at the first search for a goal, the ball around 
                               # counts as seen (the frustum misses it, and no earlier frame
                               # saw it from farther back); once only, since marking the space
                               # around the vehicle as it moves would let it creep on unseen
+SEE_FROM_M = (0.6, 0.4)       # after UNSEEN_LOOKS routes from a held vehicle refused in a row
+UNSEEN_LOOKS = 2              # for unobserved space, back off this far (the first that is
+                              # seen and clear) from where it begins, to look from farther:
+                              # below the camera's vertical view or close beside it, a turn
+                              # of the yaw cannot see it, a step back can
 
 
 @dataclass(frozen=True)
@@ -117,6 +122,8 @@ class Autonomy:
         self._stop: Optional[KinoRoute] = None        # the stop before unobserved space
         self._look_at_W: Optional[np.ndarray] = None  # while stopped there: where to look
         self._near_field_pending = False              # see NEAR_FIELD_M
+        self._unseen_refusals = 0                     # see UNSEEN_LOOKS
+        self._see_from_until_s = -np.inf              # backing off to look: no search before
         self.mpc = GPMPC(config.vehicle, config.mpc, gp)
         self.goal: Optional[np.ndarray] = None
         self.hold_W_m: Optional[np.ndarray] = None    # with no goal: hold here (None: at x)
@@ -155,6 +162,7 @@ class Autonomy:
         with self._lock:
             self.goal = np.asarray(goal_W_m, float)
             self._near_field_pending, self._look_at_W = True, None
+            self._unseen_refusals = 0
             self.hold_W_m, self._hold_where_stopping = None, False
             self.state.route = self.state.next_route = None
             self._next_plan_s = -np.inf
@@ -253,6 +261,25 @@ class Autonomy:
         self._look_at_W = local.unobserved_W_m
         return True
 
+    def _see_from_farther(self, t_s: float, p_W_m: np.ndarray) -> None:
+        """Looking from where the vehicle holds did not see the space its route starts
+        into: hold a point SEE_FROM_M back from it instead, along a seen and clear line,
+        still looking at it, and search again from there."""
+        away = p_W_m - self._look_at_W
+        away[2] = 0.0
+        if np.linalg.norm(away) < 0.05:
+            return
+        away /= np.linalg.norm(away)
+        for dist in SEE_FROM_M:
+            line = p_W_m + np.linspace(0.0, dist, 9)[:, None] * away
+            if np.all(self.observed.seen(line, self.cfg.vehicle.radius_m)) and \
+                    np.all(self.vmap.clearance(line) >= self.clearance_m):
+                self.hold_W_m = line[-1]
+                self._see_from_until_s = t_s + ESCAPE_S
+                self.state.events.append((t_s, f"unobserved space not seen from here: backing "
+                                               f"off {dist:.1f} m to look from farther"))
+                return
+
     def _restart(self, t_s: float, x: np.ndarray, e_f: np.ndarray,
                  route: KinoRoute) -> Optional[PlanRequest]:
         """A search from the vehicle itself (it left the route, or the route stopped short),
@@ -319,8 +346,13 @@ class Autonomy:
             # time: hold instead, and look
             st.events.append((req.t_s, "the route starts into unobserved space: holding, "
                                        "looking along it"))
+            self._unseen_refusals += 1
+            if self._unseen_refusals >= UNSEEN_LOOKS:
+                self._unseen_refusals = 0
+                self._see_from_farther(req.t_s, req.p)
             return None
         if result.ok:
+            self._unseen_refusals = 0
             self._polys_for(result.route)     # here, not in the next control tick
             return result.route
         st.plan_failures += 1
@@ -354,7 +386,7 @@ class Autonomy:
         if req.kind == "start":
             st.route = route
             if route is None:
-                self._next_plan_s = t_s + self.plan_retry_s
+                self._next_plan_s = max(t_s + self.plan_retry_s, self._see_from_until_s)
             return
         if route is not None:
             if req.kind == "restart":
@@ -362,7 +394,10 @@ class Autonomy:
             else:
                 st.next_route = route
         elif req.kind == "restart":
-            self._next_plan_s = t_s + self.plan_retry_s
+            if self._see_from_until_s > t_s:     # backing off to look: its hold point flies
+                st.route, st.next_route, st.local = None, None, None
+                self._stop = None
+            self._next_plan_s = max(t_s + self.plan_retry_s, self._see_from_until_s)
         elif req.kind == "from_committed" and req.blocked:
             # FASTER's safety: no new route and the old one is blocked ahead: brake now,
             # from where the reference is (the committed route is clear that far), and

@@ -233,6 +233,40 @@ def test_a_route_into_unobserved_space_stops_along_its_path_before_it_and_flies_
     assert np.linalg.norm(sim.p_W_m - goal) < 0.5
 
 
+def test_a_held_vehicle_backs_off_to_see_space_its_camera_cannot_see_from_where_it_is():
+    """The route starts into unobserved space right ahead of the held vehicle (below the
+    camera's view, say), so no turn of the yaw sees it. After two refused routes the
+    vehicle backs off through seen space, never entering the unseen part, and flies on
+    once it has seen it from there."""
+    sim, auto = _nmpc_in_free_space()
+    observed = ObservedSpace(sim.world.origin_m, sim.world.size_m, cell_m=0.2)
+    observed.seen_cells[:] = True
+    x0 = float(sim.p_W_m[0])
+    i0 = int((x0 + 0.45 - sim.world.origin_m[0]) / 0.2)
+    observed.seen_cells[i0:i0 + 6] = False                     # a 1.2 m slab ahead
+    unseen_x = sim.world.origin_m[0] + 0.2 * i0                # where it begins
+    auto.observed = observed
+    goal = np.array([15.0, 0.0, 1.0])
+    auto.set_goal(goal)
+    auto._near_field_pending = False             # the space ahead stays unseen from here
+    x_min = x_max = x0
+    for _ in range(80):                                         # 4 s
+        _fly(sim, auto, 1)
+        x_min, x_max = min(x_min, sim.p_W_m[0]), max(x_max, sim.p_W_m[0])
+    events = [text for _, text in auto.state.events]
+    assert "the route starts into unobserved space: holding, looking along it" in events
+    assert any(text.startswith("unobserved space not seen from here: backing off")
+               for text in events)
+    assert x_min < x0 - 0.3                                     # it stepped back
+    assert x_max + auto.cfg.vehicle.radius_m < unseen_x + 0.02     # never into the unseen
+    observed.seen_cells[:] = True                               # seen from farther back
+    for _ in range(int(30 / 0.05)):
+        _fly(sim, auto, 1)
+        if np.linalg.norm(sim.p_W_m - goal) < 0.5 and np.linalg.norm(sim.v_W_mps) < 0.5:
+            break
+    assert np.linalg.norm(sim.p_W_m - goal) < 0.5
+
+
 def test_a_hold_forgets_where_a_stop_before_unobserved_space_looked():
     """While stopped before unobserved space the reference yaw turns to it; a hold (the
     operator's, or a failsafe's) keeps the heading the vehicle has instead."""

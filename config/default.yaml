@@ -86,8 +86,8 @@ planning:
     neighbour_offset_m: 0.8
     # JSSNeighbor: nested cuboids, as fractions of the reach neighbour_cuboid sizes them to (more give cheaper routes and slower searches) [0.05 .. 1.0]
     neighbour_scales: [1.0]
-    # JSSNeighbor's cuboid: heading (in the node's heading frame, sized to what max_acc reaches; checkFea then drops most of its points, all at a heading along a world axis) or world (world-aligned, sized to what the pyramid's magnitude reaches: every point feasible; faster searches and routes, but fewer sensed Table II flights reached the goal: README, Table II)
-    neighbour_cuboid: heading
+    # JSSNeighbor's cuboid: world (world-aligned, sized to what the pyramid's magnitude reaches: every point a feasible motion) or heading (as first built: in the node's heading frame, sized to what max_acc reaches; checkFea then drops most of its points, all at a heading along a world axis)
+    neighbour_cuboid: world
     # std of the Gaussian noise added to E_f in JSSMotion (Alg. 3 line 1) [0.0 .. 5.0]
     force_noise_mps2: 0.1
   # when Kino-JSS finds no route from the vehicle itself (a standstill next to obstacles), search once more with Kino-RS's input grid

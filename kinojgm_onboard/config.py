@@ -107,12 +107,11 @@ class KinoJSSSettings:
     neighbour_scales: tuple[float, ...] = setting(
         (1.0,), "JSSNeighbor: nested cuboids, as fractions of the reach neighbour_cuboid "
                 "sizes them to (more give cheaper routes and slower searches)", lo=0.05, hi=1.0)
-    neighbour_cuboid: Literal["heading", "world"] = setting(
-        "heading", "JSSNeighbor's cuboid: heading (in the node's heading frame, sized to what "
-                   "max_acc reaches; checkFea then drops most of its points, all at a heading "
-                   "along a world axis) or world (world-aligned, sized to what the pyramid's "
-                   "magnitude reaches: every point feasible; faster searches and routes, but "
-                   "fewer sensed Table II flights reached the goal: README, Table II)")
+    neighbour_cuboid: Literal["world", "heading"] = setting(
+        "world", "JSSNeighbor's cuboid: world (world-aligned, sized to what the pyramid's "
+                 "magnitude reaches: every point a feasible motion) or heading (as first "
+                 "built: in the node's heading frame, sized to what max_acc reaches; checkFea "
+                 "then drops most of its points, all at a heading along a world axis)")
     force_noise_mps2: float = setting(0.1, "std of the Gaussian noise added to E_f in JSSMotion "
                                            "(Alg. 3 line 1)", lo=0.0, hi=5.0)
 

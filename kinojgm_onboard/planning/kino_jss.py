@@ -54,19 +54,20 @@ module sets it up. The choices the paper leaves open:
   when checkFea passes, and joins the node's motion set when the node is expanded. The
   cuboid is centred where the node would coast to in max_tau. A start near an obstacle
   carries forced neighbours too. Two layouts (neighbour_cuboid):
-  - heading (the default, as first built): in the node's heading frame, sized to what
-    max_acc reaches in max_tau (at most neighbour_offset_m). checkFea bounds the motions
-    at the pyramid's magnitude, below max_acc, so every point with a heading-frame axis
-    at +-1 has that axis past it: at a heading along a world axis all 26 points fail, at
-    others most. Next to a pillar a node then has mostly the pyramid, coasting and
-    braking, and routes brake almost to a stop where they must swerve.
-  - world: world-aligned and sized to what the pyramid's magnitude reaches, so every
-    point is a feasible motion (+-that magnitude or 0 per axis, the corners of Kino-RS's
-    input grid, braking while turning among them); the flat search keeps its horizontal
-    ring of 8. Searches are faster and routes shorter in time (Table I), and on the
-    sensed Table II flights are faster too, but fewer reached the goal: three of forty
-    ran out of time holding before space the camera could not see, and one touched a
-    pillar (README, Table II). It stays an option until that is understood.
+  - world (the default): world-aligned and sized to what the pyramid's magnitude
+    reaches in max_tau (at most neighbour_offset_m), so every point is a feasible motion
+    (+-that magnitude or 0 per axis, the corners of Kino-RS's input grid, braking while
+    turning among them); the flat search keeps its horizontal ring of 8.
+  - heading (as first built): in the node's heading frame, sized to what max_acc
+    reaches. checkFea bounds the motions at the pyramid's magnitude, below max_acc, so
+    every point with a heading-frame axis at +-1 has that axis past it: at a heading
+    along a world axis all 26 points fail, at others most. Next to a pillar a node then
+    has mostly the pyramid, coasting and braking, and routes brake almost to a stop
+    where they must swerve. The world layout searches faster and finds routes shorter
+    in time (README, Table I), and KinoJGM's sensed Table II flights are faster with it
+    (README, Table II). It became the default once a held vehicle that cannot see the
+    space its route starts into backs off to look (autonomy.py): before that, three of
+    its forty sensed flights held there until their time ran out.
 
 Edge cost and heuristic are Kino-RS's: (|m|^2 + w_time) tau per step and the OBVP
 heuristic weighted by lambda_heu (edge_cost: kinematic puts the route's |a|^2 there

@@ -150,6 +150,15 @@ def _fly(sim: SimVehicle, auto: Autonomy, ticks: int, plan: bool = True) -> list
     return speeds
 
 
+def _arrives(sim: SimVehicle, auto: Autonomy, goal: np.ndarray, limit_s: float) -> bool:
+    """Fly on until the vehicle rests within 0.5 m of the goal (True) or limit_s runs out."""
+    for _ in range(int(limit_s / 0.05)):
+        _fly(sim, auto, 1)
+        if np.linalg.norm(sim.p_W_m - goal) < 0.5 and np.linalg.norm(sim.v_W_mps) < 0.5:
+            return True
+    return False
+
+
 def test_a_blocked_route_with_no_successor_brakes_from_the_reference_without_a_lunge():
     """FASTER's stop: the route is blocked ahead and no new one is found. The reference
     brakes from where it is to rest (continuous, within max_acc), and the vehicle slows
@@ -226,11 +235,7 @@ def test_a_route_into_unobserved_space_stops_along_its_path_before_it_and_flies_
     assert x_max < -8.0 - auto.cfg.vehicle.radius_m             # its body stayed in seen space
     assert speeds[-1] < 0.3
     observed.seen_cells[:] = True                               # the camera sees the rest
-    for _ in range(int(30 / 0.05)):
-        _fly(sim, auto, 1)
-        if np.linalg.norm(sim.p_W_m - goal) < 0.5 and np.linalg.norm(sim.v_W_mps) < 0.5:
-            break
-    assert np.linalg.norm(sim.p_W_m - goal) < 0.5
+    assert _arrives(sim, auto, goal, 30.0)
 
 
 def test_a_held_vehicle_backs_off_to_see_space_its_camera_cannot_see_from_where_it_is():
@@ -260,11 +265,7 @@ def test_a_held_vehicle_backs_off_to_see_space_its_camera_cannot_see_from_where_
     assert x_min < x0 - 0.3                                     # it stepped back
     assert x_max + auto.cfg.vehicle.radius_m < unseen_x + 0.02     # never into the unseen
     observed.seen_cells[:] = True                               # seen from farther back
-    for _ in range(int(30 / 0.05)):
-        _fly(sim, auto, 1)
-        if np.linalg.norm(sim.p_W_m - goal) < 0.5 and np.linalg.norm(sim.v_W_mps) < 0.5:
-            break
-    assert np.linalg.norm(sim.p_W_m - goal) < 0.5
+    assert _arrives(sim, auto, goal, 30.0)
 
 
 def test_a_hold_forgets_where_a_stop_before_unobserved_space_looked():

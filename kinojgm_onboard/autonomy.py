@@ -48,11 +48,12 @@ NEAR_FIELD_M = 0.6            # at the first search for a goal, the ball around 
                               # counts as seen (the frustum misses it, and no earlier frame
                               # saw it from farther back); once only, since marking the space
                               # around the vehicle as it moves would let it creep on unseen
-SEE_FROM_M = (0.6, 0.4)       # after UNSEEN_LOOKS routes from a held vehicle refused in a row
-UNSEEN_LOOKS = 2              # for unobserved space, back off this far (the first that is
-                              # seen and clear) from where it begins, to look from farther:
-                              # below the camera's vertical view or close beside it, a turn
-                              # of the yaw cannot see it, a step back can
+# After UNSEEN_LOOKS routes from the held vehicle are refused in a row for unobserved
+# space, it backs off SEE_FROM_M (the first of them that is seen and clear) from where
+# that space begins, to look from farther: below the camera's vertical view or close
+# beside it, a turn of the yaw cannot see it; a step back can.
+UNSEEN_LOOKS = 2
+SEE_FROM_M = (0.6, 0.4)
 
 
 @dataclass(frozen=True)
@@ -162,7 +163,7 @@ class Autonomy:
         with self._lock:
             self.goal = np.asarray(goal_W_m, float)
             self._near_field_pending, self._look_at_W = True, None
-            self._unseen_refusals = 0
+            self._unseen_refusals, self._see_from_until_s = 0, -np.inf
             self.hold_W_m, self._hold_where_stopping = None, False
             self.state.route = self.state.next_route = None
             self._next_plan_s = -np.inf

@@ -114,18 +114,19 @@ class LocalPlanner:
                 n_commit = max(n_commit, int(np.sum(within)))
         committed = RouteSlice(t[:n_commit], p[:n_commit], v[:n_commit])
         reason = None
-        unseen_ahead = n_safe < n_whole and not seen[n_safe]   # S: unobserved space begins
-        unobserved = whole.p_W_m[n_safe].copy() if unseen_ahead else None
-        if unseen_ahead:
+        ends_unseen = n_safe < n_whole and not seen[n_safe]    # S: unobserved space begins
+        unobserved = whole.p_W_m[n_safe].copy() if ends_unseen else None
+        too_close = False                     # to stop before S, braking after a reaction
+        if ends_unseen:
             speed = float(np.linalg.norm(v[0]))
             to_s = arc[-1] if n_safe else 0.0
-            unseen_ahead = to_s < speed ** 2 / (2 * self.brake_mps2) + \
+            too_close = to_s < speed ** 2 / (2 * self.brake_mps2) + \
                 speed * self.reaction_s + self.stop_margin_m
         if deviation > self.max_deviation_m:
             reason = f"vehicle {deviation:.2f} m off the route"
         elif not np.all(clear):
             reason = "the map changed under the route"
-        elif unseen_ahead:
+        elif too_close:
             reason = "unobserved space ahead"
         elif committed.empty and t_a < route.duration_s - self.dt:
             reason = "no committed route left"

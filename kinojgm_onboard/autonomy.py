@@ -124,7 +124,7 @@ class Autonomy:
         self._look_at_W: Optional[np.ndarray] = None  # while stopped there: where to look
         self._near_field_pending = False              # see NEAR_FIELD_M
         self._unseen_refusals = 0                     # see UNSEEN_LOOKS
-        self._see_from_until_s = -np.inf              # backing off to look: no search before
+        self._hold_until_s = -np.inf                  # holding a point first: no search before
         self.mpc = GPMPC(config.vehicle, config.mpc, gp)
         self.goal: Optional[np.ndarray] = None
         self.hold_W_m: Optional[np.ndarray] = None    # with no goal: hold here (None: at x)
@@ -163,7 +163,7 @@ class Autonomy:
         with self._lock:
             self.goal = np.asarray(goal_W_m, float)
             self._near_field_pending, self._look_at_W = True, None
-            self._unseen_refusals, self._see_from_until_s = 0, -np.inf
+            self._unseen_refusals, self._hold_until_s = 0, -np.inf
             self.hold_W_m, self._hold_where_stopping = None, False
             self.state.route = self.state.next_route = None
             self._next_plan_s = -np.inf
@@ -275,10 +275,8 @@ class Autonomy:
             line = p_W_m + np.linspace(0.0, dist, 9)[:, None] * away
             if np.all(self.observed.seen(line, self.cfg.vehicle.radius_m)) and \
                     np.all(self.vmap.clearance(line) >= self.clearance_m):
-                self.hold_W_m = line[-1]
-                self._see_from_until_s = t_s + ESCAPE_S
-                self.state.events.append((t_s, f"unobserved space not seen from here: backing "
-                                               f"off {dist:.1f} m to look from farther"))
+                self._hold_first(t_s, line[-1], f"unobserved space not seen from here: "
+                                                f"backing off {dist:.1f} m to look from farther")
                 return
 
     def _restart(self, t_s: float, x: np.ndarray, e_f: np.ndarray,
@@ -307,11 +305,17 @@ class Autonomy:
         if np.linalg.norm(grad) < 1e-6:
             return False
         push = self.clearance_m - clear + 0.1
-        self.hold_W_m = p + push * grad / np.linalg.norm(grad)
-        self._next_plan_s = t_s + ESCAPE_S
-        self.state.events.append((t_s, f"{clear:.2f} m from an obstacle: backing off "
-                                       f"{push:.2f} m before planning"))
+        self._hold_first(t_s, p + push * grad / np.linalg.norm(grad),
+                         f"{clear:.2f} m from an obstacle: backing off {push:.2f} m before "
+                         "planning")
         return True
+
+    def _hold_first(self, t_s: float, p_W_m: np.ndarray, why: str) -> None:
+        """Hold the point p (3,) for ESCAPE_S before the next search (backing off)."""
+        self.hold_W_m = p_W_m
+        self._hold_until_s = t_s + ESCAPE_S
+        self._next_plan_s = max(self._next_plan_s, self._hold_until_s)
+        self.state.events.append((t_s, why))
 
     def solve(self, req: PlanRequest) -> Optional[KinoRoute]:
         """Run the search for a request: a route starting at req.t_s, or None."""
@@ -387,7 +391,7 @@ class Autonomy:
         if req.kind == "start":
             st.route = route
             if route is None:
-                self._next_plan_s = max(t_s + self.plan_retry_s, self._see_from_until_s)
+                self._next_plan_s = max(t_s + self.plan_retry_s, self._hold_until_s)
             return
         if route is not None:
             if req.kind == "restart":
@@ -395,10 +399,10 @@ class Autonomy:
             else:
                 st.next_route = route
         elif req.kind == "restart":
-            if self._see_from_until_s > t_s:     # backing off to look: its hold point flies
+            if self._hold_until_s > t_s:     # backing off to look: its hold point flies
                 st.route, st.next_route, st.local = None, None, None
                 self._stop = None
-            self._next_plan_s = max(t_s + self.plan_retry_s, self._see_from_until_s)
+            self._next_plan_s = max(t_s + self.plan_retry_s, self._hold_until_s)
         elif req.kind == "from_committed" and req.blocked:
             # FASTER's safety: no new route and the old one is blocked ahead: brake now,
             # from where the reference is (the committed route is clear that far), and

@@ -72,10 +72,10 @@ planning:
     pyramid_layers: 2
     # checkOccupiedAround: a jump stops where an obstacle is this close beyond the clearance [0.0 .. 5.0]
     around_m: 0.45
-    # the edge cost's acceleration: the thrust's a - E_f (what the wind helps is cheap) or the route's own a, as Kino-RS's
+    # the edge cost: the thrust's energy to rest at the goal, (|a|^2 + |E_f|^2) per second (every second against the wind costs), or the route's own |a|^2, as Kino-RS's
     edge_cost: thrust
     # Kino-JSS's own heuristic weight (null: search.lambda_heu, Fast-Planner's 5): less greedy, for faster routes [0.0 .. 100.0]
-    lambda_heu: 4.0
+    lambda_heu: 2.5
     # checkOccupiedAround also looks where the node coasts in this many expansions [0.0 .. 10.0]
     around_lookahead_steps: 2.0
     # longest jump, in expansions of max_tau_s [1 .. 1000]

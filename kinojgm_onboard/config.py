@@ -90,9 +90,10 @@ class KinoJSSSettings:
     around_m: float = setting(0.45, "checkOccupiedAround: a jump stops where an obstacle is "
                                     "this close beyond the clearance", lo=0.0, hi=5.0)
     edge_cost: Literal["thrust", "kinematic"] = setting(
-        "thrust", "the edge cost's acceleration: the thrust's a - E_f (what the wind helps is "
-                  "cheap) or the route's own a, as Kino-RS's")
-    lambda_heu: Optional[float] = setting(4.0, "Kino-JSS's own heuristic weight (null: "
+        "thrust", "the edge cost: the thrust's energy to rest at the goal, (|a|^2 + |E_f|^2) "
+                  "per second (every second against the wind costs), or the route's own "
+                  "|a|^2, as Kino-RS's")
+    lambda_heu: Optional[float] = setting(2.5, "Kino-JSS's own heuristic weight (null: "
                                                "search.lambda_heu, Fast-Planner's 5): less "
                                                "greedy, for faster routes", lo=0.0, hi=100.0)
     around_lookahead_steps: float = setting(2.0, "checkOccupiedAround also looks where the "

@@ -80,6 +80,29 @@ def test_a_route_through_free_space_is_close_to_time_optimal(planner):
     assert best <= result.route.duration_s <= 1.1 * best
 
 
+def test_kino_jss_does_not_drift_with_a_crosswind():
+    """A route from rest to rest spends int |a - E|^2 dt = int |a|^2 dt + |E|^2 T on
+    thrust, whichever way the wind blows: the speed the wind lends is braked away before
+    the goal. So a wind from the south and one from the north give the same route. Priced
+    at each step's thrust alone, downwind speed looked free: in this forest each route
+    then ran downwind of the other's, 0.85 m apart on average, one 8 % longer."""
+    world = random_forest(249, np.random.default_rng(2), start_W_m=(-18, 0, 1),
+                          goal_W_m=(18, 0, 1))
+    vmap = VoxelMap.from_boxes(world.boxes, ORIGIN, SIZE, 0.1)
+    start, goal = np.array([-18.0, 0.0, 1.0]), np.array([18.0, 0.0, 1.0])
+    routes = []
+    for e_f in ([0.0, 2.0, 0.0], [0.0, -2.0, 0.0]):
+        jss = KinoJSS(SETTINGS, KinoJSSSettings(force_noise_mps2=0.0), RADIUS,
+                      np.random.default_rng(0))
+        result = jss.plan(vmap, SearchProblem(start, np.zeros(3), goal, np.array(e_f)),
+                          time.perf_counter)
+        assert result.status is SearchStatus.REACHED
+        routes.append(result.route)
+    (_, north, _, _), (_, south, _, _) = (r.sample(0.05) for r in routes)
+    assert abs(np.mean(north[:, 1]) - np.mean(south[:, 1])) < 0.2
+    assert routes[0].duration_s == pytest.approx(routes[1].duration_s, rel=0.02)
+
+
 def test_obvp_heuristic_never_overestimates_a_brute_force_search():
     rng = np.random.default_rng(2)
     w, vmax = 10.0, 3.0

@@ -12,12 +12,10 @@ module sets it up. The choices the paper leaves open:
   the set: coasting (zero kinematic acceleration) and braking against the velocity.
   The pyramid is laid out in the route's own (kinematic) acceleration a; the motion m,
   the acceleration the thrust adds, is a - E_fcor: the thrust inputs are the pyramid
-  shifted by the disturbance, and the edge cost |m|^2 makes what the wind helps cheap and
-  what it opposes dear. (Shifting the route's accelerations instead, a = m + E_f with |m|
+  shifted by the disturbance. (Shifting the route's accelerations instead, a = m + E_f with |m|
   bounded, was measured first: under a 2 m/s^2 crosswind no motion could accelerate
   along the route without drifting downwind, and routes took ~50 % longer than
-  Kino-RS's.) Every second against E_f costs |E_f|^2, so the heuristic's time weight is
-  w_time + |E_f|^2. Inside the pyramid, a second at half magnitude with the three
+  Kino-RS's.) Inside the pyramid, a second at half magnitude with the three
   horizontal tilts only gives the search gentler accelerations: on 20 Table I cases per
   density, the paper's single pyramid gave control costs 7-10 % above Kino-RS's, the full
   nested pyramid (nine more motions) costs below Kino-RS's at about twice the search
@@ -69,17 +67,26 @@ module sets it up. The choices the paper leaves open:
     space its route starts into backs off to look (autonomy.py): before that, three of
     its forty sensed flights held there until their time ran out.
 
-Edge cost and heuristic are Kino-RS's: (|m|^2 + w_time) tau per step and the OBVP
-heuristic weighted by lambda_heu (edge_cost: kinematic puts the route's |a|^2 there
-instead, as Kino-RS does).
+Edge cost (edge_cost: thrust): the thrust's energy. A route that ends at rest at the goal
+spends int |a - E|^2 dt = int |a|^2 dt + |E|^2 T - 2 E . (v_end - v_start) on thrust, and
+v_end = 0, so each step costs (|a|^2 + |E_fcor|^2 + w_time) tau: every second against
+the wind costs |E|^2, and the heuristic's time weight is w_time + |E_f|^2. The step's
+thrust term |m|^2 tau alone (as first built) left out the last term, what braking away
+the speed the wind lent will cost: downwind speed looked free, the search drifted
+downwind and braked back, and KinoJGM's known-map Table II flights took 18.02 / 18.71 s
+against 16.70 / 16.69 s with the term, both at weight 4 (README, Table II).
+edge_cost: kinematic prices the route's |a|^2 only, as Kino-RS does. The heuristic is
+the OBVP's, weighted by lambda_heu.
 
 Route duration (`bench routes`; README, Table I, for the figures): at Fast-Planner's
 heuristic weight 5 with long inner jumps, Kino-JSS's routes took 23.8 / 18.0 / 17.3 s at
 499 / 249 / 149 pillars against Kino-RS's 18.1 / 15.1 / 14.4 s (docs/bench/routes.json as
 committed in 7400f03). Greedy at that weight, a jump that met a pillar braked more often
 than it swerved, and the search preferred the gentle inner pyramid. The defaults now are
-Kino-JSS's own weight 4 (lambda_heu), checkOccupiedAround looking two expansions ahead
-(around_lookahead_steps) and one-step inner jumps (inner_jump_steps).
+Kino-JSS's own weight (lambda_heu), checkOccupiedAround looking two expansions ahead
+(around_lookahead_steps) and one-step inner jumps (inner_jump_steps). The weight is 2.5
+since the braking term: at 4 routes took 7-10 % longer than Kino-RS's in Table II's
+cases, at 2 the search took past Table I's 12 ms at 499 pillars.
 """
 
 from __future__ import annotations

@@ -86,7 +86,7 @@ class Expansion:
     around_m: float = 0.0
     around_lookahead: float = 1.0   # checkOccupiedAround looks this many steps ahead
     lambda_heu: Optional[float] = None   # the heuristic's weight (None: the search's)
-    thrust_cost: bool = True        # Kino-JSS edge cost |a - E_f|^2 (False: |a|^2)
+    thrust_cost: bool = True        # Kino-JSS edge cost: thrust energy (False: |a|^2)
     jump_steps: int = 1
     inner_jump_steps: int = 1       # the inner pyramid layers' jumps, at most
     pyramid_layers: int = 1
@@ -162,7 +162,7 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
     prm[K.P_MAX_EXP] = int(s.max_expansions * budget_scale)
     prm[K.P_FEA_AMAX] = exp.fea_amax or s.max_acc_mps2
     # the time weight the heuristic sees: holding against E_f costs |E_f|^2 every second
-    # of a Kino-JSS edge (its cost is the thrust's |m|^2 = |a - E_f|^2), so time costs more
+    # of a Kino-JSS edge priced at the thrust's energy (kino_jss.py), so time costs more
     thrust_cost = exp.use_force and exp.thrust_cost
     prm[K.P_COST_EF] = 1.0 if thrust_cost else 0.0
     prm[K.P_WHEU] = s.w_time + (float(e_f @ e_f) if thrust_cost else 0.0)

@@ -492,9 +492,14 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
                 break
             p[:] = p1
             v[:] = v1
-            c = prm[P_COST_EF]         # 1: the thrust's |a - E_f|^2; 0: the route's |a|^2
-            cost += ((a[0] - c * efc[0]) ** 2 + (a[1] - c * efc[1]) ** 2 +
-                     (a[2] - c * efc[2]) ** 2 + prm[P_WTIME]) * tau
+            # c = 1: the thrust's |a - E|^2 tau plus 2 E . (v1 - v0) = 2 E . a tau, what
+            # braking away the speed the wind lent will cost (routes end at rest at the
+            # goal). The sum, (|a|^2 + |E|^2) tau, is this edge's share of the route's
+            # thrust energy; the thrust term alone priced downwind speed as free, and the
+            # search drifted downwind. c = 0: the route's |a|^2, as Kino-RS's.
+            c = prm[P_COST_EF]
+            cost += (a[0] ** 2 + a[1] ** 2 + a[2] ** 2 +
+                     c * (efc[0] ** 2 + efc[1] ** 2 + efc[2] ** 2) + prm[P_WTIME]) * tau
             pieces[step, :] = a
             around = occupied_around(esdf, mp, prm, p, v)
             dgoal = math.sqrt((p[0] - goal[0]) ** 2 + (p[1] - goal[1]) ** 2 +

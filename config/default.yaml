@@ -33,6 +33,8 @@ planning:
     max_vel_mps: 3.0
     # per-axis acceleration limit (paper: 2 m/s^2) [0.1 .. 30.0]
     max_acc_mps2: 2.0
+    # a bound on the route's speed, not per axis (null: none). Where the safe route keeps to observed space (mapping.track_observed), the searches also keep below the speed that can stop within the depth camera's range [0.1 .. 50.0]
+    max_speed_mps: null
     # duration of one expansion (Fast-Planner max_tau) [0.05 .. 5.0]
     max_tau_s: 0.6
     # longest first expansion from a moving start (Fast-Planner init_max_tau) [0.05 .. 5.0]

@@ -110,6 +110,18 @@ class Autonomy:
         self.observed = observed       # the space the camera has seen (None: all of it)
         s = config.planning.search
         self.clearance_m = config.vehicle.radius_m + s.margin_m
+        self.local = LocalPlanner(self.clearance_m, s.max_acc_mps2,
+                                  horizon_s=config.mpc.horizon * config.mpc.dt_s * 2,
+                                  body_radius_m=config.vehicle.radius_m)
+        if observed is not None:
+            # faster than this, a route into new ground always finds unobserved space too
+            # close to stop before it, at the edge of what the camera sees: stop and go.
+            # The body must be in seen cells: the range less its radius and one cell
+            m = config.mapping
+            seen_m = m.camera_range_m - config.vehicle.radius_m - m.observed_cell_m
+            sensing = self.local.stoppable_speed_mps(seen_m)
+            s = dataclasses.replace(s, max_speed_mps=min(s.max_speed_mps or np.inf, sensing))
+        self.max_speed_mps = s.max_speed_mps     # the routes' speed bound (None: per axis only)
         self.planner: RoutePlanner = (
             KinoJSS(s, config.planning.kino_jss, self.clearance_m, rng) if planner == "kino_jss"
             else KinoRS(s, self.clearance_m))
@@ -117,9 +129,6 @@ class Autonomy:
         self.recovery: Optional[RoutePlanner] = (
             KinoRS(s, self.clearance_m) if planner == "kino_jss" and
             config.planning.recovery_planner == "kino_rs" else None)
-        self.local = LocalPlanner(self.clearance_m, s.max_acc_mps2,
-                                  horizon_s=config.mpc.horizon * config.mpc.dt_s * 2,
-                                  body_radius_m=config.vehicle.radius_m)
         self._stop: Optional[KinoRoute] = None        # the stop before unobserved space
         self._look_at_W: Optional[np.ndarray] = None  # while stopped there: where to look
         self._near_field_pending = False              # see NEAR_FIELD_M

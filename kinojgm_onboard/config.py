@@ -47,6 +47,10 @@ class SearchSettings:
     max_vel_mps: float = setting(3.0, "per-axis velocity limit (paper: 3 m/s)", lo=0.1, hi=30.0)
     max_acc_mps2: float = setting(2.0, "per-axis acceleration limit (paper: 2 m/s^2)", lo=0.1,
                                   hi=30.0)
+    max_speed_mps: Optional[float] = setting(
+        None, "a bound on the route's speed, not per axis (null: none). Where the safe route "
+              "keeps to observed space (mapping.track_observed), the searches also keep below "
+              "the speed that can stop within the depth camera's range", lo=0.1, hi=50.0)
     max_tau_s: float = setting(0.6, "duration of one expansion (Fast-Planner max_tau)", lo=0.05,
                                hi=5.0)
     init_max_tau_s: float = setting(0.8, "longest first expansion from a moving start "

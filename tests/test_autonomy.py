@@ -11,6 +11,7 @@ from kinojgm_onboard.autonomy import Autonomy, PlanRequest
 from kinojgm_onboard.config import ServiceConfig
 from kinojgm_onboard.mapping.observed_space import ObservedSpace
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
+from kinojgm_onboard.planning.search import SearchProblem
 from kinojgm_onboard.rotation import euler_zyx_from_quat
 from sitl.config import DisturbanceSettings, SensorSettings, SimConfig, WorldSettings
 from sitl.vehicle import SimVehicle
@@ -236,6 +237,34 @@ def test_a_route_into_unobserved_space_stops_along_its_path_before_it_and_flies_
     assert speeds[-1] < 0.3
     observed.seen_cells[:] = True                               # the camera sees the rest
     assert _arrives(sim, auto, goal, 30.0)
+
+
+def test_a_core_that_maps_with_its_camera_plans_no_faster_than_it_can_stop_within_its_view():
+    """At full speed into new ground the route flies on when everything within the
+    camera's range has been seen. The per-axis limits alone allow 4.2 m/s on a diagonal,
+    from which no stop fits in that range: such a route stops and goes at the edge of
+    the camera's view, again and again."""
+    cfg = ServiceConfig()
+    cfg = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, model="nmpc"))
+    origin, size = np.array([-20.0, -20.0, 0.0]), np.array([40.0, 40.0, 5.0])
+    vmap = VoxelMap.empty(origin, size, 0.1)
+    start, goal = np.array([-18.0, -15.0, 1.0]), np.array([15.0, 17.0, 1.0])
+    rng = np.random.default_rng(0)
+    mapping = Autonomy(cfg, vmap, None, rng, clock=time.perf_counter,
+                       observed=ObservedSpace(origin, size, cfg.mapping.observed_cell_m))
+    knowing = Autonomy(cfg, vmap, None, rng, clock=time.perf_counter)
+    assert knowing.max_speed_mps is None
+    for auto, stops in ((mapping, False), (knowing, True)):
+        route = auto.planner.plan(vmap, SearchProblem(start, np.zeros(3), goal),
+                                  time.perf_counter).route
+        t, p, v, _ = route.sample(0.05)
+        fastest = int(np.argmax(np.linalg.norm(v, axis=1)))
+        seen = ObservedSpace(origin, size, cfg.mapping.observed_cell_m)
+        seen.mark_sphere(p[fastest], cfg.mapping.camera_range_m)
+        local = auto.local.step(route, p[fastest], vmap, seen)
+        assert (local.replan_reason == "unobserved space ahead") is stops
+    assert np.max(np.linalg.norm(v, axis=1)) > 4.0
+    assert 3.0 < mapping.max_speed_mps < 3.5
 
 
 def test_a_held_vehicle_backs_off_to_see_space_its_camera_cannot_see_from_where_it_is():

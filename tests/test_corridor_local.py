@@ -11,6 +11,7 @@ from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.planning.corridor import safe_corridor
 from kinojgm_onboard.planning.kino_jss import KinoJSS
 from kinojgm_onboard.planning.local import LocalPlanner
+from kinojgm_onboard.planning.route import KinoRoute, constant_acc_coef
 from kinojgm_onboard.planning.search import SearchProblem
 from sitl.world import random_forest
 
@@ -78,3 +79,24 @@ def test_local_planner_slices_and_asks_to_replan(planned):
     assert planner.step(route, route.knots[0], changed).replan_reason == \
         "the map changed under the route"
     assert "off the route" in planner.step(route, route.knots[0] + [0, 3.0, 0], vmap).replan_reason
+
+
+def test_a_route_at_the_stoppable_speed_flies_on_where_a_faster_one_must_stop():
+    """stoppable_speed_mps is the local planner's own stop rule solved for the speed: at it
+    a route can fly on with unobserved space that far ahead, a little faster it cannot.
+    The searches keep below it for the depth camera's range (autonomy.py), so a route into
+    new ground does not stop and go at the edge of what the camera has seen."""
+    vmap = VoxelMap.empty(ORIGIN, SIZE, 0.1)
+    observed = ObservedSpace(ORIGIN, SIZE, cell_m=0.2)
+    observed.seen_cells[:] = True
+    observed.seen_cells[int((-6.0 - ORIGIN[0]) / 0.2):] = False     # x >= -6 m unseen
+    planner = LocalPlanner(0.2, 2.0, body_radius_m=0.2)
+    start = np.array([-15.0, 0.0, 1.0])
+    seen_ahead_m = 9.0 - 0.2                       # to where the body meets unseen cells
+    speed = planner.stoppable_speed_mps(seen_ahead_m)
+    assert 3.0 < speed < 6.0
+    for v, reason in ((speed - 0.05, None), (speed + 0.2, "unobserved space ahead")):
+        route = KinoRoute(0.0, constant_acc_coef(start, np.array([v, 0.0, 0.0]),
+                                                 np.zeros(3))[None], np.array([4.0]),
+                          np.zeros(3))
+        assert planner.step(route, start, vmap, observed).replan_reason == reason

@@ -1,5 +1,6 @@
 """Kino-JSS and Kino-RS: feasible collision-free routes, the JSS jump, the heuristic, bad input."""
 
+import dataclasses
 import time
 
 import numpy as np
@@ -101,6 +102,29 @@ def test_kino_jss_does_not_drift_with_a_crosswind():
     (_, north, _, _), (_, south, _, _) = (r.sample(0.05) for r in routes)
     assert abs(np.mean(north[:, 1]) - np.mean(south[:, 1])) < 0.2
     assert routes[0].duration_s == pytest.approx(routes[1].duration_s, rel=0.02)
+
+
+@pytest.mark.parametrize("kind", ["kino_jss", "kino_rs"])
+def test_a_speed_bound_holds_along_the_whole_route(forest, kind):
+    """max_speed_mps bounds the speed itself, where the per-axis limits allow 3 * sqrt(2)
+    m/s on a diagonal: the route keeps to it at every sample, one-shot included, and
+    still reaches the goal."""
+    world, vmap = forest
+    bounded = dataclasses.replace(SETTINGS, max_speed_mps=2.5)
+    planner = KinoJSS(bounded, KinoJSSSettings(), RADIUS, np.random.default_rng(0)) \
+        if kind == "kino_jss" else KinoRS(bounded, RADIUS)
+    start, goal = np.array([-18.0, -15.0, 1.0]), np.array([15.0, 17.0, 1.0])
+    free = _planners()[0 if kind == "kino_jss" else 1].plan(
+        vmap, SearchProblem(start, np.zeros(3), goal), time.perf_counter)
+    result = planner.plan(vmap, SearchProblem(start, np.zeros(3), goal), time.perf_counter)
+    assert free.ok and result.status is SearchStatus.REACHED
+    assert np.max(np.linalg.norm(free.route.sample(0.01)[2], axis=1)) > 3.0
+    _, _, v, _ = result.route.sample(0.01)
+    assert np.max(np.linalg.norm(v, axis=1)) <= 2.5 + 1e-6
+    case = Case(world.boxes, start[None], goal[None], ORIGIN, SIZE, 149)
+    ok, why = check_route(result.route, goal, case, RADIUS, SETTINGS.max_vel_mps,
+                          SETTINGS.max_acc_mps2)
+    assert ok, why
 
 
 def test_obvp_heuristic_never_overestimates_a_brute_force_search():

@@ -71,6 +71,14 @@ class LocalPlanner:
         self.max_deviation_m = max_deviation_m
         self.dt = sample_dt_s
 
+    def stoppable_speed_mps(self, distance_m: float) -> float:
+        """The speed from which the stop rule (a reaction, braking at brake_mps2, the stop
+        margin) stops within distance_m: faster, unobserved space that far ahead is too
+        close (see step)."""
+        room = max(0.0, distance_m - self.stop_margin_m)
+        b, r = self.brake_mps2, self.reaction_s
+        return b * (-r + float(np.sqrt(r * r + 2.0 * room / b)))
+
     def progress(self, route: KinoRoute, p_W_m: np.ndarray) -> tuple[float, float]:
         """(route time of the sample closest to p, its distance)."""
         t, p, _, _ = route.sample(self.dt)

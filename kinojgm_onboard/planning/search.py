@@ -146,6 +146,7 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
     dims = np.maximum(1, np.ceil(vmap.size_m / s.resolution_m)).astype(np.int64)
     prm = np.zeros(K.N_PRM)
     prm[K.P_VMAX], prm[K.P_AMAX], prm[K.P_TAU] = s.max_vel_mps, s.max_acc_mps2, s.max_tau_s
+    prm[K.P_SPEED] = np.inf if s.max_speed_mps is None else s.max_speed_mps
     prm[K.P_INIT_TAU], prm[K.P_WTIME], prm[K.P_LAMBDA] = s.init_max_tau_s, s.w_time, s.lambda_heu
     prm[K.P_KEYRES], prm[K.P_STEP], prm[K.P_SHOT_R] = s.resolution_m, s.check_step_m, \
         s.shot_radius_m

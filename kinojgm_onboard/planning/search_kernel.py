@@ -30,8 +30,8 @@ C_NODES, C_ACC, C_NB, C_HEAP, C_EXP, C_INS, C_JUMP, C_SEQ, C_BEST, C_GOALNODE = 
 (P_VMAX, P_AMAX, P_TAU, P_INIT_TAU, P_WTIME, P_LAMBDA, P_KEYRES, P_STEP, P_SHOT_R,
  P_GOAL_TOL, P_CLEAR, P_AROUND, P_JSS_AMAX, P_JUMP_STEPS, P_LAYERS, P_MAX_EXP,
  P_FEA_AMAX, P_AXIS_GOAL, P_WHEU, P_LOOKAHEAD, P_COST_EF, P_INNER_STEPS,
- P_CUBOID_HEADING) = range(23)
-N_PRM = 23
+ P_CUBOID_HEADING, P_SPEED) = range(24)
+N_PRM = 24
 
 TIE_BREAKER = 1.0 + 1e-4
 MAX_SUCC = 160  # successors of one expansion at most (125 inputs; 9 layers + 2 + 26 jumps)
@@ -50,6 +50,16 @@ def clearance(esdf, mp, x, y, z):
             k >= esdf.shape[2]:
         return -np.inf
     return esdf[i, j, k] - mp[4]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def speeds_up_past(prm, v0, v1):
+    """Whether a piece from velocity v0 to v1 (3,) ends above the speed bound P_SPEED and
+    faster than it began (a route already faster may slow down to it). The speed along a
+    constant-acceleration piece is convex in time, so its ends bound it."""
+    s1 = math.sqrt(v1[0] ** 2 + v1[1] ** 2 + v1[2] ** 2)
+    return s1 > prm[P_SPEED] + 1e-9 and \
+        s1 > math.sqrt(v0[0] ** 2 + v0[1] ** 2 + v0[2] ** 2) + 1e-9
 
 
 @njit(cache=True, nogil=True)
@@ -175,12 +185,17 @@ def shot(esdf, mp, prm, p0, v0, goal, e_f, t_star, coef_out):
             speed = max(speed, abs(coef_out[1, d]) + 2 * abs(coef_out[2, d]) * T +
                         3 * abs(coef_out[3, d]) * T * T)
         k = int(math.ceil(max(speed * T, 1e-9) / prm[P_STEP])) + 2
+        bound = max(prm[P_SPEED], math.sqrt(v0[0] ** 2 + v0[1] ** 2 + v0[2] ** 2)) + 1e-9
         for i in range(k):
             t = T * i / (k - 1)
+            s2 = 0.0
             for d in range(3):
                 vel = coef_out[1, d] + 2 * coef_out[2, d] * t + 3 * coef_out[3, d] * t * t
+                s2 += vel * vel
                 if abs(vel) > prm[P_VMAX] + 1e-9:          # (the acceleration: checked above)
                     ok = False
+            if s2 > bound * bound:
+                ok = False
             if not ok:
                 break
             x = coef_out[0, 0] + coef_out[1, 0] * t + coef_out[2, 0] * t * t + \
@@ -315,7 +330,8 @@ def expand_rs(st, esdf, mp, dims, prm, goal, node, inputs, init_acc, first):
             v1[d] = v0[d] + a[d] * tau
             if abs(v1[d]) > prm[P_VMAX] + 1e-9:
                 ok = False
-        if not ok or clearance(esdf, mp, p1[0], p1[1], p1[2]) == -np.inf:
+        if not ok or speeds_up_past(prm, v0, v1) or \
+                clearance(esdf, mp, p1[0], p1[1], p1[2]) == -np.inf:
             continue
         k1 = key_of(mp, dims, prm[P_KEYRES], p1[0], p1[1], p1[2])
         if k1 == k0 or k1 in closed:
@@ -438,14 +454,16 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
             motions[nm, d] = -v0[d] / vinf * amax_j - efc[d]     # brake
         nm += 1
     # Alg. 3 lines 6-13: the forced neighbours as motions (posToMotion + checkFea)
+    v1 = np.zeros(3)
     for q in range(B0[node], B0[node] + n_nb):
         ok = True
         for d in range(3):
             a = 2.0 * (NBP[q, d] - p0[d] - v0[d] * tau) / (tau * tau)
             motions[nm, d] = a - efc[d]
-            if abs(a) > amax_j + 1e-9 or abs(v0[d] + a * tau) > vmax + 1e-9:
+            v1[d] = v0[d] + a * tau
+            if abs(a) > amax_j + 1e-9 or abs(v1[d]) > vmax + 1e-9:
                 ok = False
-        if ok:
+        if ok and not speeds_up_past(prm, v0, v1):
             nm += 1
     max_steps = int(prm[P_JUMP_STEPS])
     pieces = np.zeros((max_steps, 3))
@@ -453,7 +471,6 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
     p = np.zeros(3)
     v = np.zeros(3)
     p1 = np.zeros(3)
-    v1 = np.zeros(3)
     a = np.zeros(3)
     inner_steps = min(max_steps, max(1, int(prm[P_INNER_STEPS])))
     for j in range(nm):
@@ -472,6 +489,17 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
                     a[d] = ((vmax if a[d] > 0 else -vmax) - v[d]) / tau   # and holds it
                     limited = abs(a[d]) > 1e-9 or limited
                 v1[d] = v[d] + a[d] * tau
+            if speeds_up_past(prm, v, v1):     # past the speed bound: reach it and hold it
+                s0 = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
+                s1 = math.sqrt(v1[0] ** 2 + v1[1] ** 2 + v1[2] ** 2)
+                scale = max(prm[P_SPEED], s0) / s1
+                turned = False
+                for d in range(3):
+                    v1[d] *= scale
+                    a[d] = (v1[d] - v[d]) / tau
+                    turned = abs(a[d]) > 1e-6 or turned
+                limited = turned or limited
+            for d in range(3):
                 p1[d] = p[d] + v[d] * tau + 0.5 * a[d] * tau * tau
             cnt[C_JUMP] += 1
             feasible = True

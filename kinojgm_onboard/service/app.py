@@ -240,6 +240,10 @@ class OnboardService:
             self._tasks.append(asyncio.create_task(coro, name=f"kinojgm-{name}"))
         log.info("service started: link %s, zenoh %s", cfg.link.url,
                  "on" if self.bus is not None else "off")
+        if self.autonomy.max_speed_mps is not None:
+            log.info("routes keep below %.2f m/s (planning.search.max_speed_mps, and with "
+                     "mapping.track_observed what stops within the camera's %.1f m)",
+                     self.autonomy.max_speed_mps, cfg.mapping.camera_range_m)
 
     def _search_clock(self) -> float:
         """The searches' budget clock: it runs out at once when the service stops, so a

@@ -51,9 +51,11 @@ NEAR_FIELD_M = 0.6            # at the first search for a goal, the ball around 
 # After UNSEEN_LOOKS routes from the held vehicle are refused in a row for unobserved
 # space, it backs off SEE_FROM_M (the first of them that is seen and clear) from where
 # that space begins, to look from farther: below the camera's vertical view or close
-# beside it, a turn of the yaw cannot see it; a step back can.
+# beside it, a turn of the yaw cannot see it; a step back can. Where no step straight
+# back is seen and clear, a step to a side (SEE_FROM_TURNS_DEG).
 UNSEEN_LOOKS = 2
 SEE_FROM_M = (0.6, 0.4)
+SEE_FROM_TURNS_DEG = (0.0, 45.0, -45.0, 90.0, -90.0)   # the ways tried, from straight back
 
 
 @dataclass(frozen=True)
@@ -273,20 +275,30 @@ class Autonomy:
 
     def _see_from_farther(self, t_s: float, p_W_m: np.ndarray) -> None:
         """Looking from where the vehicle holds did not see the space its route starts
-        into: hold a point SEE_FROM_M back from it instead, along a seen and clear line,
-        still looking at it, and search again from there."""
+        into: hold a point SEE_FROM_M away from it instead, along a seen and clear line,
+        still looking at it, and search again from there. Straight back first, then
+        SEE_FROM_TURNS_DEG off it (sideways, to look past a pillar's edge). Space that
+        begins at the vehicle itself (the camera's blind near field) has no back: away
+        from the goal then."""
         away = p_W_m - self._look_at_W
         away[2] = 0.0
         if np.linalg.norm(away) < 0.05:
-            return
+            away = p_W_m - self.goal
+            away[2] = 0.0
+        if np.linalg.norm(away) < 0.05:
+            away = np.array([1.0, 0.0, 0.0])
         away /= np.linalg.norm(away)
-        for dist in SEE_FROM_M:
-            line = p_W_m + np.linspace(0.0, dist, 9)[:, None] * away
-            if np.all(self.observed.seen(line, self.cfg.vehicle.radius_m)) and \
-                    np.all(self.vmap.clearance(line) >= self.clearance_m):
-                self._hold_first(t_s, line[-1], f"unobserved space not seen from here: "
-                                                f"backing off {dist:.1f} m to look from farther")
-                return
+        for turn in np.radians(SEE_FROM_TURNS_DEG):
+            c, s = np.cos(turn), np.sin(turn)
+            way = np.array([c * away[0] - s * away[1], s * away[0] + c * away[1], 0.0])
+            for dist in SEE_FROM_M:
+                line = p_W_m + np.linspace(0.0, dist, 9)[:, None] * way
+                if np.all(self.observed.seen(line, self.cfg.vehicle.radius_m)) and \
+                        np.all(self.vmap.clearance(line) >= self.clearance_m):
+                    self._hold_first(t_s, line[-1], f"unobserved space not seen from here: "
+                                                    f"backing off {dist:.1f} m to look from "
+                                                    f"farther")
+                    return
 
     def _restart(self, t_s: float, x: np.ndarray, e_f: np.ndarray,
                  route: KinoRoute) -> Optional[PlanRequest]:

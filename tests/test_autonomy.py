@@ -297,6 +297,37 @@ def test_a_held_vehicle_backs_off_to_see_space_its_camera_cannot_see_from_where_
     assert _arrives(sim, auto, goal, 30.0)
 
 
+def test_a_held_vehicle_with_no_seen_way_back_steps_sideways_to_look():
+    """As above, but the space behind the vehicle is unseen too, so no straight step back
+    is through seen space: the vehicle steps sideways instead, still never into the
+    unseen part. (Before, it held there until its time ran out.)"""
+    sim, auto = _nmpc_in_free_space()
+    observed = ObservedSpace(sim.world.origin_m, sim.world.size_m, cell_m=0.2)
+    observed.seen_cells[:] = True
+    x0, y0 = float(sim.p_W_m[0]), float(sim.p_W_m[1])
+    i0 = int((x0 + 0.45 - sim.world.origin_m[0]) / 0.2)
+    observed.seen_cells[i0:i0 + 6] = False                     # a 1.2 m slab ahead
+    i_back = int((x0 - 0.3 - sim.world.origin_m[0]) / 0.2)
+    observed.seen_cells[:i_back] = False                       # and all behind
+    auto.observed = observed
+    goal = np.array([15.0, 0.0, 1.0])
+    auto.set_goal(goal)
+    auto._near_field_pending = False
+    side = 0.0
+    unseen = 0
+    for _ in range(80):                                         # 4 s
+        _fly(sim, auto, 1)
+        side = max(side, abs(sim.p_W_m[1] - y0))
+        unseen += not observed.seen(sim.p_W_m[None], auto.cfg.vehicle.radius_m - 0.02)[0]
+    events = [text for _, text in auto.state.events]
+    assert any(text.startswith("unobserved space not seen from here: backing off")
+               for text in events)
+    assert side > 0.3                                           # it stepped sideways
+    assert unseen == 0
+    observed.seen_cells[:] = True
+    assert _arrives(sim, auto, goal, 30.0)
+
+
 def test_a_hold_forgets_where_a_stop_before_unobserved_space_looked():
     """While stopped before unobserved space the reference yaw turns to it; a hold (the
     operator's, or a failsafe's) keeps the heading the vehicle has instead."""

@@ -57,6 +57,8 @@ def speeds_up_past(prm, v0, v1):
     """Whether a piece from velocity v0 to v1 (3,) ends above the speed bound P_SPEED and
     faster than it began (a route already faster may slow down to it). The speed along a
     constant-acceleration piece is convex in time, so its ends bound it."""
+    if prm[P_SPEED] == np.inf:                  # no bound: the per-axis limits only
+        return False
     s1 = math.sqrt(v1[0] ** 2 + v1[1] ** 2 + v1[2] ** 2)
     return s1 > prm[P_SPEED] + 1e-9 and \
         s1 > math.sqrt(v0[0] ** 2 + v0[1] ** 2 + v0[2] ** 2) + 1e-9

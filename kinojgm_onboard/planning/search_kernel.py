@@ -57,8 +57,6 @@ def speeds_up_past(prm, v0, v1):
     """Whether a piece from velocity v0 to v1 (3,) ends above the speed bound P_SPEED and
     faster than it began (a route already faster may slow down to it). The speed along a
     constant-acceleration piece is convex in time, so its ends bound it."""
-    if prm[P_SPEED] == np.inf:                  # no bound: the per-axis limits only
-        return False
     s1 = math.sqrt(v1[0] ** 2 + v1[1] ** 2 + v1[2] ** 2)
     return s1 > prm[P_SPEED] + 1e-9 and \
         s1 > math.sqrt(v0[0] ** 2 + v0[1] ** 2 + v0[2] ** 2) + 1e-9
@@ -187,17 +185,20 @@ def shot(esdf, mp, prm, p0, v0, goal, e_f, t_star, coef_out):
             speed = max(speed, abs(coef_out[1, d]) + 2 * abs(coef_out[2, d]) * T +
                         3 * abs(coef_out[3, d]) * T * T)
         k = int(math.ceil(max(speed * T, 1e-9) / prm[P_STEP])) + 2
+        bounded = prm[P_SPEED] != np.inf
         bound = max(prm[P_SPEED], math.sqrt(v0[0] ** 2 + v0[1] ** 2 + v0[2] ** 2)) + 1e-9
         for i in range(k):
             t = T * i / (k - 1)
-            s2 = 0.0
             for d in range(3):
                 vel = coef_out[1, d] + 2 * coef_out[2, d] * t + 3 * coef_out[3, d] * t * t
-                s2 += vel * vel
                 if abs(vel) > prm[P_VMAX] + 1e-9:          # (the acceleration: checked above)
                     ok = False
-            if s2 > bound * bound:
-                ok = False
+            if bounded:
+                s2 = 0.0
+                for d in range(3):
+                    vel = coef_out[1, d] + 2 * coef_out[2, d] * t + 3 * coef_out[3, d] * t * t
+                    s2 += vel * vel
+                ok = ok and s2 <= bound * bound
             if not ok:
                 break
             x = coef_out[0, 0] + coef_out[1, 0] * t + coef_out[2, 0] * t * t + \
@@ -315,6 +316,7 @@ def expand_rs(st, esdf, mp, dims, prm, goal, node, inputs, init_acc, first):
     k0 = key_of(mp, dims, prm[P_KEYRES], p0[0], p0[1], p0[2])
     closed = st[14]
     n_in = 20 if first else inputs.shape[0]
+    bounded = prm[P_SPEED] != np.inf         # (a test out of the loop: cheaper in it)
     accs = np.zeros((1, 3))
     nbs = np.zeros((0, 3))
     p1 = np.zeros(3)
@@ -332,7 +334,7 @@ def expand_rs(st, esdf, mp, dims, prm, goal, node, inputs, init_acc, first):
             v1[d] = v0[d] + a[d] * tau
             if abs(v1[d]) > prm[P_VMAX] + 1e-9:
                 ok = False
-        if not ok or speeds_up_past(prm, v0, v1) or \
+        if not ok or (bounded and speeds_up_past(prm, v0, v1)) or \
                 clearance(esdf, mp, p1[0], p1[1], p1[2]) == -np.inf:
             continue
         k1 = key_of(mp, dims, prm[P_KEYRES], p1[0], p1[1], p1[2])
@@ -456,6 +458,7 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
             motions[nm, d] = -v0[d] / vinf * amax_j - efc[d]     # brake
         nm += 1
     # Alg. 3 lines 6-13: the forced neighbours as motions (posToMotion + checkFea)
+    bounded = prm[P_SPEED] != np.inf
     v1 = np.zeros(3)
     for q in range(B0[node], B0[node] + n_nb):
         ok = True
@@ -465,7 +468,7 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
             v1[d] = v0[d] + a * tau
             if abs(a) > amax_j + 1e-9 or abs(v1[d]) > vmax + 1e-9:
                 ok = False
-        if ok and not speeds_up_past(prm, v0, v1):
+        if ok and not (bounded and speeds_up_past(prm, v0, v1)):
             nm += 1
     max_steps = int(prm[P_JUMP_STEPS])
     pieces = np.zeros((max_steps, 3))
@@ -491,7 +494,7 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
                     a[d] = ((vmax if a[d] > 0 else -vmax) - v[d]) / tau   # and holds it
                     limited = abs(a[d]) > 1e-9 or limited
                 v1[d] = v[d] + a[d] * tau
-            if speeds_up_past(prm, v, v1):     # past the speed bound: reach it and hold it
+            if bounded and speeds_up_past(prm, v, v1):    # past the bound: reach it, hold it
                 s0 = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
                 s1 = math.sqrt(v1[0] ** 2 + v1[1] ** 2 + v1[2] ** 2)
                 scale = max(prm[P_SPEED], s0) / s1

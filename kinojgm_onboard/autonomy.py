@@ -282,7 +282,7 @@ class Autonomy:
         from the goal then."""
         away = p_W_m - self._look_at_W
         away[2] = 0.0
-        if np.linalg.norm(away) < 0.05:
+        if np.linalg.norm(away) < 0.05 and self.goal is not None:
             away = p_W_m - self.goal
             away[2] = 0.0
         if np.linalg.norm(away) < 0.05:

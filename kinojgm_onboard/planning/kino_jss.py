@@ -85,8 +85,8 @@ committed in 7400f03). Greedy at that weight, a jump that met a pillar braked mo
 than it swerved, and the search preferred the gentle inner pyramid. The defaults now are
 Kino-JSS's own weight (lambda_heu), checkOccupiedAround looking two expansions ahead
 (around_lookahead_steps) and one-step inner jumps (inner_jump_steps). The weight is 2.5
-since the braking term: at 4 routes took 7-10 % longer than Kino-RS's in Table II's
-cases, at 2 the search took past Table I's 12 ms at 499 pillars.
+since the braking term: at 4 routes took 10 % longer than Kino-RS's on 40 Table II cases
+(a scratch trial), at 2 the search took past Table I's 12 ms at 499 pillars.
 """
 
 from __future__ import annotations

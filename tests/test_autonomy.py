@@ -267,22 +267,32 @@ def test_a_core_that_maps_with_its_camera_plans_no_faster_than_it_can_stop_withi
     assert 3.0 < mapping.max_speed_mps < 3.5
 
 
-def test_a_held_vehicle_backs_off_to_see_space_its_camera_cannot_see_from_where_it_is():
-    """The route starts into unobserved space right ahead of the held vehicle (below the
-    camera's view, say), so no turn of the yaw sees it. After two refused routes the
-    vehicle backs off through seen space, never entering the unseen part, and flies on
-    once it has seen it from there."""
+def _held_before_an_unseen_slab(unseen_behind: bool):
+    """The core hovering in free space with a goal ahead and everything seen but a 1.2 m
+    slab 0.45 m ahead (and, with unseen_behind, all from 0.3 m behind): (sim, auto,
+    observed, goal, x where the slab begins)."""
     sim, auto = _nmpc_in_free_space()
     observed = ObservedSpace(sim.world.origin_m, sim.world.size_m, cell_m=0.2)
     observed.seen_cells[:] = True
     x0 = float(sim.p_W_m[0])
     i0 = int((x0 + 0.45 - sim.world.origin_m[0]) / 0.2)
     observed.seen_cells[i0:i0 + 6] = False                     # a 1.2 m slab ahead
-    unseen_x = sim.world.origin_m[0] + 0.2 * i0                # where it begins
+    if unseen_behind:
+        observed.seen_cells[:int((x0 - 0.3 - sim.world.origin_m[0]) / 0.2)] = False
     auto.observed = observed
     goal = np.array([15.0, 0.0, 1.0])
     auto.set_goal(goal)
     auto._near_field_pending = False             # the space ahead stays unseen from here
+    return sim, auto, observed, goal, sim.world.origin_m[0] + 0.2 * i0
+
+
+def test_a_held_vehicle_backs_off_to_see_space_its_camera_cannot_see_from_where_it_is():
+    """The route starts into unobserved space right ahead of the held vehicle (below the
+    camera's view, say), so no turn of the yaw sees it. After two refused routes the
+    vehicle backs off through seen space, never entering the unseen part, and flies on
+    once it has seen it from there."""
+    sim, auto, observed, goal, unseen_x = _held_before_an_unseen_slab(unseen_behind=False)
+    x0 = float(sim.p_W_m[0])
     x_min = x_max = x0
     for _ in range(80):                                         # 4 s
         _fly(sim, auto, 1)
@@ -301,18 +311,8 @@ def test_a_held_vehicle_with_no_seen_way_back_steps_sideways_to_look():
     """As above, but the space behind the vehicle is unseen too, so no straight step back
     is through seen space: the vehicle steps sideways instead, still never into the
     unseen part. (Before, it held there until its time ran out.)"""
-    sim, auto = _nmpc_in_free_space()
-    observed = ObservedSpace(sim.world.origin_m, sim.world.size_m, cell_m=0.2)
-    observed.seen_cells[:] = True
-    x0, y0 = float(sim.p_W_m[0]), float(sim.p_W_m[1])
-    i0 = int((x0 + 0.45 - sim.world.origin_m[0]) / 0.2)
-    observed.seen_cells[i0:i0 + 6] = False                     # a 1.2 m slab ahead
-    i_back = int((x0 - 0.3 - sim.world.origin_m[0]) / 0.2)
-    observed.seen_cells[:i_back] = False                       # and all behind
-    auto.observed = observed
-    goal = np.array([15.0, 0.0, 1.0])
-    auto.set_goal(goal)
-    auto._near_field_pending = False
+    sim, auto, observed, goal, _ = _held_before_an_unseen_slab(unseen_behind=True)
+    y0 = float(sim.p_W_m[1])
     side = 0.0
     unseen = 0
     for _ in range(80):                                         # 4 s

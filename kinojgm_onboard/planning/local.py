@@ -71,10 +71,14 @@ class LocalPlanner:
         self.max_deviation_m = max_deviation_m
         self.dt = sample_dt_s
 
+    def stop_distance_m(self, speed_mps: float) -> float:
+        """The stop rule: the way a stop from this speed needs (a reaction, braking at
+        brake_mps2, the stop margin). Unobserved space closer than that is too close."""
+        return speed_mps ** 2 / (2 * self.brake_mps2) + speed_mps * self.reaction_s + \
+            self.stop_margin_m
+
     def stoppable_speed_mps(self, distance_m: float) -> float:
-        """The speed from which the stop rule (a reaction, braking at brake_mps2, the stop
-        margin) stops within distance_m: faster, unobserved space that far ahead is too
-        close (see step)."""
+        """The inverse of stop_distance_m: the speed whose stop needs distance_m."""
         room = max(0.0, distance_m - self.stop_margin_m)
         b, r = self.brake_mps2, self.reaction_s
         return b * (-r + float(np.sqrt(r * r + 2.0 * room / b)))
@@ -128,8 +132,7 @@ class LocalPlanner:
         if ends_unseen:
             speed = float(np.linalg.norm(v[0]))
             to_s = arc[-1] if n_safe else 0.0
-            too_close = to_s < speed ** 2 / (2 * self.brake_mps2) + \
-                speed * self.reaction_s + self.stop_margin_m
+            too_close = to_s < self.stop_distance_m(speed)
         if deviation > self.max_deviation_m:
             reason = f"vehicle {deviation:.2f} m off the route"
         elif not np.all(clear):

@@ -53,13 +53,19 @@ def clearance(esdf, mp, x, y, z):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def speeds_up_past(prm, v0, v1):
-    """Whether a piece from velocity v0 to v1 (3,) ends above the speed bound P_SPEED and
-    faster than it began (a route already faster may slow down to it). The speed along a
-    constant-acceleration piece is convex in time, so its ends bound it."""
+def speed_scale(prm, v0, v1):
+    """For a piece from velocity v0 to v1 (3,) that ends above the speed bound P_SPEED and
+    faster than it began: the factor (< 1) on v1 that ends it at the bound (or at its
+    start speed, if that was faster: a route already too fast may slow down to it, not
+    speed up). 1.0 otherwise. The speed along a constant-acceleration piece is convex in
+    time, so its ends bound it."""
     s1 = math.sqrt(v1[0] ** 2 + v1[1] ** 2 + v1[2] ** 2)
-    return s1 > prm[P_SPEED] + 1e-9 and \
-        s1 > math.sqrt(v0[0] ** 2 + v0[1] ** 2 + v0[2] ** 2) + 1e-9
+    if s1 <= prm[P_SPEED] + 1e-9:
+        return 1.0
+    s0 = math.sqrt(v0[0] ** 2 + v0[1] ** 2 + v0[2] ** 2)
+    if s1 <= s0 + 1e-9:
+        return 1.0
+    return max(prm[P_SPEED], s0) / s1
 
 
 @njit(cache=True, nogil=True)
@@ -185,20 +191,18 @@ def shot(esdf, mp, prm, p0, v0, goal, e_f, t_star, coef_out):
             speed = max(speed, abs(coef_out[1, d]) + 2 * abs(coef_out[2, d]) * T +
                         3 * abs(coef_out[3, d]) * T * T)
         k = int(math.ceil(max(speed * T, 1e-9) / prm[P_STEP])) + 2
-        bounded = prm[P_SPEED] != np.inf
+        # the speed bound (or the start speed, if faster: the shot may only slow down)
         bound = max(prm[P_SPEED], math.sqrt(v0[0] ** 2 + v0[1] ** 2 + v0[2] ** 2)) + 1e-9
         for i in range(k):
             t = T * i / (k - 1)
+            s2 = 0.0
             for d in range(3):
                 vel = coef_out[1, d] + 2 * coef_out[2, d] * t + 3 * coef_out[3, d] * t * t
+                s2 += vel * vel
                 if abs(vel) > prm[P_VMAX] + 1e-9:          # (the acceleration: checked above)
                     ok = False
-            if bounded:
-                s2 = 0.0
-                for d in range(3):
-                    vel = coef_out[1, d] + 2 * coef_out[2, d] * t + 3 * coef_out[3, d] * t * t
-                    s2 += vel * vel
-                ok = ok and s2 <= bound * bound
+            if s2 > bound * bound:
+                ok = False
             if not ok:
                 break
             x = coef_out[0, 0] + coef_out[1, 0] * t + coef_out[2, 0] * t * t + \
@@ -334,7 +338,7 @@ def expand_rs(st, esdf, mp, dims, prm, goal, node, inputs, init_acc, first):
             v1[d] = v0[d] + a[d] * tau
             if abs(v1[d]) > prm[P_VMAX] + 1e-9:
                 ok = False
-        if not ok or (bounded and speeds_up_past(prm, v0, v1)) or \
+        if not ok or (bounded and speed_scale(prm, v0, v1) < 1.0) or \
                 clearance(esdf, mp, p1[0], p1[1], p1[2]) == -np.inf:
             continue
         k1 = key_of(mp, dims, prm[P_KEYRES], p1[0], p1[1], p1[2])
@@ -383,19 +387,28 @@ def occupied_around(esdf, mp, prm, p, v):
 
 
 @njit(cache=True, nogil=True)
+def heading_frame(p, v, goal, by_velocity):
+    """frame() of a node's heading: its velocity when faster than 0.3 m/s (and
+    by_velocity), else the way to the goal; and False where that way is undefined (the
+    node at the goal; the frame then takes +x)."""
+    if by_velocity and math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2) > 0.3:
+        return frame(v[0], v[1], v[2]), True
+    hx, hy, hz = goal[0] - p[0], goal[1] - p[1], goal[2] - p[2]
+    if hx * hx + hy * hy + hz * hz < 1e-12:
+        return frame(1.0, hy, hz), False
+    return frame(hx, hy, hz), True
+
+
+@njit(cache=True, nogil=True)
 def jss_neighbor(esdf, mp, prm, cuboid, p, v, goal, out):
     """JSSNeighbor (Fig. 3): free points of the cuboid around where the node coasts to in
     max_tau, in world axes or (P_CUBOID_HEADING) in the frame of the node's heading (see
     kino_jss.py)."""
     F = np.eye(3)
     if prm[P_CUBOID_HEADING] > 0.5:
-        if math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2) > 0.3:
-            F = frame(v[0], v[1], v[2])
-        else:
-            hx, hy, hz = goal[0] - p[0], goal[1] - p[1], goal[2] - p[2]
-            if hx * hx + hy * hy + hz * hz < 1e-12:
-                return 0
-            F = frame(hx, hy, hz)
+        F, defined = heading_frame(p, v, goal, True)
+        if not defined:
+            return 0
     n = 0
     tau = prm[P_TAU]
     for i in range(cuboid.shape[0]):
@@ -422,13 +435,7 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
     efc = e_f + noise                                           # Alg. 3 line 1
     # Alg. 3 lines 2-5: the pyramid around the heading, plus coasting and braking
     speed = math.sqrt(v0[0] ** 2 + v0[1] ** 2 + v0[2] ** 2)
-    if speed > 0.3 and prm[P_AXIS_GOAL] < 0.5:
-        F = frame(v0[0], v0[1], v0[2])
-    else:
-        hx, hy, hz = goal[0] - p0[0], goal[1] - p0[1], goal[2] - p0[2]
-        if hx * hx + hy * hy + hz * hz < 1e-12:
-            hx = 1.0
-        F = frame(hx, hy, hz)
+    F, _ = heading_frame(p0, v0, goal, prm[P_AXIS_GOAL] < 0.5)
     n_nb = BN[node]
     layers = int(prm[P_LAYERS])
     motions = np.zeros((layers * tilts.shape[0] + 2 + n_nb, 3))
@@ -468,7 +475,7 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
             v1[d] = v0[d] + a * tau
             if abs(a) > amax_j + 1e-9 or abs(v1[d]) > vmax + 1e-9:
                 ok = False
-        if ok and not (bounded and speeds_up_past(prm, v0, v1)):
+        if ok and not (bounded and speed_scale(prm, v0, v1) < 1.0):
             nm += 1
     max_steps = int(prm[P_JUMP_STEPS])
     pieces = np.zeros((max_steps, 3))
@@ -494,10 +501,8 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
                     a[d] = ((vmax if a[d] > 0 else -vmax) - v[d]) / tau   # and holds it
                     limited = abs(a[d]) > 1e-9 or limited
                 v1[d] = v[d] + a[d] * tau
-            if bounded and speeds_up_past(prm, v, v1):    # past the bound: reach it, hold it
-                s0 = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
-                s1 = math.sqrt(v1[0] ** 2 + v1[1] ** 2 + v1[2] ** 2)
-                scale = max(prm[P_SPEED], s0) / s1
+            scale = speed_scale(prm, v, v1) if bounded else 1.0
+            if scale < 1.0:                         # past the speed bound: reach it, hold it
                 turned = False
                 for d in range(3):
                     v1[d] *= scale

@@ -86,7 +86,7 @@ def test_kino_jss_does_not_drift_with_a_crosswind():
     thrust, whichever way the wind blows: the speed the wind lends is braked away before
     the goal. So a wind from the south and one from the north give the same route. Priced
     at each step's thrust alone, downwind speed looked free: in this forest each route
-    then ran downwind of the other's, 0.85 m apart on average, one 8 % longer."""
+    then ran downwind of the other's."""
     world = random_forest(249, np.random.default_rng(2), start_W_m=(-18, 0, 1),
                           goal_W_m=(18, 0, 1))
     vmap = VoxelMap.from_boxes(world.boxes, ORIGIN, SIZE, 0.1)

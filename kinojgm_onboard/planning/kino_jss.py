@@ -74,7 +74,8 @@ the wind costs |E|^2, and the heuristic's time weight is w_time + |E_f|^2. The s
 thrust term |m|^2 tau alone (as first built) left out the last term, what braking away
 the speed the wind lent will cost: downwind speed looked free, the search drifted
 downwind and braked back, and KinoJGM's known-map Table II flights took 18.02 / 18.71 s
-against 16.70 / 16.69 s with the term, both at weight 4 (README, Table II).
+against 16.70 / 16.69 s with the term, both at weight 4 (README, Table II;
+docs/bench/flights_braking_term_lambda4.json).
 edge_cost: kinematic prices the route's |a|^2 only, as Kino-RS does. The heuristic is
 the OBVP's, weighted by lambda_heu.
 
@@ -85,8 +86,9 @@ committed in 7400f03). Greedy at that weight, a jump that met a pillar braked mo
 than it swerved, and the search preferred the gentle inner pyramid. The defaults now are
 Kino-JSS's own weight (lambda_heu), checkOccupiedAround looking two expansions ahead
 (around_lookahead_steps) and one-step inner jumps (inner_jump_steps). The weight is 2.5
-since the braking term: at 4 routes took 10 % longer than Kino-RS's on 40 Table II cases
-(a scratch trial), at 2 the search took past Table I's 12 ms at 499 pillars.
+since the braking term: at 4 KinoJGM's known-map Table II flights were slower than the
+baselines' (README, Table II), at 2 the search took past Table I's 12 ms at 499 pillars
+(docs/bench/routes_jss_lambda2.json).
 """
 
 from __future__ import annotations

@@ -104,6 +104,27 @@ def test_kino_jss_does_not_drift_with_a_crosswind():
     assert routes[0].duration_s == pytest.approx(routes[1].duration_s, rel=0.02)
 
 
+@pytest.mark.parametrize("goal_z", [1.0, 2.5])
+def test_kino_jss_glides_to_the_goals_height_from_a_slightly_sinking_start(goal_z):
+    """A replan starts from the vehicle's state, which never holds its height exactly.
+    The flat search's pyramid was built around the start's velocity, so a start sinking
+    at 2 cm/s at 0.3 m/s kept sinking with every jump: its route dived to the floor's
+    clearance and back, 4.8 s longer, and flights sank with each replan. The pyramid is
+    level now, and its motions glide to the goal's height."""
+    vmap = VoxelMap.empty(ORIGIN, SIZE, 0.1)
+    jss = KinoJSS(SETTINGS, KinoJSSSettings(), RADIUS, np.random.default_rng(0))
+    start, goal = np.array([-15.0, 0.0, 1.0]), np.array([15.0, 3.0, goal_z])
+    still = jss.plan(vmap, SearchProblem(start, np.zeros(3), goal), time.perf_counter)
+    sinking = jss.plan(vmap, SearchProblem(start, np.array([0.3, 0.0, -0.02]), goal),
+                       time.perf_counter)
+    assert still.ok and sinking.ok
+    _, p, _, _ = sinking.route.sample(0.05)
+    assert p[:, 2].min() > min(1.0, goal_z) - 0.05
+    assert p[:, 2].max() < max(1.0, goal_z) + 0.05
+    assert np.all(np.diff(p[:, 2]) > -0.01)             # no dip on the way
+    assert sinking.route.duration_s < still.route.duration_s + 0.5
+
+
 @pytest.mark.parametrize("kind", ["kino_jss", "kino_rs"])
 def test_a_speed_bound_holds_along_the_whole_route(forest, kind):
     """max_speed_mps bounds the speed itself, where the per-axis limits allow 3 * sqrt(2)

@@ -142,9 +142,11 @@ class KinoJSS:
             pyramid_layers=jss.pyramid_layers,
             axis_to_goal=jss.pyramid_axis == "goal", cuboid_in_heading=not world,
             noise_sigma=jss.force_noise_mps2, rng=rng)
-        # the flat search keeps a world cuboid's horizontal ring (8 points per scale)
+        # the flat search: a level pyramid, and a world cuboid's horizontal ring (8 points
+        # per scale)
         self.flat_expansion = dataclasses.replace(
-            self.expansion, tilts=flat, cuboid=cuboid[cuboid[:, 2] == 0.0] if world else cuboid) \
+            self.expansion, tilts=flat, level=True,
+            cuboid=cuboid[cuboid[:, 2] == 0.0] if world else cuboid) \
             if jss.flat_first and jss.vertical_tilt_scale > 0 else None
 
     def plan(self, vmap: VoxelMap, problem: SearchProblem, clock: Callable[[], float],

@@ -92,6 +92,7 @@ class Expansion:
     pyramid_layers: int = 1
     axis_to_goal: bool = False
     cuboid_in_heading: bool = False   # the cuboid in the node's heading frame (else world)
+    level: bool = False             # a level pyramid gliding to the goal's height (flat)
     noise_sigma: float = 0.0
     rng: Optional[np.random.Generator] = None
     use_force: bool = True          # Kino-RS plans as if E_f were zero
@@ -160,6 +161,7 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
     prm[K.P_LAYERS] = exp.pyramid_layers
     prm[K.P_AXIS_GOAL] = 1.0 if exp.axis_to_goal else 0.0
     prm[K.P_CUBOID_HEADING] = 1.0 if exp.cuboid_in_heading else 0.0
+    prm[K.P_LEVEL] = 1.0 if exp.level else 0.0
     prm[K.P_MAX_EXP] = int(s.max_expansions * budget_scale)
     prm[K.P_FEA_AMAX] = exp.fea_amax or s.max_acc_mps2
     # the time weight the heuristic sees: holding against E_f costs |E_f|^2 every second

@@ -30,8 +30,8 @@ C_NODES, C_ACC, C_NB, C_HEAP, C_EXP, C_INS, C_JUMP, C_SEQ, C_BEST, C_GOALNODE = 
 (P_VMAX, P_AMAX, P_TAU, P_INIT_TAU, P_WTIME, P_LAMBDA, P_KEYRES, P_STEP, P_SHOT_R,
  P_GOAL_TOL, P_CLEAR, P_AROUND, P_JSS_AMAX, P_JUMP_STEPS, P_LAYERS, P_MAX_EXP,
  P_FEA_AMAX, P_AXIS_GOAL, P_WHEU, P_LOOKAHEAD, P_COST_EF, P_INNER_STEPS,
- P_CUBOID_HEADING, P_SPEED) = range(24)
-N_PRM = 24
+ P_CUBOID_HEADING, P_SPEED, P_LEVEL) = range(25)
+N_PRM = 25
 
 TIE_BREAKER = 1.0 + 1e-4
 MAX_SUCC = 160  # successors of one expansion at most (125 inputs; 9 layers + 2 + 26 jumps)
@@ -400,6 +400,32 @@ def heading_frame(p, v, goal, by_velocity):
 
 
 @njit(cache=True, nogil=True)
+def level_frame(p, v, goal, by_velocity):
+    """heading_frame() of the level pyramid: the node's horizontal velocity when faster
+    than 0.3 m/s (and by_velocity), else the horizontal way to the goal; False where
+    both are undefined (the goal straight above or below a slow node)."""
+    if by_velocity and math.sqrt(v[0] ** 2 + v[1] ** 2) > 0.3:
+        return frame(v[0], v[1], 0.0), True
+    hx, hy = goal[0] - p[0], goal[1] - p[1]
+    if hx * hx + hy * hy < 1e-12:
+        return np.eye(3), False
+    return frame(hx, hy, 0.0), True
+
+
+@njit(cache=True, nogil=True, inline="always")
+def glide_acc(prm, p, v, goal, amax):
+    """The level pyramid's vertical acceleration: what brings the vertical speed in one
+    step to the glide slope that reaches the goal's height over the horizontal way left
+    at the node's horizontal speed (0 at the goal's height: level flight)."""
+    dh = math.sqrt((goal[0] - p[0]) ** 2 + (goal[1] - p[1]) ** 2)
+    vz = 0.0
+    if dh > 1e-6:
+        vz = (goal[2] - p[2]) * math.sqrt(v[0] ** 2 + v[1] ** 2) / dh
+        vz = min(max(vz, -prm[P_VMAX]), prm[P_VMAX])
+    return min(max((vz - v[2]) / prm[P_TAU], -amax), amax)
+
+
+@njit(cache=True, nogil=True)
 def jss_neighbor(esdf, mp, prm, cuboid, p, v, goal, out):
     """JSSNeighbor (Fig. 3): free points of the cuboid around where the node coasts to in
     max_tau, in world axes or (P_CUBOID_HEADING) in the frame of the node's heading (see
@@ -435,7 +461,14 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
     efc = e_f + noise                                           # Alg. 3 line 1
     # Alg. 3 lines 2-5: the pyramid around the heading, plus coasting and braking
     speed = math.sqrt(v0[0] ** 2 + v0[1] ** 2 + v0[2] ** 2)
-    F, _ = heading_frame(p0, v0, goal, prm[P_AXIS_GOAL] < 0.5)
+    by_velocity = prm[P_AXIS_GOAL] < 0.5
+    # the flat search's pyramid is level, and every motion glides to the goal's height
+    # (a pyramid around a sinking velocity kept sinking, to the floor's clearance)
+    level = prm[P_LEVEL] > 0.5
+    if level:
+        F, level = level_frame(p0, v0, goal, by_velocity)
+    if not level:
+        F, _ = heading_frame(p0, v0, goal, by_velocity)
     n_nb = BN[node]
     layers = int(prm[P_LAYERS])
     motions = np.zeros((layers * tilts.shape[0] + 2 + n_nb, 3))
@@ -497,6 +530,9 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
             limited = False
             for d in range(3):
                 a[d] = m[d] + efc[d]
+            if level:                                   # per step: the slope moves on
+                a[2] = glide_acc(prm, p, v, goal, amax_j)
+            for d in range(3):
                 if abs(v[d] + a[d] * tau) > vmax + 1e-9:   # this axis reaches its limit
                     a[d] = ((vmax if a[d] > 0 else -vmax) - v[d]) / tau   # and holds it
                     limited = abs(a[d]) > 1e-9 or limited

@@ -182,6 +182,8 @@ mapping:
   origin_m: [-20.0, -20.0, 0.0]
   # extent of the mission area (also the geofence) [1.0 .. 10000.0]
   size_m: [40.0, 40.0, 5.0]
+  # a virtual ceiling (ENU height): the planners' map ends here, routes keep their clearance below it. A forward depth camera sees little above the vehicle, and a search that counts unseen space as free climbs over what it has not seen (null: the mission area's top) [-100000.0 .. 100000.0]
+  ceiling_m: 3.0
   # a world .npz (boxes, origin, size) loaded as known obstacles at start-up
   prior_file: null
   # the distance field is kept exactly up to this distance and capped beyond it (incremental updates) [0.3 .. 10.0]
@@ -194,6 +196,8 @@ mapping:
   camera_pixels: [48, 32]
   # its range: a ray with no return saw free space this far [0.1 .. 100.0]
   camera_range_m: 5.0
+  # its frame rate: between two frames the seen space ahead shrinks by the way flown, which the speed bound allows for [0.1 .. 1000.0]
+  camera_rate_hz: 10.0
   # cell size of the observed-space grid [0.02 .. 2.0]
   observed_cell_m: 0.2
 

@@ -121,7 +121,7 @@ class Autonomy:
             # The body must be in seen cells: the range less its radius and one cell
             m = config.mapping
             seen_m = m.camera_range_m - config.vehicle.radius_m - m.observed_cell_m
-            sensing = self.local.stoppable_speed_mps(seen_m)
+            sensing = self.local.stoppable_speed_mps(seen_m, 1.0 / m.camera_rate_hz)
             s = dataclasses.replace(s, max_speed_mps=min(s.max_speed_mps or np.inf, sensing))
         self.max_speed_mps = s.max_speed_mps     # the routes' speed bound (None: per axis only)
         self.planner: RoutePlanner = (
@@ -288,12 +288,16 @@ class Autonomy:
         if np.linalg.norm(away) < 0.05:
             away = np.array([1.0, 0.0, 0.0])
         away /= np.linalg.norm(away)
+        radius = self.cfg.vehicle.radius_m
         for turn in np.radians(SEE_FROM_TURNS_DEG):
             c, s = np.cos(turn), np.sin(turn)
             way = np.array([c * away[0] - s * away[1], s * away[0] + c * away[1], 0.0])
             for dist in SEE_FROM_M:
                 line = p_W_m + np.linspace(0.0, dist, 9)[:, None] * way
-                if np.all(self.observed.seen(line, self.cfg.vehicle.radius_m)) and \
+                # the ball the body fills now is free, seen or not: a vehicle that braked
+                # into a cell no frame saw found every line unseen at its first point,
+                # and held there for the rest of the flight
+                if np.all(self.observed.seen(line, radius, free_ball=(p_W_m, radius))) and \
                         np.all(self.vmap.clearance(line) >= self.clearance_m):
                     self._hold_first(t_s, line[-1], f"unobserved space not seen from here: "
                                                     f"backing off {dist:.1f} m to look from "

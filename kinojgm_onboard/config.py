@@ -240,6 +240,11 @@ class MappingSettings:
                                                    "mission area, ENU", lo=-1e5, hi=1e5)
     size_m: tuple[float, float, float] = setting((40.0, 40.0, 5.0), "extent of the mission "
                                                  "area (also the geofence)", lo=1.0, hi=1e4)
+    ceiling_m: Optional[float] = setting(
+        3.0, "a virtual ceiling (ENU height): the planners' map ends here, routes keep their "
+             "clearance below it. A forward depth camera sees little above the vehicle, and a "
+             "search that counts unseen space as free climbs over what it has not seen "
+             "(null: the mission area's top)", lo=-1e5, hi=1e5)
     prior_file: Optional[str] = setting(None, "a world .npz (boxes, origin, size) loaded as "
                                               "known obstacles at start-up")
     esdf_max_m: float = setting(1.5, "the distance field is kept exactly up to this "
@@ -257,8 +262,16 @@ class MappingSettings:
                                              lo=1, hi=4000)
     camera_range_m: float = setting(5.0, "its range: a ray with no return saw free space this "
                                          "far", lo=0.1, hi=100.0)
+    camera_rate_hz: float = setting(10.0, "its frame rate: between two frames the seen space "
+                                          "ahead shrinks by the way flown, which the speed "
+                                          "bound allows for", lo=0.1, hi=1000.0)
     observed_cell_m: float = setting(0.2, "cell size of the observed-space grid", lo=0.02,
                                      hi=2.0)
+
+    def __post_init__(self) -> None:
+        if self.ceiling_m is not None and self.ceiling_m <= self.origin_m[2] + 1.0:
+            raise ValueError(f"ceiling_m = {self.ceiling_m} leaves less than 1 m above the "
+                             f"mission area's floor (origin_m z = {self.origin_m[2]})")
 
 
 @dataclass(frozen=True)

@@ -328,6 +328,29 @@ def test_a_held_vehicle_with_no_seen_way_back_steps_sideways_to_look():
     assert _arrives(sim, auto, goal, 30.0)
 
 
+def test_a_vehicle_held_in_a_cell_its_camera_never_saw_still_backs_off_to_look():
+    """A stop can brake past the camera's view, into a cell no frame saw: every line away
+    then began unseen, at the vehicle itself, and it held there until its time ran out
+    (a sensed Table II flight). The ball its body fills is free, seen or not."""
+    sim, auto, observed, goal, unseen_x = _held_before_an_unseen_slab(unseen_behind=False)
+    # the cell where the body's front is: the vehicle's own ball is not all seen
+    front = sim.p_W_m + [auto.cfg.vehicle.radius_m, 0.0, 0.0]
+    cell = np.floor((front - observed.origin_m) / observed.cell_m).astype(int)
+    observed.seen_cells[tuple(cell)] = False
+    assert not observed.seen(sim.p_W_m[None], auto.cfg.vehicle.radius_m)[0]
+    x0 = float(sim.p_W_m[0])
+    x_min = x0
+    for _ in range(80):                                         # 4 s
+        _fly(sim, auto, 1)
+        x_min = min(x_min, sim.p_W_m[0])
+    events = [text for _, text in auto.state.events]
+    assert any(text.startswith("unobserved space not seen from here: backing off")
+               for text in events)
+    assert x_min < x0 - 0.3
+    observed.seen_cells[:] = True
+    assert _arrives(sim, auto, goal, 30.0)
+
+
 def test_a_hold_forgets_where_a_stop_before_unobserved_space_looked():
     """While stopped before unobserved space the reference yaw turns to it; a hold (the
     operator's, or a failsafe's) keeps the heading the vehicle has instead."""

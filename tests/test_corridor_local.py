@@ -100,3 +100,15 @@ def test_a_route_at_the_stoppable_speed_flies_on_where_a_faster_one_must_stop():
                                                  np.zeros(3))[None], np.array([4.0]),
                           np.zeros(3))
         assert planner.step(route, start, vmap, observed).replan_reason == reason
+    # till the next depth frame the seen space ahead shrinks by the way flown: at the
+    # speed that allows for a frame period (less a margin for the 0.05 s samples, 0.22 m
+    # apart here), the route still flies on a period later; at the one that does not, not
+    period_s = 0.1
+    for v, delay_s, reason in ((planner.stoppable_speed_mps(seen_ahead_m, period_s) - 0.1,
+                                period_s, None),
+                               (speed - 0.02, 0.0, "unobserved space ahead")):
+        route = KinoRoute(0.0, constant_acc_coef(start, np.array([v, 0.0, 0.0]),
+                                                 np.zeros(3))[None], np.array([4.0]),
+                          np.zeros(3))
+        later = start + [v * period_s, 0.0, 0.0]
+        assert planner.step(route, later, vmap, observed).replan_reason == reason, delay_s

@@ -161,6 +161,11 @@ def test_unknown_systems_and_unsigned_commands_are_refused(tmp_path):
         gs.mav.setup_signing(key, sign_outgoing=True,
                              allow_unsigned_callback=lambda _mav, _msg_id: True)
         assert gs.command_service(mavlink.MAV_CMD_NAV_LAND) == mavlink.MAV_RESULT_ACCEPTED
+        t_high = time.monotonic()            # above the planners' ceiling (config default)
+        gs.send_goal(np.array(short_goal()) + [0.0, 0.0, 3.0])
+        wait_for(lambda: gs.said("goal refused: above ceiling_m", t_high), 5.0,
+                 "the goal above the ceiling to be refused", gs.pump)
+        assert not gs.armed
         gs.send_goal(np.array(short_goal()))
         wait_for(lambda: gs.armed, 10.0, "the signed goal to arm the vehicle", gs.pump)
         stranger.close()

@@ -45,6 +45,7 @@ def _write(tmp_path, text):
     ("vehicle:\n  mass_kg: -1\n", "vehicle.mass_kg", "expected a value in"),
     ("vehicle:\n  inertia_kgm2: [1, 2]\n", "vehicle.inertia_kgm2", "got 2 items"),
     ("vehicle:\n  rotor_thrust_max_N: 1.0\n", "vehicle", "cannot lift"),
+    ("mapping:\n  ceiling_m: 0.5\n", "mapping", "less than 1 m above"),
     ("vehicle_name: 3\n", "vehicle_name", "expected a string"),
     ("vehicle: 5\n", "vehicle", "expected a mapping"),
 ])

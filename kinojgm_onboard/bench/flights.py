@@ -69,14 +69,15 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
     world = sim.world
     observed = None
     if sensed:      # as the service maps: an empty map that the depth frames fill
-        vmap = VoxelMap.empty(world.origin_m, world.size_m, cfg.planning.map_resolution_m)
+        vmap = VoxelMap.empty(world.origin_m, world.size_m, cfg.planning.map_resolution_m,
+                              ceiling_m=cfg.mapping.ceiling_m)
         vmap.esdf_cap_m = cfg.mapping.esdf_max_m
         if cfg.mapping.track_observed:
             observed = ObservedSpace(world.origin_m, world.size_m, cfg.mapping.observed_cell_m)
         sim.capture_frame()                           # what the camera sees at the start
     else:
         vmap = VoxelMap.from_boxes(world.boxes, world.origin_m, world.size_m,
-                                   cfg.planning.map_resolution_m)
+                                   cfg.planning.map_resolution_m, cfg.mapping.ceiling_m)
     auto = Autonomy(cfg, vmap, gp if model == "gp_mpc" else None,
                     np.random.default_rng(seed), planner=planner, clock=time.perf_counter,
                     observed=observed)

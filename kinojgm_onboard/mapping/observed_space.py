@@ -109,15 +109,22 @@ class ObservedSpace:
         _mark_rays(self.seen_cells, self.origin_m, self.cell_m, p, rays_W, depth,
                    self.cell_m / 2)
 
-    def seen(self, p_W_m: np.ndarray, radius_m: float = 0.0) -> np.ndarray:
+    def seen(self, p_W_m: np.ndarray, radius_m: float = 0.0,
+             free_ball: tuple[np.ndarray, float] | None = None) -> np.ndarray:
         """Whether points (n, 3) lie in seen cells (outside the area: unseen), (n,); with
-        radius_m, whether their balls do (the centre and 14 points on the sphere)."""
+        radius_m, whether their balls do (the centre and 14 points on the sphere). Points
+        in free_ball (centre (3,), radius), known free though maybe unseen (where the
+        body is), count as seen."""
         p = np.asarray(p_W_m, float).reshape(-1, 3)
         offsets = _BALL * radius_m if radius_m > 0 else np.zeros((1, 3))
-        idx, inside = self._index((p[:, None, :] + offsets[None]).reshape(-1, 3))
+        pts = (p[:, None, :] + offsets[None]).reshape(-1, 3)
+        idx, inside = self._index(pts)
         out = np.zeros(len(idx), bool)
         k = idx[inside]
         out[inside] = self.seen_cells[k[:, 0], k[:, 1], k[:, 2]]
+        if free_ball is not None:
+            centre, r = free_ball
+            out |= np.linalg.norm(pts - np.asarray(centre, float), axis=1) <= r + 1e-9
         return out.reshape(len(p), len(offsets)).all(axis=1)
 
 

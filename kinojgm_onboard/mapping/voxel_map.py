@@ -33,15 +33,22 @@ class VoxelMap:
     _esdf: Optional[np.ndarray] = field(default=None, repr=False)
 
     @classmethod
-    def empty(cls, origin_m, size_m, resolution_m: float, walls: bool = True) -> "VoxelMap":
-        shape = np.maximum(1, np.round(np.asarray(size_m, float) / resolution_m).astype(int))
+    def empty(cls, origin_m, size_m, resolution_m: float, walls: bool = True,
+              ceiling_m: Optional[float] = None) -> "VoxelMap":
+        """An empty map of the box origin_m + [0, size_m), cut at height ceiling_m (a
+        virtual ceiling: the map's top face, which routes keep their clearance from)."""
+        size = np.array(size_m, float)
+        if ceiling_m is not None:
+            size[2] = min(size[2], ceiling_m - float(origin_m[2]))
+        shape = np.maximum(1, np.round(size / resolution_m).astype(int))
         return cls(np.asarray(origin_m, float), float(resolution_m), np.zeros(shape, bool),
                    walls)
 
     @classmethod
-    def from_boxes(cls, boxes: np.ndarray, origin_m, size_m, resolution_m: float) -> "VoxelMap":
+    def from_boxes(cls, boxes: np.ndarray, origin_m, size_m, resolution_m: float,
+                   ceiling_m: Optional[float] = None) -> "VoxelMap":
         """Mark every voxel whose centre lies inside one of the boxes (M, 6: min, max)."""
-        m = cls.empty(origin_m, size_m, resolution_m)
+        m = cls.empty(origin_m, size_m, resolution_m, ceiling_m=ceiling_m)
         m.add_boxes(boxes)
         return m
 

@@ -77,10 +77,12 @@ class LocalPlanner:
         return speed_mps ** 2 / (2 * self.brake_mps2) + speed_mps * self.reaction_s + \
             self.stop_margin_m
 
-    def stoppable_speed_mps(self, distance_m: float) -> float:
-        """The inverse of stop_distance_m: the speed whose stop needs distance_m."""
+    def stoppable_speed_mps(self, distance_m: float, delay_s: float = 0.0) -> float:
+        """The inverse of stop_distance_m: the speed whose stop needs distance_m, after
+        flying delay_s more first (a camera frame's period: till the next frame, the
+        seen space ahead shrinks by the way flown)."""
         room = max(0.0, distance_m - self.stop_margin_m)
-        b, r = self.brake_mps2, self.reaction_s
+        b, r = self.brake_mps2, self.reaction_s + delay_s
         return b * (-r + float(np.sqrt(r * r + 2.0 * room / b)))
 
     def progress(self, route: KinoRoute, p_W_m: np.ndarray) -> tuple[float, float]:

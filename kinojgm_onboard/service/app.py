@@ -256,7 +256,8 @@ class OnboardService:
 
     def _build_map(self) -> VoxelMap:
         m = self.cfg.mapping
-        vmap = VoxelMap.empty(m.origin_m, m.size_m, self.cfg.planning.map_resolution_m)
+        vmap = VoxelMap.empty(m.origin_m, m.size_m, self.cfg.planning.map_resolution_m,
+                              ceiling_m=m.ceiling_m)
         vmap.esdf_cap_m = m.esdf_max_m
         if m.prior_file:
             with np.load(self._path(m.prior_file)) as data:
@@ -486,10 +487,13 @@ class OnboardService:
     def _on_goal(self, p_W_m: np.ndarray, source: str) -> None:
         m = self.cfg.mapping
         lo, hi = np.asarray(m.origin_m), np.asarray(m.origin_m) + np.asarray(m.size_m)
-        if not np.all((p_W_m > lo) & (p_W_m < hi)):
+        why = "outside the mission area" if not np.all((p_W_m > lo) & (p_W_m < hi)) else \
+            f"above ceiling_m {m.ceiling_m}" if m.ceiling_m is not None and \
+            p_W_m[2] >= m.ceiling_m else ""
+        if why:                       # the reason first: STATUSTEXT keeps 50 characters
             self.stats.goals_refused += 1
-            self._say(f"goal {np.round(p_W_m, 2).tolist()} from {source} refused: outside "
-                        "the mission area")
+            self._event(f"goal {np.round(p_W_m, 2).tolist()} from {source}")
+            self._say(f"goal refused: {why}")
             return
         what = self.supervisor.set_goal(self.clock(), p_W_m)
         self._say(f"goal {np.round(p_W_m, 1).tolist()}: {what}")

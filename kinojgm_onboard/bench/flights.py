@@ -10,7 +10,9 @@ The GP is trained first by the MPC benchmark's figure-eight flights (bench/mpc.p
 flight succeeds when the vehicle comes to rest within 0.5 m of the goal inside the time
 limit without touching a pillar. Flight time counts to arrival; the position error is
 the mean distance to the planned route's reference point over the flight. The time is
-also given over the cases that every method completed.
+also given over the cases that every method completed. As in the service, a search's
+route arrives when the search's wall time has passed in simulated time, while the vehicle
+flies on (--no-search-latency: at once, as if searches took no time).
 
 Differences from the paper's setup, stated: with --map known (the default) the forest is
 known to the planner from the start; --map sensed maps it from the SITL's depth frames as
@@ -51,7 +53,11 @@ TICK_S = 0.05
 
 def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
            limit_s: float, margin_m: float,
-           planning: Optional[PlanningSettings] = None, sensed: bool = False) -> dict:
+           planning: Optional[PlanningSettings] = None, sensed: bool = False,
+           search_latency: bool = True) -> dict:
+    """One flight. With search_latency, as in the service, a search's route arrives when
+    its wall time has passed in simulated time (the vehicle flies its old route, or holds,
+    meanwhile); without, at once."""
     planner, model = METHODS[method]
     cfg = ServiceConfig()
     planning = planning or cfg.planning
@@ -88,11 +94,23 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
     t0 = sim.t_s
     errors, path = [], []
     arrived = False
+    searching = None          # (request, route, simulated time the route arrives)
     while sim.t_s - t0 < limit_s:
         while sim.frames:
             frame = sim.frames.popleft()
             auto.add_depth_frame(sim.sensor.camera, frame.p_W_m, frame.q_WB, frame.points_W_m)
-        sp = auto.step(sim.t_s, sim.xs[:13].copy(), sim.force_estimate_W())
+        x, e_f = sim.xs[:13].copy(), sim.force_estimate_W()
+        if searching is None:             # the service's planning thread: one search at a time
+            req = auto.plan_request(sim.t_s, x, e_f)
+            if req is not None:
+                t_search = time.perf_counter()
+                route = auto.solve(req)
+                wall_s = time.perf_counter() - t_search if search_latency else 0.0
+                searching = (req, route, sim.t_s + wall_s)
+        if searching is not None and sim.t_s >= searching[2] - 1e-9:
+            auto.accept(sim.t_s, searching[0], searching[1])
+            searching = None
+        sp = auto.control(sim.t_s, x, e_f)
         sim.set_attitude_target(sp.q_WB, sp.thrust, w_B_radps=sp.w_B_radps)
         sim.advance(sim.t_s + TICK_S)
         path.append(sim.p_W_m.copy())
@@ -132,6 +150,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                         "service does")
     p.add_argument("--json")
     p.add_argument("--plot")
+    p.add_argument("--no-search-latency", action="store_true",
+                   help="install each search's route at once, as if searches took no time "
+                        "(default: it arrives when the search's wall time has passed in "
+                        "simulated time, as in the service)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a planning setting for every method, as bench routes' "
                         "--set (e.g. kino_jss.lambda_heu=2)")
@@ -150,7 +172,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 for seed, start, goal in cases:
                     records.append(flight(method, dist, args.obstacles, seed, start, goal, gp,
                                           args.limit, args.margin, planning,
-                                          args.map == "sensed"))
+                                          args.map == "sensed",
+                                          not args.no_search_latency))
                     bar.update(1)
     results = []
     for dist in DISTURBANCES:
@@ -184,7 +207,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     print(format_table(["disturbance", "method", "n", "success", "time (s)",
                         "time, cases all completed (s)", "err (m)", "collisions"], rows))
     if args.json:
-        write_json(args.json, {"map": args.map, "obstacles": args.obstacles,
+        write_json(args.json, {"map": args.map, "search_latency": not args.no_search_latency,
+                               "obstacles": args.obstacles,
                                "margin_m": args.margin, "limit_s": args.limit,
                                "gp_inducing": gp.inducing, "overrides": args.set,
                                "results": results,

@@ -109,7 +109,7 @@ def test_kino_jss_glides_to_the_goals_height_from_a_slightly_sinking_start(goal_
     """A replan starts from the vehicle's state, which never holds its height exactly.
     The flat search's pyramid was built around the start's velocity, so a start sinking
     at 2 cm/s at 0.3 m/s kept sinking with every jump: its route dived to the floor's
-    clearance and back, 4.8 s longer, and flights sank with each replan. The pyramid is
+    clearance and back, seconds longer, and flights sank with each replan. The pyramid is
     level now, and its motions glide to the goal's height."""
     vmap = VoxelMap.empty(ORIGIN, SIZE, 0.1)
     jss = KinoJSS(SETTINGS, KinoJSSSettings(), RADIUS, np.random.default_rng(0))

@@ -26,7 +26,10 @@ module sets it up. The choices the paper leaves open:
   on level flights) tracked them poorly: on one Table II flight the mean error was 0.065 m
   with them and 0.019 m without; on 20 Table I cases per density the flat search took
   12.0 / 3.8 / 2.6 ms against 31 ms at 499 pillars with a 0.05 vertical scale, but left 2
-  of 20 starts at 499 pillars boxed in, which the second search frees. checkFea bounds
+  of 20 starts at 499 pillars boxed in, which the second search frees. The flat search's
+  pyramid is level (about the horizontal velocity), and every motion's vertical part
+  steers to the glide slope to the goal's height: built about a sinking start's velocity,
+  it kept sinking, and the route dived to the floor's clearance and back. checkFea bounds
   the route's own velocity and acceleration (per axis), as the tracker must follow them;
   the pyramid's magnitude is max_acc less 2.5 noise std.
 - Jumping (Alg. 2, lines 3-6 and 18): each motion is propagated for max_tau steps

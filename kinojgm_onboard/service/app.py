@@ -487,9 +487,11 @@ class OnboardService:
     def _on_goal(self, p_W_m: np.ndarray, source: str) -> None:
         m = self.cfg.mapping
         lo, hi = np.asarray(m.origin_m), np.asarray(m.origin_m) + np.asarray(m.size_m)
-        why = "outside the mission area" if not np.all((p_W_m > lo) & (p_W_m < hi)) else \
-            f"above ceiling_m {m.ceiling_m}" if m.ceiling_m is not None and \
-            p_W_m[2] >= m.ceiling_m else ""
+        why = ""
+        if not np.all((p_W_m > lo) & (p_W_m < hi)):
+            why = "outside the mission area"
+        elif m.ceiling_m is not None and p_W_m[2] >= m.ceiling_m:
+            why = f"above ceiling_m {m.ceiling_m}"      # the planners' map ends there
         if why:                       # the reason first: STATUSTEXT keeps 50 characters
             self.stats.goals_refused += 1
             self._event(f"goal {np.round(p_W_m, 2).tolist()} from {source}")

@@ -27,7 +27,7 @@ import argparse
 import dataclasses
 import time
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import Callable, Optional, Sequence
 
 import numpy as np
 from tqdm import tqdm
@@ -51,13 +51,37 @@ DISTURBANCES = [(0.0, 2.0, 0.0), (-1.0, 2.0, 0.0)]
 TICK_S = 0.05
 
 
+class PlanningThread:
+    """The service's planning thread in simulated time: one search at a time, and its
+    route installed at the first tick after the search's wall time (by ``wall_clock``)
+    has passed in simulated time; with latency off, at once. The vehicle flies its old
+    route, or holds, meanwhile."""
+
+    def __init__(self, auto: Autonomy, latency: bool = True,
+                 wall_clock: Callable[[], float] = time.perf_counter) -> None:
+        self.auto, self.latency, self.wall_clock = auto, latency, wall_clock
+        self.searching = None          # (request, route, simulated time it arrives)
+
+    def tick(self, t_s: float, x: np.ndarray, e_f: np.ndarray) -> None:
+        """Before the control tick at t_s: start a search if one is due, install a route
+        whose time has come. x (13,), e_f (3,)."""
+        if self.searching is None:
+            req = self.auto.plan_request(t_s, x, e_f)
+            if req is not None:
+                t0 = self.wall_clock()
+                route = self.auto.solve(req)
+                wall_s = self.wall_clock() - t0 if self.latency else 0.0
+                self.searching = (req, route, t_s + wall_s)
+        if self.searching is not None and t_s >= self.searching[2] - 1e-9:
+            self.auto.accept(t_s, self.searching[0], self.searching[1])
+            self.searching = None
+
+
 def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
            limit_s: float, margin_m: float,
            planning: Optional[PlanningSettings] = None, sensed: bool = False,
            search_latency: bool = True) -> dict:
-    """One flight. With search_latency, as in the service, a search's route arrives when
-    its wall time has passed in simulated time (the vehicle flies its old route, or holds,
-    meanwhile); without, at once."""
+    """One flight; search_latency: see PlanningThread."""
     planner, model = METHODS[method]
     cfg = ServiceConfig()
     planning = planning or cfg.planning
@@ -94,22 +118,13 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
     t0 = sim.t_s
     errors, path = [], []
     arrived = False
-    searching = None          # (request, route, simulated time the route arrives)
+    planning_thread = PlanningThread(auto, search_latency)
     while sim.t_s - t0 < limit_s:
         while sim.frames:
             frame = sim.frames.popleft()
             auto.add_depth_frame(sim.sensor.camera, frame.p_W_m, frame.q_WB, frame.points_W_m)
         x, e_f = sim.xs[:13].copy(), sim.force_estimate_W()
-        if searching is None:             # the service's planning thread: one search at a time
-            req = auto.plan_request(sim.t_s, x, e_f)
-            if req is not None:
-                t_search = time.perf_counter()
-                route = auto.solve(req)
-                wall_s = time.perf_counter() - t_search if search_latency else 0.0
-                searching = (req, route, sim.t_s + wall_s)
-        if searching is not None and sim.t_s >= searching[2] - 1e-9:
-            auto.accept(sim.t_s, searching[0], searching[1])
-            searching = None
+        planning_thread.tick(sim.t_s, x, e_f)
         sp = auto.control(sim.t_s, x, e_f)
         sim.set_attitude_target(sp.q_WB, sp.thrust, w_B_radps=sp.w_B_radps)
         sim.advance(sim.t_s + TICK_S)

@@ -641,9 +641,11 @@ class Autonomy:
 
     def step(self, t_s: float, x: np.ndarray, e_f: np.ndarray,
              state_age_s: float = 0.0) -> Setpoint:
-        """One synchronous tick (benchmarks): plan if due, then control; x (13,), e_f (3,).
+        """One synchronous tick: plan if due, with its route installed at once, then
+        control; x (13,), e_f (3,).
 
-        The service runs the same three parts, the search on its own thread."""
+        The service runs the same three parts, the search on its own thread (and the
+        Table II benchmark as the service does: bench/flights.py's PlanningThread)."""
         req = self.plan_request(t_s, x, e_f)
         if req is not None:
             self.accept(t_s, req, self.solve(req))

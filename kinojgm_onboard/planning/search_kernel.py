@@ -387,29 +387,19 @@ def occupied_around(esdf, mp, prm, p, v):
 
 
 @njit(cache=True, nogil=True)
-def heading_frame(p, v, goal, by_velocity):
+def heading_frame(p, v, goal, by_velocity, level):
     """frame() of a node's heading: its velocity when faster than 0.3 m/s (and
-    by_velocity), else the way to the goal; and False where that way is undefined (the
-    node at the goal; the frame then takes +x)."""
-    if by_velocity and math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2) > 0.3:
-        return frame(v[0], v[1], v[2]), True
-    hx, hy, hz = goal[0] - p[0], goal[1] - p[1], goal[2] - p[2]
+    by_velocity), else the way to the goal; with level, their horizontal parts only (the
+    flat search's level pyramid). False where that way is undefined (the node at the
+    goal, or level and the goal straight above or below; the frame then takes +x)."""
+    vz = 0.0 if level else v[2]
+    if by_velocity and math.sqrt(v[0] ** 2 + v[1] ** 2 + vz ** 2) > 0.3:
+        return frame(v[0], v[1], vz), True
+    hx, hy = goal[0] - p[0], goal[1] - p[1]
+    hz = 0.0 if level else goal[2] - p[2]
     if hx * hx + hy * hy + hz * hz < 1e-12:
         return frame(1.0, hy, hz), False
     return frame(hx, hy, hz), True
-
-
-@njit(cache=True, nogil=True)
-def level_frame(p, v, goal, by_velocity):
-    """heading_frame() of the level pyramid: the node's horizontal velocity when faster
-    than 0.3 m/s (and by_velocity), else the horizontal way to the goal; False where
-    both are undefined (the goal straight above or below a slow node)."""
-    if by_velocity and math.sqrt(v[0] ** 2 + v[1] ** 2) > 0.3:
-        return frame(v[0], v[1], 0.0), True
-    hx, hy = goal[0] - p[0], goal[1] - p[1]
-    if hx * hx + hy * hy < 1e-12:
-        return np.eye(3), False
-    return frame(hx, hy, 0.0), True
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -432,7 +422,7 @@ def jss_neighbor(esdf, mp, prm, cuboid, p, v, goal, out):
     kino_jss.py)."""
     F = np.eye(3)
     if prm[P_CUBOID_HEADING] > 0.5:
-        F, defined = heading_frame(p, v, goal, True)
+        F, defined = heading_frame(p, v, goal, True, False)
         if not defined:
             return 0
     n = 0
@@ -465,10 +455,10 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
     # the flat search's pyramid is level, and every motion glides to the goal's height
     # (a pyramid around a sinking velocity kept sinking, to the floor's clearance)
     level = prm[P_LEVEL] > 0.5
-    if level:
-        F, level = level_frame(p0, v0, goal, by_velocity)
-    if not level:
-        F, _ = heading_frame(p0, v0, goal, by_velocity)
+    F, defined = heading_frame(p0, v0, goal, by_velocity, level)
+    if level and not defined:              # the goal straight above or below: 3-D heading
+        level = False
+        F, _ = heading_frame(p0, v0, goal, by_velocity, False)
     n_nb = BN[node]
     layers = int(prm[P_LAYERS])
     motions = np.zeros((layers * tilts.shape[0] + 2 + n_nb, 3))
@@ -518,6 +508,8 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
     p1 = np.zeros(3)
     a = np.zeros(3)
     inner_steps = min(max_steps, max(1, int(prm[P_INNER_STEPS])))
+    # the edge cost's wind term (below), the same for every step of this expansion
+    ef_cost = prm[P_COST_EF] * (efc[0] ** 2 + efc[1] ** 2 + efc[2] ** 2)
     for j in range(nm):
         p[:] = p0
         v[:] = v0
@@ -566,14 +558,12 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
                 break
             p[:] = p1
             v[:] = v1
-            # c = 1: the thrust's |a - E|^2 tau plus 2 E . (v1 - v0) = 2 E . a tau, what
-            # braking away the speed the wind lent will cost (routes end at rest at the
-            # goal). The sum, (|a|^2 + |E|^2) tau, is this edge's share of the route's
+            # P_COST_EF = 1: the thrust's |a - E|^2 tau plus 2 E . (v1 - v0) = 2 E . a tau,
+            # what braking away the speed the wind lent will cost (routes end at rest at
+            # the goal). The sum, (|a|^2 + |E|^2) tau, is this edge's share of the route's
             # thrust energy; the thrust term alone priced downwind speed as free, and the
-            # search drifted downwind. c = 0: the route's |a|^2, as Kino-RS's.
-            c = prm[P_COST_EF]
-            cost += (a[0] ** 2 + a[1] ** 2 + a[2] ** 2 +
-                     c * (efc[0] ** 2 + efc[1] ** 2 + efc[2] ** 2) + prm[P_WTIME]) * tau
+            # search drifted downwind. P_COST_EF = 0: the route's |a|^2, as Kino-RS's.
+            cost += (a[0] ** 2 + a[1] ** 2 + a[2] ** 2 + ef_cost + prm[P_WTIME]) * tau
             pieces[step, :] = a
             around = occupied_around(esdf, mp, prm, p, v)
             dgoal = math.sqrt((p[0] - goal[0]) ** 2 + (p[1] - goal[1]) ** 2 +

@@ -4,42 +4,60 @@
 # name in the zenoh keys kinojgm/<name>/...
 vehicle_name: uav1
 
-# the simulated vehicle's true parameters
+# the simulated airframe's true parameters (its own)
 vehicle:
-  # vehicle mass m [0.05 .. 50.0]
-  mass_kg: 1.0
-  # diagonal of the inertia J about body x, y, z [1e-06 .. 10.0]
-  inertia_kgm2: [0.0049, 0.0049, 0.0088]
+  # vehicle mass [0.05 .. 50.0]
+  mass_kg: 1.3
+  # diagonal of the inertia about body x, y, z [1e-06 .. 10.0]
+  inertia_kgm2: [0.011, 0.012, 0.021]
   # centre-to-rotor distance [0.02 .. 2.0]
-  arm_length_m: 0.15
-  # lowest thrust of one rotor [0.0 .. 100.0]
-  rotor_thrust_min_N: 0.0
-  # highest thrust of one rotor [0.01 .. 200.0]
-  rotor_thrust_max_N: 5.0
-  # yaw reaction torque per newton of rotor thrust [0.0 .. 1.0]
-  torque_coeff_m: 0.016
-  # radius of the sphere that bounds the vehicle (collisions, map inflation) [0.01 .. 5.0]
+  arm_length_m: 0.175
+  # rotor speed at full throttle [10.0 .. 100000.0]
+  rotor_speed_max_radps: 1100.0
+  # rotor thrust T = k w^2 [1e-12 .. 1.0]
+  thrust_coeff_N_per_radps2: 5.8e-06
+  # rotor drag torque per newton of its thrust [0.0 .. 1.0]
+  torque_coeff_m: 0.012
+  # radius of the sphere that bounds the vehicle (collisions) [0.01 .. 5.0]
   radius_m: 0.2
 
 # integration and unmodelled effects
 physics:
-  # physics (and inner attitude loop) rate [100.0 .. 4000.0]
+  # native: this package's rigid body (fast, for benchmarks); rotorpy: RotorPy's multirotor physics (pip install '.[rotorpy]'), the same inner loop on top
+  backend: native
+  # with backend rotorpy: the airframe module of rotorpy.vehicles (px4_sihsim_quadx, hummingbird, crazyflie); vehicle: is unused
+  rotorpy_airframe: px4_sihsim_quadx
+  # physics (and inner loop) rate [100.0 .. 4000.0]
   rate_hz: 400.0
-  # first-order rotor thrust lag [0.0 .. 0.5]
-  motor_time_constant_s: 0.03
-  # linear drag per unit mass along body x, y, z: a = -R D R^T v [0.0 .. 5.0]
-  drag_body_per_s: [0.3, 0.3, 0.1]
-  # normalised thrust at hover; null derives it from vehicle.rotor_thrust_max_N, a number rescales the simulated rotors so the vehicle hovers there [0.05 .. 0.95]
+  # first-order rotor speed lag (PX4 SIH_T_TAU) [0.0 .. 0.5]
+  motor_time_constant_s: 0.05
+  # rotor and body drag per unit mass along body x, y, z, linear in the velocity: a = -R D R^T v [0.0 .. 5.0]
+  drag_body_per_s: [0.35, 0.35, 0.05]
+  # normalised thrust at hover; null derives it from the vehicle's rotors, a number rescales their thrust coefficient so the vehicle hovers there [0.05 .. 0.95]
   hover_thrust: null
 
 # inner attitude controller
 inner_loop:
-  # attitude P gains roll, pitch, yaw (1/s), as PX4 MC_*_P [0.0 .. 50.0]
+  # attitude P gains roll, pitch, yaw (1/s), MC_ROLL_P, MC_PITCH_P, MC_YAW_P [0.0 .. 50.0]
   attitude_gain: [6.5, 6.5, 2.8]
-  # body-rate P gains (1/s): tau = J k (w_sp - w) + w x J w [0.0 .. 200.0]
-  rate_gain: [25.0, 25.0, 10.0]
-  # body-rate setpoint limits roll, pitch, yaw [1.0 .. 2000.0]
+  # rate P, MC_ROLLRATE_P, MC_PITCHRATE_P, MC_YAWRATE_P [0.0 .. 10.0]
+  rate_p: [0.15, 0.15, 0.2]
+  # rate I, MC_*RATE_I [0.0 .. 10.0]
+  rate_i: [0.2, 0.2, 0.1]
+  # rate D on the filtered angular acceleration, MC_*RATE_D [0.0 .. 1.0]
+  rate_d: [0.003, 0.003, 0.0]
+  # rate feed-forward, MC_*RATE_FF [0.0 .. 10.0]
+  rate_ff: [0.0, 0.0, 0.0]
+  # rate integrator limit, MC_RR_INT_LIM, MC_PR_INT_LIM, MC_YR_INT_LIM [0.0 .. 10.0]
+  rate_int_lim: [0.3, 0.3, 0.3]
+  # low-pass cutoff of the D term, IMU_DGYRO_CUTOFF [1.0 .. 1000.0]
+  dterm_cutoff_hz: 30.0
+  # body-rate setpoint limits, MC_ROLLRATE_MAX, MC_PITCHRATE_MAX, MC_YAWRATE_MAX [1.0 .. 2000.0]
   max_rate_dps: [220.0, 220.0, 200.0]
+  # the allocation's rotor thrust coefficient (N at full throttle), CA_ROTOR0_CT [0.01 .. 200.0]
+  rotor_ct_N: 6.5
+  # the allocation's rotor moment ratio, CA_ROTOR0_KM [0.0 .. 1.0]
+  rotor_km_m: 0.05
 
 # wind (paper IV-A)
 disturbance:

@@ -26,6 +26,7 @@ from kinojgm_onboard.control.gp import GPResidual
 from kinojgm_onboard.control.mpc import GPMPC, Corridor, MPCOutput, MPCStatus
 from kinojgm_onboard.mapping.observed_space import DepthCamera, ObservedSpace
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
+from kinojgm_onboard.estimation.hover_thrust import HoverThrustEstimator
 from kinojgm_onboard.model import NX
 from kinojgm_onboard.planning.corridor import safe_corridor
 from kinojgm_onboard.planning.kino_jss import KinoJSS
@@ -137,6 +138,8 @@ class Autonomy:
         self._unseen_refusals = 0                     # see UNSEEN_LOOKS
         self._hold_until_s = -np.inf                  # holding a point first: no search before
         self.mpc = GPMPC(config.vehicle, config.mpc, gp)
+        self.hover_thrust = HoverThrustEstimator(config.vehicle.hover_thrust, config.estimation) \
+            if config.estimation.hover_thrust_estimate else None
         self.goal: Optional[np.ndarray] = None
         self.hold_W_m: Optional[np.ndarray] = None    # with no goal: hold here (None: at x)
         self._hold_where_stopping = False             # the next tick holds where x is
@@ -153,6 +156,15 @@ class Autonomy:
         self._lock = threading.Lock()   # route swaps: the search may run on another thread
         self.plan_retry_s = 0.5   # after a failed plan, hold and try again this much later
         self.commit_s = 0.3       # replans start this far along the committed route
+
+    def observe_imu(self, t_s: float, f_B_mps2: np.ndarray, q_WB: np.ndarray,
+                    thrust_cmd: float, e_f_W_mps2: np.ndarray) -> None:
+        """An IMU sample while flying: f_B (3,) FLU specific force, q_WB (4,), the thrust
+        being commanded, e_f (3,) ENU. It moves the hover thrust the MPC scales its thrust
+        setpoint by (estimation/hover_thrust.py)."""
+        if self.hover_thrust is not None:
+            self.mpc.set_hover_thrust(self.hover_thrust.update(t_s, f_B_mps2, q_WB, thrust_cmd,
+                                                               e_f_W_mps2))
 
     def warm_up(self, x_W_m: np.ndarray) -> None:
         """Load the compiled search and solver (cached on disk) with one search on a small

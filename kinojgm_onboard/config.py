@@ -165,8 +165,21 @@ class MPCSettings:
     weight_velocity: float = setting(4.0, "stage weight on velocity error", lo=0.0, hi=1e6)
     weight_attitude: float = setting(2.0, "stage weight on quaternion error", lo=0.0, hi=1e6)
     weight_rates: float = setting(0.2, "stage weight on body rates", lo=0.0, hi=1e6)
-    weight_thrust: float = setting(0.05, "stage weight on rotor thrust away from hover",
-                                   lo=0.0, hi=1e6)
+    weight_thrust: float = setting(0.02, "stage weight on collective thrust (m/s^2) away "
+                                         "from 1 g", lo=0.0, hi=1e6)
+    weight_rate_command: float = setting(0.3, "stage weight on the commanded body rates",
+                                         lo=0.0, hi=1e6)
+    rate_time_constant_s: float = setting(
+        0.08, "time constant of the flight controller's closed rate loop (command to body "
+              "rate, first order): about 1 / (rate P / inertia) plus the motors' lag; PX4 "
+              "airframes 0.04-0.15 s", lo=0.005, hi=1.0)
+    max_rate_radps: tuple[float, float, float] = setting(
+        (3.0, 3.0, 1.5), "bounds on the commanded body rates roll, pitch, yaw (FLU)", lo=0.05,
+        hi=50.0)
+    max_tilt_deg: float = setting(35.0, "bound on the predicted tilt (soft, with the "
+                                        "corridor's slack)", lo=1.0, hi=89.0)
+    max_thrust: float = setting(0.9, "bound on the normalised collective thrust commanded",
+                                lo=0.1, hi=1.0)
     terminal_scale: float = setting(5.0, "terminal weights = stage weights x this", lo=0.0,
                                     hi=1e4)
     corridor_faces: int = setting(16, "half-spaces per stage kept from the corridor", lo=1,
@@ -284,6 +297,20 @@ class EstimationSettings:
                                                    "observer", lo=0.01, hi=10.0)
     max_force_mps2: float = setting(8.0, "estimates are clipped to this per axis", lo=0.1,
                                     hi=50.0)
+    hover_thrust_estimate: bool = setting(
+        True, "estimate the flight controller's hover thrust in flight (the scale of the "
+              "thrust setpoint) from the IMU, starting from vehicle: (PX4's hover thrust "
+              "estimator)")
+    hover_thrust_std: float = setting(0.1, "standard deviation of the first guess of the hover "
+                                           "thrust (normalised)", lo=0.001, hi=1.0)
+    hover_thrust_drift_per_s: float = setting(0.005, "how fast the hover thrust may drift "
+                                                     "(battery sag), per sqrt(s)", lo=0.0,
+                                              hi=1.0)
+    hover_thrust_accel_noise_mps2: float = setting(
+        0.5, "noise of the filtered body-z specific force the estimate weighs", lo=0.01, hi=20.0)
+    hover_thrust_filter_s: float = setting(0.1, "low-pass time constant applied alike to the "
+                                                "specific force and the thrust command",
+                                           lo=0.005, hi=5.0)
 
 
 @dataclass(frozen=True)

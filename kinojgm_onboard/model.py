@@ -1,4 +1,12 @@
-"""Quadrotor dynamics of the paper's Eq. 1 and their RK4 discretisation (Eq. 2).
+"""Quadrotor dynamics of the paper's Eq. 1, the model the MPC predicts with, and RK4 (Eq. 2).
+
+Two models share the state. :func:`dynamics` is Eq. 1 as the paper writes it, with the
+rotor thrusts as input. :func:`rate_command_dynamics` is what the MPC predicts with,
+because a companion computer does not command rotors: it sends body rates and a
+collective thrust to the flight controller, whose rate loop follows them with a lag
+(about 0.1 s on a PX4 airframe; a model that assumes the rates are reached at once
+commands ever larger rates and flips the vehicle). It keeps Eq. 1's translational and
+attitude kinematics and replaces the rotational dynamics by that first-order response.
 
 State x (13,) = [p_W (3) m, v_W (3) m/s, q_WB (4) w,x,y,z, w_B (3) rad/s], ENU world, FLU
 body. Input u (4,) = rotor thrusts T_0..T_3 in N (X layout: 0 front-left, 1 rear-left,
@@ -21,6 +29,7 @@ from kinojgm_onboard.config import G_MPS2, VehicleParams
 
 NX = 13
 NU = 4
+NU_RATES = 4     # rate_command_dynamics' input: [a_c (m/s^2), w_cmd_B (3) rad/s]
 
 
 def allocation_matrix(params: VehicleParams) -> np.ndarray:
@@ -64,6 +73,29 @@ def dynamics(x: Sequence[Any], u: Sequence[Any], a_ext: Sequence[Any],
     return [vx, vy, vz, ax, ay, az, dqw, dqx, dqy, dqz, dwx, dwy, dwz]
 
 
+def rate_command_dynamics(x: Sequence[Any], u: Sequence[Any], a_ext: Sequence[Any],
+                          rate_time_constant_s: float) -> list[Any]:
+    """The MPC's model: x_dot (13 scalars) for x (13,) and u = [a_c, w_cmd_B (3)].
+
+    a_c is the collective thrust per unit mass (m/s^2) along body z, so the mass and the
+    rotors' size drop out (the flight controller's thrust scale is estimated online,
+    estimation/thrust_gain.py); the body rates follow w_cmd_B with time constant
+    rate_time_constant_s, the closed rate loop of the flight controller.
+    """
+    _, _, _, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = (x[i] for i in range(NX))
+    c, cx, cy, cz = (u[i] for i in range(NU_RATES))
+    ax = 2.0 * (qx * qz + qw * qy) * c + a_ext[0]           # Eq. 1, translational part
+    ay = 2.0 * (qy * qz - qw * qx) * c + a_ext[1]
+    az = (1.0 - 2.0 * (qx * qx + qy * qy)) * c - G_MPS2 + a_ext[2]
+    dqw = 0.5 * (-qx * wx - qy * wy - qz * wz)
+    dqx = 0.5 * (qw * wx + qy * wz - qz * wy)
+    dqy = 0.5 * (qw * wy - qx * wz + qz * wx)
+    dqz = 0.5 * (qw * wz + qx * wy - qy * wx)
+    k = 1.0 / rate_time_constant_s
+    return [vx, vy, vz, ax, ay, az, dqw, dqx, dqy, dqz,
+            k * (cx - wx), k * (cy - wy), k * (cz - wz)]
+
+
 def f(x: np.ndarray, u: np.ndarray, a_ext: np.ndarray, params: VehicleParams) -> np.ndarray:
     """Eq. 1 in numpy: x (13,), u (4,), a_ext (3,) -> x_dot (13,)."""
     return np.array(dynamics(x, u, a_ext, params), dtype=float)
@@ -80,6 +112,18 @@ def rk4_step(x: np.ndarray, u: np.ndarray, a_ext: np.ndarray, dt_s: float,
     if normalize:
         out[6:10] /= np.linalg.norm(out[6:10])
     return out
+
+
+def rate_command_rk4(x: np.ndarray, u: np.ndarray, a_ext: np.ndarray, dt_s: float,
+                     rate_time_constant_s: float) -> np.ndarray:
+    """One RK4 step (Eq. 2) of the MPC's model, unnormalised: x (13,), u (4,) -> (13,)."""
+    def fx(xx: np.ndarray) -> np.ndarray:
+        return np.array(rate_command_dynamics(xx, u, a_ext, rate_time_constant_s), float)
+    k1 = fx(x)
+    k2 = fx(x + 0.5 * dt_s * k1)
+    k3 = fx(x + 0.5 * dt_s * k2)
+    k4 = fx(x + dt_s * k3)
+    return x + dt_s / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
 def casadi_dynamics(params: VehicleParams) -> ca.Function:

@@ -18,9 +18,8 @@ from typing import Optional
 
 import numpy as np
 
-from kinojgm_onboard.config import G_MPS2, VehicleParams
 from kinojgm_onboard.rotation import euler_zyx_from_quat, thrust_to_attitude
-from sitl.config import AutopilotSettings
+from sitl.config import G_MPS2, AutopilotSettings
 
 # MAVLink enums used in the mode logic (values from the MAVLink common dialect).
 MAV_RESULT_ACCEPTED = 0
@@ -98,10 +97,10 @@ class PositionGains:
 class Px4Autopilot:
     """Arming, modes, failsafes and the position controller of a PX4-like autopilot."""
 
-    def __init__(self, settings: AutopilotSettings, vehicle: VehicleParams,
+    def __init__(self, settings: AutopilotSettings, hover_thrust: float,
                  gains: PositionGains = PositionGains()) -> None:
         self.settings = settings
-        self.vehicle = vehicle
+        self.hover_thrust = hover_thrust    # the FC's own estimate (MPC_THR_HOVER)
         self.gains = gains
         self.armed = False
         self.mode = FlightMode.HOLD
@@ -287,7 +286,7 @@ class Px4Autopilot:
         if h > h_max:
             a_sp[:2] *= h_max / h
         q_sp, a_norm = thrust_to_attitude(a_sp, yaw)
-        thrust = a_norm * self.vehicle.mass_kg / (4.0 * self.vehicle.rotor_thrust_max_N)
+        thrust = a_norm / G_MPS2 * self.hover_thrust
         return _command(q_sp, float(np.clip(thrust, 0.0, 1.0)))
 
     # ---------------------------------------------------------------- outputs

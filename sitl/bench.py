@@ -18,10 +18,10 @@ import numpy as np
 from tqdm import tqdm
 
 from kinojgm_onboard.bench.report import format_table, write_json
-from kinojgm_onboard.config import G_MPS2
+
 from kinojgm_onboard.rotation import thrust_to_attitude
 from sitl.autopilot import MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE, MAV_CMD_NAV_TAKEOFF
-from sitl.config import DisturbanceSettings, SimConfig, WorldSettings
+from sitl.config import G_MPS2, DisturbanceSettings, SimConfig, WorldSettings
 from sitl.vehicle import SimVehicle
 
 SETPOINT_PERIOD_S = 0.05
@@ -31,7 +31,7 @@ def _phase(v: SimVehicle, seconds: float, offboard: bool, bar: tqdm) -> dict:
     # the attitude and thrust that cancel the nominal wind (the noise makes it wander)
     q_sp, a = thrust_to_attitude(np.array([0.0, 0.0, G_MPS2]) - v.disturbance.nominal_W_mps2,
                                  0.0)
-    thrust = a * v.physics.vehicle.mass_kg / (4 * v.physics.vehicle.rotor_thrust_max_N)
+    thrust = a / G_MPS2 * v.physics.airframe.hover_thrust
     t0, scans = v.t_s, 0
     wall0 = time.perf_counter()
     end = v.t_s + seconds
@@ -58,7 +58,7 @@ def run(seconds: float, obstacles: int, seed: int) -> dict:
     with tqdm(total=2 * seconds, unit="sim s", desc="sitl", leave=False) as bar:
         hold = _phase(v, seconds, offboard=False, bar=bar)
         for _ in range(3):  # prime the setpoint stream, then enter OFFBOARD
-            v.set_attitude_target([1.0, 0.0, 0.0, 0.0], v.physics.vehicle.hover_thrust)
+            v.set_attitude_target([1.0, 0.0, 0.0, 0.0], v.physics.airframe.hover_thrust)
             v.advance(v.t_s + SETPOINT_PERIOD_S)
         v.command(MAV_CMD_DO_SET_MODE, (1.0, 6.0, 0.0))
         off = _phase(v, seconds, offboard=True, bar=bar)

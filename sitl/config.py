@@ -3,37 +3,106 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional
+from typing import Literal, Optional
 
-from kinojgm_onboard.config import VehicleParams
 from kinojgm_onboard.settings import setting
+
+G_MPS2 = 9.81   # the SITL's own constant (sitl/ takes nothing of the service's model)
+
+
+@dataclass(frozen=True)
+class AirframeSettings:
+    """The simulated airframe's true parameters: the SITL's own, never the service's.
+
+    Defaults are a 1.3 kg, 0.35 m (motor to motor) quadrotor of the X500 class, on
+    purpose not the service's config/default.yaml vehicle: a user's first config is
+    wrong about inertia, hover thrust and inner-loop bandwidth, and so is this one.
+    Rotor layout X, FLU: 0 front-left, 1 rear-left, 2 rear-right, 3 front-right.
+    """
+
+    mass_kg: float = setting(1.3, "vehicle mass", lo=0.05, hi=50.0)
+    inertia_kgm2: tuple[float, float, float] = setting(
+        (0.011, 0.012, 0.021), "diagonal of the inertia about body x, y, z", lo=1e-6, hi=10.0)
+    arm_length_m: float = setting(0.175, "centre-to-rotor distance", lo=0.02, hi=2.0)
+    rotor_speed_max_radps: float = setting(1100.0, "rotor speed at full throttle", lo=10.0,
+                                           hi=1e5)
+    thrust_coeff_N_per_radps2: float = setting(
+        5.8e-6, "rotor thrust T = k w^2", lo=1e-12, hi=1.0)
+    torque_coeff_m: float = setting(0.012, "rotor drag torque per newton of its thrust",
+                                    lo=0.0, hi=1.0)
+    radius_m: float = setting(0.2, "radius of the sphere that bounds the vehicle (collisions)",
+                              lo=0.01, hi=5.0)
+
+    def __post_init__(self) -> None:
+        if self.rotor_thrust_max_N * 4.0 <= self.mass_kg * G_MPS2:
+            raise ValueError(f"4 rotors of {self.rotor_thrust_max_N:.2f} N at most cannot lift "
+                             f"{self.mass_kg} kg")
+
+    @property
+    def rotor_thrust_max_N(self) -> float:
+        """One rotor's thrust at full throttle."""
+        return self.thrust_coeff_N_per_radps2 * self.rotor_speed_max_radps ** 2
+
+    @property
+    def hover_thrust(self) -> float:
+        """Normalised collective thrust (0..1) that balances gravity (thrust linear in
+        the normalised command, as PX4 with THR_MDL_FAC = 1 makes it)."""
+        return self.mass_kg * G_MPS2 / (4.0 * self.rotor_thrust_max_N)
 
 
 @dataclass(frozen=True)
 class PhysicsSettings:
     """Integration and the effects the controller's nominal model does not know."""
 
-    rate_hz: float = setting(400.0, "physics (and inner attitude loop) rate", lo=100.0, hi=4000.0)
-    motor_time_constant_s: float = setting(0.03, "first-order rotor thrust lag", lo=0.0, hi=0.5)
+    backend: Literal["native", "rotorpy"] = setting(
+        "native", "native: this package's rigid body (fast, for benchmarks); rotorpy: RotorPy's "
+                  "multirotor physics (pip install '.[rotorpy]'), the same inner loop on top")
+    rotorpy_airframe: str = setting(
+        "px4_sihsim_quadx", "with backend rotorpy: the airframe module of rotorpy.vehicles "
+                            "(px4_sihsim_quadx, hummingbird, crazyflie); vehicle: is unused")
+    rate_hz: float = setting(400.0, "physics (and inner loop) rate", lo=100.0, hi=4000.0)
+    motor_time_constant_s: float = setting(0.05, "first-order rotor speed lag (PX4 SIH_T_TAU)",
+                                           lo=0.0, hi=0.5)
     drag_body_per_s: tuple[float, float, float] = setting(
-        (0.3, 0.3, 0.1), "linear drag per unit mass along body x, y, z: a = -R D R^T v", lo=0.0,
-        hi=5.0)
+        (0.35, 0.35, 0.05), "rotor and body drag per unit mass along body x, y, z, linear in "
+                            "the velocity: a = -R D R^T v", lo=0.0, hi=5.0)
     hover_thrust: Optional[float] = setting(
-        None, "normalised thrust at hover; null derives it from vehicle.rotor_thrust_max_N, a "
-              "number rescales the simulated rotors so the vehicle hovers there", lo=0.05, hi=0.95)
+        None, "normalised thrust at hover; null derives it from the vehicle's rotors, a number "
+              "rescales their thrust coefficient so the vehicle hovers there", lo=0.05, hi=0.95)
 
 
 @dataclass(frozen=True)
 class InnerLoopSettings:
-    """The PX4-like attitude (P) and body-rate (P, with gyroscopic feed-forward) loops."""
+    """PX4's multicopter attitude (P) and body-rate (P, I, D, FF) loops and its control
+    allocation, with PX4's parameter names and default values (mc_att_control,
+    mc_rate_control, control_allocator). The rate loop's output is a normalised torque
+    that the allocation turns into rotor commands through the geometry it is told
+    (CA_ROTOR_CT, CA_ROTOR_KM), which is not the airframe's true one."""
 
     attitude_gain: tuple[float, float, float] = setting(
-        (6.5, 6.5, 2.8), "attitude P gains roll, pitch, yaw (1/s), as PX4 MC_*_P", lo=0.0, hi=50.0)
-    rate_gain: tuple[float, float, float] = setting(
-        (25.0, 25.0, 10.0), "body-rate P gains (1/s): tau = J k (w_sp - w) + w x J w", lo=0.0,
-        hi=200.0)
+        (6.5, 6.5, 2.8), "attitude P gains roll, pitch, yaw (1/s), MC_ROLL_P, MC_PITCH_P, "
+                         "MC_YAW_P", lo=0.0, hi=50.0)
+    rate_p: tuple[float, float, float] = setting(
+        (0.15, 0.15, 0.2), "rate P, MC_ROLLRATE_P, MC_PITCHRATE_P, MC_YAWRATE_P", lo=0.0, hi=10.0)
+    rate_i: tuple[float, float, float] = setting(
+        (0.2, 0.2, 0.1), "rate I, MC_*RATE_I", lo=0.0, hi=10.0)
+    rate_d: tuple[float, float, float] = setting(
+        (0.003, 0.003, 0.0), "rate D on the filtered angular acceleration, MC_*RATE_D", lo=0.0,
+        hi=1.0)
+    rate_ff: tuple[float, float, float] = setting(
+        (0.0, 0.0, 0.0), "rate feed-forward, MC_*RATE_FF", lo=0.0, hi=10.0)
+    rate_int_lim: tuple[float, float, float] = setting(
+        (0.3, 0.3, 0.3), "rate integrator limit, MC_RR_INT_LIM, MC_PR_INT_LIM, MC_YR_INT_LIM",
+        lo=0.0, hi=10.0)
+    dterm_cutoff_hz: float = setting(30.0, "low-pass cutoff of the D term, IMU_DGYRO_CUTOFF",
+                                     lo=1.0, hi=1000.0)
     max_rate_dps: tuple[float, float, float] = setting(
-        (220.0, 220.0, 200.0), "body-rate setpoint limits roll, pitch, yaw", lo=1.0, hi=2000.0)
+        (220.0, 220.0, 200.0), "body-rate setpoint limits, MC_ROLLRATE_MAX, MC_PITCHRATE_MAX, "
+                               "MC_YAWRATE_MAX", lo=1.0, hi=2000.0)
+    rotor_ct_N: float = setting(6.5, "the allocation's rotor thrust coefficient (N at full "
+                                     "throttle), CA_ROTOR0_CT", lo=0.01, hi=200.0)
+    rotor_km_m: float = setting(0.05, "the allocation's rotor moment ratio, CA_ROTOR0_KM",
+                                lo=0.0, hi=1.0)
 
 
 @dataclass(frozen=True)
@@ -131,7 +200,8 @@ class SimConfig:
     """Root of config/sim.yaml: the simulated vehicle, its world and its links."""
 
     vehicle_name: str = setting("uav1", "name in the zenoh keys kinojgm/<name>/...")
-    vehicle: VehicleParams = setting(VehicleParams(), "the simulated vehicle's true parameters")
+    vehicle: AirframeSettings = setting(AirframeSettings(), "the simulated airframe's true "
+                                                            "parameters (its own)")
     physics: PhysicsSettings = setting(PhysicsSettings(), "integration and unmodelled effects")
     inner_loop: InnerLoopSettings = setting(InnerLoopSettings(), "inner attitude controller")
     disturbance: DisturbanceSettings = setting(DisturbanceSettings(), "wind (paper IV-A)")

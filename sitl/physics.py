@@ -1,147 +1,290 @@
-"""The simulated airframe: Eq. 1 plus what a real vehicle adds, at the physics rate.
+"""The simulated airframe and its flight controller's inner loops, at the physics rate.
 
-One physics step (RK4, default 1/400 s) runs, in this order: the PX4-like inner loop
-(attitude P -> body-rate P with gyroscopic feed-forward -> mixer -> rotor commands), a
-first-order rotor lag, Eq. 1 from kinojgm_onboard.model with the disturbance e_f and a
-linear body drag added to the specific force, and a ground contact at z = 0. It is
-compiled once into a CasADi function and run ``n`` steps per call (mapaccum), so
-hundreds of simulated seconds take a few real ones.
+This is the plant the service flies, so it shares no code and no parameter with the
+service's model (kinojgm_onboard/model.py, config/default.yaml): its own rigid body with
+the full inertia, rotors whose thrust is k w^2 behind a first-order motor lag, drag
+linear in the velocity, and PX4's inner loops as PX4 structures them (mc_att_control's
+attitude P, mc_rate_control's rate P/I/D/FF with the D term on the filtered angular
+acceleration, the control allocator's mixer told a geometry that is not the true one,
+with thrust given up first when a rotor saturates). A test scans the imports.
 
-Extended state xs (17,) = [x (13, see model.py), rotor thrusts (4) N].
-Command cmd (10,) = [q_sp_WB (4, ENU/FLU), w_sp_B (3) rad/s, thrust (1, normalised 0..1),
-use_rates (1: follow w_sp_B, 0: follow q_sp_WB), armed (1: 0 stops the rotors)].
+One physics step (RK4, default 1/400 s) runs, in this order: the attitude loop (in
+attitude mode), the rate loop, the allocation, then the rotors and the rigid body with
+the disturbance e_f, and a ground contact at z = 0. The loop runs compiled (numba) ``n``
+steps per call, so hundreds of simulated seconds take a few real ones.
+
+Extended state xs (NXS,) = [p_W (3) m, v_W (3) m/s, q_WB (4) w,x,y,z, w_B (3) rad/s,
+rotor speeds (4) rad/s, rate integrator (3), filtered angular acceleration (3) rad/s^2,
+last body rates (3) rad/s]: the first 13 are the vehicle state a flight controller
+reports. Command cmd (10,) = [q_sp_WB (4, ENU/FLU), w_sp_B (3) rad/s, thrust (1,
+normalised 0..1), use_rates (1: follow w_sp_B, 0: follow q_sp_WB), armed (1: 0 stops the
+rotors)].
 """
 
 from __future__ import annotations
 
 import dataclasses
-from functools import lru_cache
+import math
 
-import casadi as ca
+import numba
 import numpy as np
 
-from kinojgm_onboard.config import G_MPS2, VehicleParams
-from kinojgm_onboard.model import NX, allocation_matrix, dynamics
-from kinojgm_onboard.rotation import quat_to_rotmat
-from sitl.config import InnerLoopSettings, PhysicsSettings
+from sitl.config import G_MPS2, AirframeSettings, InnerLoopSettings, PhysicsSettings
 
-NXS = NX + 4
+NXS = 26
 NCMD = 10
+_ROT, _INT, _DW, _WPREV = 13, 17, 20, 23     # offsets in xs
+
+# the parameter vector the compiled step reads (one array, so numba compiles one signature)
+(_M, _JX, _JY, _JZ, _ARM, _KF, _KM, _WMAX, _TAU_M, _DX, _DY, _DZ, _ATT, _RP, _RI, _RD, _RFF,
+ _ILIM, _RMAX, _DTERM, _SCALE, _DT) = (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 15, 18, 21,
+                                       24, 27, 30, 33, 34, 37)
+NPAR = 38
 
 
-def sim_vehicle(vehicle: VehicleParams, physics: PhysicsSettings) -> VehicleParams:
-    """The vehicle the SITL simulates: rotors rescaled when physics.hover_thrust is set."""
+def sim_airframe(airframe: AirframeSettings, physics: PhysicsSettings) -> AirframeSettings:
+    """The airframe the SITL simulates: the rotors' thrust coefficient rescaled when
+    physics.hover_thrust is set."""
     if physics.hover_thrust is None:
-        return vehicle
-    t_max = vehicle.mass_kg * G_MPS2 / (4.0 * physics.hover_thrust)
-    return dataclasses.replace(vehicle, rotor_thrust_max_N=t_max)
+        return airframe
+    t_max = airframe.mass_kg * G_MPS2 / (4.0 * physics.hover_thrust)
+    return dataclasses.replace(airframe, thrust_coeff_N_per_radps2=t_max /
+                               airframe.rotor_speed_max_radps ** 2)
 
 
-def _quat_mul_sx(a, b):
-    aw, ax, ay, az = a[0], a[1], a[2], a[3]
-    bw, bx, by, bz = b[0], b[1], b[2], b[3]
-    return [aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw]
+def parameter_vector(airframe: AirframeSettings, physics: PhysicsSettings,
+                     inner: InnerLoopSettings) -> np.ndarray:
+    """The numbers the compiled step reads, shape (NPAR,)."""
+    par = np.zeros(NPAR)
+    par[_M] = airframe.mass_kg
+    par[_JX:_JX + 3] = airframe.inertia_kgm2
+    par[_ARM] = airframe.arm_length_m
+    par[_KF] = airframe.thrust_coeff_N_per_radps2
+    par[_KM] = airframe.torque_coeff_m
+    par[_WMAX] = airframe.rotor_speed_max_radps
+    par[_TAU_M] = physics.motor_time_constant_s
+    par[_DX:_DX + 3] = physics.drag_body_per_s
+    par[_ATT:_ATT + 3] = inner.attitude_gain
+    par[_RP:_RP + 3] = inner.rate_p
+    par[_RI:_RI + 3] = inner.rate_i
+    par[_RD:_RD + 3] = inner.rate_d
+    par[_RFF:_RFF + 3] = inner.rate_ff
+    par[_ILIM:_ILIM + 3] = inner.rate_int_lim
+    par[_RMAX:_RMAX + 3] = np.deg2rad(inner.max_rate_dps)
+    par[_DTERM] = inner.dterm_cutoff_hz
+    # The allocation turns the rate loop's torque (N m as the allocation is told the rotors:
+    # CA_ROTOR_CT at full throttle, CA_ROTOR_KM, the true arm) into rotor commands, so the
+    # torque that results is the true rotors' T_max / CA_ROTOR_CT times it.
+    d = airframe.arm_length_m / math.sqrt(2.0)
+    par[_SCALE] = par[_SCALE + 1] = 1.0 / (inner.rotor_ct_N * d)
+    par[_SCALE + 2] = 1.0 / (inner.rotor_ct_N * inner.rotor_km_m) if inner.rotor_km_m > 0 else 0.0
+    par[_DT] = 1.0 / physics.rate_hz
+    return par
 
 
-def _step_function(vehicle: VehicleParams, physics: PhysicsSettings,
-                   inner: InnerLoopSettings) -> ca.Function:
-    dt = 1.0 / physics.rate_hz
-    xs = ca.SX.sym("xs", NXS)
-    cmd = ca.SX.sym("cmd", NCMD)
-    a_ext = ca.SX.sym("a_ext", 3)
-    x = xs[0:NX]
-    q, w = x[6:10], x[10:13]
-    J = np.asarray(vehicle.inertia_kgm2)
-
-    # Inner loop, sampled once per physics step (zero-order hold over the step).
-    q_err = _quat_mul_sx([q[0], -q[1], -q[2], -q[3]], cmd[0:4])  # q_WB^-1 (x) q_sp
-    sign = ca.if_else(q_err[0] >= 0, 1.0, -1.0)
-    w_sp = []
+@numba.njit(cache=True)
+def rate_loop(w_sp, w, state, dt, par, out_torque):
+    """mc_rate_control: the normalised torque (3,) for body-rate setpoint w_sp (3,) at
+    rates w (3,); state = [integrator (3), filtered angular acceleration (3), last rates
+    (3)] (9,), updated in place."""
+    alpha = dt / (dt + 1.0 / (2.0 * math.pi * par[_DTERM]))
     for i in range(3):
-        w_att = 2.0 * inner.attitude_gain[i] * sign * q_err[i + 1]
-        w_i = ca.if_else(cmd[8] > 0.5, cmd[4 + i], w_att)
-        lim = np.deg2rad(inner.max_rate_dps[i])
-        w_sp.append(ca.fmin(ca.fmax(w_i, -lim), lim))
-    Jw = [J[i] * w[i] for i in range(3)]
-    gyro = [w[1] * Jw[2] - w[2] * Jw[1], w[2] * Jw[0] - w[0] * Jw[2], w[0] * Jw[1] - w[1] * Jw[0]]
-    tau = [J[i] * inner.rate_gain[i] * (w_sp[i] - w[i]) + gyro[i] for i in range(3)]
-    collective = ca.fmin(ca.fmax(cmd[7], 0.0), 1.0) * 4.0 * vehicle.rotor_thrust_max_N
-    mixer = np.linalg.inv(allocation_matrix(vehicle))
-    wrench = ca.vertcat(collective, *tau)
-    rotor_cmd = ca.fmin(ca.fmax(ca.mtimes(ca.DM(mixer), wrench), vehicle.rotor_thrust_min_N),
-                        vehicle.rotor_thrust_max_N) * (cmd[9] > 0.5)
-
-    drag = np.asarray(physics.drag_body_per_s)
-    tau_m = physics.motor_time_constant_s
-
-    def deriv(s):
-        xq = s[0:NX]
-        qq = xq[6:10]
-        v = xq[3:6]
-        # a_drag = -R D R^T v, with R = R_WB(q)
-        R = _rotmat_sx(qq)
-        v_B = ca.mtimes(R.T, v)
-        a_drag = -ca.mtimes(R, drag * v_B)
-        th = s[NX:NXS]
-        dx = dynamics(xq, th, a_ext + a_drag, vehicle)
-        dth = (rotor_cmd - th) / tau_m if tau_m > 0 else ca.SX.zeros(4)
-        return ca.vertcat(*dx, dth)
-
-    s0 = xs if tau_m > 0 else ca.vertcat(x, rotor_cmd)
-    k1 = deriv(s0)
-    k2 = deriv(s0 + 0.5 * dt * k1)
-    k3 = deriv(s0 + 0.5 * dt * k2)
-    k4 = deriv(s0 + dt * k3)
-    s1 = s0 + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-    qn = s1[6:10] / ca.norm_2(s1[6:10])
-    # Ground contact: the ground holds the vehicle at z = 0 and stops it sliding or turning.
-    grounded = s1[2] <= 0.0
-    p_next = ca.vertcat(s1[0], s1[1], ca.fmax(s1[2], 0.0))
-    v_next = ca.if_else(grounded, ca.vertcat(0.0, 0.0, ca.fmax(s1[5], 0.0)), s1[3:6])
-    w_next = ca.if_else(grounded, ca.vertcat(0.0, 0.0, 0.0), s1[10:13])
-    out = ca.vertcat(p_next, v_next, qn, w_next, s1[NX:NXS])
-    return ca.Function("sitl_step", [xs, cmd, a_ext], [out])
+        e = w_sp[i] - w[i]
+        dw = (w[i] - state[6 + i]) / dt
+        state[3 + i] += alpha * (dw - state[3 + i])
+        state[6 + i] = w[i]
+        u = par[_RP + i] * e + state[i] - par[_RD + i] * state[3 + i] + par[_RFF + i] * w_sp[i]
+        out_torque[i] = min(max(u, -1.0), 1.0)
+        lim = par[_ILIM + i]
+        state[i] = min(max(state[i] + par[_RI + i] * e * dt, -lim), lim)
 
 
-def _rotmat_sx(q):
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    return ca.vertcat(
-        ca.horzcat(1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
-        ca.horzcat(2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
-        ca.horzcat(2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
+@numba.njit(cache=True)
+def attitude_loop(q, q_sp, par, out_w_sp):
+    """mc_att_control's P loop: body-rate setpoint (3,) from attitude q (4,) to q_sp (4,)."""
+    # q_err = q^-1 (x) q_sp
+    aw, ax, ay, az = q[0], -q[1], -q[2], -q[3]
+    bw, bx, by, bz = q_sp[0], q_sp[1], q_sp[2], q_sp[3]
+    ew = aw * bw - ax * bx - ay * by - az * bz
+    ex = aw * bx + ax * bw + ay * bz - az * by
+    ey = aw * by - ax * bz + ay * bw + az * bx
+    ez = aw * bz + ax * by - ay * bx + az * bw
+    sign = 1.0 if ew >= 0.0 else -1.0
+    out_w_sp[0] = 2.0 * par[_ATT] * sign * ex
+    out_w_sp[1] = 2.0 * par[_ATT + 1] * sign * ey
+    out_w_sp[2] = 2.0 * par[_ATT + 2] * sign * ez
+
+
+@numba.njit(cache=True)
+def allocate(thrust, torque, par, out_u):
+    """The control allocator: rotor commands (4,) in 0..1 from normalised collective
+    thrust and the torque's rotor shares (3,), giving up thrust before torque when a rotor
+    saturates (PX4's desaturation without airmode)."""
+    rx, ry, rz = torque[0] / 4.0, torque[1] / 4.0, torque[2] / 4.0
+    # rotor i's share of roll, pitch, yaw (X layout, FLU; rotors 0 and 2 turn one way)
+    out_u[0] = rx - ry + rz
+    out_u[1] = rx + ry - rz
+    out_u[2] = -rx + ry + rz
+    out_u[3] = -rx - ry - rz
+    hi = max(max(out_u[0], out_u[1]), max(out_u[2], out_u[3]))
+    lo = min(min(out_u[0], out_u[1]), min(out_u[2], out_u[3]))
+    t = thrust
+    if hi - lo > 1.0:                           # torque alone saturates: scale it down
+        s = 1.0 / (hi - lo)
+        for i in range(4):
+            out_u[i] *= s
+        hi, lo = hi * s, lo * s
+    if t + hi > 1.0:
+        t = 1.0 - hi
+    if t + lo < 0.0 and thrust > 0.0:
+        t = -lo if -lo + hi <= 1.0 else t
+    for i in range(4):
+        out_u[i] = min(max(out_u[i] + t, 0.0), 1.0)
+
+
+@numba.njit(cache=True)
+def _deriv(s, w_cmd, a_ext, par, out):
+    """Time derivative of [p, v, q, w, rotor speeds] (17,) with rotor commands w_cmd (4,)."""
+    qw, qx, qy, qz = s[6], s[7], s[8], s[9]
+    wx, wy, wz = s[10], s[11], s[12]
+    kf, km, arm = par[_KF], par[_KM], par[_ARM] / math.sqrt(2.0)
+    T = np.empty(4)
+    for i in range(4):
+        T[i] = kf * s[13 + i] * s[13 + i]
+    c = (T[0] + T[1] + T[2] + T[3]) / par[_M]
+    # R_WB columns
+    r00 = 1 - 2 * (qy * qy + qz * qz)
+    r01 = 2 * (qx * qy - qw * qz)
+    r02 = 2 * (qx * qz + qw * qy)
+    r10 = 2 * (qx * qy + qw * qz)
+    r11 = 1 - 2 * (qx * qx + qz * qz)
+    r12 = 2 * (qy * qz - qw * qx)
+    r20 = 2 * (qx * qz - qw * qy)
+    r21 = 2 * (qy * qz + qw * qx)
+    r22 = 1 - 2 * (qx * qx + qy * qy)
+    vx, vy, vz = s[3], s[4], s[5]
+    vbx = r00 * vx + r10 * vy + r20 * vz
+    vby = r01 * vx + r11 * vy + r21 * vz
+    vbz = r02 * vx + r12 * vy + r22 * vz
+    dbx, dby, dbz = -par[_DX] * vbx, -par[_DY] * vby, -par[_DZ] * vbz + c
+    out[0], out[1], out[2] = vx, vy, vz
+    out[3] = r00 * dbx + r01 * dby + r02 * dbz + a_ext[0]
+    out[4] = r10 * dbx + r11 * dby + r12 * dbz + a_ext[1]
+    out[5] = r20 * dbx + r21 * dby + r22 * dbz + a_ext[2] - G_MPS2
+    out[6] = 0.5 * (-qx * wx - qy * wy - qz * wz)
+    out[7] = 0.5 * (qw * wx + qy * wz - qz * wy)
+    out[8] = 0.5 * (qw * wy - qx * wz + qz * wx)
+    out[9] = 0.5 * (qw * wz + qx * wy - qy * wx)
+    jx, jy, jz = par[_JX], par[_JY], par[_JZ]
+    tx = arm * (T[0] + T[1] - T[2] - T[3])
+    ty = arm * (-T[0] + T[1] + T[2] - T[3])
+    tz = km * (T[0] - T[1] + T[2] - T[3])
+    out[10] = (tx - (jz - jy) * wy * wz) / jx
+    out[11] = (ty - (jx - jz) * wz * wx) / jy
+    out[12] = (tz - (jy - jx) * wx * wy) / jz
+    tau = par[_TAU_M]
+    for i in range(4):
+        out[13 + i] = (w_cmd[i] - s[13 + i]) / tau if tau > 0.0 else 0.0
+
+
+@numba.njit(cache=True)
+def advance_native(xs, cmd, a_ext, par):
+    """Run len(a_ext) physics steps with cmd (NCMD,) held; xs (NXS,), a_ext (n, 3).
+    Returns the state after every step, (n, NXS)."""
+    n = a_ext.shape[0]
+    out = np.empty((n, NXS))
+    s = xs.copy()
+    dt = par[_DT]
+    w_sp, torque, u, w_cmd = np.empty(3), np.empty(3), np.empty(4), np.empty(4)
+    k1, k2, k3, k4, tmp = (np.empty(17), np.empty(17), np.empty(17), np.empty(17),
+                           np.empty(17))
+    for step in range(n):
+        armed = cmd[9] > 0.5
+        if cmd[8] > 0.5:
+            for i in range(3):
+                w_sp[i] = cmd[4 + i]
+        else:
+            attitude_loop(s[6:10], cmd[0:4], par, w_sp)
+        for i in range(3):
+            w_sp[i] = min(max(w_sp[i], -par[_RMAX + i]), par[_RMAX + i])
+        if armed:
+            rate_loop(w_sp, s[10:13], s[_INT:NXS], dt, par, torque)
+            for i in range(3):
+                torque[i] *= par[_SCALE + i]        # torque -> each rotor's share
+            allocate(min(max(cmd[7], 0.0), 1.0), torque, par, u)
+            for i in range(4):
+                w_cmd[i] = par[_WMAX] * math.sqrt(u[i])   # THR_MDL_FAC = 1: thrust ~ u
+        else:
+            for i in range(9):
+                s[_INT + i] = 0.0
+            for i in range(4):
+                w_cmd[i] = 0.0
+        if par[_TAU_M] <= 0.0:
+            for i in range(4):
+                s[13 + i] = w_cmd[i]
+        ext = a_ext[step]
+        _deriv(s, w_cmd, ext, par, k1)
+        for i in range(17):
+            tmp[i] = s[i] + 0.5 * dt * k1[i]
+        _deriv(tmp, w_cmd, ext, par, k2)
+        for i in range(17):
+            tmp[i] = s[i] + 0.5 * dt * k2[i]
+        _deriv(tmp, w_cmd, ext, par, k3)
+        for i in range(17):
+            tmp[i] = s[i] + dt * k3[i]
+        _deriv(tmp, w_cmd, ext, par, k4)
+        for i in range(17):
+            s[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        qn = math.sqrt(s[6] ** 2 + s[7] ** 2 + s[8] ** 2 + s[9] ** 2)
+        for i in range(6, 10):
+            s[i] /= qn
+        if s[2] <= 0.0:     # the ground holds the vehicle at z = 0, stops it sliding, turning
+            s[2] = 0.0
+            s[3] = 0.0
+            s[4] = 0.0
+            s[5] = max(s[5], 0.0)
+            s[10] = 0.0
+            s[11] = 0.0
+            s[12] = 0.0
+        out[step] = s
+    return out
+
+
+def _rotmat(q: np.ndarray) -> np.ndarray:
+    w, x, y, z = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
 
 
 class QuadrotorPhysics:
-    """Steps the extended state xs (17,) n physics steps at a time."""
+    """The native backend: steps the extended state xs (NXS,) n physics steps at a time."""
 
-    def __init__(self, vehicle: VehicleParams, physics: PhysicsSettings,
+    def __init__(self, airframe: AirframeSettings, physics: PhysicsSettings,
                  inner: InnerLoopSettings) -> None:
-        self.vehicle = sim_vehicle(vehicle, physics)
+        self.airframe = sim_airframe(airframe, physics)
         self.dt_s = 1.0 / physics.rate_hz
         self._drag = np.asarray(physics.drag_body_per_s, float)
-        self._step = _step_function(self.vehicle, physics, inner)
-        self._chunk = lru_cache(maxsize=8)(self._make_chunk)
+        self._par = parameter_vector(self.airframe, physics, inner)
 
-    def _make_chunk(self, n: int) -> ca.Function:
-        return self._step.mapaccum("sitl_chunk", n)
+    def hover(self, xs: np.ndarray) -> None:
+        """Set the rotors of xs (NXS,) in place to the speed that holds the vehicle up."""
+        a = self.airframe
+        xs[_ROT:_ROT + 4] = math.sqrt(a.mass_kg * G_MPS2 / (4.0 * a.thrust_coeff_N_per_radps2))
 
     def advance(self, xs: np.ndarray, cmd: np.ndarray, a_ext_W: np.ndarray) -> np.ndarray:
-        """Run len(a_ext_W) physics steps with cmd held: xs (17,), cmd (10,), a_ext_W (n, 3).
+        """Run len(a_ext_W) physics steps with cmd (NCMD,) held: xs (NXS,), a_ext_W (n, 3).
 
-        Returns the state after every step, shape (n, 17).
+        Returns the state after every step, shape (n, NXS).
         """
-        n = len(a_ext_W)
-        out = self._chunk(n)(xs, np.tile(np.asarray(cmd, float)[:, None], (1, n)),
-                             np.asarray(a_ext_W, float).T)
-        return np.asarray(out).T
+        return advance_native(np.asarray(xs, float), np.asarray(cmd, float),
+                              np.ascontiguousarray(a_ext_W, float), self._par)
 
     def specific_force_B(self, xs: np.ndarray, a_ext_W: np.ndarray) -> np.ndarray:
-        """What an accelerometer reads (FLU, m/s^2, gravity excluded) in state xs (17,)."""
-        R = quat_to_rotmat(xs[6:10])
-        thrust = xs[NX:NXS].sum() / self.vehicle.mass_kg
+        """What an accelerometer reads (FLU, m/s^2, gravity excluded) in state xs (NXS,)."""
+        R = _rotmat(xs[6:10])
+        a = self.airframe
+        thrust = a.thrust_coeff_N_per_radps2 * float(np.sum(xs[_ROT:_ROT + 4] ** 2)) / a.mass_kg
         if xs[2] <= 0.0 and thrust < G_MPS2:
             # On the ground the ground's push makes up the rest of 1 g.
             return R.T @ np.array([0.0, 0.0, G_MPS2])

@@ -17,8 +17,6 @@ from typing import Optional
 
 import numpy as np
 
-from kinojgm_onboard.config import G_MPS2
-from kinojgm_onboard.model import hover_state
 from sitl.autopilot import (MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE,
                             AttitudeSetpoint, PositionSetpoint, Px4Autopilot)
 from sitl.config import SimConfig
@@ -53,6 +51,22 @@ def make_world(config: SimConfig) -> World:
                          clearance_m=w.clearance_m)
 
 
+def _at_rest(p_W_m: np.ndarray) -> np.ndarray:
+    """The vehicle state (13,) at rest, level, facing east, at p_W_m (3,)."""
+    x = np.zeros(13)
+    x[0:3] = p_W_m
+    x[6] = 1.0
+    return x
+
+
+def make_physics(config: SimConfig):
+    """The physics backend config.physics.backend names (both step the same NXS state)."""
+    if config.physics.backend == "rotorpy":
+        from sitl.rotorpy_backend import RotorPyPhysics   # an optional dependency
+        return RotorPyPhysics(config.physics, config.inner_loop)
+    return QuadrotorPhysics(config.vehicle, config.physics, config.inner_loop)
+
+
 class SimVehicle:
     """Physics + autopilot + disturbance + world + depth sensor, on a simulated clock."""
 
@@ -63,13 +77,13 @@ class SimVehicle:
         rng_wind, rng_sensor, rng_estimate = np.random.default_rng(
             [config.world.seed, 1]).spawn(3)
         self._rng_sensor, self._rng_estimate = rng_sensor, rng_estimate
-        self.physics = QuadrotorPhysics(config.vehicle, config.physics, config.inner_loop)
-        self.autopilot = Px4Autopilot(config.autopilot, self.physics.vehicle)
+        self.physics = make_physics(config)
+        self.autopilot = Px4Autopilot(config.autopilot, self.physics.airframe.hover_thrust)
         self.disturbance = Disturbance(config.disturbance, rng_wind)
         self.sensor = DepthSensor(config.sensor, self.world) if config.sensor.enabled else None
         start = np.asarray(self.world.start_W_m if start_W_m is None else start_W_m, float)
         self.xs = np.zeros(NXS)
-        self.xs[:13] = hover_state(start)
+        self.xs[:13] = _at_rest(start)
         self.t_s = 0.0
         self.a_ext_W_mps2 = np.zeros(3)       # the true disturbance in the last physics step
         self.frames: deque[DepthFrame] = deque(maxlen=4)
@@ -101,11 +115,12 @@ class SimVehicle:
     def hover_in_offboard(self, p_W_m: np.ndarray) -> None:
         """Put the vehicle hovering at p (3,), armed, in OFFBOARD with a setpoint stream
         primed: where in-process flights and benchmarks start."""
-        self.xs[:13] = hover_state(np.asarray(p_W_m, float))
-        self.xs[13:] = self.physics.vehicle.mass_kg * G_MPS2 / 4.0
+        self.xs[:] = 0.0
+        self.xs[:13] = _at_rest(np.asarray(p_W_m, float))
+        self.physics.hover(self.xs)
         self.command(MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
         for _ in range(3):
-            self.set_attitude_target([1.0, 0.0, 0.0, 0.0], self.physics.vehicle.hover_thrust)
+            self.set_attitude_target([1.0, 0.0, 0.0, 0.0], self.physics.airframe.hover_thrust)
             self.advance(self.t_s + 0.02)
         self.command(MAV_CMD_DO_SET_MODE, (1.0, 6.0, 0.0))
 

@@ -9,7 +9,7 @@ from kinojgm_onboard.config import MPCSettings, VehicleParams
 from kinojgm_onboard.compiled import SolverCache
 from kinojgm_onboard.control.gp import GPResidual
 from kinojgm_onboard.control.mpc import GPMPC, MPCStatus
-from kinojgm_onboard.model import hover_state, rk4_step
+from kinojgm_onboard.model import hover_state, rate_command_rk4
 
 VEH = VehicleParams()
 
@@ -51,7 +51,7 @@ def test_the_compiled_gp_mpc_flies_the_same_steps_as_the_interpreted_one(compile
             x, ref, np.array([0.0, 2.0, 0.0]))
         assert a.status is MPCStatus.OK and b.status is MPCStatus.OK
         assert a.predicted_x == pytest.approx(b.predicted_x, abs=1e-8)
-        x = rk4_step(x, a.rotor_thrusts_N, np.array([0.0, 2.0, 0.0]), 0.05, VEH)
+        x = a.predicted_x[1]            # the two along the same states
 
 
 def test_a_refitted_gp_is_swapped_in_without_a_rebuild(compiled_solvers):
@@ -65,9 +65,9 @@ def test_a_refitted_gp_is_swapped_in_without_a_rebuild(compiled_solvers):
     f = mpc.discrete_dynamics()
     x = hover_state((0, 0, 1))
     x[3:6] = [1.5, -1.0, 0.5]
-    u = np.full(4, VEH.mass_kg * 9.81 / 4)
-    dv = np.asarray(f(x, u, np.zeros(3), mpc.gp_parameters)).ravel()[3:6] - rk4_step(
-        x, u, np.zeros(3), 0.05, VEH, normalize=False)[3:6]
+    u = np.array([9.81, 0.0, 0.0, 0.0])
+    dv = np.asarray(f(x, u, np.zeros(3), mpc.gp_parameters)).ravel()[3:6] - rate_command_rk4(
+        x, u, np.zeros(3), 0.05, MPCSettings().rate_time_constant_s)[3:6]
     assert dv == pytest.approx(refit.predict(x[3:6][None])[0][0] * 0.05, abs=1e-9)
     # and the compiled QP data follow it: a fresh interpreted twin agrees
     twin = GPMPC(VEH, MPCSettings(), refit)

@@ -76,7 +76,7 @@ def test_odometry_decodes_to_the_sitl_state_and_commands_fly_offboard():
             link.transport.sendto(codec.command(400, 1.0), link.remote)
             ack = await link.next(CommandAckEvent, lambda e: e.command == 400)
             assert ack.result == mavlink.MAV_RESULT_ACCEPTED
-            hover = sitl.vehicle.physics.vehicle.hover_thrust
+            hover = sitl.vehicle.physics.airframe.hover_thrust
             for _ in range(10):
                 link.transport.sendto(codec.setpoint(0.0, IDENTITY, np.zeros(3), hover), link.remote)
                 await asyncio.sleep(0.05)

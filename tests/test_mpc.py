@@ -1,4 +1,7 @@
-"""GP-MPC: its dynamics are the model's, it tracks, stays in its corridor, fails safe."""
+"""GP-MPC: its dynamics are the model's, it tracks, stays in its corridor, fails safe.
+
+The closed-loop tests fly the SITL's airframe (sitl/physics.py: its own rigid body,
+rotors and PX4-structured rate loop), never the MPC's model."""
 
 import numpy as np
 import pytest
@@ -6,9 +9,29 @@ import pytest
 from kinojgm_onboard.config import MPCSettings, VehicleParams
 from kinojgm_onboard.control.gp import GPResidual
 from kinojgm_onboard.control.mpc import GPMPC, Corridor, MPCStatus
-from kinojgm_onboard.model import hover_state, rk4_step
+from kinojgm_onboard.model import hover_state, rate_command_rk4
+from sitl.config import DisturbanceSettings, SimConfig
+from sitl.vehicle import SimVehicle
 
 VEH = VehicleParams()
+TAU = MPCSettings().rate_time_constant_s
+
+
+class Plant:
+    """The SITL airframe hovering in OFFBOARD at p, flown by MPC outputs for Ts each."""
+
+    def __init__(self, p, wind=(0.0, 0.0, 0.0)) -> None:
+        self.sim = SimVehicle(SimConfig(disturbance=DisturbanceSettings(
+            nominal_W_mps2=wind, noise_sigma_mps2=0.0)))
+        self.sim.hover_in_offboard(np.asarray(p, float))
+
+    @property
+    def x(self) -> np.ndarray:
+        return self.sim.xs[:13].copy()
+
+    def fly(self, out) -> None:
+        self.sim.set_attitude_target(out.q_WB, out.thrust, w_B_radps=out.w_B_radps)
+        self.sim.advance(self.sim.t_s + 0.05)
 
 
 @pytest.fixture(scope="module")
@@ -27,9 +50,20 @@ def test_ocp_dynamics_are_the_model(nmpc):
         x = hover_state(rng.normal(size=3))
         x[3:6] = rng.normal(size=3)
         x[10:13] = rng.normal(size=3) * 0.5
-        u, e_f = rng.uniform(1, 4, 4), rng.normal(size=3)
+        u, e_f = np.r_[rng.uniform(5, 15), rng.normal(size=3)], rng.normal(size=3)
         assert np.asarray(f(x, u, e_f)).ravel() == pytest.approx(
-            rk4_step(x, u, e_f, 0.05, VEH, normalize=False), abs=1e-10)
+            rate_command_rk4(x, u, e_f, 0.05, TAU), abs=1e-10)
+
+
+def test_body_rates_follow_the_command_with_the_inner_loops_lag(nmpc):
+    """The model the MPC predicts with: a rate command is reached as a first-order
+    response with mpc.rate_time_constant_s, not at once."""
+    f = nmpc.discrete_dynamics()
+    x = hover_state((0, 0, 1))
+    u = np.array([9.81, 1.0, 0.0, 0.0])
+    for k in range(1, 5):
+        x = np.asarray(f(x, u, np.zeros(3))).ravel()
+        assert x[10] == pytest.approx(1.0 - np.exp(-k * 0.05 / TAU), abs=1e-3)
 
 
 def test_gp_mpc_dynamics_add_the_gp_mean():
@@ -39,9 +73,9 @@ def test_gp_mpc_dynamics_add_the_gp_mean():
     mpc = GPMPC(VEH, MPCSettings(model="gp_mpc"), gp)
     x = hover_state((0, 0, 1))
     x[3:6] = [2.0, -1.0, 0.5]
-    u = np.full(4, VEH.mass_kg * 9.81 / 4)
+    u = np.array([9.81, 0.0, 0.0, 0.0])
     with_gp = np.asarray(mpc.discrete_dynamics()(x, u, np.zeros(3), mpc.gp_parameters)).ravel()
-    without = rk4_step(x, u, np.zeros(3), 0.05, VEH, normalize=False)
+    without = rate_command_rk4(x, u, np.zeros(3), 0.05, TAU)
     # Eq. 3: B_d g adds g Ts to the velocity and g Ts^2 / 2 to the position, g ~ -0.3 v
     g = gp.predict(x[3:6][None])[0][0]
     assert with_gp[3:6] - without[3:6] == pytest.approx(g * 0.05, abs=1e-9)
@@ -51,11 +85,13 @@ def test_gp_mpc_dynamics_add_the_gp_mean():
 
 def test_tracks_a_step_and_refuses_bad_input(nmpc):
     nmpc.reset()
-    x = hover_state((0, 0, 1))
+    plant = Plant((0, 0, 1))
+    nmpc.set_hover_thrust(plant.sim.physics.airframe.hover_thrust)
     for _ in range(60):
-        out = nmpc.step(x, _hold((1.0, -0.5, 1.5)), np.zeros(3))
+        out = nmpc.step(plant.x, _hold((1.0, -0.5, 1.5)), np.zeros(3))
         assert out.status is MPCStatus.OK
-        x = rk4_step(x, out.rotor_thrusts_N, np.zeros(3), 0.05, VEH)
+        plant.fly(out)
+    x = plant.x
     assert x[:3] == pytest.approx([1.0, -0.5, 1.5], abs=0.05)
     for bad, why in [(dict(x_hat=np.full(13, np.nan)), "state estimate"),
                      (dict(xref=_hold((0, 0, 1), 5)), "reference"),
@@ -64,7 +100,49 @@ def test_tracks_a_step_and_refuses_bad_input(nmpc):
         args = {**dict(x_hat=x, xref=_hold((1.0, -0.5, 1.5)), e_f=np.zeros(3)), **bad}
         out = nmpc.step(**args)
         assert out.status is MPCStatus.REFUSED and why in out.reason
-        assert out.thrust == pytest.approx(VEH.hover_thrust)
+        assert out.thrust == pytest.approx(nmpc.hover_thrust)
+
+
+def test_commanded_rates_and_predicted_tilt_stay_within_their_bounds():
+    """A reference 6 m away wants more than the bounds allow: the rate commands stay at
+    mpc.max_rate_radps, the predicted tilt near mpc.max_tilt_deg, and the SITL airframe
+    (whose rate loop lags the commands) is flown there without tipping over."""
+    s = MPCSettings(model="nmpc", max_rate_radps=(1.5, 1.5, 1.0), max_tilt_deg=25.0)
+    mpc = GPMPC(VEH, s)
+    plant = Plant((0, 0, 2))
+    mpc.set_hover_thrust(plant.sim.physics.airframe.hover_thrust)
+    tilt_cap = np.sin(np.radians(s.max_tilt_deg) / 2.0)
+    worst_tilt = 0.0
+    for _ in range(80):
+        out = mpc.step(plant.x, _hold((6.0, 0.0, 2.0)), np.zeros(3))
+        assert out.status is MPCStatus.OK
+        assert np.all(np.abs(out.w_B_radps) <= np.array(s.max_rate_radps) + 1e-6)
+        # (from stage 5 on: a vehicle already past the bound needs rates to come back)
+        h = np.hypot(out.predicted_x[5:-1, 7], out.predicted_x[5:-1, 8])
+        assert np.max(h) <= tilt_cap + 0.02
+        plant.fly(out)
+        q = plant.x[6:10]
+        worst_tilt = max(worst_tilt, np.degrees(np.arccos(1 - 2 * (q[1] ** 2 + q[2] ** 2))))
+    # the airframe's rate loop is slower than the model's first order (its I term, the
+    # motors): the true tilt overshoots the predicted bound by some degrees, not tens
+    assert worst_tilt < s.max_tilt_deg + 10.0
+    assert plant.x[:3] == pytest.approx([6.0, 0.0, 2.0], abs=0.1)
+
+
+def test_the_thrust_setpoint_scales_with_the_hover_thrust(nmpc):
+    """The same collective thrust is a larger normalised setpoint on weaker rotors."""
+    nmpc.reset()
+    x = hover_state((0, 0, 1))
+    nmpc.set_hover_thrust(0.4)
+    low = nmpc.step(x, _hold((0, 0, 1)), np.zeros(3))
+    nmpc.reset()
+    nmpc.set_hover_thrust(0.6)
+    high = nmpc.step(x, _hold((0, 0, 1)), np.zeros(3))
+    assert low.thrust == pytest.approx(0.4, abs=0.01)
+    assert high.thrust == pytest.approx(0.6, abs=0.01)
+    with pytest.raises(ValueError, match="outside"):
+        nmpc.set_hover_thrust(1.2)
+    nmpc.set_hover_thrust(VEH.hover_thrust)
 
 
 def test_predicted_path_stays_in_the_corridor_when_the_reference_leaves_it(nmpc):
@@ -75,10 +153,12 @@ def test_predicted_path_stays_in_the_corridor_when_the_reference_leaves_it(nmpc)
     A[:, 0] = [1.0, 0.0, 0.0]      # x <= 0.5
     b[:, 0] = 0.5
     corridor = Corridor(A, b)
-    x = hover_state((0, 0, 1))
+    plant = Plant((0, 0, 1))
+    nmpc.set_hover_thrust(plant.sim.physics.airframe.hover_thrust)
     for _ in range(40):
-        out = nmpc.step(x, _hold((2.0, 0.0, 1.0)), np.zeros(3), corridor)
-        x = rk4_step(x, out.rotor_thrusts_N, np.zeros(3), 0.05, VEH)
+        out = nmpc.step(plant.x, _hold((2.0, 0.0, 1.0)), np.zeros(3), corridor)
+        plant.fly(out)
+    x = plant.x
     assert out.status is MPCStatus.OK
     assert np.max(out.predicted_x[1:N, 0]) < 0.5 + 0.02
     assert x[0] < 0.55 and x[0] > 0.3       # pressed against the wall, not beyond it
@@ -94,11 +174,11 @@ def test_a_failed_step_falls_back_to_the_shifted_plan_then_hover():
     far = _hold((40.0, -30.0, 4.0))
     out = mpc.step(x, far, np.zeros(3))
     assert out.status is MPCStatus.SHIFTED and "QP not solved" in out.reason
-    assert np.all(np.isfinite(out.rotor_thrusts_N)) and np.all(np.isfinite(out.q_WB))
+    assert np.all(np.isfinite(out.u_first)) and np.all(np.isfinite(out.q_WB))
     mpc.reset()
     out = mpc.step(x, far, np.zeros(3))
     assert out.status is MPCStatus.HOVER
-    assert out.thrust == pytest.approx(VEH.hover_thrust)
+    assert out.thrust == pytest.approx(mpc.hover_thrust)
 
 
 def test_prepared_then_fed_back_is_the_whole_step_and_tracks_from_a_predicted_state():

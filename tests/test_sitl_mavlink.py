@@ -113,7 +113,7 @@ def test_offboard_needs_a_stream_and_loss_fails_safe():
             ack = await client.command(176, *OFFBOARD_MODE)
             assert ack.result == mavlink.MAV_RESULT_DENIED
             for _ in range(10):
-                _attitude_target(client, sitl.vehicle.physics.vehicle.hover_thrust)
+                _attitude_target(client, sitl.vehicle.physics.airframe.hover_thrust)
                 await asyncio.sleep(0.05)
             ack = await client.command(176, *OFFBOARD_MODE)
             assert ack.result == mavlink.MAV_RESULT_ACCEPTED

@@ -73,7 +73,7 @@ def test_mavsdk_reads_telemetry_arms_and_holds_altitude_in_offboard():
 
             await take_off(tel, action)
             assert await first(tel.subscribe_armed(), timeout_s=3.0)
-            await start_level_offboard(offboard, sitl.vehicle.physics.vehicle.hover_thrust)
+            await start_level_offboard(offboard, sitl.vehicle.physics.airframe.hover_thrust)
             assert await offboard.is_active()
             heights = []
             loop = asyncio.get_running_loop()
@@ -95,7 +95,7 @@ def test_wind_drifts_a_level_vehicle_along_plus_y_enu_as_the_model_predicts():
     async def body():
         async with flying_sitl(wind) as (sitl, tel, action, offboard):
             await take_off(tel, action)
-            await start_level_offboard(offboard, sitl.vehicle.physics.vehicle.hover_thrust)
+            await start_level_offboard(offboard, sitl.vehicle.physics.airframe.hover_thrust)
             await asyncio.sleep(0.5)  # attitude settles level
             loop = asyncio.get_running_loop()
             t, east_v, north_v = [], [], []

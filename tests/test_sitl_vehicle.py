@@ -38,7 +38,7 @@ def _stream(v: SimVehicle, q, thrust, until_s, period_s=0.02):
 def test_offboard_hover_thrust_holds_altitude():
     cfg = SimConfig(disturbance=CALM)
     v = _flying(cfg)
-    hover = v.physics.vehicle.hover_thrust
+    hover = v.physics.airframe.hover_thrust
     _stream(v, [1, 0, 0, 0], hover, v.t_s + 0.1)
     assert v.command(MAV_CMD_DO_SET_MODE, OFFBOARD) == MAV_RESULT_ACCEPTED
     z0, zs = v.p_W_m[2], []
@@ -51,9 +51,13 @@ def test_offboard_hover_thrust_holds_altitude():
 
 def test_configured_hover_thrust_is_where_the_vehicle_hovers():
     cfg = SimConfig(disturbance=CALM, physics=PhysicsSettings(hover_thrust=0.62))
-    v = SimVehicle(cfg)
-    assert v.physics.vehicle.hover_thrust == pytest.approx(0.62)
-    assert 4 * v.physics.vehicle.rotor_thrust_max_N * 0.62 == pytest.approx(G_MPS2)
+    v = _flying(cfg)
+    assert v.physics.airframe.hover_thrust == pytest.approx(0.62)
+    _stream(v, [1, 0, 0, 0], 0.62, v.t_s + 0.1)
+    assert v.command(MAV_CMD_DO_SET_MODE, OFFBOARD) == MAV_RESULT_ACCEPTED
+    z0 = v.p_W_m[2]
+    _stream(v, [1, 0, 0, 0], 0.62, v.t_s + 3.0)
+    assert abs(v.p_W_m[2] - z0) < 0.2 and abs(v.v_W_mps[2]) < 0.1
 
 
 def test_wind_pushes_a_level_vehicle_as_eq1_predicts():
@@ -61,7 +65,7 @@ def test_wind_pushes_a_level_vehicle_as_eq1_predicts():
                                                    noise_sigma_mps2=0.0),
                     physics=PhysicsSettings(drag_body_per_s=(0.0, 0.0, 0.0)))
     v = _flying(cfg)
-    hover = v.physics.vehicle.hover_thrust
+    hover = v.physics.airframe.hover_thrust
     _stream(v, [1, 0, 0, 0], hover, v.t_s + 0.1)
     v.command(MAV_CMD_DO_SET_MODE, OFFBOARD)
     _stream(v, [1, 0, 0, 0], hover, v.t_s + 0.5)   # let the attitude settle level
@@ -78,7 +82,7 @@ def test_collision_is_detected_and_reported():
     v = _flying(SimConfig(disturbance=CALM), world)
     assert v.collisions == 0
     pitch_forward = quat_from_euler_zyx(0.0, 0.25, 0.0)  # nose down: accelerate along +x
-    thrust = v.physics.vehicle.hover_thrust / np.cos(0.25)
+    thrust = v.physics.airframe.hover_thrust / np.cos(0.25)
     _stream(v, pitch_forward, thrust, v.t_s + 0.1)
     v.command(MAV_CMD_DO_SET_MODE, OFFBOARD)
     _stream(v, pitch_forward, thrust, v.t_s + 4.0)
@@ -148,7 +152,7 @@ def test_offboard_needs_a_stream_and_its_loss_means_hold_then_land():
     assert v.command(MAV_CMD_DO_SET_MODE, OFFBOARD) == MAV_RESULT_DENIED
     v.set_attitude_target([1, 0, 0, 0], 0.5)       # one setpoint is not a stream
     assert v.command(MAV_CMD_DO_SET_MODE, OFFBOARD) == MAV_RESULT_DENIED
-    hover = v.physics.vehicle.hover_thrust
+    hover = v.physics.airframe.hover_thrust
     _stream(v, [1, 0, 0, 0], hover, v.t_s + 0.5)
     assert v.command(MAV_CMD_DO_SET_MODE, OFFBOARD) == MAV_RESULT_ACCEPTED
     t_last = v.t_s

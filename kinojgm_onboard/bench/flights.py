@@ -49,6 +49,7 @@ METHODS = {  # name: (planner, mpc model)
 }
 DISTURBANCES = [(0.0, 2.0, 0.0), (-1.0, 2.0, 0.0)]
 TICK_S = 0.05
+IMU_PER_TICK = 5          # IMU samples per tick (100 Hz)
 
 
 class PlanningThread:
@@ -127,7 +128,9 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
         planning_thread.tick(sim.t_s, x, e_f)
         sp = auto.control(sim.t_s, x, e_f)
         sim.set_attitude_target(sp.q_WB, sp.thrust, w_B_radps=sp.w_B_radps)
-        sim.advance(sim.t_s + TICK_S)
+        for _ in range(IMU_PER_TICK):   # the IMU at 100 Hz, as the service asks for it
+            sim.advance(sim.t_s + TICK_S / IMU_PER_TICK)
+            auto.observe_imu(sim.t_s, sim.specific_force_B(), sim.q_WB, sp.thrust, e_f)
         path.append(sim.p_W_m.copy())
         route = auto.state.route
         if route is not None:

@@ -103,7 +103,7 @@ def fly(mpc: GPMPC, vehicle: VehicleParams, speed: float, seconds: float,
         v0 = sim.v_W_mps.copy()
         sim.advance(sim.t_s + dt)
         if buffer is not None:        # residual: measured minus Eq. 1's prediction
-            thrust_N = out.thrust * 4 * sim.physics.vehicle.rotor_thrust_max_N
+            thrust_N = out.thrust * 4 * sim.physics.airframe.rotor_thrust_max_N
             a_model = quat_to_rotmat(x_hat[6:10])[:, 2] * thrust_N / vehicle.mass_kg \
                 - [0, 0, G_MPS2] + e_f
             buffer.add(v0[None], ((sim.v_W_mps - v0) / dt - a_model)[None])

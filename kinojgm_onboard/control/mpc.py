@@ -1,12 +1,18 @@
-"""GP-MPC: the paper's Eq. 7 over the full model of Eq. 1, by real-time iteration.
+"""GP-MPC: the paper's Eq. 7 by real-time iteration, over the inner loop it commands.
 
-Optimal control problem, N intervals of Ts (multiple shooting):
+Optimal control problem, N intervals of Ts (multiple shooting), u_k = [a_c, w_cmd_B]:
   min  sum_k 1/2 |x_k - xref_k|^2_Q + 1/2 |u_k - u_hover|^2_R + rho (s_k + s_k^2 / 200)
        + 1/2 |x_N - xref_N|^2_QN
   s.t. x_{k+1} = f_RK4(x_k, u_k, e_f) + B_d g(v_k)   Eq. 2 / Eq. 3 (g: the GP mean, Eq. 6)
        x_0 = x_hat                                  the estimate
-       T_min <= u_k <= T_max                        rotor thrusts
+       a_min <= a_c <= a_max, |w_cmd| <= w_max      thrust (a_max from the estimated
+                                                    thrust scale) and rate bounds
        A_k p_k <= b_k + s_k,  s_k >= 0              the safe corridor (Eq. 7), soft
+       tilt_k <= max_tilt + s_k                     the tilt bound, soft, linearised
+The model f is Eq. 1's kinematics with the flight controller's rate loop as a first-order
+response (model.rate_command_dynamics): the setpoint the service sends is u_0 itself,
+body rates and a thrust the rate loop follows, which is what PX4's OFFBOARD and
+ArduPilot's GUIDED_NOGPS take.
 The ``model`` setting picks KinoJGM's GP-MPC (e_f and g), the 'Wu' NMPC (e_f only) or a
 nominal MPC (neither).
 
@@ -37,13 +43,31 @@ from kinojgm_onboard.config import G_MPS2, MPCSettings, VehicleParams
 from kinojgm_onboard.control.gp import GPResidual
 from kinojgm_onboard.control.hpipm import STATUS, HpipmOcpQp, OcpQpDims
 from kinojgm_onboard.control.native_call import InterpretedCall, NativeCall
-from kinojgm_onboard.model import NU, NX, dynamics
+from kinojgm_onboard.model import NU_RATES as NU
+from kinojgm_onboard.model import NX, rate_command_dynamics
 
 if TYPE_CHECKING:                     # the cache does I/O; the core is only given one
     from kinojgm_onboard.compiled import CompiledSet, SolverCache
 
 BIG = 1e6
 MAX_DEFECT = 20.0  # a step whose dynamics miss by more than this (any unit) is rejected
+A_MIN_MPS2 = 1.0   # the least collective thrust per unit mass commanded (rotors kept spinning)
+TILT_FACES = 8     # the tilt bound's polygon
+TILT_ROW_SCALE = 20.0   # a unit of slack is 1/20 of sin(tilt / 2) (about 6 degrees)
+
+
+def tilt_rows(max_tilt_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """The tilt bound as rows T (TILT_FACES, 2), t (TILT_FACES,) with T [qx, qy] <= t.
+
+    Tilt is 2 asin(|(qx, qy)|) whatever the yaw, so tilt <= max_tilt is a disc in
+    (qx, qy): linear in the state, its rows stay exact when the OCP is linearised (a
+    bound on 1 - 2 (qx^2 + qy^2) has no gradient at level). An octagon with its corners
+    on the disc; scaled so its slack weighs like the corridor's.
+    """
+    angles = np.arange(TILT_FACES) * 2.0 * np.pi / TILT_FACES
+    T = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    t = np.full(TILT_FACES, np.sin(np.deg2rad(max_tilt_deg) / 2.0) * np.cos(np.pi / TILT_FACES))
+    return TILT_ROW_SCALE * T, TILT_ROW_SCALE * t
 
 
 class MPCStatus(enum.Enum):
@@ -57,10 +81,10 @@ class MPCStatus(enum.Enum):
 class MPCOutput:
     """What the flight controller gets, and what the service reports."""
 
-    q_WB: np.ndarray            # (4,) attitude setpoint (ENU/FLU)
+    q_WB: np.ndarray            # (4,) attitude setpoint (ENU/FLU): the predicted next one
     thrust: float               # normalised collective thrust 0..1
-    w_B_radps: np.ndarray       # (3,) body-rate feed-forward
-    rotor_thrusts_N: np.ndarray  # (4,) first input
+    w_B_radps: np.ndarray       # (3,) body-rate command (FLU): the first input's rates
+    u_first: np.ndarray         # (4,) first input [a_c (m/s^2), w_cmd_B (3) rad/s]
     predicted_x: np.ndarray     # (N + 1, 13)
     status: MPCStatus
     reason: str = ""
@@ -107,7 +131,7 @@ class GPMPC:
         self.gp_inducing = self.gp.max_inducing if self.gp is not None else 0
         self.gp_parameters = (self.gp.parameters(self.gp_inducing) if self.gp is not None
                               else np.zeros(0))
-        self.hover_rotor_N = vehicle.mass_kg * G_MPS2 / 4.0
+        self.hover_thrust = vehicle.hover_thrust          # normalised; set_hover_thrust()
         self._build()
         self._w: Optional[np.ndarray] = None       # the last solution
         self._prepared = False                     # prepare() filled the QP's buffers
@@ -123,14 +147,14 @@ class GPMPC:
         B_d = [Ts^2 / 2 I; Ts I; 0] (held over the interval, as in Eq. 3). Inputs x, u,
         e_f and, for gp_mpc, the GP's numbers (``gp_parameters``).
         """
-        s, veh = self.s, self.vehicle
+        s = self.s
         x = ca.SX.sym("x", NX)
         u = ca.SX.sym("u", NU)
         e_f = ca.SX.sym("e_f", 3)
         a = e_f if s.model in ("gp_mpc", "nmpc") else ca.SX.zeros(3)
 
         def f(xx):
-            return ca.vertcat(*dynamics(xx, u, a, veh))
+            return ca.vertcat(*rate_command_dynamics(xx, u, a, s.rate_time_constant_s))
 
         h = s.dt_s
         k1 = f(x)
@@ -148,7 +172,7 @@ class GPMPC:
     def _build(self) -> None:
         s, N, K = self.s, self.N, self.K
         F = self.discrete_dynamics()
-        nu = NU + 1                                   # per stage: rotor thrusts, slack
+        nu = NU + 1                                   # per stage: a_c, w_cmd (3), slack
         nz = NX + nu
         self.nw, self._nz = N * nz + NX, nz
         n_gp = len(self.gp_parameters)
@@ -167,36 +191,44 @@ class GPMPC:
         gap_n = gap.map("stage_gap_n", "serial", N, shared, [])
         # the decision vector w = [x_0, u_0, s_0, ..., x_{N-1}, u_{N-1}, s_{N-1}, x_N] and
         # the parameters, in three groups by how often they change: the reference and e_f
-        # (every tick), the corridor (with the route), the GP's numbers (with a refit)
+        # and a_max (every tick), the corridor (with the route), the GP's numbers (refits)
         w = ca.MX.sym("w", self.nw)
-        p_tick = ca.MX.sym("p_tick", NX * (N + 1) + 3)
+        p_tick = ca.MX.sym("p_tick", NX * (N + 1) + 4)
         p_corr = ca.MX.sym("p_corr", 4 * K * (N + 1))
         p_gp = ca.MX.sym("p_gp", n_gp)
         W = ca.reshape(w[:N * nz], nz, N)
         X, U, x_N = W[:NX, :], W[NX:, :], w[N * nz:]
         X_next = ca.horzcat(X[:, 1:], x_N)
         xref = ca.reshape(p_tick[:NX * (N + 1)], NX, N + 1)
-        e_f_mx = p_tick[NX * (N + 1):]
+        e_f_mx = p_tick[NX * (N + 1):NX * (N + 1) + 3]
+        a_max = p_tick[NX * (N + 1) + 3]
         stage_mx = [e_f_mx, p_gp] if self.gp is not None else [e_f_mx]
         A, B, b = lin_n(X, U, X_next, *stage_mx)
         # the cost's Gauss-Newton Hessian is constant and diagonal (set once, below); its
-        # gradient at w:  Q (x_k - xref_k), R (u_k - u_hover), rho + rho s_k / 100
+        # gradient at w:  Q (x_k - xref_k), R (u_k - u_hover), rho + rho s_k / 100, with
+        # u_hover = [g, 0, 0, 0]
         qd = self._state_weights()
         q = ca.horzcat(ca.repmat(ca.DM(qd), 1, N) * (X - xref[:, :N]),
                        qd * s.terminal_scale * (x_N - xref[:, N]))
         rho = s.slack_weight
-        r = ca.vertcat(s.weight_thrust * (U[:NU, :] - self.hover_rotor_N),
+        r = ca.vertcat(s.weight_thrust * (U[0, :] - G_MPS2),
+                       s.weight_rate_command * U[1:NU, :],
                        rho + 0.01 * rho * U[NU, :])
-        # bounds on the step du: rotor thrusts, and the slack's s >= 0 (no upper bound)
-        veh = self.vehicle
-        lbu = ca.vertcat(veh.rotor_thrust_min_N - U[:NU, :], -U[NU, :])
-        ubu = ca.vertcat(veh.rotor_thrust_max_N - U[:NU, :], ca.MX.zeros(1, N))
+        # bounds on the step du: thrust, rates, and the slack's s >= 0 (no upper bound)
+        w_max = ca.DM(np.asarray(s.max_rate_radps, float))
+        lbu = ca.vertcat(A_MIN_MPS2 - U[0, :], -ca.repmat(w_max, 1, N) - U[1:NU, :], -U[NU, :])
+        ubu = ca.vertcat(a_max - U[0, :], ca.repmat(w_max, 1, N) - U[1:NU, :],
+                         ca.MX.zeros(1, N))
         # Eq. 7's corridor at stages 1..N-1, soft: A_k p_k <= b_k + s_k, linearised as
         # [A_k 0] dx_k - ds_k <= b_k + s_k - A_k p_k
         cA = ca.reshape(p_corr[:3 * K * (N + 1)], 3 * K, N + 1)
         cb = ca.reshape(p_corr[3 * K * (N + 1):], K, N + 1)
         Ap = sum(cA[j * K:(j + 1) * K, 1:N] * ca.repmat(X[j, 1:N], K, 1) for j in range(3))
-        ug = cb[:, 1:N] + ca.repmat(U[NU, 1:N], K, 1) - Ap
+        # the tilt bound at stages 1..N-1, soft with the same slack (tilt_rows)
+        T, t_b = tilt_rows(s.max_tilt_deg)
+        tilt_ug = ca.DM(t_b) - ca.mtimes(ca.DM(T), X[7:9, 1:N]) + \
+            ca.repmat(U[NU, 1:N], len(t_b), 1)
+        ug = ca.vertcat(cb[:, 1:N] + ca.repmat(U[NU, 1:N], K, 1) - Ap, tilt_ug)
         params = [p_tick, p_corr] + ([p_gp] if self.gp is not None else [])
         ocp_qp = ca.Function("ocp_qp", [w, *params], [A, B, b, q, r, lbu, ubu, ug])
         # the dynamics defect of a candidate step, to accept or reject it
@@ -220,23 +252,24 @@ class GPMPC:
         self._w0 = np.zeros(self.nw)                  # the linearisation point
         self._w_try = np.zeros(self.nw)               # a candidate w0 + dw
         self._dw = np.zeros(self.nw)
-        self._p = [np.zeros(NX * (N + 1) + 3), np.zeros(4 * K * (N + 1))] + \
+        self._p = [np.zeros(NX * (N + 1) + 4), np.zeros(4 * K * (N + 1))] + \
             ([self.gp_parameters] if self.gp is not None else [])   # set_gp writes it
         self._defect_out = np.zeros(1)
         ubu_free = np.zeros((N + 1, nu), bool)
         ubu_free[:, NU] = True
         self.qp = HpipmOcpQp(
             OcpQpDims(nx=[NX] * (N + 1), nu=[nu] * N + [0], nbx=[NX] + [0] * N,
-                      nbu=[nu] * N + [0], ng=[0] + [K] * (N - 1) + [0]),
+                      nbu=[nu] * N + [0], ng=[0] + [K + TILT_FACES] * (N - 1) + [0]),
             self._dw, [k * nz for k in range(N + 1)], [k * nz + NX for k in range(N)] + [0],
             mode=s.hpipm_mode, iter_max=s.qp_max_iter, ubu_free=ubu_free,
-            lg_free=np.ones((N + 1, K), bool))
+            lg_free=np.ones((N + 1, K + TILT_FACES), bool))
         qp = self.qp
         qp.Q[:N] = np.diag(qd)
         qp.Q[N] = np.diag(qd * s.terminal_scale)
-        qp.R[:N] = np.diag([s.weight_thrust] * NU + [0.01 * rho])
+        qp.R[:N] = np.diag([s.weight_thrust] + [s.weight_rate_command] * (NU - 1) + [0.01 * rho])
         qp.D[1:N, NU, :] = -1.0                       # the slack's column of D_k
         qp.set_diagonal_hessian()
+        qp.C[1:N, 7:9, K:] = tilt_rows(s.max_tilt_deg)[0].T   # constant: linear in q
         self._qp_out = [qp.A, qp.B, qp.b, qp.q, qp.r[:N], qp.lbu[:N], qp.ubu[:N], qp.ug[1:N]]
         self._calls = self._bind(None)
         self._corridor_key: Optional[np.ndarray] = None
@@ -260,11 +293,12 @@ class GPMPC:
         s, N, K, nz = self.s, self.N, self.K, self._nz
         F = self.discrete_dynamics()
         w = ca.SX.sym("w", self.nw)
-        p_tick = ca.SX.sym("p_tick", NX * (N + 1) + 3)
+        p_tick = ca.SX.sym("p_tick", NX * (N + 1) + 4)
         p_corr = ca.SX.sym("p_corr", 4 * K * (N + 1))
         p_gp = ca.SX.sym("p_gp", len(self.gp_parameters))
         xref = ca.reshape(p_tick[:NX * (N + 1)], NX, N + 1)
-        stage = [p_tick[NX * (N + 1):]] + ([p_gp] if self.gp is not None else [])
+        stage = [p_tick[NX * (N + 1):NX * (N + 1) + 3]] + ([p_gp] if self.gp is not None else [])
+        T, t_b = tilt_rows(s.max_tilt_deg)
         cA = ca.reshape(p_corr[:3 * K * (N + 1)], 3 * K, N + 1)
         cb = ca.reshape(p_corr[3 * K * (N + 1):], K, N + 1)
         qd = self._state_weights()
@@ -274,12 +308,14 @@ class GPMPC:
             sk = w[k * nz + nz - 1]
             x_next = w[(k + 1) * nz:(k + 1) * nz + NX]
             J += 0.5 * ca.sum1(qd * (xk - xref[:, k]) ** 2) + 0.5 * s.weight_thrust * \
-                ca.sumsqr(uk - self.hover_rotor_N) + s.slack_weight * (sk + 0.005 * sk ** 2)
+                (uk[0] - G_MPS2) ** 2 + 0.5 * s.weight_rate_command * ca.sumsqr(uk[1:]) + \
+                s.slack_weight * (sk + 0.005 * sk ** 2)
             G.append(F(xk, uk, *stage) - x_next)
             if k > 0:
                 G.append(ca.reshape(cA[:, k], K, 3) @ xk[0:3] - cb[:, k] - sk)
+                G.append(ca.mtimes(ca.DM(T), xk[7:9]) - t_b - sk)
         J += 0.5 * ca.sum1(qd * s.terminal_scale * (w[N * nz:] - xref[:, N]) ** 2)
-        eq = np.concatenate([np.r_[np.ones(NX), np.zeros(K if k else 0)]
+        eq = np.concatenate([np.r_[np.ones(NX), np.zeros(K + TILT_FACES if k else 0)]
                              for k in range(N)]).astype(bool)
         params = [p_tick, p_corr] + ([p_gp] if self.gp is not None else [])
         solver = ca.nlpsol("ocp", "ipopt", {"x": w, "p": ca.vertcat(*params), "f": J,
@@ -287,9 +323,12 @@ class GPMPC:
                            {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                             "ipopt.max_iter": 200})
         lbw, ubw = np.full(self.nw, -BIG), np.full(self.nw, BIG)
+        w_max = np.asarray(s.max_rate_radps, float)
         for k in range(N):
-            lbw[k * nz + NX:k * nz + NX + NU] = self.vehicle.rotor_thrust_min_N
-            ubw[k * nz + NX:k * nz + NX + NU] = self.vehicle.rotor_thrust_max_N
+            lbw[k * nz + NX] = A_MIN_MPS2
+            ubw[k * nz + NX] = self.a_max_mps2
+            lbw[k * nz + NX + 1:k * nz + NX + NU] = -w_max
+            ubw[k * nz + NX + 1:k * nz + NX + NU] = w_max
             lbw[k * nz + NX + NU] = 0.0
         return solver, lbw, ubw, eq
 
@@ -304,6 +343,20 @@ class GPMPC:
             self._calls = self._bind(found)
             self.compiled = found
         return found is not None
+
+    @property
+    def a_max_mps2(self) -> float:
+        """The collective thrust bound per unit mass: max_thrust at the thrust scale the
+        hover thrust implies (g per hover_thrust)."""
+        return self.s.max_thrust * G_MPS2 / self.hover_thrust
+
+    def set_hover_thrust(self, hover_thrust: float) -> None:
+        """The flight controller's normalised thrust at hover, as estimated in flight
+        (estimation/thrust_gain.py): it scales the thrust setpoint and its bound. Takes
+        effect at the next prepare() or step()."""
+        if not 0.05 <= hover_thrust <= 0.95:
+            raise ValueError(f"hover thrust {hover_thrust} is outside 0.05..0.95")
+        self.hover_thrust = float(hover_thrust)
 
     def set_gp(self, gp: GPResidual) -> None:
         """Swap in a refitted GP (no rebuild: its numbers are OCP parameters). It may have
@@ -320,7 +373,8 @@ class GPMPC:
         """xref (N + 1, 13), e_f (3,) and the corridor into the parameter buffers."""
         N = self.N
         self._p[0][:NX * (N + 1)] = xref.ravel()
-        self._p[0][NX * (N + 1):] = e_f
+        self._p[0][NX * (N + 1):NX * (N + 1) + 3] = e_f
+        self._p[0][NX * (N + 1) + 3] = self.a_max_mps2
         if corridor is self._corridor_last:          # (a Corridor's arrays are not changed)
             return
         self._corridor_last = corridor
@@ -330,13 +384,13 @@ class GPMPC:
         if self._corridor_key is None or not np.array_equal(self._corridor_key, flat):
             self._corridor_key = flat
             self._p[1][:] = flat
-            self.qp.C[1:N, 0:3, :] = corridor.A[1:N].transpose(0, 2, 1)   # C_k^T blocks
+            self.qp.C[1:N, 0:3, :self.K] = corridor.A[1:N].transpose(0, 2, 1)   # C_k^T blocks
 
     def initial_guess(self, x_hat: np.ndarray, xref: np.ndarray) -> np.ndarray:
         w = np.zeros(self.nw)
         for k in range(self.N):
             w[k * self._nz:k * self._nz + NX] = xref[k] if k else x_hat
-            w[k * self._nz + NX:k * self._nz + NX + NU] = self.hover_rotor_N
+            w[k * self._nz + NX] = G_MPS2
         w[self.N * self._nz:] = xref[self.N]
         return w
 
@@ -382,9 +436,13 @@ class GPMPC:
         self._w0[:] = self._shifted() if self._w is not None else \
             self.initial_guess(np.asarray(x_pred, float), xref)
         self._w0[:NX] = x_pred
-        self._calls["ocp_qp"]()              # the Gauss-Newton QP at w0, into HPIPM's buffers
+        self._linearise()                    # the Gauss-Newton QP at w0, into HPIPM's buffers
         self._prepared = True
         return ""
+
+    def _linearise(self) -> None:
+        """The QP data at w0 into HPIPM's buffers."""
+        self._calls["ocp_qp"]()
 
     @property
     def is_prepared(self) -> bool:
@@ -407,7 +465,7 @@ class GPMPC:
         if why and not np.array_equal(self._w0[:NX], x_hat):
             # linearised at a predicted state too far from the measured one: once more at it
             self._w0[:NX] = x_hat
-            self._calls["ocp_qp"]()
+            self._linearise()
             why = self._sqp_step(x_hat)
         if why:
             return self._fallback(MPCStatus.SHIFTED, why)
@@ -461,17 +519,17 @@ class GPMPC:
         X = self.states(w)
         u0 = w[NX:NX + NU].copy()
         q = X[1, 6:10] / np.linalg.norm(X[1, 6:10])
-        thrust = min(max(float(u0.sum()) / (4 * self.vehicle.rotor_thrust_max_N), 0.0), 1.0)
-        return MPCOutput(q, thrust, X[1, 10:13].copy(), u0, X, status, reason, qp_iterations)
+        thrust = min(max(float(u0[0]) * self.hover_thrust / G_MPS2, 0.0), 1.0)
+        return MPCOutput(q, thrust, u0[1:NU].copy(), u0, X, status, reason, qp_iterations)
 
     def _fallback(self, status: MPCStatus, reason: str) -> MPCOutput:
         if status is not MPCStatus.REFUSED and self._w is not None:
             self._w = self._shifted()
             return self._output(self._w, MPCStatus.SHIFTED, reason)
         self._w = None
-        hover = np.full(NU, self.hover_rotor_N)
+        hover = np.array([G_MPS2, 0.0, 0.0, 0.0])
         q = np.array([1.0, 0.0, 0.0, 0.0])
-        return MPCOutput(q, self.vehicle.hover_thrust, np.zeros(3), hover,
+        return MPCOutput(q, self.hover_thrust, np.zeros(3), hover,
                          np.zeros((self.N + 1, NX)),
                          MPCStatus.HOVER if status is not MPCStatus.REFUSED else status, reason)
 

@@ -419,6 +419,8 @@ class OnboardService:
                     if self.armed and not self.landed:
                         self.forces.observer(now, self.observer.update(
                             ev.t_fc_s, ev.f_B_mps2, self.x[6:10], thrust))
+                        self.autonomy.observe_imu(ev.t_fc_s, ev.f_B_mps2, self.x[6:10], thrust,
+                                                self.forces.current(now)[0])
             elif isinstance(ev, HeartbeatEvent):
                 self.t_heartbeat = now
                 self.armed = ev.armed
@@ -673,7 +675,7 @@ class OnboardService:
         yaw = euler_zyx_from_quat(self.x[6:10])[2] if self.x is not None else 0.0
         e_f, _ = self.forces.current(now)
         q, a = thrust_to_attitude(np.array([0.0, 0.0, G_MPS2]) - e_f, yaw)
-        thrust = min(self.cfg.vehicle.hover_thrust * a / G_MPS2, 1.0)
+        thrust = min(self.autonomy.mpc.hover_thrust * a / G_MPS2, 1.0)   # as estimated
         return Setpoint(now, q, thrust, np.zeros(3), "level_hover")
 
     def _set_setpoint(self, sp: Setpoint, attitude: bool) -> None:

@@ -123,8 +123,18 @@ mpc:
   weight_attitude: 2.0
   # stage weight on body rates [0.0 .. 1000000.0]
   weight_rates: 0.2
-  # stage weight on rotor thrust away from hover [0.0 .. 1000000.0]
-  weight_thrust: 0.05
+  # stage weight on collective thrust (m/s^2) away from 1 g [0.0 .. 1000000.0]
+  weight_thrust: 0.02
+  # stage weight on the commanded body rates [0.0 .. 1000000.0]
+  weight_rate_command: 0.3
+  # time constants of the flight controller's closed rate loop per axis roll, pitch, yaw (command to body rate, first order): about inertia / rate P plus the motors' lag; PX4 airframes 0.04-0.15 s in roll and pitch, slower in yaw [0.005 .. 2.0]
+  rate_time_constant_s: [0.08, 0.08, 0.25]
+  # bounds on the commanded body rates roll, pitch, yaw (FLU) [0.05 .. 50.0]
+  max_rate_radps: [3.0, 3.0, 1.5]
+  # bound on the predicted tilt (soft, with the corridor's slack) [1.0 .. 89.0]
+  max_tilt_deg: 35.0
+  # bound on the normalised collective thrust commanded [0.1 .. 1.0]
+  max_thrust: 0.9
   # terminal weights = stage weights x this [0.0 .. 10000.0]
   terminal_scale: 5.0
   # half-spaces per stage kept from the corridor [1 .. 200]
@@ -209,6 +219,16 @@ estimation:
   observer_time_constant_s: 0.3
   # estimates are clipped to this per axis [0.1 .. 50.0]
   max_force_mps2: 8.0
+  # estimate the flight controller's hover thrust in flight (the scale of the thrust setpoint) from the IMU, starting from vehicle: (PX4's hover thrust estimator)
+  hover_thrust_estimate: true
+  # standard deviation of the first guess of the hover thrust (normalised) [0.001 .. 1.0]
+  hover_thrust_std: 0.05
+  # how fast the hover thrust may drift (battery sag), per sqrt(s) [0.0 .. 1.0]
+  hover_thrust_drift_per_s: 0.002
+  # noise of the filtered body-z specific force the estimate weighs (larger than the IMU's: successive filtered samples are not independent) [0.01 .. 20.0]
+  hover_thrust_accel_noise_mps2: 2.0
+  # low-pass time constant applied alike to the specific force and the thrust command [0.005 .. 5.0]
+  hover_thrust_filter_s: 0.1
 
 # failsafe escalation
 failsafe:

@@ -169,10 +169,11 @@ class MPCSettings:
                                          "from 1 g", lo=0.0, hi=1e6)
     weight_rate_command: float = setting(0.3, "stage weight on the commanded body rates",
                                          lo=0.0, hi=1e6)
-    rate_time_constant_s: float = setting(
-        0.08, "time constant of the flight controller's closed rate loop (command to body "
-              "rate, first order): about 1 / (rate P / inertia) plus the motors' lag; PX4 "
-              "airframes 0.04-0.15 s", lo=0.005, hi=1.0)
+    rate_time_constant_s: tuple[float, float, float] = setting(
+        (0.08, 0.08, 0.25), "time constants of the flight controller's closed rate loop per "
+                            "axis roll, pitch, yaw (command to body rate, first order): about "
+                            "inertia / rate P plus the motors' lag; PX4 airframes 0.04-0.15 s "
+                            "in roll and pitch, slower in yaw", lo=0.005, hi=2.0)
     max_rate_radps: tuple[float, float, float] = setting(
         (3.0, 3.0, 1.5), "bounds on the commanded body rates roll, pitch, yaw (FLU)", lo=0.05,
         hi=50.0)
@@ -301,13 +302,14 @@ class EstimationSettings:
         True, "estimate the flight controller's hover thrust in flight (the scale of the "
               "thrust setpoint) from the IMU, starting from vehicle: (PX4's hover thrust "
               "estimator)")
-    hover_thrust_std: float = setting(0.1, "standard deviation of the first guess of the hover "
+    hover_thrust_std: float = setting(0.05, "standard deviation of the first guess of the hover "
                                            "thrust (normalised)", lo=0.001, hi=1.0)
-    hover_thrust_drift_per_s: float = setting(0.005, "how fast the hover thrust may drift "
+    hover_thrust_drift_per_s: float = setting(0.002, "how fast the hover thrust may drift "
                                                      "(battery sag), per sqrt(s)", lo=0.0,
                                               hi=1.0)
     hover_thrust_accel_noise_mps2: float = setting(
-        0.5, "noise of the filtered body-z specific force the estimate weighs", lo=0.01, hi=20.0)
+        2.0, "noise of the filtered body-z specific force the estimate weighs (larger than the "
+              "IMU's: successive filtered samples are not independent)", lo=0.01, hi=20.0)
     hover_thrust_filter_s: float = setting(0.1, "low-pass time constant applied alike to the "
                                                 "specific force and the thrust command",
                                            lo=0.005, hi=5.0)

@@ -74,13 +74,13 @@ def dynamics(x: Sequence[Any], u: Sequence[Any], a_ext: Sequence[Any],
 
 
 def rate_command_dynamics(x: Sequence[Any], u: Sequence[Any], a_ext: Sequence[Any],
-                          rate_time_constant_s: float) -> list[Any]:
+                          rate_time_constant_s: Sequence[float]) -> list[Any]:
     """The MPC's model: x_dot (13 scalars) for x (13,) and u = [a_c, w_cmd_B (3)].
 
     a_c is the collective thrust per unit mass (m/s^2) along body z, so the mass and the
     rotors' size drop out (the flight controller's thrust scale is estimated online,
     estimation/thrust_gain.py); the body rates follow w_cmd_B with time constant
-    rate_time_constant_s, the closed rate loop of the flight controller.
+    rate_time_constant_s (3,) per axis, the closed rate loop of the flight controller.
     """
     _, _, _, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = (x[i] for i in range(NX))
     c, cx, cy, cz = (u[i] for i in range(NU_RATES))
@@ -91,9 +91,9 @@ def rate_command_dynamics(x: Sequence[Any], u: Sequence[Any], a_ext: Sequence[An
     dqx = 0.5 * (qw * wx + qy * wz - qz * wy)
     dqy = 0.5 * (qw * wy - qx * wz + qz * wx)
     dqz = 0.5 * (qw * wz + qx * wy - qy * wx)
-    k = 1.0 / rate_time_constant_s
+    kx, ky, kz = (1.0 / t for t in rate_time_constant_s)
     return [vx, vy, vz, ax, ay, az, dqw, dqx, dqy, dqz,
-            k * (cx - wx), k * (cy - wy), k * (cz - wz)]
+            kx * (cx - wx), ky * (cy - wy), kz * (cz - wz)]
 
 
 def f(x: np.ndarray, u: np.ndarray, a_ext: np.ndarray, params: VehicleParams) -> np.ndarray:
@@ -115,7 +115,7 @@ def rk4_step(x: np.ndarray, u: np.ndarray, a_ext: np.ndarray, dt_s: float,
 
 
 def rate_command_rk4(x: np.ndarray, u: np.ndarray, a_ext: np.ndarray, dt_s: float,
-                     rate_time_constant_s: float) -> np.ndarray:
+                     rate_time_constant_s: Sequence[float]) -> np.ndarray:
     """One RK4 step (Eq. 2) of the MPC's model, unnormalised: x (13,), u (4,) -> (13,)."""
     def fx(xx: np.ndarray) -> np.ndarray:
         return np.array(rate_command_dynamics(xx, u, a_ext, rate_time_constant_s), float)

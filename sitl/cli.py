@@ -49,6 +49,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--obstacles", type=int, help="pillars in a random forest (paper: 499/249/149)")
     p.add_argument("--seed", type=int, help="seed of the forest, wind noise and sensor")
     p.add_argument("--wind", type=_vector3, help="nominal disturbance n_f X,Y,Z in m/s^2, ENU")
+    p.add_argument("--physics", choices=["native", "rotorpy"],
+                   help="the physics backend (default native; rotorpy needs "
+                        "pip install '.[rotorpy]')")
+    p.add_argument("--airframe", help="with --physics rotorpy: rotorpy.vehicles airframe "
+                                      "(px4_sihsim_quadx, hummingbird, crazyflie)")
     p.add_argument("--noise", type=_nonneg, help="std of the disturbance noise w_k (m/s^2)")
     p.add_argument("--world", help="load the world from this .npz")
     p.add_argument("--save-world", help="write the world to this .npz and go on")
@@ -103,7 +108,12 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         link = dataclasses.replace(link, zenoh_connect=tuple(args.zenoh_connect))
     if args.no_multicast:
         link = dataclasses.replace(link, zenoh_multicast=False)
-    cfg = dataclasses.replace(cfg, world=world, disturbance=dist, link=link)
+    physics = cfg.physics
+    if args.physics is not None:
+        physics = dataclasses.replace(physics, backend=args.physics)
+    if args.airframe is not None:
+        physics = dataclasses.replace(physics, rotorpy_airframe=args.airframe)
+    cfg = dataclasses.replace(cfg, world=world, disturbance=dist, link=link, physics=physics)
     if args.vehicle:
         cfg = dataclasses.replace(cfg, vehicle_name=args.vehicle)
     return cfg
@@ -138,7 +148,9 @@ async def serve(cfg: SimConfig, bind: dict[str, tuple[str, int]], save_world: Op
     stopper.cancel()
     await sitl.stop()
     stats = {name: vars(s) for name, s in sitl.endpoint.stats().items()}
-    print(f"sitl: stopped; collisions {sitl.vehicle.collisions}; link stats "
+    v = sitl.vehicle
+    print(f"sitl: stopped; collisions {v.collisions}; ground contacts in flight "
+          f"{v.ground_contacts}; max tilt in flight {v.max_tilt_deg:.1f} deg; link stats "
           f"{ {n: {k: v for k, v in s.items() if k != 'by_type'} for n, s in stats.items()} }",
           flush=True)
     if crashed:

@@ -115,17 +115,18 @@ def attitude_loop(q, q_sp, par, out_w_sp):
     out_w_sp[2] = 2.0 * par[_ATT + 2] * sign * ez
 
 
+# each rotor's sign in roll, pitch and yaw torque (X layout, FLU: 0 front-left, 1 rear-left,
+# 2 rear-right, 3 front-right; rotors 0 and 2 turn one way)
+X_MIX = np.array([[1.0, -1.0, 1.0], [1.0, 1.0, -1.0], [-1.0, 1.0, 1.0], [-1.0, -1.0, -1.0]])
+
+
 @numba.njit(cache=True)
-def allocate(thrust, torque, par, out_u):
+def allocate(thrust, torque, mix, out_u):
     """The control allocator: rotor commands (4,) in 0..1 from normalised collective
-    thrust and the torque's rotor shares (3,), giving up thrust before torque when a rotor
-    saturates (PX4's desaturation without airmode)."""
-    rx, ry, rz = torque[0] / 4.0, torque[1] / 4.0, torque[2] / 4.0
-    # rotor i's share of roll, pitch, yaw (X layout, FLU; rotors 0 and 2 turn one way)
-    out_u[0] = rx - ry + rz
-    out_u[1] = rx + ry - rz
-    out_u[2] = -rx + ry + rz
-    out_u[3] = -rx - ry - rz
+    thrust and the torque's rotor shares (3,), with each rotor's signs mix (4, 3), giving
+    up thrust before torque when a rotor saturates (PX4's desaturation without airmode)."""
+    for i in range(4):
+        out_u[i] = (mix[i, 0] * torque[0] + mix[i, 1] * torque[1] + mix[i, 2] * torque[2]) / 4.0
     hi = max(max(out_u[0], out_u[1]), max(out_u[2], out_u[3]))
     lo = min(min(out_u[0], out_u[1]), min(out_u[2], out_u[3]))
     t = thrust
@@ -188,6 +189,32 @@ def _deriv(s, w_cmd, a_ext, par, out):
 
 
 @numba.njit(cache=True)
+def inner_loops(s, cmd, dt, par, mix, w_cmd):
+    """The flight controller's inner loops for one physics step: rotor speed commands
+    w_cmd (4,) for command cmd (NCMD,) in state s (NXS,) (its controller part updated)."""
+    w_sp, torque, u = np.empty(3), np.empty(3), np.empty(4)
+    if cmd[8] > 0.5:
+        for i in range(3):
+            w_sp[i] = cmd[4 + i]
+    else:
+        attitude_loop(s[6:10], cmd[0:4], par, w_sp)
+    for i in range(3):
+        w_sp[i] = min(max(w_sp[i], -par[_RMAX + i]), par[_RMAX + i])
+    if cmd[9] > 0.5:
+        rate_loop(w_sp, s[10:13], s[_INT:NXS], dt, par, torque)
+        for i in range(3):
+            torque[i] *= par[_SCALE + i]        # torque -> each rotor's share
+        allocate(min(max(cmd[7], 0.0), 1.0), torque, mix, u)
+        for i in range(4):
+            w_cmd[i] = par[_WMAX] * math.sqrt(u[i])   # THR_MDL_FAC = 1: thrust ~ u
+    else:
+        for i in range(9):
+            s[_INT + i] = 0.0
+        for i in range(4):
+            w_cmd[i] = 0.0
+
+
+@numba.njit(cache=True)
 def advance_native(xs, cmd, a_ext, par):
     """Run len(a_ext) physics steps with cmd (NCMD,) held; xs (NXS,), a_ext (n, 3).
     Returns the state after every step, (n, NXS)."""
@@ -195,30 +222,11 @@ def advance_native(xs, cmd, a_ext, par):
     out = np.empty((n, NXS))
     s = xs.copy()
     dt = par[_DT]
-    w_sp, torque, u, w_cmd = np.empty(3), np.empty(3), np.empty(4), np.empty(4)
+    w_cmd = np.empty(4)
     k1, k2, k3, k4, tmp = (np.empty(17), np.empty(17), np.empty(17), np.empty(17),
                            np.empty(17))
     for step in range(n):
-        armed = cmd[9] > 0.5
-        if cmd[8] > 0.5:
-            for i in range(3):
-                w_sp[i] = cmd[4 + i]
-        else:
-            attitude_loop(s[6:10], cmd[0:4], par, w_sp)
-        for i in range(3):
-            w_sp[i] = min(max(w_sp[i], -par[_RMAX + i]), par[_RMAX + i])
-        if armed:
-            rate_loop(w_sp, s[10:13], s[_INT:NXS], dt, par, torque)
-            for i in range(3):
-                torque[i] *= par[_SCALE + i]        # torque -> each rotor's share
-            allocate(min(max(cmd[7], 0.0), 1.0), torque, par, u)
-            for i in range(4):
-                w_cmd[i] = par[_WMAX] * math.sqrt(u[i])   # THR_MDL_FAC = 1: thrust ~ u
-        else:
-            for i in range(9):
-                s[_INT + i] = 0.0
-            for i in range(4):
-                w_cmd[i] = 0.0
+        inner_loops(s, cmd, dt, par, X_MIX, w_cmd)
         if par[_TAU_M] <= 0.0:
             for i in range(4):
                 s[13 + i] = w_cmd[i]

@@ -18,6 +18,7 @@ import argparse
 import json
 import math
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -191,7 +192,7 @@ class Loopback:
 
     def start_sitl(self) -> None:
         cmd = [sys.executable, "-m", "sitl", "--obstacles", str(self.obstacles), "--seed",
-               str(self.seed), "--wind", self.wind, "--gcs", f"127.0.0.1:{self.gcs_port}",
+               str(self.seed), f"--wind={self.wind}", "--gcs", f"127.0.0.1:{self.gcs_port}",
                "--bind-gcs", "127.0.0.1:0", "--bind-onboard", "127.0.0.1:0",
                "--save-world", str(self.world_file), "--no-multicast",
                "--zenoh-connect", self.zenoh_endpoint, "--log-level", "WARNING",
@@ -245,6 +246,18 @@ class Loopback:
             stop_process(self.sitl)
         return json.loads(self.stats_file.read_text()) if self.stats_file.exists() else {}
 
+    def vehicle_report(self) -> dict:
+        """What the SITL said of the vehicle when it stopped: collisions, ground contacts in
+        flight and the largest tilt while airborne (None where it said nothing)."""
+        found = {"collisions": None, "ground_contacts": None, "max_tilt_deg": None}
+        for line in self.sitl_lines:
+            m = re.search(r"collisions (\d+); ground contacts in flight (\d+); max tilt in "
+                          r"flight ([\d.]+) deg", line)
+            if m:
+                found = {"collisions": int(m[1]), "ground_contacts": int(m[2]),
+                         "max_tilt_deg": float(m[3])}
+        return found
+
     def __enter__(self) -> "Loopback":
         return self.start()
 
@@ -274,8 +287,10 @@ def _settings_from(items: Sequence[str]) -> dict:
 
 def fly(args: argparse.Namespace, seed: int, workdir: Path) -> dict:
     """One loop-back flight; returns its summary."""
+    sitl_args = ["--physics", args.physics] + (
+        ["--airframe", args.airframe] if args.physics == "rotorpy" else [])
     rig = Loopback(workdir, seed, args.obstacles, args.wind, args.serial, args.prior_map,
-                   args.model, service_settings=_settings_from(args.set))
+                   args.model, service_settings=_settings_from(args.set), sitl_args=sitl_args)
     listener = None
     rig.start()
     try:
@@ -314,13 +329,19 @@ def fly(args: argparse.Namespace, seed: int, workdir: Path) -> dict:
         if listener is not None:
             listener.close()
         stats = rig.stop()
+    vehicle = rig.vehicle_report()
     t = np.array([tt for tt, _ in gs.track]) - t_goal
     track = np.array([p for _, p in gs.track])
     flown = track[(t >= 0) & (t <= t_arrive - t_goal)] if len(track) else track
     clearance = float(world.signed_distance(track).min()) - RADIUS_M \
         if len(world.boxes) and len(track) else math.inf
     summary = {
-        "success": bool(arrived and landed and clearance > 0),
+        "success": bool(arrived and landed and clearance > 0 and vehicle["collisions"] == 0
+                        and vehicle["ground_contacts"] == 0),
+        "physics": args.physics,
+        "airframe": args.airframe if args.physics == "rotorpy" else None,
+        "max_tilt_deg": vehicle["max_tilt_deg"], "ground_contacts": vehicle["ground_contacts"],
+        "collisions": vehicle["collisions"],
         "seed": seed, "obstacles": args.obstacles, "wind_mps2": args.wind,
         "link": "serial (pty, 921600 baud)" if args.serial else "udp",
         "mpc_model": args.model, "map": "prior + sensed" if args.prior_map else "sensed",
@@ -397,7 +418,8 @@ def _plot(path: str, world, t: np.ndarray, track: np.ndarray, routes: list, goal
     plt.close(fig)
 
 
-KEYS = ("success", "link", "map", "flight_time_s", "path_length_m", "mean_error_m",
+KEYS = ("success", "physics", "link", "map", "flight_time_s", "path_length_m",
+        "max_tilt_deg", "ground_contacts", "collisions", "mean_error_m",
         "max_error_m", "min_clearance_m", "solve_ms_median", "solve_ms_p99", "plan_ms_median",
         "setpoint_jitter_p99_ms", "latency_p99_ms", "cpu_percent", "max_rss_mb",
         "missed_deadlines", "plot")
@@ -417,6 +439,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--wind", default="0,2,0", help="nominal disturbance X,Y,Z m/s^2, ENU")
     p.add_argument("--flights", type=int, default=1, help="flights, seeds seed, seed+1, ...")
+    p.add_argument("--physics", default="native", choices=["native", "rotorpy"],
+                   help="the SITL's physics (rotorpy: pip install -e '.[rotorpy]')")
+    p.add_argument("--airframe", default="px4_sihsim_quadx",
+                   help="with --physics rotorpy: the rotorpy.vehicles airframe")
     p.add_argument("--serial", action="store_true",
                    help="fly over a pseudo-terminal UART at 921600 baud instead of UDP")
     p.add_argument("--prior-map", action="store_true",

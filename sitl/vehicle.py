@@ -89,6 +89,9 @@ class SimVehicle:
         self.frames: deque[DepthFrame] = deque(maxlen=4)
         self.collisions = 0
         self.in_collision = False
+        self.ground_contacts = 0         # touch-downs that were not landings (see _check_flight)
+        self.max_tilt_deg = 0.0          # while airborne
+        self._airborne = False
         self.min_clearance_m = np.inf
         self._n_chunk = max(1, int(round(config.physics.rate_hz / OUTER_RATE_HZ)))
         self._n_held = max(1, int(round(config.physics.rate_hz / HELD_RATE_HZ)))
@@ -135,6 +138,7 @@ class SimVehicle:
             a_ext = self.disturbance.sample(self.t_s, dt, n)
             states = self.physics.advance(self.xs, cmd, a_ext)
             self._check_collision(states)
+            self._check_flight(states)
             self.xs = states[-1]
             self.a_ext_W_mps2 = a_ext[-1]
             self.t_s += n * dt
@@ -148,6 +152,28 @@ class SimVehicle:
         pts = self.sensor.scan(self.xs[0:3], self.xs[6:10], self._rng_sensor)
         self.frames.append(DepthFrame(self.t_s, self.xs[0:3].copy(), self.xs[6:10].copy(),
                                       pts))
+
+    def _check_flight(self, states: np.ndarray) -> None:
+        """Count ground contacts in flight (the vehicle, once above 0.3 m, back on the ground
+        other than in LAND or at landing speed) and the largest tilt while airborne."""
+        z = states[:, 2]
+        if np.any(z > 0.3):
+            self._airborne = True
+        if self._airborne:
+            q = states[:, 6:10]
+            cos_tilt = 1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2)
+            self.max_tilt_deg = max(self.max_tilt_deg, float(np.degrees(np.arccos(
+                np.clip(cos_tilt.min(), -1.0, 1.0)))))
+            down = z <= 1e-6
+            if np.any(down):
+                landing = self.autopilot.mode.name == "LAND" or \
+                    float(np.max(np.abs(states[:, 5]))) < 1.0 and cos_tilt.min() > 0.94
+                if not landing:
+                    self.ground_contacts += 1
+                    text = f"Ground contact in flight at {np.round(states[-1, 0:3], 2).tolist()}"
+                    self.autopilot.events.append((2, text))
+                    log.warning("t=%.2fs %s", self.t_s, text)
+                self._airborne = False
 
     def _check_collision(self, states: np.ndarray) -> None:
         r = self.config.vehicle.radius_m

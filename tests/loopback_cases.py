@@ -31,7 +31,7 @@ def short_goal(seed: int = SEED, obstacles: int = OBSTACLES) -> tuple[float, flo
 def flight_args(**overrides) -> argparse.Namespace:
     args = dict(obstacles=OBSTACLES, wind="0,2,0", serial=False, prior_map=False,
                 model="gp_mpc", goal=short_goal(), timeout=ARRIVAL_TIMEOUT_S, plot=None,
-                flights=1, set=[])
+                flights=1, set=[], physics="native", airframe="px4_sihsim_quadx")
     args.update(overrides)
     return argparse.Namespace(**args)
 

@@ -86,10 +86,11 @@ def test_odometry_decodes_to_the_sitl_state_and_commands_fly_offboard():
             hb = await link.next(HeartbeatEvent,
                                  lambda e: e.custom_mode == FlightMode.OFFBOARD.custom_mode)
             assert hb.armed
-            # a yaw-rate command in FLU turns the vehicle left (ENU yaw grows)
-            for _ in range(10):
-                link.transport.sendto(codec.setpoint(0.0, IDENTITY, np.array([0, 0, 0.5]), hover),
-                                      link.remote)
+            # a yaw-rate command in FLU turns the vehicle left (ENU yaw grows), lifting off
+            # (on the ground, the ground holds it); PX4's yaw rate loop takes a while
+            for _ in range(30):
+                link.transport.sendto(codec.setpoint(0.0, IDENTITY, np.array([0, 0, 0.5]),
+                                                     1.1 * hover), link.remote)
                 await asyncio.sleep(0.05)
             assert sitl.vehicle.w_B_radps[2] == pytest.approx(0.5, abs=0.1)
             link.transport.close()

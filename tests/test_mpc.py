@@ -63,7 +63,7 @@ def test_body_rates_follow_the_command_with_the_inner_loops_lag(nmpc):
     u = np.array([9.81, 1.0, 0.0, 0.0])
     for k in range(1, 5):
         x = np.asarray(f(x, u, np.zeros(3))).ravel()
-        assert x[10] == pytest.approx(1.0 - np.exp(-k * 0.05 / TAU), abs=1e-3)
+        assert x[10] == pytest.approx(1.0 - np.exp(-k * 0.05 / TAU[0]), abs=1e-3)
 
 
 def test_gp_mpc_dynamics_add_the_gp_mean():

@@ -48,7 +48,9 @@ def test_the_observer_recovers_the_wind_from_the_imu_and_the_commanded_thrust():
         sim.set_attitude_target(np.array([1.0, 0, 0, 0]), hover)
         sim.advance(sim.t_s + 0.05)
         e_f = obs.update(sim.t_s, sim.specific_force_B(), sim.q_WB, hover)
-    assert e_f == pytest.approx([0.0, 2.0, 0.0], abs=0.3)
+    # the vertical part is what the service's thrust model gets wrong about this airframe
+    thrust_error = 9.81 * (hover / sim.physics.airframe.hover_thrust - 1.0)
+    assert e_f == pytest.approx([0.0, 2.0, thrust_error], abs=0.3)
 
 
 def test_an_external_estimate_is_used_while_fresh_then_the_observer_then_none():

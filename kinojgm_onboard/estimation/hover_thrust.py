@@ -25,8 +25,8 @@ from kinojgm_onboard.config import G_MPS2, EstimationSettings
 from kinojgm_onboard.rotation import quat_to_rotmat
 
 GATE_SIGMA = 3.0            # innovations beyond this many standard deviations are not used
-MIN_THRUST = 0.1            # below this the vehicle is not flying on its thrust
-HOVER_RANGE = (0.1, 0.9)
+MIN_THRUST = 0.04           # below this the vehicle is not flying on its thrust
+HOVER_RANGE = (0.05, 0.95)       # as GPMPC.set_hover_thrust takes it
 
 
 class HoverThrustEstimator:

@@ -27,6 +27,7 @@ from kinojgm_onboard.control.mpc import GPMPC, Corridor, MPCOutput, MPCStatus
 from kinojgm_onboard.mapping.observed_space import DepthCamera, ObservedSpace
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.estimation.hover_thrust import HoverThrustEstimator
+from kinojgm_onboard.estimation.rate_response import RateResponseEstimator
 from kinojgm_onboard.model import NX
 from kinojgm_onboard.planning.corridor import safe_corridor
 from kinojgm_onboard.planning.kino_jss import KinoJSS
@@ -140,6 +141,8 @@ class Autonomy:
         self.mpc = GPMPC(config.vehicle, config.mpc, gp)
         self.hover_thrust = HoverThrustEstimator(config.vehicle.hover_thrust, config.estimation) \
             if config.estimation.hover_thrust_estimate else None
+        self.rate_response = RateResponseEstimator(np.array(config.mpc.rate_time_constant_s)) \
+            if config.mpc.estimate_rate_time_constant else None
         self.goal: Optional[np.ndarray] = None
         self.hold_W_m: Optional[np.ndarray] = None    # with no goal: hold here (None: at x)
         self._hold_where_stopping = False             # the next tick holds where x is
@@ -649,6 +652,10 @@ class Autonomy:
             out = self.mpc.step(x, ref, e_f, corridor, state_age_s)
         self.state.mpc = out
         self._t_last_tick = t_s
+        if self.rate_response is not None:
+            # the rates' response to the last tick's command: the lag the MPC predicts
+            cmd = out.w_B_radps if out.status is MPCStatus.OK else np.full(3, np.nan)
+            self.mpc.set_rate_time_constant(self.rate_response.update(t_s, x[10:13], cmd))
         return Setpoint(t_s, out.q_WB, out.thrust, out.w_B_radps, out.status.value)
 
     def step(self, t_s: float, x: np.ndarray, e_f: np.ndarray,

@@ -174,6 +174,9 @@ class MPCSettings:
                             "axis roll, pitch, yaw (command to body rate, first order): about "
                             "inertia / rate P plus the motors' lag; PX4 airframes 0.04-0.15 s "
                             "in roll and pitch, slower in yaw", lo=0.005, hi=2.0)
+    estimate_rate_time_constant: bool = setting(
+        True, "learn rate_time_constant_s in flight from the body rates' response to the "
+              "commands (estimation/rate_response.py); rate_time_constant_s is the start")
     max_rate_radps: tuple[float, float, float] = setting(
         (3.0, 3.0, 1.5), "bounds on the commanded body rates roll, pitch, yaw (FLU)", lo=0.05,
         hi=50.0)

@@ -40,6 +40,7 @@ def check_flight(summary: dict) -> None:
     assert summary["arrived"], summary["service_events"]
     assert summary["landed"], summary["service_events"]
     assert summary["min_clearance_m"] > 0.0          # never touched a pillar
+    assert summary["ground_contacts"] == 0, summary["service_events"]
     assert summary["land_ack"] == mavlink.MAV_RESULT_ACCEPTED
     assert summary["mean_error_m"] < 0.5
     assert summary["success"]

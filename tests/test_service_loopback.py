@@ -33,6 +33,19 @@ def test_the_loopback_flight_over_a_serial_link(tmp_path):
     check_flight(summary)
 
 
+def test_a_rotorpy_airframe_flies_through_the_forest_on_the_sensed_map_and_arrives_clean(
+        tmp_path):
+    """The service unchanged (the default config: the vehicle it is told is not this one)
+    against RotorPy's PX4 SIH airframe (its own inertia, 2.5x the service's guess in
+    roll, rotor aerodynamics, a slow PX4 rate loop): arrives, lands, touches nothing,
+    never tips past 45 degrees."""
+    summary = fly(flight_args(physics="rotorpy"), SEED, tmp_path)
+    assert summary["physics"] == "rotorpy"
+    check_flight(summary)
+    assert summary["ground_contacts"] == 0 and summary["collisions"] == 0
+    assert summary["max_tilt_deg"] <= 45.0
+
+
 def service_ground_station(rig: Loopback) -> GroundStation:
     """A ground station on the SITL's GCS link that has heard the service's heartbeat."""
     gs = GroundStation(rig.gcs_port)

@@ -132,6 +132,7 @@ class GPMPC:
         self.gp_parameters = (self.gp.parameters(self.gp_inducing) if self.gp is not None
                               else np.zeros(0))
         self.hover_thrust = vehicle.hover_thrust          # normalised; set_hover_thrust()
+        self.rate_time_constant_s = np.array(settings.rate_time_constant_s, float)  # (3,)
         self._build()
         self._w: Optional[np.ndarray] = None       # the last solution
         self._prepared = False                     # prepare() filled the QP's buffers
@@ -140,21 +141,33 @@ class GPMPC:
 
     # ------------------------------------------------------------ building
     def discrete_dynamics(self) -> ca.Function:
+        """Eq. 3 with the current rate time constants: f_disc(x, u, e_f[, gp]) -> x_next."""
+        F = self._stage_dynamics()
+        x, u, e_f = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("e_f", 3)
+        env = ca.vertcat(e_f, ca.DM(self.rate_time_constant_s))
+        if self.gp is None:
+            return ca.Function("f_disc", [x, u, e_f], [F(x, u, env)])
+        theta = ca.SX.sym("gp", len(self.gp_parameters))
+        return ca.Function("f_disc", [x, u, e_f, theta], [F(x, u, env, theta)])
+
+    def _stage_dynamics(self) -> ca.Function:
         """Eq. 3: x_{k+1} = f_RK4(x_k, u_k, e_f) + B_d g(v_k).
 
         f_RK4 is Eq. 2 (with e_f unless the model is nominal); g is the GP's mean residual
         acceleration at the stage's velocity, entering position and velocity through
         B_d = [Ts^2 / 2 I; Ts I; 0] (held over the interval, as in Eq. 3). Inputs x, u,
-        e_f and, for gp_mpc, the GP's numbers (``gp_parameters``).
+        env = [e_f (3), the rate time constants (3)] (parameters, so an estimate moves
+        them without a recompile) and, for gp_mpc, the GP's numbers (``gp_parameters``).
         """
         s = self.s
         x = ca.SX.sym("x", NX)
         u = ca.SX.sym("u", NU)
-        e_f = ca.SX.sym("e_f", 3)
-        a = e_f if s.model in ("gp_mpc", "nmpc") else ca.SX.zeros(3)
+        env = ca.SX.sym("env", 6)
+        a = env[0:3] if s.model in ("gp_mpc", "nmpc") else ca.SX.zeros(3)
+        tau = [env[3], env[4], env[5]]
 
         def f(xx):
-            return ca.vertcat(*rate_command_dynamics(xx, u, a, s.rate_time_constant_s))
+            return ca.vertcat(*rate_command_dynamics(xx, u, a, tau))
 
         h = s.dt_s
         k1 = f(x)
@@ -163,15 +176,15 @@ class GPMPC:
         k4 = f(x + h * k3)
         x_next = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         if self.gp is None:
-            return ca.Function("f_disc", [x, u, e_f], [x_next])
+            return ca.Function("f_stage", [x, u, env], [x_next])
         theta = ca.SX.sym("gp", len(self.gp_parameters))
         g = GPResidual.casadi_mean_of(x[3:6], theta, self.gp_inducing)
         x_next = x_next + ca.vertcat(0.5 * h * h * g, h * g, ca.SX.zeros(NX - 6))
-        return ca.Function("f_disc", [x, u, e_f, theta], [x_next])
+        return ca.Function("f_stage", [x, u, env, theta], [x_next])
 
     def _build(self) -> None:
         s, N, K = self.s, self.N, self.K
-        F = self.discrete_dynamics()
+        F = self._stage_dynamics()
         nu = NU + 1                                   # per stage: a_c, w_cmd (3), slack
         nz = NX + nu
         self.nw, self._nz = N * nz + NX, nz
@@ -179,7 +192,7 @@ class GPMPC:
         # one stage of Eq. 3, linearised (Gauss-Newton: the dynamics' Jacobians), as one
         # function mapped over the horizon: small C, the same loop acados runs
         x, xn = ca.SX.sym("x", NX), ca.SX.sym("xn", NX)
-        u, e_f = ca.SX.sym("u", nu), ca.SX.sym("e_f", 3)
+        u, e_f = ca.SX.sym("u", nu), ca.SX.sym("env", 6)
         theta = ca.SX.sym("gp", n_gp)
         stage = [e_f, theta] if self.gp is not None else [e_f]
         f = F(x, u[:NU], *stage)
@@ -193,15 +206,16 @@ class GPMPC:
         # the parameters, in three groups by how often they change: the reference and e_f
         # and a_max (every tick), the corridor (with the route), the GP's numbers (refits)
         w = ca.MX.sym("w", self.nw)
-        p_tick = ca.MX.sym("p_tick", NX * (N + 1) + 4)
+        p_tick = ca.MX.sym("p_tick", NX * (N + 1) + 7)
         p_corr = ca.MX.sym("p_corr", 4 * K * (N + 1))
         p_gp = ca.MX.sym("p_gp", n_gp)
         W = ca.reshape(w[:N * nz], nz, N)
         X, U, x_N = W[:NX, :], W[NX:, :], w[N * nz:]
         X_next = ca.horzcat(X[:, 1:], x_N)
         xref = ca.reshape(p_tick[:NX * (N + 1)], NX, N + 1)
-        e_f_mx = p_tick[NX * (N + 1):NX * (N + 1) + 3]
-        a_max = p_tick[NX * (N + 1) + 3]
+        o = NX * (N + 1)
+        e_f_mx = ca.vertcat(p_tick[o:o + 3], p_tick[o + 4:o + 7])      # e_f, rate taus
+        a_max = p_tick[o + 3]
         stage_mx = [e_f_mx, p_gp] if self.gp is not None else [e_f_mx]
         A, B, b = lin_n(X, U, X_next, *stage_mx)
         # the cost's Gauss-Newton Hessian is constant and diagonal (set once, below); its
@@ -252,7 +266,7 @@ class GPMPC:
         self._w0 = np.zeros(self.nw)                  # the linearisation point
         self._w_try = np.zeros(self.nw)               # a candidate w0 + dw
         self._dw = np.zeros(self.nw)
-        self._p = [np.zeros(NX * (N + 1) + 4), np.zeros(4 * K * (N + 1))] + \
+        self._p = [np.zeros(NX * (N + 1) + 7), np.zeros(4 * K * (N + 1))] + \
             ([self.gp_parameters] if self.gp is not None else [])   # set_gp writes it
         self._defect_out = np.zeros(1)
         ubu_free = np.zeros((N + 1, nu), bool)
@@ -291,13 +305,15 @@ class GPMPC:
         """The same OCP as an NLP, for IPOPT (the benchmark's converged reference): the
         solver, the bounds on w (nw,) and the mask (n_g,) of the equality rows."""
         s, N, K, nz = self.s, self.N, self.K, self._nz
-        F = self.discrete_dynamics()
+        F = self._stage_dynamics()
         w = ca.SX.sym("w", self.nw)
-        p_tick = ca.SX.sym("p_tick", NX * (N + 1) + 4)
+        p_tick = ca.SX.sym("p_tick", NX * (N + 1) + 7)
         p_corr = ca.SX.sym("p_corr", 4 * K * (N + 1))
         p_gp = ca.SX.sym("p_gp", len(self.gp_parameters))
         xref = ca.reshape(p_tick[:NX * (N + 1)], NX, N + 1)
-        stage = [p_tick[NX * (N + 1):NX * (N + 1) + 3]] + ([p_gp] if self.gp is not None else [])
+        o = NX * (N + 1)
+        stage = [ca.vertcat(p_tick[o:o + 3], p_tick[o + 4:o + 7])] + (
+            [p_gp] if self.gp is not None else [])
         T, t_b = tilt_rows(s.max_tilt_deg)
         cA = ca.reshape(p_corr[:3 * K * (N + 1)], 3 * K, N + 1)
         cb = ca.reshape(p_corr[3 * K * (N + 1):], K, N + 1)
@@ -358,6 +374,14 @@ class GPMPC:
             raise ValueError(f"hover thrust {hover_thrust} is outside 0.05..0.95")
         self.hover_thrust = float(hover_thrust)
 
+    def set_rate_time_constant(self, tau_s: np.ndarray) -> None:
+        """The rate loop's time constants (3,) s, as estimated in flight
+        (estimation/rate_response.py); they take effect at the next prepare() or step()."""
+        tau = np.asarray(tau_s, float)
+        if tau.shape != (3,) or not np.all((tau >= 0.005) & (tau <= 2.0)):
+            raise ValueError(f"rate time constants {tau} are not three numbers in 0.005..2 s")
+        self.rate_time_constant_s = tau
+
     def set_gp(self, gp: GPResidual) -> None:
         """Swap in a refitted GP (no rebuild: its numbers are OCP parameters). It may have
         at most ``gp_inducing`` points per output."""
@@ -375,6 +399,7 @@ class GPMPC:
         self._p[0][:NX * (N + 1)] = xref.ravel()
         self._p[0][NX * (N + 1):NX * (N + 1) + 3] = e_f
         self._p[0][NX * (N + 1) + 3] = self.a_max_mps2
+        self._p[0][NX * (N + 1) + 4:] = self.rate_time_constant_s
         if corridor is self._corridor_last:          # (a Corridor's arrays are not changed)
             return
         self._corridor_last = corridor

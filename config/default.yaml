@@ -129,6 +129,8 @@ mpc:
   weight_rate_command: 0.3
   # time constants of the flight controller's closed rate loop per axis roll, pitch, yaw (command to body rate, first order): about inertia / rate P plus the motors' lag; PX4 airframes 0.04-0.15 s in roll and pitch, slower in yaw [0.005 .. 2.0]
   rate_time_constant_s: [0.08, 0.08, 0.25]
+  # learn rate_time_constant_s in flight from the body rates' response to the commands (estimation/rate_response.py); rate_time_constant_s is the start
+  estimate_rate_time_constant: true
   # bounds on the commanded body rates roll, pitch, yaw (FLU) [0.05 .. 50.0]
   max_rate_radps: [3.0, 3.0, 1.5]
   # bound on the predicted tilt (soft, with the corridor's slack) [1.0 .. 89.0]

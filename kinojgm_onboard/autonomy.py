@@ -24,10 +24,10 @@ import numpy as np
 from kinojgm_onboard.config import G_MPS2, ServiceConfig
 from kinojgm_onboard.control.gp import GPResidual
 from kinojgm_onboard.control.mpc import GPMPC, Corridor, MPCOutput, MPCStatus
-from kinojgm_onboard.mapping.observed_space import DepthCamera, ObservedSpace
-from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.estimation.hover_thrust import HoverThrustEstimator
 from kinojgm_onboard.estimation.rate_response import RateResponseEstimator
+from kinojgm_onboard.mapping.observed_space import DepthCamera, ObservedSpace
+from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.model import NX
 from kinojgm_onboard.planning.corridor import safe_corridor
 from kinojgm_onboard.planning.kino_jss import KinoJSS

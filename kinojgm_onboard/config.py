@@ -9,6 +9,7 @@ from typing import Literal, Optional
 from kinojgm_onboard.settings import load_yaml, setting
 
 G_MPS2 = 9.81  # standard gravity used throughout (paper: g_W = [0, 0, -g])
+HOVER_THRUST_RANGE = (0.05, 0.95)   # normalised hover thrusts the MPC accepts (estimated ones)
 
 
 @dataclass(frozen=True)

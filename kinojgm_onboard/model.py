@@ -79,7 +79,7 @@ def rate_command_dynamics(x: Sequence[Any], u: Sequence[Any], a_ext: Sequence[An
 
     a_c is the collective thrust per unit mass (m/s^2) along body z, so the mass and the
     rotors' size drop out (the flight controller's thrust scale is estimated online,
-    estimation/thrust_gain.py); the body rates follow w_cmd_B with time constant
+    estimation/hover_thrust.py); the body rates follow w_cmd_B with time constant
     rate_time_constant_s (3,) per axis, the closed rate loop of the flight controller.
     """
     _, _, _, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = (x[i] for i in range(NX))

@@ -149,10 +149,9 @@ def _deriv(s, w_cmd, a_ext, par, out):
     qw, qx, qy, qz = s[6], s[7], s[8], s[9]
     wx, wy, wz = s[10], s[11], s[12]
     kf, km, arm = par[_KF], par[_KM], par[_ARM] / math.sqrt(2.0)
-    T = np.empty(4)
-    for i in range(4):
-        T[i] = kf * s[13 + i] * s[13 + i]
-    c = (T[0] + T[1] + T[2] + T[3]) / par[_M]
+    t0, t1 = kf * s[13] * s[13], kf * s[14] * s[14]         # rotor thrusts (no allocation:
+    t2, t3 = kf * s[15] * s[15], kf * s[16] * s[16]         # four RK4 stages a step)
+    c = (t0 + t1 + t2 + t3) / par[_M]
     # R_WB columns
     r00 = 1 - 2 * (qy * qy + qz * qz)
     r01 = 2 * (qx * qy - qw * qz)
@@ -177,9 +176,9 @@ def _deriv(s, w_cmd, a_ext, par, out):
     out[8] = 0.5 * (qw * wy - qx * wz + qz * wx)
     out[9] = 0.5 * (qw * wz + qx * wy - qy * wx)
     jx, jy, jz = par[_JX], par[_JY], par[_JZ]
-    tx = arm * (T[0] + T[1] - T[2] - T[3])
-    ty = arm * (-T[0] + T[1] + T[2] - T[3])
-    tz = km * (T[0] - T[1] + T[2] - T[3])
+    tx = arm * (t0 + t1 - t2 - t3)
+    ty = arm * (-t0 + t1 + t2 - t3)
+    tz = km * (t0 - t1 + t2 - t3)
     out[10] = (tx - (jz - jy) * wy * wz) / jx
     out[11] = (ty - (jx - jz) * wz * wx) / jy
     out[12] = (tz - (jy - jx) * wx * wy) / jz

@@ -18,7 +18,7 @@ from typing import Optional
 import numpy as np
 
 from sitl.autopilot import (MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE,
-                            AttitudeSetpoint, PositionSetpoint, Px4Autopilot)
+                            AttitudeSetpoint, FlightMode, PositionSetpoint, Px4Autopilot)
 from sitl.config import SimConfig
 from sitl.depth_sensor import DepthSensor
 from sitl.disturbance import Disturbance, force_estimate
@@ -166,7 +166,7 @@ class SimVehicle:
                 np.clip(cos_tilt.min(), -1.0, 1.0)))))
             down = z <= 1e-6
             if np.any(down):
-                landing = self.autopilot.mode.name == "LAND" or \
+                landing = self.autopilot.mode is FlightMode.LAND or \
                     float(np.max(np.abs(states[:, 5]))) < 1.0 and cos_tilt.min() > 0.94
                 if not landing:
                     self.ground_contacts += 1

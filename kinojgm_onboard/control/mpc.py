@@ -8,7 +8,8 @@ Optimal control problem, N intervals of Ts (multiple shooting), u_k = [a_c, w_cm
        a_min <= a_c <= a_max, |w_cmd| <= w_max      thrust (a_max from the estimated
                                                     thrust scale) and rate bounds
        A_k p_k <= b_k + s_k,  s_k >= 0              the safe corridor (Eq. 7), soft
-       tilt_k <= max_tilt + s_k                     the tilt bound, soft, linearised
+       T [qx, qy]_k <= t + s_k                      the tilt bound (an octagon, linear in
+                                                    the state: tilt_rows), soft
 The model f is Eq. 1's kinematics with the flight controller's rate loop as a first-order
 response (model.rate_command_dynamics): the setpoint the service sends is u_0 itself,
 body rates and a thrust the rate loop follows, which is what PX4's OFFBOARD and
@@ -39,7 +40,7 @@ from typing import TYPE_CHECKING, Optional
 import casadi as ca
 import numpy as np
 
-from kinojgm_onboard.config import G_MPS2, MPCSettings, VehicleParams
+from kinojgm_onboard.config import G_MPS2, HOVER_THRUST_RANGE, MPCSettings, VehicleParams
 from kinojgm_onboard.control.gp import GPResidual
 from kinojgm_onboard.control.hpipm import STATUS, HpipmOcpQp, OcpQpDims
 from kinojgm_onboard.control.native_call import InterpretedCall, NativeCall
@@ -192,14 +193,14 @@ class GPMPC:
         # one stage of Eq. 3, linearised (Gauss-Newton: the dynamics' Jacobians), as one
         # function mapped over the horizon: small C, the same loop acados runs
         x, xn = ca.SX.sym("x", NX), ca.SX.sym("xn", NX)
-        u, e_f = ca.SX.sym("u", nu), ca.SX.sym("env", 6)
+        u, env = ca.SX.sym("u", nu), ca.SX.sym("env", 6)
         theta = ca.SX.sym("gp", n_gp)
-        stage = [e_f, theta] if self.gp is not None else [e_f]
+        stage = [env, theta] if self.gp is not None else [env]
         f = F(x, u[:NU], *stage)
         lin = ca.Function("stage_lin", [x, u, xn, *stage], [
             ca.densify(ca.jacobian(f, x)), ca.densify(ca.jacobian(f, u)), f - xn])
         gap = ca.Function("stage_gap", [x, u, xn, *stage], [f - xn])
-        shared = list(range(3, 3 + len(stage)))          # e_f and the GP: one per horizon
+        shared = list(range(3, 3 + len(stage)))          # env and the GP: one per horizon
         lin_n = lin.map("stage_lin_n", "serial", N, shared, [])
         gap_n = gap.map("stage_gap_n", "serial", N, shared, [])
         # the decision vector w = [x_0, u_0, s_0, ..., x_{N-1}, u_{N-1}, s_{N-1}, x_N] and
@@ -214,9 +215,9 @@ class GPMPC:
         X_next = ca.horzcat(X[:, 1:], x_N)
         xref = ca.reshape(p_tick[:NX * (N + 1)], NX, N + 1)
         o = NX * (N + 1)
-        e_f_mx = ca.vertcat(p_tick[o:o + 3], p_tick[o + 4:o + 7])      # e_f, rate taus
+        env_mx = ca.vertcat(p_tick[o:o + 3], p_tick[o + 4:o + 7])      # e_f, rate taus
         a_max = p_tick[o + 3]
-        stage_mx = [e_f_mx, p_gp] if self.gp is not None else [e_f_mx]
+        stage_mx = [env_mx, p_gp] if self.gp is not None else [env_mx]
         A, B, b = lin_n(X, U, X_next, *stage_mx)
         # the cost's Gauss-Newton Hessian is constant and diagonal (set once, below); its
         # gradient at w:  Q (x_k - xref_k), R (u_k - u_hover), rho + rho s_k / 100, with
@@ -368,10 +369,11 @@ class GPMPC:
 
     def set_hover_thrust(self, hover_thrust: float) -> None:
         """The flight controller's normalised thrust at hover, as estimated in flight
-        (estimation/thrust_gain.py): it scales the thrust setpoint and its bound. Takes
+        (estimation/hover_thrust.py): it scales the thrust setpoint and its bound. Takes
         effect at the next prepare() or step()."""
-        if not 0.05 <= hover_thrust <= 0.95:
-            raise ValueError(f"hover thrust {hover_thrust} is outside 0.05..0.95")
+        lo, hi = HOVER_THRUST_RANGE
+        if not lo <= hover_thrust <= hi:
+            raise ValueError(f"hover thrust {hover_thrust} is outside {lo}..{hi}")
         self.hover_thrust = float(hover_thrust)
 
     def set_rate_time_constant(self, tau_s: np.ndarray) -> None:
@@ -380,7 +382,7 @@ class GPMPC:
         tau = np.asarray(tau_s, float)
         if tau.shape != (3,) or not np.all((tau >= 0.005) & (tau <= 2.0)):
             raise ValueError(f"rate time constants {tau} are not three numbers in 0.005..2 s")
-        self.rate_time_constant_s = tau
+        self.rate_time_constant_s = tau.copy()
 
     def set_gp(self, gp: GPResidual) -> None:
         """Swap in a refitted GP (no rebuild: its numbers are OCP parameters). It may have
@@ -461,13 +463,9 @@ class GPMPC:
         self._w0[:] = self._shifted() if self._w is not None else \
             self.initial_guess(np.asarray(x_pred, float), xref)
         self._w0[:NX] = x_pred
-        self._linearise()                    # the Gauss-Newton QP at w0, into HPIPM's buffers
+        self._calls["ocp_qp"]()              # the Gauss-Newton QP at w0, into HPIPM's buffers
         self._prepared = True
         return ""
-
-    def _linearise(self) -> None:
-        """The QP data at w0 into HPIPM's buffers."""
-        self._calls["ocp_qp"]()
 
     @property
     def is_prepared(self) -> bool:
@@ -490,7 +488,7 @@ class GPMPC:
         if why and not np.array_equal(self._w0[:NX], x_hat):
             # linearised at a predicted state too far from the measured one: once more at it
             self._w0[:NX] = x_hat
-            self._linearise()
+            self._calls["ocp_qp"]()
             why = self._sqp_step(x_hat)
         if why:
             return self._fallback(MPCStatus.SHIFTED, why)

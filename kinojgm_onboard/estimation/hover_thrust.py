@@ -21,12 +21,11 @@ from typing import Optional
 
 import numpy as np
 
-from kinojgm_onboard.config import G_MPS2, EstimationSettings
+from kinojgm_onboard.config import G_MPS2, HOVER_THRUST_RANGE, EstimationSettings
 from kinojgm_onboard.rotation import quat_to_rotmat
 
 GATE_SIGMA = 3.0            # innovations beyond this many standard deviations are not used
 MIN_THRUST = 0.04           # below this the vehicle is not flying on its thrust
-HOVER_RANGE = (0.05, 0.95)       # as GPMPC.set_hover_thrust takes it
 
 
 class HoverThrustEstimator:
@@ -73,6 +72,7 @@ class HoverThrustEstimator:
             self.rejected += 1
             return h
         gain = self.var * H / S
-        self.hover_thrust = min(max(h + gain * innovation, HOVER_RANGE[0]), HOVER_RANGE[1])
+        self.hover_thrust = min(max(h + gain * innovation, HOVER_THRUST_RANGE[0]),
+                                HOVER_THRUST_RANGE[1])
         self.var = max((1.0 - gain * H) * self.var, 1e-8)
         return self.hover_thrust

@@ -72,7 +72,7 @@ def _sim(wind, noise, seed) -> SimVehicle:
     return v
 
 
-def fly(mpc: GPMPC, vehicle: VehicleParams, speed: float, seconds: float,
+def fly(mpc: GPMPC, speed: float, seconds: float,
         wind, noise, seed: int, buffer: Optional[ResidualBuffer] = None,
         bar: Optional[tqdm] = None, split: bool = False) -> dict:
     """Fly a figure-eight of peak speed ``speed`` for ``seconds`` through the stepping SITL.
@@ -102,9 +102,8 @@ def fly(mpc: GPMPC, vehicle: VehicleParams, speed: float, seconds: float,
         sim.set_attitude_target(out.q_WB, out.thrust, w_B_radps=out.w_B_radps)
         v0 = sim.v_W_mps.copy()
         sim.advance(sim.t_s + dt)
-        if buffer is not None:        # residual: measured minus Eq. 1's prediction
-            thrust_N = out.thrust * 4 * sim.physics.airframe.rotor_thrust_max_N
-            a_model = quat_to_rotmat(x_hat[6:10])[:, 2] * thrust_N / vehicle.mass_kg \
+        if buffer is not None:        # residual: measured minus the MPC's own prediction
+            a_model = quat_to_rotmat(x_hat[6:10])[:, 2] * out.u_first[0] \
                 - [0, 0, G_MPS2] + e_f
             buffer.add(v0[None], ((sim.v_W_mps - v0) / dt - a_model)[None])
         log["t"].append(sim.t_s)
@@ -136,7 +135,7 @@ def train_gp(vehicle: VehicleParams, quick: bool, seed: int, wind=(0.0, 2.0, 0.0
     nmpc = nmpc or GPMPC(vehicle, MPCSettings(model="nmpc"))
     buffer = ResidualBuffer(cell_mps=0.2)
     for i, speed in enumerate(speeds):
-        fly(nmpc, vehicle, speed, TRAIN_S_QUICK if quick else TRAIN_S, wind, noise,
+        fly(nmpc, speed, TRAIN_S_QUICK if quick else TRAIN_S, wind, noise,
             seed + 10 + i, buffer, bar)
     Z, Y = buffer.data()
     gp = GPResidual.fit(Z, Y, inducing=20, rng=np.random.default_rng(seed),
@@ -179,8 +178,8 @@ def run(quick: bool, seed: int, settings: MPCSettings = MPCSettings(),
         flights = {}
         for name, mpc in (("gp_mpc", gpmpc), ("nmpc", nmpc),
                           ("nominal", controller("nominal"))):
-            flights[name] = fly(mpc, vehicle, 3.0, eval_s, wind, noise, seed + 1, None, bar)
-        flights["gp_mpc_split"] = fly(gpmpc, vehicle, 3.0, eval_s, wind, noise, seed + 1, None,
+            flights[name] = fly(mpc, 3.0, eval_s, wind, noise, seed + 1, None, bar)
+        flights["gp_mpc_split"] = fly(gpmpc, 3.0, eval_s, wind, noise, seed + 1, None,
                                       bar, split=True)
     ipopt_ms = []
     ticks = flights["gp_mpc"]["tick_ms"]

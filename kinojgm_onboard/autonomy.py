@@ -23,9 +23,8 @@ import numpy as np
 
 from kinojgm_onboard.config import G_MPS2, ServiceConfig
 from kinojgm_onboard.control.gp import GPResidual
+from kinojgm_onboard.control.in_flight import InFlightModel
 from kinojgm_onboard.control.mpc import GPMPC, Corridor, MPCOutput, MPCStatus
-from kinojgm_onboard.estimation.hover_thrust import HoverThrustEstimator
-from kinojgm_onboard.estimation.rate_response import RateResponseEstimator
 from kinojgm_onboard.mapping.observed_space import DepthCamera, ObservedSpace
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.model import NX
@@ -139,10 +138,7 @@ class Autonomy:
         self._unseen_refusals = 0                     # see UNSEEN_LOOKS
         self._hold_until_s = -np.inf                  # holding a point first: no search before
         self.mpc = GPMPC(config.vehicle, config.mpc, gp)
-        self.hover_thrust = HoverThrustEstimator(config.vehicle.hover_thrust, config.estimation) \
-            if config.estimation.hover_thrust_estimate else None
-        self.rate_response = RateResponseEstimator(np.array(config.mpc.rate_time_constant_s)) \
-            if config.mpc.estimate_rate_time_constant else None
+        self.learned = InFlightModel(self.mpc, config.vehicle, config.mpc, config.estimation)
         self.goal: Optional[np.ndarray] = None
         self.hold_W_m: Optional[np.ndarray] = None    # with no goal: hold here (None: at x)
         self._hold_where_stopping = False             # the next tick holds where x is
@@ -162,12 +158,9 @@ class Autonomy:
 
     def observe_imu(self, t_s: float, f_B_mps2: np.ndarray, q_WB: np.ndarray,
                     thrust_cmd: float, e_f_W_mps2: np.ndarray) -> None:
-        """An IMU sample while flying: f_B (3,) FLU specific force, q_WB (4,), the thrust
-        being commanded, e_f (3,) ENU. It moves the hover thrust the MPC scales its thrust
-        setpoint by (estimation/hover_thrust.py)."""
-        if self.hover_thrust is not None:
-            self.mpc.set_hover_thrust(self.hover_thrust.update(t_s, f_B_mps2, q_WB, thrust_cmd,
-                                                               e_f_W_mps2))
+        """An IMU sample while flying (control/in_flight.py): f_B (3,) FLU specific force,
+        q_WB (4,), the thrust being commanded, e_f (3,) ENU."""
+        self.learned.observe_imu(t_s, f_B_mps2, q_WB, thrust_cmd, e_f_W_mps2)
 
     def warm_up(self, x_W_m: np.ndarray) -> None:
         """Load the compiled search and solver (cached on disk) with one search on a small
@@ -652,10 +645,7 @@ class Autonomy:
             out = self.mpc.step(x, ref, e_f, corridor, state_age_s)
         self.state.mpc = out
         self._t_last_tick = t_s
-        if self.rate_response is not None:
-            # the rates' response to the last tick's command: the lag the MPC predicts
-            cmd = out.w_B_radps if out.status is MPCStatus.OK else np.full(3, np.nan)
-            self.mpc.set_rate_time_constant(self.rate_response.update(t_s, x[10:13], cmd))
+        self.learned.after_tick(t_s, x[10:13], out)     # the lag the MPC predicts
         return Setpoint(t_s, out.q_WB, out.thrust, out.w_B_radps, out.status.value)
 
     def step(self, t_s: float, x: np.ndarray, e_f: np.ndarray,

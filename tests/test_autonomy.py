@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from kinojgm_onboard.autonomy import Autonomy, PlanRequest
-from kinojgm_onboard.bench.flights import advance_with_imu
+from kinojgm_onboard.bench.mpc import advance_with_imu
 from kinojgm_onboard.config import ServiceConfig
 from kinojgm_onboard.mapping.observed_space import ObservedSpace
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
@@ -63,7 +63,7 @@ def test_kinojgm_flies_through_a_forest_in_wind_to_the_goal(rhythm):
         sim.set_attitude_target(setpoint.q_WB, setpoint.thrust, w_B_radps=setpoint.w_B_radps)
         if rhythm == "prepared":
             prepared += auto.prepare(sim.t_s + 0.05, e_f)
-        advance_with_imu(sim, auto, setpoint.thrust, e_f)
+        advance_with_imu(sim, auto.learned, setpoint.thrust, e_f, 0.05)
         if np.linalg.norm(sim.p_W_m - GOAL) < 0.3 and np.linalg.norm(sim.v_W_mps) < 0.3:
             arrived = True
             break
@@ -81,7 +81,7 @@ def test_without_a_route_the_vehicle_holds_and_failed_plans_are_rate_limited():
     for _ in range(40):
         sp = auto.step(sim.t_s, sim.xs[:13].copy(), np.zeros(3))
         sim.set_attitude_target(sp.q_WB, sp.thrust, w_B_radps=sp.w_B_radps)
-        advance_with_imu(sim, auto, sp.thrust, np.zeros(3))
+        advance_with_imu(sim, auto.learned, sp.thrust, np.zeros(3), 0.05)
     assert np.linalg.norm(sim.p_W_m - start) < 0.2
     assert auto.state.route is None and "outside the map" in auto.state.last_plan_status
     assert auto.state.plans <= 5                       # 2 s of ticks, one try per 0.5 s
@@ -147,7 +147,7 @@ def _fly(sim: SimVehicle, auto: Autonomy, ticks: int, plan: bool = True) -> list
         tick = auto.step if plan else auto.control
         sp = tick(sim.t_s, sim.xs[:13].copy(), np.zeros(3))
         sim.set_attitude_target(sp.q_WB, sp.thrust, w_B_radps=sp.w_B_radps)
-        advance_with_imu(sim, auto, sp.thrust, np.zeros(3))
+        advance_with_imu(sim, auto.learned, sp.thrust, np.zeros(3), 0.05)
         speeds.append(float(np.linalg.norm(sim.v_W_mps)))
     return speeds
 

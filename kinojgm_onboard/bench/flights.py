@@ -33,7 +33,7 @@ import numpy as np
 from tqdm import tqdm
 
 from kinojgm_onboard.autonomy import Autonomy
-from kinojgm_onboard.bench.mpc import train_gp
+from kinojgm_onboard.bench.mpc import advance_with_imu, train_gp
 from kinojgm_onboard.bench.report import format_table, write_json
 from kinojgm_onboard.bench.routes import with_overrides
 from kinojgm_onboard.config import PlanningSettings, ServiceConfig, VehicleParams
@@ -49,19 +49,6 @@ METHODS = {  # name: (planner, mpc model)
 }
 DISTURBANCES = [(0.0, 2.0, 0.0), (-1.0, 2.0, 0.0)]
 TICK_S = 0.05
-IMU_PER_TICK = 5          # IMU samples per tick (100 Hz)
-
-
-def advance_with_imu(sim: SimVehicle, auto: Autonomy, thrust: float, e_f: np.ndarray,
-                     dt_s: float = TICK_S) -> None:
-    """Fly the SITL on for dt_s with the IMU read at 100 Hz into the core, as the service
-    feeds it HIGHRES_IMU (the hover thrust estimate learns from it)."""
-    n = max(1, int(round(dt_s / TICK_S * IMU_PER_TICK)))
-    for _ in range(n):
-        sim.advance(sim.t_s + dt_s / n)
-        auto.observe_imu(sim.t_s, sim.specific_force_B(), sim.q_WB, thrust, e_f)
-
-
 class PlanningThread:
     """The service's planning thread in simulated time: one search at a time, and its
     route installed at the first tick after the search's wall time (by ``wall_clock``)
@@ -138,7 +125,7 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
         planning_thread.tick(sim.t_s, x, e_f)
         sp = auto.control(sim.t_s, x, e_f)
         sim.set_attitude_target(sp.q_WB, sp.thrust, w_B_radps=sp.w_B_radps)
-        advance_with_imu(sim, auto, sp.thrust, e_f)
+        advance_with_imu(sim, auto.learned, sp.thrust, e_f, TICK_S)
         path.append(sim.p_W_m.copy())
         route = auto.state.route
         if route is not None:

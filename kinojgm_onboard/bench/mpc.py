@@ -33,9 +33,10 @@ import numpy as np
 from tqdm import tqdm
 
 from kinojgm_onboard.bench.report import format_table, write_json
-from kinojgm_onboard.config import G_MPS2, MPCSettings, VehicleParams
+from kinojgm_onboard.config import G_MPS2, EstimationSettings, MPCSettings, VehicleParams
 from kinojgm_onboard.compiled import SolverCache
 from kinojgm_onboard.control.gp import GPResidual, ResidualBuffer
+from kinojgm_onboard.control.in_flight import InFlightModel
 from kinojgm_onboard.control.mpc import GPMPC, MPCStatus
 from kinojgm_onboard.model import hover_state
 from kinojgm_onboard.rotation import quat_to_rotmat, thrust_to_attitude
@@ -72,6 +73,19 @@ def _sim(wind, noise, seed) -> SimVehicle:
     return v
 
 
+IMU_PER_TICK = 5          # IMU samples per 50 ms control tick (100 Hz)
+
+
+def advance_with_imu(sim: SimVehicle, learned: InFlightModel, thrust: float,
+                     e_f: np.ndarray, dt_s: float) -> None:
+    """Fly the SITL on for dt_s with the IMU read at 100 Hz into what the controller learns
+    in flight, as the service feeds it HIGHRES_IMU."""
+    n = max(1, int(round(dt_s / 0.05 * IMU_PER_TICK)))
+    for _ in range(n):
+        sim.advance(sim.t_s + dt_s / n)
+        learned.observe_imu(sim.t_s, sim.specific_force_B(), sim.q_WB, thrust, e_f)
+
+
 def fly(mpc: GPMPC, speed: float, seconds: float,
         wind, noise, seed: int, buffer: Optional[ResidualBuffer] = None,
         bar: Optional[tqdm] = None, split: bool = False) -> dict:
@@ -83,6 +97,7 @@ def fly(mpc: GPMPC, speed: float, seconds: float,
     s = mpc.s
     dt, N = s.dt_s, mpc.N
     mpc.reset()
+    learned = InFlightModel(mpc, VehicleParams(), s, EstimationSettings())   # as the service
     log = {"t": [], "p": [], "p_ref": [], "tick_ms": [], "status": []}
     t0 = sim.t_s
     t_end = t0 + seconds
@@ -94,6 +109,7 @@ def fly(mpc: GPMPC, speed: float, seconds: float,
         tick0 = time.perf_counter()
         out = mpc.feedback(x_hat) if split and mpc.is_prepared else mpc.step(x_hat, xref, e_f)
         log["tick_ms"].append((time.perf_counter() - tick0) * 1e3)
+        learned.after_tick(t, x_hat[10:13], out)
         if split and out.status is MPCStatus.OK:
             mpc.prepare(figure_eight(t + dt + dt * np.arange(N + 1), speed, e_f), e_f, None,
                         out.predicted_x[1])
@@ -101,7 +117,7 @@ def fly(mpc: GPMPC, speed: float, seconds: float,
         # command leaves less of the flight controller's own attitude loop in the way
         sim.set_attitude_target(out.q_WB, out.thrust, w_B_radps=out.w_B_radps)
         v0 = sim.v_W_mps.copy()
-        sim.advance(sim.t_s + dt)
+        advance_with_imu(sim, learned, out.thrust, e_f, dt)
         if buffer is not None:        # residual: measured minus the MPC's own prediction
             a_model = quat_to_rotmat(x_hat[6:10])[:, 2] * out.u_first[0] \
                 - [0, 0, G_MPS2] + e_f

@@ -1,0 +1,109 @@
+"""What the MPC learns in flight: the hover thrust from the IMU, the rate loop's lag from
+the body rates, both applied to the MPC (control/in_flight.py)."""
+
+import numpy as np
+import pytest
+
+from kinojgm_onboard.config import EstimationSettings, MPCSettings, VehicleParams
+from kinojgm_onboard.control.in_flight import InFlightModel
+from kinojgm_onboard.control.mpc import GPMPC
+from kinojgm_onboard.estimation.hover_thrust import HoverThrustEstimator
+from kinojgm_onboard.estimation.rate_response import RateResponseEstimator
+from sitl.config import DisturbanceSettings, PhysicsSettings, SimConfig
+from sitl.vehicle import SimVehicle
+
+
+@pytest.mark.parametrize("true_hover", [0.35, 0.62])
+def test_the_hover_thrust_estimate_finds_the_airframes_in_wind(true_hover):
+    """The SITL airframe rescaled to hover at true_hover, in a [0, 2, 0] wind it leans
+    into (tilted, so the wind lends body z a share the estimate must take out), held by a
+    plain altitude loop on the estimate; the estimate starts at the service's 0.49."""
+    sim = SimVehicle(SimConfig(
+        disturbance=DisturbanceSettings(nominal_W_mps2=(0.0, 2.0, 0.0), noise_sigma_mps2=0.2),
+        physics=PhysicsSettings(hover_thrust=true_hover)))
+    sim.hover_in_offboard(np.array([0.0, 0.0, 2.0]))
+    est = HoverThrustEstimator(VehicleParams().hover_thrust, EstimationSettings())
+    e_f = np.array([0.0, 2.0, 0.0])
+    lean = np.array([np.cos(0.1), np.sin(0.1), 0.0, 0.0])      # roll about 11 deg into it
+    for _ in range(800):                                          # 8 s at 100 Hz
+        a_z = 9.81 + 2.0 * (2.0 - sim.p_W_m[2]) - 2.0 * sim.v_W_mps[2]
+        thrust = float(np.clip(est.hover_thrust * a_z / 9.81 / np.cos(0.2), 0.05, 1.0))
+        sim.set_attitude_target(lean, thrust)
+        sim.advance(sim.t_s + 0.01)
+        est.update(sim.t_s, sim.specific_force_B(), sim.q_WB, thrust, e_f)
+    assert est.hover_thrust == pytest.approx(true_hover, abs=0.015)
+
+
+def test_bad_imu_samples_do_not_move_the_hover_thrust_estimate():
+    est = HoverThrustEstimator(0.5, EstimationSettings())
+    q = np.array([1.0, 0.0, 0.0, 0.0])
+    for t, f in [(0.0, [0, 0, 9.81]), (0.01, [0, 0, np.nan]), (0.02, [np.inf, 0, 9.81])]:
+        est.update(t, np.array(f, float), q, 0.5, np.zeros(3))
+    assert est.hover_thrust == 0.5
+    est.update(0.03, np.array([0.0, 0.0, 200.0]), q, 0.5, np.zeros(3))   # a 20 g spike
+    assert est.hover_thrust == 0.5 and est.rejected == 1
+
+
+def test_the_rate_lag_is_recovered_per_axis_from_ticks_of_held_commands():
+    """A first-order lag per axis (0.06, 0.15, 0.4 s) under random held commands at 20 Hz,
+    with gyro noise: the estimate finds each to within 10 %, and only once the commands
+    have told it enough."""
+    rng = np.random.default_rng(2)
+    tau = np.array([0.06, 0.15, 0.4])
+    est = RateResponseEstimator(np.array([0.08, 0.08, 0.25]))
+    w, dt = np.zeros(3), 0.05
+    c = rng.uniform(-1, 1, 3)
+    est.update(0.0, w, c)
+    assert not est.confident.any()
+    for k in range(1, 400):
+        w = c + (w - c) * np.exp(-dt / tau)
+        c = rng.uniform(-1, 1, 3)
+        out = est.update(k * dt, w + rng.normal(0, 0.005, 3), c)
+    assert est.confident.all()
+    assert out == pytest.approx(tau, rel=0.1)
+
+
+def _rate_step_fraction(dt_s: float) -> float:
+    """How much of a 1 rad/s roll-rate step the SITL airframe's rate loop makes in dt_s."""
+    sim = SimVehicle(SimConfig(disturbance=DisturbanceSettings(noise_sigma_mps2=0.0)))
+    sim.hover_in_offboard(np.array([0.0, 0.0, 3.0]))
+    sim.set_attitude_target(np.array([1.0, 0, 0, 0]), sim.physics.airframe.hover_thrust,
+                            w_B_radps=np.array([1.0, 0.0, 0.0]))
+    sim.advance(sim.t_s + dt_s)
+    return float(sim.w_B_radps[0])
+
+
+def test_the_rate_lag_on_the_sitl_airframe_fits_its_response_over_one_tick():
+    """Rate commands held for a tick each, flown by the SITL's PX4 rate loop (second order
+    and more): the fitted first-order lag makes in one 50 ms tick what the airframe's own
+    step response makes, which is what the MPC predicts tick to tick; a tick without an
+    MPC command breaks the sequence instead of being fitted."""
+    sim = SimVehicle(SimConfig(disturbance=DisturbanceSettings(noise_sigma_mps2=0.0)))
+    sim.hover_in_offboard(np.array([0.0, 0.0, 3.0]))
+    hover = sim.physics.airframe.hover_thrust
+    est = RateResponseEstimator(np.array([0.08, 0.08, 0.25]))
+    rng = np.random.default_rng(0)
+    for k in range(200):
+        c = np.r_[rng.uniform(-0.6, 0.6, 2), 0.0]
+        est.update(sim.t_s, sim.w_B_radps.copy(), c)
+        sim.set_attitude_target(np.array([1.0, 0, 0, 0]), hover, w_B_radps=c)
+        sim.advance(sim.t_s + 0.05)
+        if k % 10 == 0:                     # keep it near level: rates only, no drift home
+            sim.xs[6:10] = [1.0, 0.0, 0.0, 0.0]
+            est.update(sim.t_s, sim.w_B_radps.copy(), np.full(3, np.nan))
+    assert est.confident[:2].all()
+    made = 1.0 - np.exp(-0.05 / est.tau_s[:2])
+    assert made == pytest.approx(_rate_step_fraction(0.05), abs=0.05)
+
+
+def test_the_in_flight_model_feeds_the_mpc_and_a_new_flight_starts_from_the_config():
+    vehicle, s = VehicleParams(), MPCSettings(model="nmpc")
+    mpc = GPMPC(vehicle, s)
+    learned = InFlightModel(mpc, vehicle, s, EstimationSettings())
+    q = np.array([1.0, 0.0, 0.0, 0.0])
+    for k in range(300):      # hovering on 0.55 of thrust with 1 g measured: hover is 0.55
+        learned.observe_imu(k * 0.01, np.array([0.0, 0.0, 9.81]), q, 0.55, np.zeros(3))
+    assert mpc.hover_thrust == pytest.approx(0.55, abs=0.01)
+    InFlightModel(mpc, vehicle, s, EstimationSettings())
+    assert mpc.hover_thrust == vehicle.hover_thrust
+    assert mpc.rate_time_constant_s == pytest.approx(s.rate_time_constant_s)

@@ -1,10 +1,12 @@
-"""`python -m kinojgm_onboard.bench <name>`: routes (Table I), mpc (GP-MPC), flights (Table II)."""
+"""`python -m kinojgm_onboard.bench <name>`: routes (Table I), mpc (GP-MPC), flights (Table II),
+vehicles (Table II on vehicles the service is not told)."""
 
 import sys
 
-from kinojgm_onboard.bench import flights, mpc, routes
+from kinojgm_onboard.bench import flights, mpc, routes, vehicles
 
-BENCHES = {"routes": routes.main, "mpc": mpc.main, "flights": flights.main}
+BENCHES = {"routes": routes.main, "mpc": mpc.main, "flights": flights.main,
+           "vehicles": vehicles.main}
 
 
 def main() -> int:

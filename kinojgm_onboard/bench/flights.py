@@ -78,8 +78,9 @@ class PlanningThread:
 def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
            limit_s: float, margin_m: float,
            planning: Optional[PlanningSettings] = None, sensed: bool = False,
-           search_latency: bool = True) -> dict:
-    """One flight; search_latency: see PlanningThread."""
+           search_latency: bool = True, vehicle: Optional[SimConfig] = None) -> dict:
+    """One flight; search_latency: see PlanningThread; vehicle: a SimConfig whose vehicle,
+    physics and inner loop the SITL flies (default: config/sim.yaml's)."""
     planner, model = METHODS[method]
     cfg = ServiceConfig()
     planning = planning or cfg.planning
@@ -87,7 +88,8 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
         cfg, mpc=dataclasses.replace(cfg.mpc, model=model),
         planning=dataclasses.replace(planning, search=dataclasses.replace(
             planning.search, margin_m=margin_m)))
-    sim = SimVehicle(SimConfig(
+    sim = SimVehicle(dataclasses.replace(
+        vehicle or SimConfig(),
         world=WorldSettings(obstacles=obstacles, seed=seed, start_W_m=tuple(start),
                             goal_W_m=tuple(goal)),
         disturbance=DisturbanceSettings(nominal_W_mps2=tuple(disturbance),
@@ -131,14 +133,15 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
         if route is not None:
             ref = route.state_at(np.array([sim.t_s - route.t0_s]))[0][0]
             errors.append(float(np.linalg.norm(sim.p_W_m - ref)))
-        if sim.collisions:
+        if sim.collisions or sim.ground_contacts:
             break
         if np.linalg.norm(sim.p_W_m - goal) < 0.5 and np.linalg.norm(sim.v_W_mps) < 0.5:
             arrived = True
             break
     return {"method": method, "disturbance": list(disturbance), "seed": seed,
-            "success": bool(arrived and sim.collisions == 0),
+            "success": bool(arrived and sim.collisions == 0 and sim.ground_contacts == 0),
             "flight_time_s": float(sim.t_s - t0), "collisions": int(sim.collisions),
+            "ground_contacts": int(sim.ground_contacts), "max_tilt_deg": sim.max_tilt_deg,
             "mean_error_m": float(np.mean(errors)) if errors else None,
             "min_clearance_m": float(sim.min_clearance_m), "plans": auto.state.plans,
             "plan_failures": auto.state.plan_failures, "path": np.array(path),

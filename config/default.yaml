@@ -232,6 +232,25 @@ estimation:
   # low-pass time constant applied alike to the specific force and the thrust command [0.005 .. 5.0]
   hover_thrust_filter_s: 0.1
 
+# the GP residual learned in flight
+gp:
+  # collect residuals in flight and refit the GP off the control path; a refit replaces the one in use only when it predicts held-out residuals better
+  online: true
+  # time between refits [1.0 .. 3600.0]
+  refit_s: 10.0
+  # samples in the buffer before the first refit [10 .. 100000]
+  min_samples: 150
+  # share of a refit's samples held out to judge it [0.05 .. 0.5]
+  holdout_fraction: 0.25
+  # a refit must lower the held-out RMS error by this share [0.0 .. 0.9]
+  min_gain: 0.05
+  # velocity cell of the buffer (each keeps its newest sample) [0.01 .. 5.0]
+  buffer_cell_mps: 0.25
+  # cells the buffer keeps (the oldest go first) [50 .. 100000]
+  buffer_capacity: 2000
+  # residuals larger than this per axis (a bump, a touch-down) are not learned [0.5 .. 50.0]
+  max_residual_mps2: 8.0
+
 # failsafe escalation
 failsafe:
   # odometry older than this is stale [0.01 .. 5.0]
@@ -242,6 +261,8 @@ failsafe:
   hold_s: 5.0
   # no route to the goal for this long: escalate [0.1 .. 600.0]
   no_route_s: 3.0
+  # while the searches find routes that the core holds back to look at the unobserved space they start into (turning, backing off), the goal counts as routed for up to this long; then no_route_s runs [0.0 .. 600.0]
+  look_s: 15.0
   # consecutive failed MPC steps that escalate [1 .. 10000]
   solver_failures: 10
   # the fence is the mission area shrunk by this (routes keep their clearance from its faces) [0.0 .. 100.0]

@@ -23,6 +23,7 @@ import numpy as np
 
 from kinojgm_onboard.config import G_MPS2, ServiceConfig
 from kinojgm_onboard.control.gp import GPResidual
+from kinojgm_onboard.control.gp_online import OnlineGP
 from kinojgm_onboard.control.in_flight import InFlightModel
 from kinojgm_onboard.control.mpc import GPMPC, Corridor, MPCOutput, MPCStatus
 from kinojgm_onboard.mapping.observed_space import DepthCamera, ObservedSpace
@@ -96,6 +97,9 @@ class AutonomyState:
     plans: int = 0
     plan_failures: int = 0
     last_plan_status: str = ""
+    # since when the searches have found routes only to hold them back, to look at the
+    # unobserved space they start into (None: the last search was flown, or failed)
+    looking_since_s: Optional[float] = None
     replan_reason: str = ""
     mpc: Optional[MPCOutput] = None
     events: deque = field(default_factory=lambda: deque(maxlen=64))   # (t_s, text)
@@ -138,7 +142,7 @@ class Autonomy:
         self._unseen_refusals = 0                     # see UNSEEN_LOOKS
         self._hold_until_s = -np.inf                  # holding a point first: no search before
         self.mpc = GPMPC(config.vehicle, config.mpc, gp)
-        self.learned = InFlightModel(self.mpc, config.vehicle, config.mpc, config.estimation)
+        self._new_learners()
         self.goal: Optional[np.ndarray] = None
         self.hold_W_m: Optional[np.ndarray] = None    # with no goal: hold here (None: at x)
         self._hold_where_stopping = False             # the next tick holds where x is
@@ -162,6 +166,14 @@ class Autonomy:
         q_WB (4,), the thrust being commanded, e_f (3,) ENU."""
         self.learned.observe_imu(t_s, f_B_mps2, q_WB, thrust_cmd, e_f_W_mps2)
 
+    def _new_learners(self) -> None:
+        """What the core learns in flight, from nothing: the hover thrust and rate lag
+        (control/in_flight.py) and, with a GP, its online refits (control/gp_online.py)."""
+        cfg = self.cfg
+        self.learned = InFlightModel(self.mpc, cfg.vehicle, cfg.mpc, cfg.estimation)
+        self.online_gp: Optional[OnlineGP] = OnlineGP(cfg.gp, self.mpc.gp, cfg.mpc.dt_s) \
+            if self.mpc.gp is not None and cfg.gp.online else None
+
     def warm_up(self, x_W_m: np.ndarray) -> None:
         """Load the compiled search and solver (cached on disk) with one search on a small
         empty map and one tick holding x_W_m (3,), then forget both, so the first real plan
@@ -176,6 +188,7 @@ class Autonomy:
         self.control(0.0, x, np.zeros(3))
         self.mpc.reset()
         self._t_last_tick = self._prepared_for = None
+        self._new_learners()                  # the probe tick taught nothing about the vehicle
         self.hold(None)
 
     def set_goal(self, goal_W_m: np.ndarray) -> None:
@@ -385,10 +398,13 @@ class Autonomy:
             st.events.append((req.t_s, "the route starts into unobserved space: holding, "
                                        "looking along it"))
             self._unseen_refusals += 1
+            if st.looking_since_s is None:
+                st.looking_since_s = req.t_s
             if self._unseen_refusals >= UNSEEN_LOOKS:
                 self._unseen_refusals = 0
                 self._see_from_farther(req.t_s, req.p)
             return None
+        st.looking_since_s = None
         if result.ok:
             self._unseen_refusals = 0
             self._polys_for(result.route)     # here, not in the next control tick
@@ -624,6 +640,8 @@ class Autonomy:
         current routes."""
         x = np.asarray(x, float)
         e_f = np.asarray(e_f, float)
+        if self.online_gp is not None and self.online_gp.swap_into(self.mpc):
+            self._prepared_for = None    # a prepared QP was built on the old GP
         with self._lock:
             self._take_over(t_s)
             if self._hold_where_stopping and self.state.route is None:
@@ -646,6 +664,8 @@ class Autonomy:
         self.state.mpc = out
         self._t_last_tick = t_s
         self.learned.after_tick(t_s, x[10:13], out)     # the lag the MPC predicts
+        if self.online_gp is not None:
+            self.online_gp.observe(t_s, x, out)
         return Setpoint(t_s, out.q_WB, out.thrust, out.w_B_radps, out.status.value)
 
     def step(self, t_s: float, x: np.ndarray, e_f: np.ndarray,

@@ -331,6 +331,10 @@ class FailsafeSettings:
                             hi=600.0)
     no_route_s: float = setting(3.0, "no route to the goal for this long: escalate", lo=0.1,
                                 hi=600.0)
+    look_s: float = setting(
+        15.0, "while the searches find routes that the core holds back to look at the "
+              "unobserved space they start into (turning, backing off), the goal counts as "
+              "routed for up to this long; then no_route_s runs", lo=0.0, hi=600.0)
     solver_failures: int = setting(10, "consecutive failed MPC steps that escalate", lo=1,
                                    hi=10000)
     geofence_margin_m: float = setting(0.0, "the fence is the mission area shrunk by this "
@@ -355,6 +359,28 @@ class MissionSettings:
 
 
 @dataclass(frozen=True)
+class OnlineGPSettings:
+    """The GP residual learned in flight (control/gp_online.py), with mpc.model gp_mpc."""
+
+    online: bool = setting(True, "collect residuals in flight and refit the GP off the control "
+                                 "path; a refit replaces the one in use only when it predicts "
+                                 "held-out residuals better")
+    refit_s: float = setting(10.0, "time between refits", lo=1.0, hi=3600.0)
+    min_samples: int = setting(150, "samples in the buffer before the first refit", lo=10,
+                               hi=100000)
+    holdout_fraction: float = setting(0.25, "share of a refit's samples held out to judge it",
+                                      lo=0.05, hi=0.5)
+    min_gain: float = setting(0.05, "a refit must lower the held-out RMS error by this share",
+                              lo=0.0, hi=0.9)
+    buffer_cell_mps: float = setting(0.25, "velocity cell of the buffer (each keeps its newest "
+                                           "sample)", lo=0.01, hi=5.0)
+    buffer_capacity: int = setting(2000, "cells the buffer keeps (the oldest go first)", lo=50,
+                                   hi=100000)
+    max_residual_mps2: float = setting(8.0, "residuals larger than this per axis (a bump, a "
+                                            "touch-down) are not learned", lo=0.5, hi=50.0)
+
+
+@dataclass(frozen=True)
 class ServiceConfig:
     """Root of config/default.yaml."""
 
@@ -366,6 +392,7 @@ class ServiceConfig:
     zenoh: ZenohSettings = setting(ZenohSettings(), "zenoh in and out")
     mapping: MappingSettings = setting(MappingSettings(), "the service's map")
     estimation: EstimationSettings = setting(EstimationSettings(), "the force estimate")
+    gp: OnlineGPSettings = setting(OnlineGPSettings(), "the GP residual learned in flight")
     failsafe: FailsafeSettings = setting(FailsafeSettings(), "failsafe escalation")
     mission: MissionSettings = setting(MissionSettings(), "goals, take-off, arrival")
 

@@ -297,17 +297,21 @@ def test_a_held_vehicle_backs_off_to_see_space_its_camera_cannot_see_from_where_
     sim, auto, observed, goal, unseen_x = _held_before_an_unseen_slab(unseen_behind=False)
     x0 = float(sim.p_W_m[0])
     x_min = x_max = x0
+    looking = []                  # the service counts these holds as progress (look_s)
     for _ in range(80):                                         # 4 s
         _fly(sim, auto, 1)
         x_min, x_max = min(x_min, sim.p_W_m[0]), max(x_max, sim.p_W_m[0])
+        looking.append(auto.state.looking_since_s)
     events = [text for _, text in auto.state.events]
     assert "the route starts into unobserved space: holding, looking along it" in events
     assert any(text.startswith("unobserved space not seen from here: backing off")
                for text in events)
+    assert any(t is not None for t in looking)
     assert x_min < x0 - 0.3                                     # it stepped back
     assert x_max + auto.cfg.vehicle.radius_m < unseen_x + 0.02     # never into the unseen
     observed.seen_cells[:] = True                               # seen from farther back
     assert _arrives(sim, auto, goal, 30.0)
+    assert auto.state.looking_since_s is None                   # a route was flown
 
 
 def test_a_held_vehicle_with_no_seen_way_back_steps_sideways_to_look():

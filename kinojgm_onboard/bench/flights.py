@@ -119,6 +119,7 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
     errors, path = [], []
     arrived = False
     planning_thread = PlanningThread(auto, search_latency)
+    refit_rng = np.random.default_rng(seed)
     while sim.t_s - t0 < limit_s:
         while sim.frames:
             frame = sim.frames.popleft()
@@ -126,6 +127,8 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
         x, e_f = sim.xs[:13].copy(), sim.force_estimate_W()
         planning_thread.tick(sim.t_s, x, e_f)
         sp = auto.control(sim.t_s, x, e_f)
+        if auto.online_gp is not None:   # the service refits on a worker; here at once
+            auto.online_gp.refit_now(sim.t_s, auto.mpc.gp_inducing, refit_rng)
         sim.set_attitude_target(sp.q_WB, sp.thrust, w_B_radps=sp.w_B_radps)
         advance_with_imu(sim, auto.learned, sp.thrust, e_f, TICK_S)
         path.append(sim.p_W_m.copy())

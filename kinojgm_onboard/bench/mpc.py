@@ -33,14 +33,16 @@ import numpy as np
 from tqdm import tqdm
 
 from kinojgm_onboard.bench.report import format_table, write_json
-from kinojgm_onboard.config import G_MPS2, EstimationSettings, MPCSettings, VehicleParams
+from kinojgm_onboard.config import (G_MPS2, EstimationSettings, MPCSettings, OnlineGPSettings,
+                                    VehicleParams)
 from kinojgm_onboard.compiled import SolverCache
 from kinojgm_onboard.control.gp import GPResidual, ResidualBuffer
+from kinojgm_onboard.control.gp_online import OnlineGP
 from kinojgm_onboard.control.in_flight import InFlightModel
 from kinojgm_onboard.control.mpc import GPMPC, MPCStatus
 from kinojgm_onboard.model import hover_state
 from kinojgm_onboard.rotation import quat_to_rotmat, thrust_to_attitude
-from sitl.config import DisturbanceSettings, SensorSettings, SimConfig
+from sitl.config import DisturbanceSettings, PhysicsSettings, SensorSettings, SimConfig
 from sitl.vehicle import SimVehicle
 
 CENTRE = np.array([0.0, 0.0, 2.0])
@@ -63,10 +65,10 @@ def figure_eight(t: np.ndarray, speed_mps: float, e_f: np.ndarray) -> np.ndarray
     return x
 
 
-def _sim(wind, noise, seed) -> SimVehicle:
+def _sim(wind, noise, seed, physics: Optional[PhysicsSettings] = None) -> SimVehicle:
     cfg = SimConfig(disturbance=DisturbanceSettings(nominal_W_mps2=tuple(wind),
                                                     noise_sigma_mps2=noise),
-                    sensor=SensorSettings(enabled=False))
+                    sensor=SensorSettings(enabled=False), physics=physics or PhysicsSettings())
     cfg = dataclasses.replace(cfg, world=dataclasses.replace(cfg.world, seed=seed))
     v = SimVehicle(cfg, start_W_m=CENTRE + np.array([0.0, 0.0, -2.0]))
     v.hover_in_offboard(CENTRE)          # the figure-eight starts at its centre
@@ -88,13 +90,18 @@ def advance_with_imu(sim: SimVehicle, learned: InFlightModel, thrust: float,
 
 def fly(mpc: GPMPC, speed: float, seconds: float,
         wind, noise, seed: int, buffer: Optional[ResidualBuffer] = None,
-        bar: Optional[tqdm] = None, split: bool = False) -> dict:
+        bar: Optional[tqdm] = None, split: bool = False,
+        online: Optional[OnlineGPSettings] = None,
+        physics: Optional[PhysicsSettings] = None) -> dict:
     """Fly a figure-eight of peak speed ``speed`` for ``seconds`` through the stepping SITL.
 
     With ``split``, as the service runs it: the next tick's QP is prepared after each tick
     (at the state the solution predicts), and the timed tick is the feedback phase only."""
-    sim = _sim(wind, noise, seed)
+    sim = _sim(wind, noise, seed, physics)
     s = mpc.s
+    offline_gp = mpc.gp
+    learner = OnlineGP(online, mpc.gp, s.dt_s) if online is not None and mpc.gp else None
+    rng = np.random.default_rng(seed)
     dt, N = s.dt_s, mpc.N
     mpc.reset()
     learned = InFlightModel(mpc, VehicleParams(), s, EstimationSettings())   # as the service
@@ -106,10 +113,15 @@ def fly(mpc: GPMPC, speed: float, seconds: float,
         e_f = sim.force_estimate_W()
         x_hat = sim.xs[:13].copy()
         xref = figure_eight(t + dt * np.arange(N + 1), speed, e_f)
+        swapped = learner is not None and learner.swap_into(mpc)   # (a prepared QP: old GP)
         tick0 = time.perf_counter()
-        out = mpc.feedback(x_hat) if split and mpc.is_prepared else mpc.step(x_hat, xref, e_f)
+        out = mpc.feedback(x_hat) if split and mpc.is_prepared and not swapped else \
+            mpc.step(x_hat, xref, e_f)
         log["tick_ms"].append((time.perf_counter() - tick0) * 1e3)
         learned.after_tick(t, x_hat[10:13], out)
+        if learner is not None:
+            learner.observe(t, x_hat, out)
+            learner.refit_now(t, mpc.gp_inducing, rng)
         if split and out.status is MPCStatus.OK:
             mpc.prepare(figure_eight(t + dt + dt * np.arange(N + 1), speed, e_f), e_f, None,
                         out.predicted_x[1])
@@ -135,6 +147,9 @@ def fly(mpc: GPMPC, speed: float, seconds: float,
     log["rmse_m"] = float(np.sqrt(np.mean(err[settled] ** 2)))
     log["rmse_all_m"] = float(np.sqrt(np.mean(err ** 2)))
     log["collisions"] = sim.collisions
+    if learner is not None:
+        log["gp_refits"] = learner.history
+        mpc.set_gp(offline_gp)              # the next flight starts from the offline GP
     return log
 
 

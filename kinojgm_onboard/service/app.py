@@ -37,6 +37,7 @@ from kinojgm_onboard.autonomy import Autonomy, Setpoint
 from kinojgm_onboard.config import G_MPS2, ServiceConfig
 from kinojgm_onboard.compiled import SolverCache
 from kinojgm_onboard.control.gp import GPResidual
+from kinojgm_onboard.control.gp_online import fit_candidate
 from kinojgm_onboard.control.mpc import GPMPC
 from kinojgm_onboard.estimation.force_observer import ForceObserver
 from kinojgm_onboard.estimation.force_source import ForceSource
@@ -169,6 +170,7 @@ class OnboardService:
         self._control_pool = concurrent.futures.ThreadPoolExecutor(1, "kinojgm-control")
         self._plan_pool = concurrent.futures.ThreadPoolExecutor(1, "kinojgm-plan")
         self._telemetry_pool = concurrent.futures.ThreadPoolExecutor(1, "kinojgm-telemetry")
+        self._gp_pool = concurrent.futures.ThreadPoolExecutor(1, "kinojgm-gp")
         # latest inputs (event-loop thread only)
         self.x: Optional[np.ndarray] = None
         self.t_odometry = -np.inf
@@ -236,6 +238,7 @@ class OnboardService:
                            ("streamer", self._stream_loop()),
                            ("planner", self._plan_loop()),
                            ("telemetry", self._telemetry_loop()),
+                           ("gp", self._gp_loop()),
                            ("ready", self._announce_ready())):
             self._tasks.append(asyncio.create_task(coro, name=f"kinojgm-{name}"))
         log.info("service started: link %s, zenoh %s", cfg.link.url,
@@ -372,6 +375,7 @@ class OnboardService:
         self._control_pool.shutdown(wait=False, cancel_futures=True)
         self._plan_pool.shutdown(wait=False, cancel_futures=True)
         self._telemetry_pool.shutdown(wait=False, cancel_futures=True)
+        self._gp_pool.shutdown(wait=False, cancel_futures=True)
         self.notifier.close()
 
     async def _hand_over(self, timeout_s: float = 1.0) -> None:
@@ -536,7 +540,9 @@ class OnboardService:
     # --------------------------------------------------------------- control
     def _inputs(self, now: float) -> Inputs:
         auto = self.autonomy
-        has_route = auto.state.route is not None
+        looking = auto.state.looking_since_s
+        has_route = auto.state.route is not None or (
+            looking is not None and now - looking <= self.cfg.failsafe.look_s)
         if self.supervisor.phase is Phase.FLYING and not has_route:
             if self._route_missing_since is None:
                 self._route_missing_since = now
@@ -751,6 +757,37 @@ class OnboardService:
             while auto.state.events:
                 _, text = auto.state.events.popleft()
                 self._event(text)
+
+    # -------------------------------------------------------- the online GP
+    async def _gp_loop(self) -> None:
+        """The GP refits of control/gp_online.py, each on its own thread (seconds of
+        scipy), judged on held-out residuals and swapped in by the next control tick."""
+        online = self.autonomy.online_gp
+        if online is None:
+            return
+        loop = asyncio.get_running_loop()
+        rng = np.random.default_rng(0)
+        inducing = self.autonomy.mpc.gp_inducing
+        while True:
+            await asyncio.sleep(1.0)
+            now = self.clock()
+            if not online.due(now):
+                continue
+            # the buffer and the GP in use belong to the control thread (OnlineGP is not
+            # thread-safe): the snapshot and the judgement run there, the fit on its own
+            snap = await loop.run_in_executor(self._control_pool, online.snapshot, now, rng)
+            try:
+                candidate = await loop.run_in_executor(self._gp_pool, fit_candidate, snap,
+                                                       inducing, online.gp, rng)
+            except (ValueError, np.linalg.LinAlgError) as exc:   # a refit may fail: keep flying
+                log.warning("GP refit failed: %s", exc)
+                continue
+            accepted = await loop.run_in_executor(self._control_pool, online.offer, candidate,
+                                                  snap)
+            h = online.history[-1]
+            self._event(f"GP refit from {h['samples']} samples: held-out RMS "
+                        f"{h['rms_in_use_mps2']:.3f} -> {h['rms_candidate_mps2']:.3f} m/s^2, "
+                        f"{'swapped in' if accepted else 'kept the one in use'}")
 
     # ------------------------------------------------------------- telemetry
     async def _telemetry_loop(self) -> None:

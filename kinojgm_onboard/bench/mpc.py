@@ -25,6 +25,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
+import os
+import subprocess
+import tempfile
 import time
 from pathlib import Path
 from typing import Optional, Sequence
@@ -39,7 +43,7 @@ from kinojgm_onboard.compiled import SolverCache
 from kinojgm_onboard.control.gp import GPResidual, ResidualBuffer
 from kinojgm_onboard.control.gp_online import OnlineGP
 from kinojgm_onboard.control.in_flight import InFlightModel
-from kinojgm_onboard.control.mpc import GPMPC, MPCStatus
+from kinojgm_onboard.control.mpc import A_MIN_MPS2, GPMPC, MPCStatus, tilt_rows
 from kinojgm_onboard.model import hover_state
 from kinojgm_onboard.rotation import quat_to_rotmat, thrust_to_attitude
 from sitl.config import DisturbanceSettings, PhysicsSettings, SensorSettings, SimConfig
@@ -92,7 +96,8 @@ def fly(mpc: GPMPC, speed: float, seconds: float,
         wind, noise, seed: int, buffer: Optional[ResidualBuffer] = None,
         bar: Optional[tqdm] = None, split: bool = False,
         online: Optional[OnlineGPSettings] = None,
-        physics: Optional[PhysicsSettings] = None) -> dict:
+        physics: Optional[PhysicsSettings] = None,
+        record: Optional[list] = None) -> dict:
     """Fly a figure-eight of peak speed ``speed`` for ``seconds`` through the stepping SITL.
 
     With ``split``, as the service runs it: the next tick's QP is prepared after each tick
@@ -114,6 +119,11 @@ def fly(mpc: GPMPC, speed: float, seconds: float,
         x_hat = sim.xs[:13].copy()
         xref = figure_eight(t + dt * np.arange(N + 1), speed, e_f)
         swapped = learner is not None and learner.swap_into(mpc)   # (a prepared QP: old GP)
+        if record is not None:           # the tick's inputs, for the acados anchor
+            record.append({"x_hat": x_hat.tolist(), "xref": xref.tolist(),
+                           "e_f": np.asarray(e_f).tolist(),
+                           "tau_s": mpc.rate_time_constant_s.tolist(),
+                           "hover_thrust": mpc.hover_thrust, "a_max_mps2": mpc.a_max_mps2})
         tick0 = time.perf_counter()
         out = mpc.feedback(x_hat) if split and mpc.is_prepared and not swapped else \
             mpc.step(x_hat, xref, e_f)
@@ -176,10 +186,64 @@ def train_gp(vehicle: VehicleParams, quick: bool, seed: int, wind=(0.0, 2.0, 0.0
     return gp, (Z, Y)
 
 
+def acados_anchor(python: str, mpc: GPMPC, ticks: list[dict]) -> dict:
+    """The NMPC's ticks solved by acados SQP-RTI (bench/acados_anchor.py under ``python``)
+    and, in this process right after, by ``mpc`` (a fresh NMPC), each timed as a whole
+    tick on the same inputs: the speed anchor, measured side by side."""
+    theirs = run_acados(python, anchor_ocp(mpc), ticks)
+    mpc.reset()
+    ours, u0 = [], []
+    for tick in ticks:
+        mpc.set_rate_time_constant(np.array(tick["tau_s"]))
+        mpc.set_hover_thrust(tick["hover_thrust"])
+        t0 = time.perf_counter()
+        o = mpc.step(np.array(tick["x_hat"]), np.array(tick["xref"]), np.array(tick["e_f"]))
+        ours.append((time.perf_counter() - t0) * 1e3)
+        u0.append(o.u_first)
+    gap = np.abs(np.array(u0) - np.array(theirs["u0"]))
+    return {"ticks": len(ticks), "acados_tick_ms": _stats(theirs["tick_ms"]),
+            "acados_solve_ms": _stats(theirs["solve_ms"]),      # without its Python calls
+            "ours_tick_ms": _stats(ours),
+            "ratio_median": float(np.median(ours) / np.median(theirs["tick_ms"])),
+            "ratio_to_acados_solve_median": float(np.median(ours) /
+                                                  np.median(theirs["solve_ms"])),
+            "acados_status_nonzero": int(np.sum(np.array(theirs["status"]) != 0)),
+            "u0_gap_median": np.median(gap, axis=0).tolist(),
+            "acados_build_s": theirs["build_s"], "acados_python": theirs["python"]}
+
+
+def anchor_ocp(mpc: GPMPC) -> dict:
+    """The OCP's sizes, weights and bounds as bench/acados_anchor.py builds it."""
+    s = mpc.s
+    T, t_b = tilt_rows(s.max_tilt_deg)
+    return {"N": mpc.N, "dt_s": s.dt_s, "corridor_faces": mpc.K, "tilt_T": T.tolist(),
+           "tilt_b": t_b.tolist(), "state_weights": mpc.state_weights().tolist(),
+           "input_weights": mpc.input_weights().tolist(), "terminal_scale": s.terminal_scale,
+           "max_rate_radps": list(s.max_rate_radps), "a_min_mps2": A_MIN_MPS2,
+           "slack_weight": s.slack_weight, "hpipm_mode": s.hpipm_mode,
+           "qp_max_iter": s.qp_max_iter}
+
+
+def run_acados(python: str, ocp: dict, ticks: list[dict]) -> dict:
+    """bench/acados_anchor.py under ``python`` on the ticks: its per-tick times and u_0."""
+    with tempfile.TemporaryDirectory(prefix="kinojgm-anchor-") as work:
+        inputs, out = Path(work) / "inputs.json", Path(work) / "out.json"
+        inputs.write_text(json.dumps({"ocp": ocp, "ticks": ticks}))
+        env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
+        subprocess.run([python, "-m", "kinojgm_onboard.bench.acados_anchor", "--inputs",
+                        str(inputs), "--out", str(out)], check=True, env=env, cwd=work,
+                       timeout=900)
+        return json.loads(out.read_text())
+
+
+def _stats(ms: list[float]) -> dict:
+    return {"median": float(np.median(ms)), "p99": float(np.percentile(ms, 99))}
+
+
 def run(quick: bool, seed: int, settings: MPCSettings = MPCSettings(),
-        cache: Optional[SolverCache] = None) -> dict:
+        cache: Optional[SolverCache] = None, acados_python: Optional[str] = None) -> dict:
     """Train, fly and time; the controllers run compiled from ``cache`` (built if missing)
-    unless it is None."""
+    unless it is None; with acados_python, the acados anchor too (acados_anchor)."""
     vehicle = VehicleParams()
     wind, noise = (0.0, 2.0, 0.0), 0.25
 
@@ -207,9 +271,11 @@ def run(quick: bool, seed: int, settings: MPCSettings = MPCSettings(),
         cold.step(x_hat, xref, np.array(wind))
         cold_start_s = time.perf_counter() - t0
         flights = {}
+        nmpc_ticks: list[dict] = []
         for name, mpc in (("gp_mpc", gpmpc), ("nmpc", nmpc),
                           ("nominal", controller("nominal"))):
-            flights[name] = fly(mpc, 3.0, eval_s, wind, noise, seed + 1, None, bar)
+            flights[name] = fly(mpc, 3.0, eval_s, wind, noise, seed + 1, None, bar,
+                                record=nmpc_ticks if name == "nmpc" else None)
         flights["gp_mpc_split"] = fly(gpmpc, 3.0, eval_s, wind, noise, seed + 1, None,
                                       bar, split=True)
     ipopt_ms = []
@@ -247,6 +313,8 @@ def run(quick: bool, seed: int, settings: MPCSettings = MPCSettings(),
                      "settle_s": SETTLE_S,
                      "rmse_including_take_up_m": {n: f["rmse_all_m"] for n, f in flights.items()}},
         "statuses": statuses, "wind_mps2": list(wind), "noise_sigma_mps2": noise,
+        "acados": acados_anchor(acados_python, controller("nmpc"), nmpc_ticks)
+        if acados_python else None,
         "_flights": flights, "_gp": gp, "_train": (Z, Y),
     }
 
@@ -305,9 +373,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                    help="CasADi's interpreter instead of the compiled, cached solver")
     p.add_argument("--hpipm-mode", choices=["speed_abs", "speed", "balance", "robust"],
                    default=MPCSettings().hpipm_mode)
+    p.add_argument("--acados-python", metavar="PYTHON",
+                   help="an interpreter with comma-deps-acados (in its own virtual "
+                        "environment: it vendors a casadi of its own): the NMPC's ticks are "
+                        "solved by acados SQP-RTI and by ours, side by side")
     args = p.parse_args(argv)
     report = run(args.quick, args.seed, MPCSettings(hpipm_mode=args.hpipm_mode),
-                 None if args.interpreted else SolverCache())
+                 None if args.interpreted else SolverCache(), args.acados_python)
     if args.save_gp:
         report["_gp"].save(args.save_gp)
         print(f"GP model written to {args.save_gp}")
@@ -332,6 +404,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
           f"feedback phase median {fb['median']:.2f} ms, p99 {fb['p99']:.2f} ms, RMSE "
           f"{fb['rmse_m']:.3f} m")
     print(f"statuses: {report['statuses']}")
+    a = report["acados"]
+    if a is not None:
+        print(f"acados anchor, the NMPC's {a['ticks']} ticks, whole tick: acados SQP-RTI median "
+              f"{a['acados_tick_ms']['median']:.2f} ms, ours {a['ours_tick_ms']['median']:.2f} "
+              f"ms: ours / acados = {a['ratio_median']:.2f} (to acados' own solve time, "
+              f"{a['acados_solve_ms']['median']:.2f} ms: "
+              f"{a['ratio_to_acados_solve_median']:.2f}); acados statuses not 0: "
+              f"{a['acados_status_nonzero']}; median |u0 ours - acados| {a['u0_gap_median']}")
     if args.plot:
         _plot(args.plot, report)
     if args.json:

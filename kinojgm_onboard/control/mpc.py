@@ -222,7 +222,7 @@ class GPMPC:
         # the cost's Gauss-Newton Hessian is constant and diagonal (set once, below); its
         # gradient at w:  Q (x_k - xref_k), R (u_k - u_hover), rho + rho s_k / 100, with
         # u_hover = [g, 0, 0, 0]
-        qd = self._state_weights()
+        qd = self.state_weights()
         q = ca.horzcat(ca.repmat(ca.DM(qd), 1, N) * (X - xref[:, :N]),
                        qd * s.terminal_scale * (x_N - xref[:, N]))
         rho = s.slack_weight
@@ -253,7 +253,12 @@ class GPMPC:
         self._allocate(qd)
         self._exact: Optional[tuple] = None           # solve_exact()'s IPOPT, built on use
 
-    def _state_weights(self) -> np.ndarray:
+    def input_weights(self) -> np.ndarray:
+        """The stage weights (4,) on [a_c - g, w_cmd] (the slack's are separate)."""
+        s = self.s
+        return np.array([s.weight_thrust] + [s.weight_rate_command] * (NU - 1))
+
+    def state_weights(self) -> np.ndarray:
         """The stage weights (13,) on position, velocity, attitude and body rates."""
         s = self.s
         return np.concatenate([[s.weight_position] * 3, [s.weight_velocity] * 3,
@@ -281,7 +286,7 @@ class GPMPC:
         qp = self.qp
         qp.Q[:N] = np.diag(qd)
         qp.Q[N] = np.diag(qd * s.terminal_scale)
-        qp.R[:N] = np.diag([s.weight_thrust] + [s.weight_rate_command] * (NU - 1) + [0.01 * rho])
+        qp.R[:N] = np.diag(np.r_[self.input_weights(), 0.01 * rho])
         qp.D[1:N, NU, :] = -1.0                       # the slack's column of D_k
         qp.set_diagonal_hessian()
         qp.C[1:N, 7:9, K:] = tilt_rows(s.max_tilt_deg)[0].T   # constant: linear in q
@@ -318,7 +323,7 @@ class GPMPC:
         T, t_b = tilt_rows(s.max_tilt_deg)
         cA = ca.reshape(p_corr[:3 * K * (N + 1)], 3 * K, N + 1)
         cb = ca.reshape(p_corr[3 * K * (N + 1):], K, N + 1)
-        qd = self._state_weights()
+        qd = self.state_weights()
         J, G = 0, []
         for k in range(N):
             xk, uk = w[k * nz:k * nz + NX], w[k * nz + NX:k * nz + NX + NU]

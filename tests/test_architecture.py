@@ -28,3 +28,27 @@ def test_core_module_imports_nothing_with_a_clock_or_io(path):
             continue
         for name in names:
             assert name.split(".")[0] not in FORBIDDEN, f"{path.name} imports {name}"
+
+
+PLANT = [Path(__file__).resolve().parents[1] / "sitl" / name for name in
+         ("physics.py", "rotorpy_backend.py", "vehicle.py", "autopilot.py", "config.py",
+          "disturbance.py")]
+THE_CONTROLLERS = {"kinojgm_onboard.model", "kinojgm_onboard.config", "kinojgm_onboard.control",
+                   "kinojgm_onboard.estimation", "kinojgm_onboard.autonomy"}
+
+
+@pytest.mark.parametrize("path", PLANT, ids=lambda p: p.name)
+def test_the_plant_takes_nothing_of_the_controllers_model_or_parameters(path):
+    """The plant is never the model: the SITL's physics, vehicle, autopilot and settings
+    import none of the service's model, config, control or estimation code."""
+    tree = ast.parse(path.read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module:
+            names = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+        elif isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        else:
+            continue
+        for name in names:
+            assert not any(name == c or name.startswith(c + ".") for c in THE_CONTROLLERS), \
+                f"{path.name} imports {name}"

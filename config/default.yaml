@@ -160,8 +160,12 @@ link:
   fc_compid: 1
   # system ids whose goals and commands are accepted (255: QGroundControl / MAVProxy, 245: MAVSDK); anything else is counted and refused [1 .. 255]
   gcs_sysids: [255, 245]
-  # MAVLink 2 signing: a file holding the 32-byte secret key (raw, or 64 hex digits). With a key, outgoing messages are signed and goals and commands must be signed with it
+  # MAVLink 2 signing: a file holding the 32-byte secret key (raw, or 64 hex digits; `kinojgm-onboard keygen` writes one). With a key, outgoing messages are signed and every message taken, the flight controller's too, must be signed with it
   signing_key_file: null
+  # who may send goals and commands over MAVLink: signed (a valid signature with signing_key_file; without a key none are taken) or allow_list (no key: unsigned goals from gcs_sysids are taken, which anyone on the link can forge; only where signing is impossible, and said at every start)
+  authority: signed
+  # udpin: the flight controller's HOST:PORT; nothing else is read or sent to (null: the first address that sends the flight controller's messages, pinned for the life of the process)
+  fc_address: null
   # ODOMETRY rate requested from the flight controller [5.0 .. 500.0]
   odometry_rate_hz: 100.0
   # HIGHRES_IMU rate requested (the force observer) [1.0 .. 500.0]
@@ -179,12 +183,22 @@ link:
 zenoh:
   # open a zenoh session
   enabled: true
-  # endpoints to listen on, e.g. tcp/127.0.0.1:7447
-  listen: []
+  # endpoints to listen on; loopback only by default (7448: 7447 is rmw_zenoh's router)
+  listen: [tcp/127.0.0.1:7448]
   # endpoints to connect to
   connect: []
-  # multicast scouting (off in tests)
-  multicast: true
+  # multicast scouting (finds and joins peers on every interface)
+  multicast: false
+  # zenoh user/password authentication: a file of user:password lines, the service's own (zenoh.user) among them; a peer not in it cannot connect. Every user may read telemetry; only command_users may send on cmd/*, only sensor_users on sensing/* and estimation/* (zenoh access control)
+  users_file: null
+  # the service's own zenoh user name
+  user: kinojgm-onboard
+  # users allowed to send goals and LAND (cmd/*)
+  command_users: [operator]
+  # users allowed to send depth clouds and force estimates
+  sensor_users: [sensors]
+  # without users_file, still take goals, LAND, clouds and forces from any peer (a bench set-up; said at every start). Off: without users_file zenoh carries telemetry only
+  unauthenticated_inputs: false
   # rate of the state, MPC and health streams [0.1 .. 100.0]
   telemetry_rate_hz: 10.0
 
@@ -210,6 +224,8 @@ mapping:
   camera_range_m: 5.0
   # its frame rate: between two frames the seen space ahead shrinks by the way flown, which the speed bound allows for [0.1 .. 1000.0]
   camera_rate_hz: 10.0
+  # a depth cloud with more points is decimated to about this many (every k-th point) [64 .. 1000000]
+  max_cloud_points: 4096
   # cell size of the observed-space grid [0.02 .. 2.0]
   observed_cell_m: 0.2
 
@@ -219,8 +235,18 @@ estimation:
   external_timeout_s: 0.3
   # low-pass time constant of the built-in observer [0.01 .. 10.0]
   observer_time_constant_s: 0.3
-  # estimates are clipped to this per axis [0.1 .. 50.0]
-  max_force_mps2: 8.0
+  # bound on the norm of any force estimate used (4 m/s^2 tilts a hover by 22 degrees) [0.1 .. 20.0]
+  max_force_mps2: 4.0
+  # an external estimate moves from the one in use at most this fast [0.1 .. 1000.0]
+  max_force_rate_mps3: 20.0
+  # odometry faster than this is refused (as stale) [1.0 .. 200.0]
+  odometry_max_speed_mps: 20.0
+  # odometry with body rates above this is refused [1.0 .. 200.0]
+  odometry_max_rate_radps: 30.0
+  # odometry farther than this outside the mission area is refused [0.0 .. 1000.0]
+  odometry_area_slack_m: 5.0
+  # ODOMETRY.quality below this is refused (-1: the estimator failed; 0: not reported) [-1 .. 100]
+  odometry_min_quality: 0
   # estimate the flight controller's hover thrust in flight (the scale of the thrust setpoint) from the IMU, starting from vehicle: (PX4's hover thrust estimator)
   hover_thrust_estimate: true
   # standard deviation of the first guess of the hover thrust (normalised) [0.001 .. 1.0]
@@ -269,11 +295,33 @@ failsafe:
   geofence_margin_m: 0.0
   # a control tick slower than this is a missed deadline (its setpoint is still used) [0.005 .. 1.0]
   control_deadline_s: 0.04
+  # after the flight controller is silent for link.heartbeat_timeout_s, keep holding this much longer, then stop streaming setpoints so the flight controller's own offboard-loss failsafe acts (PX4 COM_OF_LOSS_T, COM_OBL_RC_ACT) [0.0 .. 30.0]
+  link_lost_s: 1.0
+  # never fly the open-loop level hover (no usable state) longer than this: then stop streaming, for the flight controller's failsafe [0.1 .. 60.0]
+  open_loop_max_s: 3.0
+  # remaining battery at or below this: HOLD, then LAND; no new goal is taken [0.0 .. 100.0]
+  battery_hold_pct: 25.0
+  # remaining battery at or below this: LAND now [0.0 .. 100.0]
+  battery_land_pct: 15.0
+  # battery voltage at or below this: as battery_hold_pct (null: not checked) [0.0 .. 100.0]
+  battery_hold_V: null
+  # battery voltage at or below this: as battery_land_pct (null: not checked) [0.0 .. 100.0]
+  battery_land_V: null
+  # the take-off has not reached its height after this long: HOLD, then LAND [1.0 .. 600.0]
+  takeoff_timeout_s: 15.0
+  # a goal not reached this long after it was given: HOVER, HOLD, then LAND [1.0 .. 36000.0]
+  arrival_timeout_s: 300.0
 
 # goals, take-off, arrival
 mission:
   # on a goal while landed: stream, OFFBOARD, arm, climb
   auto_takeoff: true
+  # take a goal while the vehicle flies in a mode the service did not ask for (the pilot's): off, the pilot keeps it until landed
+  goal_in_manual: false
+  # mode and arm requests the flight controller refuses (or does not acknowledge) this often are given up, said on STATUSTEXT [1 .. 100]
+  request_attempts: 4
+  # wait after a refused request, doubling with each refusal [0.05 .. 60.0]
+  request_backoff_s: 1.0
   # climb to this height above the start first [0.3 .. 50.0]
   takeoff_height_m: 1.0
   # at rest this close to the goal: arrived [0.05 .. 10.0]

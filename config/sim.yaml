@@ -129,6 +129,19 @@ autopilot:
   # geodetic position of the world origin (deg, deg, m AMSL) [-180.0 .. 10000.0]
   home_lat_lon_alt: [51.4988, -0.1749, 20.0]
 
+# the flight battery
+battery:
+  # capacity [1.0 .. 100000.0]
+  capacity_mAh: 5000.0
+  # charge at start [0.0 .. 100.0]
+  start_pct: 100.0
+  # cells in series [1 .. 14]
+  cells: 4
+  # current at hover thrust [0.0 .. 500.0]
+  hover_current_A: 18.0
+  # current with the motors off [0.0 .. 50.0]
+  idle_current_A: 0.5
+
 # MAVLink and zenoh endpoints
 link:
   # API / onboard link: the address the SITL sends to (PX4 SITL's 14540)
@@ -143,3 +156,7 @@ link:
   zenoh_connect: []
   # zenoh multicast scouting (off in tests)
   zenoh_multicast: true
+  # a file with one user:password line: the SITL's zenoh credentials (the service's zenoh.users_file lists them under its sensor_users)
+  zenoh_auth_file: null
+  # MAVLink 2 signing as PX4's MAV_SIGN_CFG: sign everything sent, and take only frames signed with this key (32 raw bytes or 64 hex digits)
+  signing_key_file: null

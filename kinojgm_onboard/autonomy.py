@@ -157,6 +157,7 @@ class Autonomy:
         self._corridor_cache: dict[int, tuple[KinoRoute, list]] = {}
         self._next_plan_s = -np.inf
         self._lock = threading.Lock()   # route swaps: the search may run on another thread
+        self._corridor_lock = threading.Lock()   # the cache: planning and control threads
         self.plan_retry_s = 0.5   # after a failed plan, hold and try again this much later
         self.commit_s = 0.3       # replans start this far along the committed route
 
@@ -575,7 +576,8 @@ class Autonomy:
 
     def _polys_for(self, route: KinoRoute) -> list:
         """The route's corridor polyhedra (built by the search's thread when it can)."""
-        entry = self._corridor_cache.get(id(route))
+        with self._corridor_lock:
+            entry = self._corridor_cache.get(id(route))
         if entry is not None and entry[0] is route:
             return entry[1]
         t = np.append(np.arange(0.0, route.duration_s, CORRIDOR_DT_S), route.duration_s)
@@ -584,18 +586,21 @@ class Autonomy:
         pts = np.vstack([pts[0], pts[1:][step > 1e-3]]) if np.any(step > 1e-3) else \
             np.vstack([pts[0], pts[0] + [1e-3, 0, 0]])
         polys = [p.shrunk(self.cfg.vehicle.radius_m) for p in safe_corridor(self.vmap, pts)]
-        self._corridor_cache[id(route)] = (route, polys)
+        with self._corridor_lock:
+            self._corridor_cache[id(route)] = (route, polys)
         return polys
 
     def corridor_of(self, route: KinoRoute) -> Optional[list]:
         """The route's polyhedra if built (telemetry), else None."""
-        entry = self._corridor_cache.get(id(route))
+        with self._corridor_lock:
+            entry = self._corridor_cache.get(id(route))
         return entry[1] if entry is not None and entry[0] is route else None
 
     def _prune_corridors(self) -> None:
         live = {id(r) for r in (self.state.route, self.state.next_route) if r is not None}
-        for key in [k for k in self._corridor_cache if k not in live]:
-            self._corridor_cache.pop(key, None)
+        with self._corridor_lock:
+            for key in [k for k in self._corridor_cache if k not in live]:
+                del self._corridor_cache[key]
 
     # ------------------------------------------------------------------ tick
     def prepare(self, t_s: float, e_f: np.ndarray) -> bool:

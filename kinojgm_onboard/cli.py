@@ -1,7 +1,8 @@
 """`kinojgm-onboard`: the service's command line.
 
     kinojgm-onboard run --config FILE        fly (systemd runs this)
-    kinojgm-onboard check-config FILE        validate a config file
+    kinojgm-onboard check-config FILE        validate a config and what it names (exit 2)
+    kinojgm-onboard keygen FILE              write a MAVLink signing key (mode 0600)
     kinojgm-onboard default-config           every key with its default and doc
     kinojgm-onboard build-solver [--config]  compile and cache the MPC (and the search)
     kinojgm-onboard train-gp --out FILE      fit the GP residual on SITL training flights
@@ -24,6 +25,7 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 from kinojgm_onboard.config import ServiceConfig, load_service_config
+from kinojgm_onboard.preflight import preflight
 from kinojgm_onboard.settings import ConfigError, render_yaml
 
 DEFAULT_HEADER = """kinojgm-onboard service settings: every key, with its default.
@@ -48,6 +50,11 @@ async def _run(config: ServiceConfig, config_dir: Path, stats_json: Optional[str
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
+    fatal = [f for f in preflight(config, config_dir) if f.fatal]
+    if fatal:
+        for f in fatal:
+            print(f"kinojgm-onboard: config error: {f.key_path}: {f.message}", file=sys.stderr)
+        return 2
     try:
         await service.start()
     except (ValueError, OSError) as exc:
@@ -60,13 +67,34 @@ async def _run(config: ServiceConfig, config_dir: Path, stats_json: Optional[str
     gc.collect()
     gc.freeze()
     print("kinojgm-onboard: running", flush=True)
-    await stop.wait()
-    log.info("stopping")
+    waits = [asyncio.create_task(stop.wait()), asyncio.create_task(service.failed.wait())]
+    await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
+    for w in waits:
+        w.cancel()
+    log.info("stopping" if not service.failed.is_set() else f"stopping: {service.failure}")
     report = service.report()
     await service.stop()
     if stats_json:
         Path(stats_json).parent.mkdir(parents=True, exist_ok=True)
         Path(stats_json).write_text(json.dumps(report, indent=2, default=str) + "\n")
+    return 1 if service.failed.is_set() else 0
+
+
+def _keygen(path: str, force: bool) -> int:
+    """A random 32-byte key as 64 hex digits, readable by its owner only."""
+    import os
+    import secrets
+    target = Path(path)
+    if target.exists() and not force:
+        print(f"kinojgm-onboard: {target} exists (--force to replace it)", file=sys.stderr)
+        return 2
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(target, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as fh:
+        fh.write(secrets.token_hex(32) + "\n")
+    os.chmod(target, 0o600)
+    print(f"{target}: a MAVLink 2 signing key; set link.signing_key_file to it and give the "
+          "same key to the flight controller and the ground station (README, signing)")
     return 0
 
 
@@ -130,6 +158,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     check = sub.add_parser("check-config", help="validate a config file and exit")
     check.add_argument("file")
     sub.add_parser("default-config", help="print every setting with its default and its doc")
+    keygen = sub.add_parser("keygen", help="write a MAVLink 2 signing key")
+    keygen.add_argument("file")
+    keygen.add_argument("--force", action="store_true", help="replace an existing key")
     build = sub.add_parser("build-solver", help="compile and cache the MPC and the search")
     build.add_argument("--config")
     train = sub.add_parser("train-gp", help="fit the GP residual on SITL training flights")
@@ -142,12 +173,20 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return 0
     if args.command == "train-gp":
         return _train_gp(args.out, args.quick, args.seed)
+    if args.command == "keygen":
+        return _keygen(args.file, args.force)
     try:
         config, config_dir = _load(getattr(args, "config", None) or getattr(args, "file", None))
     except ConfigError as exc:
         print(f"kinojgm-onboard: config error: {exc}", file=sys.stderr)
         return 2
     if args.command == "check-config":
+        findings = preflight(config, config_dir)
+        for f in findings:
+            print(f"{args.file}: {f.key_path}: {'error' if f.fatal else 'warning'}: "
+                  f"{f.message}", file=sys.stderr)
+        if any(f.fatal for f in findings):
+            return 2
         print(f"{args.file}: OK")
         return 0
     if args.command == "build-solver":

@@ -221,8 +221,18 @@ class LinkSettings:
                     "MAVProxy, 245: MAVSDK); anything else is counted and refused", lo=1, hi=255)
     signing_key_file: Optional[str] = setting(
         None, "MAVLink 2 signing: a file holding the 32-byte secret key (raw, or 64 hex "
-              "digits). With a key, outgoing messages are signed and goals and commands must be "
-              "signed with it")
+              "digits; `kinojgm-onboard keygen` writes one). With a key, outgoing messages are "
+              "signed and every message taken, the flight controller's too, must be signed "
+              "with it")
+    authority: Literal["signed", "allow_list"] = setting(
+        "signed", "who may send goals and commands over MAVLink: signed (a valid signature "
+                  "with signing_key_file; without a key none are taken) or allow_list (no "
+                  "key: unsigned goals from gcs_sysids are taken, which anyone on the link can "
+                  "forge; only where signing is impossible, and said at every start)")
+    fc_address: Optional[str] = setting(
+        None, "udpin: the flight controller's HOST:PORT; nothing else is read or sent to "
+              "(null: the first address that sends the flight controller's messages, pinned "
+              "for the life of the process)")
     odometry_rate_hz: float = setting(100.0, "ODOMETRY rate requested from the flight "
                                             "controller", lo=5.0, hi=500.0)
     imu_rate_hz: float = setting(50.0, "HIGHRES_IMU rate requested (the force observer)",
@@ -243,9 +253,26 @@ class ZenohSettings:
     without it)."""
 
     enabled: bool = setting(True, "open a zenoh session")
-    listen: tuple[str, ...] = setting((), "endpoints to listen on, e.g. tcp/127.0.0.1:7447")
+    listen: tuple[str, ...] = setting(
+        ("tcp/127.0.0.1:7448",), "endpoints to listen on; loopback only by default (7448: "
+                                 "7447 is rmw_zenoh's router)")
     connect: tuple[str, ...] = setting((), "endpoints to connect to")
-    multicast: bool = setting(True, "multicast scouting (off in tests)")
+    multicast: bool = setting(False, "multicast scouting (finds and joins peers on every "
+                                     "interface)")
+    users_file: Optional[str] = setting(
+        None, "zenoh user/password authentication: a file of user:password lines, the "
+              "service's own (zenoh.user) among them; a peer not in it cannot connect. Every "
+              "user may read telemetry; only command_users may send on cmd/*, only "
+              "sensor_users on sensing/* and estimation/* (zenoh access control)")
+    user: str = setting("kinojgm-onboard", "the service's own zenoh user name")
+    command_users: tuple[str, ...] = setting(("operator",), "users allowed to send goals and "
+                                                            "LAND (cmd/*)")
+    sensor_users: tuple[str, ...] = setting(("sensors",), "users allowed to send depth clouds "
+                                                          "and force estimates")
+    unauthenticated_inputs: bool = setting(
+        False, "without users_file, still take goals, LAND, clouds and forces from any peer "
+               "(a bench set-up; said at every start). Off: without users_file zenoh carries "
+               "telemetry only")
     telemetry_rate_hz: float = setting(10.0, "rate of the state, MPC and health streams",
                                        lo=0.1, hi=100.0)
 
@@ -283,6 +310,9 @@ class MappingSettings:
     camera_rate_hz: float = setting(10.0, "its frame rate: between two frames the seen space "
                                           "ahead shrinks by the way flown, which the speed "
                                           "bound allows for", lo=0.1, hi=1000.0)
+    max_cloud_points: int = setting(4096, "a depth cloud with more points is decimated to "
+                                          "about this many (every k-th point)", lo=64,
+                                    hi=1_000_000)
     observed_cell_m: float = setting(0.2, "cell size of the observed-space grid", lo=0.02,
                                      hi=2.0)
 
@@ -300,8 +330,19 @@ class EstimationSettings:
                                              "the observer takes over", lo=0.01, hi=10.0)
     observer_time_constant_s: float = setting(0.3, "low-pass time constant of the built-in "
                                                    "observer", lo=0.01, hi=10.0)
-    max_force_mps2: float = setting(8.0, "estimates are clipped to this per axis", lo=0.1,
-                                    hi=50.0)
+    max_force_mps2: float = setting(4.0, "bound on the norm of any force estimate used (4 "
+                                         "m/s^2 tilts a hover by 22 degrees)", lo=0.1,
+                                    hi=20.0)
+    max_force_rate_mps3: float = setting(20.0, "an external estimate moves from the one in use "
+                                               "at most this fast", lo=0.1, hi=1000.0)
+    odometry_max_speed_mps: float = setting(20.0, "odometry faster than this is refused (as "
+                                                  "stale)", lo=1.0, hi=200.0)
+    odometry_max_rate_radps: float = setting(30.0, "odometry with body rates above this is "
+                                                   "refused", lo=1.0, hi=200.0)
+    odometry_area_slack_m: float = setting(5.0, "odometry farther than this outside the "
+                                                "mission area is refused", lo=0.0, hi=1000.0)
+    odometry_min_quality: int = setting(0, "ODOMETRY.quality below this is refused (-1: the "
+                                           "estimator failed; 0: not reported)", lo=-1, hi=100)
     hover_thrust_estimate: bool = setting(
         True, "estimate the flight controller's hover thrust in flight (the scale of the "
               "thrust setpoint) from the IMU, starting from vehicle: (PX4's hover thrust "
@@ -343,6 +384,35 @@ class FailsafeSettings:
     control_deadline_s: float = setting(0.04, "a control tick slower than this is a missed "
                                               "deadline (its setpoint is still used)",
                                         lo=0.005, hi=1.0)
+    link_lost_s: float = setting(
+        1.0, "after the flight controller is silent for link.heartbeat_timeout_s, keep holding "
+             "this much longer, then stop streaming setpoints so the flight controller's own "
+             "offboard-loss failsafe acts (PX4 COM_OF_LOSS_T, COM_OBL_RC_ACT)", lo=0.0, hi=30.0)
+    open_loop_max_s: float = setting(
+        3.0, "never fly the open-loop level hover (no usable state) longer than this: then "
+             "stop streaming, for the flight controller's failsafe", lo=0.1, hi=60.0)
+    battery_hold_pct: float = setting(25.0, "remaining battery at or below this: HOLD, then "
+                                            "LAND; no new goal is taken", lo=0.0, hi=100.0)
+    battery_land_pct: float = setting(15.0, "remaining battery at or below this: LAND now",
+                                      lo=0.0, hi=100.0)
+    battery_hold_V: Optional[float] = setting(None, "battery voltage at or below this: as "
+                                                    "battery_hold_pct (null: not checked)",
+                                              lo=0.0, hi=100.0)
+    battery_land_V: Optional[float] = setting(None, "battery voltage at or below this: as "
+                                                    "battery_land_pct (null: not checked)",
+                                              lo=0.0, hi=100.0)
+    takeoff_timeout_s: float = setting(15.0, "the take-off has not reached its height after "
+                                             "this long: HOLD, then LAND", lo=1.0, hi=600.0)
+    arrival_timeout_s: float = setting(300.0, "a goal not reached this long after it was "
+                                              "given: HOVER, HOLD, then LAND", lo=1.0,
+                                       hi=36000.0)
+
+    def __post_init__(self) -> None:
+        if self.battery_land_pct > self.battery_hold_pct:
+            raise ValueError("battery_land_pct must not exceed battery_hold_pct")
+        if None not in (self.battery_land_V, self.battery_hold_V) and \
+                self.battery_land_V > self.battery_hold_V:
+            raise ValueError("battery_land_V must not exceed battery_hold_V")
 
 
 @dataclass(frozen=True)
@@ -350,6 +420,14 @@ class MissionSettings:
     """What the service does with a goal."""
 
     auto_takeoff: bool = setting(True, "on a goal while landed: stream, OFFBOARD, arm, climb")
+    goal_in_manual: bool = setting(False, "take a goal while the vehicle flies in a mode the "
+                                          "service did not ask for (the pilot's): off, the "
+                                          "pilot keeps it until landed")
+    request_attempts: int = setting(4, "mode and arm requests the flight controller refuses "
+                                       "(or does not acknowledge) this often are given up, "
+                                       "said on STATUSTEXT", lo=1, hi=100)
+    request_backoff_s: float = setting(1.0, "wait after a refused request, doubling with each "
+                                            "refusal", lo=0.05, hi=60.0)
     takeoff_height_m: float = setting(1.0, "climb to this height above the start first",
                                       lo=0.3, hi=50.0)
     arrival_radius_m: float = setting(0.4, "at rest this close to the goal: arrived", lo=0.05,

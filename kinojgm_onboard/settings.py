@@ -132,9 +132,18 @@ def _convert(tp: Any, value: Any, source: str, path: str, meta: dict) -> Any:
             raise bad
         out: Any = value
     elif tp is float:
+        if isinstance(value, str):        # YAML 1.1 reads 1e3 (no dot) as a string
+            try:
+                value = float(value.strip())
+            except ValueError:
+                raise bad from None
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise bad
-        out = float(value)
+        try:
+            out = float(value)
+        except OverflowError:
+            raise ConfigError(source, path, f"expected {_type_name(tp)}, got an integer of "
+                                            f"{len(str(value))} digits") from None
         if not math.isfinite(out):
             raise ConfigError(source, path, f"expected a finite number, got {value!r}")
     elif tp is str:
@@ -173,13 +182,17 @@ def load_yaml(cls: type[T], path: str | Path) -> T:
     """Read a YAML file into settings dataclass ``cls`` (an empty file gives the defaults)."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(str(path), "", f"cannot read: {exc.strerror}") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(str(path), "", f"not UTF-8 text (byte {exc.start})") from exc
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise ConfigError(str(path), "", f"not valid YAML: {exc}") from exc
+    except RecursionError:
+        raise ConfigError(str(path), "", "nested too deeply") from None
     return from_mapping(cls, data or {}, source=str(path))
 
 

@@ -74,6 +74,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--zenoh-connect", action="append", default=None,
                    help="zenoh connect endpoint")
     p.add_argument("--no-multicast", action="store_true", help="no zenoh multicast scouting")
+    p.add_argument("--battery", type=float, nargs=2, metavar=("PCT", "MAH"),
+                   help="start charge %% and capacity (mAh) of the simulated battery")
+    p.add_argument("--zenoh-auth", help="file with the SITL's zenoh user:password")
+    p.add_argument("--signing-key", help="MAVLink 2 signing key file: sign all, take signed only")
     p.add_argument("--log-level", default="INFO")
     p.add_argument("--print-config", action="store_true",
                    help="print every SITL setting with its doc (config/sim.yaml) and exit")
@@ -108,12 +112,19 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         link = dataclasses.replace(link, zenoh_connect=tuple(args.zenoh_connect))
     if args.no_multicast:
         link = dataclasses.replace(link, zenoh_multicast=False)
+    if args.zenoh_auth:
+        link = dataclasses.replace(link, zenoh_auth_file=args.zenoh_auth)
+    if args.signing_key:
+        link = dataclasses.replace(link, signing_key_file=args.signing_key)
     physics = cfg.physics
     if args.physics is not None:
         physics = dataclasses.replace(physics, backend=args.physics)
     if args.airframe is not None:
         physics = dataclasses.replace(physics, rotorpy_airframe=args.airframe)
     cfg = dataclasses.replace(cfg, world=world, disturbance=dist, link=link, physics=physics)
+    if args.battery is not None:
+        cfg = dataclasses.replace(cfg, battery=dataclasses.replace(
+            cfg.battery, start_pct=args.battery[0], capacity_mAh=args.battery[1]))
     if args.vehicle:
         cfg = dataclasses.replace(cfg, vehicle_name=args.vehicle)
     return cfg

@@ -193,6 +193,23 @@ class LinkSettings:
                                                 "tcp/127.0.0.1:7447; empty: zenoh's default")
     zenoh_connect: tuple[str, ...] = setting((), "zenoh endpoints to connect to")
     zenoh_multicast: bool = setting(True, "zenoh multicast scouting (off in tests)")
+    zenoh_auth_file: Optional[str] = setting(
+        None, "a file with one user:password line: the SITL's zenoh credentials (the "
+              "service's zenoh.users_file lists them under its sensor_users)")
+    signing_key_file: Optional[str] = setting(
+        None, "MAVLink 2 signing as PX4's MAV_SIGN_CFG: sign everything sent, and take only "
+              "frames signed with this key (32 raw bytes or 64 hex digits)")
+
+
+@dataclass(frozen=True)
+class BatterySettings:
+    """The flight battery SYS_STATUS reports (a 4S pack of the X500 class)."""
+
+    capacity_mAh: float = setting(5000.0, "capacity", lo=1.0, hi=100000.0)
+    start_pct: float = setting(100.0, "charge at start", lo=0.0, hi=100.0)
+    cells: int = setting(4, "cells in series", lo=1, hi=14)
+    hover_current_A: float = setting(18.0, "current at hover thrust", lo=0.0, hi=500.0)
+    idle_current_A: float = setting(0.5, "current with the motors off", lo=0.0, hi=50.0)
 
 
 @dataclass(frozen=True)
@@ -208,4 +225,5 @@ class SimConfig:
     world: WorldSettings = setting(WorldSettings(), "obstacles, start and goal")
     sensor: SensorSettings = setting(SensorSettings(), "depth sensor")
     autopilot: AutopilotSettings = setting(AutopilotSettings(), "flight-controller behaviour")
+    battery: BatterySettings = setting(BatterySettings(), "the flight battery")
     link: LinkSettings = setting(LinkSettings(), "MAVLink and zenoh endpoints")

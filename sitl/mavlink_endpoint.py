@@ -17,7 +17,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Optional
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -88,6 +88,7 @@ class LinkStats:
     rx_bad_frames: int = 0
     rx_truncated: int = 0
     rx_untrusted: int = 0
+    rx_unsigned: int = 0        # signing on: a frame without a valid signature
     rx_not_for_us: int = 0
     rx_malformed: int = 0
     rx_unhandled: int = 0
@@ -118,10 +119,24 @@ class _Link:
 class MavlinkAutopilot:
     """PX4-like MAVLink endpoint for a SimVehicle, over named links ('onboard', 'gcs')."""
 
-    def __init__(self, vehicle: SimVehicle, links: dict[str, str]) -> None:
-        """``links`` maps a link name to its kind ('onboard' or 'gcs')."""
+    def __init__(self, vehicle: SimVehicle, links: dict[str, str],
+                 signing_key: Optional[bytes] = None, signing_time_s: float = 0.0) -> None:
+        """``links`` maps a link name to its kind ('onboard' or 'gcs'); with
+        ``signing_key`` (PX4's MAV_SIGN_CFG) all is signed and only signed frames taken."""
         self.vehicle = vehicle
         self.links = {name: _Link(name, kind) for name, kind in links.items()}
+        self.signing: Optional[mavlink.MAVLinkSigning] = None
+        if signing_key is not None:
+            stamp = int(max(signing_time_s - 1420070400.0, 0.0) * 1e5)
+            self.signing = mavlink.MAVLinkSigning()      # pymavlink's own checks, as PX4's
+            self.signing.secret_key, self.signing.timestamp = signing_key, stamp
+            self.signing.allow_unsigned_callback = lambda _mav, _msg_id: True
+            for link_id, link in enumerate(self.links.values()):
+                link.encoder.signing.secret_key = signing_key
+                link.encoder.signing.timestamp = stamp
+                link.encoder.signing.link_id = link_id
+                link.encoder.signing.sign_outgoing = True
+                link.stream_parser.signing = self.signing
         self.trusted = set(vehicle.config.autopilot.trusted_sysids)
         lat, lon, alt = vehicle.config.autopilot.home_lat_lon_alt
         self._home = (lat, lon, alt)
@@ -144,6 +159,8 @@ class MavlinkAutopilot:
         # A MAVLink frame never spans UDP datagrams: parse each one afresh, so a torn
         # frame cannot swallow the next datagram's messages.
         parser = _new_parser()
+        if self.signing is not None:
+            parser.signing = self.signing
         try:
             msgs = parser.parse_buffer(data) or []
         except Exception:  # pymavlink raises on some framing errors even when robust
@@ -162,6 +179,8 @@ class MavlinkAutopilot:
         except Exception:
             link.stats.rx_bad_frames += 1
             link.stream_parser = _new_parser()
+            if self.signing is not None:
+                link.stream_parser.signing = self.signing
             return
         for msg in msgs:
             self._dispatch(link, msg, t_s)
@@ -173,6 +192,9 @@ class MavlinkAutopilot:
             return
         if msg.get_srcSystem() not in self.trusted:
             link.stats.rx_untrusted += 1
+            return
+        if self.signing is not None and not msg.get_signed():
+            link.stats.rx_unsigned += 1
             return
         link.stats.rx_messages += 1
         link.stats.by_type[kind] = link.stats.by_type.get(kind, 0) + 1
@@ -246,6 +268,8 @@ class MavlinkAutopilot:
     def _set_interval(self, link: _Link, msg_id: int, interval_us: float, t_s: float) -> int:
         if msg_id not in self._encode:
             return MAV_RESULT_UNSUPPORTED
+        if not math.isfinite(interval_us):
+            return MAV_RESULT_DENIED           # NaN would stop the stream for good
         if interval_us < 0:
             link.interval_s.pop(msg_id, None)
         elif interval_us == 0:
@@ -350,8 +374,11 @@ class MavlinkAutopilot:
                                              status)
 
     def _sys_status(self, link: _Link, t_s: float):
-        return link.encoder.sys_status_encode(SENSORS_PRESENT, SENSORS_PRESENT, SENSORS_PRESENT,
-                                              150, 16_000, -1, 100, 0, 0, 0, 0, 0, 0)
+        bat = self.vehicle.battery
+        return link.encoder.sys_status_encode(
+            SENSORS_PRESENT, SENSORS_PRESENT, SENSORS_PRESENT, 150,
+            int(round(bat.voltage_V * 1e3)), int(round(bat.current_A * 100)),
+            bat.remaining_pct, 0, 0, 0, 0, 0, 0)
 
     def _extended_sys_state(self, link: _Link, t_s: float):
         return link.encoder.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED,

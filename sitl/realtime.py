@@ -111,7 +111,12 @@ class RealtimeSitl:
         links = {"onboard": "onboard"}
         if config.link.gcs:
             links["gcs"] = "gcs"
-        self.endpoint = MavlinkAutopilot(self.vehicle, links)
+        key = None
+        if config.link.signing_key_file:
+            from kinojgm_onboard.link.codec import load_signing_key
+            key = load_signing_key(config.link.signing_key_file)
+        self.endpoint = MavlinkAutopilot(self.vehicle, links, signing_key=key,
+                                         signing_time_s=time.time())
         self._udp: dict[str, _UdpLink] = {}
         self._zenoh = None
         self._pub_points = self._pub_force = None
@@ -142,10 +147,16 @@ class RealtimeSitl:
             self._udp[name] = proto
             self.local_addresses[name] = transport.get_extra_info("sockname")[:2]
         if self.config.link.zenoh:
-            from kinojgm_onboard.telemetry.zenoh_session import key, open_session
+            from kinojgm_onboard.telemetry.zenoh_session import key, open_session, read_users
             link = self.config.link
+            creds = None
+            if link.zenoh_auth_file:
+                users = read_users(link.zenoh_auth_file)
+                if len(users) != 1:
+                    raise ValueError(f"{link.zenoh_auth_file}: expected one user:password line")
+                creds = next(iter(users.items()))
             self._zenoh = open_session(link.zenoh_listen, link.zenoh_connect,
-                                       link.zenoh_multicast)
+                                       link.zenoh_multicast, credentials=creds)
             name = self.config.vehicle_name
             self._pub_points = self._zenoh.declare_publisher(key(name, "sensing", "points"))
             self._pub_force = self._zenoh.declare_publisher(key(name, "estimation", "force"))

@@ -55,11 +55,16 @@ def free_port(kind: int = socket.SOCK_DGRAM) -> int:
 
 
 class GroundStation:
-    """A pymavlink client on the SITL's GCS link, recording what the vehicle does."""
+    """A pymavlink client on the SITL's GCS link, recording what the vehicle does; with
+    ``signing_key`` it signs what it sends and takes only signed frames (as QGC does)."""
 
-    def __init__(self, port: int) -> None:
+    def __init__(self, port: int, signing_key: Optional[bytes] = None) -> None:
+        os.environ["MAVLINK20"] = "1"       # mavutil speaks MAVLink 1 until told: no signing
+        mavutil.set_dialect("common")
         self.mav = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255,
                                               source_component=190)
+        if signing_key is not None:
+            self.mav.setup_signing(signing_key, sign_outgoing=True)
         self.track: list[tuple[float, np.ndarray]] = []   # (wall s, p ENU)
         self.texts: list[tuple[float, int, str]] = []      # (wall s, component, text)
         self.armed = False
@@ -104,12 +109,13 @@ class GroundStation:
 class RouteListener:
     """Zenoh subscriber to the service's telemetry: routes, timing and health."""
 
-    def __init__(self, endpoint: str) -> None:
+    def __init__(self, endpoint: str, credentials: Optional[tuple[str, str]] = None) -> None:
         from kinojgm_onboard.telemetry.zenoh_session import open_session
         self.routes: list[np.ndarray] = []
         self.counts: dict[str, int] = {}
         self._lock = threading.Lock()
-        self.session = open_session(connect=[endpoint], multicast=False)
+        self.session = open_session(connect=[endpoint], multicast=False,
+                                    credentials=credentials)
         self.sub = self.session.declare_subscriber("kinojgm/uav1/telemetry/**", self._on)
 
     def _on(self, sample) -> None:
@@ -168,12 +174,16 @@ class Loopback:
 
     ``start()`` brings both up; ``gcs_port`` is where a ground station listens (the
     SITL's GCS link sends there), ``zenoh_endpoint`` where the service's zenoh listens.
+    ``secure`` (the default, as a shipped set-up): a fresh MAVLink signing key that the
+    SITL, the service and the ground station share (``signing_key``), and zenoh users
+    (``credentials(user)``: 'sensors' is the SITL, 'operator' may command, 'viewer' reads).
     """
 
     def __init__(self, workdir: Path, seed: int = 0, obstacles: int = 249,
                  wind: str = "0,2,0", serial: bool = False, prior_map: bool = False,
                  model: str = "gp_mpc", service_settings: Optional[dict] = None,
-                 sitl_args: Sequence[str] = (), env: Optional[dict] = None) -> None:
+                 sitl_args: Sequence[str] = (), env: Optional[dict] = None,
+                 secure: bool = True) -> None:
         self.workdir, self.seed = workdir, seed
         self.obstacles, self.wind, self.serial = obstacles, wind, serial
         self.prior_map, self.model = prior_map, model
@@ -189,6 +199,29 @@ class Loopback:
         self.sitl_lines: list[str] = []
         self.service_lines: list[str] = []
         self.sitl_onboard_port = 0           # where the SITL's onboard link listens
+        self.secure = secure
+        self.signing_key: Optional[bytes] = None
+        self._passwords: dict[str, str] = {}
+        if secure:
+            self._write_secrets()
+
+    def _write_secrets(self) -> None:
+        import secrets
+        self.signing_key = secrets.token_bytes(32)
+        self.key_file = self.workdir / f"signing_{self.seed}.key"
+        self.key_file.write_text(self.signing_key.hex() + "\n")
+        self._passwords = {u: secrets.token_hex(8) for u in
+                           ("kinojgm-onboard", "sensors", "operator", "viewer")}
+        self.users_file = self.workdir / f"zenoh_users_{self.seed}.txt"
+        self.users_file.write_text("".join(f"{u}:{p}\n" for u, p in self._passwords.items()))
+        self.sitl_auth_file = self.workdir / f"zenoh_sitl_{self.seed}.txt"
+        self.sitl_auth_file.write_text(f"sensors:{self._passwords['sensors']}\n")
+        for f in (self.key_file, self.users_file, self.sitl_auth_file):
+            f.chmod(0o600)
+
+    def credentials(self, user: str) -> Optional[tuple[str, str]]:
+        """(user, password) for a zenoh client of this rig (None when not secure)."""
+        return (user, self._passwords[user]) if self.secure else None
 
     def start_sitl(self) -> None:
         cmd = [sys.executable, "-m", "sitl", "--obstacles", str(self.obstacles), "--seed",
@@ -197,6 +230,9 @@ class Loopback:
                "--save-world", str(self.world_file), "--no-multicast",
                "--zenoh-connect", self.zenoh_endpoint, "--log-level", "WARNING",
                *self.sitl_args]
+        if self.secure:
+            cmd += ["--signing-key", str(self.key_file), "--zenoh-auth",
+                    str(self.sitl_auth_file)]
         cmd += ["--onboard-pty"] if self.serial else ["--onboard",
                                                       f"127.0.0.1:{self.onboard_port}"]
         self.sitl, self.sitl_lines = start_process(cmd, "ready", 60.0,
@@ -218,6 +254,9 @@ class Loopback:
             "mission": {"gp_model_file": str((ROOT / "config" / "gp_sitl.npz").resolve())},
             "mapping": {"prior_file": str(self.world_file) if self.prior_map else None},
             "planning": {"search": {"margin_m": 0.2}}}
+        if self.secure:
+            settings["link"]["signing_key_file"] = str(self.key_file)
+            settings["zenoh"]["users_file"] = str(self.users_file)
         _merge(settings, self.service_settings)
         self.config_file.write_text(json.dumps(settings))
         return self.config_file
@@ -294,8 +333,8 @@ def fly(args: argparse.Namespace, seed: int, workdir: Path) -> dict:
     listener = None
     rig.start()
     try:
-        listener = RouteListener(rig.zenoh_endpoint)
-        gs = GroundStation(rig.gcs_port)
+        listener = RouteListener(rig.zenoh_endpoint, rig.credentials("viewer"))
+        gs = GroundStation(rig.gcs_port, rig.signing_key)
         if gs.pump(time.monotonic() + 10.0, lambda m: m.get_type() == "HEARTBEAT") is None:
             raise RuntimeError("no heartbeat on the GCS link")
         gs.mav.mav.command_long_send(1, 1, MAV_CMD_SET_MESSAGE_INTERVAL, 0, 32, 50_000,

@@ -19,6 +19,7 @@ import numpy as np
 
 from sitl.autopilot import (MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE,
                             AttitudeSetpoint, FlightMode, PositionSetpoint, Px4Autopilot)
+from sitl.battery import Battery
 from sitl.config import SimConfig
 from sitl.depth_sensor import DepthSensor
 from sitl.disturbance import Disturbance, force_estimate
@@ -85,6 +86,7 @@ class SimVehicle:
         self.xs = np.zeros(NXS)
         self.xs[:13] = _at_rest(start)
         self.t_s = 0.0
+        self.battery = Battery(config.battery, self.physics.airframe.hover_thrust)
         self.a_ext_W_mps2 = np.zeros(3)       # the true disturbance in the last physics step
         self.frames: deque[DepthFrame] = deque(maxlen=4)
         self.collisions = 0
@@ -137,6 +139,7 @@ class SimVehicle:
             n = min(n_max, max(1, int(np.ceil((t_end_s - self.t_s) / dt - 1e-9))))
             a_ext = self.disturbance.sample(self.t_s, dt, n)
             states = self.physics.advance(self.xs, cmd, a_ext)
+            self.battery.drain(n * dt, float(cmd[7]), bool(cmd[9]))
             self._check_collision(states)
             self._check_flight(states)
             self.xs = states[-1]

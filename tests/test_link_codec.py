@@ -50,6 +50,8 @@ def test_odometry_decodes_to_the_sitl_state_and_commands_fly_offboard():
             loop = asyncio.get_running_loop()
             _, link = await loop.create_datagram_endpoint(lambda: _Port(codec),
                                                           local_addr=("127.0.0.1", port))
+            # running steadily (its first physics step loads compiled code)
+            await link.next(OdometryEvent, lambda e: e.t_fc_s > 0.5)
             # a tilted, moving, turning state, so every conversion shows
             sitl.vehicle.xs[0:3] = [1.0, -2.0, 3.0]
             sitl.vehicle.xs[3:6] = [1.5, -1.0, 0.8]
@@ -80,11 +82,19 @@ def test_odometry_decodes_to_the_sitl_state_and_commands_fly_offboard():
             for _ in range(10):
                 link.transport.sendto(codec.setpoint(0.0, IDENTITY, np.zeros(3), hover), link.remote)
                 await asyncio.sleep(0.05)
+            async def stream():                 # OFFBOARD needs the stream kept up
+                while True:
+                    link.transport.sendto(codec.setpoint(0.0, IDENTITY, np.zeros(3), hover),
+                                          link.remote)
+                    await asyncio.sleep(0.05)
+
+            streamer = asyncio.create_task(stream())
             link.transport.sendto(codec.command(176, 1.0, 6.0, 0.0), link.remote)
             ack = await link.next(CommandAckEvent, lambda e: e.command == 176)
             assert ack.result == mavlink.MAV_RESULT_ACCEPTED
             hb = await link.next(HeartbeatEvent,
                                  lambda e: e.custom_mode == FlightMode.OFFBOARD.custom_mode)
+            streamer.cancel()
             assert hb.armed
             # a yaw-rate command in FLU turns the vehicle left (ENU yaw grows), lifting off
             # (on the ground, the ground holds it); PX4's yaw rate loop takes a while
@@ -126,8 +136,20 @@ def _goal_bytes(gcs, n=2.0, e=1.0, d=-1.5, target=(1, COMPONENT_ID)):
                                                     0, 0, 0, 0, 0, 0, 0, 0).pack(gcs)
 
 
-def test_goals_and_commands_come_only_from_ground_stations_addressed_to_us():
+def test_without_a_key_no_goal_or_command_is_taken_unless_the_allow_list_is_chosen():
+    """The default authority: an unsigned goal from system 255 used to arm the vehicle."""
     codec = MavlinkCodec(gcs_sysids=(255,))
+    gcs = _gcs()
+    assert codec.decode(_goal_bytes(gcs)) == []
+    assert codec.decode(gcs.command_long_encode(1, COMPONENT_ID, 21, 0, 0, 0, 0, 0, 0, 0,
+                                                0).pack(gcs)) == []
+    assert codec.stats.rx_unsigned == 2 and not codec.takes_commands
+    fc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    assert len(codec.decode(fc.heartbeat_encode(2, 12, 0, 0, 3).pack(fc))) == 1
+
+
+def test_goals_and_commands_come_only_from_ground_stations_addressed_to_us():
+    codec = MavlinkCodec(gcs_sysids=(255,), authority="allow_list")
     (goal,) = codec.decode(_goal_bytes(_gcs()))
     assert isinstance(goal, GoalEvent)
     assert goal.p_W_m == pytest.approx([1.0, 2.0, 1.5])                  # NED -> ENU
@@ -153,8 +175,11 @@ def test_with_a_signing_key_only_signed_commands_pass_and_ours_are_signed(tmp_pa
     assert isinstance(goal, GoalEvent)
     # a replay of that signed frame is refused (its timestamp is not newer)
     assert codec.decode(_goal_bytes(_gcs(key=key, stamp=3 * 10**13 + 100))) == []
-    # the flight controller's telemetry is taken signed or not
+    # the flight controller's telemetry too must be signed
     fc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    assert codec.decode(fc.heartbeat_encode(2, 12, 0, 0, 3).pack(fc)) == []
+    fc.signing.secret_key, fc.signing.sign_outgoing = key, True
+    fc.signing.timestamp = 3 * 10**13 + 200
     assert len(codec.decode(fc.heartbeat_encode(2, 12, 0, 0, 3).pack(fc))) == 1
     # what we send carries a valid signature
     check = mavlink.MAVLink(None)
@@ -233,3 +258,29 @@ def test_odometry_is_preferred_to_the_position_and_attitude_pair():
     assert len(codec.decode(odo)) == 1
     codec.decode(fc.attitude_quaternion_encode(1000, 1, 0, 0, 0, 0, 0, 0, [0] * 4).pack(fc))
     assert codec.decode(fc.local_position_ned_encode(1010, 1, 2, -3, 0, 0, 0).pack(fc)) == []
+
+
+def test_a_forged_timestamp_does_not_lock_out_the_genuine_ground_station():
+    """pymavlink records a stream's timestamp before it checks the signature: one keyless
+    frame stamped 2^48 - 1 used to lock the genuine sender out until restart."""
+    key = bytes(range(1, 33))
+    codec = MavlinkCodec(signing_key=key, signing_time_s=1.7e9)
+    forged = _gcs(key=bytes(32), stamp=2**48 - 10)            # wrong key, stamp far ahead
+    for _ in range(3):
+        assert codec.decode(_goal_bytes(forged)) == []
+    genuine = _gcs(key=key, stamp=3 * 10**13 + 100)
+    (goal,) = codec.decode(_goal_bytes(genuine))
+    assert isinstance(goal, GoalEvent)
+
+
+def test_the_signed_stream_table_is_bounded():
+    from kinojgm_onboard.link.signing import MAX_STREAMS, SignatureCheck
+    key = bytes(range(1, 33))
+    codec = MavlinkCodec(signing_key=key, signing_time_s=1.7e9, gcs_sysids=tuple(range(2, 256)))
+    for sysid in range(2, 256):                  # genuine, signed, each its own stream
+        codec.decode(_goal_bytes(_gcs(sysid=sysid, key=key, stamp=3 * 10**13 + sysid)))
+    for sysid in range(2, 256):                  # forged: never enter the table at all
+        codec.decode(_goal_bytes(_gcs(sysid=sysid, key=bytes(32), stamp=3 * 10**13)))
+    assert len(codec._check.streams) == MAX_STREAMS
+    check = SignatureCheck(key, 0, max_streams=4)
+    assert not check.verify(b"short", 1, 1) and check.rejected == 1

@@ -32,3 +32,29 @@ def test_force_estimate_round_trips_and_refuses_bad_payloads():
                 json.dumps({"t_s": 1.0, "e_f_W_mps2": [0, 1, 0], "frame": "NED"}).encode()):
         with pytest.raises(PayloadError):
             decode_force(bad)
+
+
+def test_decoders_never_let_overflow_or_recursion_escape():
+    """decode_force / decode_goal used to raise OverflowError and RecursionError."""
+    from kinojgm_onboard.telemetry.payloads import decode_goal
+    deep = b"[" * 100_000 + b"]" * 100_000
+    huge = b'{"t_s": 1, "e_f_W_mps2": [1e400, 0, 0]}'
+    big_int = b'{"p_W_m": [' + b"9" * 400 + b', 0, 1]}'
+    for data in (deep, huge, big_int, b'"a string"', b"[1, 2]", b"null", b"\xff\xfe"):
+        for decode in (decode_force, decode_goal):
+            with pytest.raises(PayloadError):
+                decode(data)
+
+
+def test_a_huge_cloud_is_decimated_and_nan_points_and_bad_attitudes_dropped():
+    """A 640 x 480 frame used to stall the other threads for 0.4-0.7 s."""
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(640 * 480, 3)).astype(np.float32)
+    pts[::7] = np.nan
+    cloud = decode_points(encode_points(PointCloud(0.0, np.zeros(3), np.array([1.0, 0, 0, 0]),
+                                                   pts)), max_points=4096)
+    assert len(cloud.points_W_m) <= 4096 and np.all(np.isfinite(cloud.points_W_m))
+    assert len(cloud.points_W_m) > 3000
+    for q in ([2.0, 0, 0, 0], [0.0, 0, 0, 0]):
+        with pytest.raises(PayloadError, match="unit quaternion"):
+            decode_points(encode_points(PointCloud(0.0, np.zeros(3), np.array(q), pts[:10])))

@@ -48,7 +48,7 @@ def test_a_rotorpy_airframe_flies_through_the_forest_on_the_sensed_map_and_arriv
 
 def service_ground_station(rig: Loopback) -> GroundStation:
     """A ground station on the SITL's GCS link that has heard the service's heartbeat."""
-    gs = GroundStation(rig.gcs_port)
+    gs = GroundStation(rig.gcs_port, rig.signing_key)
     assert gs.pump(time.monotonic() + 10, lambda m: m.get_type() == "HEARTBEAT" and
                    m.get_srcComponent() == 191) is not None
     return gs
@@ -77,7 +77,8 @@ def test_mavsdk_ground_station_sees_the_vehicle_arm_fly_and_land(tmp_path):
 
     async def body(rig: Loopback) -> dict:
         streams: dict[str, list] = {}
-        session = open_session(connect=[rig.zenoh_endpoint], multicast=False)
+        session = open_session(connect=[rig.zenoh_endpoint], multicast=False,
+                               credentials=rig.credentials("operator"))
 
         def on_sample(sample) -> None:
             name = str(sample.key_expr).split("/telemetry/", 1)[1]
@@ -136,7 +137,9 @@ def test_mavsdk_ground_station_sees_the_vehicle_arm_fly_and_land(tmp_path):
     failsafes = sorted({(s["failsafe"], str(s["cause"])) for s in streams["state"]
                         if s["failsafe"] != "none"})
     assert not failsafes, failsafes                      # (which failsafe, and why)
-    assert streams["health"][-1]["zenoh_dropped"] >= 3
+    # the malformed goal is counted; the operator's cloud and force never reach the
+    # service at all (zenoh access control: only the 'sensors' user may send those)
+    assert streams["health"][-1]["zenoh_dropped"] >= 1
     assert streams["health"][-1]["solver"] == "compiled"          # built before READY
 
 
@@ -154,25 +157,42 @@ def test_without_zenoh_the_service_flies_on_a_prior_map(tmp_path):
     assert stats["force_source"] == "observer"         # still hovering at the goal
 
 
-def test_unknown_systems_and_unsigned_commands_are_refused(tmp_path):
-    key = bytes(range(32))
-    key_file = tmp_path / "signing.key"
-    key_file.write_text(key.hex())
-    rig = Loopback(tmp_path, SEED, OBSTACLES,
-                   service_settings={"link": {"signing_key_file": str(key_file)}})
+def test_without_a_key_an_unsigned_goal_never_flies_the_vehicle(tmp_path):
+    """The default config (no signing key, link.authority signed) over an unsigned link:
+    one SET_POSITION_TARGET_LOCAL_NED from system 255 used to arm the vehicle and take
+    off; now goals and LAND are refused and counted."""
+    rig = Loopback(tmp_path, SEED, OBSTACLES, secure=False)
     with rig:
         gs = service_ground_station(rig)
-        # an unknown system, straight at the service's port
+        gs.send_goal(np.array(short_goal()))
+        assert gs.command_service(mavlink.MAV_CMD_NAV_LAND, timeout_s=1.5) is None
+        gs.pump(time.monotonic() + 3.0)
+        assert not gs.armed
+        assert not any(c == 191 and "goal" in text for _, c, text in gs.texts)
+    stats = rig.stop()
+    assert stats["codec"]["rx_unsigned"] >= 2
+    assert any("goals and commands over MAVLink are refused" in ln for ln in rig.service_lines)
+
+
+def test_unknown_systems_and_unsigned_commands_are_refused(tmp_path):
+    """The shipped loop-back set-up: SITL, service and ground station share a key."""
+    rig = Loopback(tmp_path, SEED, OBSTACLES)
+    with rig:
+        signed = service_ground_station(rig)
+        signed.mav.close()
+        # an unknown system, straight at the service's port: not the pinned FC address
         stranger = mavutil.mavlink_connection(f"udpout:127.0.0.1:{rig.onboard_port}",
                                               source_system=77, source_component=190)
         stranger.mav.command_long_send(1, 191, mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0,
                                        0)
-        gs.send_goal(np.array(short_goal()))               # trusted id, but unsigned
+        gs = GroundStation(rig.gcs_port)                   # trusted id, but no key
+        assert gs.pump(time.monotonic() + 10, lambda m: m.get_type() == "HEARTBEAT") is not None
+        gs.send_goal(np.array(short_goal()))
         assert gs.command_service(mavlink.MAV_CMD_NAV_LAND, timeout_s=1.5) is None
         assert not gs.armed
-        # now signed with the key (and still reading the unsigned SITL)
-        gs.mav.setup_signing(key, sign_outgoing=True,
-                             allow_unsigned_callback=lambda _mav, _msg_id: True)
+        gs.mav.close()
+        gs = GroundStation(rig.gcs_port, rig.signing_key)          # now with the key
+        assert gs.pump(time.monotonic() + 10, lambda m: m.get_type() == "HEARTBEAT") is not None
         assert gs.command_service(mavlink.MAV_CMD_NAV_LAND) == mavlink.MAV_RESULT_ACCEPTED
         t_high = time.monotonic()            # above the planners' ceiling (config default)
         gs.send_goal(np.array(short_goal()) + [0.0, 0.0, 3.0])
@@ -183,8 +203,7 @@ def test_unknown_systems_and_unsigned_commands_are_refused(tmp_path):
         wait_for(lambda: gs.armed, 10.0, "the signed goal to arm the vehicle", gs.pump)
         stranger.close()
     stats = rig.stop()
-    assert stats["codec"]["rx_foreign"] >= 1
-    assert stats["codec"]["rx_unsigned"] >= 2
+    assert stats["link_foreign_datagrams"] >= 1             # the stranger, never parsed
 
 
 def test_killing_the_service_mid_flight_hands_the_vehicle_to_the_offboard_failsafe(tmp_path):
@@ -252,6 +271,7 @@ def test_stale_odometry_makes_the_service_hover_then_land_and_systemd_hears_it(t
             # off ODOMETRY and LOCAL_POSITION_NED on the onboard link the service uses
             fault = mavutil.mavlink_connection(f"udpout:127.0.0.1:{rig.sitl_onboard_port}",
                                                source_system=255, source_component=190)
+            fault.setup_signing(rig.signing_key, sign_outgoing=True)
             for msg_id in (mavlink.MAVLINK_MSG_ID_ODOMETRY,
                            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED):
                 fault.mav.command_long_send(1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,

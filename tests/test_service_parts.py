@@ -95,3 +95,142 @@ def test_link_urls_parse(url, kind):
 def test_bad_link_urls_say_what_was_expected(url):
     with pytest.raises(ValueError, match="link url"):
         parse_url(url)
+
+
+def test_absurd_odometry_is_refused_by_the_gate():
+    """|p| up to 3e38 m, |v| > 100 m/s and a failed estimator used to be flown on."""
+    from kinojgm_onboard.config import EstimationSettings, MappingSettings
+    from kinojgm_onboard.estimation.odometry_gate import OdometryGate
+    gate = OdometryGate(EstimationSettings(), MappingSettings())
+    x = np.zeros(13)
+    x[6], x[2] = 1.0, 1.0
+    assert gate.check(x) == ""
+    for field, value, why in ((slice(0, 1), 3e38, "outside the mission area"),
+                              (slice(3, 4), 120.0, "speed"),
+                              (slice(10, 11), 80.0, "body rates")):
+        bad = x.copy()
+        bad[field] = value
+        assert gate.check(bad) == why
+    assert gate.check(x, quality=-1) == "quality"
+    assert sum(gate.refused.values()) == 4
+
+
+def test_an_external_force_is_bounded_in_norm_and_slew():
+    """e_f = [8, 8, 0] m/s^2 from any zenoh peer used to tilt the open-loop hover 50 deg."""
+    from kinojgm_onboard.config import EstimationSettings
+    from kinojgm_onboard.estimation.force_source import ForceSource
+    s = EstimationSettings()
+    src = ForceSource(s)
+    src.external(0.0, np.array([8.0, 8.0, 0.0]))
+    e_f, _ = src.current(0.0)
+    assert np.linalg.norm(e_f) <= s.max_force_rate_mps3 * s.external_timeout_s + 1e-9
+    for k in range(1, 40):
+        src.external(0.05 * k, np.array([8.0, 8.0, 0.0]))
+    e_f, _ = src.current(2.0)
+    assert np.linalg.norm(e_f) == pytest.approx(s.max_force_mps2)
+    assert src.limited > 0
+
+
+def test_a_spoofed_heartbeat_from_another_port_cannot_redirect_the_setpoints():
+    """The transport pins the flight controller's address: a datagram from elsewhere is
+    counted and never parsed (it used to redirect the whole setpoint stream)."""
+    import asyncio
+    import socket
+
+    from conftest import run
+    from kinojgm_onboard.link.transport import LinkUrl, UdpTransport
+    from pymavlink.dialects.v20 import common as mavlink
+
+    async def body():
+        transport = UdpTransport(LinkUrl("udpin", "127.0.0.1", 0))
+        heard = []
+        await transport.start(lambda data: heard.append(data) or True)
+        port = transport.local_address[1]
+        fc, spoof = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+        for s in (fc, spoof):
+            s.bind(("127.0.0.1", 0))
+            s.setblocking(False)
+        enc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        hb = enc.heartbeat_encode(2, 12, 0, 0, 3).pack(enc)
+        fc.sendto(hb, ("127.0.0.1", port))
+        for _ in range(100):
+            await asyncio.sleep(0.01)
+            if transport.remote is not None:
+                break
+        assert transport.remote == fc.getsockname()
+        spoof.sendto(hb, ("127.0.0.1", port))
+        await asyncio.sleep(0.1)
+        assert transport.remote == fc.getsockname() and transport.foreign_datagrams == 1
+        assert len(heard) == 1
+        transport.send(b"setpoint")
+        await asyncio.sleep(0.05)
+        assert fc.recv(100) == b"setpoint"
+        with pytest.raises(BlockingIOError):
+            spoof.recv(100)
+        transport.close()
+        fc.close()
+        spoof.close()
+
+    run(body(), 10)
+
+
+def test_a_tick_that_misses_its_deadline_and_then_raises_does_not_end_the_control_loop():
+    """The raise used to happen inside the TimeoutError handler and end the control task
+    while the streamer went on."""
+    import asyncio
+    import time
+    from collections import deque
+    from types import SimpleNamespace
+
+    from conftest import run
+    from kinojgm_onboard.config import ServiceConfig
+    from kinojgm_onboard.link.codec import MavlinkCodec
+    from kinojgm_onboard.service.app import OnboardService
+    from kinojgm_onboard.service.supervisor import Control, Decision
+
+    class LateThenRaises:
+        state = SimpleNamespace(mpc=None, route=None, looking_since_s=None, events=deque())
+        mpc = SimpleNamespace(hover_thrust=0.5)
+        calls = 0
+
+        def control(self, *args):
+            LateThenRaises.calls += 1
+            time.sleep(0.06)                     # past the 40 ms deadline
+            raise RuntimeError("a bug in the core")
+
+        def prepare(self, *args):
+            return False
+
+        def hold(self, p):
+            pass
+
+    class Sent:
+        is_stream, foreign_datagrams = False, 0
+
+        def __init__(self):
+            self.frames = []
+
+        def send(self, data):
+            self.frames.append(data)
+
+    async def body():
+        svc = OnboardService(ServiceConfig())
+        svc.autonomy, svc.codec, svc.transport = LateThenRaises(), MavlinkCodec(), Sent()
+        svc.supervisor.update = lambda t, inp: Decision(Control.HOLD_POINT,
+                                                        hold_W_m=np.array([0.0, 0.0, 1.0]))
+        svc.x = np.zeros(13)
+        svc.x[6] = 1.0
+        task = asyncio.create_task(svc._control_loop())
+        for _ in range(10):                       # odometry keeps arriving
+            svc.t_odometry = svc.clock()
+            svc._tick_due.set()
+            await asyncio.sleep(0.08)
+        alive = not task.done()
+        task.cancel()
+        svc._control_pool.shutdown(wait=True)
+        return alive, svc
+
+    alive, svc = run(body(), 20)
+    assert alive and LateThenRaises.calls >= 3
+    assert svc.stats.tick_errors >= 3 and svc.stats.missed_deadlines >= 3
+    assert svc.setpoint is not None and svc.setpoint.mpc_status.startswith("error")

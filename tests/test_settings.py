@@ -73,9 +73,14 @@ def test_unreadable_and_invalid_yaml(tmp_path):
 
 def test_check_config_cli_exit_codes(tmp_path):
     ok = subprocess.run([sys.executable, "-m", "kinojgm_onboard.cli", "check-config",
-                         str(ROOT / "config/default.yaml")], capture_output=True, text=True,
+                         str(ROOT / "config/sitl.yaml")], capture_output=True, text=True,
                         timeout=60)
     assert ok.returncode == 0
+    # the defaults alone cannot fly gp_mpc: check-config says so, as run would
+    unflyable = subprocess.run([sys.executable, "-m", "kinojgm_onboard.cli", "check-config",
+                                str(ROOT / "config/default.yaml")], capture_output=True,
+                               text=True, timeout=60)
+    assert unflyable.returncode == 2 and "mission.gp_model_file" in unflyable.stderr
     bad = subprocess.run([sys.executable, "-m", "kinojgm_onboard.cli", "check-config",
                           str(_write(tmp_path, "vehicle:\n  mass_kg: x\n"))],
                          capture_output=True, text=True, timeout=60)

@@ -63,12 +63,22 @@ def test_a_goal_on_the_ground_streams_first_then_offboard_then_arms_then_climbs(
     assert sup.phase is Phase.ARRIVED
 
 
-def test_a_denied_request_is_asked_again():
-    sup = Supervisor(MissionSettings(), FS, heartbeat_timeout_s=1.5)
+def test_a_refused_request_is_asked_again_with_back_off_then_given_up():
+    """An FC that refuses OFFBOARD used to get 1190 requests a minute."""
+    m = MissionSettings()
+    sup = Supervisor(m, FS, heartbeat_timeout_s=1.5)
     sup.set_goal(0.0, GOAL)
-    assert sup.update(0.6, inputs()).requests == [("mode", "offboard")]
-    sup.retry(("mode", "offboard"))
-    assert sup.update(0.7, inputs()).requests == [("mode", "offboard")]
+    t, asked, gave_up = 0.6, [], None
+    while t < 60.0 and gave_up is None:
+        if sup.update(t, inputs()).requests == [("mode", "offboard")]:
+            asked.append(t)
+            gave_up = sup.retry(t + 0.05, ("mode", "offboard"))     # refused at once
+        t += 0.05
+    assert len(asked) == m.request_attempts
+    gaps = np.diff(asked)
+    assert np.all(gaps[1:] > 1.9 * gaps[:-1] - 0.1)                  # doubling back-off
+    assert "given up" in gave_up and sup.phase is Phase.IDLE
+    assert all(sup.update(t + k, inputs()).requests == [] for k in range(10))
 
 
 def test_stale_odometry_hovers_level_then_lands_without_a_hold():
@@ -135,7 +145,100 @@ def test_a_pilot_taking_the_vehicle_makes_the_service_stand_by():
     sup, t = flying_supervisor()
     d = sup.update(t + 0.05, airborne(fc_mode="other"))          # POSCTL from the RC
     assert sup.phase is Phase.IDLE and d.control is Control.NONE and d.requests == []
-    assert any("left OFFBOARD" in e for e in d.events)
+    assert any("did not ask for" in e and "standing by" in e for e in d.events)
+
+
+def test_the_pilot_taking_posctl_during_a_failsafe_hold_keeps_the_vehicle():
+    """It used to get LAND requested hold_s later."""
+    sup, t = flying_supervisor()
+    d = sup.update(t + 0.05, airborne(in_geofence=False))
+    assert d.requests == [("mode", "hold")]
+    sup.update(t + 0.1, airborne(in_geofence=False, fc_mode="hold"))
+    d = sup.update(t + 0.5, airborne(in_geofence=False, fc_mode="other"))   # the pilot
+    assert sup.phase is Phase.IDLE and sup.failsafe is Failsafe.NONE
+    for k in range(1, 200):                                   # 10 s: nothing asked for
+        d = sup.update(t + 0.5 + 0.05 * k, airborne(in_geofence=False, fc_mode="other"))
+        assert d.requests == [] and d.control is Control.NONE
+
+
+def test_no_goal_is_taken_while_the_pilot_flies_until_landed():
+    sup, t = flying_supervisor()
+    sup.update(t + 0.05, airborne(fc_mode="other"))
+    assert sup.phase is Phase.IDLE and sup.pilot_flying
+    assert sup.set_goal(t + 0.1, GOAL).startswith("refused: the pilot flies")
+    for k in range(40):
+        assert sup.update(t + 0.2 + 0.05 * k, airborne(fc_mode="other")).requests == []
+    sup.update(t + 5.0, inputs(fc_mode="other"))               # landed and disarmed
+    assert sup.set_goal(t + 5.1, GOAL) == "taking off"
+    configured = Supervisor(MissionSettings(goal_in_manual=True), FS, heartbeat_timeout_s=1.5)
+    configured.update(0.0, airborne(fc_mode="other"))
+    assert configured.set_goal(0.1, GOAL) == "taking off"
+
+
+def test_disarmed_in_the_air_stands_by():
+    sup, t = flying_supervisor()
+    d = sup.update(t + 0.05, airborne(armed=False))
+    assert sup.phase is Phase.IDLE and d.control is Control.NONE
+    assert any("disarmed in the air" in e for e in d.events)
+
+
+def test_battery_low_holds_then_lands_and_critical_lands_at_once():
+    sup, t = flying_supervisor()
+    d = sup.update(t + 0.05, airborne(battery_pct=FS.battery_hold_pct - 1))
+    assert sup.failsafe is Failsafe.HOLD and sup.cause == "battery low"
+    assert d.requests == [("mode", "hold")]
+    d = sup.update(t + 0.1, airborne(battery_pct=FS.battery_land_pct, fc_mode="hold"))
+    assert sup.failsafe is Failsafe.LAND and d.requests == [("mode", "land")]
+    assert sup.set_goal(t + 0.2, GOAL).startswith("refused")
+    volts = Supervisor(MissionSettings(), FailsafeSettings(battery_land_V=13.2,
+                                                           battery_hold_V=14.0), 1.5)
+    volts.set_goal(0.0, GOAL)
+    volts.phase = Phase.FLYING
+    volts.update(1.0, airborne(battery_V=13.1))
+    assert volts.failsafe is Failsafe.LAND
+
+
+def test_a_dead_receive_link_stops_the_stream_after_link_lost_s():
+    """It used to stream the open-loop hover forever, so PX4's offboard-loss failsafe
+    never tripped."""
+    sup, t = flying_supervisor()
+    lost = dict(heartbeat_age_s=2.0, odometry_age_s=2.0)
+    d = sup.update(t + 0.05, airborne(**lost))
+    assert sup.failsafe is Failsafe.LINK_LOST and d.control is not Control.NONE
+    d = sup.update(t + 0.05 + FS.link_lost_s + 0.1, airborne(**lost))
+    assert d.control is Control.NONE and any("setpoints stopped" in e for e in d.events)
+    for k in range(100):
+        assert sup.update(t + 2.0 + 0.05 * k, airborne(**lost)).control is Control.NONE
+    # the link comes back with the FC in its own failsafe's HOLD: the service stands by
+    sup.update(t + 8.0, airborne(fc_mode="hold"))
+    d = sup.update(t + 8.05, airborne(fc_mode="hold"))
+    assert sup.phase is Phase.IDLE and d.requests == [] and d.control is Control.NONE
+
+
+def test_the_open_loop_hover_is_bounded():
+    fs = FailsafeSettings(hover_s=30.0, open_loop_max_s=3.0)
+    sup = Supervisor(MissionSettings(), fs, heartbeat_timeout_s=1.5)
+    sup.set_goal(0.0, GOAL)
+    sup.phase, sup._seen_offboard = Phase.FLYING, True
+    stale = airborne(odometry_age_s=5.0)
+    assert sup.update(1.0, stale).control is Control.LEVEL_HOVER
+    assert sup.update(3.9, stale).control is Control.LEVEL_HOVER
+    d = sup.update(4.1, stale)
+    assert d.control is Control.NONE and any("open loop" in e for e in d.events)
+
+
+def test_take_off_and_arrival_timeouts():
+    sup = Supervisor(MissionSettings(), FS, heartbeat_timeout_s=1.5)
+    sup.set_goal(0.0, GOAL)
+    t = 0.0
+    while sup.phase is not Phase.TAKEOFF:
+        t += 0.05
+        sup.update(t, inputs(fc_mode="offboard" if t > 1.0 else "other", armed=t > 1.5))
+    sup.update(t + FS.takeoff_timeout_s + 0.1, airborne(z=0.1))    # stuck on the ground
+    assert sup.failsafe is Failsafe.HOLD and sup.cause == "take-off timeout"
+    sup, t = flying_supervisor()
+    sup.update(FS.arrival_timeout_s + 1.0, airborne())
+    assert sup.failsafe is Failsafe.HOVER and sup.cause == "arrival timeout"
 
 
 def test_a_new_goal_during_a_hold_takes_the_vehicle_back_into_offboard():

@@ -32,7 +32,7 @@ def test_the_unit_is_a_hardened_notify_service_running_the_cli(capsys):
     # a machine without a C compiler still starts the service (it flies interpreted)
     assert pre[1][0].startswith("-/") and not pre[0][0].startswith("-")
     assert cli.main(["check-config", str(Path(__file__).resolve().parents[1] / "config" /
-                                         "default.yaml")]) == 0
+                                         "sitl.yaml")]) == 0
     assert "OK" in capsys.readouterr().out
 
 

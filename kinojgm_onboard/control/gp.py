@@ -30,7 +30,7 @@ from typing import Optional
 
 import casadi as ca
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve
+from scipy.linalg import cho_factor, cho_solve, cholesky, solve_triangular
 from scipy.optimize import minimize
 
 
@@ -62,6 +62,10 @@ def _neg_log_marginal(theta: np.ndarray, Z: np.ndarray, y: np.ndarray) -> float:
     return float(0.5 * y @ a + np.sum(np.log(np.diag(c))) + 0.5 * len(y) * np.log(2 * np.pi))
 
 
+NOISE_FLOOR = 1e-3     # sigma_n's lower bound: noiseless data drove it to 1e-4 and A singular
+JITTER = 1e-6          # on K_mm, relative to sigma_f^2 (long length scales make it near rank 1)
+
+
 def _unpack(theta: np.ndarray, dim: int) -> RQHyper:
     return RQHyper(sigma_f=float(np.exp(theta[0])), length=np.exp(theta[1:1 + dim]),
                    alpha=float(np.exp(theta[1 + dim])), sigma_n=float(np.exp(theta[2 + dim])))
@@ -76,15 +80,22 @@ def fit_hyper(Z: np.ndarray, y: np.ndarray, init: Optional[RQHyper] = None,
         Z, y = Z[pick], y[pick]
     dim = Z.shape[1]
     spread = np.maximum(Z.std(axis=0), 1e-2)
-    if init is None:
-        init = RQHyper(float(max(y.std(), 1e-2)), spread, 1.0, float(max(0.1 * y.std(), 1e-3)))
-    theta0 = np.concatenate([[np.log(init.sigma_f)], np.log(init.length), [np.log(init.alpha)],
-                             [np.log(init.sigma_n)]])
+    cold = RQHyper(float(max(y.std(), 1e-2)), spread, 1.0, float(max(0.1 * y.std(), 1e-3)))
     bounds = ([(np.log(1e-3), np.log(1e2))] + [(np.log(1e-2), np.log(1e2))] * dim
-              + [(np.log(1e-2), np.log(1e2))] + [(np.log(1e-4), np.log(1e1))])
-    res = minimize(_neg_log_marginal, theta0, args=(Z, y - y.mean()), method="L-BFGS-B",
-                   bounds=bounds, options={"maxiter": 200})
-    return _unpack(res.x, dim)
+              + [(np.log(1e-2), np.log(1e2))] + [(np.log(NOISE_FLOOR), np.log(1e1))])
+    lo, hi = np.array(bounds).T
+    best = None
+    # a warm start alone can stay in the corner of the last fit (a noiseless one sits at
+    # the noise floor): the cold start runs too, and the likelier of the two is kept
+    for start in ([init] if init is not None else []) + [cold]:
+        theta0 = np.clip(np.concatenate([[np.log(start.sigma_f)], np.log(start.length),
+                                         [np.log(start.alpha)], [np.log(start.sigma_n)]]),
+                         lo, hi)
+        res = minimize(_neg_log_marginal, theta0, args=(Z, y - y.mean()), method="L-BFGS-B",
+                       bounds=bounds, options={"maxiter": 200})
+        if best is None or res.fun < best.fun:
+            best = res
+    return _unpack(best.x, dim)
 
 
 def select_inducing(Z: np.ndarray, m: int) -> np.ndarray:
@@ -115,12 +126,18 @@ class SparseGP:
         Z_m = select_inducing(Z, m)
         offset = float(y.mean())
         sn2 = hyper.sigma_n ** 2
-        K_mm = rq_kernel(Z_m, Z_m, hyper) + 1e-8 * np.eye(len(Z_m))
+        M = len(Z_m)
+        K_mm = rq_kernel(Z_m, Z_m, hyper) + JITTER * hyper.sigma_f ** 2 * np.eye(M)
         K_mn = rq_kernel(Z_m, Z, hyper)
-        A = K_mm + K_mn @ K_mn.T / sn2
-        S = np.linalg.inv(A + 1e-10 * np.eye(len(A)))
+        # S = (K_mm + K_mn K_nm / sn2)^-1 through K_mm = L L^T and B = I + V V^T / sn2,
+        # V = L^-1 K_mn: the direct inverse fails on near-noiseless data (sn2 ~ 1e-8)
+        L = cholesky(K_mm, lower=True)
+        V = solve_triangular(L, K_mn, lower=True)
+        B_chol = cho_factor(np.eye(M) + V @ V.T / sn2, lower=True)
+        L_inv = solve_triangular(L, np.eye(M), lower=True)
+        S = L_inv.T @ cho_solve(B_chol, L_inv)
         w = S @ K_mn @ (y - offset) / sn2
-        var_matrix = np.linalg.inv(K_mm) - S
+        var_matrix = L_inv.T @ (L_inv - cho_solve(B_chol, L_inv))     # K_mm^-1 - S
         return cls(hyper, Z_m, w, offset, var_matrix)
 
     def predict(self, Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

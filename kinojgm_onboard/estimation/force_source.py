@@ -1,5 +1,9 @@
 """Which force estimate the controller uses: the external one while it is fresh, else the
-built-in observer, else none (zero). The choice is reported in telemetry."""
+built-in observer, else none (zero). The choice is reported in telemetry.
+
+An external estimate is a command in disguise (e_f = [8, 8, 0] m/s^2 tilts an open-loop
+hover by 50 degrees), so it is bounded in norm (``max_force_mps2``) and in how fast it
+may move from the estimate in use (``max_force_rate_mps3``)."""
 
 from __future__ import annotations
 
@@ -16,21 +20,29 @@ class ForceSource:
     def __init__(self, settings: EstimationSettings) -> None:
         self.timeout_s = settings.external_timeout_s
         self.limit = settings.max_force_mps2
+        self.rate_limit = settings.max_force_rate_mps3
         self._external: Optional[tuple[float, np.ndarray, str]] = None
         self._observer: Optional[tuple[float, np.ndarray]] = None
         self.rejected = 0
+        self.limited = 0             # estimates clipped in norm or slewed
 
     def external(self, t_s: float, e_f_W: np.ndarray, source: str = "external") -> bool:
-        """An estimate (3,) ENU received at t_s; non-finite ones are refused."""
+        """An estimate (3,) ENU received at t_s; non-finite ones are refused, the rest
+        bounded in norm and slew-limited from the estimate in use."""
         e_f = np.asarray(e_f_W, float).reshape(-1)
         if e_f.shape != (3,) or not np.all(np.isfinite(e_f)):
             self.rejected += 1
             return False
-        self._external = (t_s, np.clip(e_f, -self.limit, self.limit), source)
+        prev, _ = self.current(t_s)
+        dt = self.timeout_s if self._external is None else \
+            float(np.clip(t_s - self._external[0], 0.0, self.timeout_s))
+        bounded = _clip_norm(prev + _clip_norm(e_f - prev, self.rate_limit * dt), self.limit)
+        self.limited += int(not np.allclose(bounded, e_f))
+        self._external = (t_s, bounded, source)
         return True
 
     def observer(self, t_s: float, e_f_W: np.ndarray) -> None:
-        self._observer = (t_s, np.asarray(e_f_W, float))
+        self._observer = (t_s, _clip_norm(np.asarray(e_f_W, float), self.limit))
 
     def current(self, t_s: float) -> tuple[np.ndarray, str]:
         """(e_f (3,), the source in use: 'external:<name>', 'observer' or 'none')."""
@@ -39,3 +51,8 @@ class ForceSource:
         if self._observer is not None and t_s - self._observer[0] <= self.timeout_s:
             return self._observer[1].copy(), "observer"
         return np.zeros(3), "none"
+
+
+def _clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
+    n = float(np.linalg.norm(v))
+    return v * (limit / n) if n > limit else v

@@ -3,9 +3,11 @@ out. Frames are converted here and only here (NED/FRD on the wire, ENU/FLU insid
 
 The service is component 191 (MAV_COMP_ID_ONBOARD_COMPUTER) of the flight controller's
 system. It takes telemetry only from the configured flight controller, and goals and
-commands only from the configured ground-station system ids (and, with a signing key,
-only when they carry a valid MAVLink 2 signature). Everything else, and every byte that
-does not parse, is counted in :class:`CodecStats` and dropped; nothing raises.
+commands only from the configured ground-station system ids. Authority (README, "Who may
+command the vehicle"): with a signing key, every frame, the flight controller's too, must
+carry a valid MAVLink 2 signature (link/signing.py); without one, goals and commands are
+refused unless ``authority`` is ``allow_list``. Everything else, and every byte that does
+not parse, is counted in :class:`CodecStats` and dropped; nothing raises.
 
 ``decode(datagram)`` parses one UDP datagram on its own (a frame never spans datagrams);
 ``feed(chunk)`` parses a byte stream (serial), where frames do span reads.
@@ -20,6 +22,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from kinojgm_onboard import frames
+from kinojgm_onboard.link.signing import CheckedParser, SignatureCheck
 from kinojgm_onboard.rotation import quat_to_rotmat
 
 COMPONENT_ID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER   # 191
@@ -41,6 +44,7 @@ class OdometryEvent:
 
     t_fc_s: float          # the flight controller's clock
     x: np.ndarray
+    quality: int = 0       # ODOMETRY.quality: -1 failed, 0 unknown, 1..100 worst..best
 
 
 @dataclass(frozen=True)
@@ -110,7 +114,7 @@ class CodecStats:
     rx_messages: int = 0
     rx_bad: int = 0          # did not parse (framing, CRC, unknown id, bad signature)
     rx_foreign: int = 0      # from a system / component we do not take that message from
-    rx_unsigned: int = 0     # a goal or command without a valid signature (signing on)
+    rx_unsigned: int = 0     # without a valid signature where one is needed
     rx_malformed: int = 0    # parsed, but its fields make no sense (NaN, bad frame, ...)
     tx_messages: int = 0
     by_type: dict = field(default_factory=dict)
@@ -139,36 +143,40 @@ class MavlinkCodec:
 
     def __init__(self, fc_sysid: int = 1, fc_compid: int = 1,
                  gcs_sysids: tuple[int, ...] = (255, 245), autopilot: str = "px4",
-                 signing_key: Optional[bytes] = None, signing_time_s: float = 0.0) -> None:
-        """``signing_time_s``: Unix time now, which starts the outgoing signing clock."""
+                 signing_key: Optional[bytes] = None, signing_time_s: float = 0.0,
+                 authority: str = "signed") -> None:
+        """``signing_time_s``: Unix time now, which starts the outgoing signing clock;
+        ``authority``: 'signed' (goals and commands need a signature) or 'allow_list'
+        (without a key, unsigned goals from ``gcs_sysids`` are taken)."""
         if autopilot not in ("px4", "ardupilot"):
             raise ValueError(f"autopilot {autopilot!r}: expected 'px4' or 'ardupilot'")
+        if authority not in ("signed", "allow_list"):
+            raise ValueError(f"authority {authority!r}: expected 'signed' or 'allow_list'")
         self.fc = (fc_sysid, fc_compid)
         self.gcs_sysids = frozenset(gcs_sysids)
         self.autopilot = autopilot
+        self.authority = authority
         self.signing_key = signing_key
         self._enc = mavlink.MAVLink(None, srcSystem=fc_sysid, srcComponent=COMPONENT_ID)
-        self._signing = mavlink.MAVLinkSigning()
+        self._check: Optional[SignatureCheck] = None
         if signing_key is not None:
-            if len(signing_key) != 32:
-                raise ValueError("a MAVLink signing key has 32 bytes")
             stamp = int(max(signing_time_s - SIGNING_EPOCH_S, 0.0) * 1e5)
-            for signing in (self._enc.signing, self._signing):
-                signing.secret_key = signing_key
-                signing.timestamp = stamp
+            self._check = SignatureCheck(signing_key, stamp)     # spans datagrams: replays
+            self._enc.signing.secret_key = signing_key
+            self._enc.signing.timestamp = stamp
             self._enc.signing.sign_outgoing = True
-            # accept unsigned frames at the parser; the policy below decides per message
-            self._signing.allow_unsigned_callback = lambda _mav, _msg_id: True
         self._stream = self._parser()
         self._attitude: Optional[tuple[float, np.ndarray, np.ndarray]] = None  # t, q, w
         self._t_odometry_fc = -np.inf
         self.stats = CodecStats()
 
     def _parser(self) -> mavlink.MAVLink:
-        parser = mavlink.MAVLink(None)
-        parser.robust_parsing = True
-        parser.signing = self._signing     # replay protection spans datagrams
-        return parser
+        return CheckedParser(self._check)
+
+    @property
+    def takes_commands(self) -> bool:
+        """Whether any goal or command can be accepted at all with this set-up."""
+        return self.signing_key is not None or self.authority == "allow_list"
 
     # -------------------------------------------------------------- decode
     def decode(self, datagram: bytes) -> list[Event]:
@@ -202,12 +210,16 @@ class MavlinkCodec:
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         try:
             if src == self.fc:
+                if self.signing_key is not None and not msg.get_signed():
+                    self.stats.rx_unsigned += 1
+                    return None
                 event = self._telemetry(kind, msg)
             elif kind in ("SET_POSITION_TARGET_LOCAL_NED", "COMMAND_LONG"):
                 if src[0] not in self.gcs_sysids or not self._addressed_to_us(msg):
                     self.stats.rx_foreign += 1
                     return None
-                if self.signing_key is not None and not msg.get_signed():
+                if not msg.get_signed() and (self.signing_key is not None or
+                                             self.authority != "allow_list"):
                     self.stats.rx_unsigned += 1
                     return None
                 event = self._ground_station(kind, msg)
@@ -238,7 +250,7 @@ class MavlinkCodec:
             x[10:13] = frames.frd_to_flu(_finite([msg.rollspeed, msg.pitchspeed,
                                                   msg.yawspeed]))
             self._t_odometry_fc = msg.time_usec * 1e-6
-            return OdometryEvent(self._t_odometry_fc, x)
+            return OdometryEvent(self._t_odometry_fc, x, int(getattr(msg, "quality", 0)))
         if kind == "ATTITUDE_QUATERNION":
             q = frames.q_ned_frd_to_enu_flu(_unit_quaternion([msg.q1, msg.q2, msg.q3, msg.q4]))
             w = frames.frd_to_flu(_finite([msg.rollspeed, msg.pitchspeed, msg.yawspeed]))

@@ -41,6 +41,7 @@ from kinojgm_onboard.control.gp_online import fit_candidate
 from kinojgm_onboard.control.mpc import GPMPC
 from kinojgm_onboard.estimation.force_observer import ForceObserver
 from kinojgm_onboard.estimation.force_source import ForceSource
+from kinojgm_onboard.estimation.odometry_gate import OdometryGate
 from kinojgm_onboard.link.codec import (CommandAckEvent, GcsCommandEvent, GoalEvent,
                                         HeartbeatEvent, ImuEvent, LandedStateEvent,
                                         MavlinkCodec, OdometryEvent, StatusTextEvent,
@@ -64,6 +65,8 @@ SETPOINT_MAX_AGE_S = 0.25       # a setpoint this old is replaced by a level hov
 PREPARE_LEAD_S = 0.006          # the MPC's preparation runs this long before the next tick
 WINDOW = 2000                   # samples kept for the timing figures (ring buffers)
 MAV_LANDED_STATE_ON_GROUND = 1
+BATTERY_FRESH_S = 5.0
+WATCHDOG_MAX_ERRORS = 20        # consecutive failed ticks: stop feeding the watchdog           # SYS_STATUS older than this says nothing of the battery
 
 
 def solver_cache(cfg: ServiceConfig, config_dir: Path, niceness: int = 0) -> SolverCache:
@@ -101,6 +104,8 @@ class ServiceStats:
     setpoints_sent: int = 0
     zenoh_dropped: int = 0
     goals_refused: int = 0
+    odometry_refused: int = 0
+    task_failures: int = 0
     tick_ms: deque = field(default_factory=lambda: deque(maxlen=WINDOW))
     plan_ms: deque = field(default_factory=lambda: deque(maxlen=WINDOW))
     latency_ms: deque = field(default_factory=lambda: deque(maxlen=WINDOW))
@@ -120,7 +125,8 @@ class ServiceStats:
             "plan_errors": self.plan_errors, "missed_deadlines": self.missed_deadlines,
             "mpc_failures": self.mpc_failures, "plans": self.plans,
             "setpoints_sent": self.setpoints_sent, "zenoh_dropped": self.zenoh_dropped,
-            "goals_refused": self.goals_refused, "solver": self.solver,
+            "goals_refused": self.goals_refused, "odometry_refused": self.odometry_refused,
+            "task_failures": self.task_failures, "solver": self.solver,
             "tick_ms": {"median": percentile(self.tick_ms, 50),
                         "p99": percentile(self.tick_ms, 99),
                         "max": float(max(self.tick_ms)) if self.tick_ms else float("nan")},
@@ -156,6 +162,9 @@ class OnboardService:
         self.supervisor = Supervisor(config.mission, config.failsafe,
                                      config.link.heartbeat_timeout_s)
         self.forces = ForceSource(config.estimation)
+        self.odometry_gate = OdometryGate(config.estimation, config.mapping)
+        self.failed = asyncio.Event()        # a supervised task died: cli.py exits non-zero
+        self.failure: Optional[str] = None
         self.observer = ForceObserver(config.vehicle, config.estimation)
         self.tracker = CommandTracker(config.link.command_timeout_s, config.link.command_retries)
         self.autonomy: Optional[Autonomy] = None
@@ -179,6 +188,7 @@ class OnboardService:
         self.fc_mode = "other"
         self.landed = True
         self.battery: Optional[tuple[int, float]] = None   # (% remaining, volts)
+        self._t_battery = -np.inf
         self.control = Control.NONE
         self.setpoint: Optional[Setpoint] = None
         self._setpoint_attitude = False      # send the attitude (level hover), not rates
@@ -189,6 +199,7 @@ class OnboardService:
         self._solver_cache: Optional[SolverCache] = None
         self._route_missing_since: Optional[float] = None
         self._mpc_failures_in_row = 0
+        self._errors_in_row = 0              # control ticks that raised, in a row
         self._hold_applied: Optional[np.ndarray] = None
         self._last_route = None
         self._cpu0 = (0.0, 0.0)
@@ -221,11 +232,22 @@ class OnboardService:
         key = load_signing_key(self._path(cfg.link.signing_key_file)) \
             if cfg.link.signing_key_file else None
         self.codec = MavlinkCodec(cfg.link.fc_sysid, cfg.link.fc_compid, cfg.link.gcs_sysids,
-                                  cfg.link.autopilot, key, time.time())
-        self.transport = open_transport(cfg.link.url)
+                                  cfg.link.autopilot, key, time.time(), cfg.link.authority)
+        self._announce_authority()
+        self.transport = open_transport(cfg.link.url, cfg.link.fc_address)
         await self.transport.start(self._on_bytes)
-        self.bus = open_bus(cfg.vehicle_name, cfg.zenoh)
-        if self.bus is not None:
+        users = str(self._path(cfg.zenoh.users_file)) if cfg.zenoh.users_file else None
+        self.bus = open_bus(cfg.vehicle_name, cfg.zenoh, users)
+        inputs = self.bus is not None and (users is not None or
+                                           cfg.zenoh.unauthenticated_inputs)
+        if self.bus is not None and not inputs:
+            log.warning("zenoh carries telemetry only: no zenoh.users_file, so goals, LAND, "
+                        "depth clouds and force estimates on zenoh are not taken")
+        elif self.bus is not None and users is None:
+            log.warning("UNAUTHENTICATED ZENOH INPUTS (zenoh.unauthenticated_inputs): any peer "
+                        "that reaches %s can send goals, LAND, obstacles and forces",
+                        ", ".join(cfg.zenoh.listen) or "this session")
+        if inputs:
             self.bus.subscribe("sensing", "points", self._on_points)
             self.bus.subscribe("estimation", "force", self._on_force)
             self.bus.subscribe("cmd", "goal", lambda data: loop.call_soon_threadsafe(
@@ -240,13 +262,46 @@ class OnboardService:
                            ("telemetry", self._telemetry_loop()),
                            ("gp", self._gp_loop()),
                            ("ready", self._announce_ready())):
-            self._tasks.append(asyncio.create_task(coro, name=f"kinojgm-{name}"))
+            task = asyncio.create_task(coro, name=f"kinojgm-{name}")
+            task.add_done_callback(self._task_done)
+            self._tasks.append(task)
         log.info("service started: link %s, zenoh %s", cfg.link.url,
                  "on" if self.bus is not None else "off")
         if self.autonomy.max_speed_mps is not None:
             log.info("routes keep below %.2f m/s (planning.search.max_speed_mps, and with "
                      "mapping.track_observed what stops within the camera's %.1f m)",
                      self.autonomy.max_speed_mps, cfg.mapping.camera_range_m)
+
+    def _announce_authority(self) -> None:
+        """Say at every start who may command the vehicle (README, threat model)."""
+        link = self.cfg.link
+        if link.signing_key_file:
+            log.info("MAVLink signing on: every message taken must be signed with %s",
+                     link.signing_key_file)
+        elif link.authority == "allow_list":
+            log.warning("UNAUTHENTICATED COMMANDS: link.authority is allow_list and there is no "
+                        "signing key, so anyone on the link who claims system id %s can send "
+                        "goals and LAND. Use signing (kinojgm-onboard keygen) where the "
+                        "flight controller supports it.",
+                        "/".join(map(str, link.gcs_sysids)))
+        else:
+            log.warning("no link.signing_key_file: goals and commands over MAVLink are refused "
+                        "(link.authority signed). Write a key with `kinojgm-onboard keygen`.")
+
+    def _task_done(self, task: asyncio.Task) -> None:
+        """Supervision: a task that ends by itself is a failure; it is logged once and the
+        service stops with a non-zero exit, for systemd to restart it."""
+        if task.cancelled() or self._stopping:
+            return
+        exc = task.exception()
+        if exc is None and task.get_name() in ("kinojgm-ready", "kinojgm-gp",
+                                               "kinojgm-build-solver"):
+            return                                  # these end when their work is done
+        self.stats.task_failures += 1
+        self.failure = f"{task.get_name()} ended: {exc!r}" if exc is not None else \
+            f"{task.get_name()} ended"
+        log.critical("%s", self.failure, exc_info=exc)
+        self.failed.set()
 
     def _search_clock(self) -> float:
         """The searches' budget clock: it runs out at once when the service stops, so a
@@ -401,6 +456,9 @@ class OnboardService:
                    force_source=self.forces.current(self.clock())[1],
                    phase=self.supervisor.phase.value, failsafe=self.supervisor.failsafe.value,
                    codec=vars(self.codec.stats) if self.codec else {},
+                   link_foreign_datagrams=self.transport.foreign_datagrams
+                   if self.transport is not None else 0,
+                   odometry_refused_by=dict(self.odometry_gate.refused),
                    events=list(self.events))
         return out
 
@@ -413,6 +471,10 @@ class OnboardService:
         for ev in events:
             from_fc = from_fc or not isinstance(ev, (GoalEvent, GcsCommandEvent))
             if isinstance(ev, OdometryEvent):
+                why = self.odometry_gate.check(ev.x, ev.quality)
+                if why:                                  # counts as none: failsafes act
+                    self.stats.odometry_refused += 1
+                    continue
                 self.x, self.t_odometry = ev.x, now
                 if now - self._t_tick >= self._tick_period() and not self._tick_running:
                     self._tick_due.set()
@@ -433,6 +495,7 @@ class OnboardService:
                 self.link_up.set()
             elif isinstance(ev, SysStatusEvent):
                 self.battery = (ev.battery_remaining_pct, ev.voltage_V)
+                self._t_battery = now
             elif isinstance(ev, LandedStateEvent):
                 self.landed = ev.landed_state == MAV_LANDED_STATE_ON_GROUND
             elif isinstance(ev, CommandAckEvent):
@@ -487,7 +550,10 @@ class OnboardService:
                 kind, value = result.label.split(":")
                 if not result.accepted:
                     self._event(f"{result.label} failed (result {result.result})")
-                    self.supervisor.retry((kind, value if kind == "mode" else value == "True"))
+                    gave_up = self.supervisor.retry(
+                        self.clock(), (kind, value if kind == "mode" else value == "True"))
+                    if gave_up:
+                        self._say(gave_up, 3)
 
     # -------------------------------------------------------------- operator
     def _on_goal(self, p_W_m: np.ndarray, source: str) -> None:
@@ -496,6 +562,9 @@ class OnboardService:
         why = ""
         if not np.all((p_W_m > lo) & (p_W_m < hi)):
             why = "outside the mission area"
+        elif not (np.all(p_W_m[0:2] > self._fence_lo[0:2]) and
+                  np.all(p_W_m[0:2] < self._fence_hi[0:2]) and p_W_m[2] < self._fence_hi[2]):
+            why = "inside the geofence margin"
         elif m.ceiling_m is not None and p_W_m[2] >= m.ceiling_m:
             why = f"above ceiling_m {m.ceiling_m}"      # the planners' map ends there
         if why:                       # the reason first: STATUSTEXT keeps 50 characters
@@ -504,6 +573,7 @@ class OnboardService:
             self._say(f"goal refused: {why}")
             return
         what = self.supervisor.set_goal(self.clock(), p_W_m)
+        self.stats.goals_refused += int(what.startswith("refused"))
         self._say(f"goal {np.round(p_W_m, 1).tolist()}: {what}")
         self._event(f"(goal from {source})")
 
@@ -521,7 +591,7 @@ class OnboardService:
     # ---------------------------------------------------------- zenoh inputs
     def _on_points(self, data: bytes) -> None:       # zenoh thread
         try:
-            cloud = decode_points(data)
+            cloud = decode_points(data, self.cfg.mapping.max_cloud_points)
         except PayloadError:
             self.stats.zenoh_dropped += 1
             return
@@ -551,11 +621,15 @@ class OnboardService:
         lo, hi = self._fence_lo, self._fence_hi
         in_fence = self.x is None or bool(np.all(self.x[0:2] > lo[0:2]) and
                                           np.all(self.x[0:2] < hi[0:2]) and self.x[2] < hi[2])
+        pct = volts = None
+        if self.battery is not None and now - self._t_battery < BATTERY_FRESH_S:
+            pct = float(self.battery[0]) if self.battery[0] >= 0 else None     # -1: unknown
+            volts = self.battery[1] if 0.0 < self.battery[1] < 65.0 else None  # 65.535: unknown
         return Inputs(self.x, now - self.t_odometry, now - self.t_heartbeat, self.armed,
                       self.fc_mode, self.landed, has_route,
                       0.0 if self._route_missing_since is None else now -
                       self._route_missing_since,
-                      self._mpc_failures_in_row, in_fence)
+                      self._mpc_failures_in_row, in_fence, pct, volts)
 
     async def _control_loop(self) -> None:
         loop = asyncio.get_running_loop()
@@ -582,8 +656,7 @@ class OnboardService:
                 self._say(text, 4 if text.startswith("failsafe") else 6)
             self._send_requests(decision.requests)
             self._apply_control(decision)
-            if self.notifier.enabled:
-                self.notifier.notify("WATCHDOG=1")
+            self._feed_watchdog(now)
             if self.control is Control.LEVEL_HOVER:
                 self._set_setpoint(self._open_loop_hover(now), attitude=True)
             elif self.control in (Control.AUTONOMY, Control.HOLD_POINT) and \
@@ -595,10 +668,11 @@ class OnboardService:
                 fut = loop.run_in_executor(self._control_pool, self.autonomy.control, now, x,
                                            e_f, age)
                 try:
-                    sp = await asyncio.wait_for(asyncio.shield(fut), deadline)
-                except asyncio.TimeoutError:
-                    self.stats.missed_deadlines += 1
-                    sp = await fut                    # late, but still the best setpoint
+                    try:
+                        sp = await asyncio.wait_for(asyncio.shield(fut), deadline)
+                    except asyncio.TimeoutError:
+                        self.stats.missed_deadlines += 1
+                        sp = await fut                # late, but still the best setpoint
                 except Exception as exc:             # a bug must not end the control loop
                     log.exception("control tick failed")
                     self.stats.tick_errors += 1
@@ -607,6 +681,8 @@ class OnboardService:
                                   f"error: {exc}")
                 finally:
                     self._tick_running = False
+                self._errors_in_row = self._errors_in_row + 1 \
+                    if sp.mpc_status.startswith("error") else 0
                 self.stats.tick_ms.append((time.perf_counter() - t0) * 1e3)
                 mpc = self.autonomy.state.mpc
                 if mpc is not None and mpc.qp_iterations:
@@ -625,6 +701,16 @@ class OnboardService:
                 self.stats.wake_ms.append(wake_ms)
                 self._record_error(x)
                 self._schedule_prepare(now + period)
+
+    def _feed_watchdog(self, now: float) -> None:
+        """WATCHDOG=1 only while the control loop ticks and the flight controller is heard
+        (systemd restarts a service that is alive but deaf); never while a tick fails."""
+        if not self.notifier.enabled:
+            return
+        heard = now - self.t_heartbeat < self.cfg.link.heartbeat_timeout_s or \
+            not self.link_up.is_set()        # before the link is first up: starting
+        if heard and self._errors_in_row < WATCHDOG_MAX_ERRORS:
+            self.notifier.notify("WATCHDOG=1")
 
     def _schedule_prepare(self, t_next: float) -> None:
         if self._prepare_task is not None:
@@ -751,7 +837,12 @@ class OnboardService:
                 self.stats.plan_errors += 1
                 continue
             if req is not None:
-                auto.accept(self.clock(), req, route)
+                try:
+                    auto.accept(self.clock(), req, route)
+                except Exception:                  # nor may taking its result
+                    log.exception("accepting a route failed")
+                    self.stats.plan_errors += 1
+                    continue
                 self.stats.plans += 1
                 self.stats.plan_ms.append(ms)
             while auto.state.events:

@@ -11,9 +11,18 @@ hovering returns to nominal flight; HOLD and LAND are not left without a new goa
 - stale odometry: HOVER (level, open loop) -> LAND; a hold needs the very estimate that
   failed, so it is skipped;
 - no route / unreachable goal, solver failures: HOVER -> HOLD -> LAND;
-- geofence breach: HOLD -> LAND (hovering outside the fence does not help);
-- link loss: nothing can be commanded; the service keeps streaming and the flight
-  controller's own offboard-loss failsafe acts (as when the service dies).
+- geofence breach, battery low, take-off timeout: HOLD -> LAND;
+- battery critical: LAND;
+- no arrival within arrival_timeout_s: HOVER -> HOLD -> LAND;
+- link loss: nothing can be commanded; the service holds for ``link_lost_s``, then stops
+  streaming, so the flight controller's own offboard-loss failsafe acts (as when the
+  service dies). The open-loop hover is never flown longer than ``open_loop_max_s``.
+
+The pilot always wins: once the flight controller is in a mode the service did not ask
+for, or disarmed in the air, the service stands by (no stream, no requests) until a new
+goal; while someone else flies it, goals are refused (``mission.goal_in_manual``). A mode
+or arm request the flight controller refuses is retried with doubling back-off, at most
+``mission.request_attempts`` times, then given up.
 
 ``update(t_s, inputs)`` returns a :class:`Decision`: where setpoints come from and which
 flight-controller requests (mode, arm) to make now.
@@ -52,6 +61,10 @@ class Failsafe(enum.Enum):
     LINK_LOST = "link_lost"
 
 
+_SEVERITY = {Failsafe.NONE: 0, Failsafe.HOVER: 1, Failsafe.HOLD: 2, Failsafe.LAND: 3,
+             Failsafe.LINK_LOST: 4}
+
+
 class Control(enum.Enum):
     """Where the setpoints come from."""
 
@@ -75,6 +88,8 @@ class Inputs:
     route_missing_s: float           # how long a goal has had no route
     solver_failures: int             # consecutive
     in_geofence: bool
+    battery_pct: Optional[float] = None     # remaining, None: unknown
+    battery_V: Optional[float] = None
 
 
 @dataclass
@@ -104,10 +119,31 @@ class Supervisor:
         self._next_level = Failsafe.HOLD               # after HOVER, for this cause
         self._seen_offboard = False                    # OFFBOARD since this take-off
         self._resume = False                           # re-entering OFFBOARD after a HOLD
+        self._our_modes: set = set()        # modes asked for since the FC was last OFFBOARD
+        self._refusals: dict = {}           # request -> times refused (since the last goal)
+        self._retry_at: dict = {}           # request -> earliest time to ask again
+        self._given_up: set = set()
+        self._goal_t_s = 0.0
+        self._open_loop_since: Optional[float] = None
+        self._streaming_stopped = False     # link lost / open loop too long: FC flies
+        self.pilot_flying = False           # someone else flies it (for goals, telemetry)
+        self._last: Optional[Inputs] = None
+        self._t_now = 0.0
 
     # ------------------------------------------------------------ operator
     def set_goal(self, t_s: float, goal_W_m: np.ndarray) -> str:
-        """A new goal; returns what happens to it."""
+        """A new (authenticated) goal; returns what happens to it ('refused: ...' when it is
+        not taken)."""
+        last = self._last
+        if last is not None and self.phase is Phase.IDLE and last.armed and not last.landed \
+                and not self.m.goal_in_manual:
+            return f"refused: the pilot flies ({last.fc_mode})"
+        if last is not None and self._battery_level(last) is not None:
+            return f"refused: {self._battery_level(last)[0]}"
+        self.pilot_flying = False
+        self._refusals, self._retry_at, self._given_up = {}, {}, set()
+        self._goal_t_s = t_s
+        self._streaming_stopped = False
         self.goal_W_m = np.asarray(goal_W_m, float)
         self.goal_changed = True
         self.land_requested = False
@@ -124,6 +160,7 @@ class Supervisor:
             self._enter(t_s, Phase.STARTING)
             self.hold_W_m = None
             self._seen_offboard = False
+            self._our_modes = set()
             return "taking off"
         return f"goal stored ({self.phase.value})"
 
@@ -137,46 +174,97 @@ class Supervisor:
     # ---------------------------------------------------------------- tick
     def update(self, t_s: float, inp: Inputs) -> Decision:
         d = Decision(Control.NONE)
+        self._last, self._t_now = inp, t_s
         if self.land_requested:
             self.land_requested = False
             if self.phase is not Phase.IDLE:
                 self._enter(t_s, Phase.LANDING)
                 d.events.append("landing (operator)")
-        airborne_ours = self.phase in (Phase.TAKEOFF, Phase.FLYING, Phase.ARRIVED)
-        if airborne_ours and self._left_offboard(inp):
-            d.events.append("the flight controller left OFFBOARD (pilot or its failsafe): "
-                            "standing by")
+        if self.phase is Phase.IDLE and self.pilot_flying and (inp.landed or not inp.armed):
+            self.pilot_flying = False
+        airborne_ours = self.phase in (Phase.TAKEOFF, Phase.FLYING, Phase.ARRIVED,
+                                       Phase.LANDING)
+        taken = self._taken_over(inp) if airborne_ours else None
+        if taken:
+            d.events.append(f"{taken}: standing by (the pilot has it)")
             self._enter(t_s, Phase.IDLE)
             self._clear_failsafe()
+            self.pilot_flying = inp.armed
             return d
+        airborne_ours = airborne_ours and self.phase is not Phase.LANDING
         if airborne_ours:
             self._check_failsafes(t_s, inp, d)
         getattr(self, f"_{self.phase.value}")(t_s, inp, d)
         if self.failsafe is not Failsafe.NONE and airborne_ours:
             self._failsafe_control(t_s, inp, d)
+        self._bound_open_loop(t_s, d)
         return d
 
-    def _left_offboard(self, inp: Inputs) -> bool:
-        """Someone else took the vehicle: OFFBOARD was on, is off, and we did not ask."""
+    def _taken_over(self, inp: Inputs) -> str:
+        """Why someone else has the vehicle ('' when nobody has): it was disarmed in the air,
+        or the flight controller is in a mode the service did not ask for (a pilot's
+        switch, or its own failsafe). While the link is lost the FC's state is not known."""
+        if self.failsafe is Failsafe.LINK_LOST or \
+                inp.heartbeat_age_s > self.heartbeat_timeout_s:
+            return ""
+        if not inp.armed and self.phase is not Phase.LANDING:
+            return "disarmed in the air"
         if inp.fc_mode == "offboard":
             self._seen_offboard, self._resume = True, False
-            return False
-        ours = self._resume or self.failsafe in (Failsafe.HOLD, Failsafe.LAND,
-                                                 Failsafe.LINK_LOST)
-        return self._seen_offboard and not ours
+            self._our_modes = set()
+            return ""
+        if self._seen_offboard and inp.fc_mode not in self._our_modes:
+            return f"the flight controller is in {inp.fc_mode}, which the service did not ask for"
+        return ""
+
+    def _bound_open_loop(self, t_s: float, d: Decision) -> None:
+        """The open-loop hover at most open_loop_max_s at a time, and no stream at all once
+        the service has handed the vehicle to the FC's failsafe."""
+        if self._streaming_stopped:
+            d.control = Control.NONE
+            return
+        if d.control is not Control.LEVEL_HOVER:
+            self._open_loop_since = None
+            return
+        if self._open_loop_since is None:
+            self._open_loop_since = t_s
+        elif t_s - self._open_loop_since > self.f.open_loop_max_s:
+            self._stop_streaming(d, f"open loop for {self.f.open_loop_max_s:g} s")
+
+    def _stop_streaming(self, d: Decision, why: str) -> None:
+        self._streaming_stopped = True
+        d.control = Control.NONE
+        d.events.append(f"failsafe: {why}: setpoints stopped, the flight controller's "
+                        "offboard-loss failsafe flies")
 
     def _enter(self, t_s: float, phase: Phase) -> None:
         self.phase, self._since_s = phase, t_s
         self._requested = set()
 
     def _request(self, d: Decision, request: tuple) -> None:
-        if request not in self._requested:
-            self._requested.add(request)
-            d.requests.append(request)
+        if request in self._requested or request in self._given_up or \
+                self._t_now < self._retry_at.get(request, -np.inf):
+            return
+        self._requested.add(request)
+        if request[0] == "mode":
+            self._our_modes.add(request[1])
+        d.requests.append(request)
 
-    def retry(self, request: tuple) -> None:
-        """A request failed (denied, or no ack): allow it again."""
+    def retry(self, t_s: float, request: tuple) -> Optional[str]:
+        """A request failed (refused, or no ack): allow it again after a doubling back-off;
+        returns an event text when it is given up."""
         self._requested.discard(request)
+        n = self._refusals.get(request, 0) + 1
+        self._refusals[request] = n
+        if n >= self.m.request_attempts:
+            self._given_up.add(request)
+            text = f"{request[0]} {request[1]} refused {n} times: given up"
+            if self.phase is Phase.STARTING:
+                self._enter(t_s, Phase.IDLE)
+                text += "; not taking off"
+            return text
+        self._retry_at[request] = t_s + self.m.request_backoff_s * 2 ** (n - 1)
+        return None
 
     # --------------------------------------------------------------- phases
     def _idle(self, t_s: float, inp: Inputs, d: Decision) -> None:
@@ -233,15 +321,33 @@ class Supervisor:
             d.events.append("landed and disarmed")
 
     # ------------------------------------------------------------ failsafes
-    def _causes(self, inp: Inputs) -> list[tuple[str, Failsafe, Failsafe]]:
+    def _battery_level(self, inp: Inputs) -> Optional[tuple[str, Failsafe]]:
+        """('battery ...', level) when the battery is at a threshold; None otherwise."""
+        f, pct, volts = self.f, inp.battery_pct, inp.battery_V
+        if (pct is not None and pct <= f.battery_land_pct) or \
+                (volts is not None and f.battery_land_V is not None and volts <= f.battery_land_V):
+            return "battery critical", Failsafe.LAND
+        if (pct is not None and pct <= f.battery_hold_pct) or \
+                (volts is not None and f.battery_hold_V is not None and volts <= f.battery_hold_V):
+            return "battery low", Failsafe.HOLD
+        return None
+
+    def _causes(self, t_s: float, inp: Inputs) -> list[tuple[str, Failsafe, Failsafe]]:
         """(cause, first level, level after HOVER) for each active cause."""
         out = []
         if inp.heartbeat_age_s > self.heartbeat_timeout_s:
             out.append(("link lost", Failsafe.LINK_LOST, Failsafe.LINK_LOST))
         if inp.odometry_age_s > self.f.odometry_timeout_s:
             out.append(("stale odometry", Failsafe.HOVER, Failsafe.LAND))
+        battery = self._battery_level(inp)
+        if battery is not None:
+            out.append((battery[0], battery[1], battery[1]))
         if not inp.in_geofence:
             out.append(("geofence breach", Failsafe.HOLD, Failsafe.HOLD))
+        if self.phase is Phase.TAKEOFF and t_s - self._since_s > self.f.takeoff_timeout_s:
+            out.append(("take-off timeout", Failsafe.HOLD, Failsafe.HOLD))
+        if self.phase is Phase.FLYING and t_s - self._goal_t_s > self.f.arrival_timeout_s:
+            out.append(("arrival timeout", Failsafe.HOVER, Failsafe.HOLD))
         if inp.solver_failures >= self.f.solver_failures:
             out.append(("MPC solver failures", Failsafe.HOVER, Failsafe.HOLD))
         if self.phase is Phase.FLYING and not inp.has_route and \
@@ -250,11 +356,13 @@ class Supervisor:
         return out
 
     def _check_failsafes(self, t_s: float, inp: Inputs, d: Decision) -> None:
-        causes = self._causes(inp)
+        causes = self._causes(t_s, inp)
         if self.failsafe is Failsafe.LINK_LOST:
             if not any(c[1] is Failsafe.LINK_LOST for c in causes):
                 self._clear_failsafe()
                 d.events.append("link back")
+            elif not self._streaming_stopped and t_s - self._fs_since_s > self.f.link_lost_s:
+                self._stop_streaming(d, "link lost")
             return
         if any(c[1] is Failsafe.LINK_LOST for c in causes):
             self._set_failsafe(t_s, Failsafe.LINK_LOST, "link lost", d)
@@ -264,6 +372,11 @@ class Supervisor:
                 cause, first, _ = causes[0]
                 self._next_level = causes[0][2]
                 self._set_failsafe(t_s, first, cause, d)
+            return
+        worst = max((c for c in causes), key=lambda c: _SEVERITY[c[1]], default=None)
+        if worst is not None and _SEVERITY[worst[1]] > _SEVERITY[self.failsafe]:
+            self._next_level = worst[2]
+            self._set_failsafe(t_s, worst[1], worst[0], d)     # e.g. battery critical
             return
         if self.failsafe is Failsafe.HOVER:
             if not causes:

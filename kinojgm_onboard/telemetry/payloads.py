@@ -35,6 +35,10 @@ import numpy as np
 POINTS_MAGIC = b"KJPC"
 POINTS_VERSION = 1
 _POINTS_HEADER = struct.Struct("<4sHHd3f4fI")
+MAX_JSON_BYTES = 4096          # a goal or a force estimate is well under 200 bytes
+DEFAULT_MAX_POINTS = 4096      # a cloud with more points is decimated to about this many
+_JSON_ERRORS = (ValueError, KeyError, TypeError, AttributeError, OverflowError,
+                RecursionError)
 
 
 class PayloadError(ValueError):
@@ -67,7 +71,10 @@ def encode_points(cloud: PointCloud) -> bytes:
     return head + pts.tobytes()
 
 
-def decode_points(data: bytes) -> PointCloud:
+def decode_points(data: bytes, max_points: int = DEFAULT_MAX_POINTS) -> PointCloud:
+    """A cloud with its non-finite points dropped and, past ``max_points``, every k-th
+    point kept (a 640 x 480 frame must not stall the control thread); raises PayloadError
+    on a bad layout or a sensor pose that is not finite or not a unit quaternion."""
     if len(data) < _POINTS_HEADER.size:
         raise PayloadError(f"point cloud of {len(data)} bytes is shorter than its header")
     magic, version, _flags, t_s, *rest = _POINTS_HEADER.unpack_from(data)
@@ -76,10 +83,16 @@ def decode_points(data: bytes) -> PointCloud:
     p, q, n = rest[0:3], rest[3:7], rest[7]
     if len(data) != _POINTS_HEADER.size + 12 * n:
         raise PayloadError(f"point cloud says {n} points but carries {len(data)} bytes")
-    pts = np.frombuffer(data, dtype="<f4", offset=_POINTS_HEADER.size).reshape(n, 3)
     if not (math.isfinite(t_s) and np.all(np.isfinite(p)) and np.all(np.isfinite(q))):
         raise PayloadError("point cloud header has non-finite values")
-    return PointCloud(t_s, np.array(p), np.array(q), pts)
+    q = np.array(q, float)
+    if abs(np.linalg.norm(q) - 1.0) > 0.05:
+        raise PayloadError(f"point cloud attitude {q.round(3).tolist()} is not a unit quaternion")
+    pts = np.frombuffer(data, dtype="<f4", offset=_POINTS_HEADER.size).reshape(n, 3)
+    if n > max_points:
+        pts = pts[::-(-n // max_points)]
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    return PointCloud(t_s, np.array(p), q / np.linalg.norm(q), pts)
 
 
 def encode_force(est: ForceEstimate) -> bytes:
@@ -87,14 +100,20 @@ def encode_force(est: ForceEstimate) -> bytes:
                        "frame": "ENU", "source": est.source}).encode()
 
 
+def _json(data: bytes, what: str):
+    if len(data) > MAX_JSON_BYTES:
+        raise PayloadError(f"{what} of {len(data)} bytes is longer than {MAX_JSON_BYTES}")
+    return json.loads(data)
+
+
 def decode_force(data: bytes) -> ForceEstimate:
     try:
-        obj = json.loads(data)
+        obj = _json(data, "force estimate")
         t_s = float(obj["t_s"])
         e_f = np.array([float(v) for v in obj["e_f_W_mps2"]])
         frame = obj.get("frame", "ENU")
-        source = str(obj.get("source", "unknown"))
-    except (ValueError, KeyError, TypeError) as exc:
+        source = str(obj.get("source", "unknown"))[:64]
+    except _JSON_ERRORS as exc:
         raise PayloadError(f"bad force estimate: {exc}") from exc
     if e_f.shape != (3,) or not np.all(np.isfinite(e_f)) or not math.isfinite(t_s):
         raise PayloadError("force estimate must carry a finite 3-vector and time")
@@ -106,10 +125,10 @@ def decode_force(data: bytes) -> ForceEstimate:
 def decode_goal(data: bytes) -> np.ndarray:
     """A goal position (3,) ENU from its JSON payload."""
     try:
-        obj = json.loads(data)
+        obj = _json(data, "goal")
         p = np.array([float(v) for v in obj["p_W_m"]])
         frame = obj.get("frame", "ENU")
-    except (ValueError, KeyError, TypeError) as exc:
+    except _JSON_ERRORS as exc:
         raise PayloadError(f"bad goal: {exc}") from exc
     if p.shape != (3,) or not np.all(np.isfinite(p)):
         raise PayloadError("a goal is a finite 3-vector p_W_m")

@@ -37,10 +37,25 @@ def _plain(value):
 class ZenohBus:
     """One zenoh session: JSON telemetry publishers and the service's subscriptions."""
 
-    def __init__(self, vehicle: str, settings: ZenohSettings) -> None:
-        from kinojgm_onboard.telemetry.zenoh_session import open_session
+    def __init__(self, vehicle: str, settings: ZenohSettings,
+                 users_file: Optional[str] = None) -> None:
+        """``users_file``: settings.users_file resolved (None: no authentication)."""
+        from kinojgm_onboard.telemetry.zenoh_session import (access_rules, open_session,
+                                                             read_users)
         self.vehicle = vehicle
-        self.session = open_session(settings.listen, settings.connect, settings.multicast)
+        self.authenticated = users_file is not None
+        if users_file is not None:
+            users = read_users(users_file)
+            if settings.user not in users:
+                raise ValueError(f"zenoh.users_file {users_file} has no line for zenoh.user "
+                                 f"{settings.user!r}")
+            self.session = open_session(
+                settings.listen, settings.connect, settings.multicast,
+                credentials=(settings.user, users[settings.user]), users_file=users_file,
+                access=access_rules(vehicle, sorted(users), settings.command_users,
+                                    settings.sensor_users))
+        else:
+            self.session = open_session(settings.listen, settings.connect, settings.multicast)
         self._pubs: dict = {}
         self._subs: list = []
         self.put_errors = 0
@@ -76,12 +91,13 @@ class ZenohBus:
         self.session.close()
 
 
-def open_bus(vehicle: str, settings: ZenohSettings) -> Optional[ZenohBus]:
+def open_bus(vehicle: str, settings: ZenohSettings,
+             users_file: Optional[str] = None) -> Optional[ZenohBus]:
     """A ZenohBus, or None (logged) when zenoh is disabled or cannot start."""
     if not settings.enabled:
         return None
     try:
-        return ZenohBus(vehicle, settings)
+        return ZenohBus(vehicle, settings, users_file)
     except Exception as exc:
         log.warning("zenoh unavailable, flying without telemetry: %s", exc)
         return None

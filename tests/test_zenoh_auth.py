@@ -1,0 +1,68 @@
+"""Zenoh authority on loopback: who may send goals, clouds and forces to the service.
+
+The service's session authenticates every peer (user/password) and applies access
+control: a peer without credentials cannot connect; a known user reads telemetry; only
+command_users send on cmd/*, only sensor_users on sensing/* and estimation/*.
+"""
+
+from __future__ import annotations
+
+import socket
+import time
+
+from kinojgm_onboard.config import ZenohSettings
+from kinojgm_onboard.telemetry.publisher import ZenohBus
+from kinojgm_onboard.telemetry.zenoh_session import open_session
+
+
+def _endpoint() -> str:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def _wait(pred, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(0.05)
+    return pred()
+
+
+def test_a_peer_without_credentials_cannot_command_and_a_viewer_only_reads(tmp_path):
+    users = tmp_path / "users"
+    users.write_text("kinojgm-onboard:svc-pw\noperator:op-pw\nsensors:sn-pw\nviewer:vw-pw\n")
+    ep = _endpoint()
+    bus = ZenohBus("uav1", ZenohSettings(listen=(ep,)), str(users))
+    got: dict[str, list] = {"goal": [], "points": []}
+    bus.subscribe("cmd", "goal", got["goal"].append)
+    bus.subscribe("sensing", "points", got["points"].append)
+    peers = {}
+    try:
+        for name, creds in (("stranger", None), ("wrong", ("operator", "guess")),
+                            ("viewer", ("viewer", "vw-pw")), ("sensors", ("sensors", "sn-pw")),
+                            ("operator", ("operator", "op-pw"))):
+            peers[name] = open_session(connect=[ep], credentials=creds)
+        seen = {name: [] for name in peers}
+        subs = [s.declare_subscriber("kinojgm/uav1/telemetry/**",
+                                     lambda smp, n=name: seen[n].append(1))
+                for name, s in peers.items()]
+        time.sleep(1.0)                              # sessions up (or refused)
+        for name, s in peers.items():
+            s.put("kinojgm/uav1/cmd/goal", name.encode())
+            s.put("kinojgm/uav1/sensing/points", name.encode())
+        assert _wait(lambda: got["goal"] and got["points"], 5.0)
+        for _ in range(10):
+            bus.publish("state", {"t_s": 0.0})
+            time.sleep(0.05)
+        time.sleep(0.5)
+        assert got["goal"] == [b"operator"]            # nobody else commands
+        assert got["points"] == [b"sensors"]           # nobody else adds obstacles
+        assert seen["viewer"] and seen["operator"]     # known users read telemetry
+        assert not seen["stranger"] and not seen["wrong"]
+        del subs
+    finally:
+        for s in peers.values():
+            s.close()
+        bus.close()

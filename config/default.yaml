@@ -295,7 +295,9 @@ failsafe:
   geofence_margin_m: 0.0
   # a control tick slower than this is a missed deadline (its setpoint is still used) [0.005 .. 1.0]
   control_deadline_s: 0.04
-  # after the flight controller is silent for link.heartbeat_timeout_s, keep holding this much longer, then stop streaming setpoints so the flight controller's own offboard-loss failsafe acts (PX4 COM_OF_LOSS_T, COM_OBL_RC_ACT) [0.0 .. 30.0]
+  # every message from the flight controller (odometry at 100 Hz among them) stopped this long: the link is lost, without waiting for link.heartbeat_timeout_s [0.05 .. 30.0]
+  link_silence_s: 0.5
+  # once the link is lost, keep holding this much longer (at once, without a state to hold with), then stop streaming setpoints so the flight controller's own offboard-loss failsafe acts (PX4 COM_OF_LOSS_T, COM_OBL_RC_ACT) [0.0 .. 30.0]
   link_lost_s: 1.0
   # never fly the open-loop level hover (no usable state) longer than this: then stop streaming, for the flight controller's failsafe [0.1 .. 60.0]
   open_loop_max_s: 3.0

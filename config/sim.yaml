@@ -126,6 +126,8 @@ autopilot:
   disarm_after_land_s: 2.0
   # MAVLink system ids whose messages are handled (1: the onboard computer, 245: MAVSDK, 255: QGroundControl / MAVProxy); others are counted and dropped [1 .. 255]
   trusted_sysids: [1, 245, 255]
+  # modes this flight controller refuses to enter (fault injection: e.g. offboard, as an FC whose pre-flight checks fail)
+  refuse_modes: []
   # geodetic position of the world origin (deg, deg, m AMSL) [-180.0 .. 10000.0]
   home_lat_lon_alt: [51.4988, -0.1749, 20.0]
 

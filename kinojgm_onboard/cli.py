@@ -3,6 +3,8 @@
     kinojgm-onboard run --config FILE        fly (systemd runs this)
     kinojgm-onboard check-config FILE        validate a config and what it names (exit 2)
     kinojgm-onboard keygen FILE              write a MAVLink signing key (mode 0600)
+    kinojgm-onboard zenoh-users FILE         write zenoh users (and FILE.<user> credentials)
+    kinojgm-onboard goal X Y Z | land        send a goal / LAND over zenoh (as 'operator')
     kinojgm-onboard default-config           every key with its default and doc
     kinojgm-onboard build-solver [--config]  compile and cache the MPC (and the search)
     kinojgm-onboard train-gp --out FILE      fit the GP residual on SITL training flights
@@ -147,6 +149,65 @@ def _train_gp(out: str, quick: bool, seed: int) -> int:
     return 0
 
 
+ZENOH_USERS = ("kinojgm-onboard", "operator", "sensors", "viewer")
+
+
+def _zenoh_users(path: str, force: bool) -> int:
+    """The service's zenoh.users_file with a random password per user, and one
+    credentials file per user beside it (FILE.<user>) for the clients."""
+    import secrets
+    target = Path(path)
+    if target.exists() and not force:
+        print(f"kinojgm-onboard: {target} exists (--force to replace it)", file=sys.stderr)
+        return 2
+    target.parent.mkdir(parents=True, exist_ok=True)
+    users = {u: secrets.token_urlsafe(18) for u in ZENOH_USERS}
+    _write_private(target, "".join(f"{u}:{p}\n" for u, p in users.items()))
+    for u, p in users.items():
+        _write_private(target.with_name(f"{target.name}.{u}"), f"{u}:{p}\n")
+    print(f"{target}: zenoh users {', '.join(users)}; {target.name}.<user> holds each one's "
+          "credentials (the SITL or a camera driver: .sensors; a ground station: .operator)")
+    return 0
+
+
+def _write_private(path: Path, text: str) -> None:
+    import os
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as fh:
+        fh.write(text)
+    os.chmod(path, 0o600)
+
+
+def _zenoh_command(args: argparse.Namespace) -> int:
+    """A goal or LAND on kinojgm/<vehicle>/cmd/* with an operator's credentials."""
+    from kinojgm_onboard.telemetry.payloads import encode_goal
+    from kinojgm_onboard.telemetry.zenoh_session import key, open_session, read_users
+    creds = None
+    if args.credentials:
+        try:
+            users = read_users(args.credentials)
+        except ValueError as exc:
+            print(f"kinojgm-onboard: {exc}", file=sys.stderr)
+            return 2
+        if len(users) != 1:
+            print(f"kinojgm-onboard: {args.credentials}: expected one user:password line",
+                  file=sys.stderr)
+            return 2
+        creds = next(iter(users.items()))
+    session = open_session(connect=[args.connect], credentials=creds)
+    try:
+        time.sleep(args.wait)                       # the session reaches the service
+        if args.command == "goal":
+            session.put(key(args.vehicle, "cmd", "goal"), encode_goal([args.x, args.y, args.z]))
+        else:
+            session.put(key(args.vehicle, "cmd", "land"), b"{}")
+        time.sleep(0.2)
+    finally:
+        session.close()
+    print(f"sent {args.command} to {args.vehicle} at {args.connect}")
+    return 0
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     parser = argparse.ArgumentParser(prog="kinojgm-onboard", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -161,6 +222,21 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     keygen = sub.add_parser("keygen", help="write a MAVLink 2 signing key")
     keygen.add_argument("file")
     keygen.add_argument("--force", action="store_true", help="replace an existing key")
+    users = sub.add_parser("zenoh-users", help="write a zenoh users file and credentials")
+    users.add_argument("file")
+    users.add_argument("--force", action="store_true", help="replace existing files")
+    for name, helptext in (("goal", "send a goal (ENU metres) over zenoh"),
+                           ("land", "send LAND over zenoh")):
+        cmd = sub.add_parser(name, help=helptext)
+        if name == "goal":
+            for axis in ("x", "y", "z"):
+                cmd.add_argument(axis, type=float)
+        cmd.add_argument("--connect", default="tcp/127.0.0.1:7448",
+                         help="the service's zenoh endpoint")
+        cmd.add_argument("--credentials", help="a user:password file (zenoh-users FILE.operator)")
+        cmd.add_argument("--vehicle", default="uav1")
+        cmd.add_argument("--wait", type=float, default=1.0,
+                         help="seconds to let the session connect first")
     build = sub.add_parser("build-solver", help="compile and cache the MPC and the search")
     build.add_argument("--config")
     train = sub.add_parser("train-gp", help="fit the GP residual on SITL training flights")
@@ -175,6 +251,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return _train_gp(args.out, args.quick, args.seed)
     if args.command == "keygen":
         return _keygen(args.file, args.force)
+    if args.command == "zenoh-users":
+        return _zenoh_users(args.file, args.force)
+    if args.command in ("goal", "land"):
+        return _zenoh_command(args)
     try:
         config, config_dir = _load(getattr(args, "config", None) or getattr(args, "file", None))
     except ConfigError as exc:

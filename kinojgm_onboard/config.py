@@ -384,9 +384,13 @@ class FailsafeSettings:
     control_deadline_s: float = setting(0.04, "a control tick slower than this is a missed "
                                               "deadline (its setpoint is still used)",
                                         lo=0.005, hi=1.0)
+    link_silence_s: float = setting(
+        0.5, "every message from the flight controller (odometry at 100 Hz among them) stopped "
+             "this long: the link is lost, without waiting for link.heartbeat_timeout_s",
+        lo=0.05, hi=30.0)
     link_lost_s: float = setting(
-        1.0, "after the flight controller is silent for link.heartbeat_timeout_s, keep holding "
-             "this much longer, then stop streaming setpoints so the flight controller's own "
+        1.0, "once the link is lost, keep holding this much longer (at once, without a state to "
+             "hold with), then stop streaming setpoints so the flight controller's own "
              "offboard-loss failsafe acts (PX4 COM_OF_LOSS_T, COM_OBL_RC_ACT)", lo=0.0, hi=30.0)
     open_loop_max_s: float = setting(
         3.0, "never fly the open-loop level hover (no usable state) longer than this: then "

@@ -180,6 +180,9 @@ class Px4Autopilot:
             self.mode = FlightMode.HOLD
 
     def _set_mode(self, t_s: float, mode: FlightMode) -> int:
+        if mode.name.lower() in self.settings.refuse_modes:
+            self._say(4, f"{mode.name.capitalize()} denied")
+            return MAV_RESULT_DENIED
         if mode is FlightMode.OFFBOARD and not self.offboard_stream_ok(t_s):
             self._say(4, "Offboard denied: no setpoint stream")
             return MAV_RESULT_DENIED

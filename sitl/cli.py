@@ -76,6 +76,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-multicast", action="store_true", help="no zenoh multicast scouting")
     p.add_argument("--battery", type=float, nargs=2, metavar=("PCT", "MAH"),
                    help="start charge %% and capacity (mAh) of the simulated battery")
+    p.add_argument("--refuse-mode", action="append", default=None, metavar="MODE",
+                   help="a mode the simulated FC refuses (fault injection), e.g. offboard")
     p.add_argument("--zenoh-auth", help="file with the SITL's zenoh user:password")
     p.add_argument("--signing-key", help="MAVLink 2 signing key file: sign all, take signed only")
     p.add_argument("--log-level", default="INFO")
@@ -122,6 +124,9 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
     if args.airframe is not None:
         physics = dataclasses.replace(physics, rotorpy_airframe=args.airframe)
     cfg = dataclasses.replace(cfg, world=world, disturbance=dist, link=link, physics=physics)
+    if args.refuse_mode:
+        cfg = dataclasses.replace(cfg, autopilot=dataclasses.replace(
+            cfg.autopilot, refuse_modes=tuple(m.lower() for m in args.refuse_mode)))
     if args.battery is not None:
         cfg = dataclasses.replace(cfg, battery=dataclasses.replace(
             cfg.battery, start_pct=args.battery[0], capacity_mAh=args.battery[1]))

@@ -175,6 +175,9 @@ class AutopilotSettings:
         (1, 245, 255), "MAVLink system ids whose messages are handled (1: the onboard computer, "
                        "245: MAVSDK, 255: QGroundControl / MAVProxy); others are counted and "
                        "dropped", lo=1, hi=255)
+    refuse_modes: tuple[str, ...] = setting(
+        (), "modes this flight controller refuses to enter (fault injection: e.g. offboard, "
+            "as an FC whose pre-flight checks fail)")
     home_lat_lon_alt: tuple[float, float, float] = setting(
         (51.4988, -0.1749, 20.0), "geodetic position of the world origin (deg, deg, m AMSL)",
         lo=-180.0, hi=10000.0)

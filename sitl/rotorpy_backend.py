@@ -86,7 +86,7 @@ class RotorPyPhysics:
         dt = self.dt_s
         for k, a in enumerate(np.asarray(a_ext_W, float)):
             inner_loops(s, cmd, dt, self._par, self._mix, w_cmd)
-            st = self._quad.step(self._state(s), {"cmd_motor_speeds": w_cmd.copy()}, dt)
+            st = self._step(self._state(s), w_cmd, dt)
             q = st["q"]
             s[0:3] = st["x"] + 0.5 * a * dt * dt
             s[3:6] = st["v"] + a * dt
@@ -99,6 +99,28 @@ class RotorPyPhysics:
                 s[5] = max(s[5], 0.0)
                 s[10:13] = 0.0
             out[k] = s
+        return out
+
+    def _step(self, state: dict, w_cmd: np.ndarray, dt: float) -> dict:
+        """RotorPy's Multirotor.step with one classic RK4 step in place of its solve_ivp
+        (RK45): the same derivative (RotorPy's _s_dot_fn, rotor dynamics and aerodynamics
+        included), the same clipping, ground handling and motor noise, 4x faster (solve_ivp
+        cost 4.5 ms a step at 400 Hz: the SITL ran at 0.75x real time on a 2-core machine)."""
+        quad = self._quad
+        cmd = np.clip(w_cmd, quad.rotor_speed_min, quad.rotor_speed_max)
+        s = quad._pack_state(state)
+        k1 = quad._s_dot_fn(0.0, s, cmd)
+        k2 = quad._s_dot_fn(0.5 * dt, s + 0.5 * dt * k1, cmd)
+        k3 = quad._s_dot_fn(0.5 * dt, s + 0.5 * dt * k2, cmd)
+        k4 = quad._s_dot_fn(dt, s + dt * k3, cmd)
+        out = quad._unpack_state(s + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4))
+        out["q"] = out["q"] / np.linalg.norm(out["q"])
+        if quad._enable_ground and quad._on_ground(out):
+            out = quad._handle_vehicle_on_ground(out)
+        out["rotor_speeds"] = np.clip(
+            out["rotor_speeds"] + np.random.normal(scale=np.abs(quad.motor_noise),
+                                                   size=(quad.num_rotors,)),
+            quad.rotor_speed_min, quad.rotor_speed_max)
         return out
 
     def specific_force_B(self, xs: np.ndarray, a_ext_W: np.ndarray) -> np.ndarray:

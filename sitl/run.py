@@ -190,6 +190,7 @@ class Loopback:
         self.service_settings = service_settings or {}
         self.sitl_args, self.env = list(sitl_args), env
         self.onboard_port, self.gcs_port = free_port(), free_port()
+        self.sitl_onboard_target = self.onboard_port     # a test may put a relay between
         self.zenoh_endpoint = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
         self.world_file = workdir / f"world_{seed}.npz"
         self.stats_file = workdir / f"service_{seed}.json"
@@ -234,7 +235,7 @@ class Loopback:
             cmd += ["--signing-key", str(self.key_file), "--zenoh-auth",
                     str(self.sitl_auth_file)]
         cmd += ["--onboard-pty"] if self.serial else ["--onboard",
-                                                      f"127.0.0.1:{self.onboard_port}"]
+                                                      f"127.0.0.1:{self.sitl_onboard_target}"]
         self.sitl, self.sitl_lines = start_process(cmd, "ready", 60.0,
                                                    self.workdir / f"sitl_{self.seed}.log")
         for line in self.sitl_lines:
@@ -413,6 +414,104 @@ def fly(args: argparse.Namespace, seed: int, workdir: Path) -> dict:
     return summary
 
 
+def _rss_mb(pid: int) -> Optional[float]:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        return None
+    return None
+
+
+def _free_goal(world, rng: np.random.Generator, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """A goal 1.5 m clear of every pillar, inside [lo, hi]."""
+    for _ in range(1000):
+        goal = np.array([rng.uniform(lo[0], hi[0]), rng.uniform(lo[1], hi[1]), 1.2])
+        if not len(world.boxes) or world.signed_distance(goal[None, :])[0] > 1.5:
+            return goal
+    raise RuntimeError("no free goal in this forest")
+
+
+def soak(args: argparse.Namespace, seconds: float, workdir: Path) -> dict:
+    """Goals back to back for `seconds` in one service run: its memory over time, deadline
+    misses, MPC fallbacks and failsafes (issue 16's soak)."""
+    rig = Loopback(workdir, args.seed, args.obstacles, args.wind, args.serial, args.prior_map,
+                   args.model, service_settings=_settings_from(args.set))
+    rng = np.random.default_rng(args.seed)
+    goals, rss, t0 = [], [], time.monotonic()
+    rig.start()
+    try:
+        gs = GroundStation(rig.gcs_port, rig.signing_key)
+        if gs.pump(time.monotonic() + 10.0, lambda m: m.get_type() == "HEARTBEAT" and
+                   m.get_srcComponent() == SERVICE_COMPONENT) is None:
+            raise RuntimeError("the service's heartbeat never reached the ground station")
+        world = load_world(rig.world_file)
+        lo, hi = np.asarray(world.start_W_m)[0:2] + [2.0, -8.0], np.array([12.0, 8.0])
+        t_rss = 0.0
+        while time.monotonic() - t0 < seconds:
+            goal = _free_goal(world, rng, lo, hi)
+            t_goal = time.monotonic()
+            gs.send_goal(goal)
+            arrived = failsafe = False
+            while time.monotonic() - t_goal < args.timeout and not (arrived or failsafe):
+                gs.pump(time.monotonic() + 0.2)
+                arrived = gs.said("arrived", t_goal)
+                failsafe = gs.said("landed in failsafe", t_goal)
+                if time.monotonic() - t_rss > 10.0:
+                    t_rss = time.monotonic()
+                    rss.append((t_rss - t0, _rss_mb(rig.service.pid)))
+            goals.append({"goal": goal.tolist(), "arrived": bool(arrived),
+                          "time_s": time.monotonic() - t_goal})
+            done = time.monotonic() - t0
+            sys.stderr.write(f"\rsoak [{'#' * int(40 * min(done / seconds, 1)):<40}] "
+                             f"{done:.0f}/{seconds:.0f} s, {sum(g['arrived'] for g in goals)}"
+                             f"/{len(goals)} goals")
+            sys.stderr.flush()
+            if failsafe:
+                break
+        sys.stderr.write("\n")
+        gs.command_service(MAV_CMD_NAV_LAND)
+        gs.pump(time.monotonic() + 15.0, lambda m: False)
+    finally:
+        stats = rig.stop()
+    vehicle = rig.vehicle_report()
+    samples = [(t, m) for t, m in rss if m is not None]
+    settle = [m for t, m in samples if t >= min(120.0, seconds / 4)]
+    out = {"seconds": time.monotonic() - t0, "goals": len(goals),
+           "arrived": sum(g["arrived"] for g in goals),
+           "rss_mb": {"first": samples[0][1] if samples else None,
+                      "after_warm_up": settle[0] if settle else None,
+                      "last": samples[-1][1] if samples else None,
+                      "growth_after_warm_up": settle[-1] - settle[0] if settle else None},
+           "rss_samples": samples,
+           "missed_deadlines": stats.get("missed_deadlines"), "ticks": stats.get("ticks"),
+           "tick_errors": stats.get("tick_errors"), "mpc_failures": stats.get("mpc_failures"),
+           "plan_errors": stats.get("plan_errors"), "task_failures": stats.get("task_failures"),
+           "latency_ms": stats.get("latency_ms"), "tick_ms": stats.get("tick_ms"),
+           "failsafes": [t for _, t in stats.get("events", []) if t.startswith("failsafe")],
+           "collisions": vehicle["collisions"], "ground_contacts": vehicle["ground_contacts"],
+           "max_tilt_deg": vehicle["max_tilt_deg"], "per_goal": goals}
+    if args.plot and samples:
+        try:
+            import matplotlib
+            matplotlib.use("Agg")
+            import matplotlib.pyplot as plt
+            fig, ax = plt.subplots(figsize=(7, 3.5))
+            ax.plot([t / 60 for t, _ in samples], [m for _, m in samples], "o-")
+            ax.set(xlabel="minutes", ylabel="service RSS [MB]",
+                   title=f"soak: {out['arrived']}/{out['goals']} goals, "
+                         f"{out['missed_deadlines']} missed deadlines")
+            fig.tight_layout()
+            Path(args.plot).parent.mkdir(parents=True, exist_ok=True)
+            fig.savefig(args.plot, dpi=110)
+            plt.close(fig)
+            out["plot"] = args.plot
+        except ImportError:
+            pass
+    return out
+
+
 def _plot(path: str, world, t: np.ndarray, track: np.ndarray, routes: list, goal: np.ndarray,
           summary: dict) -> None:
     try:
@@ -494,8 +593,21 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="a service setting for the flight, e.g. planning.search.max_vel_mps=2 "
                         "(keys as in config/default.yaml, YAML values)")
+    p.add_argument("--soak", type=float, metavar="SECONDS",
+                   help="fly goals back to back this long in one service run (memory, "
+                        "deadline misses, fallbacks); --json gets the figures")
     args = p.parse_args(argv)
     workdir = Path(tempfile.mkdtemp(prefix="kinojgm-run-"))
+    if args.soak:
+        out = soak(args, args.soak, workdir)
+        for key in ("goals", "arrived", "missed_deadlines", "mpc_failures", "tick_errors",
+                    "failsafes", "rss_mb", "collisions", "ground_contacts"):
+            print(f"{key:>24}: {out[key]}")
+        print(f"{'logs':>24}: {workdir}")
+        if args.json:
+            from kinojgm_onboard.bench.report import write_json
+            write_json(args.json, out)
+        return 0 if out["arrived"] == out["goals"] and not out["failsafes"] else 1
     results = []
     for i in range(args.flights):
         seed = args.seed + i

@@ -60,3 +60,16 @@ def compiled_solvers():
         built = list(pool.map(lambda m: m.use_compiled(cache, build=True), mpcs))
     assert all(built)
     return cache
+
+
+@pytest.fixture
+def sitl_config(tmp_path) -> Path:
+    """config/sitl.yaml as a user sets it up: beside it the GP file, and in local/ the
+    signing key and zenoh users made by the CLI (git-ignored in the checkout)."""
+    from kinojgm_onboard import cli
+    root = Path(__file__).resolve().parents[1] / "config"
+    (tmp_path / "sitl.yaml").write_text((root / "sitl.yaml").read_text())
+    (tmp_path / "gp_sitl.npz").symlink_to(root / "gp_sitl.npz")
+    assert cli.main(["keygen", str(tmp_path / "local" / "signing.key")]) == 0
+    assert cli.main(["zenoh-users", str(tmp_path / "local" / "zenoh_users")]) == 0
+    return tmp_path / "sitl.yaml"

@@ -71,11 +71,20 @@ def test_unreadable_and_invalid_yaml(tmp_path):
         load_service_config(_write(tmp_path, "vehicle: [1,\n"))
 
 
-def test_check_config_cli_exit_codes(tmp_path):
+def test_check_config_cli_exit_codes(tmp_path, sitl_config):
     ok = subprocess.run([sys.executable, "-m", "kinojgm_onboard.cli", "check-config",
-                         str(ROOT / "config/sitl.yaml")], capture_output=True, text=True,
-                        timeout=60)
-    assert ok.returncode == 0
+                         str(sitl_config)], capture_output=True, text=True, timeout=60)
+    assert ok.returncode == 0, ok.stderr
+    # the shipped file names secrets a user makes first: without them it cannot fly
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    (bare / "sitl.yaml").write_text(sitl_config.read_text())
+    (bare / "gp_sitl.npz").symlink_to(sitl_config.parent / "gp_sitl.npz")
+    missing = subprocess.run([sys.executable, "-m", "kinojgm_onboard.cli", "check-config",
+                              str(bare / "sitl.yaml")], capture_output=True, text=True,
+                             timeout=60)
+    assert missing.returncode == 2
+    assert "link.signing_key_file" in missing.stderr and "zenoh.users_file" in missing.stderr
     # the defaults alone cannot fly gp_mpc: check-config says so, as run would
     unflyable = subprocess.run([sys.executable, "-m", "kinojgm_onboard.cli", "check-config",
                                 str(ROOT / "config/default.yaml")], capture_output=True,

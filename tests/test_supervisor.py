@@ -145,7 +145,7 @@ def test_a_pilot_taking_the_vehicle_makes_the_service_stand_by():
     sup, t = flying_supervisor()
     d = sup.update(t + 0.05, airborne(fc_mode="other"))          # POSCTL from the RC
     assert sup.phase is Phase.IDLE and d.control is Control.NONE and d.requests == []
-    assert any("did not ask for" in e and "standing by" in e for e in d.events)
+    assert any("not asked for" in e and "standing by" in e for e in d.events)
 
 
 def test_the_pilot_taking_posctl_during_a_failsafe_hold_keeps_the_vehicle():
@@ -187,6 +187,9 @@ def test_battery_low_holds_then_lands_and_critical_lands_at_once():
     d = sup.update(t + 0.05, airborne(battery_pct=FS.battery_hold_pct - 1))
     assert sup.failsafe is Failsafe.HOLD and sup.cause == "battery low"
     assert d.requests == [("mode", "hold")]
+    sup.update(t + 0.07, airborne(battery_pct=FS.battery_hold_pct - 1))   # FC still offboard
+    sup.update(t + 0.09, airborne(battery_pct=FS.battery_hold_pct - 1, fc_mode="hold"))
+    assert sup.phase is Phase.FLYING and sup.failsafe is Failsafe.HOLD    # the hold we asked
     d = sup.update(t + 0.1, airborne(battery_pct=FS.battery_land_pct, fc_mode="hold"))
     assert sup.failsafe is Failsafe.LAND and d.requests == [("mode", "land")]
     assert sup.set_goal(t + 0.2, GOAL).startswith("refused")
@@ -198,21 +201,31 @@ def test_battery_low_holds_then_lands_and_critical_lands_at_once():
     assert volts.failsafe is Failsafe.LAND
 
 
-def test_a_dead_receive_link_stops_the_stream_after_link_lost_s():
+def test_a_dead_receive_link_stops_the_stream():
     """It used to stream the open-loop hover forever, so PX4's offboard-loss failsafe
-    never tripped."""
+    never tripped. Every FC message stopping at once is a lost link after link_silence_s
+    (not heartbeat_timeout_s); without a state, the stream stops at once."""
     sup, t = flying_supervisor()
-    lost = dict(heartbeat_age_s=2.0, odometry_age_s=2.0)
-    d = sup.update(t + 0.05, airborne(**lost))
-    assert sup.failsafe is Failsafe.LINK_LOST and d.control is not Control.NONE
-    d = sup.update(t + 0.05 + FS.link_lost_s + 0.1, airborne(**lost))
-    assert d.control is Control.NONE and any("setpoints stopped" in e for e in d.events)
+    d = sup.update(t + 0.05, airborne(odometry_age_s=0.3, fc_silent_s=0.3))
+    assert sup.failsafe is Failsafe.HOVER                      # stale odometry, first
+    d = sup.update(t + 0.3, airborne(odometry_age_s=0.6, fc_silent_s=0.6))
+    assert sup.failsafe is Failsafe.LINK_LOST and d.control is Control.NONE
+    assert any("setpoints stopped" in e for e in d.events)
     for k in range(100):
-        assert sup.update(t + 2.0 + 0.05 * k, airborne(**lost)).control is Control.NONE
+        assert sup.update(t + 1.0 + 0.05 * k, airborne(heartbeat_age_s=2.0, odometry_age_s=2.0,
+                                                       fc_silent_s=2.0)).control is Control.NONE
     # the link comes back with the FC in its own failsafe's HOLD: the service stands by
     sup.update(t + 8.0, airborne(fc_mode="hold"))
     d = sup.update(t + 8.05, airborne(fc_mode="hold"))
     assert sup.phase is Phase.IDLE and d.requests == [] and d.control is Control.NONE
+
+
+def test_heartbeats_lost_with_odometry_still_flowing_hold_for_link_lost_s_then_stop():
+    sup, t = flying_supervisor()
+    d = sup.update(t + 0.05, airborne(heartbeat_age_s=2.0))
+    assert sup.failsafe is Failsafe.LINK_LOST and d.control is Control.HOLD_POINT
+    d = sup.update(t + 0.05 + FS.link_lost_s + 0.1, airborne(heartbeat_age_s=3.0))
+    assert d.control is Control.NONE and any("setpoints stopped" in e for e in d.events)
 
 
 def test_the_open_loop_hover_is_bounded():

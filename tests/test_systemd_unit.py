@@ -9,7 +9,7 @@ from kinojgm_onboard import cli
 UNIT = Path(__file__).resolve().parents[1] / "systemd" / "kinojgm-onboard.service"
 
 
-def test_the_unit_is_a_hardened_notify_service_running_the_cli(capsys):
+def test_the_unit_is_a_hardened_notify_service_running_the_cli(capsys, sitl_config):
     unit = configparser.ConfigParser(strict=False, interpolation=None)
     unit.optionxform = str
     unit.read_string(UNIT.read_text())
@@ -21,6 +21,13 @@ def test_the_unit_is_a_hardened_notify_service_running_the_cli(capsys):
         assert svc[key] == value
     assert "dialout" in svc["SupplementaryGroups"] and svc["StateDirectory"]
     assert "DeviceAllow" in svc and "NUMBA_CACHE_DIR" in UNIT.read_text()
+    # issue 16's hardening (systemd-analyze security --offline: 7.1 before, 1.8 after)
+    for key in ("CapabilityBoundingSet", "RestrictNamespaces", "ProtectClock",
+                "ProtectKernelLogs", "ProtectProc", "SystemCallFilter", "MemoryMax",
+                "TasksMax"):
+        assert key in svc, key
+    assert svc["UMask"] == "0077" and svc["CapabilityBoundingSet"] == ""
+    assert "MemoryDenyWriteExecute" not in svc and "numba" in UNIT.read_text()
     # ExecStart is a command line the CLI accepts
     argv = shlex.split(svc["ExecStart"])
     assert argv[0].endswith("kinojgm-onboard") and argv[1:3] == ["run", "--config"]
@@ -31,8 +38,7 @@ def test_the_unit_is_a_hardened_notify_service_running_the_cli(capsys):
     assert "KINOJGM_CACHE_DIR" in UNIT.read_text()
     # a machine without a C compiler still starts the service (it flies interpreted)
     assert pre[1][0].startswith("-/") and not pre[0][0].startswith("-")
-    assert cli.main(["check-config", str(Path(__file__).resolve().parents[1] / "config" /
-                                         "sitl.yaml")]) == 0
+    assert cli.main(["check-config", str(sitl_config)]) == 0
     assert "OK" in capsys.readouterr().out
 
 

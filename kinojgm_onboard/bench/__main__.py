@@ -1,12 +1,13 @@
 """`python -m kinojgm_onboard.bench <name>`: routes (Table I), mpc (GP-MPC), flights (Table II),
-vehicles (Table II on vehicles the service is not told), gp (the GP learned in flight)."""
+vehicles (Table II on vehicles the service is not told), gp (the GP learned in flight),
+fuzz (the parsers of outside input)."""
 
 import sys
 
-from kinojgm_onboard.bench import flights, gp_online, mpc, routes, vehicles
+from kinojgm_onboard.bench import flights, fuzz, gp_online, mpc, routes, vehicles
 
 BENCHES = {"routes": routes.main, "mpc": mpc.main, "flights": flights.main,
-           "vehicles": vehicles.main, "gp": gp_online.main}
+           "vehicles": vehicles.main, "gp": gp_online.main, "fuzz": fuzz.main}
 
 
 def main() -> int:

@@ -24,6 +24,7 @@ import concurrent.futures
 import logging
 import os
 import resource
+import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -64,9 +65,22 @@ STOPPED_CLOCK_JUMP_S = 1e9      # past any search's deadline
 SETPOINT_MAX_AGE_S = 0.25       # a setpoint this old is replaced by a level hover
 PREPARE_LEAD_S = 0.006          # the MPC's preparation runs this long before the next tick
 WINDOW = 2000                   # samples kept for the timing figures (ring buffers)
+PLAN_NICENESS = 5               # the search and telemetry threads, below the control thread
+GP_NICENESS = 10                # the GP refits (seconds of scipy), lower still
 MAV_LANDED_STATE_ON_GROUND = 1
 BATTERY_FRESH_S = 5.0
 WATCHDOG_MAX_ERRORS = 20        # consecutive failed ticks: stop feeding the watchdog           # SYS_STATUS older than this says nothing of the battery
+
+
+def _pool(name: str, niceness: int) -> concurrent.futures.ThreadPoolExecutor:
+    """One worker thread that runs at the process's nice value plus ``niceness``."""
+    def lower() -> None:
+        try:
+            tid = threading.get_native_id()
+            os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + niceness)
+        except OSError as exc:           # e.g. a seccomp filter without setpriority
+            log.warning("%s keeps the process's priority: %s", name, exc)
+    return concurrent.futures.ThreadPoolExecutor(1, name, initializer=lower)
 
 
 def solver_cache(cfg: ServiceConfig, config_dir: Path, niceness: int = 0) -> SolverCache:
@@ -176,14 +190,17 @@ class OnboardService:
         self.link_up = asyncio.Event()
         self._tick_due = asyncio.Event()
         self._tasks: list[asyncio.Task] = []
+        # the control thread keeps the process's priority; the others yield to it (Linux
+        # threads have their own nice value): the search must not starve the tick
         self._control_pool = concurrent.futures.ThreadPoolExecutor(1, "kinojgm-control")
-        self._plan_pool = concurrent.futures.ThreadPoolExecutor(1, "kinojgm-plan")
-        self._telemetry_pool = concurrent.futures.ThreadPoolExecutor(1, "kinojgm-telemetry")
-        self._gp_pool = concurrent.futures.ThreadPoolExecutor(1, "kinojgm-gp")
+        self._plan_pool = _pool("kinojgm-plan", PLAN_NICENESS)
+        self._telemetry_pool = _pool("kinojgm-telemetry", PLAN_NICENESS)
+        self._gp_pool = _pool("kinojgm-gp", GP_NICENESS)
         # latest inputs (event-loop thread only)
         self.x: Optional[np.ndarray] = None
         self.t_odometry = -np.inf
         self.t_heartbeat = -np.inf
+        self.t_fc_message = -np.inf            # the newest message of any kind from the FC
         self.armed = False
         self.fc_mode = "other"
         self.landed = True
@@ -470,6 +487,8 @@ class OnboardService:
         from_fc = False
         for ev in events:
             from_fc = from_fc or not isinstance(ev, (GoalEvent, GcsCommandEvent))
+            if from_fc:
+                self.t_fc_message = now
             if isinstance(ev, OdometryEvent):
                 why = self.odometry_gate.check(ev.x, ev.quality)
                 if why:                                  # counts as none: failsafes act
@@ -573,7 +592,11 @@ class OnboardService:
             self._say(f"goal refused: {why}")
             return
         what = self.supervisor.set_goal(self.clock(), p_W_m)
-        self.stats.goals_refused += int(what.startswith("refused"))
+        if what.startswith("refused"):                  # the reason within STATUSTEXT's 50
+            self.stats.goals_refused += 1
+            self._say(f"goal {what}")
+            self._event(f"(goal {np.round(p_W_m, 2).tolist()} from {source})")
+            return
         self._say(f"goal {np.round(p_W_m, 1).tolist()}: {what}")
         self._event(f"(goal from {source})")
 
@@ -629,7 +652,8 @@ class OnboardService:
                       self.fc_mode, self.landed, has_route,
                       0.0 if self._route_missing_since is None else now -
                       self._route_missing_since,
-                      self._mpc_failures_in_row, in_fence, pct, volts)
+                      self._mpc_failures_in_row, in_fence, pct, volts,
+                      now - self.t_fc_message if self.link_up.is_set() else 0.0)
 
     async def _control_loop(self) -> None:
         loop = asyncio.get_running_loop()

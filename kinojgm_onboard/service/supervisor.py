@@ -39,6 +39,7 @@ import numpy as np
 from kinojgm_onboard.config import FailsafeSettings, MissionSettings
 
 STREAM_BEFORE_OFFBOARD_S = 0.5     # PX4 wants a setpoint stream before OFFBOARD
+REQUEST_PENDING_S = 5.0            # a mode asked for this recently is ours when it comes
 TAKEOFF_TOLERANCE_M = 0.2
 ARRIVAL_SPEED_MPS = 0.3
 MAV_LANDED_STATE_ON_GROUND = 1
@@ -90,6 +91,7 @@ class Inputs:
     in_geofence: bool
     battery_pct: Optional[float] = None     # remaining, None: unknown
     battery_V: Optional[float] = None
+    fc_silent_s: float = 0.0                # since the newest message of any kind from the FC
 
 
 @dataclass
@@ -119,7 +121,7 @@ class Supervisor:
         self._next_level = Failsafe.HOLD               # after HOVER, for this cause
         self._seen_offboard = False                    # OFFBOARD since this take-off
         self._resume = False                           # re-entering OFFBOARD after a HOLD
-        self._our_modes: set = set()        # modes asked for since the FC was last OFFBOARD
+        self._our_modes: dict = {}          # mode -> when asked for (since last OFFBOARD)
         self._refusals: dict = {}           # request -> times refused (since the last goal)
         self._retry_at: dict = {}           # request -> earliest time to ask again
         self._given_up: set = set()
@@ -160,7 +162,7 @@ class Supervisor:
             self._enter(t_s, Phase.STARTING)
             self.hold_W_m = None
             self._seen_offboard = False
-            self._our_modes = set()
+            self._our_modes = {}
             return "taking off"
         return f"goal stored ({self.phase.value})"
 
@@ -186,7 +188,7 @@ class Supervisor:
                                        Phase.LANDING)
         taken = self._taken_over(inp) if airborne_ours else None
         if taken:
-            d.events.append(f"{taken}: standing by (the pilot has it)")
+            d.events.append(f"standing by: {taken}")       # STATUSTEXT keeps 50 characters
             self._enter(t_s, Phase.IDLE)
             self._clear_failsafe()
             self.pilot_flying = inp.armed
@@ -204,17 +206,18 @@ class Supervisor:
         """Why someone else has the vehicle ('' when nobody has): it was disarmed in the air,
         or the flight controller is in a mode the service did not ask for (a pilot's
         switch, or its own failsafe). While the link is lost the FC's state is not known."""
-        if self.failsafe is Failsafe.LINK_LOST or \
-                inp.heartbeat_age_s > self.heartbeat_timeout_s:
+        if self.failsafe is Failsafe.LINK_LOST or self._link_lost(inp):
             return ""
         if not inp.armed and self.phase is not Phase.LANDING:
             return "disarmed in the air"
         if inp.fc_mode == "offboard":
             self._seen_offboard, self._resume = True, False
-            self._our_modes = set()
+            # a request still on its way keeps counting as ours; older ones do not
+            self._our_modes = {m: t for m, t in self._our_modes.items()
+                               if self._t_now - t < REQUEST_PENDING_S}
             return ""
         if self._seen_offboard and inp.fc_mode not in self._our_modes:
-            return f"the flight controller is in {inp.fc_mode}, which the service did not ask for"
+            return f"FC in {inp.fc_mode}, not asked for"
         return ""
 
     def _bound_open_loop(self, t_s: float, d: Decision) -> None:
@@ -247,7 +250,7 @@ class Supervisor:
             return
         self._requested.add(request)
         if request[0] == "mode":
-            self._our_modes.add(request[1])
+            self._our_modes[request[1]] = self._t_now
         d.requests.append(request)
 
     def retry(self, t_s: float, request: tuple) -> Optional[str]:
@@ -321,6 +324,10 @@ class Supervisor:
             d.events.append("landed and disarmed")
 
     # ------------------------------------------------------------ failsafes
+    def _link_lost(self, inp: Inputs) -> bool:
+        return inp.heartbeat_age_s > self.heartbeat_timeout_s or \
+            inp.fc_silent_s > self.f.link_silence_s
+
     def _battery_level(self, inp: Inputs) -> Optional[tuple[str, Failsafe]]:
         """('battery ...', level) when the battery is at a threshold; None otherwise."""
         f, pct, volts = self.f, inp.battery_pct, inp.battery_V
@@ -335,7 +342,7 @@ class Supervisor:
     def _causes(self, t_s: float, inp: Inputs) -> list[tuple[str, Failsafe, Failsafe]]:
         """(cause, first level, level after HOVER) for each active cause."""
         out = []
-        if inp.heartbeat_age_s > self.heartbeat_timeout_s:
+        if self._link_lost(inp):
             out.append(("link lost", Failsafe.LINK_LOST, Failsafe.LINK_LOST))
         if inp.odometry_age_s > self.f.odometry_timeout_s:
             out.append(("stale odometry", Failsafe.HOVER, Failsafe.LAND))
@@ -361,11 +368,17 @@ class Supervisor:
             if not any(c[1] is Failsafe.LINK_LOST for c in causes):
                 self._clear_failsafe()
                 d.events.append("link back")
-            elif not self._streaming_stopped and t_s - self._fs_since_s > self.f.link_lost_s:
+            elif not self._streaming_stopped and (
+                    t_s - self._fs_since_s > self.f.link_lost_s or
+                    inp.odometry_age_s > self.f.odometry_timeout_s):
+                # with no state to hold on, the FC's own failsafe (its own estimator) flies
+                # better than an open-loop hover: hand over at once
                 self._stop_streaming(d, "link lost")
             return
         if any(c[1] is Failsafe.LINK_LOST for c in causes):
             self._set_failsafe(t_s, Failsafe.LINK_LOST, "link lost", d)
+            if inp.odometry_age_s > self.f.odometry_timeout_s:
+                self._stop_streaming(d, "link lost")      # nothing to hold on with
             return
         if self.failsafe is Failsafe.NONE:
             if causes:

@@ -332,7 +332,13 @@ def fly(args: argparse.Namespace, seed: int, workdir: Path) -> dict:
     rig = Loopback(workdir, seed, args.obstacles, args.wind, args.serial, args.prior_map,
                    args.model, service_settings=_settings_from(args.set), sitl_args=sitl_args)
     listener = None
-    rig.start()
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
+            for _ in range(getattr(args, "cpu_hog", 0))]   # other work on the computer
+    try:
+        rig.start()
+    except BaseException:
+        _stop_hogs(hogs)
+        raise
     try:
         listener = RouteListener(rig.zenoh_endpoint, rig.credentials("viewer"))
         gs = GroundStation(rig.gcs_port, rig.signing_key)
@@ -369,6 +375,7 @@ def fly(args: argparse.Namespace, seed: int, workdir: Path) -> dict:
         if listener is not None:
             listener.close()
         stats = rig.stop()
+        _stop_hogs(hogs)
     vehicle = rig.vehicle_report()
     t = np.array([tt for tt, _ in gs.track]) - t_goal
     track = np.array([p for _, p in gs.track])
@@ -398,6 +405,7 @@ def fly(args: argparse.Namespace, seed: int, workdir: Path) -> dict:
         "setpoint_period_ms": stats.get("setpoint_period_ms", {}).get("median"),
         "setpoint_jitter_p99_ms": stats.get("setpoint_period_ms", {}).get("jitter_p99"),
         "latency_p99_ms": stats.get("latency_ms", {}).get("p99"),
+        "cpu_hogs": getattr(args, "cpu_hog", 0),
         "cpu_percent": stats.get("cpu_percent"),
         "max_rss_mb": stats.get("max_rss_mb"),
         "missed_deadlines": stats.get("missed_deadlines"),
@@ -412,6 +420,12 @@ def fly(args: argparse.Namespace, seed: int, workdir: Path) -> dict:
         _plot(plot_path, world, t, track, listener.routes if listener else [], goal, summary)
         summary["plot"] = plot_path
     return summary
+
+
+def _stop_hogs(hogs: list) -> None:
+    for h in hogs:
+        h.kill()
+        h.wait(5)
 
 
 def _rss_mb(pid: int) -> Optional[float]:
@@ -593,6 +607,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="a service setting for the flight, e.g. planning.search.max_vel_mps=2 "
                         "(keys as in config/default.yaml, YAML values)")
+    p.add_argument("--cpu-hog", type=int, default=0, metavar="N",
+                   help="run N busy-loop processes beside the flight (latency under load)")
     p.add_argument("--soak", type=float, metavar="SECONDS",
                    help="fly goals back to back this long in one service run (memory, "
                         "deadline misses, fallbacks); --json gets the figures")

@@ -215,14 +215,14 @@ def test_a_tick_that_misses_its_deadline_and_then_raises_does_not_end_the_contro
 
     async def body():
         svc = OnboardService(ServiceConfig())
-        svc.autonomy, svc.codec, svc.transport = LateThenRaises(), MavlinkCodec(), Sent()
+        svc.autonomy, svc.link.codec, svc.link.transport = LateThenRaises(), MavlinkCodec(), Sent()
         svc.supervisor.update = lambda t, inp: Decision(Control.HOLD_POINT,
                                                         hold_W_m=np.array([0.0, 0.0, 1.0]))
-        svc.x = np.zeros(13)
-        svc.x[6] = 1.0
+        svc.fc.x = np.zeros(13)
+        svc.fc.x[6] = 1.0
         task = asyncio.create_task(svc._control_loop())
         for _ in range(10):                       # odometry keeps arriving
-            svc.t_odometry = svc.clock()
+            svc.fc.t_odometry_s = svc.clock()
             svc._tick_due.set()
             await asyncio.sleep(0.08)
         alive = not task.done()
@@ -234,3 +234,41 @@ def test_a_tick_that_misses_its_deadline_and_then_raises_does_not_end_the_contro
     assert alive and LateThenRaises.calls >= 3
     assert svc.stats.tick_errors >= 3 and svc.stats.missed_deadlines >= 3
     assert svc.setpoint is not None and svc.setpoint.mpc_status.startswith("error")
+
+
+def test_the_fc_link_keeps_the_fc_state_and_hands_on_what_the_service_acts_on():
+    from kinojgm_onboard.config import EstimationSettings, LinkSettings, MappingSettings
+    from kinojgm_onboard.estimation.odometry_gate import OdometryGate
+    from kinojgm_onboard.link.codec import MavlinkCodec
+    from kinojgm_onboard.service.fc_link import FcLink, FcLinkHandlers, FcState
+    from pymavlink.dialects.v20 import common as mavlink
+
+    heard: dict = {"odometry": [], "events": [], "failed": []}
+    handlers = FcLinkHandlers(heard["odometry"].append, lambda t, ev: None,
+                              lambda p, src: None, lambda src: None, heard["events"].append,
+                              heard["failed"].append)
+    state, now = FcState(), [100.0]
+    link = FcLink(LinkSettings(command_retries=0, command_timeout_s=0.1), state,
+                  OdometryGate(EstimationSettings(), MappingSettings()), handlers,
+                  lambda: now[0])
+    sent = []
+    link.codec = MavlinkCodec()
+    link.transport = type("T", (), {"is_stream": False, "send": lambda self, d: sent.append(d),
+                                    "foreign_datagrams": 0})()
+    fc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+
+    def odometry(x_ned):
+        return fc.odometry_encode(1, 1, 12, *x_ned, [1.0, 0, 0, 0], 0, 0, 0, 0, 0, 0,
+                                  [0.0] * 21, [0.0] * 21, 0, 0, 100).pack(fc)
+
+    assert link.on_bytes(odometry([1.0, 2.0, -1.0]))
+    assert state.x[0:3] == pytest.approx([2.0, 1.0, 1.0]) and heard["odometry"] == [100.0]
+    link.on_bytes(odometry([3e38, 0.0, -1.0]))                 # absurd: refused, not kept
+    assert state.x[1] == pytest.approx(1.0) and link.odometry_refused == 1
+    link.on_bytes(fc.heartbeat_encode(2, 12, 128, 6 << 16, 4).pack(fc))
+    assert state.mode == "offboard" and state.armed and link.link_up.is_set()
+    link.send_requests([("mode", "hold")])
+    assert sent and heard["events"] == ["request mode:hold"]
+    now[0] += 1.0
+    link.resend_due()                                          # no ack, no retries left
+    assert heard["failed"] == [("mode", "hold")]

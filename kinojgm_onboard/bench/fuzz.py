@@ -31,17 +31,23 @@ def _codecs() -> tuple[MavlinkCodec, MavlinkCodec]:
     return (MavlinkCodec(), MavlinkCodec(signing_key=KEY, signing_time_s=1.7e9))
 
 
-def codec_case(data: bytes, seed: int) -> None:
+def codec_case(data: bytes, seed: int) -> int:
     """Bytes into the default and the keyed codec, as datagrams and as a stream: no raise;
-    the default codec takes no goal or command; the keyed one takes none unsigned (these
-    bytes carry no valid signature); every odometry accepted is finite and unit."""
+    the default codec takes no goal or command; the keyed one takes nothing at all (these
+    bytes carry no valid signature); every odometry accepted is finite and unit. Returns
+    how many odometry events were accepted (the fuzz reaches the decoding, not only the
+    framing)."""
+    accepted = 0
     for codec in _codecs():
         for events in (codec.decode(data), codec.feed(data)):
+            assert codec.signing_key is None or not events, events
             for ev in events:
                 assert not isinstance(ev, (GoalEvent, GcsCommandEvent)), ev
                 if isinstance(ev, OdometryEvent):
                     assert np.all(np.isfinite(ev.x))
                     assert abs(np.linalg.norm(ev.x[6:10]) - 1.0) < 1e-6
+                    accepted += 1
+    return accepted
 
 
 def check_points(decode: Callable, data: bytes) -> None:
@@ -114,7 +120,7 @@ def _valid_frames(rng: np.random.Generator) -> list[bytes]:
     gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
     q = rng.normal(size=4)
     q /= np.linalg.norm(q)
-    return [fc.odometry_encode(1, 1, 8, *rng.normal(size=3), list(q), *rng.normal(size=6),
+    return [fc.odometry_encode(1, 1, 12, *rng.normal(size=3), list(q), *rng.normal(size=6),
                                [0.0] * 21, [0.0] * 21, 0, 0, 100).pack(fc),
             fc.heartbeat_encode(2, 12, 128, 6 << 16, 4).pack(fc),
             gcs.set_position_target_local_ned_encode(0, 1, 191, 1, 0b1111_1111_1000,
@@ -143,6 +149,7 @@ def run(examples: int, seed: int, progress: bool = True) -> dict:
                                      rng.normal(size=(20, 3)).astype(np.float32)))
     goal, force = b'{"p_W_m": [1.0, 2.0, 1.0]}', b'{"t_s": 1, "e_f_W_mps2": [0, 1, 0]}'
     counts = {"codec": 0, "points": 0, "goal": 0, "force": 0, "config": 0}
+    odometry_accepted = 0
     failures: list[str] = []
     t0 = time.perf_counter()
     step = max(examples // 50, 1)
@@ -153,7 +160,7 @@ def run(examples: int, seed: int, progress: bool = True) -> dict:
                 frames = _valid_frames(rng)
                 data = _mutate(frames[int(rng.integers(len(frames)))], rng) \
                     if rng.random() < 0.8 else rng.bytes(int(rng.integers(0, 300)))
-                codec_case(data, int(rng.integers(2 ** 31)))
+                odometry_accepted += codec_case(data, int(rng.integers(2 ** 31)))
                 counts["codec"] += 1
             elif which == 1:
                 points_case(_mutate(cloud, rng))
@@ -179,6 +186,7 @@ def run(examples: int, seed: int, progress: bool = True) -> dict:
     if progress:
         sys.stderr.write("\n")
     return {"examples": examples, "seed": seed, "by_parser": counts,
+            "odometry_accepted": odometry_accepted,
             "failures": len(failures), "first_failures": failures[:10],
             "seconds": time.perf_counter() - t0}
 
@@ -194,6 +202,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     print(f"{'parser':<8} {'examples':>9}")
     for name, n in out["by_parser"].items():
         print(f"{name:<8} {n:>9}")
+    print(f"odometry events accepted (mutations that still parse): {out['odometry_accepted']}")
     print(f"failures: {out['failures']} in {out['examples']} examples")
     for f in out["first_failures"]:
         print("  " + f)

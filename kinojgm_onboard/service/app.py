@@ -32,7 +32,6 @@ from pathlib import Path
 from typing import Callable, Optional
 
 import numpy as np
-from pymavlink.dialects.v20 import common as mavlink
 
 from kinojgm_onboard.autonomy import Autonomy, Setpoint
 from kinojgm_onboard.config import G_MPS2, ServiceConfig
@@ -43,19 +42,16 @@ from kinojgm_onboard.control.mpc import GPMPC
 from kinojgm_onboard.estimation.force_observer import ForceObserver
 from kinojgm_onboard.estimation.force_source import ForceSource
 from kinojgm_onboard.estimation.odometry_gate import OdometryGate
-from kinojgm_onboard.link.codec import (CommandAckEvent, GcsCommandEvent, GoalEvent,
-                                        HeartbeatEvent, ImuEvent, LandedStateEvent,
-                                        MavlinkCodec, OdometryEvent, StatusTextEvent,
-                                        SysStatusEvent, load_signing_key)
-from kinojgm_onboard.link.commands import CommandTracker
-from kinojgm_onboard.link.transport import open_transport, parse_url
+from kinojgm_onboard.link.codec import ImuEvent
+from kinojgm_onboard.link.transport import parse_url
 from kinojgm_onboard.mapping.observed_space import DepthCamera, ObservedSpace
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.rotation import euler_zyx_from_quat, thrust_to_attitude
+from kinojgm_onboard.service.fc_link import FcLink, FcLinkHandlers, FcState
 from kinojgm_onboard.service.notify import Notifier
 from kinojgm_onboard.service.supervisor import Control, Inputs, Phase, Supervisor
-from kinojgm_onboard.telemetry.payloads import (PayloadError, decode_force, decode_goal,
-                                                decode_points)
+from kinojgm_onboard.service.telemetry_task import publish_telemetry
+from kinojgm_onboard.service.zenoh_inputs import ZenohInputs
 from kinojgm_onboard.telemetry.publisher import ZenohBus, open_bus
 
 log = logging.getLogger("kinojgm")
@@ -67,7 +63,6 @@ PREPARE_LEAD_S = 0.006          # the MPC's preparation runs this long before th
 WINDOW = 2000                   # samples kept for the timing figures (ring buffers)
 PLAN_NICENESS = 5               # the search and telemetry threads, below the control thread
 GP_NICENESS = 10                # the GP refits (seconds of scipy), lower still
-MAV_LANDED_STATE_ON_GROUND = 1
 BATTERY_FRESH_S = 5.0
 WATCHDOG_MAX_ERRORS = 20        # consecutive failed ticks: stop feeding the watchdog           # SYS_STATUS older than this says nothing of the battery
 
@@ -118,7 +113,6 @@ class ServiceStats:
     setpoints_sent: int = 0
     zenoh_dropped: int = 0
     goals_refused: int = 0
-    odometry_refused: int = 0
     task_failures: int = 0
     tick_ms: deque = field(default_factory=lambda: deque(maxlen=WINDOW))
     plan_ms: deque = field(default_factory=lambda: deque(maxlen=WINDOW))
@@ -139,7 +133,7 @@ class ServiceStats:
             "plan_errors": self.plan_errors, "missed_deadlines": self.missed_deadlines,
             "mpc_failures": self.mpc_failures, "plans": self.plans,
             "setpoints_sent": self.setpoints_sent, "zenoh_dropped": self.zenoh_dropped,
-            "goals_refused": self.goals_refused, "odometry_refused": self.odometry_refused,
+            "goals_refused": self.goals_refused,
             "task_failures": self.task_failures, "solver": self.solver,
             "tick_ms": {"median": percentile(self.tick_ms, 50),
                         "p99": percentile(self.tick_ms, 99),
@@ -176,18 +170,18 @@ class OnboardService:
         self.supervisor = Supervisor(config.mission, config.failsafe,
                                      config.link.heartbeat_timeout_s)
         self.forces = ForceSource(config.estimation)
-        self.odometry_gate = OdometryGate(config.estimation, config.mapping)
+        self.fc = FcState()
+        self.link = FcLink(config.link, self.fc, OdometryGate(config.estimation, config.mapping),
+                           FcLinkHandlers(self._on_odometry, self._on_imu, self._on_goal,
+                                          self._on_land, self._event, self._request_failed),
+                           clock)
         self.failed = asyncio.Event()        # a supervised task died: cli.py exits non-zero
         self.failure: Optional[str] = None
         self.observer = ForceObserver(config.vehicle, config.estimation)
-        self.tracker = CommandTracker(config.link.command_timeout_s, config.link.command_retries)
         self.autonomy: Optional[Autonomy] = None
         m = config.mapping
         self.camera = DepthCamera(m.camera_fov_deg, m.camera_pixels, m.camera_range_m)
-        self.codec: Optional[MavlinkCodec] = None
-        self.transport = None
         self.bus: Optional[ZenohBus] = None
-        self.link_up = asyncio.Event()
         self._tick_due = asyncio.Event()
         self._tasks: list[asyncio.Task] = []
         # the control thread keeps the process's priority; the others yield to it (Linux
@@ -196,16 +190,6 @@ class OnboardService:
         self._plan_pool = _pool("kinojgm-plan", PLAN_NICENESS)
         self._telemetry_pool = _pool("kinojgm-telemetry", PLAN_NICENESS)
         self._gp_pool = _pool("kinojgm-gp", GP_NICENESS)
-        # latest inputs (event-loop thread only)
-        self.x: Optional[np.ndarray] = None
-        self.t_odometry = -np.inf
-        self.t_heartbeat = -np.inf
-        self.t_fc_message = -np.inf            # the newest message of any kind from the FC
-        self.armed = False
-        self.fc_mode = "other"
-        self.landed = True
-        self.battery: Optional[tuple[int, float]] = None   # (% remaining, volts)
-        self._t_battery = -np.inf
         self.control = Control.NONE
         self.setpoint: Optional[Setpoint] = None
         self._setpoint_attitude = False      # send the attitude (level hover), not rates
@@ -221,7 +205,6 @@ class OnboardService:
         self._last_route = None
         self._cpu0 = (0.0, 0.0)
         self.events: deque = deque(maxlen=200)
-        self._interval_results: dict = {}
         self._last_mpc_status = "ok"
         self._stopping = False
         m, margin = config.mapping, config.failsafe.geofence_margin_m
@@ -246,33 +229,15 @@ class OnboardService:
                                  observed=observed)
         await self._load_solver(loop)
         await loop.run_in_executor(self._control_pool, self._warm_up)
-        key = load_signing_key(self._path(cfg.link.signing_key_file)) \
-            if cfg.link.signing_key_file else None
-        self.codec = MavlinkCodec(cfg.link.fc_sysid, cfg.link.fc_compid, cfg.link.gcs_sysids,
-                                  cfg.link.autopilot, key, time.time(), cfg.link.authority)
-        self._announce_authority()
-        self.transport = open_transport(cfg.link.url, cfg.link.fc_address)
-        await self.transport.start(self._on_bytes)
+        await self.link.open(self.dir)
         users = str(self._path(cfg.zenoh.users_file)) if cfg.zenoh.users_file else None
         self.bus = open_bus(cfg.vehicle_name, cfg.zenoh, users)
-        inputs = self.bus is not None and (users is not None or
-                                           cfg.zenoh.unauthenticated_inputs)
-        if self.bus is not None and not inputs:
-            log.warning("zenoh carries telemetry only: no zenoh.users_file, so goals, LAND, "
-                        "depth clouds and force estimates on zenoh are not taken")
-        elif self.bus is not None and users is None:
-            log.warning("UNAUTHENTICATED ZENOH INPUTS (zenoh.unauthenticated_inputs): any peer "
-                        "that reaches %s can send goals, LAND, obstacles and forces",
-                        ", ".join(cfg.zenoh.listen) or "this session")
-        if inputs:
-            self.bus.subscribe("sensing", "points", self._on_points)
-            self.bus.subscribe("estimation", "force", self._on_force)
-            self.bus.subscribe("cmd", "goal", lambda data: loop.call_soon_threadsafe(
-                self._on_zenoh_goal, data))
-            self.bus.subscribe("cmd", "land", lambda data: loop.call_soon_threadsafe(
-                self._on_land, "zenoh"))
+        if self.bus is not None:
+            ZenohInputs(cfg, self.autonomy, self.camera, self.forces, self.stats, self.clock,
+                        self._on_goal, self._on_land, self._event).subscribe(
+                self.bus, loop, authenticated=users is not None)
         self._cpu0 = (time.process_time(), self.clock())
-        for name, coro in (("heartbeat", self._heartbeat_loop()),
+        for name, coro in (("heartbeat", self.link.heartbeat_loop()),
                            ("control", self._control_loop()),
                            ("streamer", self._stream_loop()),
                            ("planner", self._plan_loop()),
@@ -288,22 +253,6 @@ class OnboardService:
             log.info("routes keep below %.2f m/s (planning.search.max_speed_mps, and with "
                      "mapping.track_observed what stops within the camera's %.1f m)",
                      self.autonomy.max_speed_mps, cfg.mapping.camera_range_m)
-
-    def _announce_authority(self) -> None:
-        """Say at every start who may command the vehicle (README, threat model)."""
-        link = self.cfg.link
-        if link.signing_key_file:
-            log.info("MAVLink signing on: every message taken must be signed with %s",
-                     link.signing_key_file)
-        elif link.authority == "allow_list":
-            log.warning("UNAUTHENTICATED COMMANDS: link.authority is allow_list and there is no "
-                        "signing key, so anyone on the link who claims system id %s can send "
-                        "goals and LAND. Use signing (kinojgm-onboard keygen) where the "
-                        "flight controller supports it.",
-                        "/".join(map(str, link.gcs_sysids)))
-        else:
-            log.warning("no link.signing_key_file: goals and commands over MAVLink are refused "
-                        "(link.authority signed). Write a key with `kinojgm-onboard keygen`.")
 
     def _task_done(self, task: asyncio.Task) -> None:
         """Supervision: a task that ends by itself is a failure; it is logged once and the
@@ -384,52 +333,19 @@ class OnboardService:
                 np.zeros((0, 3)))
 
     async def _announce_ready(self) -> None:
-        await self.link_up.wait()
-        await self._request_streams()
+        await self.link.link_up.wait()
+        await self.link.request_streams()
         self.notifier.notify("READY=1", "STATUS=flight controller link up")
         log.info("flight controller link up")
-
-    async def _request_streams(self) -> None:
-        """Ask for what the service reads at the rates it needs, and turn off what it does
-        not read (less to parse on the link's thread). Without ODOMETRY, the pair
-        LOCAL_POSITION_NED + ATTITUDE_QUATERNION is asked for at the odometry rate."""
-        link = self.cfg.link
-        M = mavlink
-        ok = await self._interval(M.MAVLINK_MSG_ID_ODOMETRY, link.odometry_rate_hz)
-        pair_hz = 5.0 if ok else link.odometry_rate_hz
-        if not ok:
-            self._event("no ODOMETRY stream: using LOCAL_POSITION_NED + ATTITUDE_QUATERNION")
-        for msg_id, hz in ((M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, pair_hz),
-                           (M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, pair_hz),
-                           (M.MAVLINK_MSG_ID_HIGHRES_IMU, link.imu_rate_hz),
-                           (M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0),
-                           (M.MAVLINK_MSG_ID_HEARTBEAT, 2.0),
-                           (M.MAVLINK_MSG_ID_ATTITUDE, None),
-                           (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, None)):
-            await self._interval(msg_id, hz)
-
-    async def _interval(self, msg_id: int, rate_hz: Optional[float]) -> bool:
-        """SET_MESSAGE_INTERVAL (None: off), waiting for its ack; True when accepted."""
-        cmd, data = self.codec.message_interval(msg_id, rate_hz)
-        label = f"interval:{msg_id}"
-        self.transport.send(self.tracker.submit(self.clock(), cmd, data, label))
-        for _ in range(80):                   # one pending command per id: one at a time
-            if cmd not in self.tracker.pending:
-                break
-            self._resend_due()
-            await asyncio.sleep(0.025)
-        self._resend_due()
-        result = self._interval_results.pop(label, None)
-        return result is not None and result.accepted
 
     async def stop(self) -> None:
         """Hand a flying vehicle to the flight controller's HOLD, cancel the tasks (bounded
         waits), close the link and zenoh."""
         self.notifier.notify("STOPPING=1")
         self._stopping = True
-        if self.codec is not None and self.transport is not None and self.armed and \
-                self.fc_mode == "offboard":
-            await self._hand_over()
+        if self.link.transport is not None and self.fc.armed and self.fc.mode == "offboard":
+            self._say("stopping: handing the vehicle to the flight controller's hold", 4)
+            await self.link.hand_over()
         if self._prepare_task is not None:
             self._prepare_task.cancel()
         if self._solver_cache is not None:
@@ -439,8 +355,7 @@ class OnboardService:
         if self._tasks:
             await asyncio.wait(self._tasks, timeout=2.0)
         self._tasks.clear()
-        if self.transport is not None:
-            self.transport.close()
+        self.link.close()
         if self.bus is not None:
             self.bus.close()
             self.bus = None
@@ -449,16 +364,6 @@ class OnboardService:
         self._telemetry_pool.shutdown(wait=False, cancel_futures=True)
         self._gp_pool.shutdown(wait=False, cancel_futures=True)
         self.notifier.close()
-
-    async def _hand_over(self, timeout_s: float = 1.0) -> None:
-        """Ask for HOLD while still streaming, so the vehicle is never without a controller."""
-        cmd, data = self.codec.set_mode("hold")
-        self.transport.send(self.tracker.submit(self.clock(), cmd, data, "mode:hold"))
-        self._say("stopping: handing the vehicle to the flight controller's hold", 4)
-        deadline = self.clock() + timeout_s
-        while self.clock() < deadline and self.fc_mode != "hold":
-            self._resend_due()
-            await asyncio.sleep(0.02)
 
     def cpu_percent(self) -> float:
         """Process CPU (all threads) per wall second since start, in % of one core."""
@@ -472,68 +377,35 @@ class OnboardService:
         out.update(cpu_percent=self.cpu_percent(), max_rss_mb=usage.ru_maxrss / 1024.0,
                    force_source=self.forces.current(self.clock())[1],
                    phase=self.supervisor.phase.value, failsafe=self.supervisor.failsafe.value,
-                   codec=vars(self.codec.stats) if self.codec else {},
-                   link_foreign_datagrams=self.transport.foreign_datagrams
-                   if self.transport is not None else 0,
-                   odometry_refused_by=dict(self.odometry_gate.refused),
+                   codec=vars(self.link.codec.stats) if self.link.codec else {},
+                   link_foreign_datagrams=self.link.foreign_datagrams,
+                   odometry_refused=self.link.odometry_refused,
+                   odometry_refused_by=dict(self.link.gate.refused),
                    events=list(self.events))
         return out
 
     # ------------------------------------------------------------------ link
-    def _on_bytes(self, data: bytes) -> bool:
-        """Handle received bytes; True when they carried the flight controller's messages."""
-        events = self.codec.feed(data) if self.transport.is_stream else self.codec.decode(data)
-        now = self.clock()
-        from_fc = False
-        for ev in events:
-            from_fc = from_fc or not isinstance(ev, (GoalEvent, GcsCommandEvent))
-            if from_fc:
-                self.t_fc_message = now
-            if isinstance(ev, OdometryEvent):
-                why = self.odometry_gate.check(ev.x, ev.quality)
-                if why:                                  # counts as none: failsafes act
-                    self.stats.odometry_refused += 1
-                    continue
-                self.x, self.t_odometry = ev.x, now
-                if now - self._t_tick >= self._tick_period() and not self._tick_running:
-                    self._tick_due.set()
-            elif isinstance(ev, ImuEvent):
-                if self.x is not None:
-                    thrust = self.setpoint.thrust if self.setpoint is not None and \
-                        self.control is not Control.NONE else 0.0
-                    if self.armed and not self.landed:
-                        self.forces.observer(now, self.observer.update(
-                            ev.t_fc_s, ev.f_B_mps2, self.x[6:10], thrust))
-                        self.autonomy.observe_imu(ev.t_fc_s, ev.f_B_mps2, self.x[6:10], thrust,
-                                                self.forces.current(now)[0])
-            elif isinstance(ev, HeartbeatEvent):
-                self.t_heartbeat = now
-                self.armed = ev.armed
-                self.fc_mode = next((m for m in ("offboard", "hold", "land")
-                                     if self.codec.is_mode(ev.custom_mode, m)), "other")
-                self.link_up.set()
-            elif isinstance(ev, SysStatusEvent):
-                self.battery = (ev.battery_remaining_pct, ev.voltage_V)
-                self._t_battery = now
-            elif isinstance(ev, LandedStateEvent):
-                self.landed = ev.landed_state == MAV_LANDED_STATE_ON_GROUND
-            elif isinstance(ev, CommandAckEvent):
-                self.tracker.on_ack(ev.command, ev.result)
-            elif isinstance(ev, StatusTextEvent):
-                self._event(f"FC: {ev.text}")
-            elif isinstance(ev, GoalEvent):
-                self._on_goal(ev.p_W_m, f"MAVLink {ev.sysid}/{ev.compid}")
-            elif isinstance(ev, GcsCommandEvent):
-                self._on_gcs_command(ev)
-        return from_fc
+    def _on_odometry(self, now: float) -> None:
+        """A fresh state: wake the control tick if one is due (FcLinkHandlers.odometry)."""
+        if now - self._t_tick >= self._tick_period() and not self._tick_running:
+            self._tick_due.set()
 
-    def _on_gcs_command(self, ev: GcsCommandEvent) -> None:
-        if ev.command == mavlink.MAV_CMD_NAV_LAND:
-            self._on_land(f"MAVLink {ev.sysid}/{ev.compid}")
-            result = mavlink.MAV_RESULT_ACCEPTED
-        else:
-            result = mavlink.MAV_RESULT_UNSUPPORTED
-        self.transport.send(self.codec.command_ack(ev.command, result, ev.sysid, ev.compid))
+    def _on_imu(self, now: float, ev: ImuEvent) -> None:
+        """The built-in force observer and the in-flight model, while airborne."""
+        fc = self.fc
+        if fc.x is None or not fc.armed or fc.landed:
+            return
+        thrust = self.setpoint.thrust if self.setpoint is not None and \
+            self.control is not Control.NONE else 0.0
+        self.forces.observer(now, self.observer.update(ev.t_fc_s, ev.f_B_mps2, fc.x[6:10],
+                                                       thrust))
+        self.autonomy.observe_imu(ev.t_fc_s, ev.f_B_mps2, fc.x[6:10], thrust,
+                                  self.forces.current(now)[0])
+
+    def _request_failed(self, request: tuple) -> None:
+        gave_up = self.supervisor.retry(self.clock(), request)
+        if gave_up:
+            self._say(gave_up, 3)
 
     def _tick_period(self) -> float:
         # tick on the first odometry after Ts, less a quarter odometry period of slack
@@ -546,33 +418,7 @@ class OnboardService:
     def _say(self, text: str, severity: int = 6) -> None:
         """An event the ground station should see too (STATUSTEXT, 50 characters)."""
         self._event(text)
-        self.transport.send(self.codec.status_text(severity, f"kinojgm: {text}"[:50]))
-
-    def _send_requests(self, requests: list) -> None:
-        now = self.clock()
-        for kind, value in requests:
-            label = f"{kind}:{value}"
-            if kind == "mode":
-                cmd, data = self.codec.set_mode(value)
-            else:
-                cmd, data = self.codec.arm(bool(value))
-            self.transport.send(self.tracker.submit(now, cmd, data, label))
-            self._event(f"request {label}")
-
-    def _resend_due(self) -> None:
-        for data in self.tracker.due(self.clock()):
-            self.transport.send(data)
-        for result in self.tracker.drain():
-            if result.label.startswith("interval:"):
-                self._interval_results[result.label] = result
-            if result.label.startswith(("mode:", "arm:")):
-                kind, value = result.label.split(":")
-                if not result.accepted:
-                    self._event(f"{result.label} failed (result {result.result})")
-                    gave_up = self.supervisor.retry(
-                        self.clock(), (kind, value if kind == "mode" else value == "True"))
-                    if gave_up:
-                        self._say(gave_up, 3)
+        self.link.say(text, severity)
 
     # -------------------------------------------------------------- operator
     def _on_goal(self, p_W_m: np.ndarray, source: str) -> None:
@@ -600,35 +446,9 @@ class OnboardService:
         self._say(f"goal {np.round(p_W_m, 1).tolist()}: {what}")
         self._event(f"(goal from {source})")
 
-    def _on_zenoh_goal(self, data: bytes) -> None:
-        try:
-            self._on_goal(decode_goal(data), "zenoh")
-        except PayloadError as exc:
-            self.stats.zenoh_dropped += 1
-            self._event(f"zenoh goal dropped: {exc}")
-
     def _on_land(self, source: str) -> None:
         what = self.supervisor.land(self.clock())
         self._say(f"land ({source}): {what}")
-
-    # ---------------------------------------------------------- zenoh inputs
-    def _on_points(self, data: bytes) -> None:       # zenoh thread
-        try:
-            cloud = decode_points(data, self.cfg.mapping.max_cloud_points)
-        except PayloadError:
-            self.stats.zenoh_dropped += 1
-            return
-        if self.autonomy is not None:
-            self.autonomy.add_depth_frame(self.camera, cloud.p_W_m, cloud.q_WB,
-                                          cloud.points_W_m)
-
-    def _on_force(self, data: bytes) -> None:        # zenoh thread
-        try:
-            est = decode_force(data)
-        except PayloadError:
-            self.stats.zenoh_dropped += 1
-            return
-        self.forces.external(self.clock(), est.e_f_W_mps2, est.source)
 
     # --------------------------------------------------------------- control
     def _inputs(self, now: float) -> Inputs:
@@ -642,18 +462,18 @@ class OnboardService:
         else:
             self._route_missing_since = None
         lo, hi = self._fence_lo, self._fence_hi
-        in_fence = self.x is None or bool(np.all(self.x[0:2] > lo[0:2]) and
-                                          np.all(self.x[0:2] < hi[0:2]) and self.x[2] < hi[2])
+        in_fence = self.fc.x is None or bool(np.all(self.fc.x[0:2] > lo[0:2]) and
+                                          np.all(self.fc.x[0:2] < hi[0:2]) and self.fc.x[2] < hi[2])
         pct = volts = None
-        if self.battery is not None and now - self._t_battery < BATTERY_FRESH_S:
-            pct = float(self.battery[0]) if self.battery[0] >= 0 else None     # -1: unknown
-            volts = self.battery[1] if 0.0 < self.battery[1] < 65.0 else None  # 65.535: unknown
-        return Inputs(self.x, now - self.t_odometry, now - self.t_heartbeat, self.armed,
-                      self.fc_mode, self.landed, has_route,
+        if self.fc.battery is not None and now - self.fc.t_battery_s < BATTERY_FRESH_S:
+            pct = float(self.fc.battery[0]) if self.fc.battery[0] >= 0 else None     # -1: unknown
+            volts = self.fc.battery[1] if 0.0 < self.fc.battery[1] < 65.0 else None  # 65.535: unknown
+        return Inputs(self.fc.x, now - self.fc.t_odometry_s, now - self.fc.t_heartbeat_s, self.fc.armed,
+                      self.fc.mode, self.fc.landed, has_route,
                       0.0 if self._route_missing_since is None else now -
                       self._route_missing_since,
                       self._mpc_failures_in_row, in_fence, pct, volts,
-                      now - self.t_fc_message if self.link_up.is_set() else 0.0)
+                      now - self.fc.t_message_s if self.link.link_up.is_set() else 0.0)
 
     async def _control_loop(self) -> None:
         loop = asyncio.get_running_loop()
@@ -672,20 +492,20 @@ class OnboardService:
             self._tick_due.clear()
             now = self.clock()
             self._t_tick = now
-            t_odo = self.t_odometry
+            t_odo = self.fc.t_odometry_s
             wake_ms = (now - t_odo) * 1e3            # odometry in -> this tick awake
-            self._resend_due()
+            self.link.resend_due()
             decision = self.supervisor.update(now, self._inputs(now))
             for text in decision.events:
                 self._say(text, 4 if text.startswith("failsafe") else 6)
-            self._send_requests(decision.requests)
+            self.link.send_requests(decision.requests)
             self._apply_control(decision)
             self._feed_watchdog(now)
             if self.control is Control.LEVEL_HOVER:
                 self._set_setpoint(self._open_loop_hover(now), attitude=True)
             elif self.control in (Control.AUTONOMY, Control.HOLD_POINT) and \
-                    self.x is not None:
-                x, age = self.x.copy(), now - t_odo
+                    self.fc.x is not None:
+                x, age = self.fc.x.copy(), now - t_odo
                 e_f, _ = self.forces.current(now)
                 self._tick_running = True
                 t0 = time.perf_counter()
@@ -731,8 +551,8 @@ class OnboardService:
         (systemd restarts a service that is alive but deaf); never while a tick fails."""
         if not self.notifier.enabled:
             return
-        heard = now - self.t_heartbeat < self.cfg.link.heartbeat_timeout_s or \
-            not self.link_up.is_set()        # before the link is first up: starting
+        heard = now - self.fc.t_heartbeat_s < self.cfg.link.heartbeat_timeout_s or \
+            not self.link.link_up.is_set()        # before the link is first up: starting
         if heard and self._errors_in_row < WATCHDOG_MAX_ERRORS:
             self.notifier.notify("WATCHDOG=1")
 
@@ -788,7 +608,7 @@ class OnboardService:
         """The open-loop hover (no usable state): the attitude and thrust that cancel
         gravity and the force estimate e_f (Eq. 1 at a = 0), level when there is none, so
         the wind does not carry the vehicle off while it waits."""
-        yaw = euler_zyx_from_quat(self.x[6:10])[2] if self.x is not None else 0.0
+        yaw = euler_zyx_from_quat(self.fc.x[6:10])[2] if self.fc.x is not None else 0.0
         e_f, _ = self.forces.current(now)
         q, a = thrust_to_attitude(np.array([0.0, 0.0, G_MPS2]) - e_f, yaw)
         thrust = min(self.autonomy.mpc.hover_thrust * a / G_MPS2, 1.0)   # as estimated
@@ -801,7 +621,7 @@ class OnboardService:
 
     def _send_setpoint(self) -> None:
         sp = self.setpoint
-        self.transport.send(self.codec.setpoint(self.clock(), sp.q_WB, sp.w_B_radps, sp.thrust,
+        self.link.send(self.link.codec.setpoint(self.clock(), sp.q_WB, sp.w_B_radps, sp.thrust,
                                                 attitude=self._setpoint_attitude))
         self.stats.setpoints_sent += 1
 
@@ -827,23 +647,17 @@ class OnboardService:
                 self.stats.period_ms.append((now - last_sent) * 1e3)
             last_sent = now
 
-    async def _heartbeat_loop(self) -> None:
-        while True:
-            self.transport.send(self.codec.heartbeat())
-            self._resend_due()
-            await asyncio.sleep(1.0)
-
     # --------------------------------------------------------------- planner
     async def _plan_loop(self) -> None:
         loop = asyncio.get_running_loop()
         auto = self.autonomy
         while True:
             await asyncio.sleep(1.0 / PLAN_RATE_HZ)
-            if self.control is not Control.AUTONOMY or self.x is None or auto.goal is None \
+            if self.control is not Control.AUTONOMY or self.fc.x is None or auto.goal is None \
                     or self._stopping:
                 continue
             now = self.clock()
-            x = self.x.copy()
+            x = self.fc.x.copy()
             e_f, _ = self.forces.current(now)
 
             def job():
@@ -915,61 +729,7 @@ class OnboardService:
             if self.bus is None:
                 continue
             try:
-                await loop.run_in_executor(self._telemetry_pool, self._publish)
+                self._last_route = await loop.run_in_executor(
+                    self._telemetry_pool, publish_telemetry, self, self._last_route)
             except Exception:                      # telemetry must never stop the service
                 log.exception("telemetry failed")
-
-    def _publish(self) -> None:
-        bus, auto, now = self.bus, self.autonomy, self.clock()
-        sup = self.supervisor
-        e_f, source = self.forces.current(now)
-        x = self.x
-        bus.publish("state", {
-            "t_s": now, "p_W_m": x[0:3] if x is not None else None,
-            "v_W_mps": x[3:6] if x is not None else None,
-            "q_WB": x[6:10] if x is not None else None,
-            "odometry_age_s": now - self.t_odometry if x is not None else None,
-            "armed": self.armed, "fc_mode": self.fc_mode, "landed": self.landed,
-            "phase": sup.phase.value, "failsafe": sup.failsafe.value, "cause": sup.cause,
-            "control": self.control.value, "goal_W_m": sup.goal_W_m})
-        bus.publish("force", {"t_s": now, "e_f_W_mps2": e_f, "source": source})
-        mpc = auto.state.mpc
-        if mpc is not None:
-            bus.publish("mpc", {"t_s": now, "status": mpc.status.value, "reason": mpc.reason,
-                                "pred_p_W_m": mpc.predicted_x[:, 0:3], "thrust": mpc.thrust,
-                                "qp_iterations": mpc.qp_iterations,
-                                "w_B_radps": mpc.w_B_radps})
-        if auto.mpc.gp is not None and x is not None:
-            mean, var = auto.mpc.gp.predict(x[3:6][None, :])
-            bus.publish("gp", {"t_s": now, "v_W_mps": x[3:6], "mean_mps2": mean[0],
-                               "var": var[0]})
-        route = auto.state.route
-        if route is not None and route is not self._last_route:
-            self._last_route = route
-            t = np.linspace(0.0, route.duration_s, 60)
-            bus.publish("route/global", {"t0_s": route.t0_s, "duration_s": route.duration_s,
-                                         "p_W_m": route.state_at(t)[0]})
-            polys = auto.corridor_of(route) or []
-            bus.publish("corridor", {"t0_s": route.t0_s, "polyhedra": [
-                {"A": p.A, "b": p.b} for p in polys]})
-        local = auto.state.local
-        if local is not None:
-            for name in ("whole_route", "safe_route", "committed_route"):
-                piece = getattr(local, name)
-                bus.publish(f"route/{name.split('_')[0]}", {"t_s": now,
-                                                            "p_W_m": piece.p_W_m[::4]})
-        rep = self.stats.summary()
-        bus.publish("timing", {"t_s": now, "tick_ms": rep["tick_ms"], "plan_ms": rep["plan_ms"],
-                               "latency_ms": rep["latency_ms"], "wake_ms": rep["wake_ms"],
-                               "setpoint_period_ms": rep["setpoint_period_ms"],
-                               "cpu_percent": self.cpu_percent()})
-        bus.publish("health", {"t_s": now, "link_up": now - self.t_heartbeat <
-                               self.cfg.link.heartbeat_timeout_s,
-                               "failsafe": sup.failsafe.value, "cause": sup.cause,
-                               "missed_deadlines": self.stats.missed_deadlines,
-                               "mpc_failures": self.stats.mpc_failures,
-                               "zenoh_dropped": self.stats.zenoh_dropped,
-                               "codec": vars(self.codec.stats),
-                               "battery_pct_V": self.battery,
-                               "plan_status": auto.state.last_plan_status,
-                               "solver": self.stats.solver})

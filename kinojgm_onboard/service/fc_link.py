@@ -1,0 +1,236 @@
+"""The MAVLink session with the flight controller: one asyncio-side object around the
+sans-IO codec, the byte transport and the command tracker.
+
+It keeps :class:`FcState` (the flight controller as last heard) up to date, hands what
+the rest of the service acts on to :class:`FcLinkHandlers` (a fresh state, an IMU
+sample, a goal, a LAND, an event, a refused request), and sends: setpoints, mode and arm
+requests with acks and retries, SET_MESSAGE_INTERVAL, HEARTBEAT at 1 Hz, STATUSTEXT.
+Odometry that the plausibility gate refuses is counted and never reaches FcState.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from kinojgm_onboard.config import LinkSettings
+from kinojgm_onboard.estimation.odometry_gate import OdometryGate
+from kinojgm_onboard.link.codec import (CommandAckEvent, GcsCommandEvent, GoalEvent,
+                                        HeartbeatEvent, ImuEvent, LandedStateEvent,
+                                        MavlinkCodec, OdometryEvent, StatusTextEvent,
+                                        SysStatusEvent, load_signing_key)
+from kinojgm_onboard.link.commands import CommandTracker
+from kinojgm_onboard.link.transport import open_transport
+
+log = logging.getLogger("kinojgm")
+
+MAV_LANDED_STATE_ON_GROUND = 1
+
+
+@dataclass
+class FcState:
+    """The flight controller as last heard (event-loop thread only); times on the
+    service's clock."""
+
+    x: Optional[np.ndarray] = None          # (13,) p, v, q_WB, w_B (ENU/FLU)
+    t_odometry_s: float = -np.inf
+    t_heartbeat_s: float = -np.inf
+    t_message_s: float = -np.inf            # the newest message of any kind
+    armed: bool = False
+    mode: str = "other"                     # "offboard", "hold", "land" or "other"
+    landed: bool = True
+    battery: Optional[tuple[int, float]] = None     # (% remaining, volts)
+    t_battery_s: float = -np.inf
+
+
+@dataclass(frozen=True)
+class FcLinkHandlers:
+    """What the service does with what the link hears (all on the event-loop thread)."""
+
+    odometry: Callable[[float], None]               # FcState.x was just updated at t
+    imu: Callable[[float, ImuEvent], None]
+    goal: Callable[[np.ndarray, str], None]         # goal p (3,) ENU, its source
+    land: Callable[[str], None]                     # a LAND from this source
+    event: Callable[[str], None]                    # a line for the log and the events
+    request_failed: Callable[[tuple], None]         # ("mode", name) / ("arm", bool)
+
+
+class FcLink:
+    """open() -> on_bytes from the transport; send / say / requests; close()."""
+
+    def __init__(self, cfg: LinkSettings, state: FcState, gate: OdometryGate,
+                 handlers: FcLinkHandlers, clock: Callable[[], float]) -> None:
+        self.cfg = cfg
+        self.state = state
+        self.gate = gate
+        self.on = handlers
+        self.clock = clock
+        self.tracker = CommandTracker(cfg.command_timeout_s, cfg.command_retries)
+        self.codec: Optional[MavlinkCodec] = None
+        self.transport = None
+        self.link_up = asyncio.Event()
+        self.odometry_refused = 0
+        self._interval_results: dict = {}
+
+    async def open(self, config_dir: Path) -> None:
+        cfg = self.cfg
+        key = None
+        if cfg.signing_key_file:
+            p = Path(cfg.signing_key_file)
+            key = load_signing_key(str(p if p.is_absolute() else config_dir / p))
+        self.codec = MavlinkCodec(cfg.fc_sysid, cfg.fc_compid, cfg.gcs_sysids, cfg.autopilot,
+                                  key, time.time(), cfg.authority)
+        self._announce_authority()
+        self.transport = open_transport(cfg.url, cfg.fc_address)
+        await self.transport.start(self.on_bytes)
+
+    def _announce_authority(self) -> None:
+        """Say at every start who may command the vehicle (README, threat model)."""
+        cfg = self.cfg
+        if cfg.signing_key_file:
+            log.info("MAVLink signing on: every message taken must be signed with %s",
+                     cfg.signing_key_file)
+        elif cfg.authority == "allow_list":
+            log.warning("UNAUTHENTICATED COMMANDS: link.authority is allow_list and there is no "
+                        "signing key, so anyone on the link who claims system id %s can send "
+                        "goals and LAND. Use signing (kinojgm-onboard keygen) where the "
+                        "flight controller supports it.", "/".join(map(str, cfg.gcs_sysids)))
+        else:
+            log.warning("no link.signing_key_file: goals and commands over MAVLink are refused "
+                        "(link.authority signed). Write a key with `kinojgm-onboard keygen`.")
+
+    # ------------------------------------------------------------------ in
+    def on_bytes(self, data: bytes) -> bool:
+        """Handle received bytes; True when they carried the flight controller's messages."""
+        events = self.codec.feed(data) if self.transport.is_stream else self.codec.decode(data)
+        now = self.clock()
+        st = self.state
+        from_fc = False
+        for ev in events:
+            from_fc = from_fc or not isinstance(ev, (GoalEvent, GcsCommandEvent))
+            if from_fc:
+                st.t_message_s = now
+            if isinstance(ev, OdometryEvent):
+                if self.gate.check(ev.x, ev.quality):     # refused: counts as none
+                    self.odometry_refused += 1
+                    continue
+                st.x, st.t_odometry_s = ev.x, now
+                self.on.odometry(now)
+            elif isinstance(ev, ImuEvent):
+                self.on.imu(now, ev)
+            elif isinstance(ev, HeartbeatEvent):
+                st.t_heartbeat_s, st.armed = now, ev.armed
+                st.mode = next((m for m in ("offboard", "hold", "land")
+                                if self.codec.is_mode(ev.custom_mode, m)), "other")
+                self.link_up.set()
+            elif isinstance(ev, SysStatusEvent):
+                st.battery, st.t_battery_s = (ev.battery_remaining_pct, ev.voltage_V), now
+            elif isinstance(ev, LandedStateEvent):
+                st.landed = ev.landed_state == MAV_LANDED_STATE_ON_GROUND
+            elif isinstance(ev, CommandAckEvent):
+                self.tracker.on_ack(ev.command, ev.result)
+            elif isinstance(ev, StatusTextEvent):
+                self.on.event(f"FC: {ev.text}")
+            elif isinstance(ev, GoalEvent):
+                self.on.goal(ev.p_W_m, f"MAVLink {ev.sysid}/{ev.compid}")
+            elif isinstance(ev, GcsCommandEvent):
+                self._gcs_command(ev)
+        return from_fc
+
+    def _gcs_command(self, ev: GcsCommandEvent) -> None:
+        if ev.command == mavlink.MAV_CMD_NAV_LAND:
+            self.on.land(f"MAVLink {ev.sysid}/{ev.compid}")
+            result = mavlink.MAV_RESULT_ACCEPTED
+        else:
+            result = mavlink.MAV_RESULT_UNSUPPORTED
+        self.send(self.codec.command_ack(ev.command, result, ev.sysid, ev.compid))
+
+    # ----------------------------------------------------------------- out
+    def send(self, data: bytes) -> None:
+        self.transport.send(data)
+
+    def say(self, text: str, severity: int = 6) -> None:
+        """STATUSTEXT to the ground station (50 characters)."""
+        self.send(self.codec.status_text(severity, f"kinojgm: {text}"[:50]))
+
+    def send_requests(self, requests: list) -> None:
+        now = self.clock()
+        for kind, value in requests:
+            label = f"{kind}:{value}"
+            cmd, data = self.codec.set_mode(value) if kind == "mode" else \
+                self.codec.arm(bool(value))
+            self.send(self.tracker.submit(now, cmd, data, label))
+            self.on.event(f"request {label}")
+
+    def resend_due(self) -> None:
+        for data in self.tracker.due(self.clock()):
+            self.send(data)
+        for result in self.tracker.drain():
+            if result.label.startswith("interval:"):
+                self._interval_results[result.label] = result
+            if result.label.startswith(("mode:", "arm:")) and not result.accepted:
+                kind, value = result.label.split(":")
+                self.on.event(f"{result.label} failed (result {result.result})")
+                self.on.request_failed((kind, value if kind == "mode" else value == "True"))
+
+    async def request_streams(self) -> None:
+        """Ask for what the service reads at the rates it needs, and turn off what it does
+        not read (less to parse on the link's thread). Without ODOMETRY, the pair
+        LOCAL_POSITION_NED + ATTITUDE_QUATERNION is asked for at the odometry rate."""
+        cfg, M = self.cfg, mavlink
+        ok = await self.interval(M.MAVLINK_MSG_ID_ODOMETRY, cfg.odometry_rate_hz)
+        pair_hz = 5.0 if ok else cfg.odometry_rate_hz
+        if not ok:
+            self.on.event("no ODOMETRY stream: using LOCAL_POSITION_NED + ATTITUDE_QUATERNION")
+        for msg_id, hz in ((M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, pair_hz),
+                           (M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, pair_hz),
+                           (M.MAVLINK_MSG_ID_HIGHRES_IMU, cfg.imu_rate_hz),
+                           (M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0),
+                           (M.MAVLINK_MSG_ID_HEARTBEAT, 2.0),
+                           (M.MAVLINK_MSG_ID_ATTITUDE, None),
+                           (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, None)):
+            await self.interval(msg_id, hz)
+
+    async def interval(self, msg_id: int, rate_hz: Optional[float]) -> bool:
+        """SET_MESSAGE_INTERVAL (None: off), waiting for its ack; True when accepted."""
+        cmd, data = self.codec.message_interval(msg_id, rate_hz)
+        label = f"interval:{msg_id}"
+        self.send(self.tracker.submit(self.clock(), cmd, data, label))
+        for _ in range(80):                   # one pending command per id: one at a time
+            if cmd not in self.tracker.pending:
+                break
+            self.resend_due()
+            await asyncio.sleep(0.025)
+        self.resend_due()
+        result = self._interval_results.pop(label, None)
+        return result is not None and result.accepted
+
+    async def heartbeat_loop(self) -> None:
+        while True:
+            self.send(self.codec.heartbeat())
+            self.resend_due()
+            await asyncio.sleep(1.0)
+
+    async def hand_over(self, timeout_s: float = 1.0) -> None:
+        """Ask for HOLD while still streaming, so the vehicle is never without a controller."""
+        cmd, data = self.codec.set_mode("hold")
+        self.send(self.tracker.submit(self.clock(), cmd, data, "mode:hold"))
+        deadline = self.clock() + timeout_s
+        while self.clock() < deadline and self.state.mode != "hold":
+            self.resend_due()
+            await asyncio.sleep(0.02)
+
+    @property
+    def foreign_datagrams(self) -> int:
+        return self.transport.foreign_datagrams if self.transport is not None else 0
+
+    def close(self) -> None:
+        if self.transport is not None:
+            self.transport.close()

@@ -245,6 +245,8 @@ estimation:
   odometry_max_rate_radps: 30.0
   # odometry farther than this outside the mission area is refused [0.0 .. 1000.0]
   odometry_area_slack_m: 5.0
+  # odometry whose own position standard deviation (ODOMETRY.pose_covariance) is above this is refused [0.01 .. 100.0]
+  odometry_max_position_std_m: 1.0
   # ODOMETRY.quality below this is refused (-1: the estimator failed; 0: not reported) [-1 .. 100]
   odometry_min_quality: 0
   # estimate the flight controller's hover thrust in flight (the scale of the thrust setpoint) from the IMU, starting from vehicle: (PX4's hover thrust estimator)

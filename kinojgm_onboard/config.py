@@ -341,6 +341,9 @@ class EstimationSettings:
                                                    "refused", lo=1.0, hi=200.0)
     odometry_area_slack_m: float = setting(5.0, "odometry farther than this outside the "
                                                 "mission area is refused", lo=0.0, hi=1000.0)
+    odometry_max_position_std_m: float = setting(
+        1.0, "odometry whose own position standard deviation (ODOMETRY.pose_covariance) is "
+             "above this is refused", lo=0.01, hi=100.0)
     odometry_min_quality: int = setting(0, "ODOMETRY.quality below this is refused (-1: the "
                                            "estimator failed; 0: not reported)", lo=-1, hi=100)
     hover_thrust_estimate: bool = setting(

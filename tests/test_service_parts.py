@@ -112,7 +112,9 @@ def test_absurd_odometry_is_refused_by_the_gate():
         bad[field] = value
         assert gate.check(bad) == why
     assert gate.check(x, quality=-1) == "quality"
-    assert sum(gate.refused.values()) == 4
+    assert gate.check(x, position_var_m2=4.0) == "covariance"
+    assert gate.check(x, position_var_m2=float("nan")) == ""         # not reported
+    assert sum(gate.refused.values()) == 5
 
 
 def test_an_external_force_is_bounded_in_norm_and_slew():
@@ -272,3 +274,55 @@ def test_the_fc_link_keeps_the_fc_state_and_hands_on_what_the_service_acts_on():
     now[0] += 1.0
     link.resend_due()                                          # no ack, no retries left
     assert heard["failed"] == [("mode", "hold")]
+
+
+def test_a_serial_device_that_goes_away_is_closed_and_retried_without_spinning():
+    """A closed serial port used to spin the event loop at 100 % CPU (end of file keeps a
+    descriptor readable) while the watchdog was still fed."""
+    import asyncio
+    import os
+    import pty
+    import time
+
+    from conftest import run
+    from kinojgm_onboard.link.transport import LinkUrl, SerialTransport
+
+    async def body():
+        master, slave = pty.openpty()
+        device = os.ttyname(slave)
+        os.close(slave)
+        transport = SerialTransport(LinkUrl("serial", device=device, baud=921600))
+        heard = []
+        await transport.start(lambda data: heard.append(data) or True)
+        os.write(master, b"hello")
+        await asyncio.sleep(0.1)
+        assert b"".join(heard) == b"hello" and transport.connected
+        os.close(master)                              # the device goes away
+        cpu0 = time.process_time()
+        await asyncio.sleep(1.0)
+        cpu = time.process_time() - cpu0
+        assert not transport.connected and transport.reconnects == 0
+        transport.send(b"dropped while away")         # no raise
+        transport.close()
+        return cpu
+
+    assert run(body(), 10) < 0.3
+
+
+def test_a_goal_inside_the_geofence_margin_is_refused_and_said():
+    import dataclasses
+
+    from kinojgm_onboard.config import FailsafeSettings, ServiceConfig
+    from kinojgm_onboard.link.codec import MavlinkCodec
+    from kinojgm_onboard.service.app import OnboardService
+
+    cfg = dataclasses.replace(ServiceConfig(), failsafe=FailsafeSettings(geofence_margin_m=3.0))
+    svc = OnboardService(cfg)
+    sent = []
+    svc.link.codec = MavlinkCodec()
+    svc.link.transport = type("T", (), {"send": lambda self, d: sent.append(d)})()
+    svc._on_goal(np.array([-18.5, 0.0, 1.0]), "test")        # 1.5 m from the area's edge
+    assert svc.stats.goals_refused == 1 and svc.supervisor.goal_W_m is None
+    assert any("inside the geofence margin" in t for _, t in svc.events) and sent
+    svc._on_goal(np.array([0.0, 0.0, 1.0]), "test")
+    assert svc.supervisor.goal_W_m is not None

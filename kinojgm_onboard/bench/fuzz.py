@@ -50,35 +50,34 @@ def codec_case(data: bytes, seed: int) -> int:
     return accepted
 
 
-def check_points(decode: Callable, data: bytes) -> None:
+def _decoded(decode: Callable, data: bytes):
+    """What decode makes of data; None when it refuses it with PayloadError, its documented
+    error; any other exception is a bug (AssertionError)."""
     try:
-        cloud = decode(data)
+        return decode(data)
     except PayloadError:
-        return
-    except Exception as exc:                      # anything else escapes: a bug
+        return None
+    except Exception as exc:
         raise AssertionError(f"{type(exc).__name__} escaped the decoder") from exc
-    assert np.all(np.isfinite(cloud.points_W_m)) and np.all(np.isfinite(cloud.p_W_m))
-    assert abs(np.linalg.norm(cloud.q_WB) - 1.0) < 1e-6
+
+
+def check_points(decode: Callable, data: bytes) -> None:
+    cloud = _decoded(decode, data)
+    if cloud is not None:
+        assert np.all(np.isfinite(cloud.points_W_m)) and np.all(np.isfinite(cloud.p_W_m))
+        assert abs(np.linalg.norm(cloud.q_WB) - 1.0) < 1e-6
 
 
 def check_goal(decode: Callable, data: bytes) -> None:
-    try:
-        p = decode(data)
-    except PayloadError:
-        return
-    except Exception as exc:
-        raise AssertionError(f"{type(exc).__name__} escaped the decoder") from exc
-    assert p.shape == (3,) and np.all(np.isfinite(p))
+    p = _decoded(decode, data)
+    if p is not None:
+        assert p.shape == (3,) and np.all(np.isfinite(p))
 
 
 def check_force(decode: Callable, data: bytes) -> None:
-    try:
-        est = decode(data)
-    except PayloadError:
-        return
-    except Exception as exc:
-        raise AssertionError(f"{type(exc).__name__} escaped the decoder") from exc
-    assert est.e_f_W_mps2.shape == (3,) and np.all(np.isfinite(est.e_f_W_mps2))
+    est = _decoded(decode, data)
+    if est is not None:
+        assert est.e_f_W_mps2.shape == (3,) and np.all(np.isfinite(est.e_f_W_mps2))
 
 
 def _json_bytes(value) -> bytes:

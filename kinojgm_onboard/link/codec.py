@@ -45,6 +45,7 @@ class OdometryEvent:
     t_fc_s: float          # the flight controller's clock
     x: np.ndarray
     quality: int = 0       # ODOMETRY.quality: -1 failed, 0 unknown, 1..100 worst..best
+    position_var_m2: float = float("nan")   # the largest of x, y, z variances (NaN: unknown)
 
 
 @dataclass(frozen=True)
@@ -250,7 +251,10 @@ class MavlinkCodec:
             x[10:13] = frames.frd_to_flu(_finite([msg.rollspeed, msg.pitchspeed,
                                                   msg.yawspeed]))
             self._t_odometry_fc = msg.time_usec * 1e-6
-            return OdometryEvent(self._t_odometry_fc, x, int(getattr(msg, "quality", 0)))
+            cov = np.asarray(msg.pose_covariance[0:21], float)   # upper triangle, row-major
+            var = float(np.max(cov[[0, 6, 11]])) if np.all(np.isfinite(cov[[0, 6, 11]])) \
+                else float("nan")
+            return OdometryEvent(self._t_odometry_fc, x, int(getattr(msg, "quality", 0)), var)
         if kind == "ATTITUDE_QUATERNION":
             q = frames.q_ned_frd_to_enu_flu(_unit_quaternion([msg.q1, msg.q2, msg.q3, msg.q4]))
             w = frames.frd_to_flu(_finite([msg.rollspeed, msg.pitchspeed, msg.yawspeed]))

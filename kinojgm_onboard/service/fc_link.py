@@ -118,7 +118,7 @@ class FcLink:
             if from_fc:
                 st.t_message_s = now
             if isinstance(ev, OdometryEvent):
-                if self.gate.check(ev.x, ev.quality):     # refused: counts as none
+                if self.gate.check(ev.x, ev.quality, ev.position_var_m2):   # counts as none
                     self.odometry_refused += 1
                     continue
                 st.x, st.t_odometry_s = ev.x, now

@@ -20,6 +20,7 @@ import faulthandler
 import gc
 import json
 import logging
+import os
 import signal
 import sys
 import time
@@ -84,17 +85,13 @@ async def _run(config: ServiceConfig, config_dir: Path, stats_json: Optional[str
 
 def _keygen(path: str, force: bool) -> int:
     """A random 32-byte key as 64 hex digits, readable by its owner only."""
-    import os
     import secrets
     target = Path(path)
     if target.exists() and not force:
         print(f"kinojgm-onboard: {target} exists (--force to replace it)", file=sys.stderr)
         return 2
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd = os.open(target, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "w") as fh:
-        fh.write(secrets.token_hex(32) + "\n")
-    os.chmod(target, 0o600)
+    _write_private(target, secrets.token_hex(32) + "\n")
     print(f"{target}: a MAVLink 2 signing key; set link.signing_key_file to it and give the "
           "same key to the flight controller and the ground station (README, signing)")
     return 0
@@ -171,7 +168,6 @@ def _zenoh_users(path: str, force: bool) -> int:
 
 
 def _write_private(path: Path, text: str) -> None:
-    import os
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
     with os.fdopen(fd, "w") as fh:
         fh.write(text)
@@ -206,6 +202,34 @@ def _zenoh_command(args: argparse.Namespace) -> int:
         session.close()
     print(f"sent {args.command} to {args.vehicle} at {args.connect}")
     return 0
+
+
+class _JournalPriority(logging.Filter):
+    """Adds record.priority, the syslog level journald reads from a "<N>" prefix."""
+
+    LEVELS = ((logging.CRITICAL, 2), (logging.ERROR, 3), (logging.WARNING, 4),
+              (logging.INFO, 6), (logging.DEBUG, 7))
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        record.priority = next((p for lv, p in self.LEVELS if record.levelno >= lv), 7)
+        return True
+
+
+def _configure_logging(level: str, environ) -> logging.Handler:
+    """Under systemd (JOURNAL_STREAM set) lines carry journald priorities ("<4>...": a
+    warning shows as one in `journalctl -p warning`) and no time (journald stamps them);
+    elsewhere, time and level."""
+    handler = logging.StreamHandler()
+    if environ.get("JOURNAL_STREAM"):
+        handler.addFilter(_JournalPriority())
+        handler.setFormatter(logging.Formatter("<%(priority)d>%(name)s: %(message)s"))
+    else:
+        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: "
+                                               "%(message)s"))
+    root = logging.getLogger()
+    root.handlers[:] = [handler]
+    root.setLevel(level)
+    return handler
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
@@ -271,8 +295,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return 0
     if args.command == "build-solver":
         return _build_solver(config, config_dir)
-    logging.basicConfig(level=args.log_level.upper(),
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    _configure_logging(args.log_level.upper(), os.environ)
     faulthandler.enable()          # a crash in native code leaves every thread's traceback
     # the control thread should get the GIL back within a fraction of a tick, not after
     # Python's default 5 ms

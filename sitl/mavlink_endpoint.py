@@ -14,6 +14,7 @@ both ends of a test. Frames: ENU/FLU inside, NED/FRD on the wire.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from dataclasses import dataclass, field
@@ -147,10 +148,13 @@ class MavlinkAutopilot:
             "SET_ATTITUDE_TARGET": self._on_attitude_target,
             "SET_POSITION_TARGET_LOCAL_NED": self._on_position_target,
             "TIMESYNC": self._on_timesync,
+            "PARAM_REQUEST_LIST": self._on_param_request_list,
+            "PARAM_REQUEST_READ": self._on_param_request_read,
+            "PARAM_SET": self._on_param_set,
+            "MISSION_REQUEST_LIST": self._on_mission_request_list,
         }
         self._encode = self._encoders()
-        self._passive = {"HEARTBEAT", "SYSTEM_TIME", "PARAM_REQUEST_LIST", "PARAM_REQUEST_READ",
-                         "MISSION_REQUEST_LIST", "REQUEST_DATA_STREAM", "PING"}
+        self._passive = {"HEARTBEAT", "SYSTEM_TIME", "REQUEST_DATA_STREAM", "PING"}
 
     # ------------------------------------------------------------------ input
     def receive(self, link_name: str, data: bytes, t_s: float) -> None:
@@ -316,6 +320,71 @@ class MavlinkAutopilot:
             raise ValueError("position target with neither position nor velocity")
         self.vehicle.set_position_target(p, v, yaw)
 
+    # ------------------------------------------------------- the PARAM protocol
+    def _params(self) -> dict[str, tuple[float, int]]:
+        """PX4 parameters the SITL has, name -> (value, MAV_PARAM_TYPE), as PX4 reports
+        them (enough for QGroundControl to finish its parameter load)."""
+        a = self.vehicle.autopilot.settings
+        real, int32 = mavlink.MAV_PARAM_TYPE_REAL32, mavlink.MAV_PARAM_TYPE_INT32
+        return {"COM_OF_LOSS_T": (a.com_of_loss_t_s, real),
+                "COM_DISARM_LAND": (a.disarm_after_land_s, real),
+                "MIS_TAKEOFF_ALT": (a.takeoff_alt_m, real),
+                "MPC_LAND_SPEED": (a.land_speed_mps, real),
+                "MAV_SIGN_CFG": (1.0 if self.signing is not None else 0.0, int32),
+                "MAV_SYS_ID": (float(SYSTEM_ID), int32),
+                "SYS_AUTOSTART": (10040.0, int32)}          # PX4 SIH quadrotor X
+
+    _SETTABLE = {"COM_OF_LOSS_T": "com_of_loss_t_s", "COM_DISARM_LAND": "disarm_after_land_s",
+                 "MIS_TAKEOFF_ALT": "takeoff_alt_m", "MPC_LAND_SPEED": "land_speed_mps"}
+
+    def _param_value(self, link: _Link, name: str) -> None:
+        params = self._params()
+        value, kind = params[name]
+        link.send(link.encoder.param_value_encode(name.encode(), float(value), kind,
+                                                  len(params), list(params).index(name)))
+
+    def _on_param_request_list(self, link: _Link, msg, t_s: float) -> None:
+        if self._for_us(link, msg):
+            for name in self._params():
+                self._param_value(link, name)
+
+    def _on_param_request_read(self, link: _Link, msg, t_s: float) -> None:
+        if not self._for_us(link, msg):
+            return
+        params = self._params()
+        name = _param_name(msg.param_id)
+        if msg.param_index >= 0:
+            if msg.param_index >= len(params):
+                raise ValueError(f"no parameter index {msg.param_index}")
+            name = list(params)[msg.param_index]
+        if name not in params:
+            raise ValueError(f"no parameter {name!r}")
+        self._param_value(link, name)
+
+    def _on_param_set(self, link: _Link, msg, t_s: float) -> None:
+        """Set one of the settable parameters (a finite value in its setting's range); the
+        answer is its PARAM_VALUE, the old value when the set is refused, as PX4 does."""
+        if not self._for_us(link, msg):
+            return
+        name = _param_name(msg.param_id)
+        if name not in self._params():
+            raise ValueError(f"no parameter {name!r}")
+        key = self._SETTABLE.get(name)
+        value = float(msg.param_value)
+        if key is not None and math.isfinite(value):
+            ap = self.vehicle.autopilot
+            meta = {f.name: f.metadata for f in dataclasses.fields(ap.settings)}[key]
+            if meta.get("lo", -math.inf) <= value <= meta.get("hi", math.inf):
+                ap.settings = dataclasses.replace(ap.settings, **{key: value})
+        self._param_value(link, name)
+
+    def _on_mission_request_list(self, link: _Link, msg, t_s: float) -> None:
+        """An empty mission: the service flies goals, not missions."""
+        if self._for_us(link, msg):
+            link.send(link.encoder.mission_count_encode(msg.get_srcSystem(),
+                                                        msg.get_srcComponent(), 0,
+                                                        getattr(msg, "mission_type", 0)))
+
     def _on_timesync(self, link: _Link, msg, t_s: float) -> None:
         if msg.tc1 == 0:
             now_ns = int(t_s * 1e9)
@@ -458,6 +527,11 @@ def _new_parser() -> mavlink.MAVLink:
     parser = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
     parser.robust_parsing = True
     return parser
+
+
+def _param_name(raw) -> str:
+    text = raw if isinstance(raw, str) else bytes(raw).decode("ascii", "replace")
+    return text.rstrip("\x00")
 
 
 def _ms(t_s: float) -> int:

@@ -172,3 +172,48 @@ def test_garbage_truncation_and_strangers_are_counted_and_dropped():
             assert sitl.vehicle.autopilot.armed
             client.close()
     run(body(), 30)
+
+
+def test_a_ground_station_loads_and_sets_parameters_and_finds_no_mission():
+    """QGroundControl's parameter load used to stall: PARAM_REQUEST_LIST and
+    MISSION_REQUEST_LIST got no reply."""
+    async def body():
+        port = free_udp_port()
+        async with RealtimeSitl(_config(port)) as sitl:
+            client = await _connected(port)
+            client.send(client.mav.param_request_list_encode(1, 1))
+            first = await client.wait_for("PARAM_VALUE", 2.0)
+            names = {first.param_id}
+            while len(names) < first.param_count:
+                names.add((await client.wait_for("PARAM_VALUE", 2.0)).param_id)
+            assert {"COM_OF_LOSS_T", "MPC_LAND_SPEED", "MAV_SIGN_CFG"} <= names
+            client.send(client.mav.param_set_encode(1, 1, b"COM_OF_LOSS_T", 2.5,
+                                                    mavlink.MAV_PARAM_TYPE_REAL32))
+            got = await client.wait_for("PARAM_VALUE", 2.0,
+                                        lambda m: m.param_id == "COM_OF_LOSS_T")
+            assert got.param_value == 2.5 and sitl.vehicle.autopilot.settings.com_of_loss_t_s == 2.5
+            client.send(client.mav.param_set_encode(1, 1, b"COM_OF_LOSS_T", float("nan"),
+                                                    mavlink.MAV_PARAM_TYPE_REAL32))
+            got = await client.wait_for("PARAM_VALUE", 2.0,
+                                        lambda m: m.param_id == "COM_OF_LOSS_T")
+            assert got.param_value == 2.5                         # refused: the old value
+            client.send(client.mav.param_request_read_encode(1, 1, b"MAV_SYS_ID", -1))
+            assert (await client.wait_for("PARAM_VALUE", 2.0)).param_value == 1.0
+            client.send(client.mav.mission_request_list_encode(1, 1, 0))
+            assert (await client.wait_for("MISSION_COUNT", 2.0)).count == 0
+            client.close()
+    run(body(), 30)
+
+
+def test_a_nan_message_interval_is_refused_and_the_stream_goes_on():
+    """SET_MESSAGE_INTERVAL(ODOMETRY, NaN) used to be acknowledged and stop ODOMETRY."""
+    async def body():
+        port = free_udp_port()
+        async with RealtimeSitl(_config(port)):
+            client = await _connected(port)
+            ack = await client.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                                       float(mavlink.MAVLINK_MSG_ID_ODOMETRY), float("nan"))
+            assert ack.result == mavlink.MAV_RESULT_DENIED
+            await client.wait_for("ODOMETRY", 1.0)
+            client.close()
+    run(body(), 30)

@@ -58,3 +58,18 @@ def test_every_shipped_vehicle_config_loads_and_says_what_it_is_for():
     assert px4.link.autopilot == "px4" and px4.link.url.startswith("serial:")
     assert ardu.link.autopilot == "ardupilot"
     assert (root / sitl.mission.gp_model_file).exists()
+
+
+def test_under_systemd_log_lines_carry_journald_priorities():
+    import io
+    import logging
+
+    handler = cli._configure_logging("INFO", {"JOURNAL_STREAM": "8:1234"})
+    out = io.StringIO()
+    handler.setStream(out)
+    log = logging.getLogger("kinojgm")
+    log.warning("link lost")
+    log.info("flight controller link up")
+    assert out.getvalue().splitlines() == ["<4>kinojgm: link lost",
+                                           "<6>kinojgm: flight controller link up"]
+    cli._configure_logging("WARNING", {})

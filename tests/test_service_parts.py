@@ -176,7 +176,8 @@ def test_a_spoofed_heartbeat_from_another_port_cannot_redirect_the_setpoints():
     run(body(), 10)
 
 
-def test_a_tick_that_misses_its_deadline_and_then_raises_does_not_end_the_control_loop():
+def test_a_tick_that_misses_its_deadline_and_then_raises_does_not_end_the_control_loop(
+        caplog):
     """The raise used to happen inside the TimeoutError handler and end the control task
     while the streamer went on."""
     import asyncio
@@ -234,6 +235,8 @@ def test_a_tick_that_misses_its_deadline_and_then_raises_does_not_end_the_contro
 
     alive, svc = run(body(), 20)
     assert alive and LateThenRaises.calls >= 3
+    logged = [r for r in caplog.records if r.getMessage() == "control tick failed"]
+    assert len(logged) == 1 and logged[0].exc_info               # once, with its traceback
     assert svc.stats.tick_errors >= 3 and svc.stats.missed_deadlines >= 3
     assert svc.setpoint is not None and svc.setpoint.mpc_status.startswith("error")
 

@@ -24,6 +24,7 @@ import concurrent.futures
 import logging
 import os
 import resource
+import sys
 import threading
 import time
 from collections import deque
@@ -64,7 +65,8 @@ WINDOW = 2000                   # samples kept for the timing figures (ring buff
 PLAN_NICENESS = 5               # the search and telemetry threads, below the control thread
 GP_NICENESS = 10                # the GP refits (seconds of scipy), lower still
 BATTERY_FRESH_S = 5.0
-WATCHDOG_MAX_ERRORS = 20        # consecutive failed ticks: stop feeding the watchdog           # SYS_STATUS older than this says nothing of the battery
+WATCHDOG_MAX_ERRORS = 20        # consecutive failed ticks: stop feeding the watchdog
+FAILURE_LOG_EVERY = 100         # a repeated failure is logged again every this many times           # SYS_STATUS older than this says nothing of the battery
 
 
 def _pool(name: str, niceness: int) -> concurrent.futures.ThreadPoolExecutor:
@@ -201,6 +203,7 @@ class OnboardService:
         self._route_missing_since: Optional[float] = None
         self._mpc_failures_in_row = 0
         self._errors_in_row = 0              # control ticks that raised, in a row
+        self._failures_seen: dict = {}       # (part, exception) -> times (_log_failure)
         self._hold_applied: Optional[np.ndarray] = None
         self._last_route = None
         self._cpu0 = (0.0, 0.0)
@@ -411,6 +414,19 @@ class OnboardService:
         # tick on the first odometry after Ts, less a quarter odometry period of slack
         return self.cfg.mpc.dt_s - 0.25 / self.cfg.link.odometry_rate_hz
 
+    def _log_failure(self, what: str) -> None:
+        """The exception being handled, with its traceback the first time this part fails
+        this way; after that one line per FAILURE_LOG_EVERY (a failing part retries every
+        tick: a traceback 20 times a second would bury the log)."""
+        exc = sys.exc_info()[1]
+        key = (what, type(exc).__name__, str(exc)[:200])
+        n = self._failures_seen.get(key, 0) + 1
+        self._failures_seen[key] = n
+        if n == 1:
+            log.exception(what)
+        elif n % FAILURE_LOG_EVERY == 0:
+            log.error("%s again (%d times): %r", what, n, exc)
+
     def _event(self, text: str) -> None:
         log.info(text)
         self.events.append((round(self.clock(), 3), text))
@@ -518,7 +534,7 @@ class OnboardService:
                         self.stats.missed_deadlines += 1
                         sp = await fut                # late, but still the best setpoint
                 except Exception as exc:             # a bug must not end the control loop
-                    log.exception("control tick failed")
+                    self._log_failure("control tick failed")
                     self.stats.tick_errors += 1
                     hover = self._open_loop_hover(now)
                     sp = Setpoint(now, hover.q_WB, hover.thrust, hover.w_B_radps,
@@ -575,7 +591,7 @@ class OnboardService:
             await asyncio.get_running_loop().run_in_executor(
                 self._control_pool, self.autonomy.prepare, t_next, e_f)
         except Exception:                      # the tick then runs a whole RTI
-            log.exception("MPC preparation failed")
+            self._log_failure("MPC preparation failed")
 
     def _apply_control(self, decision) -> None:
         auto = self.autonomy
@@ -671,14 +687,14 @@ class OnboardService:
             try:
                 req, route, ms = await loop.run_in_executor(self._plan_pool, job)
             except Exception:                      # a bug must not end the planning loop
-                log.exception("planning failed")
+                self._log_failure("planning failed")
                 self.stats.plan_errors += 1
                 continue
             if req is not None:
                 try:
                     auto.accept(self.clock(), req, route)
                 except Exception:                  # nor may taking its result
-                    log.exception("accepting a route failed")
+                    self._log_failure("accepting a route failed")
                     self.stats.plan_errors += 1
                     continue
                 self.stats.plans += 1
@@ -732,4 +748,4 @@ class OnboardService:
                 self._last_route = await loop.run_in_executor(
                     self._telemetry_pool, publish_telemetry, self, self._last_route)
             except Exception:                      # telemetry must never stop the service
-                log.exception("telemetry failed")
+                self._log_failure("telemetry failed")

@@ -46,6 +46,7 @@ MAV_CMD_NAV_LAND = 21
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 RADIUS_M = 0.2
 LOG_TAIL = 40                     # lines of each log a failed test shows
+SOAK_BATTERY_MAH = 100_000
 
 
 def free_port(kind: int = socket.SOCK_DGRAM) -> int:
@@ -450,8 +451,11 @@ def _free_goal(world, rng: np.random.Generator, lo: np.ndarray, hi: np.ndarray) 
 def soak(args: argparse.Namespace, seconds: float, workdir: Path) -> dict:
     """Goals back to back for `seconds` in one service run: its memory over time, deadline
     misses, MPC fallbacks and failsafes (issue 16's soak)."""
+    # a pack that lasts the soak (a 5 Ah one reaches battery_hold_pct in about 16 minutes
+    # of hovering, and the service then rightly lands): the soak is of the software
     rig = Loopback(workdir, args.seed, args.obstacles, args.wind, args.serial, args.prior_map,
-                   args.model, service_settings=_settings_from(args.set))
+                   args.model, service_settings=_settings_from(args.set),
+                   sitl_args=["--battery", "100", str(SOAK_BATTERY_MAH)])
     rng = np.random.default_rng(args.seed)
     goals, rss, t0 = [], [], time.monotonic()
     rig.start()

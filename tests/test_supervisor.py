@@ -182,6 +182,18 @@ def test_disarmed_in_the_air_stands_by():
     assert any("disarmed in the air" in e for e in d.events)
 
 
+def test_the_disarm_after_a_failsafe_landing_is_a_landing_not_a_take_over():
+    """A soak's battery landing said 'disarmed in the air' when the FC disarmed on the
+    ground, and never 'landed in failsafe'."""
+    sup, t = flying_supervisor()
+    sup.update(t + 0.05, airborne(battery_pct=FS.battery_land_pct))
+    assert sup.failsafe is Failsafe.LAND
+    sup.update(t + 0.1, airborne(battery_pct=FS.battery_land_pct, fc_mode="land"))
+    d = sup.update(t + 5.0, inputs(fc_mode="land", battery_pct=FS.battery_land_pct))
+    assert sup.phase is Phase.IDLE and any("landed in failsafe" in e for e in d.events)
+    assert not any("disarmed in the air" in e for e in d.events)
+
+
 def test_battery_low_holds_then_lands_and_critical_lands_at_once():
     sup, t = flying_supervisor()
     d = sup.update(t + 0.05, airborne(battery_pct=FS.battery_hold_pct - 1))

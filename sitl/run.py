@@ -184,7 +184,7 @@ class Loopback:
                  wind: str = "0,2,0", serial: bool = False, prior_map: bool = False,
                  model: str = "gp_mpc", service_settings: Optional[dict] = None,
                  sitl_args: Sequence[str] = (), env: Optional[dict] = None,
-                 secure: bool = True) -> None:
+                 secure: bool = True, service_nice: int = 0) -> None:
         self.workdir, self.seed = workdir, seed
         self.obstacles, self.wind, self.serial = obstacles, wind, serial
         self.prior_map, self.model = prior_map, model
@@ -202,6 +202,7 @@ class Loopback:
         self.service_lines: list[str] = []
         self.sitl_onboard_port = 0           # where the SITL's onboard link listens
         self.secure = secure
+        self.service_nice = service_nice     # as the unit's Nice= (negative needs root)
         self.signing_key: Optional[bytes] = None
         self._passwords: dict[str, str] = {}
         if secure:
@@ -265,8 +266,9 @@ class Loopback:
 
     def start_service(self) -> None:
         self.write_config()
+        nice = ["nice", "-n", str(self.service_nice)] if self.service_nice else []
         self.service, self.service_lines = start_process(
-            [sys.executable, "-m", "kinojgm_onboard.cli", "run", "--config",
+            [*nice, sys.executable, "-m", "kinojgm_onboard.cli", "run", "--config",
              str(self.config_file), "--stats-json", str(self.stats_file)],
             "running", 120.0, self.workdir / f"service_{self.seed}.log", self.env)
 
@@ -331,7 +333,8 @@ def fly(args: argparse.Namespace, seed: int, workdir: Path) -> dict:
     sitl_args = ["--physics", args.physics] + (
         ["--airframe", args.airframe] if args.physics == "rotorpy" else [])
     rig = Loopback(workdir, seed, args.obstacles, args.wind, args.serial, args.prior_map,
-                   args.model, service_settings=_settings_from(args.set), sitl_args=sitl_args)
+                   args.model, service_settings=_settings_from(args.set), sitl_args=sitl_args,
+                   service_nice=getattr(args, "service_nice", 0))
     listener = None
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
             for _ in range(getattr(args, "cpu_hog", 0))]   # other work on the computer
@@ -407,6 +410,7 @@ def fly(args: argparse.Namespace, seed: int, workdir: Path) -> dict:
         "setpoint_jitter_p99_ms": stats.get("setpoint_period_ms", {}).get("jitter_p99"),
         "latency_p99_ms": stats.get("latency_ms", {}).get("p99"),
         "cpu_hogs": getattr(args, "cpu_hog", 0),
+        "service_nice": getattr(args, "service_nice", 0),
         "cpu_percent": stats.get("cpu_percent"),
         "max_rss_mb": stats.get("max_rss_mb"),
         "missed_deadlines": stats.get("missed_deadlines"),
@@ -613,6 +617,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                         "(keys as in config/default.yaml, YAML values)")
     p.add_argument("--cpu-hog", type=int, default=0, metavar="N",
                    help="run N busy-loop processes beside the flight (latency under load)")
+    p.add_argument("--service-nice", type=int, default=0, metavar="N",
+                   help="run the service at this nice value (the unit's Nice=-10; negative "
+                        "values need root)")
     p.add_argument("--soak", type=float, metavar="SECONDS",
                    help="fly goals back to back this long in one service run (memory, "
                         "deadline misses, fallbacks); --json gets the figures")

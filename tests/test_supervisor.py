@@ -277,3 +277,15 @@ def test_a_new_goal_during_a_hold_takes_the_vehicle_back_into_offboard():
     assert d.requests == [("mode", "offboard")] and d.control is Control.AUTONOMY
     d = sup.update(t + 0.3, airborne())                        # OFFBOARD again
     assert sup.phase is Phase.FLYING and d.requests == []
+
+
+def test_a_landing_that_ends_in_hold_on_the_ground_is_landed_not_taken_over():
+    """Seen in a loop-back flight: after the operator's LAND the FC disarmed and switched
+    to HOLD on the ground, and the service said 'standing by: FC in hold'."""
+    sup, t = flying_supervisor()
+    sup.land(t)
+    d = sup.update(t + 0.05, airborne())
+    assert sup.phase is Phase.LANDING and d.requests == [("mode", "land")]
+    d = sup.update(t + 5.0, inputs(fc_mode="hold"))              # landed, disarmed, HOLD
+    assert sup.phase is Phase.IDLE and "landed and disarmed" in d.events
+    assert not any("standing by" in e for e in d.events)

@@ -208,8 +208,11 @@ class Supervisor:
         switch, or its own failsafe). While the link is lost the FC's state is not known."""
         if self.failsafe is Failsafe.LINK_LOST or self._link_lost(inp):
             return ""
-        if not inp.armed and not inp.landed and self.phase is not Phase.LANDING:
-            return "disarmed in the air"        # (on the ground: a landing's own disarm)
+        if not inp.armed:
+            # on the ground, the disarm that ends a landing (the FC may switch modes after
+            # it): the phase's own handler finishes there
+            return "disarmed in the air" if not inp.landed and \
+                self.phase is not Phase.LANDING else ""
         if inp.fc_mode == "offboard":
             self._seen_offboard, self._resume = True, False
             # a request still on its way keeps counting as ours; older ones do not

@@ -24,6 +24,15 @@ def ground_station(rig: Loopback) -> GroundStation:
     return gs
 
 
+def flying(rig: Loopback) -> GroundStation:
+    """A ground station whose goal has the vehicle flying a second past its take-off."""
+    gs = ground_station(rig)
+    gs.send_goal(np.array(short_goal()))
+    wait_for(gs, lambda: gs.said("take-off done", 0.0), 20.0, "take-off")
+    gs.pump(time.monotonic() + 1.0)
+    return gs
+
+
 def wait_for(gs: GroundStation, predicate, timeout_s: float, what: str) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -87,10 +96,7 @@ def test_a_receive_link_that_dies_one_way_ends_landed_and_disarmed(tmp_path):
     rig.sitl_onboard_target = relay.port
     try:
         with rig:
-            gs = ground_station(rig)
-            gs.send_goal(np.array(short_goal()))
-            wait_for(gs, lambda: gs.said("take-off done", 0.0), 20.0, "take-off")
-            gs.pump(time.monotonic() + 1.0)
+            gs = flying(rig)
             t_cut = time.monotonic()
             relay.cut_down()
             wait_for(gs, lambda: any("offboard signal lost" in text for t, c, text in gs.texts
@@ -113,10 +119,7 @@ def test_a_pilot_who_takes_posctl_keeps_the_vehicle(tmp_path):
     and a new goal is refused while the pilot flies."""
     rig = Loopback(tmp_path, SEED, OBSTACLES)
     with rig:
-        gs = ground_station(rig)
-        gs.send_goal(np.array(short_goal()))
-        wait_for(gs, lambda: gs.said("take-off done", 0.0), 20.0, "take-off")
-        gs.pump(time.monotonic() + 1.0)
+        gs = flying(rig)
         t_pilot = time.monotonic()
         gs.mav.mav.command_long_send(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0,
                                      mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 3, 0, 0, 0, 0, 0)

@@ -222,7 +222,7 @@ def test_a_dead_receive_link_stops_the_stream():
     assert sup.failsafe is Failsafe.HOVER                      # stale odometry, first
     d = sup.update(t + 0.3, airborne(odometry_age_s=0.6, fc_silent_s=0.6))
     assert sup.failsafe is Failsafe.LINK_LOST and d.control is Control.NONE
-    assert any("setpoints stopped" in e for e in d.events)
+    assert any("setpoints stopped" in e for e in d.events) and d.hand_over
     for k in range(100):
         assert sup.update(t + 1.0 + 0.05 * k, airborne(heartbeat_age_s=2.0, odometry_age_s=2.0,
                                                        fc_silent_s=2.0)).control is Control.NONE

@@ -515,6 +515,10 @@ class OnboardService:
             for text in decision.events:
                 self._say(text, 4 if text.startswith("failsafe") else 6)
             self.link.send_requests(decision.requests)
+            if decision.hand_over:        # a neutral last setpoint for the FC's loss timeout
+                hover = self._open_loop_hover(now)
+                self.link.send(self.link.codec.setpoint(now, hover.q_WB, hover.w_B_radps,
+                                                        hover.thrust, attitude=True))
             self._apply_control(decision)
             self._feed_watchdog(now)
             if self.control is Control.LEVEL_HOVER:

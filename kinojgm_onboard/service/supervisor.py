@@ -100,6 +100,9 @@ class Decision:
     hold_W_m: Optional[np.ndarray] = None
     requests: list = field(default_factory=list)     # ("mode", name) or ("arm", bool)
     events: list = field(default_factory=list)       # texts for the log and STATUSTEXT
+    # the stream stops now: send a level hover last, which the flight controller flies
+    # until its offboard-loss timeout runs out (PX4 holds the last setpoint that long)
+    hand_over: bool = False
 
 
 class Supervisor:
@@ -239,7 +242,7 @@ class Supervisor:
 
     def _stop_streaming(self, d: Decision, why: str) -> None:
         self._streaming_stopped = True
-        d.control = Control.NONE
+        d.control, d.hand_over = Control.NONE, True
         d.events.append(f"failsafe: {why}: setpoints stopped, the flight controller's "
                         "offboard-loss failsafe flies")
 

@@ -13,7 +13,6 @@ import argparse
 import json
 import sys
 import time
-from pathlib import Path
 from typing import Callable, Optional, Sequence
 
 import numpy as np
@@ -206,6 +205,6 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     for f in out["first_failures"]:
         print("  " + f)
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
+        from kinojgm_onboard.bench.report import write_json
+        write_json(args.json, out)
     return 1 if out["failures"] else 0

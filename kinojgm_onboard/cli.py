@@ -177,19 +177,14 @@ def _write_private(path: Path, text: str) -> None:
 def _zenoh_command(args: argparse.Namespace) -> int:
     """A goal or LAND on kinojgm/<vehicle>/cmd/* with an operator's credentials."""
     from kinojgm_onboard.telemetry.payloads import encode_goal
-    from kinojgm_onboard.telemetry.zenoh_session import key, open_session, read_users
+    from kinojgm_onboard.telemetry.zenoh_session import key, open_session, read_credentials
     creds = None
     if args.credentials:
         try:
-            users = read_users(args.credentials)
+            creds = read_credentials(args.credentials)
         except ValueError as exc:
             print(f"kinojgm-onboard: {exc}", file=sys.stderr)
             return 2
-        if len(users) != 1:
-            print(f"kinojgm-onboard: {args.credentials}: expected one user:password line",
-                  file=sys.stderr)
-            return 2
-        creds = next(iter(users.items()))
     session = open_session(connect=[args.connect], credentials=creds)
     try:
         time.sleep(args.wait)                       # the session reaches the service

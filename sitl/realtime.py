@@ -147,14 +147,10 @@ class RealtimeSitl:
             self._udp[name] = proto
             self.local_addresses[name] = transport.get_extra_info("sockname")[:2]
         if self.config.link.zenoh:
-            from kinojgm_onboard.telemetry.zenoh_session import key, open_session, read_users
+            from kinojgm_onboard.telemetry.zenoh_session import (key, open_session,
+                                                                 read_credentials)
             link = self.config.link
-            creds = None
-            if link.zenoh_auth_file:
-                users = read_users(link.zenoh_auth_file)
-                if len(users) != 1:
-                    raise ValueError(f"{link.zenoh_auth_file}: expected one user:password line")
-                creds = next(iter(users.items()))
+            creds = read_credentials(link.zenoh_auth_file) if link.zenoh_auth_file else None
             self._zenoh = open_session(link.zenoh_listen, link.zenoh_connect,
                                        link.zenoh_multicast, credentials=creds)
             name = self.config.vehicle_name

@@ -443,8 +443,7 @@ class OnboardService:
         why = ""
         if not np.all((p_W_m > lo) & (p_W_m < hi)):
             why = "outside the mission area"
-        elif not (np.all(p_W_m[0:2] > self._fence_lo[0:2]) and
-                  np.all(p_W_m[0:2] < self._fence_hi[0:2]) and p_W_m[2] < self._fence_hi[2]):
+        elif not self._in_fence(p_W_m):
             why = "inside the geofence margin"
         elif m.ceiling_m is not None and p_W_m[2] >= m.ceiling_m:
             why = f"above ceiling_m {m.ceiling_m}"      # the planners' map ends there
@@ -462,6 +461,12 @@ class OnboardService:
         self._say(f"goal {np.round(p_W_m, 1).tolist()}: {what}")
         self._event(f"(goal from {source})")
 
+    def _in_fence(self, p_W_m: np.ndarray) -> bool:
+        """Inside the geofence: the mission area less the margin (no floor: the ground)."""
+        lo, hi = self._fence_lo, self._fence_hi
+        return bool(np.all(p_W_m[0:2] > lo[0:2]) and np.all(p_W_m[0:2] < hi[0:2])
+                    and p_W_m[2] < hi[2])
+
     def _on_land(self, source: str) -> None:
         what = self.supervisor.land(self.clock())
         self._say(f"land ({source}): {what}")
@@ -477,9 +482,7 @@ class OnboardService:
                 self._route_missing_since = now
         else:
             self._route_missing_since = None
-        lo, hi = self._fence_lo, self._fence_hi
-        in_fence = self.fc.x is None or bool(np.all(self.fc.x[0:2] > lo[0:2]) and
-                                          np.all(self.fc.x[0:2] < hi[0:2]) and self.fc.x[2] < hi[2])
+        in_fence = self.fc.x is None or self._in_fence(self.fc.x[0:3])
         pct = volts = None
         if self.fc.battery is not None and now - self.fc.t_battery_s < BATTERY_FRESH_S:
             pct = float(self.fc.battery[0]) if self.fc.battery[0] >= 0 else None     # -1: unknown

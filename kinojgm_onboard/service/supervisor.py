@@ -143,8 +143,9 @@ class Supervisor:
         if last is not None and self.phase is Phase.IDLE and last.armed and not last.landed \
                 and not self.m.goal_in_manual:
             return f"refused: the pilot flies ({last.fc_mode})"
-        if last is not None and self._battery_level(last) is not None:
-            return f"refused: {self._battery_level(last)[0]}"
+        battery = self._battery_level(last) if last is not None else None
+        if battery is not None:
+            return f"refused: {battery[0]}"
         self.pilot_flying = False
         self._refusals, self._retry_at, self._given_up = {}, {}, set()
         self._goal_t_s = t_s

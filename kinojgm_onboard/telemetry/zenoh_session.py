@@ -60,6 +60,15 @@ def read_users(path: str) -> dict[str, str]:
     return users
 
 
+def read_credentials(path: str) -> tuple[str, str]:
+    """(user, password) from a file of one user:password line (a client's credentials,
+    as `kinojgm-onboard zenoh-users` writes them); raises ValueError."""
+    users = read_users(path)
+    if len(users) != 1:
+        raise ValueError(f"{path}: expected one user:password line")
+    return next(iter(users.items()))
+
+
 def access_rules(vehicle: str, users: Sequence[str], command_users: Sequence[str],
                  sensor_users: Sequence[str]) -> dict:
     """Zenoh access control for the service's session: deny by default; every known user

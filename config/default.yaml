@@ -332,3 +332,8 @@ mission:
   arrival_radius_m: 0.4
   # GPResidual .npz (mpc.model gp_mpc needs one; train it with `kinojgm-onboard train-gp`)
   gp_model_file: null
+
+# scheduling of the control path
+realtime:
+  # SCHED_FIFO priority of the event-loop and control threads (odometry in, tick, setpoint out), so a busy core cannot delay a tick; 0 leaves them normal threads. Needs RLIMIT_RTPRIO at least this (the unit's LimitRTPRIO=) or CAP_SYS_NICE; without, a warning and normal threads. The other threads stay normal [0 .. 98]
+  fifo_priority: 10

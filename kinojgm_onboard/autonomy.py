@@ -35,29 +35,25 @@ from kinojgm_onboard.planning.kino_rs import KinoRS
 from kinojgm_onboard.planning.local import LocalPlan, LocalPlanner
 from kinojgm_onboard.planning.route import KinoRoute, constant_acc_coef, stop_along
 from kinojgm_onboard.planning.search import RoutePlanner, SearchProblem
+from kinojgm_onboard.planning.unobserved import NEAR_FIELD_M, LookBeforeGoing
 from kinojgm_onboard.rotation import euler_zyx_from_quat, quat_from_euler_zyx, thrust_to_attitudes
 
 CORRIDOR_DT_S = 0.25          # one corridor polyhedron per this much route time
 ROUTE_END_TOLERANCE_M = 0.3   # a route ending farther from the goal is followed by another
 HEADING_MIN_SPEED_MPS = 0.5   # below this the reference keeps its last yaw
 MAX_BUDGET_SCALE = 16.0       # the longest search: 16 x planning.search.max_time_s
-ESCAPE_S = 1.0                # time given to back off an obstacle before searching
 PREPARED_MAX_SHIFT_S = 0.005  # a QP prepared for a tick this close to the real one is used,
 PREPARED_MAX_MISS_M = 0.1     # and for a state this close to the measured one (else the
 PREPARED_MAX_MISS_MPS = 0.5   # tick linearises at the measured state itself)
 MAX_LATE_S = 0.3              # a successor from H found this long after H is not used
-NEAR_FIELD_M = 0.6            # at the first search for a goal, the ball around the vehicle
-                              # counts as seen (the frustum misses it, and no earlier frame
-                              # saw it from farther back); once only, since marking the space
-                              # around the vehicle as it moves would let it creep on unseen
-# After UNSEEN_LOOKS routes from the held vehicle are refused in a row for unobserved
-# space, it backs off SEE_FROM_M (the first of them that is seen and clear) from where
-# that space begins, to look from farther: below the camera's vertical view or close
-# beside it, a turn of the yaw cannot see it; a step back can. Where no step straight
-# back is seen and clear, a step to a side (SEE_FROM_TURNS_DEG).
-UNSEEN_LOOKS = 2
+# Backing off to look (planning/unobserved.py's BACKING_OFF) goes SEE_FROM_M (the first
+# of them that is seen and clear) from where the unobserved space begins, to look from
+# farther: below the camera's vertical view or close beside it, a turn of the yaw cannot
+# see it; a step back can. Where no step straight back is seen and clear, a step to a
+# side (SEE_FROM_TURNS_DEG).
 SEE_FROM_M = (0.6, 0.4)
 SEE_FROM_TURNS_DEG = (0.0, 45.0, -45.0, 90.0, -90.0)   # the ways tried, from straight back
+TURN_LOOK_M = 2.0             # turning to look along a way back: at a point this far along it
 
 
 @dataclass(frozen=True)
@@ -97,9 +93,9 @@ class AutonomyState:
     plans: int = 0
     plan_failures: int = 0
     last_plan_status: str = ""
-    # since when the searches have found routes only to hold them back, to look at the
-    # unobserved space they start into (None: the last search was flown, or failed)
-    looking_since_s: Optional[float] = None
+    # stop, look, back off before unobserved space (planning/unobserved.py); its since_s:
+    # since when searches have found routes only to hold them back
+    look: LookBeforeGoing = field(default_factory=LookBeforeGoing)
     replan_reason: str = ""
     mpc: Optional[MPCOutput] = None
     events: deque = field(default_factory=lambda: deque(maxlen=64))   # (t_s, text)
@@ -136,11 +132,6 @@ class Autonomy:
         self.recovery: Optional[RoutePlanner] = (
             KinoRS(s, self.clearance_m) if planner == "kino_jss" and
             config.planning.recovery_planner == "kino_rs" else None)
-        self._stop: Optional[KinoRoute] = None        # the stop before unobserved space
-        self._look_at_W: Optional[np.ndarray] = None  # while stopped there: where to look
-        self._near_field_pending = False              # see NEAR_FIELD_M
-        self._unseen_refusals = 0                     # see UNSEEN_LOOKS
-        self._hold_until_s = -np.inf                  # holding a point first: no search before
         self.mpc = GPMPC(config.vehicle, config.mpc, gp)
         self._new_learners()
         self.goal: Optional[np.ndarray] = None
@@ -149,6 +140,7 @@ class Autonomy:
         self._yaw_W: Optional[float] = None           # the reference's last heading
         self._budget_failures = 0                     # consecutive start searches out of budget
         self.state = AutonomyState()
+        self.look = self.state.look                   # stop, look, back off (its own module)
         self._t_last_tick: Optional[float] = None     # the last control() tick's time
         self._prepared_for: Optional[tuple] = None    # (t_s, inputs key, x_pred) of prepare()
         # planning time is bounded by a clock; the core takes it as an argument
@@ -195,8 +187,7 @@ class Autonomy:
     def set_goal(self, goal_W_m: np.ndarray) -> None:
         with self._lock:
             self.goal = np.asarray(goal_W_m, float)
-            self._near_field_pending, self._look_at_W = True, None
-            self._unseen_refusals, self._hold_until_s = 0, -np.inf
+            self.look.new_goal()
             self.hold_W_m, self._hold_where_stopping = None, False
             self.state.route = self.state.next_route = None
             self._next_plan_s = -np.inf
@@ -214,7 +205,8 @@ class Autonomy:
         with self._lock:
             self.goal = None
             self.hold_W_m = None if p_W_m is None else np.asarray(p_W_m, float).copy()
-            self._hold_where_stopping, self._look_at_W = False, None
+            self._hold_where_stopping = False
+            self.look.held()
             self.state.route = self.state.next_route = None
             self.state.local = None
             self.state.committed = None
@@ -235,9 +227,8 @@ class Autonomy:
         if route is None:
             if self._escape(t_s, x):
                 return None
-            if self.observed is not None and self._near_field_pending:
+            if self.observed is not None and self.look.take_near_field():
                 self.observed.mark_sphere(x[0:3], NEAR_FIELD_M)
-                self._near_field_pending = False
             return PlanRequest("start", t_s, x[0:3].copy(), x[3:6].copy(), None, e_f, goal,
                                None)
         if nxt is not None:
@@ -270,8 +261,7 @@ class Autonomy:
         close to stop before it: brake along the route's own path (cleared by the search)
         from where the reference is now, looking at where the unseen part begins. When
         the stop ends, a new search starts from the vehicle, which has seen more by then."""
-        self._look_at_W = local.unobserved_W_m
-        if route is self._stop:
+        if not self.look.unobserved_ahead(route, local.unobserved_W_m):
             return                                         # already stopping
         # the deceleration the local planner's rule assumed
         stop = stop_along(route, t_s - route.t0_s, self.local.brake_mps2, t_s)
@@ -279,21 +269,21 @@ class Autonomy:
             if self.state.route is not route:
                 return
             self.state.route, self.state.next_route = stop, None
-            self._stop = stop
+            self.look.stopping_on(stop)
             if stop is None:
                 self._hold_where_stopping = True
         self.state.events.append((t_s, "unobserved space ahead: stopping along the route"))
 
-    def _starts_unobserved(self, route: KinoRoute) -> bool:
+    def _starts_unobserved(self, route: KinoRoute) -> Optional[np.ndarray]:
         """Whether a route from the vehicle runs into unobserved space too soon to stop
-        before it (the local planner's rule, at the route's start); sets where to look."""
+        before it (the local planner's rule, at the route's start): where it begins (3,),
+        else None."""
         if self.observed is None:
-            return False
+            return None
         local = self.local.step(route, route.knots[0], self.vmap, self.observed)
         if local.replan_reason != "unobserved space ahead":
-            return False
-        self._look_at_W = local.unobserved_W_m
-        return True
+            return None
+        return local.unobserved_W_m
 
     def _see_from_farther(self, t_s: float, p_W_m: np.ndarray) -> None:
         """Looking from where the vehicle holds did not see the space its route starts
@@ -302,7 +292,7 @@ class Autonomy:
         SEE_FROM_TURNS_DEG off it (sideways, to look past a pillar's edge). Space that
         begins at the vehicle itself (the camera's blind near field) has no back: away
         from the goal then."""
-        away = p_W_m - self._look_at_W
+        away = p_W_m - self.look.look_at_W
         away[2] = 0.0
         if np.linalg.norm(away) < 0.05 and self.goal is not None:
             away = p_W_m - self.goal
@@ -311,9 +301,11 @@ class Autonomy:
             away = np.array([1.0, 0.0, 0.0])
         away /= np.linalg.norm(away)
         radius = self.cfg.vehicle.radius_m
+        ways = []
         for turn in np.radians(SEE_FROM_TURNS_DEG):
             c, s = np.cos(turn), np.sin(turn)
-            way = np.array([c * away[0] - s * away[1], s * away[0] + c * away[1], 0.0])
+            ways.append(np.array([c * away[0] - s * away[1], s * away[0] + c * away[1], 0.0]))
+        for way in ways:
             for dist in SEE_FROM_M:
                 line = p_W_m + np.linspace(0.0, dist, 9)[:, None] * way
                 # the ball the body fills now is free, seen or not: a vehicle that braked
@@ -325,6 +317,16 @@ class Autonomy:
                                                     f"backing off {dist:.1f} m to look from "
                                                     f"farther")
                     return
+        # no way back is seen (it held there until the failsafe landed it, a loop-back
+        # flight that took off facing the forest): look along the first clear one
+        for turn_deg, way in zip(SEE_FROM_TURNS_DEG, ways):
+            line = p_W_m + np.linspace(0.0, SEE_FROM_M[0], 9)[:, None] * way
+            if np.all(self.vmap.clearance(line) >= self.clearance_m):
+                until = self.look.turn_to_look(t_s, p_W_m + TURN_LOOK_M * way)
+                self._next_plan_s = max(self._next_plan_s, until)
+                self.state.events.append((t_s, f"no seen way to back off: turning to look "
+                                               f"{turn_deg:+.0f} deg from straight back"))
+                return
 
     def _restart(self, t_s: float, x: np.ndarray, e_f: np.ndarray,
                  route: KinoRoute) -> Optional[PlanRequest]:
@@ -358,10 +360,9 @@ class Autonomy:
         return True
 
     def _hold_first(self, t_s: float, p_W_m: np.ndarray, why: str) -> None:
-        """Hold the point p (3,) for ESCAPE_S before the next search (backing off)."""
+        """Hold the point p (3,) for a while before the next search (backing off)."""
         self.hold_W_m = p_W_m
-        self._hold_until_s = t_s + ESCAPE_S
-        self._next_plan_s = max(self._next_plan_s, self._hold_until_s)
+        self._next_plan_s = max(self._next_plan_s, self.look.back_off(t_s))
         self.state.events.append((t_s, why))
 
     def solve(self, req: PlanRequest) -> Optional[KinoRoute]:
@@ -393,21 +394,18 @@ class Autonomy:
         st.plans += 1
         st.last_plan_status = result.status.value + (f": {result.message}"
                                                      if result.message else "")
-        if result.ok and req.kind != "from_committed" and self._starts_unobserved(result.route):
+        unseen_at = self._starts_unobserved(result.route) \
+            if result.ok and req.kind != "from_committed" else None
+        if unseen_at is not None:
             # flying it would stop again within a tick or two, a little farther on each
             # time: hold instead, and look
             st.events.append((req.t_s, "the route starts into unobserved space: holding, "
                                        "looking along it"))
-            self._unseen_refusals += 1
-            if st.looking_since_s is None:
-                st.looking_since_s = req.t_s
-            if self._unseen_refusals >= UNSEEN_LOOKS:
-                self._unseen_refusals = 0
+            if self.look.refused(req.t_s, unseen_at):
                 self._see_from_farther(req.t_s, req.p)
             return None
-        st.looking_since_s = None
+        self.look.searched(result.ok)
         if result.ok:
-            self._unseen_refusals = 0
             self._polys_for(result.route)     # here, not in the next control tick
             return result.route
         st.plan_failures += 1
@@ -437,11 +435,11 @@ class Autonomy:
             route = None
         if route is not None:            # a route to fly: no hold point is left behind
             self.hold_W_m, self._hold_where_stopping = None, False
-            self._look_at_W = None
+            self.look.route_taken()
         if req.kind == "start":
             st.route = route
             if route is None:
-                self._next_plan_s = max(t_s + self.plan_retry_s, self._hold_until_s)
+                self._next_plan_s = max(t_s + self.plan_retry_s, self.look.hold_until_s)
             return
         if route is not None:
             if req.kind == "restart":
@@ -449,10 +447,9 @@ class Autonomy:
             else:
                 st.next_route = route
         elif req.kind == "restart":
-            if self._hold_until_s > t_s:     # backing off to look: its hold point flies
+            if self.look.back_off_ended_without_route(t_s):   # its hold point flies
                 st.route, st.next_route, st.local = None, None, None
-                self._stop = None
-            self._next_plan_s = max(t_s + self.plan_retry_s, self._hold_until_s)
+            self._next_plan_s = max(t_s + self.plan_retry_s, self.look.hold_until_s)
         elif req.kind == "from_committed" and req.blocked:
             # FASTER's safety: no new route and the old one is blocked ahead: brake now,
             # from where the reference is (the committed route is clear that far), and
@@ -518,7 +515,7 @@ class Autonomy:
         hold (at hold_W_m, else at x)."""
         N, dt = self.mpc.N, self.mpc.s.dt_s
         ref = np.zeros((N + 1, NX))
-        look_at = self._look_at_W if route is None or route is self._stop else None
+        look_at = self.look.look_target(route)
         looking = look_at is not None and self.cfg.planning.heading == "velocity" and \
             np.hypot(*(look_at - x[0:3])[:2]) > HEADING_MIN_SPEED_MPS
         if looking:            # stopped before unobserved space: turn the camera to it

@@ -29,6 +29,7 @@ from typing import Optional, Sequence
 
 from kinojgm_onboard.config import ServiceConfig, load_service_config
 from kinojgm_onboard.preflight import preflight
+from kinojgm_onboard.service.realtime import make_realtime
 from kinojgm_onboard.settings import ConfigError, render_yaml
 
 DEFAULT_HEADER = """kinojgm-onboard service settings: every key, with its default.
@@ -58,6 +59,10 @@ async def _run(config: ServiceConfig, config_dir: Path, stats_json: Optional[str
         for f in fatal:
             print(f"kinojgm-onboard: config error: {f.key_path}: {f.message}", file=sys.stderr)
         return 2
+    # the event loop receives the odometry and sends the setpoints: it runs at SCHED_FIFO
+    # with the control thread (service/realtime.py); threads started from here on are normal
+    service.stats.realtime["event_loop"] = make_realtime(config.realtime.fifo_priority,
+                                                         "the event loop")
     try:
         await service.start()
     except (ValueError, OSError) as exc:

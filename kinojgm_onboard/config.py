@@ -466,6 +466,19 @@ class OnlineGPSettings:
 
 
 @dataclass(frozen=True)
+class RealtimeSettings:
+    """How the control path is scheduled against other work on the computer."""
+
+    fifo_priority: int = setting(10, "SCHED_FIFO priority of the event-loop and control "
+                                     "threads (odometry in, tick, setpoint out), so a busy "
+                                     "core cannot delay a tick; 0 leaves them normal threads. "
+                                     "Needs RLIMIT_RTPRIO at least this (the unit's "
+                                     "LimitRTPRIO=) or CAP_SYS_NICE; without, a warning and "
+                                     "normal threads. The other threads stay normal", lo=0,
+                                 hi=98)
+
+
+@dataclass(frozen=True)
 class ServiceConfig:
     """Root of config/default.yaml."""
 
@@ -480,6 +493,7 @@ class ServiceConfig:
     gp: OnlineGPSettings = setting(OnlineGPSettings(), "the GP residual learned in flight")
     failsafe: FailsafeSettings = setting(FailsafeSettings(), "failsafe escalation")
     mission: MissionSettings = setting(MissionSettings(), "goals, take-off, arrival")
+    realtime: RealtimeSettings = setting(RealtimeSettings(), "scheduling of the control path")
 
 
 def load_service_config(path: str | Path) -> ServiceConfig:

@@ -285,7 +285,7 @@ def _held_before_an_unseen_slab(unseen_behind: bool):
     auto.observed = observed
     goal = np.array([15.0, 0.0, 1.0])
     auto.set_goal(goal)
-    auto._near_field_pending = False             # the space ahead stays unseen from here
+    auto.look.near_field_pending = False             # the space ahead stays unseen from here
     return sim, auto, observed, goal, sim.world.origin_m[0] + 0.2 * i0
 
 
@@ -301,7 +301,7 @@ def test_a_held_vehicle_backs_off_to_see_space_its_camera_cannot_see_from_where_
     for _ in range(80):                                         # 4 s
         _fly(sim, auto, 1)
         x_min, x_max = min(x_min, sim.p_W_m[0]), max(x_max, sim.p_W_m[0])
-        looking.append(auto.state.looking_since_s)
+        looking.append(auto.state.look.since_s)
     events = [text for _, text in auto.state.events]
     assert "the route starts into unobserved space: holding, looking along it" in events
     assert any(text.startswith("unobserved space not seen from here: backing off")
@@ -311,7 +311,7 @@ def test_a_held_vehicle_backs_off_to_see_space_its_camera_cannot_see_from_where_
     assert x_max + auto.cfg.vehicle.radius_m < unseen_x + 0.02     # never into the unseen
     observed.seen_cells[:] = True                               # seen from farther back
     assert _arrives(sim, auto, goal, 30.0)
-    assert auto.state.looking_since_s is None                   # a route was flown
+    assert auto.state.look.since_s is None                   # a route was flown
 
 
 def test_a_held_vehicle_with_no_seen_way_back_steps_sideways_to_look():
@@ -331,6 +331,44 @@ def test_a_held_vehicle_with_no_seen_way_back_steps_sideways_to_look():
                for text in events)
     assert side > 0.3                                           # it stepped sideways
     assert unseen == 0
+    observed.seen_cells[:] = True
+    assert _arrives(sim, auto, goal, 30.0)
+
+
+def test_a_held_vehicle_that_never_saw_a_way_back_turns_to_look_then_backs_off():
+    """Only a narrow box around the vehicle and ahead of it is seen, and the route starts
+    into an unseen slab the camera cannot see (its blind spot, here cleared after every
+    frame): no way back is seen, so the vehicle turns its camera along the way back,
+    then backs off along it, never into the unseen. (It held there until the failsafe
+    landed it: a loop-back flight that took off facing the forest, seed 1.)"""
+    from kinojgm_onboard.mapping.observed_space import DepthCamera
+    sim, auto, observed, goal, unseen_x = _held_before_an_unseen_slab(unseen_behind=False)
+    m = auto.cfg.mapping
+    camera = DepthCamera(m.camera_fov_deg, m.camera_pixels, m.camera_range_m)
+    x0, y0 = float(sim.p_W_m[0]), float(sim.p_W_m[1])
+    blind = ~observed.seen_cells.copy()            # the slab: the camera's blind spot
+    ys = observed.origin_m[1] + observed.cell_m * (np.arange(observed.seen_cells.shape[1])
+                                                   + 0.5)
+    xs = observed.origin_m[0] + observed.cell_m * (np.arange(observed.seen_cells.shape[0])
+                                                   + 0.5)
+    observed.seen_cells[:] = False
+    box_x = (xs > x0 - 0.3) & (xs < unseen_x)
+    box_y = np.abs(ys - y0) < 0.3
+    observed.seen_cells[np.ix_(box_x, box_y)] = True          # seen: ahead, narrowly
+    x_min = x_max = x0
+    for i in range(160):                                        # 8 s
+        _fly(sim, auto, 1)
+        if i % 3 == 0:                                          # the camera at 6.7 Hz
+            observed.observe(camera, sim.p_W_m, sim.xs[6:10], np.zeros((0, 3)))
+            observed.seen_cells[blind] = False
+        x_min, x_max = min(x_min, sim.p_W_m[0]), max(x_max, sim.p_W_m[0])
+    events = [text for _, text in auto.state.events]
+    turned = next(i for i, t in enumerate(events)
+                  if t.startswith("no seen way to back off: turning to look"))
+    assert any(t.startswith("unobserved space not seen from here: backing off")
+               for t in events[turned:])
+    assert x_min < x0 - 0.3                                     # it stepped back
+    assert x_max + auto.cfg.vehicle.radius_m < unseen_x + 0.02     # never into the unseen
     observed.seen_cells[:] = True
     assert _arrives(sim, auto, goal, 30.0)
 
@@ -364,7 +402,7 @@ def test_a_hold_forgets_where_a_stop_before_unobserved_space_looked():
     sim, auto = _nmpc_in_free_space()
     x = sim.xs[:13].copy()                                      # at rest, facing east
     auto.set_goal(np.array([15.0, 0.0, 1.0]))
-    auto._look_at_W = x[0:3] + [0.0, 5.0, 0.0]                  # stopped: look north
+    auto.look.look_at_W = x[0:3] + [0.0, 5.0, 0.0]                  # stopped: look north
     ref = auto.reference(sim.t_s, x, np.zeros(3), None, None)
     assert euler_zyx_from_quat(ref[0, 6:10])[2] == pytest.approx(np.pi / 2, abs=1e-6)
     auto.hold(x[0:3])

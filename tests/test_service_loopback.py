@@ -325,3 +325,31 @@ def test_a_config_the_service_cannot_fly_exits_2(tmp_path):
                           str(cfg)], capture_output=True, text=True, timeout=120)
     assert res.returncode == 2
     assert "link url" in res.stderr
+
+
+def test_a_supervised_task_that_dies_makes_the_service_exit_1_for_systemd(tmp_path):
+    """The real `run` in its own process, with its setpoint streamer made to raise 1 s
+    after start (the one fault injected): the service says which task ended and why,
+    stops, and exits 1, so that systemd's Restart=on-failure restarts it."""
+    import subprocess
+    import sys
+    cfg = tmp_path / "nmpc.yaml"
+    cfg.write_text("link:\n  url: udpin:127.0.0.1:0\n  authority: allow_list\n"
+                   "mpc:\n  model: nmpc\nzenoh:\n  enabled: false\n"
+                   "realtime:\n  fifo_priority: 0\n")
+    stats = tmp_path / "stats.json"
+    inject = (
+        "import asyncio, sys\n"
+        "from kinojgm_onboard import cli\n"
+        "from kinojgm_onboard.service.app import OnboardService\n"
+        "async def dies(self):\n"
+        "    await asyncio.sleep(1.0)\n"
+        "    raise RuntimeError('injected streamer fault')\n"
+        "OnboardService._stream_loop = dies\n"
+        "sys.exit(cli.main(sys.argv[1:]))\n")
+    res = subprocess.run([sys.executable, "-c", inject, "run", "--config", str(cfg),
+                          "--stats-json", str(stats)], capture_output=True, text=True,
+                         timeout=120)
+    assert res.returncode == 1, res.stderr[-2000:]
+    assert "kinojgm-streamer ended: RuntimeError('injected streamer fault')" in res.stderr
+    assert json.loads(stats.read_text())["task_failures"] == 1

@@ -192,7 +192,8 @@ def test_a_tick_that_misses_its_deadline_and_then_raises_does_not_end_the_contro
     from kinojgm_onboard.service.supervisor import Control, Decision
 
     class LateThenRaises:
-        state = SimpleNamespace(mpc=None, route=None, looking_since_s=None, events=deque())
+        state = SimpleNamespace(mpc=None, route=None, look=SimpleNamespace(since_s=None),
+                                events=deque())
         mpc = SimpleNamespace(hover_thrust=0.5)
         calls = 0
 
@@ -329,3 +330,38 @@ def test_a_goal_inside_the_geofence_margin_is_refused_and_said():
     assert any("inside the geofence margin" in t for _, t in svc.events) and sent
     svc._on_goal(np.array([0.0, 0.0, 1.0]), "test")
     assert svc.supervisor.goal_W_m is not None
+
+
+@pytest.mark.parametrize("priority", [0, 10])
+def test_the_control_thread_is_realtime_when_allowed_and_the_workers_yield_only_without(
+        priority):
+    """realtime.fifo_priority puts the control thread at SCHED_FIFO where the process may
+    (root, CAP_SYS_NICE or LimitRTPRIO); the service reports what took. The search's
+    thread runs below a normal control thread by niceness, and at the process's own nice
+    value beside a realtime one (a worker preempted while it holds the GIL would stall
+    the control path)."""
+    import dataclasses
+    import os
+    import threading
+
+    from kinojgm_onboard.config import RealtimeSettings, ServiceConfig
+    from kinojgm_onboard.service.app import PLAN_NICENESS, OnboardService
+    from kinojgm_onboard.service.realtime import is_realtime
+
+    cfg = dataclasses.replace(ServiceConfig(), realtime=RealtimeSettings(fifo_priority=priority))
+    svc = OnboardService(cfg)
+    try:
+        realtime = svc._control_pool.submit(is_realtime).result(5)
+        assert realtime == svc.stats.realtime["control"]
+        assert svc.report()["realtime"]["control"] == realtime
+        if priority == 0:
+            assert not realtime
+
+        def nice() -> int:
+            return os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+        offset = svc._plan_pool.submit(nice).result(5) - os.getpriority(os.PRIO_PROCESS, 0)
+        assert offset == (0 if realtime else min(PLAN_NICENESS, 19 - os.nice(0)))
+        assert not svc._plan_pool.submit(is_realtime).result(5)   # never the workers
+    finally:
+        for pool in (svc._control_pool, svc._plan_pool, svc._telemetry_pool, svc._gp_pool):
+            pool.shutdown(wait=True)

@@ -52,6 +52,7 @@ from kinojgm_onboard.service.fc_link import FcLink, FcLinkHandlers, FcState
 from kinojgm_onboard.service.notify import Notifier
 from kinojgm_onboard.service.supervisor import Control, Inputs, Phase, Supervisor
 from kinojgm_onboard.service.telemetry_task import publish_telemetry
+from kinojgm_onboard.service.realtime import make_realtime
 from kinojgm_onboard.service.zenoh_inputs import ZenohInputs
 from kinojgm_onboard.telemetry.publisher import ZenohBus, open_bus
 
@@ -64,9 +65,9 @@ PREPARE_LEAD_S = 0.006          # the MPC's preparation runs this long before th
 WINDOW = 2000                   # samples kept for the timing figures (ring buffers)
 PLAN_NICENESS = 5               # the search and telemetry threads, below the control thread
 GP_NICENESS = 10                # the GP refits (seconds of scipy), lower still
-BATTERY_FRESH_S = 5.0
+BATTERY_FRESH_S = 5.0           # SYS_STATUS older than this says nothing of the battery
 WATCHDOG_MAX_ERRORS = 20        # consecutive failed ticks: stop feeding the watchdog
-FAILURE_LOG_EVERY = 100         # a repeated failure is logged again every this many times           # SYS_STATUS older than this says nothing of the battery
+FAILURE_LOG_EVERY = 100         # a repeated failure is logged again every this many times
 
 
 def _pool(name: str, niceness: int) -> concurrent.futures.ThreadPoolExecutor:
@@ -117,6 +118,9 @@ class ServiceStats:
     goals_refused: int = 0
     task_failures: int = 0
     tick_ms: deque = field(default_factory=lambda: deque(maxlen=WINDOW))
+    # the control thread's own CPU time in a tick: tick_ms less this is time spent
+    # waiting (for the GIL held by another thread, or for a core taken by another process)
+    tick_cpu_ms: deque = field(default_factory=lambda: deque(maxlen=WINDOW))
     plan_ms: deque = field(default_factory=lambda: deque(maxlen=WINDOW))
     latency_ms: deque = field(default_factory=lambda: deque(maxlen=WINDOW))
     wake_ms: deque = field(default_factory=lambda: deque(maxlen=WINDOW))
@@ -126,6 +130,8 @@ class ServiceStats:
     error_n: int = 0
     error_max_m: float = 0.0
     solver: str = "interpreted"     # the MPC's QP data: interpreted, or compiled (cached C)
+    # which threads run at SCHED_FIFO (service/realtime.py)
+    realtime: dict = field(default_factory=lambda: {"event_loop": False, "control": False})
 
     def summary(self) -> dict:
         period = np.asarray(self.period_ms, float)
@@ -137,9 +143,12 @@ class ServiceStats:
             "setpoints_sent": self.setpoints_sent, "zenoh_dropped": self.zenoh_dropped,
             "goals_refused": self.goals_refused,
             "task_failures": self.task_failures, "solver": self.solver,
+            "realtime": dict(self.realtime),
             "tick_ms": {"median": percentile(self.tick_ms, 50),
                         "p99": percentile(self.tick_ms, 99),
                         "max": float(max(self.tick_ms)) if self.tick_ms else float("nan")},
+            "tick_cpu_ms": {"median": percentile(self.tick_cpu_ms, 50),
+                            "p99": percentile(self.tick_cpu_ms, 99)},
             "plan_ms": {"median": percentile(self.plan_ms, 50),
                         "max": float(max(self.plan_ms)) if self.plan_ms else float("nan")},
             "latency_ms": {"median": percentile(self.latency_ms, 50),
@@ -186,12 +195,18 @@ class OnboardService:
         self.bus: Optional[ZenohBus] = None
         self._tick_due = asyncio.Event()
         self._tasks: list[asyncio.Task] = []
-        # the control thread keeps the process's priority; the others yield to it (Linux
-        # threads have their own nice value): the search must not starve the tick
-        self._control_pool = concurrent.futures.ThreadPoolExecutor(1, "kinojgm-control")
-        self._plan_pool = _pool("kinojgm-plan", PLAN_NICENESS)
-        self._telemetry_pool = _pool("kinojgm-telemetry", PLAN_NICENESS)
-        self._gp_pool = _pool("kinojgm-gp", GP_NICENESS)
+        # the search must not starve the tick. The control thread runs at SCHED_FIFO
+        # (realtime.fifo_priority), which preempts every other thread; the workers then keep
+        # the process's nice value, since a worker that holds the GIL while a neighbour
+        # preempts it holds up the control path too (README, "Latency under load").
+        # Without SCHED_FIFO they yield to it by niceness (Linux threads have their own).
+        self._control_pool = concurrent.futures.ThreadPoolExecutor(
+            1, "kinojgm-control", initializer=self._control_thread_starts)
+        self._control_pool.submit(lambda: None).result()      # its scheduling is known now
+        lower = 0 if self.stats.realtime["control"] else 1
+        self._plan_pool = _pool("kinojgm-plan", lower * PLAN_NICENESS)
+        self._telemetry_pool = _pool("kinojgm-telemetry", lower * PLAN_NICENESS)
+        self._gp_pool = _pool("kinojgm-gp", lower * GP_NICENESS)
         self.control = Control.NONE
         self.setpoint: Optional[Setpoint] = None
         self._setpoint_attitude = False      # send the attitude (level hover), not rates
@@ -474,7 +489,7 @@ class OnboardService:
     # --------------------------------------------------------------- control
     def _inputs(self, now: float) -> Inputs:
         auto = self.autonomy
-        looking = auto.state.looking_since_s
+        looking = auto.state.look.since_s
         has_route = auto.state.route is not None or (
             looking is not None and now - looking <= self.cfg.failsafe.look_s)
         if self.supervisor.phase is Phase.FLYING and not has_route:
@@ -532,7 +547,7 @@ class OnboardService:
                 e_f, _ = self.forces.current(now)
                 self._tick_running = True
                 t0 = time.perf_counter()
-                fut = loop.run_in_executor(self._control_pool, self.autonomy.control, now, x,
+                fut = loop.run_in_executor(self._control_pool, self._timed_control, now, x,
                                            e_f, age)
                 try:
                     try:
@@ -568,6 +583,18 @@ class OnboardService:
                 self.stats.wake_ms.append(wake_ms)
                 self._record_error(x)
                 self._schedule_prepare(now + period)
+
+    def _control_thread_starts(self) -> None:
+        self.stats.realtime["control"] = make_realtime(self.cfg.realtime.fifo_priority,
+                                                       "the control thread")
+
+    def _timed_control(self, now: float, x: np.ndarray, e_f: np.ndarray,
+                       age: float) -> Setpoint:
+        t0 = time.thread_time()
+        try:
+            return self.autonomy.control(now, x, e_f, age)
+        finally:
+            self.stats.tick_cpu_ms.append((time.thread_time() - t0) * 1e3)
 
     def _feed_watchdog(self, now: float) -> None:
         """WATCHDOG=1 only while the control loop ticks and the flight controller is heard

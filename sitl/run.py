@@ -67,6 +67,7 @@ class GroundStation:
         if signing_key is not None:
             self.mav.setup_signing(signing_key, sign_outgoing=True)
         self.track: list[tuple[float, np.ndarray]] = []   # (wall s, p ENU)
+        self.speed: list[tuple[float, float]] = []        # (wall s, |v| m/s, the FC's estimate)
         self.texts: list[tuple[float, int, str]] = []      # (wall s, component, text)
         self.armed = False
         self.landed_state = 0
@@ -79,7 +80,9 @@ class GroundStation:
                 continue
             kind = msg.get_type()
             if kind == "LOCAL_POSITION_NED":
-                self.track.append((time.monotonic(), ned_to_enu([msg.x, msg.y, msg.z])))
+                now = time.monotonic()
+                self.track.append((now, ned_to_enu([msg.x, msg.y, msg.z])))
+                self.speed.append((now, float(np.linalg.norm([msg.vx, msg.vy, msg.vz]))))
             elif kind == "STATUSTEXT":
                 self.texts.append((time.monotonic(), msg.get_srcComponent(), msg.text))
             elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
@@ -383,6 +386,7 @@ def fly(args: argparse.Namespace, seed: int, workdir: Path) -> dict:
     vehicle = rig.vehicle_report()
     t = np.array([tt for tt, _ in gs.track]) - t_goal
     track = np.array([p for _, p in gs.track])
+    speed = np.array([(tt - t_goal, v) for tt, v in gs.speed]).reshape(-1, 2)
     flown = track[(t >= 0) & (t <= t_arrive - t_goal)] if len(track) else track
     clearance = float(world.signed_distance(track).min()) - RADIUS_M \
         if len(world.boxes) and len(track) else math.inf
@@ -425,7 +429,8 @@ def fly(args: argparse.Namespace, seed: int, workdir: Path) -> dict:
     if args.plot:
         plot_path = args.plot if args.flights == 1 else \
             str(Path(args.plot).with_name(f"{Path(args.plot).stem}_{seed}.png"))
-        _plot(plot_path, world, t, track, listener.routes if listener else [], goal, summary)
+        _plot(plot_path, world, t, track, speed, listener.routes if listener else [], goal,
+              summary)
         summary["plot"] = plot_path
     return summary
 
@@ -537,8 +542,11 @@ def soak(args: argparse.Namespace, seconds: float, workdir: Path) -> dict:
     return out
 
 
-def _plot(path: str, world, t: np.ndarray, track: np.ndarray, routes: list, goal: np.ndarray,
-          summary: dict) -> None:
+def _plot(path: str, world, t: np.ndarray, track: np.ndarray, speed: np.ndarray, routes: list,
+          goal: np.ndarray, summary: dict) -> None:
+    """The flight: the map with the routes and the track; height and speed over time.
+    t (n,) s since the goal, track (n, 3) ENU m; speed (k, 2): (s since the goal, m/s),
+    the flight controller's velocity estimate (positions differenced at 20 Hz spiked)."""
     try:
         import matplotlib
         matplotlib.use("Agg")
@@ -566,8 +574,8 @@ def _plot(path: str, world, t: np.ndarray, track: np.ndarray, routes: list, goal
     ax_map.legend(loc="upper right", fontsize=8)
     if len(track):
         ax_z.plot(t, track[:, 2], label="z up [m]")
-        speed = np.linalg.norm(np.diff(track, axis=0), axis=1) / np.maximum(np.diff(t), 1e-3)
-        ax_z.plot(t[1:], speed, label="speed [m/s]", alpha=0.7)
+    if len(speed):
+        ax_z.plot(speed[:, 0], speed[:, 1], label="speed [m/s]", alpha=0.7)
     ax_z.axvline(0.0, color="k", ls=":", lw=0.8)
     ax_z.set(xlabel="time since the goal [s]", title=(
         f"flight {summary['flight_time_s'] or float('nan'):.1f} s, tracking error mean "

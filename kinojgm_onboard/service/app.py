@@ -50,9 +50,9 @@ from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.rotation import euler_zyx_from_quat, thrust_to_attitude
 from kinojgm_onboard.service.fc_link import FcLink, FcLinkHandlers, FcState
 from kinojgm_onboard.service.notify import Notifier
+from kinojgm_onboard.service.realtime import make_realtime
 from kinojgm_onboard.service.supervisor import Control, Inputs, Phase, Supervisor
 from kinojgm_onboard.service.telemetry_task import publish_telemetry
-from kinojgm_onboard.service.realtime import make_realtime
 from kinojgm_onboard.service.zenoh_inputs import ZenohInputs
 from kinojgm_onboard.telemetry.publisher import ZenohBus, open_bus
 

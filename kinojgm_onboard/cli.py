@@ -181,8 +181,9 @@ def _write_private(path: Path, text: str) -> None:
 
 def _zenoh_command(args: argparse.Namespace) -> int:
     """A goal or LAND on kinojgm/<vehicle>/cmd/* with an operator's credentials."""
-    from kinojgm_onboard.telemetry.payloads import encode_goal
-    from kinojgm_onboard.telemetry.zenoh_session import key, open_session, read_credentials
+    from kinojgm_onboard.telemetry.payloads import JSON_ENCODING, SCHEMA, encode_goal
+    from kinojgm_onboard.telemetry.zenoh_session import (encoding, key, open_session,
+                                                         read_credentials)
     creds = None
     if args.credentials:
         try:
@@ -193,10 +194,13 @@ def _zenoh_command(args: argparse.Namespace) -> int:
     session = open_session(connect=[args.connect], credentials=creds)
     try:
         time.sleep(args.wait)                       # the session reaches the service
+        json_put = encoding(JSON_ENCODING)
         if args.command == "goal":
-            session.put(key(args.vehicle, "cmd", "goal"), encode_goal([args.x, args.y, args.z]))
+            session.put(key(args.vehicle, "cmd", "goal"), encode_goal([args.x, args.y, args.z]),
+                        encoding=json_put)
         else:
-            session.put(key(args.vehicle, "cmd", "land"), b"{}")
+            session.put(key(args.vehicle, "cmd", "land"), f'{{"schema": {SCHEMA}}}'.encode(),
+                        encoding=json_put)
         time.sleep(0.2)
     finally:
         session.close()
@@ -232,9 +236,20 @@ def _configure_logging(level: str, environ) -> logging.Handler:
     return handler
 
 
+def _version() -> str:
+    """The installed distribution's version (pyproject.toml), or "unknown" when the package
+    runs from a tree that was never installed."""
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version("kinojgm-onboard")
+    except PackageNotFoundError:
+        return "unknown"
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     parser = argparse.ArgumentParser(prog="kinojgm-onboard", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="run the service")
     run.add_argument("--config", required=True)

@@ -147,15 +147,18 @@ class RealtimeSitl:
             self._udp[name] = proto
             self.local_addresses[name] = transport.get_extra_info("sockname")[:2]
         if self.config.link.zenoh:
-            from kinojgm_onboard.telemetry.zenoh_session import (key, open_session,
+            from kinojgm_onboard.telemetry.payloads import JSON_ENCODING, POINTS_ENCODING
+            from kinojgm_onboard.telemetry.zenoh_session import (encoding, key, open_session,
                                                                  read_credentials)
             link = self.config.link
             creds = read_credentials(link.zenoh_auth_file) if link.zenoh_auth_file else None
             self._zenoh = open_session(link.zenoh_listen, link.zenoh_connect,
                                        link.zenoh_multicast, credentials=creds)
             name = self.config.vehicle_name
-            self._pub_points = self._zenoh.declare_publisher(key(name, "sensing", "points"))
-            self._pub_force = self._zenoh.declare_publisher(key(name, "estimation", "force"))
+            self._pub_points = self._zenoh.declare_publisher(
+                key(name, "sensing", "points"), encoding=encoding(POINTS_ENCODING))
+            self._pub_force = self._zenoh.declare_publisher(
+                key(name, "estimation", "force"), encoding=encoding(JSON_ENCODING))
         self._t0 = time.monotonic()
         self._task = asyncio.create_task(self._run(), name="sitl-loop")
 

@@ -58,3 +58,17 @@ def test_a_huge_cloud_is_decimated_and_nan_points_and_bad_attitudes_dropped():
     for q in ([2.0, 0, 0, 0], [0.0, 0, 0, 0]):
         with pytest.raises(PayloadError, match="unit quaternion"):
             decode_points(encode_points(PointCloud(0.0, np.zeros(3), np.array(q), pts[:10])))
+
+
+def test_json_payloads_carry_their_schema_and_a_newer_schema_is_refused_not_guessed():
+    from kinojgm_onboard.telemetry.payloads import SCHEMA, decode_goal, encode_goal
+    assert json.loads(encode_goal([1.0, 2.0, 3.0]))["schema"] == SCHEMA
+    est = ForceEstimate(2.0, np.array([0.0, 2.0, 0.0]), "sitl")
+    assert json.loads(encode_force(est))["schema"] == SCHEMA
+    # a hand-written goal without a schema is schema 1
+    assert decode_goal(b'{"p_W_m": [1, 2, 3]}') == pytest.approx([1.0, 2.0, 3.0])
+    assert decode_goal(b'{"schema": 1.0, "p_W_m": [1, 2, 3]}') == pytest.approx([1, 2, 3])
+    for schema in (SCHEMA + 1, 0, "1", True, 1.5, None):
+        data = json.dumps({"schema": schema, "p_W_m": [1, 2, 3]}).encode()
+        with pytest.raises(PayloadError, match="schema"):
+            decode_goal(data)

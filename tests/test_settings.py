@@ -94,3 +94,11 @@ def test_check_config_cli_exit_codes(tmp_path, sitl_config):
                           str(_write(tmp_path, "vehicle:\n  mass_kg: x\n"))],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "vehicle.mass_kg" in bad.stderr
+
+
+def test_the_cli_says_its_version():
+    import tomllib
+    res = subprocess.run([sys.executable, "-m", "kinojgm_onboard.cli", "--version"],
+                         capture_output=True, text=True, timeout=60)
+    want = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
+    assert res.returncode == 0 and res.stdout.strip() == f"kinojgm-onboard {want}"

@@ -66,3 +66,27 @@ def test_a_peer_without_credentials_cannot_command_and_a_viewer_only_reads(tmp_p
         for s in peers.values():
             s.close()
         bus.close()
+
+
+def test_telemetry_says_its_encoding_and_schema_on_the_wire():
+    """A subscriber that knows nothing of this project can tell what it receives: each
+    telemetry put is application/json and carries "schema"."""
+    import json
+
+    from kinojgm_onboard.telemetry.payloads import JSON_ENCODING, SCHEMA
+    ep = _endpoint()
+    bus = ZenohBus("uav1", ZenohSettings(listen=(ep,)))
+    peer = open_session(connect=[ep])
+    got = []
+    sub = peer.declare_subscriber(
+        "kinojgm/uav1/telemetry/**",
+        lambda s: got.append((str(s.encoding), bytes(s.payload.to_bytes()))))
+    try:
+        assert _wait(lambda: (bus.publish("health", {"ok": True}), bool(got))[1], 10.0)
+        encoding, payload = got[0]
+        assert encoding == JSON_ENCODING
+        assert json.loads(payload) == {"schema": SCHEMA, "ok": True}
+    finally:
+        sub.undeclare()
+        peer.close()
+        bus.close()

@@ -21,6 +21,11 @@ e_f is the aerodynamic disturbance as a specific force (m/s^2, the paper's units
 Goals (``kinojgm/<vehicle>/cmd/goal``), UTF-8 JSON: ``{"p_W_m": [18.0, 0.0, 1.0]}``
 (ENU metres; ``"frame"`` may say "ENU"). Landing (``kinojgm/<vehicle>/cmd/land``): any
 payload. Telemetry streams are JSON objects (see telemetry/publisher.py and README.md).
+
+Every put says what it carries in its zenoh Encoding: ``application/json`` for the JSON
+payloads, ``POINTS_ENCODING`` for clouds. Every JSON object we write has ``"schema":
+SCHEMA``; a reader takes an object without one (a hand-written goal) as schema 1, and
+refuses a newer one rather than guess at its fields.
 """
 
 from __future__ import annotations
@@ -35,6 +40,9 @@ import numpy as np
 POINTS_MAGIC = b"KJPC"
 POINTS_VERSION = 1
 _POINTS_HEADER = struct.Struct("<4sHHd3f4fI")
+SCHEMA = 1                     # the JSON payloads' layout version ("schema" field)
+JSON_ENCODING = "application/json"
+POINTS_ENCODING = "application/x-kinojgm-points;v=1"   # the KJPC layout above
 MAX_JSON_BYTES = 4096          # a goal or a force estimate is well under 200 bytes
 DEFAULT_MAX_POINTS = 4096      # a cloud with more points is decimated to about this many
 _JSON_ERRORS = (ValueError, KeyError, TypeError, AttributeError, OverflowError,
@@ -96,14 +104,21 @@ def decode_points(data: bytes, max_points: int = DEFAULT_MAX_POINTS) -> PointClo
 
 
 def encode_force(est: ForceEstimate) -> bytes:
-    return json.dumps({"t_s": est.t_s, "e_f_W_mps2": [float(v) for v in est.e_f_W_mps2],
+    return json.dumps({"schema": SCHEMA, "t_s": est.t_s,
+                       "e_f_W_mps2": [float(v) for v in est.e_f_W_mps2],
                        "frame": "ENU", "source": est.source}).encode()
 
 
 def _json(data: bytes, what: str):
     if len(data) > MAX_JSON_BYTES:
         raise PayloadError(f"{what} of {len(data)} bytes is longer than {MAX_JSON_BYTES}")
-    return json.loads(data)
+    obj = json.loads(data)
+    schema = obj.get("schema", 1) if isinstance(obj, dict) else 1
+    if isinstance(schema, bool) or not isinstance(schema, (int, float)) or \
+            not 1 <= schema <= SCHEMA or schema != int(schema):
+        raise PayloadError(f"{what} has schema {schema!r}; this service reads schema "
+                           f"1..{SCHEMA}")
+    return obj
 
 
 def decode_force(data: bytes) -> ForceEstimate:
@@ -138,4 +153,5 @@ def decode_goal(data: bytes) -> np.ndarray:
 
 
 def encode_goal(p_W_m) -> bytes:
-    return json.dumps({"p_W_m": [float(v) for v in p_W_m], "frame": "ENU"}).encode()
+    return json.dumps({"schema": SCHEMA, "p_W_m": [float(v) for v in p_W_m],
+                       "frame": "ENU"}).encode()

@@ -1,7 +1,8 @@
 """Zenoh telemetry out, and the service's zenoh inputs in (points, force, goals).
 
 Every stream is ``kinojgm/<vehicle>/telemetry/<stream>``, a UTF-8 JSON object (README.md
-lists each stream's fields). Publishing never raises into the service: a failed put is
+lists each stream's fields) with ``"schema": payloads.SCHEMA``, put with the zenoh
+Encoding ``application/json``. Publishing never raises into the service: a failed put is
 counted. Without zenoh (not installed, no network, disabled) the service flies on.
 """
 
@@ -14,7 +15,8 @@ from typing import Callable, Optional
 import numpy as np
 
 from kinojgm_onboard.config import ZenohSettings
-from kinojgm_onboard.telemetry.zenoh_session import key
+from kinojgm_onboard.telemetry.payloads import JSON_ENCODING, SCHEMA
+from kinojgm_onboard.telemetry.zenoh_session import encoding, key
 
 log = logging.getLogger("kinojgm.telemetry")
 
@@ -67,8 +69,8 @@ class ZenohBus:
             pub = self._pubs.get(stream)
             if pub is None:
                 pub = self._pubs[stream] = self.session.declare_publisher(
-                    key(self.vehicle, "telemetry", stream))
-            pub.put(json.dumps(_plain(obj)).encode())
+                    key(self.vehicle, "telemetry", stream), encoding=encoding(JSON_ENCODING))
+            pub.put(json.dumps({"schema": SCHEMA, **_plain(obj)}).encode())
             self.published += 1
         except Exception as exc:   # zenoh errors must not reach the control loop
             self.put_errors += 1

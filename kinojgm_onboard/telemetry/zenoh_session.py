@@ -98,3 +98,8 @@ def access_rules(vehicle: str, users: Sequence[str], command_users: Sequence[str
 def key(vehicle: str, area: str, stream: str) -> str:
     """The project's key layout: kinojgm/<vehicle>/<area>/<stream>."""
     return f"kinojgm/{vehicle}/{area}/{stream}"
+
+
+def encoding(name: str) -> zenoh.Encoding:
+    """The zenoh Encoding for a MIME-style name (payloads.JSON_ENCODING, POINTS_ENCODING)."""
+    return zenoh.Encoding(name)

@@ -236,6 +236,51 @@ def _configure_logging(level: str, environ) -> logging.Handler:
     return handler
 
 
+def _echo(args: argparse.Namespace) -> int:
+    """Print kinojgm/<vehicle>/telemetry/<stream> samples, one JSON line each, prefixed by
+    the stream's name where the key expression matches several."""
+    import queue
+
+    from kinojgm_onboard.telemetry.zenoh_session import key, open_session, read_credentials
+    creds = None
+    if args.credentials:
+        try:
+            creds = read_credentials(args.credentials)
+        except ValueError as exc:
+            print(f"kinojgm-onboard: {exc}", file=sys.stderr)
+            return 2
+    samples: queue.Queue = queue.Queue(maxsize=1000)
+    prefix = key(args.vehicle, "telemetry", "")
+
+    def on_sample(sample) -> None:
+        try:
+            samples.put_nowait((str(sample.key_expr), bytes(sample.payload.to_bytes())))
+        except queue.Full:                     # a slow terminal: drop, never block zenoh
+            pass
+
+    session = open_session(connect=[args.connect], credentials=creds)
+    sub = session.declare_subscriber(key(args.vehicle, "telemetry", args.stream), on_sample)
+    shown = 0
+    try:
+        while not args.count or shown < args.count:
+            try:
+                name, payload = samples.get(timeout=args.timeout or None)
+            except queue.Empty:
+                print(f"kinojgm-onboard: nothing on {args.stream} for {args.timeout} s",
+                      file=sys.stderr)
+                return 1
+            text = payload.decode("utf-8", "replace")
+            print(text if "*" not in args.stream else f"{name[len(prefix):]} {text}",
+                  flush=True)
+            shown += 1
+    except KeyboardInterrupt:
+        pass
+    finally:
+        sub.undeclare()
+        session.close()
+    return 0
+
+
 def _version() -> str:
     """The installed distribution's version (pyproject.toml), or "unknown" when the package
     runs from a tree that was never installed."""
@@ -265,11 +310,20 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     users.add_argument("file")
     users.add_argument("--force", action="store_true", help="replace existing files")
     for name, helptext in (("goal", "send a goal (ENU metres) over zenoh"),
-                           ("land", "send LAND over zenoh")):
+                           ("land", "send LAND over zenoh"),
+                           ("echo", "print a telemetry stream (state, mpc, health, ...) as "
+                                    "JSON lines")):
         cmd = sub.add_parser(name, help=helptext)
         if name == "goal":
             for axis in ("x", "y", "z"):
                 cmd.add_argument(axis, type=float)
+        if name == "echo":
+            cmd.add_argument("stream", help="a telemetry stream (README, 'Zenoh keys'), e.g. "
+                                            "state, route/global; ** for all")
+            cmd.add_argument("--count", type=int, default=0,
+                             help="stop after this many samples (0: until Ctrl-C)")
+            cmd.add_argument("--timeout", type=float, default=0.0,
+                             help="give up after this many seconds without one (0: never)")
         cmd.add_argument("--connect", default="tcp/127.0.0.1:7448",
                          help="the service's zenoh endpoint")
         cmd.add_argument("--credentials", help="a user:password file (zenoh-users FILE.operator)")
@@ -294,6 +348,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return _zenoh_users(args.file, args.force)
     if args.command in ("goal", "land"):
         return _zenoh_command(args)
+    if args.command == "echo":
+        return _echo(args)
     try:
         config, config_dir = _load(getattr(args, "config", None) or getattr(args, "file", None))
     except ConfigError as exc:

@@ -90,3 +90,43 @@ def test_telemetry_says_its_encoding_and_schema_on_the_wire():
         sub.undeclare()
         peer.close()
         bus.close()
+
+
+def test_echo_prints_a_telemetry_stream_as_json_lines_for_a_viewer():
+    """`kinojgm-onboard echo health` with a viewer's credentials, against an authenticated
+    bus: it prints what the service publishes, one JSON object a line, then stops."""
+    import json
+    import subprocess
+    import sys
+    import threading
+
+    from kinojgm_onboard import cli
+    ep = _endpoint()
+    import tempfile
+    from pathlib import Path
+    with tempfile.TemporaryDirectory() as tmp:
+        users = Path(tmp) / "users"
+        assert cli.main(["zenoh-users", str(users)]) == 0
+        bus = ZenohBus("uav1", ZenohSettings(listen=(ep,)), users_file=str(users))
+        stop = threading.Event()
+
+        def publish() -> None:
+            n = 0
+            while not stop.is_set():
+                bus.publish("health", {"n": n})
+                n += 1
+                time.sleep(0.05)
+        pub = threading.Thread(target=publish, daemon=True)
+        pub.start()
+        try:
+            res = subprocess.run([sys.executable, "-m", "kinojgm_onboard.cli", "echo", "health",
+                                  "--connect", ep, "--credentials", f"{users}.viewer",
+                                  "--count", "2", "--timeout", "30"],
+                                 capture_output=True, text=True, timeout=60)
+        finally:
+            stop.set()
+            pub.join(2)
+            bus.close()
+    assert res.returncode == 0, res.stderr[-1000:]
+    lines = [json.loads(line) for line in res.stdout.splitlines()]
+    assert len(lines) == 2 and all(obj["schema"] == 1 and "n" in obj for obj in lines)

@@ -94,6 +94,13 @@ class KinoJSSSettings:
                                      "pyramid)", lo=1, hi=4)
     around_m: float = setting(0.45, "checkOccupiedAround: a jump stops where an obstacle is "
                                     "this close beyond the clearance", lo=0.0, hi=5.0)
+    disturbance: Literal["cost_only", "paper"] = setting(
+        "cost_only", "how E_fcor enters JSSMotion (Alg. 3): paper, as written: the motions "
+                     "are thrust inputs u in the pyramid, the route's acceleration is "
+                     "u + E_fcor (line 3), checkFea and the edge cost take u, so the wind "
+                     "shapes the route; cost_only: the pyramid is the route's own "
+                     "acceleration and E_f enters only the edge cost (README, Table II "
+                     "has both)")
     edge_cost: Literal["thrust", "kinematic"] = setting(
         "thrust", "the edge cost: the thrust's energy to rest at the goal, (|a|^2 + |E_f|^2) "
                   "per second (every second against the wind costs), or the route's own "

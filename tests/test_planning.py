@@ -104,6 +104,32 @@ def test_kino_jss_does_not_drift_with_a_crosswind():
     assert routes[0].duration_s == pytest.approx(routes[1].duration_s, rel=0.02)
 
 
+def test_with_the_disturbance_in_the_motions_the_wind_shapes_the_route_within_the_thrust():
+    """planning.kino_jss.disturbance: paper, Alg. 3 line 3 as written: the motions are
+    thrust inputs u and the route flies a = u + E_fcor. A wind from the south and one
+    from the north then give different routes through the same forest (cost_only gives
+    the same one, above), and checkFea holds the thrust's part |a - E_f| per axis within
+    max_acc all along, not the route's a."""
+    world = random_forest(149, np.random.default_rng(2), start_W_m=(-18, 0, 1),
+                          goal_W_m=(18, 0, 1))
+    vmap = VoxelMap.from_boxes(world.boxes, ORIGIN, SIZE, 0.1)
+    start, goal = np.array([-18.0, 0.0, 1.0]), np.array([18.0, 0.0, 1.0])
+    routes = {}
+    for wind in (0.5, -0.5):
+        e_f = np.array([0.0, wind, 0.0])
+        jss = KinoJSS(SETTINGS, KinoJSSSettings(force_noise_mps2=0.0, disturbance="paper"),
+                      RADIUS, np.random.default_rng(0))
+        result = jss.plan(vmap, SearchProblem(start, np.zeros(3), goal, e_f),
+                          time.perf_counter)
+        assert result.status is SearchStatus.REACHED
+        _, p, _, a = result.route.sample(0.01)
+        assert np.all(np.abs(a - e_f) <= SETTINGS.max_acc_mps2 + 1e-6)
+        routes[wind] = p
+    north, south = routes[0.5], routes[-0.5]
+    n = min(len(north), len(south))
+    assert np.max(np.linalg.norm(north[:n] - south[:n], axis=1)) > 0.1
+
+
 @pytest.mark.parametrize("goal_z", [1.0, 2.5])
 def test_kino_jss_glides_to_the_goals_height_from_a_slightly_sinking_start(goal_z):
     """A replan starts from the vehicle's state, which never holds its height exactly.

@@ -1,13 +1,14 @@
 """`python -m kinojgm_onboard.bench <name>`: routes (Table I), mpc (GP-MPC), flights (Table II),
 vehicles (Table II on vehicles the service is not told), gp (the GP learned in flight),
-fuzz (the parsers of outside input)."""
+fuzz (the parsers of outside input), disturbance (E_f in Kino-JSS's search, both ways)."""
 
 import sys
 
-from kinojgm_onboard.bench import flights, fuzz, gp_online, mpc, routes, vehicles
+from kinojgm_onboard.bench import disturbance, flights, fuzz, gp_online, mpc, routes, vehicles
 
 BENCHES = {"routes": routes.main, "mpc": mpc.main, "flights": flights.main,
-           "vehicles": vehicles.main, "gp": gp_online.main, "fuzz": fuzz.main}
+           "vehicles": vehicles.main, "gp": gp_online.main, "fuzz": fuzz.main,
+           "disturbance": disturbance.main}
 
 
 def main() -> int:

@@ -167,6 +167,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                    help="known: the planner has the forest from the start; sensed: it maps "
                         "the forest from the SITL's depth frames as it flies, as the "
                         "service does")
+    p.add_argument("--methods", nargs="*", default=list(METHODS), choices=list(METHODS),
+                   help="only these methods (default: all three)")
     p.add_argument("--json")
     p.add_argument("--plot")
     p.add_argument("--no-search-latency", action="store_true",
@@ -185,9 +187,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     cases = [(int(args.seed * 1000 + i), np.array([-18.0, rng.uniform(-12, 12), 1.0]),
               np.array([18.0, rng.uniform(-12, 12), 1.0])) for i in range(n)]
     records = []
-    with tqdm(total=n * len(METHODS) * len(DISTURBANCES), desc="flights", unit="flight") as bar:
+    methods = list(dict.fromkeys(args.methods))
+    with tqdm(total=n * len(methods) * len(DISTURBANCES), desc="flights", unit="flight") as bar:
         for dist in DISTURBANCES:
-            for method in METHODS:
+            for method in methods:
                 for seed, start, goal in cases:
                     records.append(flight(method, dist, args.obstacles, seed, start, goal, gp,
                                           args.limit, args.margin, planning,
@@ -201,7 +204,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         # a method that fails the hard cases
         common = {seed for seed, _, _ in cases
                   if all(r["success"] for r in here if r["seed"] == seed)}
-        for method in METHODS:
+        for method in methods:
             rec = [r for r in here if r["method"] == method]
             ok = [r for r in rec if r["success"]]
             errs = [r["mean_error_m"] for r in rec if r["mean_error_m"] is not None]

@@ -15,7 +15,9 @@ module sets it up. The choices the paper leaves open:
   shifted by the disturbance. (Shifting the route's accelerations instead, a = m + E_f with |m|
   bounded, was measured first: under a 2 m/s^2 crosswind no motion could accelerate
   along the route without drifting downwind, and routes took ~50 % longer than
-  Kino-RS's.) Inside the pyramid, a second at half magnitude with the three
+  Kino-RS's. It is kept as ``disturbance: paper``, Alg. 3 line 3 as written, checkFea and
+  the edge cost on u: `bench disturbance` finds no route in 20 of 20 forests at
+  2 m/s^2 and routes 3 s longer at 1 m/s^2; README, "E_f in the search".) Inside the pyramid, a second at half magnitude with the three
   horizontal tilts only gives the search gentler accelerations: on 20 Table I cases per
   density, the paper's single pyramid gave control costs 7-10 % above Kino-RS's, the full
   nested pyramid (nine more motions) costs below Kino-RS's at about twice the search
@@ -141,6 +143,7 @@ class KinoJSS:
             fea_amax=settings.max_acc_mps2, around_m=jss.around_m,
             around_lookahead=jss.around_lookahead_steps, lambda_heu=jss.lambda_heu,
             thrust_cost=jss.edge_cost == "thrust",
+            force_in_motions=jss.disturbance == "paper",
             jump_steps=jss.jump_max_steps, inner_jump_steps=jss.inner_jump_steps,
             pyramid_layers=jss.pyramid_layers,
             axis_to_goal=jss.pyramid_axis == "goal", cuboid_in_heading=not world,

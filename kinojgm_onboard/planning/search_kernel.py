@@ -30,8 +30,8 @@ C_NODES, C_ACC, C_NB, C_HEAP, C_EXP, C_INS, C_JUMP, C_SEQ, C_BEST, C_GOALNODE = 
 (P_VMAX, P_AMAX, P_TAU, P_INIT_TAU, P_WTIME, P_LAMBDA, P_KEYRES, P_STEP, P_SHOT_R,
  P_GOAL_TOL, P_CLEAR, P_AROUND, P_JSS_AMAX, P_JUMP_STEPS, P_LAYERS, P_MAX_EXP,
  P_FEA_AMAX, P_AXIS_GOAL, P_WHEU, P_LOOKAHEAD, P_COST_EF, P_INNER_STEPS,
- P_CUBOID_HEADING, P_SPEED, P_LEVEL) = range(25)
-N_PRM = 25
+ P_CUBOID_HEADING, P_SPEED, P_LEVEL, P_EF_IN_MOTIONS) = range(26)
+N_PRM = 26
 
 TIE_BREAKER = 1.0 + 1e-4
 MAX_SUCC = 160  # successors of one expansion at most (125 inputs; 9 layers + 2 + 26 jumps)
@@ -180,9 +180,13 @@ def shot(esdf, mp, prm, p0, v0, goal, e_f, t_star, coef_out):
             coef_out[2, d] = 0.5 * (6.0 / T ** 2 * dp - 2.0 / T * dv)
             coef_out[1, d] = v0[d]
             coef_out[0, d] = p0[d]
-            # the acceleration is linear in t: over the limit at an end, over it somewhere
-            if abs(2 * coef_out[2, d]) > prm[P_FEA_AMAX] + 1e-9 or \
-                    abs(2 * coef_out[2, d] + 6 * coef_out[3, d] * T) > prm[P_FEA_AMAX] + 1e-9:
+            # the acceleration is linear in t: over the limit at an end, over it somewhere;
+            # with the disturbance in the motions (Alg. 3 as written) the limit is on the
+            # thrust's part, a - E_f
+            e = e_f[d] * prm[P_EF_IN_MOTIONS]
+            if abs(2 * coef_out[2, d] - e) > prm[P_FEA_AMAX] + 1e-9 or \
+                    abs(2 * coef_out[2, d] + 6 * coef_out[3, d] * T - e) > \
+                    prm[P_FEA_AMAX] + 1e-9:
                 ok = False
         if not ok:
             continue
@@ -449,6 +453,11 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
     tau = prm[P_TAU]
     vmax = prm[P_VMAX]
     efc = e_f + noise                                           # Alg. 3 line 1
+    # disturbance: paper, Alg. 3 line 3 as written: the pyramid, coasting and braking are
+    # thrust inputs u and the route's acceleration is u + E_fcor (keep = 0). cost_only:
+    # they are the route's own acceleration, u = a - E_fcor (keep = 1)
+    in_motions = prm[P_EF_IN_MOTIONS] > 0.5
+    keep = 0.0 if in_motions else 1.0
     # Alg. 3 lines 2-5: the pyramid around the heading, plus coasting and braking
     speed = math.sqrt(v0[0] ** 2 + v0[1] ** 2 + v0[2] ** 2)
     by_velocity = prm[P_AXIS_GOAL] < 0.5
@@ -474,18 +483,17 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
             my = F[0, 1] + tilts[t, 0] * F[1, 1] + tilts[t, 1] * F[2, 1]
             mz = F[0, 2] + tilts[t, 0] * F[1, 2] + tilts[t, 1] * F[2, 2]
             inf = max(abs(mx), abs(my), abs(mz))
-            # the pyramid is the route's acceleration; the thrust adds it less E_fcor
-            motions[nm, 0] = mag * mx / inf - efc[0]
-            motions[nm, 1] = mag * my / inf - efc[1]
-            motions[nm, 2] = mag * mz / inf - efc[2]
+            motions[nm, 0] = mag * mx / inf - keep * efc[0]
+            motions[nm, 1] = mag * my / inf - keep * efc[1]
+            motions[nm, 2] = mag * mz / inf - keep * efc[2]
             nm += 1
     inner_end = nm
-    motions[nm, :] = -efc                                       # coast: kinematic a = 0
+    motions[nm, :] = -keep * efc                    # coast: a = 0 (paper: u = 0, a = E)
     nm += 1
     if speed > 0.3:
         vinf = max(abs(v0[0]), abs(v0[1]), abs(v0[2]))
         for d in range(3):
-            motions[nm, d] = -v0[d] / vinf * amax_j - efc[d]     # brake
+            motions[nm, d] = -v0[d] / vinf * amax_j - keep * efc[d]     # brake
         nm += 1
     # Alg. 3 lines 6-13: the forced neighbours as motions (posToMotion + checkFea)
     bounded = prm[P_SPEED] != np.inf
@@ -496,7 +504,8 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
             a = 2.0 * (NBP[q, d] - p0[d] - v0[d] * tau) / (tau * tau)
             motions[nm, d] = a - efc[d]
             v1[d] = v0[d] + a * tau
-            if abs(a) > amax_j + 1e-9 or abs(v1[d]) > vmax + 1e-9:
+            # checkFea (Alg. 3 line 10) on what bounds the search: the route's a, or u
+            if abs(a - (1.0 - keep) * efc[d]) > amax_j + 1e-9 or abs(v1[d]) > vmax + 1e-9:
                 ok = False
         if ok and not (bounded and speed_scale(prm, v0, v1) < 1.0):
             nm += 1
@@ -542,7 +551,7 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
             cnt[C_JUMP] += 1
             feasible = True
             for d in range(3):                                  # checkFea
-                if abs(a[d]) > prm[P_FEA_AMAX] + 1e-9:
+                if abs(a[d] - (1.0 - keep) * efc[d]) > prm[P_FEA_AMAX] + 1e-9:
                     feasible = False
             if not feasible or clearance(esdf, mp, p1[0], p1[1], p1[2]) == -np.inf:
                 break
@@ -563,7 +572,12 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
             # the goal). The sum, (|a|^2 + |E|^2) tau, is this edge's share of the route's
             # thrust energy; the thrust term alone priced downwind speed as free, and the
             # search drifted downwind. P_COST_EF = 0: the route's |a|^2, as Kino-RS's.
-            cost += (a[0] ** 2 + a[1] ** 2 + a[2] ** 2 + ef_cost + prm[P_WTIME]) * tau
+            # disturbance: paper: the thrust input's |u|^2 = |a - E_fcor|^2, as written
+            if in_motions:
+                cost += ((a[0] - efc[0]) ** 2 + (a[1] - efc[1]) ** 2 + (a[2] - efc[2]) ** 2 +
+                         prm[P_WTIME]) * tau
+            else:
+                cost += (a[0] ** 2 + a[1] ** 2 + a[2] ** 2 + ef_cost + prm[P_WTIME]) * tau
             pieces[step, :] = a
             around = occupied_around(esdf, mp, prm, p, v)
             dgoal = math.sqrt((p[0] - goal[0]) ** 2 + (p[1] - goal[1]) ** 2 +

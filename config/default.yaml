@@ -74,6 +74,8 @@ planning:
     pyramid_layers: 2
     # checkOccupiedAround: a jump stops where an obstacle is this close beyond the clearance [0.0 .. 5.0]
     around_m: 0.45
+    # how E_fcor enters JSSMotion (Alg. 3): paper, as written: the motions are thrust inputs u in the pyramid, the route's acceleration is u + E_fcor (line 3), checkFea and the edge cost take u, so the wind shapes the route; cost_only: the pyramid is the route's own acceleration and E_f enters only the edge cost (README, Table II has both)
+    disturbance: cost_only
     # the edge cost: the thrust's energy to rest at the goal, (|a|^2 + |E_f|^2) per second (every second against the wind costs), or the route's own |a|^2, as Kino-RS's
     edge_cost: thrust
     # Kino-JSS's own heuristic weight (null: search.lambda_heu, Fast-Planner's 5): less greedy, for faster routes [0.0 .. 100.0]

@@ -66,6 +66,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--plot", help="PNG: the first map's routes with E_f = 0 and each wind")
     args = p.parse_args(argv)
     settings = SearchSettings()
+    # load (or compile) the search kernels first, or the first search's budget pays for it
+    empty = VoxelMap.empty(ORIGIN, SIZE, 0.1)
+    for mode in MODES:
+        plan(empty, mode, np.array([-2.0, 0.0, 1.0]), np.array([2.0, 0.0, 1.0]),
+             np.array([0.0, 1.0, 0.0]), settings)
     records = []
     drawn = {}
     with tqdm(total=args.maps * len(WINDS) * len(MODES), desc="searches",

@@ -179,19 +179,27 @@ def _write_private(path: Path, text: str) -> None:
     os.chmod(path, 0o600)
 
 
-def _zenoh_command(args: argparse.Namespace) -> int:
-    """A goal or LAND on kinojgm/<vehicle>/cmd/* with an operator's credentials."""
-    from kinojgm_onboard.telemetry.payloads import JSON_ENCODING, SCHEMA, encode_goal
-    from kinojgm_onboard.telemetry.zenoh_session import (encoding, key, open_session,
-                                                         read_credentials)
+def _client_session(args: argparse.Namespace):
+    """A zenoh client session to --connect with the --credentials file's user, or None
+    (said on stderr) when that file cannot be read."""
+    from kinojgm_onboard.telemetry.zenoh_session import open_session, read_credentials
     creds = None
     if args.credentials:
         try:
             creds = read_credentials(args.credentials)
         except ValueError as exc:
             print(f"kinojgm-onboard: {exc}", file=sys.stderr)
-            return 2
-    session = open_session(connect=[args.connect], credentials=creds)
+            return None
+    return open_session(connect=[args.connect], credentials=creds)
+
+
+def _zenoh_command(args: argparse.Namespace) -> int:
+    """A goal or LAND on kinojgm/<vehicle>/cmd/* with an operator's credentials."""
+    from kinojgm_onboard.telemetry.payloads import JSON_ENCODING, SCHEMA, encode_goal
+    from kinojgm_onboard.telemetry.zenoh_session import encoding, key
+    session = _client_session(args)
+    if session is None:
+        return 2
     try:
         time.sleep(args.wait)                       # the session reaches the service
         json_put = encoding(JSON_ENCODING)
@@ -241,14 +249,7 @@ def _echo(args: argparse.Namespace) -> int:
     the stream's name where the key expression matches several."""
     import queue
 
-    from kinojgm_onboard.telemetry.zenoh_session import key, open_session, read_credentials
-    creds = None
-    if args.credentials:
-        try:
-            creds = read_credentials(args.credentials)
-        except ValueError as exc:
-            print(f"kinojgm-onboard: {exc}", file=sys.stderr)
-            return 2
+    from kinojgm_onboard.telemetry.zenoh_session import key
     samples: queue.Queue = queue.Queue(maxsize=1000)
     prefix = key(args.vehicle, "telemetry", "")
 
@@ -258,7 +259,9 @@ def _echo(args: argparse.Namespace) -> int:
         except queue.Full:                     # a slow terminal: drop, never block zenoh
             pass
 
-    session = open_session(connect=[args.connect], credentials=creds)
+    session = _client_session(args)
+    if session is None:
+        return 2
     sub = session.declare_subscriber(key(args.vehicle, "telemetry", args.stream), on_sample)
     shown = 0
     try:

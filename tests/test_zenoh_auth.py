@@ -130,3 +130,39 @@ def test_echo_prints_a_telemetry_stream_as_json_lines_for_a_viewer():
     assert res.returncode == 0, res.stderr[-1000:]
     lines = [json.loads(line) for line in res.stdout.splitlines()]
     assert len(lines) == 2 and all(obj["schema"] == 1 and "n" in obj for obj in lines)
+
+
+def test_the_goal_and_land_commands_reach_the_service_with_an_operators_credentials(tmp_path):
+    """`kinojgm-onboard goal X Y Z` and `land` as an operator would send them: they arrive
+    on the service's bus as the documented payloads, named application/json; a
+    credentials file that cannot be read exits 2 and sends nothing."""
+    import subprocess
+    import sys
+
+    from kinojgm_onboard import cli
+    from kinojgm_onboard.telemetry.payloads import decode_goal
+    ep = _endpoint()
+    users = tmp_path / "users"
+    assert cli.main(["zenoh-users", str(users)]) == 0
+    bus = ZenohBus("uav1", ZenohSettings(listen=(ep,)), users_file=str(users))
+    got: list = []
+    bus.subscribe("cmd", "goal", lambda data: got.append(("goal", data)))
+    bus.subscribe("cmd", "land", lambda data: got.append(("land", data)))
+    try:
+        def send(*words: str) -> subprocess.CompletedProcess:
+            return subprocess.run([sys.executable, "-m", "kinojgm_onboard.cli", *words,
+                                   "--connect", ep, "--credentials", f"{users}.operator"],
+                                  capture_output=True, text=True, timeout=60)
+        assert send("goal", "3", "-4", "1.5").returncode == 0
+        assert send("land").returncode == 0
+        assert _wait(lambda: len(got) == 2, 10.0), got
+        bad = tmp_path / "nobody"
+        bad.write_text("no colon here\n")
+        res = subprocess.run([sys.executable, "-m", "kinojgm_onboard.cli", "land",
+                              "--connect", ep, "--credentials", str(bad)],
+                             capture_output=True, text=True, timeout=60)
+    finally:
+        bus.close()
+    assert [kind for kind, _ in got] == ["goal", "land"]
+    assert decode_goal(got[0][1]).tolist() == [3.0, -4.0, 1.5]
+    assert res.returncode == 2 and "kinojgm-onboard:" in res.stderr

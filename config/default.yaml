@@ -133,8 +133,8 @@ mpc:
   rate_time_constant_s: [0.08, 0.08, 0.25]
   # learn rate_time_constant_s in flight from the body rates' response to the commands (estimation/rate_response.py); rate_time_constant_s is the start
   estimate_rate_time_constant: true
-  # bounds on the commanded body rates roll, pitch, yaw (FLU) [0.05 .. 50.0]
-  max_rate_radps: [3.0, 3.0, 1.5]
+  # bounds on the commanded body rates roll, pitch, yaw (FLU). At 3 rad/s, on an airframe hovering at 0.65 thrust or with a slow rate loop, the roll and pitch commands flipped between the bounds tick by tick and the vehicle sank to the ground (README, the mismatch matrix) [0.05 .. 50.0]
+  max_rate_radps: [2.0, 2.0, 1.5]
   # bound on the predicted tilt (soft, with the corridor's slack) [1.0 .. 89.0]
   max_tilt_deg: 35.0
   # bound on the normalised collective thrust commanded [0.1 .. 1.0]

@@ -186,8 +186,11 @@ class MPCSettings:
         True, "learn rate_time_constant_s in flight from the body rates' response to the "
               "commands (estimation/rate_response.py); rate_time_constant_s is the start")
     max_rate_radps: tuple[float, float, float] = setting(
-        (3.0, 3.0, 1.5), "bounds on the commanded body rates roll, pitch, yaw (FLU)", lo=0.05,
-        hi=50.0)
+        (2.0, 2.0, 1.5), "bounds on the commanded body rates roll, pitch, yaw (FLU). At 3 "
+                         "rad/s, on an airframe hovering at 0.65 thrust or with a slow rate "
+                         "loop, the roll and pitch commands flipped between the bounds tick "
+                         "by tick and the vehicle sank to the ground (README, the mismatch "
+                         "matrix)", lo=0.05, hi=50.0)
     max_tilt_deg: float = setting(35.0, "bound on the predicted tilt (soft, with the "
                                         "corridor's slack)", lo=1.0, hi=89.0)
     max_thrust: float = setting(0.9, "bound on the normalised collective thrust commanded",

@@ -140,7 +140,6 @@ class Autonomy:
         self._yaw_W: Optional[float] = None           # the reference's last heading
         self._budget_failures = 0                     # consecutive start searches out of budget
         self.state = AutonomyState()
-        self.look = self.state.look                   # stop, look, back off (its own module)
         self._t_last_tick: Optional[float] = None     # the last control() tick's time
         self._prepared_for: Optional[tuple] = None    # (t_s, inputs key, x_pred) of prepare()
         # planning time is bounded by a clock; the core takes it as an argument
@@ -152,6 +151,11 @@ class Autonomy:
         self._corridor_lock = threading.Lock()   # the cache: planning and control threads
         self.plan_retry_s = 0.5   # after a failed plan, hold and try again this much later
         self.commit_s = 0.3       # replans start this far along the committed route
+
+    @property
+    def look(self) -> LookBeforeGoing:
+        """Stop, look, back off before unobserved space (its state lives in self.state)."""
+        return self.state.look
 
     def observe_imu(self, t_s: float, f_B_mps2: np.ndarray, q_WB: np.ndarray,
                     thrust_cmd: float, e_f_W_mps2: np.ndarray) -> None:

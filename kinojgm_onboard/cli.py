@@ -331,8 +331,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                          help="the service's zenoh endpoint")
         cmd.add_argument("--credentials", help="a user:password file (zenoh-users FILE.operator)")
         cmd.add_argument("--vehicle", default="uav1")
-        cmd.add_argument("--wait", type=float, default=1.0,
-                         help="seconds to let the session connect first")
+        if name != "echo":
+            cmd.add_argument("--wait", type=float, default=1.0,
+                             help="seconds to let the session connect first")
     build = sub.add_parser("build-solver", help="compile and cache the MPC and the search")
     build.add_argument("--config")
     train = sub.add_parser("train-gp", help="fit the GP residual on SITL training flights")

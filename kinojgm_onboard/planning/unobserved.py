@@ -129,7 +129,7 @@ class LookBeforeGoing:
     def back_off_ended_without_route(self, t_s: float) -> bool:
         """A search from the vehicle found nothing: whether a back-off still holds its
         point (then the old route and its stop are dropped, and the hold point flies)."""
-        if self.hold_until_s > t_s:
+        if self.backing_off(t_s):
             self.stop_route = None
             return True
         return False

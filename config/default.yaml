@@ -339,3 +339,20 @@ mission:
 realtime:
   # SCHED_FIFO priority of the event-loop and control threads (odometry in, tick, setpoint out), so a busy core cannot delay a tick; 0 leaves them normal threads. Needs RLIMIT_RTPRIO at least this (the unit's LimitRTPRIO=) or CAP_SYS_NICE; without, a warning and normal threads. The other threads stay normal [0 .. 98]
   fifo_priority: 10
+
+# the flight recorder
+recording:
+  # write an MCAP recording of every run
+  enabled: true
+  # where (relative: to this file's directory); empty: systemd's StateDirectory/recordings, else ./recordings
+  dir: ''
+  # start a new file past this size [1.0 .. 1000000.0]
+  max_file_mb: 200.0
+  # delete the oldest recordings past this total [1.0 .. 10000000.0]
+  max_total_mb: 2000.0
+  # record the depth clouds (replay of a flight on a sensed map needs them; they are most of the bytes)
+  depth_frames: true
+  # serve the recording's channels live over Foxglove's WebSocket protocol on this port (0: off; `run --foxglove` sets 8765) [0 .. 65535]
+  foxglove_port: 0
+  # address the live view listens on (loopback: reach it over an SSH tunnel)
+  foxglove_host: 127.0.0.1

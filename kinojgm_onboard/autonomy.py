@@ -80,6 +80,7 @@ class PlanRequest:
     goal: np.ndarray
     base: Optional[KinoRoute]
     blocked: bool = False             # the base route runs into an obstacle
+    seq: int = -1                     # its plan_request's entry in the journal (recording/)
 
 
 @dataclass
@@ -98,6 +99,7 @@ class AutonomyState:
     look: LookBeforeGoing = field(default_factory=LookBeforeGoing)
     replan_reason: str = ""
     mpc: Optional[MPCOutput] = None
+    reference: Optional[np.ndarray] = None        # (13,) the last tick's reference at its t
     events: deque = field(default_factory=lambda: deque(maxlen=64))   # (t_s, text)
 
 
@@ -147,6 +149,8 @@ class Autonomy:
         # id(route) -> (route, its polyhedra); the route is kept so an id is never reused
         self._corridor_cache: dict[int, tuple[KinoRoute, list]] = {}
         self._next_plan_s = -np.inf
+        # the core's inputs in the order of effect (recording/journal.py), or None
+        self.journal: Optional[Callable[..., int]] = None
         self._lock = threading.Lock()   # route swaps: the search may run on another thread
         self._corridor_lock = threading.Lock()   # the cache: planning and control threads
         self.plan_retry_s = 0.5   # after a failed plan, hold and try again this much later
@@ -157,11 +161,35 @@ class Autonomy:
         """Stop, look, back off before unobserved space (its state lives in self.state)."""
         return self.state.look
 
+    def attach_journal(self, journal: Callable[..., int]) -> None:
+        """From now on, hand every input to journal(call, **args) where it takes effect,
+        the searches' results among them (after warm_up: its probe is not an input)."""
+        from kinojgm_onboard.recording.journal import RecordingPlanner
+        self.journal = journal
+        self.planner = RecordingPlanner(self.planner, journal)
+        if self.recovery is not None:
+            self.recovery = RecordingPlanner(self.recovery, journal)
+
+    def _note(self, call: str, **args) -> int:
+        return self.journal(call, **args) if self.journal is not None else -1
+
     def observe_imu(self, t_s: float, f_B_mps2: np.ndarray, q_WB: np.ndarray,
                     thrust_cmd: float, e_f_W_mps2: np.ndarray) -> None:
         """An IMU sample while flying (control/in_flight.py): f_B (3,) FLU specific force,
-        q_WB (4,), the thrust being commanded, e_f (3,) ENU."""
+        q_WB (4,), the thrust being commanded, e_f (3,) ENU. On the control thread."""
+        self._note("imu", t_s=t_s, f_B_mps2=f_B_mps2, q_WB=q_WB, thrust_cmd=thrust_cmd,
+                   e_f_W_mps2=e_f_W_mps2)
         self.learned.observe_imu(t_s, f_B_mps2, q_WB, thrust_cmd, e_f_W_mps2)
+
+    def gp_snapshot(self, t_s: float, rng: np.random.Generator):
+        """The online GP's training data now (control thread; rng only splits it)."""
+        self._note("gp_snapshot", t_s=t_s)
+        return self.online_gp.snapshot(t_s, rng)
+
+    def gp_offer(self, candidate: GPResidual, snapshot) -> bool:
+        """A refit of the online GP (control thread): True when it is swapped in."""
+        self._note("gp_offer", candidate=candidate)
+        return self.online_gp.offer(candidate, snapshot)
 
     def _new_learners(self) -> None:
         """What the core learns in flight, from nothing: the hover thrust and rate lag
@@ -190,6 +218,7 @@ class Autonomy:
 
     def set_goal(self, goal_W_m: np.ndarray) -> None:
         with self._lock:
+            self._note("set_goal", goal_W_m=np.asarray(goal_W_m, float))
             self.goal = np.asarray(goal_W_m, float)
             self.look.new_goal()
             self.hold_W_m, self._hold_where_stopping = None, False
@@ -199,14 +228,18 @@ class Autonomy:
     def add_depth_frame(self, camera: DepthCamera, p_W_m: np.ndarray, q_WB: np.ndarray,
                         points_W_m: np.ndarray) -> None:
         """Fuse one depth frame, its returns (K, 3) seen from the pose (p_W_m (3,), q_WB
-        (4,)): the obstacles into the map, what the camera saw into the observed space."""
+        (4,)): the obstacles into the map, what the camera saw into the observed space.
+        On a sensor thread, beside the tick: journaled once fused, with where it began."""
+        began = self.journal.position() if self.journal is not None else -1
         self.vmap.add_points(points_W_m)
         if self.observed is not None:
             self.observed.observe(camera, p_W_m, q_WB, points_W_m)
+        self._note("depth_frame", p_W_m=p_W_m, q_WB=q_WB, points_W_m=points_W_m, began=began)
 
     def hold(self, p_W_m: Optional[np.ndarray]) -> None:
         """Drop the goal and its route; hold the point p (3,), or wherever the vehicle is."""
         with self._lock:
+            self._note("hold", p_W_m=None if p_W_m is None else np.asarray(p_W_m, float))
             self.goal = None
             self.hold_W_m = None if p_W_m is None else np.asarray(p_W_m, float).copy()
             self._hold_where_stopping = False
@@ -221,10 +254,17 @@ class Autonomy:
 
         Cheap; the search itself is :meth:`solve`, which may run on another thread."""
         x = np.asarray(x, float)
-        st = self.state
         with self._lock:
+            seq = self._note("plan_request", t_s=t_s, x=x, e_f=np.asarray(e_f, float))
             self._take_over(t_s)
-            route, nxt = st.route, st.next_route
+            route, nxt = self.state.route, self.state.next_route
+        req = self._plan_request(t_s, x, e_f, route, nxt)
+        return None if req is None else dataclasses.replace(req, seq=seq)
+
+    def _plan_request(self, t_s: float, x: np.ndarray, e_f: np.ndarray,
+                      route: Optional[KinoRoute], nxt: Optional[KinoRoute]
+                      ) -> Optional[PlanRequest]:
+        st = self.state
         if self.goal is None or not np.all(np.isfinite(x)) or t_s < self._next_plan_s:
             return None
         goal = self.goal
@@ -371,6 +411,7 @@ class Autonomy:
 
     def solve(self, req: PlanRequest) -> Optional[KinoRoute]:
         """Run the search for a request: a route starting at req.t_s, or None."""
+        self._note("solve", request=req.seq)
         problem = SearchProblem(req.p.copy(), req.v.copy(), req.goal, np.array(req.e_f, float),
                                 start_a=np.zeros(3) if req.a is None else req.a.copy(),
                                 t0_s=req.t_s)
@@ -419,6 +460,7 @@ class Autonomy:
     def accept(self, t_s: float, req: PlanRequest, route: Optional[KinoRoute]) -> None:
         """Install a search's result (requests for an old goal or route are dropped)."""
         with self._lock:
+            self._note("accept", t_s=t_s, request=req.seq, found=route is not None)
             self._accept(t_s, req, route)
             self._prune_corridors()
 
@@ -609,23 +651,24 @@ class Autonomy:
         reference and corridor at t_s and the QP linearised at the state the last solution
         predicts for t_s, so that control() at t_s only solves the QP. False when there
         is nothing to predict from (no successful tick before)."""
-        last, t_last = self.state.mpc, self._t_last_tick
-        dt = self.mpc.s.dt_s
-        if last is None or last.status is not MPCStatus.OK or t_last is None:
-            return False
-        k = int(round((t_s - t_last) / dt))
-        if not 1 <= k <= self.mpc.N:
-            return False
-        x_pred = last.predicted_x[k]
         e_f = np.asarray(e_f, float)
         with self._lock:
+            self._note("prepare", t_s=t_s, e_f=e_f)
+            last, t_last = self.state.mpc, self._t_last_tick
+            dt = self.mpc.s.dt_s
+            if last is None or last.status is not MPCStatus.OK or t_last is None:
+                return False
+            k = int(round((t_s - t_last) / dt))
+            if not 1 <= k <= self.mpc.N:
+                return False
+            x_pred = last.predicted_x[k]
             route, nxt = self._routes_at(t_s)           # the take-over control() will do
             key = self._inputs_key(route, nxt)
         ref = self.reference(t_s, x_pred, e_f, route, nxt)
         corridor = self._corridor(t_s, route, nxt) if route is not None else None
         if self.mpc.prepare(ref, e_f, corridor, x_pred):
             return False
-        self._prepared_for = (t_s, key, x_pred.copy())
+        self._prepared_for = (t_s, key, x_pred.copy(), ref[0].copy())
         return True
 
     def _inputs_key(self, route: Optional[KinoRoute], nxt: Optional[KinoRoute]) -> tuple:
@@ -649,6 +692,7 @@ class Autonomy:
         if self.online_gp is not None and self.online_gp.swap_into(self.mpc):
             self._prepared_for = None    # a prepared QP was built on the old GP
         with self._lock:
+            self._note("control", t_s=t_s, x=x, e_f=e_f, state_age_s=state_age_s)
             self._take_over(t_s)
             if self._hold_where_stopping and self.state.route is None:
                 self.hold_W_m, self._hold_where_stopping = x[0:3].copy(), False
@@ -663,10 +707,12 @@ class Autonomy:
                 np.linalg.norm(x[0:3] - prepared[2][0:3]) <= PREPARED_MAX_MISS_M and \
                 np.linalg.norm(x[3:6] - prepared[2][3:6]) <= PREPARED_MAX_MISS_MPS:
             out = self.mpc.feedback(x, state_age_s)
+            self.state.reference = prepared[3]
         else:
             ref = self.reference(t_s, x, e_f, route, nxt)
             corridor = self._corridor(t_s, route, nxt) if route is not None else None
             out = self.mpc.step(x, ref, e_f, corridor, state_age_s)
+            self.state.reference = ref[0]
         self.state.mpc = out
         self._t_last_tick = t_s
         self.learned.after_tick(t_s, x[10:13], out)     # the lag the MPC predicts

@@ -1,6 +1,8 @@
 """`kinojgm-onboard`: the service's command line.
 
-    kinojgm-onboard run --config FILE        fly (systemd runs this)
+    kinojgm-onboard run --config FILE        fly (systemd runs this); --foxglove: live 3-D view
+    kinojgm-onboard replay FILE.mcap...      re-run the core on a recording; where it diverges
+    kinojgm-onboard plot FILE.mcap... [-o]   a PNG of a recorded flight
     kinojgm-onboard check-config FILE        validate a config and what it names (exit 2)
     kinojgm-onboard keygen FILE              write a MAVLink signing key (mode 0600)
     kinojgm-onboard zenoh-users FILE         write zenoh users (and FILE.<user> credentials)
@@ -9,13 +11,15 @@
     kinojgm-onboard build-solver [--config]  compile and cache the MPC (and the search)
     kinojgm-onboard train-gp --out FILE      fit the GP residual on SITL training flights
 
-Exit codes: 0 done, 1 runtime failure, 2 bad configuration or arguments.
+Exit codes: 0 done, 1 runtime failure (replay: the setpoints diverged), 2 bad
+configuration or arguments.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import dataclasses
 import faulthandler
 import gc
 import json
@@ -284,6 +288,54 @@ def _echo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _replay(args: argparse.Namespace) -> int:
+    from kinojgm_onboard.recording.journal import ReplayError
+    from kinojgm_onboard.recording.replay import replay
+    from kinojgm_onboard.settings import mapping_from_assignments
+
+    def progress(i: int, n: int) -> None:
+        sys.stderr.write(f"\rreplay [{'#' * int(40 * i / max(n, 1)):<40}] {i}/{n} entries")
+        sys.stderr.flush()
+    try:
+        report = replay(args.files, args.search_again, mapping_from_assignments(args.set),
+                        progress)
+    except (ReplayError, ConfigError, ValueError, OSError) as exc:
+        print(f"\nkinojgm-onboard: replay: {exc}", file=sys.stderr)
+        return 2
+    sys.stderr.write("\n")
+    out = report.summary()
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=1) + "\n")
+    print(f"{report.identical} of {report.ticks} setpoints bit-for-bit the recorded ones; "
+          f"largest differences: thrust {report.max_thrust_diff:.3g}, rates "
+          f"{report.max_rate_diff_radps:.3g} rad/s, attitude {report.max_attitude_diff:.3g}")
+    if report.first is not None:
+        f = report.first
+        print(f"first divergence: tick {f.tick} at t {f.t_s:.3f} s: {f.what}")
+    if report.raced_ticks:
+        print(f"{len(report.raced_ticks)} ticks ran beside a depth frame being fused (the live "
+              f"tick may have seen part of it); first divergence at one of them: "
+              f"{report.first is not None and report.first.tick in report.raced_ticks}")
+    for m in report.search_mismatches:
+        print(f"search {m[1]} of {m[0]}: {m[2]}")
+    return 0 if report.bit_for_bit else 1
+
+
+def _plot(args: argparse.Namespace) -> int:
+    try:
+        from kinojgm_onboard.recording.plot import plot_flight
+        out = args.out or str(Path(args.files[0]).with_suffix(".png"))
+        print(plot_flight(args.files, out))
+    except ImportError as exc:
+        print(f"kinojgm-onboard: plot needs matplotlib (pip install '.[plot]'): {exc}",
+              file=sys.stderr)
+        return 2
+    except (ValueError, OSError) as exc:
+        print(f"kinojgm-onboard: plot: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
 def _version() -> str:
     """The installed distribution's version (pyproject.toml), or "unknown" when the package
     runs from a tree that was never installed."""
@@ -303,6 +355,20 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     run.add_argument("--config", required=True)
     run.add_argument("--log-level", default="INFO")
     run.add_argument("--stats-json", help="write loop timings and counters here on exit")
+    run.add_argument("--foxglove", nargs="?", type=int, const=8765, default=None,
+                     metavar="PORT", help="serve the recording live to Foxglove (ws, "
+                                          "recording.foxglove_host; default port 8765)")
+    replay = sub.add_parser("replay", help="re-run the clock-free core on a recording and "
+                                           "compare its setpoints with the recorded ones")
+    replay.add_argument("files", nargs="+", help="the run's .mcap files, oldest first")
+    replay.add_argument("--search-again", action="store_true",
+                        help="run the route searches too (default: take the recorded routes)")
+    replay.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="change a setting of the recorded config (e.g. mpc.horizon=25)")
+    replay.add_argument("--json", help="write the report here")
+    plot = sub.add_parser("plot", help="a PNG of a recorded flight")
+    plot.add_argument("files", nargs="+", help="the run's .mcap files, oldest first")
+    plot.add_argument("-o", "--out", help="the PNG (default: next to the first file)")
     check = sub.add_parser("check-config", help="validate a config file and exit")
     check.add_argument("file")
     sub.add_parser("default-config", help="print every setting with its default and its doc")
@@ -354,6 +420,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return _zenoh_command(args)
     if args.command == "echo":
         return _echo(args)
+    if args.command == "replay":
+        return _replay(args)
+    if args.command == "plot":
+        return _plot(args)
     try:
         config, config_dir = _load(getattr(args, "config", None) or getattr(args, "file", None))
     except ConfigError as exc:
@@ -375,6 +445,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     # the control thread should get the GIL back within a fraction of a tick, not after
     # Python's default 5 ms
     sys.setswitchinterval(SWITCH_INTERVAL_S)
+    if args.foxglove is not None:
+        config = dataclasses.replace(config, recording=dataclasses.replace(
+            config.recording, enabled=True, foxglove_port=args.foxglove))
     return asyncio.run(_run(config, config_dir, args.stats_json))
 
 

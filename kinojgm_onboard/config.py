@@ -489,6 +489,26 @@ class RealtimeSettings:
 
 
 @dataclass(frozen=True)
+class RecordingSettings:
+    """The flight recorder (recording/recorder.py): MCAP files to open in Foxglove and to
+    replay with `kinojgm-onboard replay`."""
+
+    enabled: bool = setting(True, "write an MCAP recording of every run")
+    dir: str = setting("", "where (relative: to this file's directory); empty: systemd's "
+                           "StateDirectory/recordings, else ./recordings")
+    max_file_mb: float = setting(200.0, "start a new file past this size", lo=1.0, hi=1e6)
+    max_total_mb: float = setting(2000.0, "delete the oldest recordings past this total",
+                                  lo=1.0, hi=1e7)
+    depth_frames: bool = setting(True, "record the depth clouds (replay of a flight on a "
+                                       "sensed map needs them; they are most of the bytes)")
+    foxglove_port: int = setting(0, "serve the recording's channels live over Foxglove's "
+                                    "WebSocket protocol on this port (0: off; `run "
+                                    "--foxglove` sets 8765)", lo=0, hi=65535)
+    foxglove_host: str = setting("127.0.0.1", "address the live view listens on (loopback: "
+                                              "reach it over an SSH tunnel)")
+
+
+@dataclass(frozen=True)
 class ServiceConfig:
     """Root of config/default.yaml."""
 
@@ -504,6 +524,7 @@ class ServiceConfig:
     failsafe: FailsafeSettings = setting(FailsafeSettings(), "failsafe escalation")
     mission: MissionSettings = setting(MissionSettings(), "goals, take-off, arrival")
     realtime: RealtimeSettings = setting(RealtimeSettings(), "scheduling of the control path")
+    recording: RecordingSettings = setting(RecordingSettings(), "the flight recorder")
 
 
 def load_service_config(path: str | Path) -> ServiceConfig:

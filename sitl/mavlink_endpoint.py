@@ -388,8 +388,7 @@ class MavlinkAutopilot:
     def _on_timesync(self, link: _Link, msg, t_s: float) -> None:
         if msg.tc1 == 0:
             now_ns = int(t_s * 1e9)
-            link.send(link.encoder.timesync_encode(now_ns, msg.ts1, msg.get_srcSystem(),
-                                                   msg.get_srcComponent()))
+            link.send(link.encoder.timesync_encode(now_ns, msg.ts1))
 
     # ----------------------------------------------------------------- output
     def poll(self, t_s: float) -> dict[str, list[bytes]]:

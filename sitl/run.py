@@ -199,6 +199,7 @@ class Loopback:
         self.world_file = workdir / f"world_{seed}.npz"
         self.stats_file = workdir / f"service_{seed}.json"
         self.config_file = workdir / f"service_{seed}.yaml"
+        self.recordings_dir = workdir / f"recordings_{seed}"     # the service's MCAP files
         self.sitl: Optional[subprocess.Popen] = None
         self.service: Optional[subprocess.Popen] = None
         self.sitl_lines: list[str] = []
@@ -259,7 +260,8 @@ class Loopback:
             "mpc": {"model": self.model, "solver_build": "startup"},
             "mission": {"gp_model_file": str((ROOT / "config" / "gp_sitl.npz").resolve())},
             "mapping": {"prior_file": str(self.world_file) if self.prior_map else None},
-            "planning": {"search": {"margin_m": 0.2}}}
+            "planning": {"search": {"margin_m": 0.2}},
+            "recording": {"dir": str(self.recordings_dir)}}
         if self.secure:
             settings["link"]["signing_key_file"] = str(self.key_file)
             settings["zenoh"]["users_file"] = str(self.users_file)

@@ -88,6 +88,22 @@ class SysStatusEvent:
 
 
 @dataclass(frozen=True)
+class TimesyncEvent:
+    """A TIMESYNC from the flight controller: a request (tc1 0) or a reply to ours (ns)."""
+
+    tc1_ns: int
+    ts1_ns: int
+
+
+@dataclass(frozen=True)
+class SystemTimeEvent:
+    """SYSTEM_TIME: the FC's UTC (0: unknown) at its boot time (both in us)."""
+
+    time_unix_us: int
+    time_boot_us: int
+
+
+@dataclass(frozen=True)
 class GoalEvent:
     """A goal position p (3,) ENU from a ground station (SET_POSITION_TARGET_LOCAL_NED)."""
 
@@ -107,7 +123,8 @@ class GcsCommandEvent:
 
 
 Event = Union[OdometryEvent, ImuEvent, HeartbeatEvent, CommandAckEvent, StatusTextEvent,
-              LandedStateEvent, SysStatusEvent, GoalEvent, GcsCommandEvent]
+              LandedStateEvent, SysStatusEvent, TimesyncEvent, SystemTimeEvent, GoalEvent,
+              GcsCommandEvent]
 
 
 @dataclass
@@ -287,6 +304,10 @@ class MavlinkCodec:
             return LandedStateEvent(int(msg.landed_state))
         if kind == "SYS_STATUS":
             return SysStatusEvent(int(msg.battery_remaining), msg.voltage_battery * 1e-3)
+        if kind == "TIMESYNC":
+            return TimesyncEvent(int(msg.tc1), int(msg.ts1))
+        if kind == "SYSTEM_TIME":
+            return SystemTimeEvent(int(msg.time_unix_usec), int(msg.time_boot_ms) * 1000)
         return None
 
     def _ground_station(self, kind: str, msg) -> Event:
@@ -356,6 +377,10 @@ class MavlinkCodec:
 
     def command_ack(self, command: int, result: int, sysid: int, compid: int) -> bytes:
         return self._pack(self._enc.command_ack_encode(command, result, 255, 0, sysid, compid))
+
+    def timesync(self, tc1_ns: int, ts1_ns: int) -> bytes:
+        """TIMESYNC to the flight controller: a request (tc1 0) or a reply to its request."""
+        return self._pack(self._enc.timesync_encode(tc1_ns, ts1_ns))
 
     def status_text(self, severity: int, text: str) -> bytes:
         return self._pack(self._enc.statustext_encode(severity, text.encode()[:50]))

@@ -10,8 +10,10 @@ Tasks on the event loop:
              a setpoint older than SETPOINT_MAX_AGE_S is replaced by a level hover;
 - planner:   at PLAN_RATE_HZ, the local planner's triggers and the Kino-JSS search on the
              planning thread (the search is numba nogil: it runs beside the control tick);
-- telemetry: zenoh JSON streams at zenoh.telemetry_rate_hz; systemd WATCHDOG=1 from the
-             control loop.
+- telemetry: zenoh JSON streams at zenoh.telemetry_rate_hz (and into the recording);
+             systemd WATCHDOG=1 from the control loop.
+The flight recorder (recording/) writes MCAP on its own thread: the core's inputs in the
+order of effect, the raw MAVLink, setpoints, routes and corridors in 3-D, the log.
 Depth clouds and force estimates arrive on zenoh threads and go straight into the map
 and the force source (the map only gains obstacles while a search reads it; the local
 planner re-checks every route on the next cycle).
@@ -47,6 +49,8 @@ from kinojgm_onboard.link.codec import ImuEvent
 from kinojgm_onboard.link.transport import parse_url
 from kinojgm_onboard.mapping.observed_space import DepthCamera, ObservedSpace
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
+from kinojgm_onboard.recording.recorder import (FlightRecorder, RecorderLogHandler,
+                                                default_directory)
 from kinojgm_onboard.rotation import euler_zyx_from_quat, thrust_to_attitude
 from kinojgm_onboard.service.fc_link import FcLink, FcLinkHandlers, FcState
 from kinojgm_onboard.service.notify import Notifier
@@ -193,6 +197,11 @@ class OnboardService:
         m = config.mapping
         self.camera = DepthCamera(m.camera_fov_deg, m.camera_pixels, m.camera_range_m)
         self.bus: Optional[ZenohBus] = None
+        self.recorder: Optional[FlightRecorder] = None
+        self._log_handler: Optional[RecorderLogHandler] = None
+        # IMU samples for the core, fed on the control thread before each tick (so the
+        # in-flight model learns in one order with the ticks: a replay sees the same)
+        self._imu_pending: deque = deque(maxlen=256)
         self._tick_due = asyncio.Event()
         self._tasks: list[asyncio.Task] = []
         # the search must not starve the tick. The control thread runs at SCHED_FIFO
@@ -247,6 +256,7 @@ class OnboardService:
                                  observed=observed)
         await self._load_solver(loop)
         await loop.run_in_executor(self._control_pool, self._warm_up)
+        self._start_recorder()
         await self.link.open(self.dir)
         users = str(self._path(cfg.zenoh.users_file)) if cfg.zenoh.users_file else None
         self.bus = open_bus(cfg.vehicle_name, cfg.zenoh, users)
@@ -271,6 +281,46 @@ class OnboardService:
             log.info("routes keep below %.2f m/s (planning.search.max_speed_mps, and with "
                      "mapping.track_observed what stops within the camera's %.1f m)",
                      self.autonomy.max_speed_mps, cfg.mapping.camera_range_m)
+
+    def _start_recorder(self) -> None:
+        """The flight recorder, with what a replay needs to rebuild the core: the config
+        and the prior map. After the warm-up: its probe search and tick are not inputs."""
+        rc = self.cfg.recording
+        if not rc.enabled:
+            return
+        from kinojgm_onboard import __version__
+        from kinojgm_onboard.settings import render_yaml
+        attachments = {"config.yaml": render_yaml(self.cfg).encode()}
+        boxes = None
+        if self.cfg.mapping.prior_file:
+            prior = self._path(self.cfg.mapping.prior_file)
+            attachments["prior_map.npz"] = prior.read_bytes()
+            with np.load(prior) as data:
+                boxes = np.asarray(data["boxes"], float)
+        if self.cfg.mpc.model == "gp_mpc" and self.cfg.mission.gp_model_file:
+            attachments["gp_model.npz"] = self._path(self.cfg.mission.gp_model_file).read_bytes()
+        directory = default_directory(rc.dir, self.dir, self.environ)
+        rec = FlightRecorder(directory, self.clock, self.link.timesync, rc.max_file_mb,
+                             rc.max_total_mb,
+                             metadata={"version": __version__, "vehicle": self.cfg.vehicle_name,
+                                       "solver": self.stats.solver,
+                                       "solver_cache_dir": str(self._solver_cache.directory)
+                                       if self._solver_cache is not None else "",
+                                       "depth_frames": rc.depth_frames},
+                             attachments=attachments, prior_boxes=boxes,
+                             live_port=rc.foxglove_port, live_host=rc.foxglove_host,
+                             utc_minus_fc_boot_us=lambda: self.fc.utc_minus_fc_boot_us,
+                             depth_frames=rc.depth_frames)
+        try:
+            rec.start()
+        except (OSError, ImportError) as exc:   # a full disk must not stop a flight
+            log.error("no flight recording: %s", exc)
+            return
+        self.recorder = rec
+        self.link.tap = rec.tap
+        self.autonomy.attach_journal(rec.journal)
+        self._log_handler = RecorderLogHandler(rec)
+        logging.getLogger("kinojgm").addHandler(self._log_handler)
 
     def _task_done(self, task: asyncio.Task) -> None:
         """Supervision: a task that ends by itself is a failure; it is logged once and the
@@ -338,6 +388,8 @@ class OnboardService:
 
     def _solver_ready(self, mpc: GPMPC) -> None:
         self.stats.solver = "compiled"
+        if self.autonomy.journal is not None:
+            self.autonomy.journal("solver_compiled")
         log.info("MPC: compiled solver in use (%s, compiled in %.1f s)", mpc.compiled.path,
                  mpc.compiled.compile_s)
 
@@ -381,6 +433,9 @@ class OnboardService:
         self._plan_pool.shutdown(wait=False, cancel_futures=True)
         self._telemetry_pool.shutdown(wait=False, cancel_futures=True)
         self._gp_pool.shutdown(wait=False, cancel_futures=True)
+        if self.recorder is not None:
+            logging.getLogger("kinojgm").removeHandler(self._log_handler)
+            self.recorder.close()
         self.notifier.close()
 
     def cpu_percent(self) -> float:
@@ -399,8 +454,17 @@ class OnboardService:
                    link_foreign_datagrams=self.link.foreign_datagrams,
                    odometry_refused=self.link.odometry_refused,
                    odometry_refused_by=dict(self.link.gate.refused),
+                   recording=self._recording_report(),
                    events=list(self.events))
         return out
+
+    def _recording_report(self) -> Optional[dict]:
+        rec = self.recorder
+        if rec is None:
+            return None
+        return {"files": list(rec.stats.files), "messages": rec.stats.messages,
+                "dropped": rec.stats.dropped + rec.journal.dropped, "errors": rec.stats.errors,
+                "time_base": rec.stats.time_base, "live": rec.live_url}
 
     # ------------------------------------------------------------------ link
     def _on_odometry(self, now: float) -> None:
@@ -417,8 +481,8 @@ class OnboardService:
             self.control is not Control.NONE else 0.0
         self.forces.observer(now, self.observer.update(ev.t_fc_s, ev.f_B_mps2, fc.x[6:10],
                                                        thrust))
-        self.autonomy.observe_imu(ev.t_fc_s, ev.f_B_mps2, fc.x[6:10], thrust,
-                                  self.forces.current(now)[0])
+        self._imu_pending.append((ev.t_fc_s, ev.f_B_mps2, fc.x[6:10].copy(), thrust,
+                                  self.forces.current(now)[0]))
 
     def _request_failed(self, request: tuple) -> None:
         gave_up = self.supervisor.retry(self.clock(), request)
@@ -591,8 +655,16 @@ class OnboardService:
     def _timed_control(self, now: float, x: np.ndarray, e_f: np.ndarray,
                        age: float) -> Setpoint:
         t0 = time.thread_time()
+        auto = self.autonomy
         try:
-            return self.autonomy.control(now, x, e_f, age)
+            while self._imu_pending:
+                auto.observe_imu(*self._imu_pending.popleft())
+            sp = auto.control(now, x, e_f, age)
+            if auto.journal is not None:         # the output a replay compares with
+                auto.journal("output", t_s=sp.t_s, q_WB=sp.q_WB, thrust=sp.thrust,
+                             w_B_radps=sp.w_B_radps, mpc_status=sp.mpc_status,
+                             reference=auto.state.reference)
+            return sp
         finally:
             self.stats.tick_cpu_ms.append((time.thread_time() - t0) * 1e3)
 
@@ -668,6 +740,8 @@ class OnboardService:
         self.setpoint, self._setpoint_attitude = sp, attitude
         self.t_setpoint = self.clock()
         self._send_setpoint()
+        if self.recorder is not None:
+            self.recorder.setpoint(self.t_setpoint, sp, attitude, self.fc.x)
 
     def _send_setpoint(self) -> None:
         sp = self.setpoint
@@ -745,7 +819,8 @@ class OnboardService:
         if online is None:
             return
         loop = asyncio.get_running_loop()
-        rng = np.random.default_rng(0)
+        # one generator splits the data (the core's, replayed), one seeds the fits
+        split_rng, fit_rng = np.random.default_rng(0), np.random.default_rng(1)
         inducing = self.autonomy.mpc.gp_inducing
         while True:
             await asyncio.sleep(1.0)
@@ -754,15 +829,16 @@ class OnboardService:
                 continue
             # the buffer and the GP in use belong to the control thread (OnlineGP is not
             # thread-safe): the snapshot and the judgement run there, the fit on its own
-            snap = await loop.run_in_executor(self._control_pool, online.snapshot, now, rng)
+            snap = await loop.run_in_executor(self._control_pool, self.autonomy.gp_snapshot,
+                                              now, split_rng)
             try:
                 candidate = await loop.run_in_executor(self._gp_pool, fit_candidate, snap,
-                                                       inducing, online.gp, rng)
+                                                       inducing, online.gp, fit_rng)
             except (ValueError, np.linalg.LinAlgError) as exc:   # a refit may fail: keep flying
                 log.warning("GP refit failed: %s", exc)
                 continue
-            accepted = await loop.run_in_executor(self._control_pool, online.offer, candidate,
-                                                  snap)
+            accepted = await loop.run_in_executor(self._control_pool, self.autonomy.gp_offer,
+                                                  candidate, snap)
             h = online.history[-1]
             self._event(f"GP refit from {h['samples']} samples: held-out RMS "
                         f"{h['rms_in_use_mps2']:.3f} -> {h['rms_candidate_mps2']:.3f} m/s^2, "
@@ -776,7 +852,7 @@ class OnboardService:
         period = 1.0 / self.cfg.zenoh.telemetry_rate_hz
         while True:
             await asyncio.sleep(period)
-            if self.bus is None:
+            if self.bus is None and self.recorder is None:
                 continue
             try:
                 self._last_route = await loop.run_in_executor(

@@ -25,9 +25,11 @@ from kinojgm_onboard.estimation.odometry_gate import OdometryGate
 from kinojgm_onboard.link.codec import (CommandAckEvent, GcsCommandEvent, GoalEvent,
                                         HeartbeatEvent, ImuEvent, LandedStateEvent,
                                         MavlinkCodec, OdometryEvent, StatusTextEvent,
-                                        SysStatusEvent, load_signing_key)
+                                        SysStatusEvent, SystemTimeEvent, TimesyncEvent,
+                                        load_signing_key)
 from kinojgm_onboard.link.commands import CommandTracker
 from kinojgm_onboard.link.transport import open_transport
+from kinojgm_onboard.recording.timesync import TimeSync
 
 log = logging.getLogger("kinojgm")
 
@@ -48,6 +50,7 @@ class FcState:
     landed: bool = True
     battery: Optional[tuple[int, float]] = None     # (% remaining, volts)
     t_battery_s: float = -np.inf
+    utc_minus_fc_boot_us: Optional[int] = None      # from SYSTEM_TIME, where the FC knows UTC
 
 
 @dataclass(frozen=True)
@@ -78,6 +81,9 @@ class FcLink:
         self.link_up = asyncio.Event()
         self.odometry_refused = 0
         self._interval_results: dict = {}
+        self.timesync = TimeSync()               # the FC's boot clock (recordings' time base)
+        # the recorder's tap: ("in" | "out", t_s, raw bytes) for every datagram / chunk
+        self.tap: Optional[Callable[[str, float, bytes], None]] = None
 
     async def open(self, config_dir: Path) -> None:
         cfg = self.cfg
@@ -109,8 +115,10 @@ class FcLink:
     # ------------------------------------------------------------------ in
     def on_bytes(self, data: bytes) -> bool:
         """Handle received bytes; True when they carried the flight controller's messages."""
-        events = self.codec.feed(data) if self.transport.is_stream else self.codec.decode(data)
         now = self.clock()
+        if self.tap is not None:
+            self.tap("in", now, data)
+        events = self.codec.feed(data) if self.transport.is_stream else self.codec.decode(data)
         st = self.state
         from_fc = False
         for ev in events:
@@ -138,6 +146,13 @@ class FcLink:
                 self.tracker.on_ack(ev.command, ev.result)
             elif isinstance(ev, StatusTextEvent):
                 self.on.event(f"FC: {ev.text}")
+            elif isinstance(ev, TimesyncEvent):
+                reply = self.timesync.on_timesync(now, ev.tc1_ns, ev.ts1_ns)
+                if reply is not None:
+                    self.send(self.codec.timesync(reply.tc1_ns, reply.ts1_ns))
+            elif isinstance(ev, SystemTimeEvent):
+                if ev.time_unix_us > 0:
+                    st.utc_minus_fc_boot_us = ev.time_unix_us - ev.time_boot_us
             elif isinstance(ev, GoalEvent):
                 self.on.goal(ev.p_W_m, f"MAVLink {ev.sysid}/{ev.compid}")
             elif isinstance(ev, GcsCommandEvent):
@@ -154,6 +169,8 @@ class FcLink:
 
     # ----------------------------------------------------------------- out
     def send(self, data: bytes) -> None:
+        if self.tap is not None:
+            self.tap("out", self.clock(), data)
         self.transport.send(data)
 
     def say(self, text: str, severity: int = 6) -> None:
@@ -213,10 +230,16 @@ class FcLink:
         return result is not None and result.accepted
 
     async def heartbeat_loop(self) -> None:
+        """HEARTBEAT at 1 Hz, with a TIMESYNC request (5 Hz until the first reply)."""
+        n = 0
         while True:
-            self.send(self.codec.heartbeat())
-            self.resend_due()
-            await asyncio.sleep(1.0)
+            if n % 5 == 0:
+                self.send(self.codec.heartbeat())
+                self.resend_due()
+            if n % 5 == 0 or not self.timesync.synced:
+                self.send(self.codec.timesync(0, self.timesync.request(self.clock())))
+            n += 1
+            await asyncio.sleep(0.2)
 
     async def hand_over(self, timeout_s: float = 1.0) -> None:
         """Ask for HOLD while still streaming, so the vehicle is never without a controller."""

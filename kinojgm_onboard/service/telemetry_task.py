@@ -1,5 +1,6 @@
-"""The zenoh telemetry streams (README, "Zenoh keys"): one snapshot of the service per
-call, encoded on the telemetry thread so the event loop is not held up by it."""
+"""The telemetry streams (README, "Zenoh keys"): one snapshot of the service per call, to
+zenoh and into the flight recording, encoded on the telemetry thread so the event loop
+is not held up by it."""
 
 from __future__ import annotations
 
@@ -10,7 +11,8 @@ def publish_telemetry(svc, last_route):
     """Publish state, force, mpc, gp, routes, corridor, timing and health of ``svc`` (an
     OnboardService); the global route and corridor only when the route is new. Returns
     the route published last."""
-    bus, auto, now = svc.bus, svc.autonomy, svc.clock()
+    auto, now = svc.autonomy, svc.clock()
+    bus = _Fanout(svc.bus, svc.recorder, now)
     sup = svc.supervisor
     e_f, source = svc.forces.current(now)
     x = svc.fc.x
@@ -64,3 +66,16 @@ def publish_telemetry(svc, last_route):
                            "plan_status": auto.state.last_plan_status,
                            "solver": svc.stats.solver})
     return last_route
+
+
+class _Fanout:
+    """publish(stream, obj) to zenoh and to the recorder, where each is on."""
+
+    def __init__(self, bus, recorder, t_s: float) -> None:
+        self.bus, self.recorder, self.t_s = bus, recorder, t_s
+
+    def publish(self, stream: str, obj: dict) -> None:
+        if self.bus is not None:
+            self.bus.publish(stream, obj)
+        if self.recorder is not None:
+            self.recorder.telemetry(self.t_s, stream, obj)

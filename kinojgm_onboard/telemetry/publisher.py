@@ -21,7 +21,7 @@ from kinojgm_onboard.telemetry.zenoh_session import encoding, key
 log = logging.getLogger("kinojgm.telemetry")
 
 
-def _plain(value):
+def plain(value):
     """JSON-ready: arrays to (nested) lists of floats rounded to 1 mm / 1e-4."""
     if isinstance(value, np.ndarray):
         return np.round(value.astype(float), 4).tolist()
@@ -30,9 +30,9 @@ def _plain(value):
     if isinstance(value, np.integer):
         return int(value)
     if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
+        return {k: plain(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
+        return [plain(v) for v in value]
     return value
 
 
@@ -70,7 +70,7 @@ class ZenohBus:
             if pub is None:
                 pub = self._pubs[stream] = self.session.declare_publisher(
                     key(self.vehicle, "telemetry", stream), encoding=encoding(JSON_ENCODING))
-            pub.put(json.dumps({"schema": SCHEMA, **_plain(obj)}).encode())
+            pub.put(json.dumps({"schema": SCHEMA, **plain(obj)}).encode())
             self.published += 1
         except Exception as exc:   # zenoh errors must not reach the control loop
             self.put_errors += 1

@@ -427,6 +427,7 @@ def fly(args: argparse.Namespace, seed: int, workdir: Path) -> dict:
         "plans": stats.get("plans"),
         "telemetry_received": dict(listener.counts) if listener is not None else {},
         "service_events": [text for _, text in stats.get("events", [])][-30:],
+        "recording": (stats.get("recording") or {}).get("files"),
     }
     if args.plot:
         plot_path = args.plot if args.flights == 1 else \
@@ -434,6 +435,13 @@ def fly(args: argparse.Namespace, seed: int, workdir: Path) -> dict:
         _plot(plot_path, world, t, track, speed, listener.routes if listener else [], goal,
               summary)
         summary["plot"] = plot_path
+        if summary["recording"]:               # the service's own view, from its recording
+            timeline = str(Path(plot_path).with_name(f"{Path(plot_path).stem}_timeline.png"))
+            try:
+                from kinojgm_onboard.recording.plot import plot_flight
+                summary["plot_timeline"] = str(plot_flight(summary["recording"], timeline))
+            except (ImportError, ValueError) as exc:
+                print(f"(no timeline plot: {exc})")
     return summary
 
 
@@ -595,7 +603,7 @@ KEYS = ("success", "physics", "link", "map", "flight_time_s", "path_length_m",
         "max_tilt_deg", "ground_contacts", "collisions", "mean_error_m",
         "max_error_m", "min_clearance_m", "solve_ms_median", "solve_ms_p99", "plan_ms_median",
         "setpoint_jitter_p99_ms", "latency_p99_ms", "cpu_percent", "max_rss_mb",
-        "missed_deadlines", "plot")
+        "missed_deadlines", "plot", "plot_timeline", "recording")
 
 
 def _vector3(text: str) -> tuple[float, float, float]:

@@ -289,3 +289,17 @@ def test_a_landing_that_ends_in_hold_on_the_ground_is_landed_not_taken_over():
     d = sup.update(t + 5.0, inputs(fc_mode="hold"))              # landed, disarmed, HOLD
     assert sup.phase is Phase.IDLE and "landed and disarmed" in d.events
     assert not any("standing by" in e for e in d.events)
+
+
+def test_a_landing_holds_where_the_vehicle_is_not_where_it_took_off():
+    """Until the FC is in LAND the service holds a point: the take-off point, 36 m back
+    across the forest, was held in a loop-back flight's recording (found by its plot)."""
+    sup, t = flying_supervisor()
+    far = airborne()
+    far.x[0:3] = [30.0, 4.0, 1.2]
+    sup.update(t + 0.05, far)
+    sup.land(t + 0.1)
+    d = sup.update(t + 0.15, far)
+    assert sup.phase is Phase.LANDING and ("mode", "land") in d.requests
+    assert d.control is Control.HOLD_POINT
+    assert np.allclose(d.hold_W_m, far.x[0:3])

@@ -301,6 +301,10 @@ class Supervisor:
         d.control, d.hold_W_m = Control.HOLD_POINT, self.hold_W_m
         if inp.x is not None and abs(inp.x[2] - self.hold_W_m[2]) < TAKEOFF_TOLERANCE_M:
             self._enter(t_s, Phase.FLYING)
+            # the take-off point is no hold once the vehicle flies on: a landing asked for
+            # later holds where the vehicle then is (a stale one flew it back, unguarded by
+            # any route or corridor, until the FC switched to LAND)
+            self.hold_W_m = None
             self.goal_changed = True
             d.events.append("take-off done: flying to the goal")
 

@@ -155,6 +155,57 @@ def test_without_zenoh_the_service_flies_on_a_prior_map(tmp_path):
     stats = rig.stop()
     assert any("zenoh off" in line for line in rig.service_lines)
     assert stats["force_source"] == "observer"         # still hovering at the goal
+    check_recording(stats, tmp_path)
+
+
+def check_recording(stats: dict, tmp_path) -> None:
+    """The flight's MCAP recording: Foxglove's schemas on the expected channels, log times
+    on the FC's clock (TIMESYNC: they line up with the FC's own ODOMETRY stamps), a replay
+    of the core that gives bit-for-bit the setpoints sent, and a plot."""
+    import base64
+
+    from mcap.reader import make_reader
+
+    from kinojgm_onboard.recording.plot import plot_flight
+    from kinojgm_onboard.recording.recorder import iter_json, read_metadata
+    from kinojgm_onboard.recording.replay import replay
+
+    rec = stats["recording"]
+    assert rec["errors"] == 0 and rec["dropped"] == 0 and rec["time_base"] == "fc_boot"
+    files = rec["files"]
+    with open(files[0], "rb") as f:
+        summary = make_reader(f).get_summary()
+    schemas = {ch.topic: summary.schemas[ch.schema_id].name if ch.schema_id else None
+               for ch in summary.channels.values()}
+    counts = summary.statistics.channel_message_counts
+    assert {t: schemas[t] for t in ("/tf", "/pose", "/scene/routes", "/scene/corridor",
+                                    "/scene/map", "/log")} == {
+        "/tf": "foxglove.FrameTransform", "/pose": "foxglove.PoseInFrame",
+        "/scene/routes": "foxglove.SceneUpdate", "/scene/corridor": "foxglove.SceneUpdate",
+        "/scene/map": "foxglove.SceneUpdate", "/log": "foxglove.Log"}
+    for topic in ("/kinojgm/core", "/kinojgm/setpoint", "/mavlink/in", "/mavlink/out",
+                  "/kinojgm/telemetry/state", "/kinojgm/telemetry/route/committed"):
+        assert topic in schemas, topic
+    by_topic = {ch.topic: counts.get(cid, 0) for cid, ch in summary.channels.items()}
+    assert by_topic["/kinojgm/setpoint"] > 50 and by_topic["/tf"] == by_topic["/kinojgm/setpoint"]
+    assert read_metadata(files[0])["time_base"] == "fc_boot"
+    # each ODOMETRY frame's log time (when the service received it, on the FC's clock)
+    # is its own FC time stamp plus the link's delay: a few ms, never before it
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    lags = [t_ns * 1e-3 - msg.time_usec for _, t_ns, e in iter_json(files[0], ["/mavlink/in"])
+            for msg in parser.parse_buffer(base64.b64decode(e["b64"])) or []
+            if msg.get_type() == "ODOMETRY"]
+    assert len(lags) > 100
+    assert -5e3 < np.median(lags) < 20e3, np.percentile(lags, [0, 50, 100])   # us
+    report = replay(files)
+    assert report.bit_for_bit, report.summary()
+    assert report.ticks >= stats["ticks"] and report.searches >= 1   # (stats: a bit earlier)
+    # a change the core must feel: the replay says where the setpoints part
+    changed = replay(files, overrides={"mpc": {"max_rate_radps": [1.0, 1.0, 1.0]}})
+    assert not changed.bit_for_bit and changed.first is not None
+    png = plot_flight(files, tmp_path / "flight.png")
+    assert png.stat().st_size > 20_000
 
 
 def test_without_a_key_an_unsigned_goal_never_flies_the_vehicle(tmp_path):

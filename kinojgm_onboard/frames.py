@@ -46,3 +46,16 @@ def q_enu_flu_to_ned_frd(q_WB_enu_flu: np.ndarray) -> np.ndarray:
 def q_ned_frd_to_enu_flu(q_WB_ned_frd: np.ndarray) -> np.ndarray:
     """Attitude q_NED_FRD -> q_ENU_FLU (both fixed turns are their own inverses)."""
     return quat_normalize(quat_mul(quat_mul(_Q_NED_ENU, q_WB_ned_frd), _Q_FLU_FRD))
+
+
+EARTH_RADIUS_M = 6_378_137.0      # WGS84's equatorial radius
+
+
+def geodetic_offset_enu(lat_deg: float, lon_deg: float, alt_m: float, ref_lat_deg: float,
+                        ref_lon_deg: float, ref_alt_m: float) -> np.ndarray:
+    """East, north, up (3,) of a point from a reference point nearby, on the local tangent
+    plane (equirectangular at the reference latitude: within 2 cm over a 1 km mission
+    area; goals from a ground station, not navigation)."""
+    north = np.radians(lat_deg - ref_lat_deg) * EARTH_RADIUS_M
+    east = np.radians(lon_deg - ref_lon_deg) * EARTH_RADIUS_M * np.cos(np.radians(ref_lat_deg))
+    return np.array([east, north, alt_m - ref_alt_m])

@@ -72,6 +72,7 @@ class GroundStation:
         self.armed = False
         self.landed_state = 0
         self.modes: list[int] = []                          # the autopilot's custom_mode
+        self.home = None                                    # the FC's HOME_POSITION
 
     def pump(self, until: float, want=None):
         while time.monotonic() < until:
@@ -90,6 +91,8 @@ class GroundStation:
                 self.modes.append(msg.custom_mode)
             elif kind == "EXTENDED_SYS_STATE":
                 self.landed_state = msg.landed_state
+            elif kind == "HOME_POSITION":
+                self.home = msg
             if want is not None and want(msg):
                 return msg
         return None
@@ -102,6 +105,27 @@ class GroundStation:
         n, e, d = enu_to_ned(goal_W_m)
         self.mav.mav.set_position_target_local_ned_send(
             0, 1, SERVICE_COMPONENT, 1, 0b0000_1111_1111_1000, n, e, d, 0, 0, 0, 0, 0, 0, 0, 0)
+
+    def send_reposition(self, goal_W_m: np.ndarray, timeout_s: float = 5.0) -> Optional[int]:
+        """The goal as QGroundControl's "Go to location" sends it: MAV_CMD_DO_REPOSITION in
+        COMMAND_INT, lat/lon and altitude above home, placed through the FC's
+        HOME_POSITION (waited for); to the service's component. Returns the ack's result."""
+        if self.home is None and self.pump(time.monotonic() + 10.0, lambda m: m.get_type() ==
+                                           "HOME_POSITION") is None:
+            raise RuntimeError("no HOME_POSITION from the flight controller")
+        h = self.home
+        east, north, up = np.asarray(goal_W_m, float) - ned_to_enu([h.x, h.y, h.z])
+        lat0 = h.latitude * 1e-7
+        lat = lat0 + math.degrees(north / 6_378_137.0)
+        lon = h.longitude * 1e-7 + math.degrees(east / (6_378_137.0 * math.cos(math.radians(lat0))))
+        cmd = mavutil.mavlink.MAV_CMD_DO_REPOSITION
+        self.mav.mav.command_int_send(1, SERVICE_COMPONENT,
+                                      mavutil.mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, cmd,
+                                      0, 0, -1.0, 0.0, 0.0, math.nan, int(round(lat * 1e7)),
+                                      int(round(lon * 1e7)), float(up))
+        ack = self.pump(time.monotonic() + timeout_s,
+                        lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd)
+        return None if ack is None else int(ack.result)
 
     def command_service(self, cmd: int, timeout_s: float = 3.0) -> Optional[int]:
         self.mav.mav.command_long_send(1, SERVICE_COMPONENT, cmd, 0, 0, 0, 0, 0, 0, 0, 0)

@@ -9,8 +9,8 @@ from pymavlink.dialects.v20 import common as mavlink
 from conftest import free_udp_port, run
 from kinojgm_onboard.config import G_MPS2
 from kinojgm_onboard.link.codec import (COMPONENT_ID, CommandAckEvent, GcsCommandEvent,
-                                        GoalEvent, HeartbeatEvent, ImuEvent, MavlinkCodec,
-                                        OdometryEvent, load_signing_key)
+                                        GlobalGoalEvent, GoalEvent, HeartbeatEvent, ImuEvent,
+                                        MavlinkCodec, OdometryEvent, load_signing_key)
 from kinojgm_onboard.rotation import quat_from_euler_zyx
 from sitl.autopilot import FlightMode
 from sitl.config import DisturbanceSettings, LinkSettings, SimConfig
@@ -160,6 +160,59 @@ def test_goals_and_commands_come_only_from_ground_stations_addressed_to_us():
                                                   0).pack(gcs))
     assert isinstance(cmd, GcsCommandEvent) and cmd.command == 21 and cmd.sysid == 255
     assert codec.stats.rx_foreign == 2
+
+
+def test_goals_in_latitude_and_longitude_decode_and_are_checked_like_any_goal():
+    """QGroundControl's "Go to location" (DO_REPOSITION in COMMAND_INT) and
+    SET_POSITION_TARGET_GLOBAL_INT, to this component, under the same authority."""
+    codec = MavlinkCodec(gcs_sysids=(255,), authority="allow_list")
+    gcs = _gcs()
+    rel = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    (goal,) = codec.decode(gcs.command_int_encode(
+        1, COMPONENT_ID, rel, mavlink.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, float("nan"),
+        473977420, 85455940, 2.5).pack(gcs))
+    assert isinstance(goal, GlobalGoalEvent) and goal.command == mavlink.MAV_CMD_DO_REPOSITION
+    assert (goal.lat_deg, goal.lon_deg, goal.alt_m) == pytest.approx((47.397742, 8.545594, 2.5))
+    assert goal.relative_alt and goal.sysid == 255
+    (goal,) = codec.decode(gcs.set_position_target_global_int_encode(
+        0, 1, COMPONENT_ID, mavlink.MAV_FRAME_GLOBAL_INT, 0b1111_1111_1000, 473977420,
+        85455940, 490.0, 0, 0, 0, 0, 0, 0, 0, 0).pack(gcs))
+    assert isinstance(goal, GlobalGoalEvent) and goal.command is None and not goal.relative_alt
+    # not for us, an unknown system, a terrain frame, no position, no such place: dropped
+    for data in (
+            gcs.command_int_encode(1, 1, rel, mavlink.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, 0,
+                                   473977420, 85455940, 2.5).pack(gcs),
+            _gcs(sysid=77).command_int_encode(1, COMPONENT_ID, rel, 192, 0, 0, -1, 0, 0, 0,
+                                              473977420, 85455940, 2.5).pack(_gcs(sysid=77)),
+            gcs.command_int_encode(1, COMPONENT_ID, mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+                                   192, 0, 0, -1, 0, 0, 0, 473977420, 85455940, 2.5).pack(gcs),
+            gcs.set_position_target_global_int_encode(0, 1, COMPONENT_ID, 6, 0b1111_1111_1111,
+                                                      473977420, 85455940, 2.0, 0, 0, 0, 0,
+                                                      0, 0, 0, 0).pack(gcs),
+            gcs.command_int_encode(1, COMPONENT_ID, rel, 192, 0, 0, -1, 0, 0, 0, 990000000,
+                                   85455940, 2.5).pack(gcs)):
+        assert codec.decode(data) == []
+    assert codec.stats.rx_foreign == 2 and codec.stats.rx_malformed == 3
+    # without a key and with the default authority, none is taken
+    strict = MavlinkCodec(gcs_sysids=(255,))
+    assert strict.decode(gcs.command_int_encode(
+        1, COMPONENT_ID, rel, 192, 0, 0, -1, 0, 0, 0, 473977420, 85455940, 2.5).pack(gcs)) == []
+    assert strict.stats.rx_unsigned == 1
+
+
+def test_home_position_places_a_latitude_and_longitude_in_the_local_frame():
+    from kinojgm_onboard.frames import geodetic_offset_enu
+    codec = MavlinkCodec()
+    fc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    (home,) = codec.decode(fc.home_position_encode(473977420, 85455940, 488000, 1.0, -18.0,
+                                                   -0.5, [1, 0, 0, 0], 0, 0, 0).pack(fc))
+    assert home.p_W_m == pytest.approx([-18.0, 1.0, 0.5])            # NED -> ENU
+    assert home.alt_m == pytest.approx(488.0)
+    # 10 m north and 20 m east of home, 3 m up
+    lat = home.lat_deg + np.degrees(10.0 / 6_378_137.0)
+    lon = home.lon_deg + np.degrees(20.0 / (6_378_137.0 * np.cos(np.radians(home.lat_deg))))
+    d = geodetic_offset_enu(lat, lon, 491.0, home.lat_deg, home.lon_deg, home.alt_m)
+    assert d == pytest.approx([20.0, 10.0, 3.0], abs=1e-6)
 
 
 def test_with_a_signing_key_only_signed_commands_pass_and_ours_are_signed(tmp_path):

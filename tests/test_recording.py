@@ -167,11 +167,11 @@ def test_a_corridor_polyhedron_becomes_the_triangles_of_its_surface():
     # the unit cube as six half-spaces
     A = np.vstack([np.eye(3), -np.eye(3)])
     b = np.r_[np.ones(3), np.zeros(3)]
-    tri = polyhedron_triangles(A, b)
+    tri = polyhedron_triangles(A, b, np.full(3, 0.5))
     assert tri.shape[1:] == (3, 3) and len(tri) == 12
     assert np.allclose(np.sort(np.unique(tri.reshape(-1, 3), axis=0), axis=0)[[0, -1]],
                        [[0, 0, 0], [1, 1, 1]])
     area = sum(0.5 * np.linalg.norm(np.cross(t[1] - t[0], t[2] - t[0])) for t in tri)
     assert area == pytest.approx(6.0)
-    assert polyhedron_triangles(np.array([[1.0, 0, 0], [-1.0, 0, 0]]),
-                                np.array([-1.0, 0.0])) is None      # empty
+    assert polyhedron_triangles(A, b, np.array([0.5, 0.5, 1.5])) is None   # not inside
+    assert polyhedron_triangles(A[:5], b[:5], np.full(3, 0.5)) is None      # unbounded

@@ -145,13 +145,16 @@ def test_mavsdk_ground_station_sees_the_vehicle_arm_fly_and_land(tmp_path):
 
 def test_without_zenoh_the_service_flies_on_a_prior_map(tmp_path):
     """zenoh off (no clouds, no force estimate, no telemetry): the forest comes from a
-    prior map file and e_f from the built-in observer; the flight still reaches its goal."""
+    prior map file and e_f from the built-in observer; the flight still reaches its goal,
+    given in latitude and longitude as QGroundControl's "Go to location" gives it."""
     rig = Loopback(tmp_path, SEED, OBSTACLES, prior_map=True,
                    service_settings={"zenoh": {"enabled": False}})
     with rig:
         gs = service_ground_station(rig)
-        gs.send_goal(np.array(short_goal()))
+        assert gs.send_reposition(np.array(short_goal())) == mavlink.MAV_RESULT_ACCEPTED
         wait_for(lambda: gs.said("arrived", 0.0), ARRIVAL_TIMEOUT_S, "arrival", gs.pump)
+        # where it arrived is the goal in the local frame: lat/lon went through HOME_POSITION
+        assert np.linalg.norm(gs.track[-1][1] - np.array(short_goal())) < 0.5
     stats = rig.stop()
     assert any("zenoh off" in line for line in rig.service_lines)
     assert stats["force_source"] == "observer"         # still hovering at the goal

@@ -15,6 +15,7 @@ not parse, is counted in :class:`CodecStats` and dropped; nothing raises.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Optional, Union
 
@@ -29,6 +30,9 @@ COMPONENT_ID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER   # 191
 RATES_AND_THRUST = 0b1000_0000                          # type_mask: ignore the attitude
 ATTITUDE_AND_THRUST = 0b0000_0111                       # type_mask: ignore the rates
 POS_IGNORE_POSITION = 0b0000_0000_0111
+# what a ground station may send this component (goals, LAND), authenticated as set up
+GCS_MESSAGES = ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT",
+                "COMMAND_LONG", "COMMAND_INT")
 SIGNING_EPOCH_S = 1420070400.0                          # 2015-01-01, the signing clock's 0
 
 # PX4 custom modes as (main, sub); ArduPilot Copter mode numbers
@@ -113,6 +117,31 @@ class GoalEvent:
 
 
 @dataclass(frozen=True)
+class GlobalGoalEvent:
+    """A goal in latitude, longitude and altitude from a ground station: MAV_CMD_DO_REPOSITION
+    (COMMAND_INT, as QGroundControl's "Go to location" sends it; ``command`` set, to be
+    acknowledged) or SET_POSITION_TARGET_GLOBAL_INT (``command`` None)."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    relative_alt: bool        # alt is above home (GLOBAL_RELATIVE_ALT), else above MSL
+    sysid: int
+    compid: int
+    command: Optional[int] = None
+
+
+@dataclass(frozen=True)
+class HomeEvent:
+    """HOME_POSITION: home in lat/lon/alt (AMSL) and where it is in the local frame (ENU)."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    p_W_m: np.ndarray
+
+
+@dataclass(frozen=True)
 class GcsCommandEvent:
     """A COMMAND_LONG addressed to this component by a ground station (answer it)."""
 
@@ -123,8 +152,8 @@ class GcsCommandEvent:
 
 
 Event = Union[OdometryEvent, ImuEvent, HeartbeatEvent, CommandAckEvent, StatusTextEvent,
-              LandedStateEvent, SysStatusEvent, TimesyncEvent, SystemTimeEvent, GoalEvent,
-              GcsCommandEvent]
+              LandedStateEvent, SysStatusEvent, TimesyncEvent, SystemTimeEvent, HomeEvent,
+              GoalEvent, GlobalGoalEvent, GcsCommandEvent]
 
 
 @dataclass
@@ -232,7 +261,7 @@ class MavlinkCodec:
                     self.stats.rx_unsigned += 1
                     return None
                 event = self._telemetry(kind, msg)
-            elif kind in ("SET_POSITION_TARGET_LOCAL_NED", "COMMAND_LONG"):
+            elif kind in GCS_MESSAGES:
                 if src[0] not in self.gcs_sysids or not self._addressed_to_us(msg):
                     self.stats.rx_foreign += 1
                     return None
@@ -308,6 +337,9 @@ class MavlinkCodec:
             return TimesyncEvent(int(msg.tc1), int(msg.ts1))
         if kind == "SYSTEM_TIME":
             return SystemTimeEvent(int(msg.time_unix_usec), int(msg.time_boot_ms) * 1000)
+        if kind == "HOME_POSITION":
+            lat, lon, alt = _geodetic(msg.latitude, msg.longitude, msg.altitude * 1e-3)
+            return HomeEvent(lat, lon, alt, frames.ned_to_enu(_finite([msg.x, msg.y, msg.z])))
         return None
 
     def _ground_station(self, kind: str, msg) -> Event:
@@ -317,6 +349,18 @@ class MavlinkCodec:
                     msg.type_mask & POS_IGNORE_POSITION:
                 raise ValueError("a goal is a LOCAL_NED position")
             return GoalEvent(frames.ned_to_enu(_finite([msg.x, msg.y, msg.z])), *src)
+        if kind == "SET_POSITION_TARGET_GLOBAL_INT":
+            if msg.type_mask & POS_IGNORE_POSITION:
+                raise ValueError("a goal is a position")
+            return GlobalGoalEvent(*_geodetic(msg.lat_int, msg.lon_int, msg.alt),
+                                   _relative_alt(msg.coordinate_frame), *src)
+        if kind == "COMMAND_INT":
+            if msg.command != mavlink.MAV_CMD_DO_REPOSITION:
+                return GcsCommandEvent(int(msg.command), (msg.param1, msg.param2, msg.param3,
+                                                          msg.param4, msg.x, msg.y, msg.z),
+                                       *src)
+            return GlobalGoalEvent(*_geodetic(msg.x, msg.y, msg.z), _relative_alt(msg.frame),
+                                   *src, command=int(msg.command))
         params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,
                   msg.param7)
         return GcsCommandEvent(int(msg.command), params, *src)
@@ -390,6 +434,23 @@ class MavlinkCodec:
         return self._pack(self._enc.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
                                                      mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
                                                      mavlink.MAV_STATE_ACTIVE))
+
+
+def _geodetic(lat_e7: int, lon_e7: int, alt_m: float) -> tuple[float, float, float]:
+    lat, lon, alt = lat_e7 * 1e-7, lon_e7 * 1e-7, float(alt_m)
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0 and math.isfinite(alt)):
+        raise ValueError(f"no such place: {lat}, {lon}, {alt}")
+    return lat, lon, alt
+
+
+def _relative_alt(frame: int) -> bool:
+    """Whether a global frame's altitude is above home; terrain frames are refused (the
+    service has no terrain model)."""
+    if frame in (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT):
+        return False
+    if frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+        return True
+    raise ValueError(f"goal frame {frame}: only GLOBAL and GLOBAL_RELATIVE_ALT")
 
 
 def _finite(values) -> np.ndarray:

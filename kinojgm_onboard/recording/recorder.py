@@ -22,7 +22,9 @@ record "kinojgm" also gives the offsets to UTC (the companion's clock, and the F
 it sends SYSTEM_TIME).
 
 Everything is queued by the caller's thread (a deque append) and written by the
-recorder's own thread, which also serves the same channels live over Foxglove's
+recorder's own thread, between control ticks (``hold_off`` / ``resume``: a thread that
+builds messages holds the interpreter lock the tick needs, and cost it 2-6 ms of p99
+when it wrote beside the tick). That thread also serves the same channels live over Foxglove's
 WebSocket protocol when asked (``recording.foxglove_port``). Files rotate at
 ``max_file_mb``; the oldest are deleted past ``max_total_mb``.
 """
@@ -50,6 +52,7 @@ log = logging.getLogger("kinojgm.recording")
 
 SYNC_WAIT_S = 10.0          # messages wait this long for the first TIMESYNC reply
 FLUSH_S = 0.05              # the writer thread's period
+MAX_HOLD_OFF_S = 0.03       # the longest the writer waits for a tick to end
 QUEUE_MAX = 100_000         # items waiting to be written (a stalled disk drops the oldest)
 PREFIX = "kinojgm-"
 
@@ -90,6 +93,8 @@ class FlightRecorder:
         self.stats = RecorderStats()
         self._queue: deque = deque(maxlen=QUEUE_MAX)
         self._stop = threading.Event()
+        self._may_write = threading.Event()      # cleared while a control tick runs
+        self._may_write.set()
         self._thread: Optional[threading.Thread] = None
         self._t_start = clock()
         self._writer = None
@@ -157,6 +162,13 @@ class FlightRecorder:
     def log_line(self, t_s: float, level: int, name: str, text: str) -> None:
         self._put(("log", t_s, (level, name, text)))
 
+    def hold_off(self) -> None:
+        """A control tick is about to run: write nothing until resume() (or a bound)."""
+        self._may_write.clear()
+
+    def resume(self) -> None:
+        self._may_write.set()
+
     def _put(self, item: tuple) -> None:
         if len(self._queue) == QUEUE_MAX:
             self.stats.dropped += 1
@@ -183,10 +195,12 @@ class FlightRecorder:
                 return
             self._open_file()
         for entry in self.journal.drain():
+            self._may_write.wait(MAX_HOLD_OFF_S)
             if entry["call"] == "depth_frame":
                 self._depth_frame(entry)
             self._log("core", entry["t_s"], entry)
         while self._queue:
+            self._may_write.wait(MAX_HOLD_OFF_S)
             kind, t_s, data = self._queue.popleft()
             try:
                 self._write(kind, t_s, data)
@@ -264,7 +278,8 @@ class FlightRecorder:
                 t_ns, {"horizon": np.asarray(obj["pred_p_W_m"], float)}))
         elif stream == "corridor":
             self._log("corridor", t_s, scene.corridor_update(
-                t_ns, [(np.asarray(p["A"], float), np.asarray(p["b"], float))
+                t_ns, [(np.asarray(p["A"], float), np.asarray(p["b"], float),
+                        0.5 * (np.asarray(p["p1"], float) + np.asarray(p["p2"], float)))
                        for p in obj["polyhedra"]]))
 
     # ------------------------------------------------------------------ files

@@ -67,33 +67,33 @@ def routes_update(t_ns: int, routes: dict[str, Optional[np.ndarray]]) -> SceneUp
                                  if p is not None and len(p) >= 2])
 
 
-def polyhedron_triangles(A: np.ndarray, b: np.ndarray) -> Optional[np.ndarray]:
-    """The surface of {p : A p <= b} as triangles (T, 3, 3), or None when it is empty or
-    unbounded (scipy's Qhull: half-space intersection, then its convex hull)."""
-    from scipy.optimize import linprog
-    from scipy.spatial import ConvexHull, HalfspaceIntersection
-    from scipy.spatial import QhullError
+def polyhedron_triangles(A: np.ndarray, b: np.ndarray, inside: np.ndarray
+                         ) -> Optional[np.ndarray]:
+    """The surface of {p : A p <= b} as triangles (T, 3, 3), from a point strictly inside
+    it (a corridor polyhedron's seed segment's midpoint); None when that point is not
+    inside or the set is unbounded (scipy's Qhull: half-space intersection, then hull)."""
+    from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError
     A, b = np.asarray(A, float), np.asarray(b, float)
-    # an interior point: the centre of the largest ball inside (Chebyshev centre)
-    norm = np.linalg.norm(A, axis=1)
-    res = linprog(np.r_[np.zeros(3), -1.0], A_ub=np.c_[A, norm], b_ub=b,
-                  bounds=[(None, None)] * 3 + [(0, None)], method="highs")
-    if not res.success or res.x[3] < 1e-6:
+    if not np.all(A @ inside < b - 1e-9):
         return None
     try:
-        verts = HalfspaceIntersection(np.c_[A, -b], res.x[0:3]).intersections
+        with np.errstate(divide="ignore", invalid="ignore"):   # unbounded: inf vertices
+            verts = HalfspaceIntersection(np.c_[A, -b], np.asarray(inside, float)).intersections
+        if not np.all(np.isfinite(verts)):
+            return None
         hull = ConvexHull(verts)
     except QhullError:
         return None
     return verts[hull.simplices]
 
 
-def corridor_update(t_ns: int, polyhedra: Sequence[tuple[np.ndarray, np.ndarray]]
+def corridor_update(t_ns: int, polyhedra: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]]
                     ) -> SceneUpdate:
-    """The safe corridor: one translucent entity per polyhedron (A (K, 3), b (K,))."""
+    """The safe corridor: one translucent entity per polyhedron (A (K, 3), b (K,), a point
+    inside (3,))."""
     entities = []
-    for i, (A, b) in enumerate(polyhedra):
-        tri = polyhedron_triangles(A, b)
+    for i, (A, b, inside) in enumerate(polyhedra):
+        tri = polyhedron_triangles(A, b, inside)
         if tri is None:
             continue
         prim = TriangleListPrimitive(pose=_pose(), points=_points(tri.reshape(-1, 3)),

@@ -516,7 +516,9 @@ class OnboardService:
         self.link.say(text, severity)
 
     # -------------------------------------------------------------- operator
-    def _on_goal(self, p_W_m: np.ndarray, source: str) -> None:
+    def _on_goal(self, p_W_m: np.ndarray, source: str) -> bool:
+        """A goal from the operator (MAVLink or zenoh): taken, or refused with the reason
+        said to the ground station; returns whether it was taken."""
         m = self.cfg.mapping
         lo, hi = np.asarray(m.origin_m), np.asarray(m.origin_m) + np.asarray(m.size_m)
         why = ""
@@ -530,15 +532,16 @@ class OnboardService:
             self.stats.goals_refused += 1
             self._event(f"goal {np.round(p_W_m, 2).tolist()} from {source}")
             self._say(f"goal refused: {why}")
-            return
+            return False
         what = self.supervisor.set_goal(self.clock(), p_W_m)
         if what.startswith("refused"):                  # the reason within STATUSTEXT's 50
             self.stats.goals_refused += 1
             self._say(f"goal {what}")
             self._event(f"(goal {np.round(p_W_m, 2).tolist()} from {source})")
-            return
+            return False
         self._say(f"goal {np.round(p_W_m, 1).tolist()}: {what}")
         self._event(f"(goal from {source})")
+        return True
 
     def _in_fence(self, p_W_m: np.ndarray) -> bool:
         """Inside the geofence: the mission area less the margin (no floor: the ground)."""
@@ -610,6 +613,8 @@ class OnboardService:
                 x, age = self.fc.x.copy(), now - t_odo
                 e_f, _ = self.forces.current(now)
                 self._tick_running = True
+                if self.recorder is not None:
+                    self.recorder.hold_off()        # it writes between ticks
                 t0 = time.perf_counter()
                 fut = loop.run_in_executor(self._control_pool, self._timed_control, now, x,
                                            e_f, age)
@@ -644,6 +649,8 @@ class OnboardService:
                 self._set_setpoint(sp, attitude=sp.mpc_status in ("refused", "fallback_hover")
                                    or sp.mpc_status.startswith("error"))
                 self.stats.latency_ms.append((self.clock() - t_odo) * 1e3)
+                if self.recorder is not None:
+                    self.recorder.resume()
                 self.stats.wake_ms.append(wake_ms)
                 self._record_error(x)
                 self._schedule_prepare(now + period)
@@ -693,6 +700,8 @@ class OnboardService:
         if self.control not in (Control.AUTONOMY, Control.HOLD_POINT) or self._tick_running:
             return
         e_f, _ = self.forces.current(self.clock())
+        if self.recorder is not None:
+            self.recorder.hold_off()                # until the tick's setpoint is out
         try:
             await asyncio.get_running_loop().run_in_executor(
                 self._control_pool, self.autonomy.prepare, t_next, e_f)

@@ -22,8 +22,10 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from kinojgm_onboard.config import LinkSettings
 from kinojgm_onboard.estimation.odometry_gate import OdometryGate
-from kinojgm_onboard.link.codec import (CommandAckEvent, GcsCommandEvent, GoalEvent,
-                                        HeartbeatEvent, ImuEvent, LandedStateEvent,
+from kinojgm_onboard import frames
+from kinojgm_onboard.link.codec import (CommandAckEvent, GcsCommandEvent, GlobalGoalEvent,
+                                        GoalEvent, HeartbeatEvent, HomeEvent, ImuEvent,
+                                        LandedStateEvent,
                                         MavlinkCodec, OdometryEvent, StatusTextEvent,
                                         SysStatusEvent, SystemTimeEvent, TimesyncEvent,
                                         load_signing_key)
@@ -51,6 +53,7 @@ class FcState:
     battery: Optional[tuple[int, float]] = None     # (% remaining, volts)
     t_battery_s: float = -np.inf
     utc_minus_fc_boot_us: Optional[int] = None      # from SYSTEM_TIME, where the FC knows UTC
+    home: Optional[HomeEvent] = None                # HOME_POSITION: goals in lat/lon need it
 
 
 @dataclass(frozen=True)
@@ -59,7 +62,7 @@ class FcLinkHandlers:
 
     odometry: Callable[[float], None]               # FcState.x was just updated at t
     imu: Callable[[float, ImuEvent], None]
-    goal: Callable[[np.ndarray, str], None]         # goal p (3,) ENU, its source
+    goal: Callable[[np.ndarray, str], bool]         # goal p (3,) ENU, its source: taken?
     land: Callable[[str], None]                     # a LAND from this source
     event: Callable[[str], None]                    # a line for the log and the events
     request_failed: Callable[[tuple], None]         # ("mode", name) / ("arm", bool)
@@ -122,7 +125,8 @@ class FcLink:
         st = self.state
         from_fc = False
         for ev in events:
-            from_fc = from_fc or not isinstance(ev, (GoalEvent, GcsCommandEvent))
+            from_fc = from_fc or not isinstance(ev, (GoalEvent, GlobalGoalEvent,
+                                                     GcsCommandEvent))
             if from_fc:
                 st.t_message_s = now
             if isinstance(ev, OdometryEvent):
@@ -153,11 +157,33 @@ class FcLink:
             elif isinstance(ev, SystemTimeEvent):
                 if ev.time_unix_us > 0:
                     st.utc_minus_fc_boot_us = ev.time_unix_us - ev.time_boot_us
+            elif isinstance(ev, HomeEvent):
+                st.home = ev
             elif isinstance(ev, GoalEvent):
                 self.on.goal(ev.p_W_m, f"MAVLink {ev.sysid}/{ev.compid}")
+            elif isinstance(ev, GlobalGoalEvent):
+                self._global_goal(ev)
             elif isinstance(ev, GcsCommandEvent):
                 self._gcs_command(ev)
         return from_fc
+
+    def _global_goal(self, ev: GlobalGoalEvent) -> None:
+        """A goal in lat/lon/alt: placed in the local frame through the FC's home (its
+        HOME_POSITION), then taken like any goal; DO_REPOSITION gets its COMMAND_ACK."""
+        home = self.state.home
+        taken = False
+        if home is None:
+            self.on.event(f"goal from MAVLink {ev.sysid}/{ev.compid} in lat/lon")
+            self.say("goal refused: no home position yet", 4)
+        else:
+            alt = ev.alt_m + (home.alt_m if ev.relative_alt else 0.0)
+            p = home.p_W_m + frames.geodetic_offset_enu(ev.lat_deg, ev.lon_deg, alt,
+                                                        home.lat_deg, home.lon_deg, home.alt_m)
+            taken = bool(self.on.goal(p, f"MAVLink {ev.sysid}/{ev.compid}"))
+        if ev.command is not None:
+            self.send(self.codec.command_ack(ev.command, mavlink.MAV_RESULT_ACCEPTED if taken
+                                             else mavlink.MAV_RESULT_DENIED, ev.sysid,
+                                             ev.compid))
 
     def _gcs_command(self, ev: GcsCommandEvent) -> None:
         if ev.command == mavlink.MAV_CMD_NAV_LAND:
@@ -210,6 +236,7 @@ class FcLink:
                            (M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, pair_hz),
                            (M.MAVLINK_MSG_ID_HIGHRES_IMU, cfg.imu_rate_hz),
                            (M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0),
+                           (M.MAVLINK_MSG_ID_HOME_POSITION, 0.2),     # goals in lat/lon
                            (M.MAVLINK_MSG_ID_HEARTBEAT, 2.0),
                            (M.MAVLINK_MSG_ID_ATTITUDE, None),
                            (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, None)):

@@ -43,7 +43,7 @@ def publish_telemetry(svc, last_route):
                                      "p_W_m": route.state_at(t)[0]})
         polys = auto.corridor_of(route) or []
         bus.publish("corridor", {"t0_s": route.t0_s, "polyhedra": [
-            {"A": p.A, "b": p.b} for p in polys]})
+            {"A": p.A, "b": p.b, "p1": p.p1, "p2": p.p2} for p in polys]})
     local = auto.state.local
     if local is not None:
         for name in ("whole_route", "safe_route", "committed_route"):

@@ -14,4 +14,4 @@ zenoh:
 mission:
   gp_model_file: /var/lib/kinojgm-onboard/gp_residual.npz
 # mapping.camera_fov_deg / camera_pixels / camera_range_m describe the depth camera whose
-# clouds arrive on zenoh (README, "Map"); the defaults are the SITL camera's. Set them to yours.
+# clouds arrive on zenoh (docs/service.md, "Map"); the defaults are the SITL camera's. Set them to yours.

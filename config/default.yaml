@@ -74,7 +74,7 @@ planning:
     pyramid_layers: 2
     # checkOccupiedAround: a jump stops where an obstacle is this close beyond the clearance [0.0 .. 5.0]
     around_m: 0.45
-    # how E_fcor enters JSSMotion (Alg. 3): paper, as written: the motions are thrust inputs u in the pyramid, the route's acceleration is u + E_fcor (line 3), checkFea and the edge cost take u, so the wind shapes the route; cost_only: the pyramid is the route's own acceleration and E_f enters only the edge cost (README, Table II has both)
+    # how E_fcor enters JSSMotion (Alg. 3): paper, as written: the motions are thrust inputs u in the pyramid, the route's acceleration is u + E_fcor (line 3), checkFea and the edge cost take u, so the wind shapes the route; cost_only: the pyramid is the route's own acceleration and E_f enters only the edge cost (docs/benchmarks/flights.md has both)
     disturbance: cost_only
     # the edge cost: the thrust's energy to rest at the goal, (|a|^2 + |E_f|^2) per second (every second against the wind costs), or the route's own |a|^2, as Kino-RS's
     edge_cost: thrust
@@ -133,7 +133,7 @@ mpc:
   rate_time_constant_s: [0.08, 0.08, 0.25]
   # learn rate_time_constant_s in flight from the body rates' response to the commands (estimation/rate_response.py); rate_time_constant_s is the start
   estimate_rate_time_constant: true
-  # bounds on the commanded body rates roll, pitch, yaw (FLU). At 3 rad/s, on an airframe hovering at 0.65 thrust or with a slow rate loop, the roll and pitch commands flipped between the bounds tick by tick and the vehicle sank to the ground (README, the mismatch matrix) [0.05 .. 50.0]
+  # bounds on the commanded body rates roll, pitch, yaw (FLU). At 3 rad/s, on an airframe hovering at 0.65 thrust or with a slow rate loop, the roll and pitch commands flipped between the bounds tick by tick and the vehicle sank to the ground (docs/benchmarks/vehicles.md) [0.05 .. 50.0]
   max_rate_radps: [2.0, 2.0, 1.5]
   # bound on the predicted tilt (soft, with the corridor's slack) [1.0 .. 89.0]
   max_tilt_deg: 35.0

@@ -2,7 +2,7 @@
 # Only what differs from config/default.yaml (every key is documented there).
 # PX4 side: MAV_1_CONFIG = the TELEM port, MAV_1_MODE = Onboard, SER_TELx_BAUD = 921600,
 # MAV_1_FORWARD = 1 (ground-station goals reach component 191), COM_OF_LOSS_T = 1,
-# COM_OBL_RC_ACT = Land (or Hold). Signing (README, "Who may command the vehicle"): give
+# COM_OBL_RC_ACT = Land (or Hold). Signing (docs/service.md, "Who may command the vehicle"): give
 # PX4 the same key (MAVLink console: `mavlink sign`, or QGroundControl's signing page,
 # which writes it to the SD card's key file) and set MAV_SIGN_CFG = 1 (signed on every link
 # but USB), then give the key to the ground station too.
@@ -18,4 +18,4 @@ zenoh:
 mission:
   gp_model_file: /var/lib/kinojgm-onboard/gp_residual.npz
 # mapping.camera_fov_deg / camera_pixels / camera_range_m describe the depth camera whose
-# clouds arrive on zenoh (README, "Map"); the defaults are the SITL camera's. Set them to yours.
+# clouds arrive on zenoh (docs/service.md, "Map"); the defaults are the SITL camera's. Set them to yours.

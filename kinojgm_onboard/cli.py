@@ -102,7 +102,7 @@ def _keygen(path: str, force: bool) -> int:
     target.parent.mkdir(parents=True, exist_ok=True)
     _write_private(target, secrets.token_hex(32) + "\n")
     print(f"{target}: a MAVLink 2 signing key; set link.signing_key_file to it and give the "
-          "same key to the flight controller and the ground station (README, signing)")
+          "same key to the flight controller and the ground station (docs/service.md, the threat model)")
     return 0
 
 
@@ -387,7 +387,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             for axis in ("x", "y", "z"):
                 cmd.add_argument(axis, type=float)
         if name == "echo":
-            cmd.add_argument("stream", help="a telemetry stream (README, 'Zenoh keys'), e.g. "
+            cmd.add_argument("stream", help="a telemetry stream (docs/interfaces.md), e.g. "
                                             "state, route/global; ** for all")
             cmd.add_argument("--count", type=int, default=0,
                              help="stop after this many samples (0: until Ctrl-C)")

@@ -99,7 +99,7 @@ class KinoJSSSettings:
                      "are thrust inputs u in the pyramid, the route's acceleration is "
                      "u + E_fcor (line 3), checkFea and the edge cost take u, so the wind "
                      "shapes the route; cost_only: the pyramid is the route's own "
-                     "acceleration and E_f enters only the edge cost (README, Table II "
+                     "acceleration and E_f enters only the edge cost (docs/benchmarks/flights.md "
                      "has both)")
     edge_cost: Literal["thrust", "kinematic"] = setting(
         "thrust", "the edge cost: the thrust's energy to rest at the goal, (|a|^2 + |E_f|^2) "
@@ -189,8 +189,8 @@ class MPCSettings:
         (2.0, 2.0, 1.5), "bounds on the commanded body rates roll, pitch, yaw (FLU). At 3 "
                          "rad/s, on an airframe hovering at 0.65 thrust or with a slow rate "
                          "loop, the roll and pitch commands flipped between the bounds tick "
-                         "by tick and the vehicle sank to the ground (README, the mismatch "
-                         "matrix)", lo=0.05, hi=50.0)
+                         "by tick and the vehicle sank to the ground "
+                         "(docs/benchmarks/vehicles.md)", lo=0.05, hi=50.0)
     max_tilt_deg: float = setting(35.0, "bound on the predicted tilt (soft, with the "
                                         "corridor's slack)", lo=1.0, hi=89.0)
     max_thrust: float = setting(0.9, "bound on the normalised collective thrust commanded",

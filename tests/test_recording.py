@@ -175,3 +175,75 @@ def test_a_corridor_polyhedron_becomes_the_triangles_of_its_surface():
     assert area == pytest.approx(6.0)
     assert polyhedron_triangles(A, b, np.array([0.5, 0.5, 1.5])) is None   # not inside
     assert polyhedron_triangles(A[:5], b[:5], np.full(3, 0.5)) is None      # unbounded
+
+
+def _ws_frames(sock, want: int, timeout_s: float = 5.0) -> list:
+    """The first `want` text frames a WebSocket server sends (unmasked, as servers send)."""
+    import time as _time
+    sock.settimeout(timeout_s)
+    buf, out, deadline = b"", [], _time.monotonic() + timeout_s
+    while len(out) < want and _time.monotonic() < deadline:
+        buf += sock.recv(65536)
+        while len(buf) >= 2:
+            n, head = buf[1] & 0x7F, 2
+            if n == 126:
+                n, head = int.from_bytes(buf[2:4], "big"), 4
+            elif n == 127:
+                n, head = int.from_bytes(buf[2:10], "big"), 10
+            if len(buf) < head + n:
+                break
+            if buf[0] & 0x0F == 1:                       # a text frame
+                out.append(json.loads(buf[head:head + n]))
+            buf = buf[head + n:]
+    return out
+
+
+def test_the_live_view_speaks_foxglove_websocket_and_advertises_the_channels(tmp_path):
+    import base64
+    import os
+    import socket
+
+    from conftest import free_tcp_port
+    port = free_tcp_port()
+    rec = FlightRecorder(tmp_path, Clock(), TimeSync(), live_port=port)
+    rec.start()
+    try:
+        assert rec.live_url == f"ws://127.0.0.1:{port}"
+        with socket.create_connection(("127.0.0.1", port), timeout=5.0) as sock:
+            key = base64.b64encode(os.urandom(16)).decode()
+            sock.sendall((f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\n"
+                          f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\n"
+                          "Sec-WebSocket-Version: 13\r\n"
+                          "Sec-WebSocket-Protocol: foxglove.sdk.v1, foxglove.websocket.v1\r\n"
+                          "\r\n").encode())
+            head = b""
+            while b"\r\n\r\n" not in head:
+                head += sock.recv(1)
+            assert head.startswith(b"HTTP/1.1 101"), head
+            ops = _ws_frames(sock, 2)
+        assert ops[0]["op"] == "serverInfo" and ops[0]["name"] == "kinojgm-onboard"
+        topics = {ch["topic"]: ch.get("schemaName") for ch in ops[1]["channels"]}
+        assert ops[1]["op"] == "advertise"
+        assert topics["/scene/routes"] == "foxglove.SceneUpdate" and "/kinojgm/core" in topics
+    finally:
+        rec.close()
+
+
+def test_a_hold_off_whose_tick_never_comes_does_not_stall_the_file(tmp_path, monkeypatch):
+    """The service holds the writer off from a tick's preparation to its setpoint; a
+    preparation whose tick never came (control switched off, shutdown) held every
+    message 30 ms, and the file was cut short at exit."""
+    import time
+
+    import kinojgm_onboard.recording.recorder as recorder
+    monkeypatch.setattr(recorder, "SYNC_WAIT_S", 0.0)
+    rec = FlightRecorder(tmp_path, Clock(), TimeSync())
+    rec.start()
+    rec.hold_off()                                    # ... and no resume()
+    for i in range(2000):
+        rec.journal("imu", i=i)
+    t0 = time.monotonic()
+    rec.close()
+    assert time.monotonic() - t0 < 3.0
+    (path,) = rec.stats.files
+    assert len(list(iter_json(path, ["/kinojgm/core"]))) == 2000

@@ -30,9 +30,9 @@ from pathlib import Path
 from typing import Callable, Optional, Sequence
 
 import numpy as np
-from tqdm import tqdm
 
 from kinojgm_onboard.autonomy import Autonomy
+from kinojgm_onboard.bench.campaign import default_workers, run_campaign
 from kinojgm_onboard.bench.mpc import advance_with_imu, train_gp
 from kinojgm_onboard.bench.report import format_table, write_json
 from kinojgm_onboard.bench.routes import with_overrides
@@ -178,7 +178,17 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a planning setting for every method, as bench routes' "
                         "--set (e.g. kino_jss.lambda_heu=2)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="flights side by side in local processes (default: the machine's "
+                        "cores with --no-search-latency, whose flights are deterministic; "
+                        "else 1, since flights beside each other slow each other's "
+                        "searches, whose wall time is flown)")
+    p.add_argument("--ray", metavar="ADDRESS",
+                   help="fan the flights out over a Ray cluster (auto, local or "
+                        "HOST:PORT; pip install -e '.[ray]')")
     args = p.parse_args(argv)
+    workers = args.workers if args.workers is not None else (
+        default_workers() if args.no_search_latency else 1)
     planning = with_overrides(PlanningSettings(), args.set)
     n = 3 if args.quick else args.flights
     vehicle = VehicleParams()
@@ -186,17 +196,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     rng = np.random.default_rng(args.seed)
     cases = [(int(args.seed * 1000 + i), np.array([-18.0, rng.uniform(-12, 12), 1.0]),
               np.array([18.0, rng.uniform(-12, 12), 1.0])) for i in range(n)]
-    records = []
     methods = list(dict.fromkeys(args.methods))
-    with tqdm(total=n * len(methods) * len(DISTURBANCES), desc="flights", unit="flight") as bar:
-        for dist in DISTURBANCES:
-            for method in methods:
-                for seed, start, goal in cases:
-                    records.append(flight(method, dist, args.obstacles, seed, start, goal, gp,
-                                          args.limit, args.margin, planning,
-                                          args.map == "sensed",
-                                          not args.no_search_latency))
-                    bar.update(1)
+    jobs = [(method, dist, args.obstacles, seed, start, goal, gp, args.limit, args.margin,
+             planning, args.map == "sensed", not args.no_search_latency)
+            for dist in DISTURBANCES for method in methods for seed, start, goal in cases]
+    records = run_campaign(flight, jobs, workers, args.ray, desc="flights", unit="flight")
     results = []
     for dist in DISTURBANCES:
         here = [r for r in records if r["disturbance"] == list(dist)]
@@ -230,6 +234,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                         "time, cases all completed (s)", "err (m)", "collisions"], rows))
     if args.json:
         write_json(args.json, {"map": args.map, "search_latency": not args.no_search_latency,
+                               "workers": "ray" if args.ray else workers,
                                "obstacles": args.obstacles,
                                "margin_m": args.margin, "limit_s": args.limit,
                                "gp_inducing": gp.inducing, "overrides": args.set,

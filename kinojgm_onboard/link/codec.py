@@ -3,7 +3,7 @@ out. Frames are converted here and only here (NED/FRD on the wire, ENU/FLU insid
 
 The service is component 191 (MAV_COMP_ID_ONBOARD_COMPUTER) of the flight controller's
 system. It takes telemetry only from the configured flight controller, and goals and
-commands only from the configured ground-station system ids. Authority (README, "Who may
+commands only from the configured ground-station system ids. Authority (docs/service.md, "Who may
 command the vehicle"): with a signing key, every frame, the flight controller's too, must
 carry a valid MAVLink 2 signature (link/signing.py); without one, goals and commands are
 refused unless ``authority`` is ``allow_list``. Everything else, and every byte that does

@@ -17,7 +17,7 @@ module sets it up. The choices the paper leaves open:
   along the route without drifting downwind, and routes took ~50 % longer than
   Kino-RS's. It is kept as ``disturbance: paper``, Alg. 3 line 3 as written, checkFea and
   the edge cost on u: `bench disturbance` finds no route in 20 of 20 forests at
-  2 m/s^2 and routes 3 s longer at 1 m/s^2; README, "E_f in the search".) Inside the pyramid, a second at half magnitude with the three
+  2 m/s^2 and routes 3 s longer at 1 m/s^2; docs/benchmarks/disturbance.md.) Inside the pyramid, a second at half magnitude with the three
   horizontal tilts only gives the search gentler accelerations: on 20 Table I cases per
   density, the paper's single pyramid gave control costs 7-10 % above Kino-RS's, the full
   nested pyramid (nine more motions) costs below Kino-RS's at about twice the search
@@ -67,8 +67,8 @@ module sets it up. The choices the paper leaves open:
     along a world axis all 26 points fail, at others most. Next to a pillar a node then
     has mostly the pyramid, coasting and braking, and routes brake almost to a stop
     where they must swerve. The world layout searches faster and finds routes shorter
-    in time (README, Table I), and KinoJGM's sensed Table II flights are faster with it
-    (README, Table II). It became the default once a held vehicle that cannot see the
+    in time (docs/benchmarks/routes.md), and KinoJGM's sensed Table II flights are faster with it
+    (docs/benchmarks/flights.md). It became the default once a held vehicle that cannot see the
     space its route starts into backs off to look (autonomy.py): before that, three of
     its forty sensed flights held there until their time ran out.
 
@@ -79,12 +79,12 @@ the wind costs |E|^2, and the heuristic's time weight is w_time + |E_f|^2. The s
 thrust term |m|^2 tau alone (as first built) left out the last term, what braking away
 the speed the wind lent will cost: downwind speed looked free, the search drifted
 downwind and braked back, and KinoJGM's known-map Table II flights took 18.02 / 18.71 s
-against 16.70 / 16.69 s with the term, both at weight 4 (README, Table II;
+against 16.70 / 16.69 s with the term, both at weight 4 (docs/benchmarks/flights.md;
 docs/bench/flights_braking_term_lambda4.json).
 edge_cost: kinematic prices the route's |a|^2 only, as Kino-RS does. The heuristic is
 the OBVP's, weighted by lambda_heu.
 
-Route duration (`bench routes`; README, Table I, for the figures): at Fast-Planner's
+Route duration (`bench routes`; docs/benchmarks/routes.md, for the figures): at Fast-Planner's
 heuristic weight 5 with long inner jumps, Kino-JSS's routes took 23.8 / 18.0 / 17.3 s at
 499 / 249 / 149 pillars against Kino-RS's 18.1 / 15.1 / 14.4 s (docs/bench/routes.json as
 committed in 7400f03). Greedy at that weight, a jump that met a pillar braked more often
@@ -92,7 +92,7 @@ than it swerved, and the search preferred the gentle inner pyramid. The defaults
 Kino-JSS's own weight (lambda_heu), checkOccupiedAround looking two expansions ahead
 (around_lookahead_steps) and one-step inner jumps (inner_jump_steps). The weight is 2.5
 since the braking term: at 4 KinoJGM's known-map Table II flights were slower than the
-baselines' (README, Table II), at 2 the search took past Table I's 12 ms at 499 pillars
+baselines' (docs/benchmarks/flights.md), at 2 the search took past Table I's 12 ms at 499 pillars
 (docs/bench/routes_jss_lambda2.json).
 """
 

@@ -250,7 +250,7 @@ class _EntryPoint:
     """A numba function called straight through its compiled entry point.
 
     numba's dispatcher types every argument on every call, which for run()'s 17 is as long
-    as a small search's kernel (README, Table I, for the effect). The first call goes
+    as a small search's kernel (docs/benchmarks/routes.md, for the effect). The first call goes
     through the dispatcher (which compiles or loads the cache); later calls whose
     argument types match it (Python types, array dtypes, dimensions and contiguity) skip
     the typing. A memo only: the results are the dispatcher's.

@@ -117,7 +117,7 @@ def _largest_cubic_root(a, b, c):
 def depressed_quartic_roots(p, q, r, out):
     """Real roots of T^4 + p T^2 + q T + r into out (4,), by Ferrari's method; returns how
     many. (It replaces np.linalg.eigvals on the companion matrix, a LAPACK call for every
-    heuristic; README, Table I, for the effect.)"""
+    heuristic; docs/benchmarks/routes.md, for the effect.)"""
     n = 0
     m = _largest_cubic_root(p, 0.25 * p * p - r, -0.125 * q * q)
     if m <= 1e-12 * (1.0 + abs(p) + abs(r)):    # q ~ 0: T^4 + p T^2 + r, in u = T^2

@@ -9,7 +9,7 @@ What is recorded (topics; JSON unless a Foxglove schema is named):
 - ``/scene/routes`` (foxglove.SceneUpdate: global, whole, safe, committed routes and the
   MPC's horizon), ``/scene/corridor`` (the safe corridor's polyhedra), ``/scene/map``
   (the prior map's pillars), ``/sensing/points`` (foxglove.PointCloud: depth clouds);
-- ``/kinojgm/telemetry/<stream>``: the zenoh telemetry payloads (README, "Zenoh keys");
+- ``/kinojgm/telemetry/<stream>``: the zenoh telemetry payloads (docs/interfaces.md, "Zenoh keys");
 - ``/log`` (foxglove.Log, for Foxglove's Log panel) and ``/kinojgm/log`` (JSON, for
   scripts: t_s, level as Python's logging numbers, name, text): the service's log lines,
   failsafes among them.
@@ -52,7 +52,7 @@ log = logging.getLogger("kinojgm.recording")
 
 SYNC_WAIT_S = 10.0          # messages wait this long for the first TIMESYNC reply
 FLUSH_S = 0.05              # the writer thread's period
-MAX_HOLD_OFF_S = 0.03       # the longest the writer waits for a tick to end
+MAX_HOLD_OFF_S = 0.03       # the longest one hold_off() keeps the writer waiting
 QUEUE_MAX = 100_000         # items waiting to be written (a stalled disk drops the oldest)
 PREFIX = "kinojgm-"
 
@@ -95,6 +95,7 @@ class FlightRecorder:
         self._stop = threading.Event()
         self._may_write = threading.Event()      # cleared while a control tick runs
         self._may_write.set()
+        self._hold_until = 0.0                   # ... but never past this (monotonic s)
         self._thread: Optional[threading.Thread] = None
         self._t_start = clock()
         self._writer = None
@@ -136,6 +137,7 @@ class FlightRecorder:
     def close(self, timeout_s: float = 5.0) -> None:
         """Write what is queued, close the file (and the live server)."""
         self._stop.set()
+        self._may_write.set()
         if self._thread is not None:
             self._thread.join(timeout_s)
         if self._server is not None:
@@ -163,11 +165,21 @@ class FlightRecorder:
         self._put(("log", t_s, (level, name, text)))
 
     def hold_off(self) -> None:
-        """A control tick is about to run: write nothing until resume() (or a bound)."""
+        """A control tick is about to run: write nothing until resume(), or for at most
+        MAX_HOLD_OFF_S (a preparation whose tick never comes must not stall the file)."""
+        self._hold_until = time.monotonic() + MAX_HOLD_OFF_S
         self._may_write.clear()
 
     def resume(self) -> None:
         self._may_write.set()
+
+    def _wait_for_a_gap(self) -> None:
+        """Between ticks: wait while a tick runs, up to its hold-off's end."""
+        if self._may_write.is_set() or self._stop.is_set():
+            return
+        left = self._hold_until - time.monotonic()
+        if left > 0.0:
+            self._may_write.wait(left)
 
     def _put(self, item: tuple) -> None:
         if len(self._queue) == QUEUE_MAX:
@@ -195,12 +207,12 @@ class FlightRecorder:
                 return
             self._open_file()
         for entry in self.journal.drain():
-            self._may_write.wait(MAX_HOLD_OFF_S)
+            self._wait_for_a_gap()
             if entry["call"] == "depth_frame":
                 self._depth_frame(entry)
             self._log("core", entry["t_s"], entry)
         while self._queue:
-            self._may_write.wait(MAX_HOLD_OFF_S)
+            self._wait_for_a_gap()
             kind, t_s, data = self._queue.popleft()
             try:
                 self._write(kind, t_s, data)

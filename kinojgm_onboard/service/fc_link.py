@@ -101,7 +101,7 @@ class FcLink:
         await self.transport.start(self.on_bytes)
 
     def _announce_authority(self) -> None:
-        """Say at every start who may command the vehicle (README, threat model)."""
+        """Say at every start who may command the vehicle (docs/service.md, threat model)."""
         cfg = self.cfg
         if cfg.signing_key_file:
             log.info("MAVLink signing on: every message taken must be signed with %s",

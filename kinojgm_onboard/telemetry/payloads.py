@@ -1,4 +1,4 @@
-"""Zenoh payload layouts, pure encode/decode (documented in README.md, "Zenoh keys").
+"""Zenoh payload layouts, pure encode/decode (documented in docs/interfaces.md, "Zenoh keys").
 
 Point clouds (``kinojgm/<vehicle>/sensing/points``), little-endian binary::
 
@@ -20,7 +20,7 @@ e_f is the aerodynamic disturbance as a specific force (m/s^2, the paper's units
 
 Goals (``kinojgm/<vehicle>/cmd/goal``), UTF-8 JSON: ``{"p_W_m": [18.0, 0.0, 1.0]}``
 (ENU metres; ``"frame"`` may say "ENU"). Landing (``kinojgm/<vehicle>/cmd/land``): any
-payload. Telemetry streams are JSON objects (see telemetry/publisher.py and README.md).
+payload. Telemetry streams are JSON objects (see telemetry/publisher.py and docs/interfaces.md).
 
 Every put says what it carries in its zenoh Encoding: ``application/json`` for the JSON
 payloads, ``POINTS_ENCODING`` for clouds. Every JSON object we write has ``"schema":

@@ -1,6 +1,6 @@
 """Zenoh telemetry out, and the service's zenoh inputs in (points, force, goals).
 
-Every stream is ``kinojgm/<vehicle>/telemetry/<stream>``, a UTF-8 JSON object (README.md
+Every stream is ``kinojgm/<vehicle>/telemetry/<stream>``, a UTF-8 JSON object (docs/interfaces.md
 lists each stream's fields) with ``"schema": payloads.SCHEMA``, put with the zenoh
 Encoding ``application/json``. Publishing never raises into the service: a failed put is
 counted. Without zenoh (not installed, no network, disabled) the service flies on.

@@ -36,6 +36,7 @@ from kinojgm_onboard.planning.local import LocalPlan, LocalPlanner
 from kinojgm_onboard.planning.route import KinoRoute, constant_acc_coef, stop_along
 from kinojgm_onboard.planning.search import RoutePlanner, SearchProblem
 from kinojgm_onboard.planning.unobserved import NEAR_FIELD_M, LookBeforeGoing
+from kinojgm_onboard.recording.journal import RecordingPlanner
 from kinojgm_onboard.rotation import euler_zyx_from_quat, quat_from_euler_zyx, thrust_to_attitudes
 
 CORRIDOR_DT_S = 0.25          # one corridor polyhedron per this much route time
@@ -164,7 +165,6 @@ class Autonomy:
     def attach_journal(self, journal: Callable[..., int]) -> None:
         """From now on, hand every input to journal(call, **args) where it takes effect,
         the searches' results among them (after warm_up: its probe is not an input)."""
-        from kinojgm_onboard.recording.journal import RecordingPlanner
         self.journal = journal
         self.planner = RecordingPlanner(self.planner, journal)
         if self.recovery is not None:

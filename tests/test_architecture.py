@@ -9,7 +9,8 @@ PKG = Path(__file__).resolve().parents[1] / "kinojgm_onboard"
 CORE = sorted([*PKG.glob("mapping/*.py"), *PKG.glob("planning/*.py"), *PKG.glob("control/*.py"),
                *PKG.glob("estimation/*.py"), PKG / "service" / "supervisor.py",
                PKG / "link" / "commands.py", PKG / "model.py",
-               PKG / "rotation.py", PKG / "frames.py", PKG / "telemetry" / "payloads.py"])
+               PKG / "rotation.py", PKG / "frames.py", PKG / "telemetry" / "payloads.py",
+               PKG / "recording" / "timesync.py", PKG / "recording" / "scene.py"])
 FORBIDDEN = {"time", "asyncio", "socket", "threading", "subprocess", "zenoh", "pymavlink",
              "sitl"}
 

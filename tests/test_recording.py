@@ -247,3 +247,25 @@ def test_a_hold_off_whose_tick_never_comes_does_not_stall_the_file(tmp_path, mon
     assert time.monotonic() - t0 < 3.0
     (path,) = rec.stats.files
     assert len(list(iter_json(path, ["/kinojgm/core"]))) == 2000
+
+
+def test_a_benchmark_flight_is_recorded_on_its_simulated_clock_and_plots(tmp_path):
+    """bench flights --record: the same channels as the service's recordings, simulated
+    time; replay refuses it, saying why (the benchmark builds its core its own way)."""
+    from kinojgm_onboard.bench.flights import flight
+    from kinojgm_onboard.config import PlanningSettings
+    from kinojgm_onboard.recording.journal import ReplayError
+    from kinojgm_onboard.recording.plot import plot_flight
+    from kinojgm_onboard.recording.replay import replay
+
+    out = flight("Wu", (0.0, 2.0, 0.0), 149, 500, np.array([-6.0, 0.0, 1.0]),
+                 np.array([2.0, 1.0, 1.0]), None, 12.0, 0.2, PlanningSettings(), False, False,
+                 record_dir=str(tmp_path))
+    (path,) = sorted(tmp_path.glob("*/*.mcap"))
+    meta = read_metadata(path)
+    assert meta["time_base"] == "simulated" and meta["method"] == "Wu"
+    ticks = [e for _, _, e in iter_json(path, ["/kinojgm/core"]) if e["call"] == "control"]
+    assert len(ticks) >= out["flight_time_s"] / 0.05 - 2
+    assert plot_flight([path], tmp_path / "bench.png").stat().st_size > 20_000
+    with pytest.raises(ReplayError, match="viewing and plotting only"):
+        replay([path])

@@ -78,9 +78,12 @@ class PlanningThread:
 def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
            limit_s: float, margin_m: float,
            planning: Optional[PlanningSettings] = None, sensed: bool = False,
-           search_latency: bool = True, vehicle: Optional[SimConfig] = None) -> dict:
+           search_latency: bool = True, vehicle: Optional[SimConfig] = None,
+           record_dir: Optional[str] = None) -> dict:
     """One flight; search_latency: see PlanningThread; vehicle: a SimConfig whose vehicle,
-    physics and inner loop the SITL flies (default: config/sim.yaml's)."""
+    physics and inner loop the SITL flies (default: config/sim.yaml's); record_dir: write
+    an MCAP recording of it there (simulated time; for Foxglove and `kinojgm-onboard
+    plot`)."""
     planner, model = METHODS[method]
     cfg = ServiceConfig()
     planning = planning or cfg.planning
@@ -114,6 +117,11 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
     # as the service starts: load the compiled search and MPC before the clock runs, so
     # the first search's budget is not spent loading (or compiling) them
     auto.warm_up(np.asarray(start, float))
+    rec = _recorder(record_dir, cfg, method, disturbance, seed, sim, world, sensed) \
+        if record_dir else None
+    recorded_route = None
+    if rec is not None:
+        auto.attach_journal(rec.journal)
     auto.set_goal(np.asarray(goal, float))
     t0 = sim.t_s
     errors, path = [], []
@@ -127,6 +135,8 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
         x, e_f = sim.xs[:13].copy(), sim.force_estimate_W()
         planning_thread.tick(sim.t_s, x, e_f)
         sp = auto.control(sim.t_s, x, e_f)
+        if rec is not None:
+            recorded_route = _record_tick(rec, sim.t_s, sp, x, auto, recorded_route)
         if auto.online_gp is not None:   # the service refits on a worker; here at once
             auto.online_gp.refit_now(sim.t_s, auto.mpc.gp_inducing, refit_rng)
         sim.set_attitude_target(sp.q_WB, sp.thrust, w_B_radps=sp.w_B_radps)
@@ -141,6 +151,8 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
         if np.linalg.norm(sim.p_W_m - goal) < 0.5 and np.linalg.norm(sim.v_W_mps) < 0.5:
             arrived = True
             break
+    if rec is not None:
+        rec.close()
     return {"method": method, "disturbance": list(disturbance), "seed": seed,
             "success": bool(arrived and sim.collisions == 0 and sim.ground_contacts == 0),
             "flight_time_s": float(sim.t_s - t0), "collisions": int(sim.collisions),
@@ -149,6 +161,43 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
             "min_clearance_m": float(sim.min_clearance_m), "plans": auto.state.plans,
             "plan_failures": auto.state.plan_failures, "path": np.array(path),
             "boxes": world.boxes}
+
+
+def _recorder(directory: str, cfg: ServiceConfig, method: str, disturbance, seed: int,
+              sim: SimVehicle, world, sensed: bool):
+    """A flight recorder on the simulation's clock, for one benchmark flight."""
+    from kinojgm_onboard.recording.recorder import FlightRecorder
+    from kinojgm_onboard.settings import render_yaml
+    rec = FlightRecorder(
+        Path(directory) / f"{method.replace(' ', '').replace('+', '_')}_{seed}_"
+                          f"{'_'.join(f'{d:g}' for d in disturbance)}",
+        clock=lambda: sim.t_s, timesync=None,
+        metadata={"source": "bench flights", "method": method, "seed": seed,
+                  "disturbance_mps2": list(disturbance), "map": "sensed" if sensed else "known",
+                  "replayable": False,
+                  "why_not_replayable": "the benchmark builds its map and refits its GP its "
+                                        "own way, not as the service does"},
+        attachments={"config.yaml": render_yaml(cfg).encode()},
+        prior_boxes=None if sensed else world.boxes)
+    rec.start()
+    return rec
+
+
+def _record_tick(rec, t_s: float, sp, x: np.ndarray, auto: Autonomy, last_route):
+    """What a plot and Foxglove need of one tick: the output (with its reference), the
+    setpoint and pose, and the route whenever a new one is flown (returns it)."""
+    rec.journal("output", t_s=sp.t_s, q_WB=sp.q_WB, thrust=sp.thrust, w_B_radps=sp.w_B_radps,
+                mpc_status=sp.mpc_status, reference=auto.state.reference)
+    rec.setpoint(t_s, sp, False, x)
+    route = auto.state.route
+    if route is not None and route is not last_route:
+        t = np.linspace(0.0, route.duration_s, 60)
+        rec.telemetry(t_s, "route/global", {"t0_s": route.t0_s, "p_W_m": route.state_at(t)[0]})
+    mpc = auto.state.mpc
+    if mpc is not None:
+        rec.telemetry(t_s, "mpc", {"t_s": t_s, "status": mpc.status.value,
+                                   "pred_p_W_m": mpc.predicted_x[:, 0:3]})
+    return route if route is not None else last_route
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
@@ -183,6 +232,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                         "cores with --no-search-latency, whose flights are deterministic; "
                         "else 1, since flights beside each other slow each other's "
                         "searches, whose wall time is flown)")
+    p.add_argument("--record", metavar="DIR",
+                   help="an MCAP recording of every flight in DIR (simulated time; open "
+                        "in Foxglove, or `kinojgm-onboard plot`)")
     p.add_argument("--ray", metavar="ADDRESS",
                    help="fan the flights out over a Ray cluster (auto, local or "
                         "HOST:PORT; pip install -e '.[ray]')")
@@ -198,7 +250,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
               np.array([18.0, rng.uniform(-12, 12), 1.0])) for i in range(n)]
     methods = list(dict.fromkeys(args.methods))
     jobs = [(method, dist, args.obstacles, seed, start, goal, gp, args.limit, args.margin,
-             planning, args.map == "sensed", not args.no_search_latency)
+             planning, args.map == "sensed", not args.no_search_latency, None, args.record)
             for dist in DISTURBANCES for method in methods for seed, start, goal in cases]
     records = run_campaign(flight, jobs, workers, args.ray, desc="flights", unit="flight")
     results = []

@@ -87,8 +87,9 @@ def unpack(value: Any) -> Any:
 
 
 class CoreJournal:
-    """Numbered entries, appended from any thread (cheap: a deque append); the recorder's
-    thread drains them. ``clock`` stamps each entry with the service's time."""
+    """Numbered entries, appended from any thread (cheap: arrays copied, a deque append;
+    the encoding waits for the recorder's thread, which drains them). ``clock`` stamps
+    each entry with the service's time."""
 
     def __init__(self, clock: Callable[[], float], maxlen: int = 200_000) -> None:
         self.clock = clock
@@ -98,7 +99,8 @@ class CoreJournal:
         self.dropped = 0                   # entries lost to a full queue (recorder stalled)
 
     def __call__(self, call: str, **args: Any) -> int:
-        entry = {"call": call, "args": pack(args)}
+        entry = {"call": call, "args": {k: v.copy() if isinstance(v, np.ndarray) else v
+                                        for k, v in args.items()}}
         with self._lock:
             seq, self._next = self._next, self._next + 1
             entry["seq"], entry["t_s"] = seq, self.clock()
@@ -111,10 +113,20 @@ class CoreJournal:
         """The seq the next entry will get."""
         return self._next
 
+    def take(self) -> Optional[dict]:
+        """The oldest entry not yet taken, encoded (JSON-ready), or None."""
+        try:
+            entry = self.pending.popleft()
+        except IndexError:
+            return None
+        entry["args"] = pack(entry["args"])
+        return entry
+
     def drain(self) -> list[dict]:
+        """Every entry not yet taken, encoded."""
         out = []
-        while self.pending:
-            out.append(self.pending.popleft())
+        while (entry := self.take()) is not None:
+            out.append(entry)
         return out
 
 

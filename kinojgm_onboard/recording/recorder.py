@@ -17,7 +17,8 @@ What is recorded (topics; JSON unless a Foxglove schema is named):
 Time base: every message's log time is the flight controller's boot clock (ns), from
 MAVLink TIMESYNC (recording/timesync.py), so the file lines up with the FC's ULog. Until
 the first TIMESYNC reply the messages wait (up to SYNC_WAIT_S); an FC that never answers
-gets a file on the companion's monotonic clock, and its metadata says so. The metadata
+gets a file on the companion's monotonic clock, and its metadata says so (a benchmark
+passes no TimeSync: its simulated clock is the time base, "simulated"). The metadata
 record "kinojgm" also gives the offsets to UTC (the companion's clock, and the FC's where
 it sends SYSTEM_TIME).
 
@@ -73,7 +74,8 @@ class RecorderStats:
 class FlightRecorder:
     """start() -> feed it from any thread -> close()."""
 
-    def __init__(self, directory: Path, clock: Callable[[], float], timesync: TimeSync,
+    def __init__(self, directory: Path, clock: Callable[[], float],
+                 timesync: Optional[TimeSync],
                  max_file_mb: float = 200.0, max_total_mb: float = 2000.0,
                  metadata: Optional[dict] = None, attachments: Optional[dict] = None,
                  prior_boxes: Optional[np.ndarray] = None, live_port: int = 0,
@@ -201,13 +203,15 @@ class FlightRecorder:
     def _drain(self, final: bool) -> None:
         if self._writer is None:
             waited = self.clock() - self._t_start
-            if not (self.timesync.synced or waited > SYNC_WAIT_S or final):
+            if self.timesync is not None and not (self.timesync.synced or
+                                                  waited > SYNC_WAIT_S or final):
                 return
             if not (self._queue or self.journal.pending):
                 return
             self._open_file()
-        for entry in self.journal.drain():
+        while self.journal.pending:
             self._wait_for_a_gap()
+            entry = self.journal.take()
             if entry["call"] == "depth_frame":
                 self._depth_frame(entry)
             self._log("core", entry["t_s"], entry)
@@ -237,7 +241,7 @@ class FlightRecorder:
 
     def _ns(self, t_s: float) -> int:
         """A time on the service's clock as the file's log time (ns, never negative)."""
-        if self.stats.time_base == "fc_boot" and self.timesync.synced:
+        if self.stats.time_base == "fc_boot":
             return max(0, self.timesync.fc_ns(t_s))
         return max(0, int(round(t_s * 1e9)))
 
@@ -298,7 +302,9 @@ class FlightRecorder:
     def _open_file(self) -> None:
         import foxglove
         from foxglove.mcap import MCAPWriteOptions
-        if not self.stats.time_base:
+        if self.timesync is None:               # a benchmark's own simulated clock
+            self.stats.time_base = "simulated"
+        elif not self.stats.time_base:
             self.stats.time_base = "fc_boot" if self.timesync.synced else "companion_monotonic"
             if not self.timesync.synced:
                 log.warning("no TIMESYNC reply from the flight controller in %.0f s: the "
@@ -332,7 +338,8 @@ class FlightRecorder:
             "log_time_minus_service_clock_ns": offset,
             "utc_minus_service_clock_ns": self._utc_minus_clock_ns,
             "utc_minus_fc_boot_us": "" if utc_fc is None else utc_fc,
-            "timesync_rtt_s": "" if self.timesync.rtt_s is None else self.timesync.rtt_s,
+            "timesync_rtt_s": "" if self.timesync is None or self.timesync.rtt_s is None
+            else self.timesync.rtt_s,
         }.items()}
 
     def _close_file(self) -> None:

@@ -157,6 +157,10 @@ def replay(paths: Sequence[str | Path], search_again: bool = False,
            progress: Optional[Callable[[int, int], None]] = None) -> ReplayReport:
     """Re-run the core on the recording (all files of one run, oldest first)."""
     paths = [Path(p) for p in paths]
+    meta = read_metadata(paths[0])
+    if meta.get("replayable", "True") != "True":
+        raise ReplayError(f"{paths[0]}: {meta.get('source', 'this recording')} is for viewing "
+                          f"and plotting only: {meta.get('why_not_replayable', '')}")
     cfg = load_recorded_config(paths[0], overrides)
     entries = read_journal(paths)
     auto, camera = build_core(paths[0], cfg, search_again, entries)

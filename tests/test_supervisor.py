@@ -47,7 +47,7 @@ def test_a_goal_on_the_ground_streams_first_then_offboard_then_arms_then_climbs(
     assert sup.set_goal(0.0, GOAL) == "taking off"
     d = sup.update(0.1, inputs())
     assert d.control is Control.HOLD_POINT and d.requests == []      # PX4: stream first
-    assert d.hold_W_m[2] == pytest.approx(MissionSettings().takeoff_height_m)
+    assert d.hold_W_m[2] == pytest.approx(0.0)          # where it stands: no thrust to climb
     d = sup.update(0.7, inputs())
     assert d.requests == [("mode", "offboard")]
     assert sup.update(0.8, inputs()).requests == []                    # asked once
@@ -56,6 +56,7 @@ def test_a_goal_on_the_ground_streams_first_then_offboard_then_arms_then_climbs(
     d = sup.update(1.0, inputs(fc_mode="offboard", armed=True))
     assert sup.phase is Phase.TAKEOFF and d.control is Control.HOLD_POINT
     sup.update(2.0, airborne(z=0.95))
+    sup.update(2.5, airborne(z=0.95))
     assert sup.phase is Phase.FLYING
     at_goal = airborne()
     at_goal.x[0:3] = GOAL + [0.1, 0.0, 0.0]
@@ -303,3 +304,25 @@ def test_a_landing_holds_where_the_vehicle_is_not_where_it_took_off():
     assert sup.phase is Phase.LANDING and ("mode", "land") in d.requests
     assert d.control is Control.HOLD_POINT
     assert np.allclose(d.hold_W_m, far.x[0:3])
+
+
+def test_the_take_off_climbs_along_a_ramp_not_a_step():
+    """A hold point a whole take-off height up had the MPC stream full thrust on the
+    ground: at arming the vehicle leapt up at 2.4 m/s. It rises at takeoff_speed_mps."""
+    m = MissionSettings()
+    sup = Supervisor(m, FS, heartbeat_timeout_s=1.5)
+    sup.set_goal(0.0, GOAL)
+    for t in (0.1, 0.7, 0.9):
+        d = sup.update(t, inputs(fc_mode="offboard" if t > 0.8 else "other"))
+        assert d.hold_W_m[2] == 0.0
+    sup.update(1.0, inputs(fc_mode="offboard", armed=True))
+    assert sup.phase is Phase.TAKEOFF
+    t, heights = 1.0, []
+    while sup.phase is Phase.TAKEOFF and t < 5.0:
+        t += 0.05
+        d = sup.update(t, airborne(z=heights[-1] if heights else 0.0))   # following it
+        heights.append(d.hold_W_m[2])
+    steps = np.diff([0.0, *heights])
+    assert np.all(steps <= m.takeoff_speed_mps * 0.05 + 1e-9)
+    assert heights[-1] == pytest.approx(m.takeoff_height_m)
+    assert sup.phase is Phase.FLYING

@@ -115,6 +115,7 @@ class Supervisor:
         self.cause = ""
         self.goal_W_m: Optional[np.ndarray] = None
         self.hold_W_m: Optional[np.ndarray] = None
+        self._takeoff_from: Optional[np.ndarray] = None     # where the take-off started
         self._since_s = 0.0                 # of the phase / failsafe level
         self._fs_since_s = 0.0
         self._requested: set = set()        # requests made in this phase
@@ -164,7 +165,7 @@ class Supervisor:
             return "flying to the new goal"
         if self.phase in (Phase.IDLE, Phase.LANDING) and self.m.auto_takeoff:
             self._enter(t_s, Phase.STARTING)
-            self.hold_W_m = None
+            self.hold_W_m = self._takeoff_from = None
             self._seen_offboard = False
             self._our_modes = {}
             return "taking off"
@@ -284,8 +285,11 @@ class Supervisor:
         if inp.x is None or inp.odometry_age_s > self.f.odometry_timeout_s:
             d.control = Control.NONE
             return
-        if self.hold_W_m is None:
-            self.hold_W_m = inp.x[0:3] + [0.0, 0.0, self.m.takeoff_height_m]
+        if self._takeoff_from is None:
+            self._takeoff_from = inp.x[0:3].copy()
+        # stream a hold where the vehicle stands: the setpoint at arming is the thrust
+        # that keeps it there, not the climb
+        self.hold_W_m = self._takeoff_from.copy()
         d.control, d.hold_W_m = Control.HOLD_POINT, self.hold_W_m
         if t_s - self._since_s < STREAM_BEFORE_OFFBOARD_S:
             return
@@ -298,9 +302,16 @@ class Supervisor:
             d.events.append("armed in offboard: taking off")
 
     def _takeoff(self, t_s: float, inp: Inputs, d: Decision) -> None:
+        """Climb along a ramp: the hold point rises at takeoff_speed_mps to the take-off
+        height, and the take-off is done once the vehicle is near its top."""
+        h = self.m.takeoff_height_m
+        rise = min(h, self.m.takeoff_speed_mps * (t_s - self._since_s))
+        self.hold_W_m = self._takeoff_from + [0.0, 0.0, rise]
         d.control, d.hold_W_m = Control.HOLD_POINT, self.hold_W_m
-        if inp.x is not None and abs(inp.x[2] - self.hold_W_m[2]) < TAKEOFF_TOLERANCE_M:
+        top = self._takeoff_from[2] + h
+        if inp.x is not None and rise >= h and abs(inp.x[2] - top) < TAKEOFF_TOLERANCE_M:
             self._enter(t_s, Phase.FLYING)
+            self._takeoff_from = None
             # the take-off point is no hold once the vehicle flies on: a landing asked for
             # later holds where the vehicle then is (a stale one flew it back, unguarded by
             # any route or corridor, until the FC switched to LAND)

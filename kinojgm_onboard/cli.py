@@ -102,7 +102,8 @@ def _keygen(path: str, force: bool) -> int:
     target.parent.mkdir(parents=True, exist_ok=True)
     _write_private(target, secrets.token_hex(32) + "\n")
     print(f"{target}: a MAVLink 2 signing key; set link.signing_key_file to it and give the "
-          "same key to the flight controller and the ground station (docs/service.md, the threat model)")
+          "same key to the flight controller and the ground station (docs/service.md, the "
+          "threat model)")
     return 0
 
 

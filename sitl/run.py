@@ -117,7 +117,8 @@ class GroundStation:
         east, north, up = np.asarray(goal_W_m, float) - ned_to_enu([h.x, h.y, h.z])
         lat0 = h.latitude * 1e-7
         lat = lat0 + math.degrees(north / 6_378_137.0)
-        lon = h.longitude * 1e-7 + math.degrees(east / (6_378_137.0 * math.cos(math.radians(lat0))))
+        lon = h.longitude * 1e-7 + math.degrees(
+            east / (6_378_137.0 * math.cos(math.radians(lat0))))
         cmd = mavutil.mavlink.MAV_CMD_DO_REPOSITION
         self.mav.mav.command_int_send(1, SERVICE_COMPONENT,
                                       mavutil.mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, cmd,

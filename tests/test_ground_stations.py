@@ -1,7 +1,7 @@
-"""A real ground station flies the service: MAVProxy (pip MAVProxy), run headless as a
-subprocess on the SITL's GCS link, signed, sends QGroundControl's kind of goal (a
-DO_REPOSITION in latitude and longitude, to component 191) and LAND; the test reads the
-vehicle through MAVProxy's own output. Every wait is bounded."""
+"""Real ground stations fly the service over loopback: MAVProxy (pip MAVProxy) run
+headless as a subprocess, signed, and MAVSDK, each on the SITL's GCS link, send
+QGroundControl's kind of goal (a DO_REPOSITION in latitude and longitude, to component
+191) and LAND. Every wait is bounded."""
 
 from __future__ import annotations
 
@@ -89,3 +89,95 @@ def test_mavproxy_flies_a_goal_in_lat_lon_and_lands_it(tmp_path):
                 proxy.kill()
             log.close()
             print("--- MAVProxy ---", (tmp_path / "mavproxy.log").read_text()[-3000:], sep="\n")
+
+
+def test_mavsdk_sends_a_goal_in_lat_lon_to_the_service_and_lands_it(tmp_path):
+    """MAVSDK as the ground station. Its Action.goto_location addresses the autopilot
+    (PX4 would fly there itself, and the service stand by), so the same DO_REPOSITION
+    goes to component 191 through MAVSDK's MavlinkDirect; so does the LAND. MAVSDK's
+    Python API has no MAVLink signing: this rig takes unsigned goals from the allowed
+    system ids (link.authority allow_list), as a bench set-up would."""
+    import asyncio
+    import json
+
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync, MavlinkMessage
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    from conftest import run
+
+    # no zenoh credentials either, so no depth clouds: the forest comes from a prior map
+    rig = Loopback(tmp_path, SEED, OBSTACLES, secure=False, prior_map=True,
+                   service_settings={"link": {"authority": "allow_list"},
+                                     "zenoh": {"enabled": False}})
+
+    async def body() -> dict:
+        mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+        try:
+            await mavsdk.add_any_connection(f"udpin://127.0.0.1:{rig.gcs_port}")
+            system = await mavsdk.first_autopilot(timeout_s=10.0)
+            assert system is not None
+            direct, tel = MavlinkDirectAsync(system), TelemetryAsync(system)
+            heard: dict[str, list] = {"HOME_POSITION": [], "COMMAND_ACK": [], "STATUSTEXT": []}
+
+            async def listen(name: str) -> None:
+                async for msg in direct.subscribe_message(name):
+                    heard[name].append((msg.component_id, json.loads(msg.fields_json)))
+
+            tasks = [asyncio.create_task(listen(n)) for n in heard]
+
+            async def until(pred, timeout_s: float, what: str) -> None:
+                deadline = time.monotonic() + timeout_s
+                while not pred():
+                    assert time.monotonic() < deadline, f"no {what} in {timeout_s} s"
+                    await asyncio.sleep(0.1)
+
+            await until(lambda: heard["HOME_POSITION"], 15.0, "HOME_POSITION")
+            home = heard["HOME_POSITION"][-1][1]
+            goal = np.array(short_goal())
+            east, north, up = goal - ned_to_enu([home["x"], home["y"], home["z"]])
+            lat0 = home["latitude"] * 1e-7
+            lat = lat0 + math.degrees(north / 6_378_137.0)
+            lon = home["longitude"] * 1e-7 + math.degrees(
+                east / (6_378_137.0 * math.cos(math.radians(lat0))))
+
+            def command(name: str, **fields) -> MavlinkMessage:
+                body = {"target_system": 1, "target_component": 191, "confirmation": 0,
+                        "current": 0, "autocontinue": 0, **fields}
+                return MavlinkMessage(message_name=name, system_id=0, component_id=0,
+                                      target_system_id=1, target_component_id=191,
+                                      fields_json=json.dumps(body))
+
+            await direct.send_message(command(
+                "COMMAND_INT", frame=6, command=192, param1=-1.0, param2=0.0, param3=0.0,
+                param4=0.0, x=int(round(lat * 1e7)), y=int(round(lon * 1e7)), z=float(up)))
+            await until(lambda: any(c == 191 and m["command"] == 192
+                                    for c, m in heard["COMMAND_ACK"]), 10.0, "ack")
+            ack = next(m for c, m in heard["COMMAND_ACK"] if c == 191 and m["command"] == 192)
+            assert ack["result"] == 0, ack
+            try:
+                await until(lambda: any(c == 191 and "arrived" in m["text"]
+                                        for c, m in heard["STATUSTEXT"]), ARRIVAL_TIMEOUT_S,
+                            "arrival")
+            except AssertionError:
+                print("STATUSTEXT heard:", heard["STATUSTEXT"][-20:])
+                raise
+            pv = await asyncio.wait_for(tel.subscribe_position_velocity_ned().__anext__(), 5.0)
+            at = ned_to_enu([pv.position.north_m, pv.position.east_m, pv.position.down_m])
+            await direct.send_message(command(
+                "COMMAND_LONG", command=21, param1=0.0, param2=0.0, param3=0.0, param4=0.0,
+                param5=0.0, param6=0.0, param7=0.0))
+            deadline = time.monotonic() + 40.0
+            async for armed in tel.subscribe_armed():
+                if not armed or time.monotonic() > deadline:
+                    break
+            for t in tasks:
+                t.cancel()
+            return {"at": at, "armed": armed}
+        finally:
+            mavsdk.destroy()
+
+    with rig:
+        out = run(body(), ARRIVAL_TIMEOUT_S + 90.0)
+    assert np.linalg.norm(out["at"] - np.array(short_goal())) < 0.5
+    assert not out["armed"]

@@ -207,7 +207,8 @@ class OnboardService:
         # the search must not starve the tick. The control thread runs at SCHED_FIFO
         # (realtime.fifo_priority), which preempts every other thread; the workers then keep
         # the process's nice value, since a worker that holds the GIL while a neighbour
-        # preempts it holds up the control path too (docs/benchmarks/safety.md, "Latency under load").
+        # preempts it holds up the control path too (docs/benchmarks/safety.md, "Latency
+        # under load").
         # Without SCHED_FIFO they yield to it by niceness (Linux threads have their own).
         self._control_pool = concurrent.futures.ThreadPoolExecutor(
             1, "kinojgm-control", initializer=self._control_thread_starts)

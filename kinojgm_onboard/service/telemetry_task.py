@@ -1,4 +1,4 @@
-"""The telemetry streams (docs/interfaces.md, "Zenoh keys"): one snapshot of the service per call, to
+"""The telemetry streams (docs/interfaces.md): one snapshot of the service per call, to
 zenoh and into the flight recording, encoded on the telemetry thread so the event loop
 is not held up by it."""
 

@@ -39,3 +39,20 @@ def test_a_local_ray_instance_flies_what_a_serial_run_flies():
     jobs = tiny_campaign()
     same_flights(run_campaign(flight, jobs[:1], workers=1),
                  run_campaign(flight, jobs[:1], ray_address="local", desc="ray"))
+
+
+def test_table_one_on_worker_processes_finds_a_serial_run_s_routes():
+    """bench routes --workers: each pair's Kino-JSS noise is seeded by the pair, so the
+    routes, costs and node counts are a serial run's (the times are not: contention)."""
+    from kinojgm_onboard.bench.routes import generate_cases
+    from kinojgm_onboard.bench.routes import run as run_routes
+    cases = {149: generate_cases(149, 2, 2, seed=4)}
+    serial, _ = run_routes(cases, PlanningSettings(), 0.2, seed=4, workers=1)
+    fanned, _ = run_routes(cases, PlanningSettings(), 0.2, seed=4, workers=2)
+    assert len(serial) == 8
+    for a, b in zip(serial, fanned):
+        assert (a["planner"], a["map"], a["pair"]) == (b["planner"], b["map"], b["pair"])
+        assert (a["success"], a["expansions"], a["insertions"], a["ctrl_cost"]) == \
+            (b["success"], b["expansions"], b["insertions"], b["ctrl_cost"])
+        if a["route"] is not None:
+            assert np.array_equal(a["route"].coefs, b["route"].coefs)

@@ -22,8 +22,7 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 import numpy as np
-from tqdm import tqdm
-
+from kinojgm_onboard.bench.campaign import run_campaign
 from kinojgm_onboard.bench.report import format_table, write_json
 from kinojgm_onboard.config import PlanningSettings, VehicleParams
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
@@ -108,48 +107,66 @@ def _warm_up(planners: list[RoutePlanner], planning: PlanningSettings) -> None:
         planner.plan(vmap, problem, time.perf_counter)
 
 
-def run(cases_by_density: dict[int, list[Case]], planners: list[RoutePlanner],
-        planning: PlanningSettings, radius_m: float) -> tuple[list[dict], list[dict]]:
-    """All trials of all planners; returns (per-trial records, per-(planner, density) rows)."""
+def planners_for(planning: PlanningSettings, radius_m: float,
+                 seed: int) -> list[RoutePlanner]:
+    """Kino-JSS and Kino-RS with the same clearance."""
+    clearance = radius_m + planning.search.margin_m
+    return [KinoJSS(planning.search, planning.kino_jss, clearance, np.random.default_rng(seed)),
+            KinoRS(planning.search, clearance)]
+
+
+def map_trials(density: int, ci: int, case: Case, planning: PlanningSettings,
+               radius_m: float, seed: int) -> list[dict]:
+    """Both planners on every start/goal pair of one map: a campaign's job (the planners
+    are built here, in the worker). Kino-JSS's noise (Alg. 3 line 1) is seeded per pair,
+    so a route is the same whichever trials ran before it, in whichever process."""
     s = planning.search
-    records = []
+    planners = planners_for(planning, radius_m, seed)
     _warm_up(planners, planning)
-    total = sum(len(c.starts) for cases in cases_by_density.values() for c in cases)
-    with tqdm(total=total * len(planners), desc="routes", unit="plan") as bar:
-        for density, cases in cases_by_density.items():
-            for ci, case in enumerate(cases):
-                vmap = VoxelMap.from_boxes(case.boxes, case.origin, case.size,
-                                           planning.map_resolution_m)
-                vmap.esdf()
-                for k, (start, goal) in enumerate(zip(case.starts, case.goals)):
-                    problem = SearchProblem(start, np.zeros(3), goal)
-                    for planner in planners:
-                        t0 = time.perf_counter()
-                        result = planner.plan(vmap, problem, time.perf_counter)
-                        elapsed = time.perf_counter() - t0
-                        ok, why = False, result.message or result.status.value
-                        cost = None
-                        if result.status is SearchStatus.REACHED and result.route is not None:
-                            ok, why = check_route(result.route, goal, case, radius_m,
-                                                  s.max_vel_mps, s.max_acc_mps2)
-                            cost = result.route.control_cost()
-                        records.append({
-                            "planner": planner.name, "obstacles": density, "map": ci,
-                            "pair": k, "time_ms": elapsed * 1e3, "success": ok,
-                            "status": result.status.value, "why": "" if ok else why,
-                            "ctrl_cost": cost, "expansions": result.expansions,
-                            "duration_s": result.route.duration_s if ok else None,
-                            "insertions": result.insertions, "route": result.route})
-                        bar.update(1)
+    vmap = VoxelMap.from_boxes(case.boxes, case.origin, case.size, planning.map_resolution_m)
+    vmap.esdf()
+    records = []
+    for k, (start, goal) in enumerate(zip(case.starts, case.goals)):
+        problem = SearchProblem(start, np.zeros(3), goal)
+        planners[0].reseed(np.random.default_rng((seed, density, ci, k)))
+        for planner in planners:
+            t0 = time.perf_counter()
+            result = planner.plan(vmap, problem, time.perf_counter)
+            elapsed = time.perf_counter() - t0
+            ok, why = False, result.message or result.status.value
+            cost = None
+            if result.status is SearchStatus.REACHED and result.route is not None:
+                ok, why = check_route(result.route, goal, case, radius_m, s.max_vel_mps,
+                                      s.max_acc_mps2)
+                cost = result.route.control_cost()
+            records.append({
+                "planner": planner.name, "obstacles": density, "map": ci, "pair": k,
+                "time_ms": elapsed * 1e3, "success": ok, "status": result.status.value,
+                "why": "" if ok else why, "ctrl_cost": cost,
+                "expansions": result.expansions,
+                "duration_s": result.route.duration_s if ok else None,
+                "insertions": result.insertions, "route": result.route})
+    return records
+
+
+def run(cases_by_density: dict[int, list[Case]], planning: PlanningSettings, radius_m: float,
+        seed: int = 0, workers: int = 1, ray_address: Optional[str] = None
+        ) -> tuple[list[dict], list[dict]]:
+    """All trials of both planners, a map per job; returns (per-trial records,
+    per-(planner, density) rows)."""
+    jobs = [(density, ci, case, planning, radius_m, seed)
+            for density, cases in cases_by_density.items() for ci, case in enumerate(cases)]
+    records = [r for recs in run_campaign(map_trials, jobs, workers, ray_address,
+                                          desc="routes", unit="map") for r in recs]
+    names = [p.name for p in planners_for(planning, radius_m, seed)]
     rows = []
     for density in cases_by_density:
-        for planner in planners:
-            rec = [r for r in records if r["planner"] == planner.name and
-                   r["obstacles"] == density]
+        for name in names:
+            rec = [r for r in records if r["planner"] == name and r["obstacles"] == density]
             times = np.array([r["time_ms"] for r in rec])
             costs = np.array([r["ctrl_cost"] for r in rec if r["success"]])
             rows.append({
-                "planner": planner.name, "obstacles": density, "n": len(rec),
+                "planner": name, "obstacles": density, "n": len(rec),
                 "time_ms": _stats(times), "ctrl_cost": _stats(costs),
                 "duration_s": _stats(np.array([r["duration_s"] for r in rec if r["success"]])),
                 "success_rate": float(np.mean([r["success"] for r in rec])) if rec else 0.0,
@@ -281,13 +298,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                    help="override a planning setting, e.g. kino_jss.pyramid_layers=2 or "
                         "search.max_time_s=2 (YAML values; keys as in config/default.yaml "
                         "under planning)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="maps side by side in local processes (routes and costs as a serial "
+                        "run's; times then include the processes' contention for cores, so "
+                        "the tables quote serial runs)")
+    p.add_argument("--ray", metavar="ADDRESS",
+                   help="fan the maps out over a Ray cluster (pip install -e '.[ray]')")
     args = p.parse_args(argv)
     planning = with_overrides(PlanningSettings(), args.set)
     vehicle = VehicleParams()
-    clearance = vehicle.radius_m + planning.search.margin_m
-    planners = [KinoJSS(planning.search, planning.kino_jss, clearance,
-                        np.random.default_rng(args.seed)),
-                KinoRS(planning.search, clearance)]
     if args.cases:
         cases = load_cases(args.cases)
         by_density = {int(cases[0].obstacles): cases}
@@ -295,7 +314,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         maps, pairs = (2, 3) if args.quick else (args.maps, args.pairs)
         by_density = {int(d): generate_cases(int(d), maps, pairs, args.seed)
                       for d in args.densities.split(",")}
-    records, rows = run(by_density, planners, planning, vehicle.radius_m)
+    records, rows = run(by_density, planning, vehicle.radius_m, args.seed, args.workers,
+                        args.ray)
     print(_table(rows))
     for row_jss, row_rs in zip(rows[0::2], rows[1::2]):
         a, b = row_jss["time_ms"]["mean"], row_rs["time_ms"]["mean"]
@@ -315,7 +335,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
               f"{r['why']}")
     if args.json:
         write_json(args.json, {"search": vars(planning.search), "kino_jss": vars(planning.kino_jss),
-                               "radius_m": vehicle.radius_m, "results": rows, **extra})
+                               "radius_m": vehicle.radius_m, "seed": args.seed,
+                               "workers": "ray" if args.ray else args.workers,
+                               "results": rows, **extra})
         print(f"wrote {args.json}")
     if args.plot:
         _plot(args.plot, records, by_density)

@@ -155,6 +155,13 @@ class KinoJSS:
             cuboid=cuboid[cuboid[:, 2] == 0.0] if world else cuboid) \
             if jss.flat_first and jss.vertical_tilt_scale > 0 else None
 
+    def reseed(self, rng: np.random.Generator) -> None:
+        """Draw Alg. 3's noise from rng from now on (a benchmark seeds each trial, so its
+        route does not depend on the trials before it)."""
+        self.expansion.rng = rng
+        if self.flat_expansion is not None:
+            self.flat_expansion.rng = rng
+
     def plan(self, vmap: VoxelMap, problem: SearchProblem, clock: Callable[[], float],
              clearance_m: Optional[float] = None, budget_scale: float = 1.0) -> SearchResult:
         def search(expansion: Expansion) -> SearchResult:

@@ -55,6 +55,17 @@ def free_port(kind: int = socket.SOCK_DGRAM) -> int:
         return s.getsockname()[1]
 
 
+def lat_lon_of(goal_W_m, home_lat_deg: float, home_lon_deg: float,
+               home_ned_m) -> tuple[float, float, float]:
+    """A goal (3,) ENU as a ground station sends it: latitude, longitude (deg) and height
+    above home (m), from HOME_POSITION's lat/lon and local position (NED). The ground
+    station's own arithmetic (equirectangular), not the service's."""
+    east, north, up = np.asarray(goal_W_m, float) - ned_to_enu(home_ned_m)
+    lat = home_lat_deg + math.degrees(north / 6_378_137.0)
+    lon = home_lon_deg + math.degrees(east / (6_378_137.0 * math.cos(math.radians(home_lat_deg))))
+    return lat, lon, float(up)
+
+
 class GroundStation:
     """A pymavlink client on the SITL's GCS link, recording what the vehicle does; with
     ``signing_key`` it signs what it sends and takes only signed frames (as QGC does)."""
@@ -114,11 +125,8 @@ class GroundStation:
                                            "HOME_POSITION") is None:
             raise RuntimeError("no HOME_POSITION from the flight controller")
         h = self.home
-        east, north, up = np.asarray(goal_W_m, float) - ned_to_enu([h.x, h.y, h.z])
-        lat0 = h.latitude * 1e-7
-        lat = lat0 + math.degrees(north / 6_378_137.0)
-        lon = h.longitude * 1e-7 + math.degrees(
-            east / (6_378_137.0 * math.cos(math.radians(lat0))))
+        lat, lon, up = lat_lon_of(goal_W_m, h.latitude * 1e-7, h.longitude * 1e-7,
+                                  [h.x, h.y, h.z])
         cmd = mavutil.mavlink.MAV_CMD_DO_REPOSITION
         self.mav.mav.command_int_send(1, SERVICE_COMPONENT,
                                       mavutil.mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, cmd,

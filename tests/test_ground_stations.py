@@ -6,7 +6,6 @@ QGroundControl's kind of goal (a DO_REPOSITION in latitude and longitude, to com
 from __future__ import annotations
 
 import hashlib
-import math
 import os
 import shutil
 import subprocess
@@ -17,7 +16,7 @@ import numpy as np
 import pytest
 
 from loopback_cases import ARRIVAL_TIMEOUT_S, OBSTACLES, SEED, short_goal
-from sitl.run import GroundStation, Loopback, free_port, ned_to_enu
+from sitl.run import GroundStation, Loopback, free_port, lat_lon_of, ned_to_enu
 
 PASSPHRASE = "kinojgm-loopback-test"
 
@@ -60,11 +59,8 @@ def test_mavproxy_flies_a_goal_in_lat_lon_and_lands_it(tmp_path):
             assert gs.pump(time.monotonic() + 20.0, lambda m: m.get_type() == "HEARTBEAT"
                            and m.get_srcComponent() == 191) is not None
             goal = np.array(short_goal())
-            east, north, up = goal - ned_to_enu([home.x, home.y, home.z])
-            lat0 = home.latitude * 1e-7
-            lat = lat0 + math.degrees(north / 6_378_137.0)
-            lon = home.longitude * 1e-7 + math.degrees(
-                east / (6_378_137.0 * math.cos(math.radians(lat0))))
+            lat, lon, up = lat_lon_of(goal, home.latitude * 1e-7, home.longitude * 1e-7,
+                                      [home.x, home.y, home.z])
             say("set target_component 191")
             say(f"command_int GLOBAL_RELATIVE_ALT_INT DO_REPOSITION 0 0 -1 0 0 0 "
                 f"{int(round(lat * 1e7))} {int(round(lon * 1e7))} {up:.3f}")
@@ -135,11 +131,8 @@ def test_mavsdk_sends_a_goal_in_lat_lon_to_the_service_and_lands_it(tmp_path):
             await until(lambda: heard["HOME_POSITION"], 15.0, "HOME_POSITION")
             home = heard["HOME_POSITION"][-1][1]
             goal = np.array(short_goal())
-            east, north, up = goal - ned_to_enu([home["x"], home["y"], home["z"]])
-            lat0 = home["latitude"] * 1e-7
-            lat = lat0 + math.degrees(north / 6_378_137.0)
-            lon = home["longitude"] * 1e-7 + math.degrees(
-                east / (6_378_137.0 * math.cos(math.radians(lat0))))
+            lat, lon, up = lat_lon_of(goal, home["latitude"] * 1e-7, home["longitude"] * 1e-7,
+                                      [home["x"], home["y"], home["z"]])
 
             def command(name: str, **fields) -> MavlinkMessage:
                 body = {"target_system": 1, "target_component": 191, "confirmation": 0,

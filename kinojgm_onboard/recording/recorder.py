@@ -68,7 +68,7 @@ class RecorderStats:
     dropped: int = 0                                # queue full (the disk stalled)
     deleted: int = 0                                # old files removed for max_total_mb
     errors: int = 0
-    time_base: str = ""                             # fc_boot (TIMESYNC) or companion_monotonic
+    time_base: str = ""           # fc_boot (TIMESYNC), companion_monotonic or simulated
 
 
 class FlightRecorder:
@@ -112,7 +112,9 @@ class FlightRecorder:
                                        PoseInFrameChannel, SceneUpdateChannel)
         self.dir.mkdir(parents=True, exist_ok=True)
         ctx = self._ctx = foxglove.Context()
-        json_channel = lambda topic: foxglove.Channel(topic, context=ctx)   # noqa: E731
+
+        def json_channel(topic: str):
+            return foxglove.Channel(topic, context=ctx)
         self._ch = {
             "core": json_channel("/kinojgm/core"),
             "setpoint": json_channel("/kinojgm/setpoint"),

@@ -66,6 +66,9 @@ def lat_lon_of(goal_W_m, home_lat_deg: float, home_lon_deg: float,
     return lat, lon, float(up)
 
 
+REPOSITION_ATTEMPTS = 3
+
+
 class GroundStation:
     """A pymavlink client on the SITL's GCS link, recording what the vehicle does; with
     ``signing_key`` it signs what it sends and takes only signed frames (as QGC does)."""
@@ -128,13 +131,20 @@ class GroundStation:
         lat, lon, up = lat_lon_of(goal_W_m, h.latitude * 1e-7, h.longitude * 1e-7,
                                   [h.x, h.y, h.z])
         cmd = mavutil.mavlink.MAV_CMD_DO_REPOSITION
-        self.mav.mav.command_int_send(1, SERVICE_COMPONENT,
-                                      mavutil.mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, cmd,
-                                      0, 0, -1.0, 0.0, 0.0, math.nan, int(round(lat * 1e7)),
-                                      int(round(lon * 1e7)), float(up))
-        ack = self.pump(time.monotonic() + timeout_s,
-                        lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd)
-        return None if ack is None else int(ack.result)
+        result = None
+        for _ in range(REPOSITION_ATTEMPTS):      # DENIED: e.g. no home yet; a GCS tries again
+            self.mav.mav.command_int_send(1, SERVICE_COMPONENT,
+                                          mavutil.mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                                          cmd, 0, 0, -1.0, 0.0, 0.0, math.nan,
+                                          int(round(lat * 1e7)), int(round(lon * 1e7)),
+                                          float(up))
+            ack = self.pump(time.monotonic() + timeout_s,
+                            lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd)
+            result = None if ack is None else int(ack.result)
+            if result != mavutil.mavlink.MAV_RESULT_DENIED:
+                break
+            self.pump(time.monotonic() + 1.0)
+        return result
 
     def command_service(self, cmd: int, timeout_s: float = 3.0) -> Optional[int]:
         self.mav.mav.command_long_send(1, SERVICE_COMPONENT, cmd, 0, 0, 0, 0, 0, 0, 0, 0)

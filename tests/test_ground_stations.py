@@ -62,10 +62,14 @@ def test_mavproxy_flies_a_goal_in_lat_lon_and_lands_it(tmp_path):
             lat, lon, up = lat_lon_of(goal, home.latitude * 1e-7, home.longitude * 1e-7,
                                       [home.x, home.y, home.z])
             say("set target_component 191")
-            say(f"command_int GLOBAL_RELATIVE_ALT_INT DO_REPOSITION 0 0 -1 0 0 0 "
-                f"{int(round(lat * 1e7))} {int(round(lon * 1e7))} {up:.3f}")
-            ack = gs.pump(time.monotonic() + 10.0, lambda m: m.get_type() == "COMMAND_ACK"
-                          and m.command == 192 and m.get_srcComponent() == 191)
+            for attempt in range(3):       # DENIED (no home yet): a ground station retries
+                say(f"command_int GLOBAL_RELATIVE_ALT_INT DO_REPOSITION 0 0 -1 0 0 0 "
+                    f"{int(round(lat * 1e7))} {int(round(lon * 1e7))} {up:.3f}")
+                ack = gs.pump(time.monotonic() + 10.0, lambda m: m.get_type() == "COMMAND_ACK"
+                              and m.command == 192 and m.get_srcComponent() == 191)
+                if ack is None or ack.result != 2:
+                    break
+                gs.pump(time.monotonic() + 1.0)
             assert ack is not None and ack.result == 0, ack
             deadline = time.monotonic() + ARRIVAL_TIMEOUT_S
             while time.monotonic() < deadline and not gs.said("arrived", 0.0):
@@ -141,12 +145,19 @@ def test_mavsdk_sends_a_goal_in_lat_lon_to_the_service_and_lands_it(tmp_path):
                                       target_system_id=1, target_component_id=191,
                                       fields_json=json.dumps(body))
 
-            await direct.send_message(command(
-                "COMMAND_INT", frame=6, command=192, param1=-1.0, param2=0.0, param3=0.0,
-                param4=0.0, x=int(round(lat * 1e7)), y=int(round(lon * 1e7)), z=float(up)))
-            await until(lambda: any(c == 191 and m["command"] == 192
-                                    for c, m in heard["COMMAND_ACK"]), 10.0, "ack")
-            ack = next(m for c, m in heard["COMMAND_ACK"] if c == 191 and m["command"] == 192)
+            for attempt in range(3):       # DENIED (no home yet): a ground station retries
+                heard["COMMAND_ACK"].clear()
+                await direct.send_message(command(
+                    "COMMAND_INT", frame=6, command=192, param1=-1.0, param2=0.0,
+                    param3=0.0, param4=0.0, x=int(round(lat * 1e7)), y=int(round(lon * 1e7)),
+                    z=float(up)))
+                await until(lambda: any(c == 191 and m["command"] == 192
+                                        for c, m in heard["COMMAND_ACK"]), 10.0, "ack")
+                ack = next(m for c, m in heard["COMMAND_ACK"]
+                           if c == 191 and m["command"] == 192)
+                if ack["result"] != 2:
+                    break
+                await asyncio.sleep(1.0)
             assert ack["result"] == 0, ack
             try:
                 await until(lambda: any(c == 191 and "arrived" in m["text"]

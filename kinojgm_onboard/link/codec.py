@@ -414,6 +414,11 @@ class MavlinkCodec:
         cmd = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
         return cmd, self.command(cmd, 1.0 if arm else 0.0)
 
+    def request_message(self, msg_id: int) -> tuple[int, bytes]:
+        """MAV_CMD_REQUEST_MESSAGE: the flight controller sends msg_id once, now."""
+        cmd = mavlink.MAV_CMD_REQUEST_MESSAGE
+        return cmd, self.command(cmd, msg_id)
+
     def message_interval(self, msg_id: int, rate_hz: Optional[float]) -> tuple[int, bytes]:
         """SET_MESSAGE_INTERVAL for a message at rate_hz, or off (None)."""
         cmd = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL

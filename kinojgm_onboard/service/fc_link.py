@@ -167,6 +167,11 @@ class FcLink:
                 self._gcs_command(ev)
         return from_fc
 
+    def ask_for_home(self) -> None:
+        """HOME_POSITION once, now (PX4 sends it on change, and at the interval set)."""
+        cmd, data = self.codec.request_message(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+        self.send(self.tracker.submit(self.clock(), cmd, data, "request:home"))
+
     def _global_goal(self, ev: GlobalGoalEvent) -> None:
         """A goal in lat/lon/alt: placed in the local frame through the FC's home (its
         HOME_POSITION), then taken like any goal; DO_REPOSITION gets its COMMAND_ACK."""
@@ -175,6 +180,7 @@ class FcLink:
         if home is None:
             self.on.event(f"goal from MAVLink {ev.sysid}/{ev.compid} in lat/lon")
             self.say("goal refused: no home position yet", 4)
+            self.ask_for_home()                  # for the ground station's next try
         else:
             alt = ev.alt_m + (home.alt_m if ev.relative_alt else 0.0)
             p = home.p_W_m + frames.geodetic_offset_enu(ev.lat_deg, ev.lon_deg, alt,
@@ -229,6 +235,7 @@ class FcLink:
         LOCAL_POSITION_NED + ATTITUDE_QUATERNION is asked for at the odometry rate."""
         cfg, M = self.cfg, mavlink
         ok = await self.interval(M.MAVLINK_MSG_ID_ODOMETRY, cfg.odometry_rate_hz)
+        self.ask_for_home()                      # at once: a goal in lat/lon needs it
         pair_hz = 5.0 if ok else cfg.odometry_rate_hz
         if not ok:
             self.on.event("no ODOMETRY stream: using LOCAL_POSITION_NED + ATTITUDE_QUATERNION")

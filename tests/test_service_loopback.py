@@ -390,7 +390,8 @@ def test_a_supervised_task_that_dies_makes_the_service_exit_1_for_systemd(tmp_pa
     cfg = tmp_path / "nmpc.yaml"
     cfg.write_text("link:\n  url: udpin:127.0.0.1:0\n  authority: allow_list\n"
                    "mpc:\n  model: nmpc\nzenoh:\n  enabled: false\n"
-                   "realtime:\n  fifo_priority: 0\n")
+                   "realtime:\n  fifo_priority: 0\n"
+                   f"recording:\n  dir: {tmp_path / 'recordings'}\n")
     stats = tmp_path / "stats.json"
     inject = (
         "import asyncio, sys\n"

@@ -229,7 +229,8 @@ class Autonomy:
                         points_W_m: np.ndarray) -> None:
         """Fuse one depth frame, its returns (K, 3) seen from the pose (p_W_m (3,), q_WB
         (4,)): the obstacles into the map, what the camera saw into the observed space.
-        On a sensor thread, beside the tick: journaled once fused, with where it began."""
+        The service fuses on its planning thread, beside the tick: journaled once fused,
+        with where it began."""
         began = self.journal.position() if self.journal is not None else -1
         self.vmap.add_points(points_W_m)
         if self.observed is not None:

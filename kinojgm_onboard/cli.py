@@ -313,6 +313,9 @@ def _replay(args: argparse.Namespace) -> int:
     if report.first is not None:
         f = report.first
         print(f"first divergence: tick {f.tick} at t {f.t_s:.3f} s: {f.what}")
+    if report.stopped_at is not None:
+        print(f"replay stopped at entry {report.stopped_at} of {report.entries}: the core "
+              f"had parted from the recorded flight")
     if report.raced_ticks:
         print(f"{len(report.raced_ticks)} ticks ran beside a depth frame being fused (the live "
               f"tick may have seen part of it); first divergence at one of them: "

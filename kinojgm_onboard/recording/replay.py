@@ -49,10 +49,11 @@ class ReplayReport:
     searches: int = 0
     search_mismatches: list = field(default_factory=list)
     entries: int = 0
+    stopped_at: Optional[int] = None        # the entry where the core parted from the journal
 
     @property
     def bit_for_bit(self) -> bool:
-        return self.ticks > 0 and self.identical == self.ticks
+        return self.ticks > 0 and self.identical == self.ticks and self.stopped_at is None
 
     def summary(self) -> dict:
         return {"ticks": self.ticks, "identical": self.identical,
@@ -64,7 +65,7 @@ class ReplayReport:
                 "status_changes": self.status_changes,
                 "ticks_beside_a_depth_frame": len(self.raced_ticks),
                 "searches": self.searches, "search_mismatches": self.search_mismatches,
-                "entries": self.entries}
+                "entries": self.entries, "stopped_at_entry": self.stopped_at}
 
 
 def load_recorded_config(path: Path, overrides: Optional[dict] = None):
@@ -180,11 +181,20 @@ def replay(paths: Sequence[str | Path], search_again: bool = False,
             auto.hold(a["p_W_m"])
         elif call == "plan_request":
             reqs[e["seq"]] = auto.plan_request(a["t_s"], a["x"], a["e_f"])
+        elif call in ("solve", "accept") and reqs.get(a["request"]) is None:
+            # the replayed core asked for no search where the service did: what follows
+            # would replay a different flight
+            report.stopped_at = e["seq"]
+            if report.first is None:
+                report.first = Divergence(report.ticks, float(e["t_s"]),
+                                          f"no plan request where the recording has one "
+                                          f"(entry {a['request']})")
+            break
         elif call == "solve":
-            routes[a["request"]] = auto.solve(_request(reqs, a["request"]))
+            routes[a["request"]] = auto.solve(reqs[a["request"]])
             report.searches += 1
         elif call == "accept":
-            auto.accept(a["t_s"], _request(reqs, a["request"]), routes.get(a["request"]))
+            auto.accept(a["t_s"], reqs[a["request"]], routes.get(a["request"]))
         elif call == "prepare":
             auto.prepare(a["t_s"], a["e_f"])
         elif call == "control":
@@ -223,13 +233,6 @@ def replay(paths: Sequence[str | Path], search_again: bool = False,
         if isinstance(planner, RecordedPlanner):
             report.search_mismatches += [(planner.name, *m) for m in planner.mismatches]
     return report
-
-
-def _request(reqs: dict, seq: int):
-    if seq not in reqs or reqs[seq] is None:
-        raise ReplayError(f"the replayed core made no plan request where the recording has "
-                          f"one (entry {seq}): the core has diverged before this")
-    return reqs[seq]
 
 
 def _compare(report: ReplayReport, tick: int, sp, rec: dict) -> None:

@@ -14,9 +14,11 @@ Tasks on the event loop:
              systemd WATCHDOG=1 from the control loop.
 The flight recorder (recording/) writes MCAP on its own thread: the core's inputs in the
 order of effect, the raw MAVLink, setpoints, routes and corridors in 3-D, the log.
-Depth clouds and force estimates arrive on zenoh threads and go straight into the map
-and the force source (the map only gains obstacles while a search reads it; the local
-planner re-checks every route on the next cycle).
+Force estimates arrive on zenoh threads and go straight into the force source. Depth
+clouds are decoded there and fused on the planning thread, before each plan cycle: so a
+search and the local planner's checks never read a map half-updated, and the journal
+holds the fusions in the order the planner saw them (a replay of a sensed flight parted
+from the recording where a check had raced a fusion).
 """
 
 from __future__ import annotations
@@ -71,6 +73,7 @@ PLAN_NICENESS = 5               # the search and telemetry threads, below the co
 GP_NICENESS = 10                # the GP refits (seconds of scipy), lower still
 BATTERY_FRESH_S = 5.0           # SYS_STATUS older than this says nothing of the battery
 WATCHDOG_MAX_ERRORS = 20        # consecutive failed ticks: stop feeding the watchdog
+DEPTH_QUEUE = 1000              # depth clouds waiting for the planning thread (100 s at 10 Hz)
 FAILURE_LOG_EVERY = 100         # a repeated failure is logged again every this many times
 
 
@@ -202,6 +205,8 @@ class OnboardService:
         # IMU samples for the core, fed on the control thread before each tick (so the
         # in-flight model learns in one order with the ticks: a replay sees the same)
         self._imu_pending: deque = deque(maxlen=256)
+        # depth clouds for the map, fused on the planning thread before each plan cycle
+        self._depth_pending: deque = deque(maxlen=DEPTH_QUEUE)
         self._tick_due = asyncio.Event()
         self._tasks: list[asyncio.Task] = []
         # the search must not starve the tick. The control thread runs at SCHED_FIFO
@@ -262,7 +267,7 @@ class OnboardService:
         users = str(self._path(cfg.zenoh.users_file)) if cfg.zenoh.users_file else None
         self.bus = open_bus(cfg.vehicle_name, cfg.zenoh, users)
         if self.bus is not None:
-            ZenohInputs(cfg, self.autonomy, self.camera, self.forces, self.stats, self.clock,
+            ZenohInputs(cfg, self._on_depth_cloud, self.forces, self.stats, self.clock,
                         self._on_goal, self._on_land, self._event).subscribe(
                 self.bus, loop, authenticated=users is not None)
         self._cpu0 = (time.process_time(), self.clock())
@@ -782,11 +787,28 @@ class OnboardService:
             last_sent = now
 
     # --------------------------------------------------------------- planner
+    def _on_depth_cloud(self, cloud) -> None:       # zenoh thread
+        if len(self._depth_pending) == DEPTH_QUEUE:
+            self.stats.zenoh_dropped += 1            # the oldest goes: the planner is stuck
+        self._depth_pending.append(cloud)
+
+    def _fuse_depth_clouds(self) -> None:            # planning thread
+        while self._depth_pending:
+            cloud = self._depth_pending.popleft()
+            self.autonomy.add_depth_frame(self.camera, cloud.p_W_m, cloud.q_WB,
+                                          cloud.points_W_m)
+
     async def _plan_loop(self) -> None:
         loop = asyncio.get_running_loop()
         auto = self.autonomy
         while True:
             await asyncio.sleep(1.0 / PLAN_RATE_HZ)
+            if self._depth_pending:
+                try:
+                    await loop.run_in_executor(self._plan_pool, self._fuse_depth_clouds)
+                except Exception:                  # a bad cloud must not end the planning
+                    self._log_failure("fusing a depth cloud failed")
+                    self.stats.plan_errors += 1
             if self.control is not Control.AUTONOMY or self.fc.x is None or auto.goal is None \
                     or self._stopping:
                 continue

@@ -1,5 +1,6 @@
-"""What the service takes from zenoh: depth clouds into the map, force estimates into the
-force source (both on zenoh's threads), goals and LAND onto the event loop. Only with
+"""What the service takes from zenoh: depth clouds (decoded on zenoh's thread, handed on
+for the planning thread to fuse), force estimates into the force source (on zenoh's
+thread), goals and LAND onto the event loop. Only with
 zenoh authentication (zenoh.users_file: access control decides who may send what), or
 where the config asks for unauthenticated inputs; a payload that does not decode is
 counted in ``stats.zenoh_dropped`` and dropped."""
@@ -13,17 +14,18 @@ from typing import Callable
 import numpy as np
 
 from kinojgm_onboard.config import ServiceConfig
-from kinojgm_onboard.telemetry.payloads import (PayloadError, decode_force, decode_goal,
-                                                decode_points)
+from kinojgm_onboard.telemetry.payloads import (PayloadError, PointCloud, decode_force,
+                                                decode_goal, decode_points)
 
 log = logging.getLogger("kinojgm")
 
 
 class ZenohInputs:
-    def __init__(self, cfg: ServiceConfig, autonomy, camera, forces, stats,
-                 clock: Callable[[], float], on_goal: Callable[[np.ndarray, str], None],
+    def __init__(self, cfg: ServiceConfig, on_points: Callable[[PointCloud], None], forces,
+                 stats, clock: Callable[[], float],
+                 on_goal: Callable[[np.ndarray, str], bool],
                  on_land: Callable[[str], None], on_event: Callable[[str], None]) -> None:
-        self.cfg, self.autonomy, self.camera, self.forces = cfg, autonomy, camera, forces
+        self.cfg, self.on_points, self.forces = cfg, on_points, forces
         self.stats, self.clock = stats, clock
         self.on_goal, self.on_land, self.on_event = on_goal, on_land, on_event
 
@@ -51,7 +53,7 @@ class ZenohInputs:
         except PayloadError:
             self.stats.zenoh_dropped += 1
             return
-        self.autonomy.add_depth_frame(self.camera, cloud.p_W_m, cloud.q_WB, cloud.points_W_m)
+        self.on_points(cloud)
 
     def force(self, data: bytes) -> None:               # zenoh thread
         try:

@@ -129,6 +129,11 @@ def test_mavsdk_ground_station_sees_the_vehicle_arm_fly_and_land(tmp_path):
 
     with Loopback(tmp_path, SEED, OBSTACLES) as rig:
         streams = run(body(rig), ARRIVAL_TIMEOUT_S + 60.0)
+    # the flight mapped the forest from depth clouds as it flew: its replay is bit-for-bit
+    # too (the clouds are fused on the planning thread, in the journal's order)
+    from kinojgm_onboard.recording.replay import replay
+    report = replay(json.loads(rig.stats_file.read_text())["recording"]["files"])
+    assert report.bit_for_bit, report.summary()
     for name in ("state", "force", "mpc", "gp", "route/global", "corridor", "route/committed",
                  "timing", "health"):
         assert streams.get(name), f"no telemetry on {name}"

@@ -4,6 +4,7 @@ that passes check-config does not fail at start."""
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,8 +22,9 @@ class Finding:
     fatal: bool          # False: a warning (it runs, but not as one would want)
 
 
-def preflight(cfg: ServiceConfig, config_dir: Path) -> list[Finding]:
-    """Every problem run would meet, fatal ones first."""
+def preflight(cfg: ServiceConfig, config_dir: Path, environ=os.environ) -> list[Finding]:
+    """Every problem run would meet, fatal ones first (environ: systemd's STATE_DIRECTORY
+    places the default recording directory)."""
     from kinojgm_onboard.link.codec import load_signing_key
     from kinojgm_onboard.link.transport import parse_address, parse_url
 
@@ -94,4 +96,24 @@ def preflight(cfg: ServiceConfig, config_dir: Path) -> list[Finding]:
     elif z.enabled and z.unauthenticated_inputs:
         out.append(Finding("zenoh.unauthenticated_inputs", "any zenoh peer can send goals, "
                            "LAND, obstacles and forces", False))
+    out += _recording(cfg, config_dir, environ)
     return sorted(out, key=lambda f: not f.fatal)
+
+
+def _recording(cfg: ServiceConfig, config_dir: Path, environ) -> list[Finding]:
+    """Warnings only: without a recording the service still flies."""
+    from kinojgm_onboard.recording.recorder import default_directory
+    rc = cfg.recording
+    if not rc.enabled:
+        return []
+    out = []
+    directory = default_directory(rc.dir, config_dir, environ).absolute()
+    existing = next((d for d in (directory, *directory.parents) if d.exists()), None)
+    if existing is None or not existing.is_dir() or not os.access(existing, os.W_OK):
+        out.append(Finding("recording.dir", f"{directory} cannot be written: the service "
+                           "will fly without a recording", False))
+    if rc.max_total_mb < 2 * rc.max_file_mb:
+        out.append(Finding("recording.max_total_mb", f"{rc.max_total_mb:g} MB keeps less "
+                           f"than two files of max_file_mb {rc.max_file_mb:g}: a new file "
+                           "deletes the last flight", False))
+    return out

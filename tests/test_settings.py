@@ -102,3 +102,24 @@ def test_the_cli_says_its_version():
                          capture_output=True, text=True, timeout=60)
     want = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
     assert res.returncode == 0 and res.stdout.strip() == f"kinojgm-onboard {want}"
+
+
+def test_check_config_warns_when_the_recording_cannot_be_written(tmp_path):
+    """Without a recording the service still flies: a warning naming the key, not an
+    error; the shipped default (systemd's StateDirectory) draws none."""
+    import dataclasses
+
+    from kinojgm_onboard.config import RecordingSettings
+    from kinojgm_onboard.preflight import preflight
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a directory\n")
+    cfg = dataclasses.replace(ServiceConfig(), recording=RecordingSettings(
+        dir=str(blocker / "recordings"), max_file_mb=500.0, max_total_mb=600.0))
+    found = {f.key_path: f for f in preflight(cfg, tmp_path, environ={})}
+    assert not found["recording.dir"].fatal
+    assert "cannot be written" in found["recording.dir"].message
+    assert not found["recording.max_total_mb"].fatal
+    state = tmp_path / "state"
+    state.mkdir()
+    quiet = preflight(ServiceConfig(), tmp_path, environ={"STATE_DIRECTORY": str(state)})
+    assert not [f for f in quiet if f.key_path.startswith("recording.")]

@@ -57,6 +57,27 @@ SEE_FROM_TURNS_DEG = (0.0, 45.0, -45.0, 90.0, -90.0)   # the ways tried, from st
 TURN_LOOK_M = 2.0             # turning to look along a way back: at a point this far along it
 
 
+def mission_map(cfg: ServiceConfig, prior_boxes: Optional[np.ndarray]) -> VoxelMap:
+    """The service's map: the mission area, seeded with a prior map's boxes (n, 6), its
+    distance field computed and then updated in place (the service, and its replay)."""
+    m = cfg.mapping
+    vmap = VoxelMap.empty(m.origin_m, m.size_m, cfg.planning.map_resolution_m,
+                          ceiling_m=m.ceiling_m)
+    vmap.esdf_cap_m = m.esdf_max_m
+    if prior_boxes is not None:
+        vmap.add_boxes(prior_boxes)
+    vmap.esdf()
+    return vmap
+
+
+def observed_space_for(cfg: ServiceConfig) -> Optional[ObservedSpace]:
+    """What the camera has seen, where the service tracks it (with a prior map the whole
+    mission area counts as seen: None)."""
+    m = cfg.mapping
+    return ObservedSpace(m.origin_m, m.size_m, m.observed_cell_m) \
+        if m.track_observed and not m.prior_file else None
+
+
 @dataclass(frozen=True)
 class Setpoint:
     """What goes to the flight controller (ENU/FLU; thrust normalised 0..1)."""

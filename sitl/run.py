@@ -472,6 +472,8 @@ def fly(args: argparse.Namespace, seed: int, workdir: Path) -> dict:
         "service_events": [text for _, text in stats.get("events", [])][-30:],
         "recording": (stats.get("recording") or {}).get("files"),
     }
+    summary["recording_mb"] = sum(Path(f).stat().st_size for f in summary["recording"]) / 1e6 \
+        if summary["recording"] else None
     if args.plot:
         plot_path = args.plot if args.flights == 1 else \
             str(Path(args.plot).with_name(f"{Path(args.plot).stem}_{seed}.png"))

@@ -4,7 +4,6 @@ on local worker processes and on a local Ray instance (bench/campaign.py)."""
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from kinojgm_onboard.bench.campaign import run_campaign
 from kinojgm_onboard.bench.flights import flight
@@ -35,7 +34,6 @@ def test_local_worker_processes_fly_what_a_serial_run_flies():
 
 
 def test_a_local_ray_instance_flies_what_a_serial_run_flies():
-    pytest.importorskip("ray", reason="Ray is an extra: pip install -e '.[ray]'")
     jobs = tiny_campaign()
     same_flights(run_campaign(flight, jobs[:1], workers=1),
                  run_campaign(flight, jobs[:1], ray_address="local", desc="ray"))

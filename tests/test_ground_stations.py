@@ -13,7 +13,6 @@ import sys
 import time
 
 import numpy as np
-import pytest
 
 from loopback_cases import ARRIVAL_TIMEOUT_S, OBSTACLES, SEED, short_goal
 from sitl.run import GroundStation, Loopback, free_port, lat_lon_of, ned_to_enu
@@ -22,9 +21,9 @@ PASSPHRASE = "kinojgm-loopback-test"
 
 
 def mavproxy_command() -> list[str]:
+    """MAVProxy is a test dependency (pyproject.toml's test extra): missing, the test fails."""
     exe = shutil.which("mavproxy.py")
-    if exe is None:
-        pytest.skip("MAVProxy is not installed (pip install -e '.[gcs]')")
+    assert exe is not None, "MAVProxy is not installed: pip install -e '.[test]'"
     return [sys.executable, exe]
 
 

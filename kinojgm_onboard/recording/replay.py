@@ -107,30 +107,26 @@ def read_journal(paths: Sequence[Path]) -> list[dict]:
 
 def build_core(path: Path, cfg, search_again: bool, entries: list[dict]):
     """The core as the service built it (service/app.py: _build_map, start, _warm_up)."""
-    from kinojgm_onboard.autonomy import Autonomy
+    from kinojgm_onboard.autonomy import Autonomy, mission_map, observed_space_for
     from kinojgm_onboard.compiled import SolverCache
     from kinojgm_onboard.control.gp import GPResidual
-    from kinojgm_onboard.mapping.observed_space import DepthCamera, ObservedSpace
-    from kinojgm_onboard.mapping.voxel_map import VoxelMap
+    from kinojgm_onboard.mapping.observed_space import DepthCamera
     m = cfg.mapping
-    vmap = VoxelMap.empty(m.origin_m, m.size_m, cfg.planning.map_resolution_m,
-                          ceiling_m=m.ceiling_m)
-    vmap.esdf_cap_m = m.esdf_max_m
-    prior = read_attachment(path, "prior_map.npz")
+    boxes = None
     if m.prior_file:
+        prior = read_attachment(path, "prior_map.npz")
         if prior is None:
             raise ReplayError(f"{path}: the config has a prior map the recording does not carry")
         with np.load(io.BytesIO(prior)) as data:
-            vmap.add_boxes(np.asarray(data["boxes"], float))
-    vmap.esdf()
+            boxes = np.asarray(data["boxes"], float)
+    vmap = mission_map(cfg, boxes)
     gp = None
     if cfg.mpc.model == "gp_mpc":
         blob = read_attachment(path, "gp_model.npz")
         if blob is None:
             raise ReplayError(f"{path}: mpc.model gp_mpc but no gp_model.npz attachment")
         gp = GPResidual.load(io.BytesIO(blob))
-    observed = ObservedSpace(m.origin_m, m.size_m, m.observed_cell_m) \
-        if m.track_observed and not m.prior_file else None
+    observed = observed_space_for(cfg)
     auto = Autonomy(cfg, vmap, gp, np.random.default_rng(0), planner="kino_jss",
                     clock=time.perf_counter, observed=observed)
     meta = read_metadata(path)

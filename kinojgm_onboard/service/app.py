@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures
+import io
 import logging
 import os
 import resource
@@ -38,7 +39,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from kinojgm_onboard.autonomy import Autonomy, Setpoint
+from kinojgm_onboard.autonomy import Autonomy, Setpoint, mission_map, observed_space_for
 from kinojgm_onboard.config import G_MPS2, ServiceConfig
 from kinojgm_onboard.compiled import SolverCache
 from kinojgm_onboard.control.gp import GPResidual
@@ -197,6 +198,7 @@ class OnboardService:
         self.failure: Optional[str] = None
         self.observer = ForceObserver(config.vehicle, config.estimation)
         self.autonomy: Optional[Autonomy] = None
+        self._prior_boxes: Optional[np.ndarray] = None   # (n, 6) mapping.prior_file's boxes
         m = config.mapping
         self.camera = DepthCamera(m.camera_fov_deg, m.camera_pixels, m.camera_range_m)
         self.bus: Optional[ZenohBus] = None
@@ -253,13 +255,9 @@ class OnboardService:
         self.notifier.notify("STATUS=building the map and the solver")
         gp = load_gp(cfg, self.dir)
         vmap = await loop.run_in_executor(self._plan_pool, self._build_map)
-        m = cfg.mapping
-        # with a prior map, the whole mission area counts as seen
-        observed = ObservedSpace(m.origin_m, m.size_m, m.observed_cell_m) \
-            if m.track_observed and not m.prior_file else None
         self.autonomy = Autonomy(cfg, vmap, gp, np.random.default_rng(0),
                                  planner="kino_jss", clock=self._search_clock,
-                                 observed=observed)
+                                 observed=observed_space_for(cfg))
         await self._load_solver(loop)
         await loop.run_in_executor(self._control_pool, self._warm_up)
         self._start_recorder()
@@ -297,12 +295,10 @@ class OnboardService:
         from kinojgm_onboard import __version__
         from kinojgm_onboard.settings import render_yaml
         attachments = {"config.yaml": render_yaml(self.cfg).encode()}
-        boxes = None
-        if self.cfg.mapping.prior_file:
-            prior = self._path(self.cfg.mapping.prior_file)
-            attachments["prior_map.npz"] = prior.read_bytes()
-            with np.load(prior) as data:
-                boxes = np.asarray(data["boxes"], float)
+        if self._prior_boxes is not None:                # as _build_map read it
+            buf = io.BytesIO()
+            np.savez(buf, boxes=self._prior_boxes)
+            attachments["prior_map.npz"] = buf.getvalue()
         if self.cfg.mpc.model == "gp_mpc" and self.cfg.mission.gp_model_file:
             attachments["gp_model.npz"] = self._path(self.cfg.mission.gp_model_file).read_bytes()
         directory = default_directory(rc.dir, self.dir, self.environ)
@@ -313,7 +309,7 @@ class OnboardService:
                                        "solver_cache_dir": str(self._solver_cache.directory)
                                        if self._solver_cache is not None else "",
                                        "depth_frames": rc.depth_frames},
-                             attachments=attachments, prior_boxes=boxes,
+                             attachments=attachments, prior_boxes=self._prior_boxes,
                              live_port=rc.foxglove_port, live_host=rc.foxglove_host,
                              utc_minus_fc_boot_us=lambda: self.fc.utc_minus_fc_boot_us,
                              depth_frames=rc.depth_frames)
@@ -353,15 +349,10 @@ class OnboardService:
         return p if p.is_absolute() else self.dir / p
 
     def _build_map(self) -> VoxelMap:
-        m = self.cfg.mapping
-        vmap = VoxelMap.empty(m.origin_m, m.size_m, self.cfg.planning.map_resolution_m,
-                              ceiling_m=m.ceiling_m)
-        vmap.esdf_cap_m = m.esdf_max_m
-        if m.prior_file:
-            with np.load(self._path(m.prior_file)) as data:
-                vmap.add_boxes(np.asarray(data["boxes"], float))
-        vmap.esdf()
-        return vmap
+        if self.cfg.mapping.prior_file:
+            with np.load(self._path(self.cfg.mapping.prior_file)) as data:
+                self._prior_boxes = np.asarray(data["boxes"], float)
+        return mission_map(self.cfg, self._prior_boxes)
 
     async def _load_solver(self, loop: asyncio.AbstractEventLoop) -> None:
         """The MPC's compiled QP data from the cache (kinojgm_onboard/compiled.py); when

@@ -330,7 +330,7 @@ mission:
   request_backoff_s: 1.0
   # climb to this height above the start first [0.3 .. 50.0]
   takeoff_height_m: 1.0
-  # the take-off's hold point rises at this speed from where the vehicle stands (a step of takeoff_height_m had the MPC stream full thrust before arming: the vehicle leapt off the ground at 2.4 m/s) [0.1 .. 5.0]
+  # the take-off's hold point rises at this speed from where the vehicle stands (a step of takeoff_height_m had the MPC stream full thrust before arming, and the vehicle leapt off the ground) [0.1 .. 5.0]
   takeoff_speed_mps: 0.8
   # at rest this close to the goal: arrived [0.05 .. 10.0]
   arrival_radius_m: 0.4

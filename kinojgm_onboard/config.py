@@ -450,8 +450,8 @@ class MissionSettings:
     takeoff_speed_mps: float = setting(0.8, "the take-off's hold point rises at this speed "
                                             "from where the vehicle stands (a step of "
                                             "takeoff_height_m had the MPC stream full thrust "
-                                            "before arming: the vehicle leapt off the ground "
-                                            "at 2.4 m/s)", lo=0.1, hi=5.0)
+                                            "before arming, and the vehicle leapt off the "
+                                            "ground)", lo=0.1, hi=5.0)
     arrival_radius_m: float = setting(0.4, "at rest this close to the goal: arrived", lo=0.05,
                                       hi=10.0)
     gp_model_file: Optional[str] = setting(None, "GPResidual .npz (mpc.model gp_mpc needs one; "

@@ -74,8 +74,10 @@ planning:
     pyramid_layers: 2
     # checkOccupiedAround: a jump stops where an obstacle is this close beyond the clearance [0.0 .. 5.0]
     around_m: 0.45
-    # how E_fcor enters JSSMotion (Alg. 3): paper, as written: the motions are thrust inputs u in the pyramid, the route's acceleration is u + E_fcor (line 3), checkFea and the edge cost take u, so the wind shapes the route; cost_only: the pyramid is the route's own acceleration and E_f enters only the edge cost (docs/benchmarks/flights.md has both)
+    # how E_fcor enters JSSMotion (Alg. 3): paper: the motions are thrust inputs u, each pyramid edge the thrust that gives the route its acceleration along that edge as far as thrust_acc_mps2 allows under E_f; the route flies a = u + E_fcor (line 3), checkFea bounds a, v and u, the edge cost prices u, so the wind shapes the route where it overpowers the thrust; cost_only: the pyramid is the route's own acceleration and E_f enters only the edge cost (docs/benchmarks/disturbance.md has both)
     disturbance: cost_only
+    # disturbance: paper: per-axis bound on what a route may ask of the thrust, u = a - E_f (m/s^2; the MPC's 35 degree tilt bound gives about 6.9 at hover, the rest is the MPC's to reject what the estimate misses) [0.1 .. 30.0]
+    thrust_acc_mps2: 3.0
     # the edge cost: the thrust's energy to rest at the goal, (|a|^2 + |E_f|^2) per second (every second against the wind costs), or the route's own |a|^2, as Kino-RS's
     edge_cost: thrust
     # Kino-JSS's own heuristic weight (null: search.lambda_heu, Fast-Planner's 5): less greedy, for faster routes [0.0 .. 100.0]

@@ -6,6 +6,7 @@ import time
 import numpy as np
 import pytest
 
+from kinojgm_onboard.bench.disturbance import fly
 from kinojgm_onboard.bench.routes import Case, check_route
 from kinojgm_onboard.config import KinoJSSSettings, SearchSettings
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
@@ -104,30 +105,66 @@ def test_kino_jss_does_not_drift_with_a_crosswind():
     assert routes[0].duration_s == pytest.approx(routes[1].duration_s, rel=0.02)
 
 
-def test_with_the_disturbance_in_the_motions_the_wind_shapes_the_route_within_the_thrust():
-    """planning.kino_jss.disturbance: paper, Alg. 3 line 3 as written: the motions are
-    thrust inputs u and the route flies a = u + E_fcor. A wind from the south and one
-    from the north then give different routes through the same forest (cost_only gives
-    the same one, above), and checkFea holds the thrust's part |a - E_f| per axis within
-    max_acc all along, not the route's a."""
-    world = random_forest(149, np.random.default_rng(2), start_W_m=(-18, 0, 1),
-                          goal_W_m=(18, 0, 1))
-    vmap = VoxelMap.from_boxes(world.boxes, ORIGIN, SIZE, 0.1)
+@pytest.fixture(scope="module")
+def windy_forests():
+    """Three 149-pillar forests, start and goal at y = 0: each wind's routes through them
+    (disturbance: paper, noise off), planned with E_f = (0, 2, 0), (0, -2, 0) and 0."""
     start, goal = np.array([-18.0, 0.0, 1.0]), np.array([18.0, 0.0, 1.0])
-    routes = {}
-    for wind in (0.5, -0.5):
-        e_f = np.array([0.0, wind, 0.0])
-        jss = KinoJSS(SETTINGS, KinoJSSSettings(force_noise_mps2=0.0, disturbance="paper"),
-                      RADIUS, np.random.default_rng(0))
-        result = jss.plan(vmap, SearchProblem(start, np.zeros(3), goal, e_f),
-                          time.perf_counter)
-        assert result.status is SearchStatus.REACHED
-        _, p, _, a = result.route.sample(0.01)
-        assert np.all(np.abs(a - e_f) <= SETTINGS.max_acc_mps2 + 1e-6)
-        routes[wind] = p
-    north, south = routes[0.5], routes[-0.5]
-    n = min(len(north), len(south))
-    assert np.max(np.linalg.norm(north[:n] - south[:n], axis=1)) > 0.1
+    out = []
+    for seed in (2, 3, 4):
+        world = random_forest(149, np.random.default_rng(seed), start_W_m=tuple(start),
+                              goal_W_m=tuple(goal))
+        vmap = VoxelMap.from_boxes(world.boxes, ORIGIN, SIZE, 0.1)
+        routes = {}
+        for wind in (2.0, -2.0, 0.0):
+            jss = KinoJSS(SETTINGS, KinoJSSSettings(force_noise_mps2=0.0, disturbance="paper"),
+                          RADIUS, np.random.default_rng(0))
+            result = jss.plan(vmap, SearchProblem(start, np.zeros(3), goal,
+                                                  np.array([0.0, wind, 0.0])),
+                              time.perf_counter)
+            assert result.status is SearchStatus.REACHED, (seed, wind, result.message)
+            routes[wind] = result.route
+        out.append((vmap, goal, routes))
+    return out
+
+
+def test_with_the_disturbance_in_the_motions_the_wind_shapes_the_route_within_the_thrust(
+        windy_forests):
+    """disturbance: paper (Alg. 3 line 3): the motions are thrust inputs, the route flies
+    a = u + E_f. Where the wind takes part of the thrust's authority (2 of 3 m/s^2 here),
+    accelerating upwind is gentler than downwind, so a north wind and a south wind give
+    different routes through the same forest (cost_only gives the same one under both:
+    test_kino_jss_does_not_drift_with_a_crosswind). All along, the route's own
+    acceleration keeps max_acc and the thrust's part a - E_f keeps thrust_acc_mps2, per
+    axis."""
+    thrust = KinoJSSSettings().thrust_acc_mps2
+    for _, _, routes in windy_forests:
+        paths = {}
+        for wind in (2.0, -2.0):
+            route = routes[wind]
+            _, _, _, a = route.sample(0.01)
+            assert np.all(np.abs(a) <= SETTINGS.max_acc_mps2 + 1e-6)
+            assert np.all(np.abs(a - np.array([0.0, wind, 0.0])) <= thrust + 1e-6)
+            paths[wind] = route.state_at(np.linspace(0.0, route.duration_s, 200))[0]
+        gap = np.linalg.norm(paths[2.0] - paths[-2.0], axis=1)
+        assert gap.mean() > 0.5, gap.mean()
+
+
+def test_a_route_planned_with_the_wind_is_one_the_vehicle_can_fly_under_it(windy_forests):
+    """Flown under the north wind by a vehicle whose thrust has the authority the search
+    planned with (bench/disturbance.fly: feedforward plus PD, thrust clipped per axis), the
+    route planned with E_f stays on its line and clear of the pillars; the route planned
+    calm asks for more thrust than there is where it accelerates upwind, and falls off its
+    line by more. (It is not cheaper in thrust or time: docs/benchmarks/disturbance.md.)"""
+    thrust = KinoJSSSettings().thrust_acc_mps2
+    e_f = np.array([0.0, 2.0, 0.0])
+    for vmap, goal, routes in windy_forests:
+        windy = fly(routes[2.0], goal, e_f, thrust, vmap)
+        calm = fly(routes[0.0], goal, e_f, thrust, vmap)
+        assert windy.arrived and not windy.collided
+        assert windy.over_authority_s == 0.0 and windy.max_deviation_m < 0.1
+        assert calm.over_authority_s > 0.5
+        assert calm.max_deviation_m > windy.max_deviation_m + 0.05
 
 
 @pytest.mark.parametrize("goal_z", [1.0, 2.5])

@@ -4,20 +4,29 @@ Algorithm 1, the best-first loop, is shared with Kino-RS (search.py). The expans
 KinoJSSRecursion (Alg. 2) with JSSMotion (Alg. 3), is search_kernel.expand_jss; this
 module sets it up. The choices the paper leaves open:
 
-- JSSMotion (Alg. 3, lines 1-5): a small pyramid of accelerations (Fig. 4), shifted by the
-  disturbance estimate plus Gaussian noise, E_fcor = E_f + N(0, force_noise). The
-  pyramid's apex is the node; its axis d is the heading (the velocity, or the goal
-  direction at rest); its nine edges are d tilted by +-pyramid_half_angle_deg towards
-  two lateral axes and scaled to max_acc in the infinity norm. Two more motions close
-  the set: coasting (zero kinematic acceleration) and braking against the velocity.
-  The pyramid is laid out in the route's own (kinematic) acceleration a; the motion m,
-  the acceleration the thrust adds, is a - E_fcor: the thrust inputs are the pyramid
-  shifted by the disturbance. (Shifting the route's accelerations instead, a = m + E_f with |m|
-  bounded, was measured first: under a 2 m/s^2 crosswind no motion could accelerate
-  along the route without drifting downwind, and routes took ~50 % longer than
-  Kino-RS's. It is kept as ``disturbance: paper``, Alg. 3 line 3 as written, checkFea and
-  the edge cost on u: `bench disturbance` finds no route in 20 of 20 forests at
-  2 m/s^2 and routes 3 s longer at 1 m/s^2; docs/benchmarks/disturbance.md.) Inside the pyramid, a second at half magnitude with the three
+- JSSMotion (Alg. 3, lines 1-5): a small pyramid of accelerations (Fig. 4) around the
+  node's heading (the velocity, or the goal direction at rest); its nine edges are the
+  heading tilted by +-pyramid_half_angle_deg towards two lateral axes and scaled to the
+  pyramid's magnitude in the infinity norm. Coasting and braking against the velocity
+  close the set. E_fcor = E_f + N(0, force_noise) (line 1). Two ways for it to enter
+  (``disturbance``; docs/benchmarks/disturbance.md has both measured):
+  - paper (line 3): the motion set is thrust inputs u and the route flies
+    a = u + E_fcor. Each edge d is the thrust that gives the route the acceleration s d
+    under the estimate E_f, s as large as the pyramid's magnitude and the thrust's
+    authority (thrust_acc_mps2, per axis, on u) allow: downwind s is the full magnitude,
+    upwind it shrinks, or the edge is gone where the wind overpowers the thrust. Coasting
+    is u = 0 (the route drifts with the wind, a = E_fcor), and a hold, u = -E_f, keeps the
+    velocity. checkFea bounds the route's a (max_acc), v, and u (thrust_acc_mps2). So the
+    route is what a vehicle with that thrust can fly under that wind: flown under a
+    2 m/s^2 crosswind with 3 m/s^2 of thrust, routes planned calm came off their line
+    and into pillars in 16 of 20 forests, routes planned with the wind in none. (As first
+    built, the pyramid was laid out in u around the heading and shifted by E_f: under a
+    2 m/s^2 crosswind no motion could turn upwind, and the search ran out of budget in
+    20 of 20 forests.)
+  - cost_only (the default): the pyramid is the route's own acceleration, u = a - E_fcor,
+    and E_f enters only the edge cost; the route is the same under any wind whose thrust
+    the vehicle has to spare.
+  Inside the pyramid, a second at half magnitude with the three
   horizontal tilts only gives the search gentler accelerations: on 20 Table I cases per
   density, the paper's single pyramid gave control costs 7-10 % above Kino-RS's, the full
   nested pyramid (nine more motions) costs below Kino-RS's at about twice the search
@@ -143,7 +152,7 @@ class KinoJSS:
             fea_amax=settings.max_acc_mps2, around_m=jss.around_m,
             around_lookahead=jss.around_lookahead_steps, lambda_heu=jss.lambda_heu,
             thrust_cost=jss.edge_cost == "thrust",
-            force_in_motions=jss.disturbance == "paper",
+            force_in_motions=jss.disturbance == "paper", thrust_amax=jss.thrust_acc_mps2,
             jump_steps=jss.jump_max_steps, inner_jump_steps=jss.inner_jump_steps,
             pyramid_layers=jss.pyramid_layers,
             axis_to_goal=jss.pyramid_axis == "goal", cuboid_in_heading=not world,

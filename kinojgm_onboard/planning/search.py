@@ -97,6 +97,7 @@ class Expansion:
     rng: Optional[np.random.Generator] = None
     use_force: bool = True          # Kino-RS plans as if E_f were zero
     force_in_motions: bool = False  # Kino-JSS, disturbance: paper (Alg. 3 line 3, a = u + E)
+    thrust_amax: float = np.inf     # disturbance: paper: the bound on u = a - E, per axis
 
 
 def validate(vmap: VoxelMap, problem: SearchProblem, clearance_m: float) -> str:
@@ -169,8 +170,9 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
     # of a Kino-JSS edge priced at the thrust's energy (kino_jss.py), so time costs more
     thrust_cost = exp.use_force and exp.thrust_cost
     prm[K.P_COST_EF] = 1.0 if thrust_cost else 0.0
-    if exp.use_force and exp.force_in_motions:   # the edge prices u = a - E itself
-        prm[K.P_EF_IN_MOTIONS], prm[K.P_COST_EF] = 1.0, 0.0
+    if exp.use_force and exp.force_in_motions:   # disturbance: paper (Alg. 3 line 3)
+        prm[K.P_EF_IN_MOTIONS] = 1.0
+    prm[K.P_THRUST_AMAX] = exp.thrust_amax if exp.force_in_motions else np.inf
     prm[K.P_WHEU] = s.w_time + (float(e_f @ e_f) if thrust_cost else 0.0)
 
     arrays = _store(INITIAL_NODES, INITIAL_NODES * max(2, exp.jump_steps),

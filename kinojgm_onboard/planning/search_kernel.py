@@ -30,8 +30,8 @@ C_NODES, C_ACC, C_NB, C_HEAP, C_EXP, C_INS, C_JUMP, C_SEQ, C_BEST, C_GOALNODE = 
 (P_VMAX, P_AMAX, P_TAU, P_INIT_TAU, P_WTIME, P_LAMBDA, P_KEYRES, P_STEP, P_SHOT_R,
  P_GOAL_TOL, P_CLEAR, P_AROUND, P_JSS_AMAX, P_JUMP_STEPS, P_LAYERS, P_MAX_EXP,
  P_FEA_AMAX, P_AXIS_GOAL, P_WHEU, P_LOOKAHEAD, P_COST_EF, P_INNER_STEPS,
- P_CUBOID_HEADING, P_SPEED, P_LEVEL, P_EF_IN_MOTIONS) = range(26)
-N_PRM = 26
+ P_CUBOID_HEADING, P_SPEED, P_LEVEL, P_EF_IN_MOTIONS, P_THRUST_AMAX) = range(27)
+N_PRM = 27
 
 TIE_BREAKER = 1.0 + 1e-4
 MAX_SUCC = 160  # successors of one expansion at most (125 inputs; 9 layers + 2 + 26 jumps)
@@ -180,13 +180,15 @@ def shot(esdf, mp, prm, p0, v0, goal, e_f, t_star, coef_out):
             coef_out[2, d] = 0.5 * (6.0 / T ** 2 * dp - 2.0 / T * dv)
             coef_out[1, d] = v0[d]
             coef_out[0, d] = p0[d]
-            # the acceleration is linear in t: over the limit at an end, over it somewhere;
-            # with the disturbance in the motions (Alg. 3 as written) the limit is on the
-            # thrust's part, a - E_f
-            e = e_f[d] * prm[P_EF_IN_MOTIONS]
-            if abs(2 * coef_out[2, d] - e) > prm[P_FEA_AMAX] + 1e-9 or \
-                    abs(2 * coef_out[2, d] + 6 * coef_out[3, d] * T - e) > \
-                    prm[P_FEA_AMAX] + 1e-9:
+            # the acceleration is linear in t: over the limit at an end, over it somewhere.
+            # The route's own acceleration keeps the kinematic limit; with the disturbance
+            # in the motions (disturbance: paper) the thrust's part a - E_f keeps the
+            # thrust's (inf otherwise)
+            a_start, a_end = 2 * coef_out[2, d], 2 * coef_out[2, d] + 6 * coef_out[3, d] * T
+            if max(abs(a_start), abs(a_end)) > prm[P_FEA_AMAX] + 1e-9:
+                ok = False
+            if prm[P_EF_IN_MOTIONS] > 0.5 and \
+                    max(abs(a_start - e_f[d]), abs(a_end - e_f[d])) > prm[P_THRUST_AMAX] + 1e-9:
                 ok = False
         if not ok:
             continue
@@ -445,6 +447,27 @@ def jss_neighbor(esdf, mp, prm, cuboid, p, v, goal, out):
     return n
 
 
+@njit(cache=True, nogil=True, inline="always")
+def authority_scale(dx, dy, dz, mag, e_f, thrust_amax):
+    """disturbance: paper: the largest s in [0, mag] whose route acceleration s * d the
+    thrust can give under the disturbance, |s d - e_f|_inf <= thrust_amax; -1 where no s > 0
+    can (the wind overpowers the thrust in that direction)."""
+    lo, hi = 0.0, mag
+    for k in range(3):
+        dk = dx if k == 0 else (dy if k == 1 else dz)
+        if abs(dk) < 1e-12:
+            if abs(e_f[k]) > thrust_amax + 1e-9:
+                return -1.0
+            continue
+        b1 = (e_f[k] - thrust_amax) / dk
+        b2 = (e_f[k] + thrust_amax) / dk
+        lo = max(lo, min(b1, b2))
+        hi = min(hi, max(b1, b2))
+    if hi < lo or hi <= 1e-3 * mag:
+        return -1.0
+    return hi
+
+
 @njit(cache=True, nogil=True)
 def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboid, noise):
     """KinoJSSRecursion (Alg. 2) with JSSMotion (Alg. 3); see kino_jss.py."""
@@ -453,11 +476,15 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
     tau = prm[P_TAU]
     vmax = prm[P_VMAX]
     efc = e_f + noise                                           # Alg. 3 line 1
-    # disturbance: paper, Alg. 3 line 3 as written: the pyramid, coasting and braking are
-    # thrust inputs u and the route's acceleration is u + E_fcor (keep = 0). cost_only:
-    # they are the route's own acceleration, u = a - E_fcor (keep = 1)
+    # disturbance: paper (Alg. 3 line 3): the motion set is thrust inputs u; the route flies
+    # a = u + E_fcor. Each pyramid edge d is the thrust that gives the route acceleration
+    # s d under the estimate E_f, s as large as the thrust's authority allows
+    # (authority_scale): downwind s reaches the pyramid's magnitude, upwind it shrinks or
+    # the edge is gone; E_fcor's noise then moves the route's acceleration. cost_only:
+    # the pyramid is the route's own acceleration, u = a - E_fcor, and E_f enters the
+    # edge cost only
     in_motions = prm[P_EF_IN_MOTIONS] > 0.5
-    keep = 0.0 if in_motions else 1.0
+    thrust_amax = prm[P_THRUST_AMAX]
     # Alg. 3 lines 2-5: the pyramid around the heading, plus coasting and braking
     speed = math.sqrt(v0[0] ** 2 + v0[1] ** 2 + v0[2] ** 2)
     by_velocity = prm[P_AXIS_GOAL] < 0.5
@@ -470,10 +497,10 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
         F, _ = heading_frame(p0, v0, goal, by_velocity, False)
     n_nb = BN[node]
     layers = int(prm[P_LAYERS])
-    motions = np.zeros((layers * tilts.shape[0] + 2 + n_nb, 3))
+    motions = np.zeros((layers * tilts.shape[0] + 3 + n_nb, 3))
     nm = 0
     amax_j = prm[P_JSS_AMAX]
-    n_outer = tilts.shape[0]                          # motions [n_outer, inner_end): inner
+    n_outer = 0                                       # motions [n_outer, inner_end): inner
     for layer in range(layers):                       # layer 0: max_acc; then max_acc / 2 ...
         mag = amax_j / (layer + 1)
         for t in range(tilts.shape[0]):
@@ -483,18 +510,47 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
             my = F[0, 1] + tilts[t, 0] * F[1, 1] + tilts[t, 1] * F[2, 1]
             mz = F[0, 2] + tilts[t, 0] * F[1, 2] + tilts[t, 1] * F[2, 2]
             inf = max(abs(mx), abs(my), abs(mz))
-            motions[nm, 0] = mag * mx / inf - keep * efc[0]
-            motions[nm, 1] = mag * my / inf - keep * efc[1]
-            motions[nm, 2] = mag * mz / inf - keep * efc[2]
+            mx, my, mz = mx / inf, my / inf, mz / inf
+            if in_motions:                            # u = s d - E_f; a = u + E_fcor
+                sc = authority_scale(mx, my, mz, mag, e_f, thrust_amax)
+                if sc < 0.0:
+                    continue
+                motions[nm, 0] = sc * mx - e_f[0]
+                motions[nm, 1] = sc * my - e_f[1]
+                motions[nm, 2] = sc * mz - e_f[2]
+            else:                                     # a = mag d; u = a - E_fcor
+                motions[nm, 0] = mag * mx - efc[0]
+                motions[nm, 1] = mag * my - efc[1]
+                motions[nm, 2] = mag * mz - efc[2]
             nm += 1
+        if layer == 0:
+            n_outer = nm                              # the outer pyramid's edges kept
     inner_end = nm
-    motions[nm, :] = -keep * efc                    # coast: a = 0 (paper: u = 0, a = E)
-    nm += 1
+    if in_motions:
+        motions[nm, :] = 0.0                        # coast, the paper's: u = 0, a = E_fcor
+        nm += 1
+        ef_inf = max(abs(e_f[0]), abs(e_f[1]), abs(e_f[2]))
+        if 1e-9 < ef_inf <= thrust_amax:
+            motions[nm, :] = -e_f                   # hold the velocity against the wind
+            nm += 1
+    else:
+        motions[nm, :] = -efc                       # coast: a = 0
+        nm += 1
     if speed > 0.3:
         vinf = max(abs(v0[0]), abs(v0[1]), abs(v0[2]))
-        for d in range(3):
-            motions[nm, d] = -v0[d] / vinf * amax_j - keep * efc[d]     # brake
-        nm += 1
+        bx, by, bz = -v0[0] / vinf, -v0[1] / vinf, -v0[2] / vinf      # brake
+        if in_motions:
+            sc = authority_scale(bx, by, bz, amax_j, e_f, thrust_amax)
+            if sc > 0.0:
+                motions[nm, 0] = sc * bx - e_f[0]
+                motions[nm, 1] = sc * by - e_f[1]
+                motions[nm, 2] = sc * bz - e_f[2]
+                nm += 1
+        else:
+            motions[nm, 0] = bx * amax_j - efc[0]
+            motions[nm, 1] = by * amax_j - efc[1]
+            motions[nm, 2] = bz * amax_j - efc[2]
+            nm += 1
     # Alg. 3 lines 6-13: the forced neighbours as motions (posToMotion + checkFea)
     bounded = prm[P_SPEED] != np.inf
     v1 = np.zeros(3)
@@ -504,8 +560,10 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
             a = 2.0 * (NBP[q, d] - p0[d] - v0[d] * tau) / (tau * tau)
             motions[nm, d] = a - efc[d]
             v1[d] = v0[d] + a * tau
-            # checkFea (Alg. 3 line 10) on what bounds the search: the route's a, or u
-            if abs(a - (1.0 - keep) * efc[d]) > amax_j + 1e-9 or abs(v1[d]) > vmax + 1e-9:
+            # checkFea (Alg. 3 line 10): the route's a, the velocity, and (paper) the
+            # thrust's u = a - E_fcor
+            if abs(a) > amax_j + 1e-9 or abs(v1[d]) > vmax + 1e-9 or \
+                    (in_motions and abs(a - efc[d]) > thrust_amax + 1e-9):
                 ok = False
         if ok and not (bounded and speed_scale(prm, v0, v1) < 1.0):
             nm += 1
@@ -551,7 +609,8 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
             cnt[C_JUMP] += 1
             feasible = True
             for d in range(3):                                  # checkFea
-                if abs(a[d] - (1.0 - keep) * efc[d]) > prm[P_FEA_AMAX] + 1e-9:
+                if abs(a[d]) > prm[P_FEA_AMAX] + 1e-9 or \
+                        (in_motions and abs(a[d] - efc[d]) > thrust_amax + 1e-9):
                     feasible = False
             if not feasible or clearance(esdf, mp, p1[0], p1[1], p1[2]) == -np.inf:
                 break
@@ -571,13 +630,11 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
             # what braking away the speed the wind lent will cost (routes end at rest at
             # the goal). The sum, (|a|^2 + |E|^2) tau, is this edge's share of the route's
             # thrust energy; the thrust term alone priced downwind speed as free, and the
-            # search drifted downwind. P_COST_EF = 0: the route's |a|^2, as Kino-RS's.
-            # disturbance: paper: the thrust input's |u|^2 = |a - E_fcor|^2, as written
-            if in_motions:
-                cost += ((a[0] - efc[0]) ** 2 + (a[1] - efc[1]) ** 2 + (a[2] - efc[2]) ** 2 +
-                         prm[P_WTIME]) * tau
-            else:
-                cost += (a[0] ** 2 + a[1] ** 2 + a[2] ** 2 + ef_cost + prm[P_WTIME]) * tau
+            # search drifted downwind (in either disturbance mode: with the motions as
+            # thrust inputs and |u|^2 alone, paper's routes flew 0.9-1.1 s longer than
+            # cost_only's where the thrust's bound did not bind). P_COST_EF = 0: the
+            # route's |a|^2, as Kino-RS's.
+            cost += (a[0] ** 2 + a[1] ** 2 + a[2] ** 2 + ef_cost + prm[P_WTIME]) * tau
             pieces[step, :] = a
             around = occupied_around(esdf, mp, prm, p, v)
             dgoal = math.sqrt((p[0] - goal[0]) ** 2 + (p[1] - goal[1]) ** 2 +

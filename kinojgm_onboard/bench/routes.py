@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import argparse
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional, Sequence
 
@@ -31,6 +31,8 @@ from kinojgm_onboard.planning.kino_rs import KinoRS
 from kinojgm_onboard.planning.route import KinoRoute
 from kinojgm_onboard.planning.search import RoutePlanner, SearchProblem, SearchStatus
 from kinojgm_onboard.settings import ConfigError, from_mapping, mapping_from_assignments
+from kinojgm_onboard.bench.suite import GENERATORS, cylinder_signed_distance
+from kinojgm_onboard.bench.suite import generate as generate_suite
 from sitl.world import box_signed_distance, random_forest
 
 SIZE = np.array([40.0, 40.0, 5.0])
@@ -47,6 +49,18 @@ class Case:
     origin: np.ndarray
     size: np.ndarray
     obstacles: int
+    cylinders: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))  # (C, 5)
+    start_vs: Optional[np.ndarray] = None      # (K, 3) start velocities (None: at rest)
+    generator: str = "forest"                  # Table I's random_forest, or a suite's
+
+    def voxel_map(self, resolution_m: float) -> VoxelMap:
+        vmap = VoxelMap.from_boxes(self.boxes, self.origin, self.size, resolution_m)
+        if len(self.cylinders):
+            vmap.add_cylinders(self.cylinders)
+        return vmap
+
+    def start_v(self, k: int) -> np.ndarray:
+        return np.zeros(3) if self.start_vs is None else np.asarray(self.start_vs[k], float)
 
 
 def generate_cases(obstacles: int, maps: int, pairs: int, seed: int) -> list[Case]:
@@ -90,10 +104,14 @@ def check_route(route: KinoRoute, goal: np.ndarray, case: Case, radius_m: float,
     b = case.boxes
     near = b[(b[:, 3] >= p[:, 0].min() - 1) & (b[:, 0] <= p[:, 0].max() + 1)
              & (b[:, 4] >= p[:, 1].min() - 1) & (b[:, 1] <= p[:, 1].max() + 1)]
-    if len(near):
-        for chunk in np.array_split(p, max(1, len(p) // 500)):
-            if box_signed_distance(chunk, near).min() < radius_m:
-                return False, "comes closer than the vehicle radius to a pillar"
+    c = case.cylinders
+    near_c = c[(c[:, 0] + c[:, 2] >= p[:, 0].min() - 1) & (c[:, 0] - c[:, 2] <= p[:, 0].max() + 1)
+               & (c[:, 1] + c[:, 2] >= p[:, 1].min() - 1)
+               & (c[:, 1] - c[:, 2] <= p[:, 1].max() + 1)]
+    for chunk in np.array_split(p, max(1, len(p) // 500)):
+        if (len(near) and box_signed_distance(chunk, near).min() < radius_m) or \
+                (len(near_c) and cylinder_signed_distance(chunk, near_c).min() < radius_m):
+            return False, "comes closer than the vehicle radius to an obstacle"
     if p[:, 2].min() < radius_m:
         return False, "touches the ground"
     return True, ""
@@ -123,12 +141,14 @@ def map_trials(density: int, ci: int, case: Case, planning: PlanningSettings,
     s = planning.search
     planners = planners_for(planning, radius_m, seed)
     _warm_up(planners, planning)
-    vmap = VoxelMap.from_boxes(case.boxes, case.origin, case.size, planning.map_resolution_m)
+    vmap = case.voxel_map(planning.map_resolution_m)
     vmap.esdf()
     records = []
     for k, (start, goal) in enumerate(zip(case.starts, case.goals)):
-        problem = SearchProblem(start, np.zeros(3), goal)
-        planners[0].reseed(np.random.default_rng((seed, density, ci, k)))
+        problem = SearchProblem(start, case.start_v(k), goal)
+        noise_seed = (seed, density, ci, k) if case.generator == "forest" else \
+            (seed, density, ci, k, 1 + list(GENERATORS).index(case.generator))
+        planners[0].reseed(np.random.default_rng(noise_seed))
         for planner in planners:
             t0 = time.perf_counter()
             result = planner.plan(vmap, problem, time.perf_counter)
@@ -140,7 +160,8 @@ def map_trials(density: int, ci: int, case: Case, planning: PlanningSettings,
                                       s.max_acc_mps2)
                 cost = result.route.control_cost()
             records.append({
-                "planner": planner.name, "obstacles": density, "map": ci, "pair": k,
+                "planner": planner.name, "generator": case.generator, "obstacles": density,
+                "map": ci, "pair": k,
                 "time_ms": elapsed * 1e3, "success": ok, "status": result.status.value,
                 "why": "" if ok else why, "ctrl_cost": cost,
                 "expansions": result.expansions,
@@ -149,24 +170,26 @@ def map_trials(density: int, ci: int, case: Case, planning: PlanningSettings,
     return records
 
 
-def run(cases_by_density: dict[int, list[Case]], planning: PlanningSettings, radius_m: float,
+def run(cases: dict, planning: PlanningSettings, radius_m: float,
         seed: int = 0, workers: int = 1, ray_address: Optional[str] = None
         ) -> tuple[list[dict], list[dict]]:
-    """All trials of both planners, a map per job; returns (per-trial records,
-    per-(planner, density) rows)."""
-    jobs = [(density, ci, case, planning, radius_m, seed)
-            for density, cases in cases_by_density.items() for ci, case in enumerate(cases)]
+    """All trials of both planners, a map per job; ``cases`` maps a label (a density, or
+    a suite's (generator, density)) to its maps. Returns (per-trial records, per-(planner,
+    generator, density) rows)."""
+    jobs = [(case.obstacles, ci, case, planning, radius_m, seed)
+            for group in cases.values() for ci, case in enumerate(group)]
     records = [r for recs in run_campaign(map_trials, jobs, workers, ray_address,
                                           desc="routes", unit="map") for r in recs]
     names = [p.name for p in planners_for(planning, radius_m, seed)]
     rows = []
-    for density in cases_by_density:
+    for generator, density in dict.fromkeys((r["generator"], r["obstacles"]) for r in records):
         for name in names:
-            rec = [r for r in records if r["planner"] == name and r["obstacles"] == density]
+            rec = [r for r in records if r["planner"] == name and r["obstacles"] == density
+                   and r["generator"] == generator]
             times = np.array([r["time_ms"] for r in rec])
             costs = np.array([r["ctrl_cost"] for r in rec if r["success"]])
             rows.append({
-                "planner": name, "obstacles": density, "n": len(rec),
+                "planner": name, "generator": generator, "obstacles": density, "n": len(rec),
                 "time_ms": _stats(times), "ctrl_cost": _stats(costs),
                 "duration_s": _stats(np.array([r["duration_s"] for r in rec if r["success"]])),
                 "success_rate": float(np.mean([r["success"] for r in rec])) if rec else 0.0,
@@ -174,6 +197,72 @@ def run(cases_by_density: dict[int, list[Case]], planning: PlanningSettings, rad
                 "insertions_mean": float(np.mean([r["insertions"] for r in rec])),
             })
     return records, rows
+
+
+def paired(records: list[dict]) -> list[dict]:
+    """Per (generator, density): Kino-JSS less Kino-RS on the same case, mean and its
+    standard error: time over every case, control cost and route duration over the cases
+    both planners solved strictly."""
+    out = []
+    for generator, density in dict.fromkeys((r["generator"], r["obstacles"]) for r in records):
+        by_case: dict = {}
+        for r in records:
+            if r["generator"] == generator and r["obstacles"] == density:
+                by_case.setdefault((r["map"], r["pair"]), {})[r["planner"]] = r
+        pairs = [c for c in by_case.values() if "kino_jss" in c and "kino_rs" in c]
+        both = [c for c in pairs if c["kino_jss"]["success"] and c["kino_rs"]["success"]]
+
+        def diff(key, group):
+            return _mean_se([c["kino_jss"][key] - c["kino_rs"][key] for c in group])
+        out.append({"generator": generator, "obstacles": density, "n": len(pairs),
+                    "both_solved": len(both), "time_ms_diff": diff("time_ms", pairs),
+                    "ctrl_cost_diff": diff("ctrl_cost", both),
+                    "duration_s_diff": diff("duration_s", both)})
+    return out
+
+
+def _mean_se(x: list) -> dict:
+    if len(x) < 2:
+        return {"mean": float(x[0]) if x else None, "se": None}
+    return {"mean": float(np.mean(x)), "se": float(np.std(x, ddof=1) / np.sqrt(len(x)))}
+
+
+# issue 17's targets for Kino-JSS on the held-out suite at 499 pillars
+TARGETS = {"time_ratio_to_kino_rs": 0.5, "mean_ms_at_499": 8.0, "worst_to_mean": 5.0,
+           "success_rate": 0.99}
+
+
+def target_checks(rows: list[dict], pairs: list[dict]) -> list[dict]:
+    """Kino-JSS against the targets, per generator at 499 pillars (all generators pooled
+    last): each check's value and whether it passes."""
+    out = []
+    gens = sorted({r["generator"] for r in rows if r["obstacles"] == 499})
+    for generator in gens + ["all"]:
+        pick = [r for r in rows if r["obstacles"] == 499 and
+                (generator == "all" or r["generator"] == generator)]
+        jss = [r for r in pick if r["planner"] == "kino_jss"]
+        rs = [r for r in pick if r["planner"] == "kino_rs"]
+        if not jss or not rs:
+            continue
+
+        def pooled(rs_or_jss, key):
+            n = sum(r["n"] for r in rs_or_jss)
+            return sum(r[key]["mean"] * r["n"] for r in rs_or_jss if r[key]["mean"] is not None) / n
+        jss_ms, rs_ms = pooled(jss, "time_ms"), pooled(rs, "time_ms")
+        worst = max(r["time_ms"]["max"] for r in jss)
+        success = sum(r["success_rate"] * r["n"] for r in jss) / sum(r["n"] for r in jss)
+        cost = [p["ctrl_cost_diff"]["mean"] for p in pairs if p["obstacles"] == 499 and
+                (generator == "all" or p["generator"] == generator) and
+                p["ctrl_cost_diff"]["mean"] is not None]
+        checks = {"time_ratio_to_kino_rs": (jss_ms / rs_ms, jss_ms / rs_ms <= 0.5),
+                  "mean_ms_at_499": (jss_ms, jss_ms <= 8.0),
+                  "worst_to_mean": (worst / jss_ms, worst / jss_ms <= 5.0),
+                  "success_rate": (success, success >= 0.99),
+                  "ctrl_cost_minus_kino_rs": (float(np.mean(cost)) if cost else None,
+                                              bool(cost) and float(np.mean(cost)) <= 0.0)}
+        out.append({"generator": generator,
+                    **{k: {"value": v, "pass": bool(ok)} for k, (v, ok) in checks.items()}})
+    return out
 
 
 def component_timings(records: list[dict], cases_by_density: dict[int, list[Case]],
@@ -230,14 +319,38 @@ def _stats(x: np.ndarray) -> dict:
 def _table(rows: list[dict]) -> str:
     def f(v):
         return "-" if v is None else f"{v:.2f}"
-    body = [[r["obstacles"], r["planner"], r["n"], f(r["time_ms"]["mean"]), f(r["time_ms"]["std"]),
+    body = [[r["generator"], r["obstacles"], r["planner"], r["n"], f(r["time_ms"]["mean"]),
+             f(r["time_ms"]["std"]),
              f(r["time_ms"]["max"]), f(r["ctrl_cost"]["mean"]), f(r["ctrl_cost"]["std"]),
              f(r["ctrl_cost"]["max"]), f"{100 * r['success_rate']:.1f}%",
              f(r["duration_s"]["mean"]), f"{r['expansions_mean']:.0f}",
              f"{r['insertions_mean']:.0f}"] for r in rows]
-    return format_table(["obstacles", "planner", "n", "time mean ms", "std", "max",
+    return format_table(["generator", "obstacles", "planner", "n", "time mean ms", "std", "max",
                          "ctrl cost mean", "std", "max", "success", "route s", "expanded",
                          "inserted"], body)
+
+
+def _paired_table(pairs: list[dict]) -> str:
+    def f(d, fmt=".2f"):
+        return "-" if d["mean"] is None else (
+            f"{d['mean']:{fmt}}" + ("" if d["se"] is None else f" +- {d['se']:{fmt}}"))
+    return format_table(["generator", "obstacles", "cases", "both solved", "time ms",
+                         "ctrl cost", "route s"],
+                        [[p["generator"], p["obstacles"], p["n"], p["both_solved"],
+                          f(p["time_ms_diff"]), f(p["ctrl_cost_diff"]),
+                          f(p["duration_s_diff"])] for p in pairs])
+
+
+def _targets_table(checks: list[dict]) -> str:
+    keys = ["time_ratio_to_kino_rs", "mean_ms_at_499", "worst_to_mean", "success_rate",
+            "ctrl_cost_minus_kino_rs"]
+
+    def f(c):
+        v = c["value"]
+        return ("-" if v is None else f"{v:.3g}") + (" ok" if c["pass"] else " MISS")
+    return format_table(["generator", "JSS / RS time (<= 0.5)", "JSS mean ms (<= 8)",
+                         "worst / mean (<= 5)", "success (>= 0.99)", "cost - RS (<= 0)"],
+                        [[c["generator"]] + [f(c[k]) for k in keys] for c in checks])
 
 
 def _plot(directory: str, records: list[dict], cases_by_density: dict[int, list[Case]],
@@ -249,14 +362,20 @@ def _plot(directory: str, records: list[dict], cases_by_density: dict[int, list[
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
     colours = {"kino_jss": "tab:blue", "kino_rs": "tab:red"}
-    for density, cases in cases_by_density.items():
-        for k in range(min(count, len(cases[0].starts))):
+    from matplotlib.patches import Circle
+    for cases in cases_by_density.values():
+        case = cases[0]
+        density, generator = case.obstacles, case.generator
+        for k in range(min(count, len(case.starts))):
             fig, ax = plt.subplots(figsize=(7, 7))
-            case = cases[0]
             for b in case.boxes:
-                ax.add_patch(Rectangle((b[0], b[1]), b[3] - b[0], b[4] - b[1], color="0.6"))
+                ax.add_patch(Rectangle((b[0], b[1]), b[3] - b[0], b[4] - b[1],
+                                       color="0.6" if b[5] - b[2] >= case.size[2] else "0.8"))
+            for c in case.cylinders:
+                ax.add_patch(Circle((c[0], c[1]), c[2], color="0.6"))
             for r in records:
-                if r["obstacles"] == density and r["map"] == 0 and r["pair"] == k and r["route"]:
+                if r["obstacles"] == density and r["generator"] == generator and \
+                        r["map"] == 0 and r["pair"] == k and r["route"]:
                     _, p, _, _ = r["route"].sample(0.05)
                     ax.plot(p[:, 0], p[:, 1], color=colours.get(r["planner"], "k"), lw=1.6,
                             label=f"{r['planner']} {r['time_ms']:.0f} ms"
@@ -265,10 +384,13 @@ def _plot(directory: str, records: list[dict], cases_by_density: dict[int, list[
             ax.plot(*case.goals[k][:2], "r*", ms=12)
             lo, hi = case.origin, case.origin + case.size
             ax.set(xlim=(lo[0], hi[0]), ylim=(lo[1], hi[1]), aspect="equal",
-                   title=f"{density} pillars, map 0, pair {k}", xlabel="x [m]", ylabel="y [m]")
+                   title=f"{generator}, {density} obstacles, map 0, pair {k}", xlabel="x [m]",
+                   ylabel="y [m]")
             ax.legend(loc="upper left", fontsize=8)
             fig.tight_layout()
-            fig.savefig(out / f"routes_{density}_{k}.png", dpi=100)
+            name = f"routes_{density}_{k}.png" if generator == "forest" else \
+                f"routes_{generator}_{density}_{k}.png"
+            fig.savefig(out / name, dpi=100)
             plt.close(fig)
 
 
@@ -292,6 +414,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--quick", action="store_true", help="2 maps x 3 pairs per density")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--cases", help="an external .npz of maps and start/goal pairs")
+    p.add_argument("--suite", action="store_true",
+                   help="the varied suite (bench/suite.py) instead of Table I's forests: "
+                        "every generator at every density, --maps maps of --pairs pairs")
+    p.add_argument("--split", choices=("tune", "heldout"), default="heldout",
+                   help="the suite's seeds: tune for choosing settings, heldout (default) "
+                        "for reporting; the two never share a seed")
+    p.add_argument("--generators", default=",".join(GENERATORS),
+                   help="the suite's generators, comma-separated")
     p.add_argument("--json", help="write the report here")
     p.add_argument("--plot", help="draw a few routes of both planners into this folder")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -310,6 +440,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if args.cases:
         cases = load_cases(args.cases)
         by_density = {int(cases[0].obstacles): cases}
+    elif args.suite:
+        maps, pairs = (1, 2) if args.quick else (args.maps, args.pairs)
+        by_density = {(g, int(d)): generate_suite(g, int(d), maps, pairs, args.split)
+                      for g in args.generators.split(",") for d in args.densities.split(",")}
     else:
         maps, pairs = (2, 3) if args.quick else (args.maps, args.pairs)
         by_density = {int(d): generate_cases(int(d), maps, pairs, args.seed)
@@ -320,21 +454,33 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     for row_jss, row_rs in zip(rows[0::2], rows[1::2]):
         a, b = row_jss["time_ms"]["mean"], row_rs["time_ms"]["mean"]
         if a and b:
-            print(f"{row_jss['obstacles']} pillars: Kino-JSS mean time is {a / b:.2f} of "
-                  f"Kino-RS's ({100 * (1 - a / b):.0f}% lower)")
-    extra = component_timings(records, by_density, planning, vehicle.radius_m)
-    c, u = extra["corridor_ms"], extra["map_update_ms"]
-    if c["mean"] is not None:
-        print(f"corridor for a committed route: mean {c['mean']:.2f} ms, max {c['max']:.2f} ms "
-              f"({extra['corridor_n']} routes)")
-    print(f"sliding-map update from one depth cloud: mean {u['mean']:.2f} ms, max "
-          f"{u['max']:.2f} ms ({extra['map_update_n']} clouds)")
+            print(f"{row_jss['generator']}, {row_jss['obstacles']} obstacles: Kino-JSS mean "
+                  f"time is {a / b:.2f} of Kino-RS's ({100 * (1 - a / b):.0f}% lower)")
+    pairs_table = paired(records)
+    print("\nper case, Kino-JSS less Kino-RS (mean +- standard error):")
+    print(_paired_table(pairs_table))
+    extra: dict = {"paired": pairs_table}
+    if args.suite:
+        extra["targets"] = target_checks(rows, pairs_table)
+        extra["split"] = args.split
+        print("\nissue 17's targets for Kino-JSS at 499 obstacles:")
+        print(_targets_table(extra["targets"]))
+    else:
+        extra.update(component_timings(records, by_density, planning, vehicle.radius_m))
+        c, u = extra["corridor_ms"], extra["map_update_ms"]
+        if c["mean"] is not None:
+            print(f"corridor for a committed route: mean {c['mean']:.2f} ms, max "
+                  f"{c['max']:.2f} ms ({extra['corridor_n']} routes)")
+        print(f"sliding-map update from one depth cloud: mean {u['mean']:.2f} ms, max "
+              f"{u['max']:.2f} ms ({extra['map_update_n']} clouds)")
     failures = [r for r in records if not r["success"]]
     for r in failures[:10]:
         print(f"  fail: {r['planner']} {r['obstacles']} map {r['map']} pair {r['pair']}: "
               f"{r['why']}")
     if args.json:
         write_json(args.json, {"search": vars(planning.search), "kino_jss": vars(planning.kino_jss),
+                               "recovery_planner": planning.recovery_planner,
+                               "cases": "suite" if args.suite else (args.cases or "table1"),
                                "radius_m": vehicle.radius_m, "seed": args.seed,
                                "workers": "ray" if args.ray else args.workers,
                                "results": rows, **extra})

@@ -76,6 +76,22 @@ class VoxelMap:
                 self.occupied[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]] = True
         self._esdf = None
 
+    def add_cylinders(self, cylinders: np.ndarray) -> None:
+        """Mark every voxel whose centre lies inside one of the upright cylinders (C, 5:
+        centre x, y, radius, bottom z, top z)."""
+        res = self.resolution_m
+        centres = [self.origin_m[d] + (np.arange(self.shape[d]) + 0.5) * res for d in range(3)]
+        for cx, cy, r, z0, z1 in np.asarray(cylinders, float).reshape(-1, 5):
+            i = np.flatnonzero(np.abs(centres[0] - cx) <= r)
+            j = np.flatnonzero(np.abs(centres[1] - cy) <= r)
+            k = np.flatnonzero((centres[2] >= z0) & (centres[2] <= z1))
+            if not (len(i) and len(j) and len(k)):
+                continue
+            inside = (centres[0][i, None] - cx) ** 2 + (centres[1][None, j] - cy) ** 2 <= r * r
+            block = self.occupied[i[0]:i[-1] + 1, j[0]:j[-1] + 1, k[0]:k[-1] + 1]
+            block |= inside[:, :, None]
+        self._esdf = None
+
     def add_points(self, points_W_m: np.ndarray) -> int:
         """Mark the voxels of points (K, 3) occupied (non-finite and outside points are
         skipped); returns how many voxels became occupied. With ``esdf_cap_m`` the distance

@@ -176,7 +176,6 @@ class Autonomy:
         self._lock = threading.Lock()   # route swaps: the search may run on another thread
         self._corridor_lock = threading.Lock()   # the cache: planning and control threads
         self.plan_retry_s = 0.5   # after a failed plan, hold and try again this much later
-        self.commit_s = 0.3       # replans start this far along the committed route
 
     @property
     def look(self) -> LookBeforeGoing:
@@ -316,8 +315,13 @@ class Autonomy:
         st.events.append((t_s, f"replan: {local.replan_reason}"))
         if "off the route" in local.replan_reason:          # start again from here
             return self._restart(t_s, x, e_f, route)
-        # FASTER's rule: keep flying the committed route and plan on from its end H
-        t_h = min(t_s + self.commit_s, route.t0_s + route.duration_s)
+        # FASTER's rule: keep flying the committed route and plan on from its end H (or,
+        # planning.replan_start: lead, from replan_lead_s ahead)
+        t_h = t_s + self.cfg.planning.replan_lead_s
+        committed = local.committed_route
+        if self.cfg.planning.replan_start == "committed_end" and not committed.empty:
+            t_h = max(t_h, route.t0_s + float(committed.t_s[-1]))
+        t_h = min(t_h, route.t0_s + route.duration_s)
         p, v, a = (arr[0] for arr in route.state_at(np.array([t_h - route.t0_s])))
         return PlanRequest("from_committed", t_h, p, v, a, e_f, goal, route,
                            blocked="map changed" in local.replan_reason)

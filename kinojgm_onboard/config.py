@@ -145,6 +145,13 @@ class PlanningSettings:
     recovery_planner: Literal["kino_rs", "none"] = setting(
         "kino_rs", "when Kino-JSS finds no route from the vehicle itself (a standstill next "
                    "to obstacles), search once more with Kino-RS's input grid")
+    replan_start: Literal["committed_end", "lead"] = setting(
+        "lead", "where a replan starts along the route: committed_end, the committed route's "
+                "end H (Fig. 2; FASTER), but not sooner than replan_lead_s ahead; lead: "
+                "replan_lead_s ahead of now (docs/benchmarks/flights.md has both)")
+    replan_lead_s: float = setting(
+        0.3, "a replan starts at least this far ahead along the route (a search's time)",
+        lo=0.0, hi=5.0)
     heading: Literal["velocity", "fixed"] = setting(
         "velocity", "reference yaw: along the route's horizontal velocity (the forward depth "
                     "camera looks where the vehicle flies), or fixed at 0 (east)")

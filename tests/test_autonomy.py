@@ -410,3 +410,28 @@ def test_a_hold_forgets_where_a_stop_before_unobserved_space_looked():
     ref = auto.reference(sim.t_s, x, np.zeros(3), None, None)
     assert euler_zyx_from_quat(ref[0, 6:10])[2] == pytest.approx(
         euler_zyx_from_quat(x[6:10])[2], abs=1e-6)
+
+
+@pytest.mark.parametrize("start", ["committed_end", "lead"])
+def test_a_replan_for_a_changed_map_starts_where_planning_replan_start_says(start):
+    """The map changes far ahead on the route: the replan starts on the route at the
+    committed route's end H (committed_end; Fig. 2), or replan_lead_s ahead (lead), and
+    the vehicle flies its route meanwhile."""
+    sim, auto = _nmpc_in_free_space()
+    auto.cfg = dataclasses.replace(auto.cfg, planning=dataclasses.replace(
+        auto.cfg.planning, replan_start=start))
+    auto.set_goal(np.array([15.0, 0.0, 1.0]))
+    _fly(sim, auto, 40)                                # 2 s: under way on its route
+    route, t = auto.state.route, sim.t_s
+    p_ref, v_ref, _ = (arr[0] for arr in route.state_at(np.array([t - route.t0_s])))
+    ahead = p_ref + 6.0 * v_ref / np.linalg.norm(v_ref)      # on the route, past H
+    auto.vmap.add_boxes(np.concatenate([ahead - 0.3, ahead + 0.3]))
+    auto.vmap.esdf()
+    req = auto.plan_request(t, sim.xs[:13].copy(), np.zeros(3))
+    assert req is not None and req.kind == "from_committed"
+    committed = auto.state.local.committed_route
+    h_s = route.t0_s + float(committed.t_s[-1])
+    assert h_s > t + auto.cfg.planning.replan_lead_s + 0.2     # H lies well ahead
+    expected = h_s if start == "committed_end" else t + auto.cfg.planning.replan_lead_s
+    assert req.t_s == pytest.approx(expected)
+    assert req.p == pytest.approx(route.state_at(np.array([expected - route.t0_s]))[0][0])

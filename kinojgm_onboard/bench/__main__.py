@@ -1,14 +1,16 @@
 """`python -m kinojgm_onboard.bench <name>`: routes (Table I), mpc (GP-MPC), flights (Table II),
 vehicles (Table II on vehicles the service is not told), gp (the GP learned in flight),
-fuzz (the parsers of outside input), disturbance (E_f in Kino-JSS's search, both ways)."""
+fuzz (the parsers of outside input), disturbance (E_f in Kino-JSS's search, both ways),
+compare (paired statistics of two sets of flights)."""
 
 import sys
 
-from kinojgm_onboard.bench import disturbance, flights, fuzz, gp_online, mpc, routes, vehicles
+from kinojgm_onboard.bench import (compare, disturbance, flights, fuzz, gp_online, mpc, routes,
+                                   vehicles)
 
 BENCHES = {"routes": routes.main, "mpc": mpc.main, "flights": flights.main,
            "vehicles": vehicles.main, "gp": gp_online.main, "fuzz": fuzz.main,
-           "disturbance": disturbance.main}
+           "disturbance": disturbance.main, "compare": compare.main}
 
 
 def main() -> int:

@@ -631,9 +631,9 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
             # the goal). The sum, (|a|^2 + |E|^2) tau, is this edge's share of the route's
             # thrust energy; the thrust term alone priced downwind speed as free, and the
             # search drifted downwind (in either disturbance mode: with the motions as
-            # thrust inputs and |u|^2 alone, paper's routes flew 0.9-1.1 s longer than
-            # cost_only's where the thrust's bound did not bind). P_COST_EF = 0: the
-            # route's |a|^2, as Kino-RS's.
+            # thrust inputs and |u|^2 alone, paper's routes were slower than cost_only's
+            # where the thrust's bound did not bind). P_COST_EF = 0: the route's |a|^2,
+            # as Kino-RS's.
             cost += (a[0] ** 2 + a[1] ** 2 + a[2] ** 2 + ef_cost + prm[P_WTIME]) * tau
             pieces[step, :] = a
             around = occupied_around(esdf, mp, prm, p, v)

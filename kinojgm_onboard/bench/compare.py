@@ -1,0 +1,86 @@
+"""`python -m kinojgm_onboard.bench compare A.json [B.json]`: paired statistics of two sets
+of Table II flights over the same cases.
+
+A flight is a case (disturbance, seed: the same forest, start and goal in both runs).
+A is one method in A.json (--a), B a method in B.json, or in A.json again when B.json is
+not given (--b). Per disturbance it prints each side's successes, and over the cases both
+flew cleanly the mean difference A - B and its standard error: flight time and mean
+position error. Where two runs differ in a setting (--set), this is the paired test of
+that setting.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from typing import Optional, Sequence
+
+import numpy as np
+
+from kinojgm_onboard.bench.report import format_table, write_json
+
+
+def _flights(path: str, method: str) -> dict:
+    data = json.loads(open(path).read())
+    out = {(tuple(f["disturbance"]), f["seed"]): f for f in data["flights"]
+           if f["method"] == method}
+    if not out:
+        methods = sorted({f["method"] for f in data["flights"]})
+        raise SystemExit(f"{path}: no flights of method {method!r} (it has {methods})")
+    return out
+
+
+def _mean_se(x: list) -> tuple[Optional[float], Optional[float]]:
+    if len(x) < 2:
+        return (float(x[0]) if x else None), None
+    return float(np.mean(x)), float(np.std(x, ddof=1) / np.sqrt(len(x)))
+
+
+def paired(a: dict, b: dict) -> list[dict]:
+    """Per disturbance: successes of each side and the paired differences A - B."""
+    rows = []
+    for dist in dict.fromkeys(k[0] for k in a):
+        keys = [k for k in a if k[0] == dist and k in b]
+        both = [k for k in keys if a[k]["success"] and b[k]["success"]]
+        rows.append({
+            "disturbance": list(dist), "cases": len(keys),
+            "a_success": sum(a[k]["success"] for k in keys),
+            "b_success": sum(b[k]["success"] for k in keys), "both": len(both),
+            "flight_time_s_diff": _mean_se([a[k]["flight_time_s"] - b[k]["flight_time_s"]
+                                            for k in both]),
+            "mean_error_m_diff": _mean_se([a[k]["mean_error_m"] - b[k]["mean_error_m"]
+                                           for k in both])})
+    return rows
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m kinojgm_onboard.bench compare",
+                                description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("a_json")
+    p.add_argument("b_json", nargs="?")
+    p.add_argument("--a", default="KinoJGM", help="A's method")
+    p.add_argument("--b", default=None, help="B's method (default: A's)")
+    p.add_argument("--json")
+    args = p.parse_args(argv)
+    b_method = args.b or args.a
+    if args.b_json is None and b_method == args.a:
+        raise SystemExit("one JSON: give --b, a method other than A's")
+    a = _flights(args.a_json, args.a)
+    b = _flights(args.b_json or args.a_json, b_method)
+    rows = paired(a, b)
+
+    def f(pair, fmt):
+        return "-" if pair[0] is None else (
+            f"{pair[0]:{fmt}}" + ("" if pair[1] is None else f" +- {pair[1]:{fmt}}"))
+    print(f"A = {args.a} ({args.a_json}), B = {b_method} ({args.b_json or args.a_json})")
+    print(format_table(["disturbance", "cases", "A clean", "B clean", "both",
+                        "time A - B (s)", "error A - B (m)"],
+                       [[str(r["disturbance"]), r["cases"], r["a_success"], r["b_success"],
+                         r["both"], f(r["flight_time_s_diff"], ".2f"),
+                         f(r["mean_error_m_diff"], ".3f")] for r in rows]))
+    if args.json:
+        write_json(args.json, {"a": {"json": args.a_json, "method": args.a},
+                               "b": {"json": args.b_json or args.a_json, "method": b_method},
+                               "results": rows})
+    return 0

@@ -1,0 +1,42 @@
+"""bench compare: two sets of flights paired case by case."""
+
+import json
+
+import pytest
+
+from kinojgm_onboard.bench import compare
+
+
+def _write(path, flights):
+    path.write_text(json.dumps({"flights": flights}))
+    return str(path)
+
+
+def _flight(method, seed, time_s, err, success=True, dist=(0.0, 2.0, 0.0)):
+    return {"method": method, "disturbance": list(dist), "seed": seed, "success": success,
+            "flight_time_s": time_s, "mean_error_m": err}
+
+
+def test_flights_are_paired_by_case_and_failures_are_left_out_of_the_differences(tmp_path):
+    a = _write(tmp_path / "a.json", [_flight("KinoJGM", 1, 10.0, 0.10),
+                                     _flight("KinoJGM", 2, 12.0, 0.20),
+                                     _flight("KinoJGM", 3, 99.0, 0.90, success=False),
+                                     _flight("Wu", 1, 11.0, 0.15)])
+    b = _write(tmp_path / "b.json", [_flight("KinoJGM", 2, 13.0, 0.10),
+                                     _flight("KinoJGM", 1, 12.0, 0.10),
+                                     _flight("KinoJGM", 3, 14.0, 0.10)])
+    out = tmp_path / "cmp.json"
+    assert compare.main([a, b, "--json", str(out)]) == 0
+    row, = json.loads(out.read_text())["results"]
+    assert (row["cases"], row["a_success"], row["b_success"], row["both"]) == (3, 2, 3, 2)
+    mean, se = row["flight_time_s_diff"]
+    assert mean == pytest.approx(-1.5) and se == pytest.approx(0.5)
+    assert row["mean_error_m_diff"][0] == pytest.approx(0.05)
+
+
+def test_one_file_compares_two_methods_and_a_missing_method_says_which_there_are(tmp_path):
+    a = _write(tmp_path / "a.json", [_flight("KinoJGM", 1, 10.0, 0.1), _flight("Wu", 1, 11.0, 0.2)])
+    rows = compare.paired(compare._flights(a, "KinoJGM"), compare._flights(a, "Wu"))
+    assert rows[0]["flight_time_s_diff"] == (pytest.approx(-1.0), None)
+    with pytest.raises(SystemExit, match="Wu"):
+        compare.main([a, "--b", "Nobody"])

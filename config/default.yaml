@@ -98,6 +98,10 @@ planning:
     force_noise_mps2: 0.1
   # when Kino-JSS finds no route from the vehicle itself (a standstill next to obstacles), search once more with Kino-RS's input grid
   recovery_planner: kino_rs
+  # where a replan starts along the route: committed_end, the committed route's end H (Fig. 2; FASTER), but not sooner than replan_lead_s ahead; lead: replan_lead_s ahead of now (docs/benchmarks/flights.md has both)
+  replan_start: lead
+  # a replan starts at least this far ahead along the route (a search's time) [0.0 .. 5.0]
+  replan_lead_s: 0.3
   # reference yaw: along the route's horizontal velocity (the forward depth camera looks where the vehicle flies), or fixed at 0 (east)
   heading: velocity
   # with heading velocity: the yaw points to where the route will be this much later (0: along the velocity), so the camera sees a turn before it is flown [0.0 .. 5.0]

@@ -55,6 +55,8 @@ planning:
     shot_radius_m: 4.0
     # a route may end this close to the goal when no shot to it is feasible [0.0 .. 10.0]
     goal_tolerance_m: 1.0
+    # Kino-RS's heuristic: admissible (the OBVP cost, its time bound at the velocity limit), or fast_planner, as kinodynamic_astar.cpp computes it: twice that cost (its tie-breaker term) with the time bound at half the velocity limit, so lambda_heu 5 weighs it about 10 (docs/benchmarks/routes.md has both)
+    kino_rs_heuristic: admissible
     # bound on expanded nodes per search [1 .. 10000000]
     max_expansions: 20000
     # bound on wall time per search [0.001 .. 60.0]

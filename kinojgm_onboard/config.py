@@ -72,6 +72,12 @@ class SearchSettings:
                                    lo=0.1, hi=100.0)
     goal_tolerance_m: float = setting(1.0, "a route may end this close to the goal when no "
                                            "shot to it is feasible", lo=0.0, hi=10.0)
+    kino_rs_heuristic: Literal["admissible", "fast_planner"] = setting(
+        "admissible", "Kino-RS's heuristic: admissible (the OBVP cost, its time bound at the "
+                      "velocity limit), or fast_planner, as kinodynamic_astar.cpp computes "
+                      "it: twice that cost (its tie-breaker term) with the time bound at half "
+                      "the velocity limit, so lambda_heu 5 weighs it about 10 "
+                      "(docs/benchmarks/routes.md has both)")
     max_expansions: int = setting(20000, "bound on expanded nodes per search", lo=1, hi=10**7)
     max_time_s: float = setting(1.0, "bound on wall time per search", lo=0.001, hi=60.0)
 

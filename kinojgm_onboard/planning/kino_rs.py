@@ -13,7 +13,10 @@ every edge is collision-checked along its whole length (sphere tracing on the ES
 samples at most check_step_m apart) rather than at five points; the
 one-shot must respect the velocity and acceleration limits (Fast-Planner does not check
 them) and is tried from every node within shot_radius_m rather than only within a 1 m
-cube; the heuristic's time bound is |dp|_inf / v_max (admissible); stale open-set
+cube; the heuristic's time bound is |dp|_inf / v_max and its cost the OBVP's, where
+Fast-Planner takes |dp|_inf / (0.5 v_max) and twice the cost (its ``(1 + tie_breaker_)``
+factor, tie_breaker_ being 1.0001), so its lambda_heu 5 weighs the heuristic about 10:
+``search.kino_rs_heuristic: fast_planner`` does as it does; stale open-set
 entries (a voxel re-opened at a lower cost) are skipped when popped. The baseline does not
 use the disturbance estimate: it plans as if E_f were zero.
 """
@@ -48,7 +51,9 @@ class KinoRS:
                                    inputs=input_grid(settings.max_acc_mps2,
                                                      settings.acc_resolution),
                                    tilts=np.zeros((0, 2)), cuboid=np.zeros((0, 3)),
-                                   use_force=False)
+                                   use_force=False,
+                                   fast_planner_heuristic=settings.kino_rs_heuristic ==
+                                   "fast_planner")
 
     def plan(self, vmap: VoxelMap, problem: SearchProblem, clock: Callable[[], float],
              clearance_m: Optional[float] = None, budget_scale: float = 1.0) -> SearchResult:

@@ -8,7 +8,8 @@ From the global route and the vehicle's progress along it (point A):
   the route search itself counts unobserved space as free);
 - the committed route A -> H is the prefix of the safe route from whose end the vehicle
   can still stop inside the safe route (braking distance v^2 / (2 a_max)), capped at
-  twice the MPC horizon: replans start from H.
+  twice the MPC horizon. Replans start from H where planning.replan_start is
+  committed_end, else replan_lead_s ahead of the vehicle (autonomy.py).
 Replanning is asked for when the map changes under the whole route, when the vehicle
 deviates from the route by more than ``max_deviation_m``, or when the committed route
 has shrunk to nothing while the goal is not reached. Where S is where unobserved space

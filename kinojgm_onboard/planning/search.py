@@ -98,6 +98,7 @@ class Expansion:
     use_force: bool = True          # Kino-RS plans as if E_f were zero
     force_in_motions: bool = False  # Kino-JSS, disturbance: paper (Alg. 3 line 3, a = u + E)
     thrust_amax: float = np.inf     # disturbance: paper: the bound on u = a - E, per axis
+    fast_planner_heuristic: bool = False   # Kino-RS: Fast-Planner's heuristic (kino_rs.py)
 
 
 def validate(vmap: VoxelMap, problem: SearchProblem, clearance_m: float) -> str:
@@ -160,6 +161,12 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
     prm[K.P_LOOKAHEAD] = exp.around_lookahead
     if exp.lambda_heu is not None:
         prm[K.P_LAMBDA] = exp.lambda_heu
+    prm[K.P_HEU_VMAX] = s.max_vel_mps
+    if exp.fast_planner_heuristic:
+        # kinodynamic_astar.cpp's estimateHeuristic: its time bound at half the velocity
+        # limit, and (1 + tie_breaker) = 2.0001 times the OBVP cost where ours is 1.0001
+        prm[K.P_HEU_VMAX] = 0.5 * s.max_vel_mps
+        prm[K.P_LAMBDA] *= (1.0 + K.TIE_BREAKER) / K.TIE_BREAKER
     prm[K.P_LAYERS] = exp.pyramid_layers
     prm[K.P_AXIS_GOAL] = 1.0 if exp.axis_to_goal else 0.0
     prm[K.P_CUBOID_HEADING] = 1.0 if exp.cuboid_in_heading else 0.0

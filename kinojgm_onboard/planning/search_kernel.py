@@ -30,8 +30,8 @@ C_NODES, C_ACC, C_NB, C_HEAP, C_EXP, C_INS, C_JUMP, C_SEQ, C_BEST, C_GOALNODE = 
 (P_VMAX, P_AMAX, P_TAU, P_INIT_TAU, P_WTIME, P_LAMBDA, P_KEYRES, P_STEP, P_SHOT_R,
  P_GOAL_TOL, P_CLEAR, P_AROUND, P_JSS_AMAX, P_JUMP_STEPS, P_LAYERS, P_MAX_EXP,
  P_FEA_AMAX, P_AXIS_GOAL, P_WHEU, P_LOOKAHEAD, P_COST_EF, P_INNER_STEPS,
- P_CUBOID_HEADING, P_SPEED, P_LEVEL, P_EF_IN_MOTIONS, P_THRUST_AMAX) = range(27)
-N_PRM = 27
+ P_CUBOID_HEADING, P_SPEED, P_LEVEL, P_EF_IN_MOTIONS, P_THRUST_AMAX, P_HEU_VMAX) = range(28)
+N_PRM = 28
 
 TIE_BREAKER = 1.0 + 1e-4
 MAX_SUCC = 160  # successors of one expansion at most (125 inputs; 9 layers + 2 + 26 jumps)
@@ -310,7 +310,7 @@ def push_successor(st, mp, dims, prm, goal, parent, p, v, g, accs, n_acc, tau, n
     cnt[C_NB] += n_nb
     cnt[C_NODES] = n + 1
     h, _ = obvp(goal[0] - p[0], goal[1] - p[1], goal[2] - p[2], v[0], v[1], v[2],
-                prm[P_WHEU], prm[P_VMAX])
+                prm[P_WHEU], prm[P_HEU_VMAX])
     open_index[key] = n
     heap_push(HF, HN, HS, cnt, g + prm[P_LAMBDA] * h, n)
     cnt[C_INS] += 1
@@ -673,7 +673,7 @@ def run(st, esdf, mp, dims, prm, kind, goal, e_f, inputs, init_acc, moving_start
         dist = math.sqrt(dx * dx + dy * dy + dz * dz)
         if in_shot_region(prm, kind, dist, V[node, 0], V[node, 1], V[node, 2]):
             _, t_star = obvp(-dx, -dy, -dz, V[node, 0], V[node, 1], V[node, 2],
-                             prm[P_WHEU], prm[P_VMAX])
+                             prm[P_WHEU], prm[P_HEU_VMAX])
             T = shot(esdf, mp, prm, P[node], V[node], goal, e_f, t_star, coef_out)
             if T > 0:
                 tshot_out[0] = T

@@ -49,23 +49,26 @@ def test_planners_find_feasible_collision_free_routes(forest, planner):
     assert p[0] == pytest.approx(start) and v[-1] == pytest.approx(np.zeros(3), abs=1e-9)
 
 
-def test_kino_rs_with_fast_planners_heuristic_is_greedier_and_still_feasible(forest):
+def test_kino_rs_with_fast_planners_heuristic_is_greedier_and_still_feasible():
     """search.kino_rs_heuristic: fast_planner weighs the heuristic as kinodynamic_astar.cpp
-    does (about twice ours at the same lambda_heu): on the same forest it expands fewer
-    nodes, and its route still passes the strict check."""
-    world, vmap = forest
-    start, goal = np.array([-18.0, 0.0, 1.0]), np.array([18.0, 3.0, 1.0])
-    results = {}
+    does (about twice ours at the same lambda_heu): over Table I's pairs in a 249-pillar
+    forest it expands fewer nodes in all, and every route still passes the strict check."""
+    from kinojgm_onboard.bench.routes import generate_cases
+    case = generate_cases(249, maps=1, pairs=4, seed=99)[0]
+    vmap = case.voxel_map(0.1)
+    expansions = {}
     for heuristic in ("admissible", "fast_planner"):
         planner = KinoRS(dataclasses.replace(SETTINGS, kino_rs_heuristic=heuristic), RADIUS)
-        results[heuristic] = planner.plan(vmap, SearchProblem(start, np.zeros(3), goal),
-                                          time.perf_counter)
-        assert results[heuristic].status is SearchStatus.REACHED
-    case = Case(world.boxes, start[None], goal[None], ORIGIN, SIZE, 149)
-    ok, why = check_route(results["fast_planner"].route, goal, case, RADIUS,
-                          SETTINGS.max_vel_mps, SETTINGS.max_acc_mps2)
-    assert ok, why
-    assert results["fast_planner"].expansions < results["admissible"].expansions
+        expansions[heuristic] = 0
+        for start, goal in zip(case.starts, case.goals):
+            result = planner.plan(vmap, SearchProblem(start, np.zeros(3), goal),
+                                  time.perf_counter)
+            assert result.status is SearchStatus.REACHED
+            ok, why = check_route(result.route, goal, case, RADIUS, SETTINGS.max_vel_mps,
+                                  SETTINGS.max_acc_mps2)
+            assert ok, why
+            expansions[heuristic] += result.expansions
+    assert expansions["fast_planner"] < 0.9 * expansions["admissible"], expansions
 
 
 def test_kino_jss_jumps_through_free_space_without_inserting_nodes(forest):

@@ -211,6 +211,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--margin", type=float, default=0.2, help="planning clearance beyond the "
                                                               "vehicle radius (m)")
     p.add_argument("--limit", type=float, default=60.0, help="time limit per flight (s)")
+    p.add_argument("--case", type=int, action="append", default=None, metavar="I",
+                   help="fly only case I of the --flights cases (0-based, repeatable): "
+                        "to re-fly one flight of a run, e.g. with --record")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--map", choices=("known", "sensed"), default="known",
                    help="known: the planner has the forest from the start; sensed: it maps "
@@ -248,6 +251,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     rng = np.random.default_rng(args.seed)
     cases = [(int(args.seed * 1000 + i), np.array([-18.0, rng.uniform(-12, 12), 1.0]),
               np.array([18.0, rng.uniform(-12, 12), 1.0])) for i in range(n)]
+    if args.case:
+        if any(not 0 <= i < n for i in args.case):
+            raise SystemExit(f"--case: each index must be in 0..{n - 1}")
+        cases = [cases[i] for i in sorted(set(args.case))]
     methods = list(dict.fromkeys(args.methods))
     jobs = [(method, dist, args.obstacles, seed, start, goal, gp, args.limit, args.margin,
              planning, args.map == "sensed", not args.no_search_latency, None, args.record)

@@ -173,7 +173,11 @@ class Autonomy:
         self._next_plan_s = -np.inf
         # the core's inputs in the order of effect (recording/journal.py), or None
         self.journal: Optional[Callable[..., int]] = None
-        self._lock = threading.Lock()   # route swaps: the search may run on another thread
+        # route swaps and everything a tick and a plan request read and change: held
+        # through each (not through the search or the MPC's solve), so that the live
+        # order of their effects is the journal's and a replay is exact. Re-entrant: a
+        # plan request's helpers take it too.
+        self._lock = threading.RLock()
         self._corridor_lock = threading.Lock()   # the cache: planning and control threads
         self.plan_retry_s = 0.5   # after a failed plan, hold and try again this much later
 
@@ -279,7 +283,7 @@ class Autonomy:
             seq = self._note("plan_request", t_s=t_s, x=x, e_f=np.asarray(e_f, float))
             self._take_over(t_s)
             route, nxt = self.state.route, self.state.next_route
-        req = self._plan_request(t_s, x, e_f, route, nxt)
+            req = self._plan_request(t_s, x, e_f, route, nxt)
         return None if req is None else dataclasses.replace(req, seq=seq)
 
     def _plan_request(self, t_s: float, x: np.ndarray, e_f: np.ndarray,
@@ -690,7 +694,7 @@ class Autonomy:
             x_pred = last.predicted_x[k]
             route, nxt = self._routes_at(t_s)           # the take-over control() will do
             key = self._inputs_key(route, nxt)
-        ref = self.reference(t_s, x_pred, e_f, route, nxt)
+            ref = self.reference(t_s, x_pred, e_f, route, nxt)
         corridor = self._corridor(t_s, route, nxt) if route is not None else None
         if self.mpc.prepare(ref, e_f, corridor, x_pred):
             return False
@@ -726,16 +730,19 @@ class Autonomy:
                                                f"{np.linalg.norm(x[3:6]):.2f} m/s"))
             route, nxt = self.state.route, self.state.next_route
             key = self._inputs_key(route, nxt)
-        prepared, self._prepared_for = self._prepared_for, None
-        if prepared is not None and self._same_inputs(prepared[1], key) and \
+            prepared, self._prepared_for = self._prepared_for, None
+            use_prepared = prepared is not None and self._same_inputs(prepared[1], key) and \
                 self.mpc.is_prepared and \
                 abs(t_s - prepared[0]) <= PREPARED_MAX_SHIFT_S and \
                 np.linalg.norm(x[0:3] - prepared[2][0:3]) <= PREPARED_MAX_MISS_M and \
-                np.linalg.norm(x[3:6] - prepared[2][3:6]) <= PREPARED_MAX_MISS_MPS:
+                np.linalg.norm(x[3:6] - prepared[2][3:6]) <= PREPARED_MAX_MISS_MPS
+            # the reference reads the hold and the look-before-going state, which a plan
+            # request changes: here, under the lock, in the journal's order
+            ref = None if use_prepared else self.reference(t_s, x, e_f, route, nxt)
+        if use_prepared:
             out = self.mpc.feedback(x, state_age_s)
             self.state.reference = prepared[3]
         else:
-            ref = self.reference(t_s, x, e_f, route, nxt)
             corridor = self._corridor(t_s, route, nxt) if route is not None else None
             out = self.mpc.step(x, ref, e_f, corridor, state_age_s)
             self.state.reference = ref[0]

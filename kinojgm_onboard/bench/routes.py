@@ -10,7 +10,10 @@ time of ``plan()`` (the map and its distance field are built beforehand, as a ma
 thread would); control cost is the integral of |a|^2 dt; "route s" is the route's duration.
 
 --cases FILE runs an external set instead: an .npz with ``boxes`` (maps, M, 6),
-``starts`` and ``goals`` (maps, K, 3), ``size`` (3) and ``origin`` (3).
+``starts`` and ``goals`` (maps, K, 3), ``size`` (3) and ``origin`` (3). --suite runs the
+varied held-out suite of bench/suite.py instead. Every run prints per-case paired
+differences (Kino-JSS less Kino-RS, mean and standard error); the suite also prints
+issue 17's targets at 499 obstacles.
 """
 
 from __future__ import annotations

@@ -15,9 +15,7 @@ import argparse
 import json
 from typing import Optional, Sequence
 
-import numpy as np
-
-from kinojgm_onboard.bench.report import format_table, write_json
+from kinojgm_onboard.bench.report import format_table, mean_se, write_json
 
 
 def _flights(path: str, method: str) -> dict:
@@ -30,12 +28,6 @@ def _flights(path: str, method: str) -> dict:
     return out
 
 
-def _mean_se(x: list) -> tuple[Optional[float], Optional[float]]:
-    if len(x) < 2:
-        return (float(x[0]) if x else None), None
-    return float(np.mean(x)), float(np.std(x, ddof=1) / np.sqrt(len(x)))
-
-
 def paired(a: dict, b: dict) -> list[dict]:
     """Per disturbance: successes of each side and the paired differences A - B."""
     rows = []
@@ -46,9 +38,9 @@ def paired(a: dict, b: dict) -> list[dict]:
             "disturbance": list(dist), "cases": len(keys),
             "a_success": sum(a[k]["success"] for k in keys),
             "b_success": sum(b[k]["success"] for k in keys), "both": len(both),
-            "flight_time_s_diff": _mean_se([a[k]["flight_time_s"] - b[k]["flight_time_s"]
+            "flight_time_s_diff": mean_se([a[k]["flight_time_s"] - b[k]["flight_time_s"]
                                             for k in both]),
-            "mean_error_m_diff": _mean_se([a[k]["mean_error_m"] - b[k]["mean_error_m"]
+            "mean_error_m_diff": mean_se([a[k]["mean_error_m"] - b[k]["mean_error_m"]
                                            for k in both])})
     return rows
 

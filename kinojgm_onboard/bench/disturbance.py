@@ -32,7 +32,7 @@ from typing import Optional, Sequence
 import numpy as np
 from tqdm import tqdm
 
-from kinojgm_onboard.bench.report import format_table, write_json
+from kinojgm_onboard.bench.report import format_table, mean_se, write_json
 from kinojgm_onboard.config import KinoJSSSettings, SearchSettings
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.planning.kino_jss import KinoJSS
@@ -121,11 +121,6 @@ def _flown_record(result, goal, e_f, authority, vmap, w_time) -> dict:
             "min_clearance_m": f.min_clearance_m, "collided": f.collided}
 
 
-def _mean_se(x):
-    return (float(np.mean(x)), float(np.std(x, ddof=1) / np.sqrt(len(x)))) \
-        if len(x) > 1 else (None, None)
-
-
 def summarise(records: list[dict], mode: str, wind) -> dict:
     """Paired differences (planned with the wind less planned calm) over the cases both
     planned, each flown under the wind."""
@@ -138,7 +133,7 @@ def summarise(records: list[dict], mode: str, wind) -> dict:
            "paired_n": len(both)}
     for key in ("flown_s", "thrust_energy", "objective", "max_deviation_m",
                 "over_authority_s"):
-        out[f"{key}_diff_mean_se"] = _mean_se(
+        out[f"{key}_diff_mean_se"] = mean_se(
             [r["planned_with_wind"][key] - r["planned_calm"][key] for r in both])
     for name in ("planned_with_wind", "planned_calm"):
         out[name] = {
@@ -204,7 +199,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     results = [summarise(records, mode, wind) for mode in args.modes for wind in WINDS]
 
     def f(pair, fmt):
-        return "-" if pair[0] is None else f"{pair[0]:{fmt}} +- {pair[1]:{fmt}}"
+        return "-" if pair[0] is None else (
+            f"{pair[0]:{fmt}}" + ("" if pair[1] is None else f" +- {pair[1]:{fmt}}"))
     print(f"wind route less calm route, both flown under the wind; thrust authority "
           f"{authority:g} m/s^2 per axis")
     print(format_table(

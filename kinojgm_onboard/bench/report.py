@@ -7,7 +7,7 @@ import os
 import platform
 import subprocess
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Optional, Sequence
 
 
 def machine_info() -> dict[str, Any]:
@@ -61,3 +61,11 @@ def write_json(path: str | Path, payload: dict[str, Any]) -> None:
     out = {"machine": machine_info(), "commit": git_commit(), **payload}
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     Path(path).write_text(json.dumps(out, indent=2) + "\n")
+
+
+def mean_se(x: Sequence[float]) -> tuple[Optional[float], Optional[float]]:
+    """Mean and standard error of paired differences (None where there are too few)."""
+    import numpy
+    if len(x) < 2:
+        return (float(x[0]) if len(x) else None), None
+    return float(numpy.mean(x)), float(numpy.std(x, ddof=1) / numpy.sqrt(len(x)))

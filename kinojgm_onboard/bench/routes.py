@@ -20,13 +20,12 @@ from __future__ import annotations
 
 import argparse
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional, Sequence
 
 import numpy as np
 from kinojgm_onboard.bench.campaign import run_campaign
-from kinojgm_onboard.bench.report import format_table, write_json
+from kinojgm_onboard.bench.report import format_table, mean_se, write_json
 from kinojgm_onboard.config import PlanningSettings, VehicleParams
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.planning.kino_jss import KinoJSS
@@ -34,36 +33,12 @@ from kinojgm_onboard.planning.kino_rs import KinoRS
 from kinojgm_onboard.planning.route import KinoRoute
 from kinojgm_onboard.planning.search import RoutePlanner, SearchProblem, SearchStatus
 from kinojgm_onboard.settings import ConfigError, from_mapping, mapping_from_assignments
-from kinojgm_onboard.bench.suite import GENERATORS, cylinder_signed_distance
+from kinojgm_onboard.bench.suite import GENERATORS, Case, cylinder_signed_distance
 from kinojgm_onboard.bench.suite import generate as generate_suite
 from sitl.world import box_signed_distance, random_forest
 
 SIZE = np.array([40.0, 40.0, 5.0])
 ORIGIN = np.array([-20.0, -20.0, 0.0])
-
-
-@dataclass
-class Case:
-    """One map with its start/goal pairs."""
-
-    boxes: np.ndarray      # (M, 6)
-    starts: np.ndarray     # (K, 3)
-    goals: np.ndarray      # (K, 3)
-    origin: np.ndarray
-    size: np.ndarray
-    obstacles: int
-    cylinders: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))  # (C, 5)
-    start_vs: Optional[np.ndarray] = None      # (K, 3) start velocities (None: at rest)
-    generator: str = "forest"                  # Table I's random_forest, or a suite's
-
-    def voxel_map(self, resolution_m: float) -> VoxelMap:
-        vmap = VoxelMap.from_boxes(self.boxes, self.origin, self.size, resolution_m)
-        if len(self.cylinders):
-            vmap.add_cylinders(self.cylinders)
-        return vmap
-
-    def start_v(self, k: int) -> np.ndarray:
-        return np.zeros(3) if self.start_vs is None else np.asarray(self.start_vs[k], float)
 
 
 def generate_cases(obstacles: int, maps: int, pairs: int, seed: int) -> list[Case]:
@@ -216,18 +191,13 @@ def paired(records: list[dict]) -> list[dict]:
         both = [c for c in pairs if c["kino_jss"]["success"] and c["kino_rs"]["success"]]
 
         def diff(key, group):
-            return _mean_se([c["kino_jss"][key] - c["kino_rs"][key] for c in group])
+            mean, se = mean_se([c["kino_jss"][key] - c["kino_rs"][key] for c in group])
+            return {"mean": mean, "se": se}
         out.append({"generator": generator, "obstacles": density, "n": len(pairs),
                     "both_solved": len(both), "time_ms_diff": diff("time_ms", pairs),
                     "ctrl_cost_diff": diff("ctrl_cost", both),
                     "duration_s_diff": diff("duration_s", both)})
     return out
-
-
-def _mean_se(x: list) -> dict:
-    if len(x) < 2:
-        return {"mean": float(x[0]) if x else None, "se": None}
-    return {"mean": float(np.mean(x)), "se": float(np.std(x, ddof=1) / np.sqrt(len(x)))}
 
 
 # issue 17's targets for Kino-JSS on the held-out suite at 499 pillars

@@ -28,15 +28,43 @@ strict success check measures the route against both exactly (not the voxel map)
 
 from __future__ import annotations
 
-from typing import Callable
+from dataclasses import dataclass, field
+from typing import Callable, Optional
 
 import numpy as np
+
+from kinojgm_onboard.mapping.voxel_map import VoxelMap
 
 SIZE = np.array([40.0, 40.0, 5.0])
 ORIGIN = np.array([-20.0, -20.0, 0.0])
 SPLITS = {"tune": 0, "heldout": 1_000_000}
 KEEP_OUT_M = 1.2          # no obstacle this close (in xy) to a start or a goal
 MIN_PAIR_DISTANCE_M = 20.0
+
+
+@dataclass
+class Case:
+    """One map with its start/goal pairs (Table I's and the suite's)."""
+
+    boxes: np.ndarray      # (M, 6)
+    starts: np.ndarray     # (K, 3)
+    goals: np.ndarray      # (K, 3)
+    origin: np.ndarray
+    size: np.ndarray
+    obstacles: int
+    cylinders: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))  # (C, 5)
+    start_vs: Optional[np.ndarray] = None      # (K, 3) start velocities (None: at rest)
+    generator: str = "forest"                  # Table I's random_forest, or a suite's
+
+    def voxel_map(self, resolution_m: float) -> VoxelMap:
+        vmap = VoxelMap.from_boxes(self.boxes, self.origin, self.size, resolution_m)
+        if len(self.cylinders):
+            vmap.add_cylinders(self.cylinders)
+        return vmap
+
+    def start_v(self, k: int) -> np.ndarray:
+        return np.zeros(3) if self.start_vs is None else np.asarray(self.start_vs[k], float)
+
 
 
 def cylinder_signed_distance(p: np.ndarray, cylinders: np.ndarray) -> np.ndarray:
@@ -187,9 +215,8 @@ GENERATORS: dict[str, Callable] = {
     "walls": walls, "at_speed": at_speed, "behind_pillar": behind_pillar}
 
 
-def generate(generator: str, density: int, maps: int, pairs: int, split: str) -> list:
+def generate(generator: str, density: int, maps: int, pairs: int, split: str) -> list[Case]:
     """``maps`` cases of one generator and density, seeded by the split."""
-    from kinojgm_onboard.bench.routes import Case
     if generator not in GENERATORS:
         raise ValueError(f"unknown generator {generator!r}; choose from {sorted(GENERATORS)}")
     if split not in SPLITS:

@@ -221,6 +221,18 @@ class MPCSettings:
     slack_weight: float = setting(1e3, "linear (exact) penalty on corridor slack; its "
                                        "quadratic penalty is 1 % of it", lo=0.0,
                                   hi=1e9)
+    corridor_margin_m: float = setting(
+        0.1, "each stage's reference is kept at least this far inside its corridor: a face "
+             "the reference lies on, or within this of (either side), is moved out to leave "
+             "it this margin; a face it is further outside stays (a route the map has since "
+             "closed). At 0, a hold on a face pressed by the wind swung the thrust between "
+             "its bounds (control/mpc.py admit_reference)", lo=0.0, hi=1.0)
+    corridor_walls: Literal["level", "as_built"] = setting(
+        "level", "level: a corridor face within 30 degrees of vertical is taken at each "
+                 "stage's reference altitude, so the slack's penalty cannot be paid by "
+                 "changing altitude (as_built let the MPC dive into the ground at a hold "
+                 "pressed against a face, control/mpc.py level_walls); as_built: the faces "
+                 "as the corridor made them")
     solver_build: Literal["background", "startup", "off"] = setting(
         "background", "the MPC's QP data compiled to C and cached (kinojgm_onboard/compiled.py): "
                       "background: fly on CasADi's interpreter until the compiled library "

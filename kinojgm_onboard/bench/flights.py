@@ -36,7 +36,7 @@ from kinojgm_onboard.bench.campaign import default_workers, run_campaign
 from kinojgm_onboard.bench.mpc import advance_with_imu, train_gp
 from kinojgm_onboard.bench.report import format_table, write_json
 from kinojgm_onboard.bench.routes import with_overrides
-from kinojgm_onboard.config import PlanningSettings, ServiceConfig, VehicleParams
+from kinojgm_onboard.config import MPCSettings, PlanningSettings, ServiceConfig, VehicleParams
 from kinojgm_onboard.mapping.observed_space import ObservedSpace
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from sitl.config import DisturbanceSettings, SensorSettings, SimConfig, WorldSettings
@@ -79,16 +79,16 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
            limit_s: float, margin_m: float,
            planning: Optional[PlanningSettings] = None, sensed: bool = False,
            search_latency: bool = True, vehicle: Optional[SimConfig] = None,
-           record_dir: Optional[str] = None) -> dict:
+           record_dir: Optional[str] = None, mpc: Optional[MPCSettings] = None) -> dict:
     """One flight; search_latency: see PlanningThread; vehicle: a SimConfig whose vehicle,
     physics and inner loop the SITL flies (default: config/sim.yaml's); record_dir: write
     an MCAP recording of it there (simulated time; for Foxglove and `kinojgm-onboard
-    plot`)."""
+    plot`); mpc: the MPC's settings (its model is the method's)."""
     planner, model = METHODS[method]
     cfg = ServiceConfig()
     planning = planning or cfg.planning
     cfg = dataclasses.replace(
-        cfg, mpc=dataclasses.replace(cfg.mpc, model=model),
+        cfg, mpc=dataclasses.replace(mpc or cfg.mpc, model=model),
         planning=dataclasses.replace(planning, search=dataclasses.replace(
             planning.search, margin_m=margin_m)))
     sim = SimVehicle(dataclasses.replace(
@@ -230,6 +230,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a planning setting for every method, as bench routes' "
                         "--set (e.g. kino_jss.lambda_heu=2)")
+    p.add_argument("--mpc-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override an MPC setting for every method (its model stays the "
+                        "method's), e.g. corridor_walls=as_built")
     p.add_argument("--workers", type=int, default=None,
                    help="flights side by side in local processes (default: the machine's "
                         "cores with --no-search-latency, whose flights are deterministic; "
@@ -245,6 +248,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     workers = args.workers if args.workers is not None else (
         default_workers() if args.no_search_latency else 1)
     planning = with_overrides(PlanningSettings(), args.set)
+    mpc = with_overrides(MPCSettings(), args.mpc_set, "mpc", "--mpc-set")
     n = 3 if args.quick else args.flights
     vehicle = VehicleParams()
     gp, _ = train_gp(vehicle, args.quick, args.seed)
@@ -257,7 +261,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         cases = [cases[i] for i in sorted(set(args.case))]
     methods = list(dict.fromkeys(args.methods))
     jobs = [(method, dist, args.obstacles, seed, start, goal, gp, args.limit, args.margin,
-             planning, args.map == "sensed", not args.no_search_latency, None, args.record)
+             planning, args.map == "sensed", not args.no_search_latency, None, args.record,
+             mpc)
             for dist in DISTURBANCES for method in methods for seed, start, goal in cases]
     records = run_campaign(flight, jobs, workers, args.ray, desc="flights", unit="flight")
     results = []
@@ -297,6 +302,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                                "obstacles": args.obstacles,
                                "margin_m": args.margin, "limit_s": args.limit,
                                "gp_inducing": gp.inducing, "overrides": args.set,
+                               "mpc_overrides": args.mpc_set,
                                "results": results,
                                "flights": [{k: v for k, v in r.items()
                                             if k not in ("path", "boxes")} for r in records]})

@@ -21,7 +21,7 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import Optional, Sequence, TypeVar
 
 import numpy as np
 from kinojgm_onboard.bench.campaign import run_campaign
@@ -36,6 +36,8 @@ from kinojgm_onboard.settings import ConfigError, from_mapping, mapping_from_ass
 from kinojgm_onboard.bench.suite import GENERATORS, Case, cylinder_signed_distance
 from kinojgm_onboard.bench.suite import generate as generate_suite
 from sitl.world import box_signed_distance, random_forest
+
+T = TypeVar("T")
 
 SIZE = np.array([40.0, 40.0, 5.0])
 ORIGIN = np.array([-20.0, -20.0, 0.0])
@@ -367,12 +369,14 @@ def _plot(directory: str, records: list[dict], cases_by_density: dict[int, list[
             plt.close(fig)
 
 
-def with_overrides(planning: PlanningSettings, items: Sequence[str]) -> PlanningSettings:
-    """planning with KEY=VALUE overrides, validated like a config file."""
+def with_overrides(settings: T, items: Sequence[str], path: str = "planning",
+                   source: str = "--set") -> T:
+    """settings (a config section, by default planning's) with KEY=VALUE overrides,
+    validated like a config file."""
     try:
         data = mapping_from_assignments(items)
-        return from_mapping(PlanningSettings, data, source="--set", path="planning") \
-            if data else planning
+        return from_mapping(type(settings), data, source=source, path=path) \
+            if data else settings
     except ConfigError as exc:
         raise SystemExit(str(exc)) from exc
 

@@ -7,7 +7,10 @@ Optimal control problem, N intervals of Ts (multiple shooting), u_k = [a_c, w_cm
        x_0 = x_hat                                  the estimate
        a_min <= a_c <= a_max, |w_cmd| <= w_max      thrust (a_max from the estimated
                                                     thrust scale) and rate bounds
-       A_k p_k <= b_k + s_k,  s_k >= 0              the safe corridor (Eq. 7), soft
+       A_k p_k <= b_k + s_k,  s_k >= 0              the safe corridor (Eq. 7), soft; its
+                                                    walls taken at the reference altitude
+                                                    (level_walls), each reference kept
+                                                    inside it (admit_reference)
        T [qx, qy]_k <= t + s_k                      the tilt bound (an octagon, linear in
                                                     the state: tilt_rows), soft
 The model f is Eq. 1's kinematics with the flight controller's rate loop as a first-order
@@ -55,6 +58,7 @@ MAX_DEFECT = 20.0  # a step whose dynamics miss by more than this (any unit) is 
 A_MIN_MPS2 = 1.0   # the least collective thrust per unit mass commanded (rotors kept spinning)
 TILT_FACES = 8     # the tilt bound's polygon
 TILT_ROW_SCALE = 20.0   # a unit of slack is 1/20 of sin(tilt / 2) (about 6 degrees)
+WALL_MAX_NZ = 0.5       # a corridor face with |n_z| below this (within 30 deg of vertical) is a wall
 
 
 def tilt_rows(max_tilt_deg: float) -> tuple[np.ndarray, np.ndarray]:
@@ -69,6 +73,44 @@ def tilt_rows(max_tilt_deg: float) -> tuple[np.ndarray, np.ndarray]:
     T = np.stack([np.cos(angles), np.sin(angles)], axis=1)
     t = np.full(TILT_FACES, np.sin(np.deg2rad(max_tilt_deg) / 2.0) * np.cos(np.pi / TILT_FACES))
     return TILT_ROW_SCALE * T, TILT_ROW_SCALE * t
+
+
+def level_walls(A: np.ndarray, b: np.ndarray, z_ref_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Corridor rows A (S, K, 3), b (S, K) with every wall (|n_z| < WALL_MAX_NZ) taken at
+    its stage's reference altitude z_ref_m (S,): n_x x + n_y y <= b - n_z z_ref.
+
+    Why: the slack's exact penalty pulls the path along a violated face's normal at rho
+    per metre, and the vertical is the channel the thrust moves at once. A pillar's face
+    comes out tilted by a few degrees (the voxel points DecompUtil's planes touch), so
+    wherever the path left a face the cheapest way back was down: at the optimum the
+    altitude gives way by rho n_z / Q_z (0.8-2 m at n_z 0.05-0.13). At a hold pressed
+    against a face by the wind, that thrust swung between its bounds and the vehicle sank
+    into the ground (held-out case 700015, docs/notes.md). At the reference altitude each
+    row is unchanged; floors, ceilings and steep faces (|n_z| >= WALL_MAX_NZ) keep theirs.
+    """
+    nz = A[..., 2]
+    wall = np.abs(nz) < WALL_MAX_NZ                 # padding rows (A = 0) stay as they are
+    A_level = A.copy()
+    A_level[..., 2] = np.where(wall, 0.0, nz)
+    return A_level, b - np.where(wall, nz * z_ref_m[:, None], 0.0)
+
+
+def admit_reference(A: np.ndarray, b: np.ndarray, p_ref_m: np.ndarray,
+                    margin_m: float) -> np.ndarray:
+    """The corridor's b (S, K) with each face that stage k's reference p_ref_m[k] (S, 3)
+    lies within margin_m of (inside, or outside by at most margin_m) moved out to leave
+    the reference margin_m inside; A (S, K, 3).
+
+    Why: the corridor's planes may pass through the route (Polyhedron.shrunk stops at the
+    segment; a DecompUtil plane can cut close to a segment's end), so a vehicle holding
+    its reference sat on a face. Any error outwards then cost the slack's exact penalty,
+    any error inwards nothing: the QP's answer flipped tick by tick, and with the wind
+    pushing against the face the thrust swung between its bounds (0.05 and 0.9). A face
+    the reference is further outside is a route the map has since closed: it stays.
+    """
+    d = np.einsum("skj,sj->sk", A, p_ref_m) - b          # > 0: the reference is outside
+    near = np.abs(d) <= margin_m                         # padding rows: d = -BIG
+    return np.where(near, b + d + margin_m, b)
 
 
 class MPCStatus(enum.Enum):
@@ -94,8 +136,7 @@ class MPCOutput:
 
 @dataclass(frozen=True)
 class Corridor:
-    """Per-stage half-spaces A p <= b: A (N + 1, K, 3), b (N + 1, K). Not changed once
-    made: the MPC recognises a corridor it has already loaded by identity."""
+    """Per-stage half-spaces A p <= b: A (N + 1, K, 3), b (N + 1, K)."""
 
     A: np.ndarray
     b: np.ndarray
@@ -293,7 +334,6 @@ class GPMPC:
         self._qp_out = [qp.A, qp.B, qp.b, qp.q, qp.r[:N], qp.lbu[:N], qp.ubu[:N], qp.ug[1:N]]
         self._calls = self._bind(None)
         self._corridor_key: Optional[np.ndarray] = None
-        self._corridor_last: Optional[Corridor] = None
         self._unconstrained = Corridor.unconstrained(N + 1, K)
 
     def _bind(self, compiled: Optional["CompiledSet"]) -> dict:
@@ -407,16 +447,19 @@ class GPMPC:
         self._p[0][NX * (N + 1):NX * (N + 1) + 3] = e_f
         self._p[0][NX * (N + 1) + 3] = self.a_max_mps2
         self._p[0][NX * (N + 1) + 4:] = self.rate_time_constant_s
-        if corridor is self._corridor_last:          # (a Corridor's arrays are not changed)
-            return
-        self._corridor_last = corridor
-        flat = np.concatenate([np.ascontiguousarray(corridor.A.transpose(0, 2, 1)).ravel(),
-                               corridor.b.ravel()])
+        # the corridor as the QP takes it depends on the tick's reference (level_walls,
+        # admit_reference); its buffers are rewritten only where that changed it
+        A, b = corridor.A, corridor.b
+        if self.s.corridor_walls == "level":
+            A, b = level_walls(A, b, xref[:, 2])
+        if self.s.corridor_margin_m > 0.0:
+            b = admit_reference(A, b, xref[:, 0:3], self.s.corridor_margin_m)
+        flat = np.concatenate([np.ascontiguousarray(A.transpose(0, 2, 1)).ravel(), b.ravel()])
         # CasADi's reshape is column-major: stage k's (K, 3) block is A_k in Fortran order
         if self._corridor_key is None or not np.array_equal(self._corridor_key, flat):
             self._corridor_key = flat
             self._p[1][:] = flat
-            self.qp.C[1:N, 0:3, :self.K] = corridor.A[1:N].transpose(0, 2, 1)   # C_k^T blocks
+            self.qp.C[1:N, 0:3, :self.K] = A[1:N].transpose(0, 2, 1)   # C_k^T blocks
 
     def initial_guess(self, x_hat: np.ndarray, xref: np.ndarray) -> np.ndarray:
         w = np.zeros(self.nw)

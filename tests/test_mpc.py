@@ -8,7 +8,8 @@ import pytest
 
 from kinojgm_onboard.config import MPCSettings, VehicleParams
 from kinojgm_onboard.control.gp import GPResidual
-from kinojgm_onboard.control.mpc import GPMPC, Corridor, MPCStatus
+from kinojgm_onboard.control.mpc import (GPMPC, Corridor, MPCStatus, admit_reference,
+                                         level_walls)
 from kinojgm_onboard.model import hover_state, rate_command_rk4
 from sitl.config import DisturbanceSettings, SimConfig
 from sitl.vehicle import SimVehicle
@@ -162,6 +163,64 @@ def test_predicted_path_stays_in_the_corridor_when_the_reference_leaves_it(nmpc)
     assert out.status is MPCStatus.OK
     assert np.max(out.predicted_x[1:N, 0]) < 0.5 + 0.02
     assert x[0] < 0.55 and x[0] > 0.3       # pressed against the wall, not beyond it
+
+
+def test_walls_are_taken_at_the_reference_altitude_and_the_reference_kept_inside():
+    S, K = 3, 4
+    A = np.zeros((S, K, 3))
+    b = np.full((S, K), 1e6)
+    wall = np.array([1.0, 0.0, 0.1]) / np.linalg.norm([1.0, 0.0, 0.1])
+    A[:, 0], b[:, 0] = wall, wall @ [0.5, 0.0, 1.0]          # through (0.5, 0, 1)
+    A[:, 1], b[:, 1] = [0.0, 0.0, -1.0], -0.3                 # a floor: z >= 0.3
+    A[:, 2], b[:, 2] = [-1.0, 0.0, 0.0], 3.0                  # x >= -3, far from the path
+    z_ref = np.array([1.0, 1.5, 0.5])
+    A_l, b_l = level_walls(A, b, z_ref)
+    p = np.array([[0.4, 0.0, 1.0], [0.4, 0.0, 1.5], [0.4, 0.0, 0.5]])
+    # at the reference altitude each row is what it was; the wall no longer sees z
+    assert np.einsum("skj,sj->sk", A_l, p) - b_l == pytest.approx(
+        np.einsum("skj,sj->sk", A, p) - b)
+    assert np.all(A_l[:, 0, 2] == 0.0) and np.all(A_l[:, 1] == A[:, 1])
+    # a reference on the wall gets 0.1 m of room; one far outside it does not
+    on_wall = np.array([[0.5, 0.0, 1.0]] * S)
+    b_in = admit_reference(A_l, b_l, on_wall, 0.1)
+    assert np.einsum("kj,j->k", A_l[0], on_wall[0]) - b_in[0] == pytest.approx(
+        [-0.1, -0.7, -3.5, -1e6], abs=1e-6)
+    outside = np.array([[2.0, 0.0, 1.0]] * S)
+    assert admit_reference(A_l, b_l, outside, 0.1)[:, 0] == pytest.approx(b_l[:, 0])
+
+
+def _hold_on_a_wall(settings: MPCSettings) -> tuple[np.ndarray, np.ndarray]:
+    """Thrust (60,) and altitude (60,) of the SITL airframe holding a point on a corridor
+    wall (tilted 6 degrees, as DecompUtil's planes come out) while the wind pushes it
+    against the wall: held-out flight 700015's ground contact, reduced."""
+    mpc = GPMPC(VEH, settings)
+    N, K = mpc.N, mpc.K
+    A, b = np.zeros((N + 1, K, 3)), np.full((N + 1, K), 1e6)
+    n = np.array([1.0, 0.0, 0.1]) / np.linalg.norm([1.0, 0.0, 0.1])
+    A[:, 0], b[:, 0] = n, n @ [0.5, 0.0, 1.0]
+    wind = np.array([1.5, 0.0, 0.0])
+    plant = Plant((0.5, 0.0, 1.0), wind=tuple(wind))
+    mpc.set_hover_thrust(plant.sim.physics.airframe.hover_thrust)
+    thrust, z = [], []
+    for _ in range(60):
+        out = mpc.step(plant.x, _hold((0.5, 0.0, 1.0)), wind, Corridor(A, b))
+        assert out.status is MPCStatus.OK
+        plant.fly(out)
+        thrust.append(out.thrust)
+        z.append(plant.x[2])
+    return np.array(thrust[5:]), np.array(z)
+
+
+def test_a_hold_on_a_corridor_wall_in_wind_keeps_its_thrust_and_altitude():
+    thrust, z = _hold_on_a_wall(MPCSettings(model="nmpc"))
+    assert 0.3 < thrust.min() and thrust.max() < 0.7
+    assert np.all(np.abs(z - 1.0) < 0.05)
+    # as the corridor was taken before: the thrust swings tick by tick, the altitude gives
+    old, z_old = _hold_on_a_wall(MPCSettings(model="nmpc", corridor_margin_m=0.0,
+                                             corridor_walls="as_built"))
+    swing = np.sqrt(np.mean(np.diff(thrust) ** 2))
+    assert swing < np.sqrt(np.mean(np.diff(old) ** 2)) / 3
+    assert np.max(np.abs(z_old - 1.0)) > 3 * np.max(np.abs(z - 1.0))
 
 
 def test_a_failed_step_falls_back_to_the_shifted_plan_then_hover():

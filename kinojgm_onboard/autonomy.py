@@ -401,6 +401,16 @@ class Autonomy:
                 self.state.events.append((t_s, f"no seen way to back off: turning to look "
                                                f"{turn_deg:+.0f} deg from straight back"))
                 return
+        # nor is any clear (held inside the search's clearance, beside a pillar), and the
+        # unseen space begins at the body itself, where no frame can see: take the near
+        # field as seen, as at a goal's first search. Held-out sensed flight 900009
+        # (Zhou + GP-MPC) held here, refusing every route, for the 50 s it had left
+        if self.observed is not None and \
+                np.linalg.norm(self.look.look_at_W - p_W_m) <= self.cfg.vehicle.radius_m:
+            self.observed.mark_sphere(p_W_m, NEAR_FIELD_M)
+            self.state.events.append((t_s, "no seen or clear way to back off, and the "
+                                           "unseen space begins at the body: taking the "
+                                           f"near field ({NEAR_FIELD_M} m) as seen"))
 
     def _restart(self, t_s: float, x: np.ndarray, e_f: np.ndarray,
                  route: KinoRoute) -> Optional[PlanRequest]:
@@ -469,20 +479,11 @@ class Autonomy:
         st.plans += 1
         st.last_plan_status = result.status.value + (f": {result.message}"
                                                      if result.message else "")
-        unseen_at = self._starts_unobserved(result.route) \
-            if result.ok and req.kind != "from_committed" else None
-        if unseen_at is not None:
-            # flying it would stop again within a tick or two, a little farther on each
-            # time: hold instead, and look
-            st.events.append((req.t_s, "the route starts into unobserved space: holding, "
-                                       "looking along it"))
-            if self.look.refused(req.t_s, unseen_at):
-                self._see_from_farther(req.t_s, req.p)
-            return None
-        self.look.searched(result.ok)
         if result.ok:
             self._polys_for(result.route)     # here, not in the next control tick
             return result.route
+        with self._lock:
+            self.look.searched(False)
         st.plan_failures += 1
         st.events.append((req.t_s, f"plan failed: {st.last_plan_status}"))
         return None
@@ -494,10 +495,27 @@ class Autonomy:
             self._accept(t_s, req, route)
             self._prune_corridors()
 
+    def _unless_unobserved(self, req: PlanRequest, route: KinoRoute) -> Optional[KinoRoute]:
+        """The route found from the vehicle, or None where it starts into unobserved
+        space: flying it would stop again within a tick or two, a little farther on each
+        time, so the vehicle holds and looks instead (under the lock: the hold and the
+        look are what the next tick's reference reads)."""
+        unseen_at = self._starts_unobserved(route)
+        if unseen_at is None:
+            self.look.searched(True)
+            return route
+        self.state.events.append((req.t_s, "the route starts into unobserved space: "
+                                           "holding, looking along it"))
+        if self.look.refused(req.t_s, unseen_at):
+            self._see_from_farther(req.t_s, req.p)
+        return None
+
     def _accept(self, t_s: float, req: PlanRequest, route: Optional[KinoRoute]) -> None:
         st = self.state
         if self.goal is not req.goal or st.route is not req.base:
             return
+        if route is not None and req.kind != "from_committed":
+            route = self._unless_unobserved(req, route)
         late_s = t_s - req.t_s
         if route is not None and req.kind != "from_committed" and late_s > 0.0:
             # the search ran while the vehicle held (or drifted from) its start, maybe for

@@ -4,8 +4,8 @@ of Table II flights over the same cases.
 A flight is a case (disturbance, seed: the same forest, start and goal in both runs).
 A is one method in A.json (--a), B a method in B.json, or in A.json again when B.json is
 not given (--b). Per disturbance it prints each side's successes, and over the cases both
-flew cleanly the mean difference A - B and its standard error: flight time and mean
-position error. Where two runs differ in a setting (--set), this is the paired test of
+flew cleanly the mean difference A - B and its standard error: flight time, mean
+position error and the RMS of the thrust command's change from tick to tick. Where two runs differ in a setting (--set), this is the paired test of
 that setting.
 """
 
@@ -41,7 +41,11 @@ def paired(a: dict, b: dict) -> list[dict]:
             "flight_time_s_diff": mean_se([a[k]["flight_time_s"] - b[k]["flight_time_s"]
                                             for k in both]),
             "mean_error_m_diff": mean_se([a[k]["mean_error_m"] - b[k]["mean_error_m"]
-                                           for k in both])})
+                                           for k in both]),
+            # the command's tick-to-tick change (flights written before it was kept: None)
+            "thrust_step_rms_diff": mean_se([a[k]["thrust_step_rms"] - b[k]["thrust_step_rms"]
+                                              for k in both if "thrust_step_rms" in a[k]
+                                              and "thrust_step_rms" in b[k]])})
     return rows
 
 
@@ -67,10 +71,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             f"{pair[0]:{fmt}}" + ("" if pair[1] is None else f" +- {pair[1]:{fmt}}"))
     print(f"A = {args.a} ({args.a_json}), B = {b_method} ({args.b_json or args.a_json})")
     print(format_table(["disturbance", "cases", "A clean", "B clean", "both",
-                        "time A - B (s)", "error A - B (m)"],
+                        "time A - B (s)", "error A - B (m)", "thrust step RMS A - B"],
                        [[str(r["disturbance"]), r["cases"], r["a_success"], r["b_success"],
                          r["both"], f(r["flight_time_s_diff"], ".2f"),
-                         f(r["mean_error_m_diff"], ".3f")] for r in rows]))
+                         f(r["mean_error_m_diff"], ".3f"),
+                         f(r["thrust_step_rms_diff"], ".4f")] for r in rows]))
     if args.json:
         write_json(args.json, {"a": {"json": args.a_json, "method": args.a},
                                "b": {"json": args.b_json or args.a_json, "method": b_method},

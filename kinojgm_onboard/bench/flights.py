@@ -124,7 +124,7 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
         auto.attach_journal(rec.journal)
     auto.set_goal(np.asarray(goal, float))
     t0 = sim.t_s
-    errors, path = [], []
+    errors, path, commands = [], [], []
     arrived = False
     planning_thread = PlanningThread(auto, search_latency)
     refit_rng = np.random.default_rng(seed)
@@ -142,6 +142,7 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
         sim.set_attitude_target(sp.q_WB, sp.thrust, w_B_radps=sp.w_B_radps)
         advance_with_imu(sim, auto.learned, sp.thrust, e_f, TICK_S)
         path.append(sim.p_W_m.copy())
+        commands.append(np.r_[sp.thrust, sp.w_B_radps])
         route = auto.state.route
         if route is not None:
             ref = route.state_at(np.array([sim.t_s - route.t0_s]))[0][0]
@@ -153,13 +154,19 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
             break
     if rec is not None:
         rec.close()
+    # the command's change from tick to tick, RMS: the bang-bang of a hold on a corridor
+    # face swung the thrust 0.05 <-> 0.9 every tick; a steady cruise changes it little
+    step = np.diff(np.array(commands), axis=0) if len(commands) > 1 else np.zeros((1, 4))
     return {"method": method, "disturbance": list(disturbance), "seed": seed,
             "success": bool(arrived and sim.collisions == 0 and sim.ground_contacts == 0),
             "flight_time_s": float(sim.t_s - t0), "collisions": int(sim.collisions),
             "ground_contacts": int(sim.ground_contacts), "max_tilt_deg": sim.max_tilt_deg,
             "mean_error_m": float(np.mean(errors)) if errors else None,
             "min_clearance_m": float(sim.min_clearance_m), "plans": auto.state.plans,
-            "plan_failures": auto.state.plan_failures, "path": np.array(path),
+            "plan_failures": auto.state.plan_failures,
+            "thrust_step_rms": float(np.sqrt(np.mean(step[:, 0] ** 2))),
+            "rate_step_rms_radps": float(np.sqrt(np.mean(np.sum(step[:, 1:] ** 2, axis=1)))),
+            "path": np.array(path),
             "boxes": world.boxes}
 
 
@@ -285,6 +292,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 "flight_time_common_s": float(np.mean(both)) if both else None,
                 "mean_error_m": float(np.mean(errs)) if errs else None,
                 "collisions": int(sum(r["collisions"] for r in rec)),
+                "thrust_step_rms": float(np.mean([r["thrust_step_rms"] for r in rec])),
             })
 
     def f(x, fmt):
@@ -292,10 +300,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
     rows = [[str(r["disturbance"]), r["method"], r["n"], f"{100 * r['success_rate']:.0f}%",
              f(r["flight_time_s"], ".2f"), f"{f(r['flight_time_common_s'], '.2f')} "
-             f"({r['common_n']})", f(r["mean_error_m"], ".3f"), r["collisions"]]
+             f"({r['common_n']})", f(r["mean_error_m"], ".3f"), r["collisions"],
+             f(r["thrust_step_rms"], ".3f")]
             for r in results]
     print(format_table(["disturbance", "method", "n", "success", "time (s)",
-                        "time, cases all completed (s)", "err (m)", "collisions"], rows))
+                        "time, cases all completed (s)", "err (m)", "collisions",
+                        "thrust step RMS"], rows))
     if args.json:
         write_json(args.json, {"map": args.map, "search_latency": not args.no_search_latency,
                                "workers": "ray" if args.ray else workers,

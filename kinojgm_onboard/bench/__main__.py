@@ -1,16 +1,17 @@
 """`python -m kinojgm_onboard.bench <name>`: routes (Table I), mpc (GP-MPC), flights (Table II),
 vehicles (Table II on vehicles the service is not told), gp (the GP learned in flight),
 fuzz (the parsers of outside input), disturbance (E_f in Kino-JSS's search, both ways),
-compare (paired statistics of two sets of flights)."""
+compare (paired statistics of two sets of flights), tune (one tuning protocol for both
+planners' heuristic weights, on the suite's tuning split)."""
 
 import sys
 
 from kinojgm_onboard.bench import (compare, disturbance, flights, fuzz, gp_online, mpc, routes,
-                                   vehicles)
+                                   tune, vehicles)
 
 BENCHES = {"routes": routes.main, "mpc": mpc.main, "flights": flights.main,
            "vehicles": vehicles.main, "gp": gp_online.main, "fuzz": fuzz.main,
-           "disturbance": disturbance.main, "compare": compare.main}
+           "disturbance": disturbance.main, "compare": compare.main, "tune": tune.main}
 
 
 def main() -> int:

@@ -1,0 +1,27 @@
+"""bench tune: the one tuning protocol's rule, on records of known figures."""
+
+from kinojgm_onboard.bench.tune import choose, summarise
+
+
+def _rec(planner, case, time_ms, success, cost):
+    return {"planner": planner, "generator": "square", "map": 0, "pair": case,
+            "time_ms": time_ms, "success": success, "ctrl_cost": cost}
+
+
+def test_the_fastest_weight_whose_routes_are_as_good_as_the_best_is_chosen():
+    records = {
+        1.5: [_rec("kino_rs", k, 300.0, True, 10.0) for k in range(100)],
+        5.0: [_rec("kino_rs", k, 100.0, True, 10.4) for k in range(100)],     # +4 %
+        10.0: [_rec("kino_rs", k, 50.0, True, 11.0) for k in range(100)],     # +10 %
+        20.0: [_rec("kino_rs", k, 20.0, k >= 5, 10.0) for k in range(100)],   # 95 %
+    }
+    rows = summarise(records, "kino_rs")
+    assert [r["common_n"] for r in rows] == [95] * 4       # costs over cases all solved
+    assert choose(rows)["lambda_heu"] == 5.0
+
+
+def test_a_planner_is_judged_on_its_own_records_only():
+    records = {2.5: [_rec("kino_jss", 0, 5.0, True, 1.0), _rec("kino_rs", 0, 1.0, False, None)],
+               5.0: [_rec("kino_jss", 0, 9.0, True, 1.0), _rec("kino_rs", 0, 2.0, True, 3.0)]}
+    assert choose(summarise(records, "kino_jss"))["lambda_heu"] == 2.5
+    assert choose(summarise(records, "kino_rs"))["lambda_heu"] == 5.0

@@ -479,11 +479,17 @@ class Autonomy:
         st.plans += 1
         st.last_plan_status = result.status.value + (f": {result.message}"
                                                      if result.message else "")
-        if result.ok:
-            self._polys_for(result.route)     # here, not in the next control tick
-            return result.route
+        route = result.route if result.ok else None
         with self._lock:
-            self.look.searched(False)
+            if route is not None and req.kind != "from_committed":
+                route = self._unless_unobserved(req, route)
+                if route is None:
+                    return None
+            else:
+                self.look.searched(result.ok)
+        if route is not None:
+            self._polys_for(route)            # here, not in the next control tick
+            return route
         st.plan_failures += 1
         st.events.append((req.t_s, f"plan failed: {st.last_plan_status}"))
         return None
@@ -498,8 +504,11 @@ class Autonomy:
     def _unless_unobserved(self, req: PlanRequest, route: KinoRoute) -> Optional[KinoRoute]:
         """The route found from the vehicle, or None where it starts into unobserved
         space: flying it would stop again within a tick or two, a little farther on each
-        time, so the vehicle holds and looks instead (under the lock: the hold and the
-        look are what the next tick's reference reads)."""
+        time, so the vehicle holds and looks instead. Called under the lock: the hold and
+        the look are what the next tick's reference reads. It judges the route with the
+        observed space as it stands when the search ends; judged later, at accept()
+        (after the search's time in flight, more of the space seen), it let a route fly
+        that the held-out sensed case 900009 then crashed on, with both Kino-RS methods."""
         unseen_at = self._starts_unobserved(route)
         if unseen_at is None:
             self.look.searched(True)
@@ -514,8 +523,6 @@ class Autonomy:
         st = self.state
         if self.goal is not req.goal or st.route is not req.base:
             return
-        if route is not None and req.kind != "from_committed":
-            route = self._unless_unobserved(req, route)
         late_s = t_s - req.t_s
         if route is not None and req.kind != "from_committed" and late_s > 0.0:
             # the search ran while the vehicle held (or drifted from) its start, maybe for

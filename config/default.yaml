@@ -153,6 +153,10 @@ mpc:
   corridor_faces: 16
   # linear (exact) penalty on corridor slack; its quadratic penalty is 1 % of it [0.0 .. 1000000000.0]
   slack_weight: 1000.0
+  # each stage's reference is kept at least this far inside its corridor: a face the reference lies on, or within this of (either side), is moved out to leave it this margin; a face it is further outside stays (a route the map has since closed). At 0, a hold on a face pressed by the wind swung the thrust between its bounds (control/mpc.py admit_reference) [0.0 .. 1.0]
+  corridor_margin_m: 0.1
+  # level: a corridor face within 30 degrees of vertical is taken at each stage's reference altitude, so the slack's penalty cannot be paid by changing altitude (as_built let the MPC dive into the ground at a hold pressed against a face, control/mpc.py level_walls); as_built: the faces as the corridor made them
+  corridor_walls: level
   # the MPC's QP data compiled to C and cached (kinojgm_onboard/compiled.py): background: fly on CasADi's interpreter until the compiled library is built or found; startup: build it before READY=1; off: never
   solver_build: background
   # where compiled solvers are kept, relative to this file (null: $KINOJGM_CACHE_DIR, else ~/.cache/kinojgm-onboard)

@@ -401,16 +401,12 @@ class Autonomy:
                 self.state.events.append((t_s, f"no seen way to back off: turning to look "
                                                f"{turn_deg:+.0f} deg from straight back"))
                 return
-        # nor is any clear (held inside the search's clearance, beside a pillar), and the
-        # unseen space begins at the body itself, where no frame can see: take the near
-        # field as seen, as at a goal's first search. Held-out sensed flight 900009
-        # (Zhou + GP-MPC) held here, refusing every route, for the 50 s it had left
-        if self.observed is not None and \
-                np.linalg.norm(self.look.look_at_W - p_W_m) <= self.cfg.vehicle.radius_m:
-            self.observed.mark_sphere(p_W_m, NEAR_FIELD_M)
-            self.state.events.append((t_s, "no seen or clear way to back off, and the "
-                                           "unseen space begins at the body: taking the "
-                                           f"near field ({NEAR_FIELD_M} m) as seen"))
+        # nor is any clear: it holds and refuses routes, and the service counts looking
+        # as progress, so it holds until the battery's failsafe (held-out sensed case
+        # 900009). Taking the near field as seen here was tried and not shown safe
+        # (docs/notes.md)
+        self.state.events.append((t_s, "no seen way to back off and none clear to turn "
+                                       "along: holding"))
 
     def _restart(self, t_s: float, x: np.ndarray, e_f: np.ndarray,
                  route: KinoRoute) -> Optional[PlanRequest]:

@@ -396,41 +396,6 @@ def test_a_vehicle_held_in_a_cell_its_camera_never_saw_still_backs_off_to_look()
     assert _arrives(sim, auto, goal, 30.0)
 
 
-def test_a_vehicle_held_in_a_pocket_in_space_no_frame_saw_takes_its_near_field():
-    """Held in a pocket of pillars behind and beside it, where no frame saw the space
-    round its own body: every route starts into unobserved space at the vehicle itself,
-    and no line away (0.6 m back or sideways) keeps the search's clearance, so there is
-    no way to back off or to turn along. A held-out sensed flight (900009, Zhou + GP-MPC)
-    held so, refusing every route, for the 50 s it had left. It takes its near field as
-    seen, as at a goal's first search, and flies on."""
-    cfg = ServiceConfig()
-    cfg = dataclasses.replace(
-        cfg, mpc=dataclasses.replace(cfg.mpc, model="nmpc"),
-        planning=dataclasses.replace(cfg.planning, search=dataclasses.replace(
-            cfg.planning.search, margin_m=0.2)))
-    sim = _airborne_sim(0, (0.0, 0.0, 0.0))
-    p0 = sim.p_W_m.copy()
-    x, y = p0[0], p0[1]
-    pocket = np.array([[x - 1.6, y - 1.6, 0.0, x - 0.55, y + 1.6, 5.0],      # behind it
-                       [x - 1.6, y + 0.55, 0.0, x + 0.3, y + 1.6, 5.0],      # to its left
-                       [x - 1.6, y - 1.6, 0.0, x + 0.3, y - 0.55, 5.0]])     # to its right
-    vmap = VoxelMap.from_boxes(pocket, sim.world.origin_m, sim.world.size_m, 0.1)
-    observed = ObservedSpace(sim.world.origin_m, sim.world.size_m, cell_m=0.2)
-    observed.seen_cells[:] = True
-    lo = np.floor((p0 - 0.3 - observed.origin_m) / 0.2).astype(int)
-    hi = np.ceil((p0 + 0.3 - observed.origin_m) / 0.2).astype(int)
-    observed.seen_cells[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]] = False      # round the body
-    auto = Autonomy(cfg, vmap, None, np.random.default_rng(0), clock=time.perf_counter,
-                    observed=observed)
-    auto.set_goal(GOAL)
-    auto.look.near_field_pending = False          # past a goal's first search
-    assert float(vmap.clearance(p0)) >= auto.clearance_m
-    assert _arrives(sim, auto, GOAL, 40.0)
-    events = [text for _, text in auto.state.events]
-    assert "the route starts into unobserved space: holding, looking along it" in events
-    assert any(t.startswith("no seen or clear way to back off") for t in events)
-
-
 def test_a_hold_forgets_where_a_stop_before_unobserved_space_looked():
     """While stopped before unobserved space the reference yaw turns to it; a hold (the
     operator's, or a failsafe's) keeps the heading the vehicle has instead."""

@@ -25,3 +25,14 @@ def test_a_planner_is_judged_on_its_own_records_only():
                5.0: [_rec("kino_jss", 0, 9.0, True, 1.0), _rec("kino_rs", 0, 2.0, True, 3.0)]}
     assert choose(summarise(records, "kino_jss"))["lambda_heu"] == 2.5
     assert choose(summarise(records, "kino_rs"))["lambda_heu"] == 5.0
+
+
+def test_the_cost_bound_is_taken_among_the_weights_that_succeed():
+    """The least cost may come from a weight that fails the success bound (a slow one
+    that runs out of budget on hard cases): the bound is then the succeeding ones'."""
+    records = {
+        1.0: [_rec("kino_rs", k, 900.0, k < 90, 5.0) for k in range(100)],    # 90 %
+        5.0: [_rec("kino_rs", k, 100.0, True, 8.0) for k in range(100)],
+        10.0: [_rec("kino_rs", k, 50.0, True, 8.2) for k in range(100)],      # +2.5 %
+    }
+    assert choose(summarise(records, "kino_rs"))["lambda_heu"] == 10.0

@@ -7,8 +7,10 @@ every generator, one density); the time weight w_time is the same for both (10) 
 not swept. The rule, fixed before any run:
 1. a weight is eligible where its strict success is within 1 point of the best of that
    planner's sweep, and its mean control cost, over the cases every weight of that
-   planner solved, within 5 % of the least;
+   planner solved, within 5 % of the least among the weights that pass the success bound;
 2. of the eligible weights, the one with the least mean search time is the planner's.
+(Amended once, before any figure was seen: the first run stopped with no weight eligible,
+the least cost having come from a weight that failed the success bound.)
 The held-out split is never read here. The table and the JSON give every weight's
 figures and the choice; `bench routes --suite --set ...` then reports the chosen
 weights on held-out cases.
@@ -56,11 +58,11 @@ def summarise(records_by_weight: dict[float, list[dict]], planner: str) -> list[
 def choose(rows: list[dict]) -> dict:
     """The module docstring's rule on one planner's rows."""
     best_success = max(r["success_rate"] for r in rows)
-    costs = [r["ctrl_cost_common"] for r in rows if r["ctrl_cost_common"] is not None]
+    succeeding = [r for r in rows if r["success_rate"] >= best_success - SUCCESS_SLACK]
+    costs = [r["ctrl_cost_common"] for r in succeeding if r["ctrl_cost_common"] is not None]
     least_cost = min(costs) if costs else None
-    eligible = [r for r in rows if r["success_rate"] >= best_success - SUCCESS_SLACK and
-                (least_cost is None or r["ctrl_cost_common"] is None or
-                 r["ctrl_cost_common"] <= (1 + COST_SLACK) * least_cost)]
+    eligible = [r for r in succeeding if least_cost is None or r["ctrl_cost_common"] is None
+                or r["ctrl_cost_common"] <= (1 + COST_SLACK) * least_cost]
     return min(eligible, key=lambda r: r["time_ms_mean"])
 
 

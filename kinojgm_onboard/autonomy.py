@@ -502,9 +502,9 @@ class Autonomy:
         space: flying it would stop again within a tick or two, a little farther on each
         time, so the vehicle holds and looks instead. Called under the lock: the hold and
         the look are what the next tick's reference reads. It judges the route with the
-        observed space as it stands when the search ends; judged later, at accept()
-        (after the search's time in flight, more of the space seen), it let a route fly
-        that the held-out sensed case 900009 then crashed on, with both Kino-RS methods."""
+        observed space as it stands when the search ends; with it judged later, at
+        accept() (after the search's time in flight, more of the space seen), held-out
+        sensed case 900009 crashed with both Kino-RS methods (docs/notes.md)."""
         unseen_at = self._starts_unobserved(route)
         if unseen_at is None:
             self.look.searched(True)

@@ -475,17 +475,15 @@ class Autonomy:
         st.plans += 1
         st.last_plan_status = result.status.value + (f": {result.message}"
                                                      if result.message else "")
-        route = result.route if result.ok else None
         with self._lock:
-            if route is not None and req.kind != "from_committed":
-                route = self._unless_unobserved(req, route)
-                if route is None:
-                    return None
+            if result.ok and req.kind != "from_committed":
+                if self._unless_unobserved(req, result.route) is None:
+                    return None               # refused: the vehicle holds and looks
             else:
                 self.look.searched(result.ok)
-        if route is not None:
-            self._polys_for(route)            # here, not in the next control tick
-            return route
+        if result.ok:
+            self._polys_for(result.route)     # here, not in the next control tick
+            return result.route
         st.plan_failures += 1
         st.events.append((req.t_s, f"plan failed: {st.last_plan_status}"))
         return None

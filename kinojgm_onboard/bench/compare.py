@@ -5,8 +5,8 @@ A flight is a case (disturbance, seed: the same forest, start and goal in both r
 A is one method in A.json (--a), B a method in B.json, or in A.json again when B.json is
 not given (--b). Per disturbance it prints each side's successes, and over the cases both
 flew cleanly the mean difference A - B and its standard error: flight time, mean
-position error and the RMS of the thrust command's change from tick to tick. Where two runs differ in a setting (--set), this is the paired test of
-that setting.
+position error and the RMS of the thrust command's change from tick to tick. Where two
+runs differ in a setting (--set, --mpc-set), this is the paired test of that setting.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ import argparse
 import json
 from typing import Optional, Sequence
 
+from kinojgm_onboard.bench.report import format_mean_se as f
 from kinojgm_onboard.bench.report import format_table, mean_se, write_json
 
 
@@ -66,9 +67,6 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     b = _flights(args.b_json or args.a_json, b_method)
     rows = paired(a, b)
 
-    def f(pair, fmt):
-        return "-" if pair[0] is None else (
-            f"{pair[0]:{fmt}}" + ("" if pair[1] is None else f" +- {pair[1]:{fmt}}"))
     print(f"A = {args.a} ({args.a_json}), B = {b_method} ({args.b_json or args.a_json})")
     print(format_table(["disturbance", "cases", "A clean", "B clean", "both",
                         "time A - B (s)", "error A - B (m)", "thrust step RMS A - B"],

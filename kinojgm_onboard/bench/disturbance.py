@@ -32,7 +32,9 @@ from typing import Optional, Sequence
 import numpy as np
 from tqdm import tqdm
 
+from kinojgm_onboard.bench.report import format_mean_se as f
 from kinojgm_onboard.bench.report import format_table, mean_se, write_json
+from kinojgm_onboard.bench.suite import ORIGIN, SIZE
 from kinojgm_onboard.config import KinoJSSSettings, SearchSettings
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.planning.kino_jss import KinoJSS
@@ -40,7 +42,6 @@ from kinojgm_onboard.planning.route import KinoRoute
 from kinojgm_onboard.planning.search import SearchProblem, SearchStatus
 from sitl.world import random_forest
 
-ORIGIN, SIZE = np.array([-20.0, -20.0, 0.0]), np.array([40.0, 40.0, 5.0])
 CLEARANCE_M = 0.4                      # vehicle radius + the flights' 0.2 m margin
 WINDS = ((0.0, 1.0, 0.0), (0.0, 2.0, 0.0), (-1.0, 2.0, 0.0))
 MODES = ("cost_only", "paper")
@@ -198,9 +199,6 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                     bar.update(1)
     results = [summarise(records, mode, wind) for mode in args.modes for wind in WINDS]
 
-    def f(pair, fmt):
-        return "-" if pair[0] is None else (
-            f"{pair[0]:{fmt}}" + ("" if pair[1] is None else f" +- {pair[1]:{fmt}}"))
     print(f"wind route less calm route, both flown under the wind; thrust authority "
           f"{authority:g} m/s^2 per axis")
     print(format_table(

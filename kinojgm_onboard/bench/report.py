@@ -9,6 +9,8 @@ import subprocess
 from pathlib import Path
 from typing import Any, Optional, Sequence
 
+import numpy as np
+
 
 def machine_info() -> dict[str, Any]:
     """The facts that make a timing comparable: CPU, cores, Python and key libraries."""
@@ -65,7 +67,14 @@ def write_json(path: str | Path, payload: dict[str, Any]) -> None:
 
 def mean_se(x: Sequence[float]) -> tuple[Optional[float], Optional[float]]:
     """Mean and standard error of paired differences (None where there are too few)."""
-    import numpy
     if len(x) < 2:
         return (float(x[0]) if len(x) else None), None
-    return float(numpy.mean(x)), float(numpy.std(x, ddof=1) / numpy.sqrt(len(x)))
+    return float(np.mean(x)), float(np.std(x, ddof=1) / np.sqrt(len(x)))
+
+
+def format_mean_se(pair: Sequence[Optional[float]], fmt: str = ".2f") -> str:
+    """A (mean, standard error) pair as 'mean +- se', 'mean' alone, or '-'."""
+    mean, se = pair
+    if mean is None:
+        return "-"
+    return f"{mean:{fmt}}" + ("" if se is None else f" +- {se:{fmt}}")

@@ -25,7 +25,7 @@ from typing import Optional, Sequence, TypeVar
 
 import numpy as np
 from kinojgm_onboard.bench.campaign import run_campaign
-from kinojgm_onboard.bench.report import format_table, mean_se, write_json
+from kinojgm_onboard.bench.report import format_mean_se, format_table, mean_se, write_json
 from kinojgm_onboard.config import PlanningSettings, VehicleParams
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.planning.kino_jss import KinoJSS
@@ -33,14 +33,11 @@ from kinojgm_onboard.planning.kino_rs import KinoRS
 from kinojgm_onboard.planning.route import KinoRoute
 from kinojgm_onboard.planning.search import RoutePlanner, SearchProblem, SearchStatus
 from kinojgm_onboard.settings import ConfigError, from_mapping, mapping_from_assignments
-from kinojgm_onboard.bench.suite import GENERATORS, Case, cylinder_signed_distance
+from kinojgm_onboard.bench.suite import GENERATORS, ORIGIN, SIZE, Case, cylinder_signed_distance
 from kinojgm_onboard.bench.suite import generate as generate_suite
 from sitl.world import box_signed_distance, random_forest
 
 T = TypeVar("T")
-
-SIZE = np.array([40.0, 40.0, 5.0])
-ORIGIN = np.array([-20.0, -20.0, 0.0])
 
 
 def generate_cases(obstacles: int, maps: int, pairs: int, seed: int) -> list[Case]:
@@ -306,9 +303,8 @@ def _table(rows: list[dict]) -> str:
 
 
 def _paired_table(pairs: list[dict]) -> str:
-    def f(d, fmt=".2f"):
-        return "-" if d["mean"] is None else (
-            f"{d['mean']:{fmt}}" + ("" if d["se"] is None else f" +- {d['se']:{fmt}}"))
+    def f(d):
+        return format_mean_se((d["mean"], d["se"]))
     return format_table(["generator", "obstacles", "cases", "both solved", "time ms",
                          "ctrl cost", "route s"],
                         [[p["generator"], p["obstacles"], p["n"], p["both_solved"],

@@ -66,7 +66,6 @@ class Case:
         return np.zeros(3) if self.start_vs is None else np.asarray(self.start_vs[k], float)
 
 
-
 def cylinder_signed_distance(p: np.ndarray, cylinders: np.ndarray) -> np.ndarray:
     """Signed distance of points (K, 3) to each upright cylinder (C, 5), shape (K, C)."""
     dr = np.hypot(p[:, None, 0] - cylinders[None, :, 0],

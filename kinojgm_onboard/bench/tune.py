@@ -4,13 +4,7 @@ item 2), on the suite's tuning split only.
 Each planner's heuristic weight (Kino-JSS: kino_jss.lambda_heu; Kino-RS: search.lambda_heu)
 is swept over the same values on the same tuning cases (bench/suite.py, ``--split tune``,
 every generator, one density); the time weight w_time is the same for both (10) and is
-not swept. The rule, fixed before any run:
-1. a weight is eligible where its strict success is within 1 point of the best of that
-   planner's sweep, and its mean control cost, over the cases every weight of that
-   planner solved, within 5 % of the least among the weights that pass the success bound;
-2. of the eligible weights, the one with the least mean search time is the planner's.
-(Amended once, before any figure was seen: the first run stopped with no weight eligible,
-the least cost having come from a weight that failed the success bound.)
+not swept. The rule (RULE below) was fixed before any run.
 The held-out split is never read here. The table and the JSON give every weight's
 figures and the choice; `bench routes --suite --set ...` then reports the chosen
 weights on held-out cases.
@@ -29,6 +23,13 @@ from kinojgm_onboard.bench.suite import GENERATORS
 from kinojgm_onboard.bench.suite import generate as generate_suite
 from kinojgm_onboard.config import PlanningSettings, VehicleParams
 
+RULE = """\
+1. a weight is eligible where its strict success is within 1 point of the best of that
+   planner's sweep, and its mean control cost, over the cases every weight of that
+   planner solved, within 5 % of the least among the weights that pass the success bound;
+2. of the eligible weights, the one with the least mean search time is the planner's.
+(Amended once, before any figure was seen: the first run stopped with no weight eligible,
+the least cost having come from a weight that failed the success bound.)"""
 SUCCESS_SLACK = 0.01      # rule 1: within 1 point of the planner's best strict success
 COST_SLACK = 0.05         # rule 1: within 5 % of the planner's least control cost
 WEIGHT_KEYS = {"kino_jss": "kino_jss.lambda_heu", "kino_rs": "search.lambda_heu"}
@@ -56,7 +57,7 @@ def summarise(records_by_weight: dict[float, list[dict]], planner: str) -> list[
 
 
 def choose(rows: list[dict]) -> dict:
-    """The module docstring's rule on one planner's rows."""
+    """RULE on one planner's rows."""
     best_success = max(r["success_rate"] for r in rows)
     succeeding = [r for r in rows if r["success_rate"] >= best_success - SUCCESS_SLACK]
     costs = [r["ctrl_cost_common"] for r in succeeding if r["ctrl_cost_common"] is not None]
@@ -68,7 +69,7 @@ def choose(rows: list[dict]) -> dict:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     p = argparse.ArgumentParser(prog="python -m kinojgm_onboard.bench tune",
-                                description=__doc__,
+                                description=f"{__doc__}\nThe rule:\n{RULE}",
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--lambdas", default="1.5,2.5,5,10",
                    help="heuristic weights swept, the same for both planners")
@@ -110,8 +111,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         write_json(args.json, {"split": "tune", "density": args.density, "maps": args.maps,
                                "pairs": args.pairs, "generators": args.generators.split(","),
                                "overrides": args.set, "w_time": PlanningSettings().search.w_time,
-                               "rule": __doc__.split("The rule, fixed before any run:")[1]
-                               .split("The held-out")[0].strip(),
+                               "rule": RULE,
                                "rows": out, "chosen": chosen})
         print(f"wrote {args.json}")
     return 0

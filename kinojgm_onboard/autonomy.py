@@ -165,6 +165,7 @@ class Autonomy:
         self._budget_failures = 0                     # consecutive start searches out of budget
         self.state = AutonomyState()
         self._t_last_tick: Optional[float] = None     # the last control() tick's time
+        self._t_last_state: Optional[float] = None    # when the state it flew on was measured
         self._prepared_for: Optional[tuple] = None    # (t_s, inputs key, x_pred) of prepare()
         # planning time is bounded by a clock; the core takes it as an argument
         self._clock = clock or (lambda: 0.0)
@@ -236,7 +237,7 @@ class Autonomy:
         self.hold(x[0:3])
         self.control(0.0, x, np.zeros(3))
         self.mpc.reset()
-        self._t_last_tick = self._prepared_for = None
+        self._t_last_tick = self._t_last_state = self._prepared_for = None
         self._new_learners()                  # the probe tick taught nothing about the vehicle
         self.hold(None)
 
@@ -742,6 +743,7 @@ class Autonomy:
             self._prepared_for = None    # a prepared QP was built on the old GP
         with self._lock:
             self._note("control", t_s=t_s, x=x, e_f=e_f, state_age_s=state_age_s)
+            x, measured = self._state_now(t_s, x, state_age_s)
             self._take_over(t_s)
             if self._hold_where_stopping and self.state.route is None:
                 self.hold_W_m, self._hold_where_stopping = x[0:3].copy(), False
@@ -767,10 +769,33 @@ class Autonomy:
             self.state.reference = ref[0]
         self.state.mpc = out
         self._t_last_tick = t_s
-        self.learned.after_tick(t_s, x[10:13], out)     # the lag the MPC predicts
-        if self.online_gp is not None:
+        # the lag the MPC predicts, and the GP's residuals, learnt from measurements only
+        self.learned.after_tick(t_s, x[10:13] if measured else np.full(3, np.nan), out)
+        if self.online_gp is not None and measured:
             self.online_gp.observe(t_s, x, out)
         return Setpoint(t_s, out.q_WB, out.thrust, out.w_B_radps, out.status.value)
+
+    def _state_now(self, t_s: float, x: np.ndarray, state_age_s: float) -> tuple[np.ndarray, bool]:
+        """The state (13,) to solve from at t_s, and whether it was measured since the last
+        tick. A state the last tick already flew on is not the vehicle now: the MPC would
+        correct the same error again each tick, as if its commands had done nothing (a
+        loop-back test's frozen odometry drove the thrust from 0.56 to 0.89 in 0.14 s).
+        So it is carried on by the last solution's prediction, up to the MPC's
+        max_state_age_s, past which the MPC refuses the tick."""
+        t_state = t_s - state_age_s
+        last, t_last = self.state.mpc, self._t_last_tick
+        repeated = self._t_last_state is not None and abs(t_state - self._t_last_state) < 1e-9
+        self._t_last_state = t_state
+        if not repeated or last is None or last.status is not MPCStatus.OK or t_last is None:
+            return x, True
+        tau = (t_s - t_last) / self.mpc.s.dt_s
+        if not 0.0 <= tau <= self.mpc.N:
+            return x, True
+        k = min(int(tau), self.mpc.N - 1)
+        X = last.predicted_x
+        x_now = X[k] + (tau - k) * (X[k + 1] - X[k])
+        x_now[6:10] /= np.linalg.norm(x_now[6:10])
+        return x_now, False
 
     def step(self, t_s: float, x: np.ndarray, e_f: np.ndarray,
              state_age_s: float = 0.0) -> Setpoint:

@@ -139,6 +139,27 @@ def test_a_prepared_tick_is_not_used_once_the_hold_point_moves():
     assert pred[-1, 0] > here[0] + 0.3                 # heading for the new point
 
 
+def test_a_state_that_stops_updating_is_carried_on_by_the_prediction_not_corrected_again():
+    """Odometry that stops (a link dying) left the MPC the same sinking state each tick:
+    it corrected the same error again and again, and the vehicle it flew (the SITL's,
+    not the MPC's model) climbed at 0.9 m/s after 0.25 s. Flown on the last solution's
+    prediction, it levels off as the MPC meant it to."""
+    sim, auto = _nmpc_in_free_space()
+    auto.hold(sim.p_W_m.copy())
+    _fly(sim, auto, 40, plan=False)
+    sim.xs[5] = -0.6                                   # a gust pushes it down
+    x_frozen, t_frozen = sim.xs[:13].copy(), sim.t_s
+    for _ in range(5):                                 # 0 .. 0.2 s old (max_state_age_s)
+        sp = auto.control(sim.t_s, x_frozen, np.zeros(3), sim.t_s - t_frozen)
+        assert sp.mpc_status == "ok"
+        sim.set_attitude_target(sp.q_WB, sp.thrust, w_B_radps=sp.w_B_radps)
+        advance_with_imu(sim, auto.learned, sp.thrust, np.zeros(3), 0.05)
+    assert abs(sim.v_W_mps[2]) < 0.2
+    assert abs(sim.p_W_m[2] - x_frozen[2]) < 0.1
+    sp = auto.control(sim.t_s, sim.xs[:13].copy(), np.zeros(3), 0.0)   # measured again
+    assert np.allclose(auto.state.mpc.predicted_x[0], sim.xs[:13])
+
+
 def _fly(sim: SimVehicle, auto: Autonomy, ticks: int, plan: bool = True) -> list[float]:
     """Ticks of the core (with its searches, or the control tick alone) flying the SITL in
     calm air; the vehicle's speed after each (m/s)."""

@@ -90,7 +90,10 @@ class OneWayRelay:
 
 def test_a_receive_link_that_dies_one_way_ends_landed_and_disarmed(tmp_path):
     """It used to stream the open-loop hover forever: PX4's offboard-loss failsafe never
-    tripped, and a by-hand flight climbed to 7.5 m and was still airborne 60 s later."""
+    tripped, and a by-hand flight climbed to 7.5 m and was still airborne 60 s later. Then
+    it waited for that failsafe, COM_OF_LOSS_T on the last setpoint flown open loop, and
+    the climb on a hover thrust estimated high peaked at 2.4-6.7 m; now the FC is asked
+    for HOLD, then LAND, over the half of the link that still works."""
     rig = Loopback(tmp_path, SEED, OBSTACLES)
     relay = OneWayRelay(rig.onboard_port)
     rig.sitl_onboard_target = relay.port
@@ -99,19 +102,22 @@ def test_a_receive_link_that_dies_one_way_ends_landed_and_disarmed(tmp_path):
             gs = flying(rig)
             t_cut = time.monotonic()
             relay.cut_down()
-            wait_for(gs, lambda: any("offboard signal lost" in text for t, c, text in gs.texts
-                                     if c == 1 and t > t_cut), 10.0,
-                     "the FC's own offboard-loss failsafe")
+            wait_for(gs, lambda: PX4_HOLD in gs.modes[-1:], 10.0, "HOLD")
             wait_for(gs, lambda: PX4_LAND in gs.modes, 15.0, "LAND")
             wait_for(gs, lambda: gs.landed_state == 1 and not gs.armed, 30.0,
                      "landed and disarmed")
             peak = max(p[2] for t, p in gs.track if t > t_cut)
-            assert peak < 3.0
+            z_cut = [p[2] for t, p in gs.track if t <= t_cut][-1]
+            assert peak < z_cut + 0.5, (z_cut, peak)
+            # asked for, ahead of the FC's own failsafe on the last setpoint
+            assert not any("offboard signal lost" in text for t, c, text in gs.texts
+                           if c == 1 and t > t_cut)
         stats = rig.stop()
     finally:
         relay.close()
     texts = [t for _, t in stats["events"]]
     assert any("link lost" in t and "setpoints stopped" in t for t in texts)
+    assert "request mode:hold" in texts and "request mode:land" in texts
 
 
 def test_a_pilot_who_takes_posctl_keeps_the_vehicle(tmp_path):

@@ -278,6 +278,13 @@ def test_the_fc_link_keeps_the_fc_state_and_hands_on_what_the_service_acts_on():
     now[0] += 1.0
     link.resend_due()                                          # no ack, no retries left
     assert heard["failed"] == [("mode", "hold")]
+    # an accepted mode is the FC's mode at once, not at its next (1 Hz) HEARTBEAT: a
+    # LAND's descent used to be streamed the hold's setpoints (0.9 thrust) until then
+    link.send_requests([("mode", "land")])
+    link.on_bytes(fc.command_ack_encode(mavlink.MAV_CMD_DO_SET_MODE,
+                                        mavlink.MAV_RESULT_ACCEPTED).pack(fc))
+    link.resend_due()
+    assert state.mode == "land" and heard["failed"] == [("mode", "hold")]
 
 
 def test_a_serial_device_that_goes_away_is_closed_and_retried_without_spinning():

@@ -214,23 +214,55 @@ def test_battery_low_holds_then_lands_and_critical_lands_at_once():
     assert volts.failsafe is Failsafe.LAND
 
 
-def test_a_dead_receive_link_stops_the_stream():
+def test_a_dead_receive_link_stops_the_stream_and_asks_for_hold_then_land_unheard():
     """It used to stream the open-loop hover forever, so PX4's offboard-loss failsafe
     never tripped. Every FC message stopping at once is a lost link after link_silence_s
-    (not heartbeat_timeout_s); without a state, the stream stops at once."""
+    (not heartbeat_timeout_s); without a state, the stream stops at once, and the FC is
+    asked for its HOLD (a link dead one way still carries it), then LAND after hold_s."""
     sup, t = flying_supervisor()
     d = sup.update(t + 0.05, airborne(odometry_age_s=0.3, fc_silent_s=0.3))
     assert sup.failsafe is Failsafe.HOVER                      # stale odometry, first
     d = sup.update(t + 0.3, airborne(odometry_age_s=0.6, fc_silent_s=0.6))
     assert sup.failsafe is Failsafe.LINK_LOST and d.control is Control.NONE
     assert any("setpoints stopped" in e for e in d.events) and d.hand_over
-    for k in range(100):
-        assert sup.update(t + 1.0 + 0.05 * k, airborne(heartbeat_age_s=2.0, odometry_age_s=2.0,
-                                                       fc_silent_s=2.0)).control is Control.NONE
-    # the link comes back with the FC in its own failsafe's HOLD: the service stands by
-    sup.update(t + 8.0, airborne(fc_mode="hold"))
-    d = sup.update(t + 8.05, airborne(fc_mode="hold"))
-    assert sup.phase is Phase.IDLE and d.requests == [] and d.control is Control.NONE
+    assert d.requests == [("mode", "hold")]
+    deaf = airborne(heartbeat_age_s=2.0, odometry_age_s=2.0, fc_silent_s=2.0)
+    asked = []
+    for k in range(1, 200):
+        t_k = t + 0.3 + 0.05 * k
+        d = sup.update(t_k, deaf)
+        assert d.control is Control.NONE
+        asked += [(round(t_k - t - 0.3, 2), r) for r in d.requests]
+        for r in d.requests:                             # never acknowledged: retried
+            sup.retry(t_k + 0.5, r)
+    assert asked and all(r == ("mode", "hold") for s, r in asked if s < FS.hold_s)
+    assert ("mode", "land") in [r for s, r in asked if s >= FS.hold_s]
+    assert all(r == ("mode", "land") for s, r in asked if s >= FS.hold_s)
+
+
+def test_heard_again_after_the_hand_over_the_vehicle_stays_in_the_hold_failsafe():
+    """The FC holds where the service asked it to; a new goal resumes from there, and the
+    requests that went unanswered while the link was deaf are not held against it."""
+    sup, t = flying_supervisor()
+    sup.update(t + 0.05, airborne(odometry_age_s=0.6, fc_silent_s=0.6))
+    deaf = airborne(heartbeat_age_s=2.0, odometry_age_s=2.0, fc_silent_s=2.0)
+    for k in range(1, 30):
+        for r in sup.update(t + 0.05 + 0.05 * k, deaf).requests:
+            sup.retry(t + 0.05 + 0.05 * k, r)
+    d = sup.update(t + 2.0, airborne(fc_mode="hold"))
+    assert "link back" in d.events and sup.failsafe is Failsafe.HOLD
+    assert sup.phase is Phase.FLYING and d.control is Control.NONE
+    d = sup.update(t + 2.05, airborne(fc_mode="hold"))
+    assert sup.phase is Phase.FLYING and sup.failsafe is Failsafe.HOLD     # not taken over
+    assert sup.set_goal(t + 2.1, GOAL + [0.0, 1.0, 0.0]) == "flying to the new goal"
+    d = sup.update(t + 2.15, airborne(fc_mode="hold"))
+    assert d.requests == [("mode", "offboard")]
+    # without a new goal, HOLD escalates to LAND as any HOLD failsafe does
+    sup2, t2 = flying_supervisor()
+    sup2.update(t2 + 0.05, airborne(odometry_age_s=0.6, fc_silent_s=0.6))
+    sup2.update(t2 + 1.0, airborne(fc_mode="hold"))
+    d = sup2.update(t2 + 1.05 + FS.hold_s, airborne(fc_mode="hold"))
+    assert sup2.failsafe is Failsafe.LAND and d.requests == [("mode", "land")]
 
 
 def test_heartbeats_lost_with_odometry_still_flowing_hold_for_link_lost_s_then_stop():

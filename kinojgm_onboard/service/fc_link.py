@@ -224,6 +224,10 @@ class FcLink:
         for result in self.tracker.drain():
             if result.label.startswith("interval:"):
                 self._interval_results[result.label] = result
+            if result.label.startswith("mode:") and result.accepted:
+                # PX4 acknowledges a mode once in it; its HEARTBEAT says so up to 1 s later
+                # (a LAND's descent streamed the hold's thrust until then)
+                self.state.mode = result.label.split(":", 1)[1]
             if result.label.startswith(("mode:", "arm:")) and not result.accepted:
                 kind, value = result.label.split(":")
                 self.on.event(f"{result.label} failed (result {result.result})")

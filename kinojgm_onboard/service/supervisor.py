@@ -14,9 +14,11 @@ hovering returns to nominal flight; HOLD and LAND are not left without a new goa
 - geofence breach, battery low, take-off timeout: HOLD -> LAND;
 - battery critical: LAND;
 - no arrival within arrival_timeout_s: HOVER -> HOLD -> LAND;
-- link loss: nothing can be commanded; the service holds for ``link_lost_s``, then stops
-  streaming, so the flight controller's own offboard-loss failsafe acts (as when the
-  service dies). The open-loop hover is never flown longer than ``open_loop_max_s``.
+- link loss: the service holds for ``link_lost_s`` (at once without a state), then stops
+  streaming and asks, unheard, for the FC's HOLD, then LAND after ``hold_s``: a link dead
+  one way still carries them; dead both ways, the FC's own offboard-loss failsafe acts
+  (as when the service dies). Heard again, the vehicle stays in the HOLD failsafe. The
+  open-loop hover is never flown longer than ``open_loop_max_s``.
 
 The pilot always wins: once the flight controller is in a mode the service did not ask
 for, or disarmed in the air, the service stands by (no stream, no requests) until a new
@@ -132,6 +134,7 @@ class Supervisor:
         self._goal_t_s = 0.0
         self._open_loop_since: Optional[float] = None
         self._streaming_stopped = False     # link lost / open loop too long: FC flies
+        self._handed_over_s = 0.0           # when the stream stopped
         self.pilot_flying = False           # someone else flies it (for goals, telemetry)
         self._last: Optional[Inputs] = None
         self._t_now = 0.0
@@ -243,10 +246,9 @@ class Supervisor:
             self._stop_streaming(d, f"open loop for {self.f.open_loop_max_s:g} s")
 
     def _stop_streaming(self, d: Decision, why: str) -> None:
-        self._streaming_stopped = True
+        self._streaming_stopped, self._handed_over_s = True, self._t_now
         d.control, d.hand_over = Control.NONE, True
-        d.events.append(f"failsafe: {why}: setpoints stopped, the flight controller's "
-                        "offboard-loss failsafe flies")
+        d.events.append(f"failsafe: {why}: setpoints stopped, the flight controller flies")
 
     def _enter(self, t_s: float, phase: Phase) -> None:
         self.phase, self._since_s = phase, t_s
@@ -388,19 +390,22 @@ class Supervisor:
         causes = self._causes(t_s, inp)
         if self.failsafe is Failsafe.LINK_LOST:
             if not any(c[1] is Failsafe.LINK_LOST for c in causes):
-                self._clear_failsafe()
-                d.events.append("link back")
-            elif not self._streaming_stopped and (
+                self._link_back(t_s, d)
+                return
+            if not self._streaming_stopped and (
                     t_s - self._fs_since_s > self.f.link_lost_s or
                     inp.odometry_age_s > self.f.odometry_timeout_s):
                 # with no state to hold on, the FC's own failsafe (its own estimator) flies
                 # better than an open-loop hover: hand over at once
                 self._stop_streaming(d, "link lost")
+            if self._streaming_stopped:
+                self._ask_unheard(t_s, d)
             return
         if any(c[1] is Failsafe.LINK_LOST for c in causes):
             self._set_failsafe(t_s, Failsafe.LINK_LOST, "link lost", d)
             if inp.odometry_age_s > self.f.odometry_timeout_s:
                 self._stop_streaming(d, "link lost")      # nothing to hold on with
+                self._ask_unheard(t_s, d)
             return
         if self.failsafe is Failsafe.NONE:
             if causes:
@@ -422,6 +427,31 @@ class Supervisor:
                 self._set_failsafe(t_s, self._next_level, self.cause, d)
         elif self.failsafe is Failsafe.HOLD and t_s - self._fs_since_s >= self.f.hold_s:
             self._set_failsafe(t_s, Failsafe.LAND, self.cause, d)
+
+    def _ask_unheard(self, t_s: float, d: Decision) -> None:
+        """A link dead one way may still carry commands: ask the FC for its HOLD at once,
+        then LAND after failsafe.hold_s (the HOLD -> LAND escalation, unacknowledged). Its
+        own offboard-loss failsafe acts only COM_OF_LOSS_T later, on the last setpoint
+        flown open loop: on a hover thrust estimated 10 % high, that climb peaked at
+        2.4-6.7 m in loop-back tests. A link dead both ways loses nothing by it."""
+        mode = "hold" if t_s - self._handed_over_s < self.f.hold_s else "land"
+        self._request(d, ("mode", mode))
+
+    def _link_back(self, t_s: float, d: Decision) -> None:
+        """Heard again. Before the hand-over, the service flies on. After it, the vehicle
+        stays handed over: the HOLD failsafe (LAND once asked for), which a new goal
+        resumes from; requests that went unanswered while deaf count for nothing."""
+        d.events.append("link back")
+        if not self._streaming_stopped:
+            self._clear_failsafe()
+            return
+        asked_land = ("mode", "land") in self._requested or \
+            ("mode", "land") in self._refusals
+        for request in (("mode", "hold"), ("mode", "land")):
+            self._refusals.pop(request, None)
+            self._retry_at.pop(request, None)
+            self._given_up.discard(request)
+        self._set_failsafe(t_s, Failsafe.LAND if asked_land else Failsafe.HOLD, "link lost", d)
 
     def _set_failsafe(self, t_s: float, level: Failsafe, cause: str, d: Decision) -> None:
         self.failsafe, self.cause, self._fs_since_s = level, cause, t_s

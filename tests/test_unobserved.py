@@ -34,14 +34,18 @@ def test_routes_refused_for_unobserved_space_hold_then_back_off_then_start_count
     assert look.backing_off(20.5) and not look.backing_off(until)
 
 
-def test_a_search_not_refused_ends_the_looking_and_a_found_route_the_count():
+def test_only_a_route_ends_the_looking_and_its_count():
+    """Looking counts as progress for failsafe.look_s from the first refusal; failed
+    searches in between do not start that window again."""
     look = LookBeforeGoing()
     look.new_goal()
     look.refused(1.0, AHEAD)
     look.searched(found=False)                     # a failed search: still counting
-    assert look.since_s is None and look.refusals == 1
+    assert look.since_s == 1.0 and look.refusals == 1
     look.refused(2.0, AHEAD)                       # the count reached UNSEEN_LOOKS = 2
+    look.searched(found=False)
     look.refused(3.0, AHEAD)
+    assert look.since_s == 1.0                     # since the first refusal, still
     look.searched(found=True)
     assert look.refusals == 0 and look.since_s is None
     look.route_taken()

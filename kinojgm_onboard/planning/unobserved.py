@@ -117,10 +117,13 @@ class LookBeforeGoing:
         return self.hold_until_s
 
     def searched(self, found: bool) -> None:
-        """A search that was not refused for unobserved space ended, with a route or not."""
-        self.since_s = None
+        """A search that was not refused for unobserved space ended, with a route or not.
+        Only a route ends the looking: a failed search is no progress either. (Reset by
+        one, the look window started again at each refusal, the service's no-route timer
+        at each failure, and a vehicle held in a pocket its camera never saw hovered until
+        its battery ran low: held-out case 900009.)"""
         if found:
-            self.refusals = 0
+            self.refusals, self.since_s = 0, None
 
     def route_taken(self) -> None:
         """A route is flown: nothing is held back or looked at any more."""

@@ -45,3 +45,12 @@ def test_a_search_s_route_arrives_when_its_search_time_has_passed(latency):
         assert auto.state.route.t0_s == pytest.approx(3 * TICK_S)
     else:
         assert installed == 0.0
+
+
+def test_the_core_s_events_are_counted_by_kind_without_their_figures():
+    from kinojgm_onboard.bench.flights import event_kind
+    assert event_kind("holding at [1.0, 2.0, 1.0], 1.95 m/s") == "holding at"
+    assert event_kind("plan failed: budget") == event_kind("plan failed: no_path")
+    assert event_kind("route blocked and no new one: stopping (braking blocked: holding "
+                      "where it is)") != event_kind("route blocked and no new one: stopping "
+                                                    "(braking from [0, 0, 1] at [2, 0, 0] m/s)")

@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import time
+from collections import Counter
 from pathlib import Path
 from typing import Callable, Optional, Sequence
 
@@ -125,6 +126,7 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
     auto.set_goal(np.asarray(goal, float))
     t0 = sim.t_s
     errors, path, commands = [], [], []
+    events: Counter = Counter()
     arrived = False
     planning_thread = PlanningThread(auto, search_latency)
     refit_rng = np.random.default_rng(seed)
@@ -135,6 +137,8 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
         x, e_f = sim.xs[:13].copy(), sim.force_estimate_W()
         planning_thread.tick(sim.t_s, x, e_f)
         sp = auto.control(sim.t_s, x, e_f)
+        while auto.state.events:            # the core's own account, counted by kind
+            events[event_kind(auto.state.events.popleft()[1])] += 1
         if rec is not None:
             recorded_route = _record_tick(rec, sim.t_s, sp, x, auto, recorded_route)
         if auto.online_gp is not None:   # the service refits on a worker; here at once
@@ -166,8 +170,18 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
             "plan_failures": auto.state.plan_failures,
             "thrust_step_rms": float(np.sqrt(np.mean(step[:, 0] ** 2))),
             "rate_step_rms_radps": float(np.sqrt(np.mean(np.sum(step[:, 1:] ** 2, axis=1)))),
+            "events": dict(sorted(events.items())),
             "path": np.array(path),
             "boxes": world.boxes}
+
+
+def event_kind(text: str) -> str:
+    """A core event's kind, without its figures: 'plan failed', 'holding at', ... (a
+    blocked stop says whether it could brake or held where it was)."""
+    if "braking blocked" in text:
+        return "route blocked: no clear braking path, holding where it is"
+    head = text.split(":", 1)[0]
+    return "holding at" if head.startswith("holding at") else head
 
 
 def _recorder(directory: str, cfg: ServiceConfig, method: str, disturbance, seed: int,

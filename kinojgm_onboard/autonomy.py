@@ -105,6 +105,11 @@ class PlanRequest:
     seq: int = -1                     # its plan_request's entry in the journal (recording/)
 
 
+# a blocked stop's hard deceleration: this share of what the MPC's tilt bound allows at
+# hover (g tan(max_tilt), 6.9 m/s^2 at 35 deg), leaving the rest for wind and tracking
+HARD_BRAKE_OF_TILT = 0.8
+
+
 @dataclass
 class AutonomyState:
     """What the core reports each tick (telemetry)."""
@@ -553,7 +558,7 @@ class Autonomy:
             # end instead put a still point up to 2 s of flight ahead into the reference,
             # and the MPC lunged for it: speeds of 6 m/s were seen.)
             p, v, _ = (arr[0] for arr in req.base.state_at(np.array([t_s - req.base.t0_s])))
-            st.route = self._braking_route(t_s, req.base)
+            st.route, decel = self._braking_route(t_s, req.base)
             st.next_route = None
             st.local = None
             if st.route is None:
@@ -563,8 +568,9 @@ class Autonomy:
                 # towards the obstacle ahead: a loop-back flight sped up to 4-5 m/s and
                 # touched a pillar.)
                 self._hold_where_stopping = True
-            how = (f"braking from {np.round(p, 2).tolist()} at {np.round(v, 2).tolist()} m/s"
-                   if st.route is not None else "braking blocked: holding where it is")
+            how = (f"braking at {decel:.1f} m/s^2 from {np.round(p, 2).tolist()} at "
+                   f"{np.round(v, 2).tolist()} m/s" if st.route is not None
+                   else "braking blocked: holding where it is")
             st.events.append((t_s, f"route blocked and no new one: stopping ({how})"))
             self._next_plan_s = t_s + self.plan_retry_s
             return
@@ -572,23 +578,30 @@ class Autonomy:
                 st.last_plan_status != "reached":
             self._next_plan_s = t_s + self.plan_retry_s
 
-    def _braking_route(self, t_s: float, route: KinoRoute) -> Optional[KinoRoute]:
-        """A stop from where route's reference is at t_s, to rest at max_acc: along the
-        route's path (searched, and seen) where that stop is clear, else straight (the
-        constant deceleration that keeps every axis within max_acc); None where neither
-        is clear."""
+    def _braking_route(self, t_s: float,
+                       route: KinoRoute) -> tuple[Optional[KinoRoute], float]:
+        """A stop from where route's reference is at t_s, to rest: along the route's path
+        (searched, and seen) where that stop is clear, else straight (the constant
+        deceleration that keeps every axis within the bound), at max_acc first, then at
+        the hard deceleration the MPC's tilt bound leaves (HARD_BRAKE_OF_TILT of g tan);
+        (None, 0) where none is clear; else the stop and its deceleration (m/s^2).
+        (Without the hard stop, an obstacle seen within the
+        max_acc stop, 1 m at 2 m/s, left only a hold where the vehicle was, with no
+        corridor: held-out case 900009 overshot into a pillar from 1.95 m/s.)"""
         p, v, _ = (arr[0] for arr in route.state_at(np.array([t_s - route.t0_s])))
-        a_max = self.cfg.planning.search.max_acc_mps2
         v_inf = float(np.max(np.abs(v)))
         if v_inf < 1e-3:
-            return None
-        straight = KinoRoute(t_s, constant_acc_coef(p, v, -v * a_max / v_inf)[None],
-                             np.array([v_inf / a_max]), route.e_f_W_mps2)
-        for brake in (stop_along(route, t_s - route.t0_s, a_max, t_s), straight):
-            if brake is not None and np.all(self.vmap.clearance(brake.sample(0.02)[1]) >=
-                                            self.cfg.vehicle.radius_m):
-                return brake
-        return None
+            return None, 0.0
+        a_max = self.cfg.planning.search.max_acc_mps2
+        a_hard = HARD_BRAKE_OF_TILT * G_MPS2 * np.tan(np.radians(self.cfg.mpc.max_tilt_deg))
+        for a in (a_max, max(a_hard, a_max)):
+            straight = KinoRoute(t_s, constant_acc_coef(p, v, -v * a / v_inf)[None],
+                                 np.array([v_inf / a]), route.e_f_W_mps2)
+            for brake in (stop_along(route, t_s - route.t0_s, a, t_s), straight):
+                if brake is not None and np.all(self.vmap.clearance(brake.sample(0.02)[1])
+                                                >= self.cfg.vehicle.radius_m):
+                    return brake, a
+        return None, 0.0
 
     def _routes_at(self, t_s: float) -> tuple[Optional[KinoRoute], Optional[KinoRoute]]:
         """(route, next route) as they stand at t_s: the next one takes over at its start."""

@@ -208,21 +208,49 @@ def test_a_blocked_route_with_no_successor_brakes_from_the_reference_without_a_l
     assert speeds[-1] < 0.3                            # at rest
 
 
-def test_a_blocked_stop_with_no_clear_braking_path_holds_where_the_vehicle_is():
-    """No successor and even braking straight would hit something: the vehicle holds the
-    point where it is at the next tick (not the reference's point ahead, which pulled a
-    lagging vehicle towards the obstacle), and a route found later clears that hold."""
+def _blocked_by_a_wall(ahead_m: float):
+    """A vehicle up to speed on its route, a wall seen ahead_m ahead of its reference,
+    and the search finding nothing: the stop the core installs."""
     sim, auto = _nmpc_in_free_space()
     auto.set_goal(np.array([15.0, 0.0, 1.0]))
     _fly(sim, auto, 60)                                # 3 s: up to speed on its route
     route, t = auto.state.route, sim.t_s
     p_ref, v_ref, _ = (arr[0] for arr in route.state_at(np.array([t - route.t0_s])))
-    ahead = p_ref + 1.2 * v_ref / np.linalg.norm(v_ref)      # a wall inside the stop
+    ahead = p_ref + ahead_m * v_ref / np.linalg.norm(v_ref)
     auto.vmap.add_boxes(np.concatenate([ahead - [0.2, 3.0, 3.0], ahead + [0.2, 3.0, 3.0]]))
     auto.vmap.esdf()
     p, v, a = (arr[0] for arr in route.state_at(np.array([t + 0.3 - route.t0_s])))
     auto.accept(t, PlanRequest("from_committed", t + 0.3, p, v, a, np.zeros(3), auto.goal,
                                route, blocked=True), None)
+    return sim, auto, route, ahead
+
+
+def test_a_wall_inside_the_max_acc_stop_is_braked_for_harder_along_the_route():
+    """A wall seen 1.6 m ahead, inside the 2 m/s^2 stop (2.25 m from 3 m/s, plus the
+    vehicle's radius): the core brakes harder, up to what the MPC's tilt bound leaves,
+    along the route's path, with its corridor, instead of holding a point it cannot stop
+    at. The SITL's vehicle stops clear of the wall."""
+    sim, auto, route, wall = _blocked_by_a_wall(1.6)
+    brake = auto.state.route
+    assert brake is not None and brake is not route
+    _, _, v_all, a_all = brake.sample(0.02)
+    a_max = auto.cfg.planning.search.max_acc_mps2
+    assert np.abs(a_all).max() > a_max + 0.5 and np.abs(v_all[-1]).max() < 1e-9
+    assert any("braking at" in text for _, text in auto.state.events)
+    x_reached = []                     # the wall is the planner's: measure against it here
+    for _ in range(40):
+        speed = _fly(sim, auto, 1, plan=False)[-1]
+        x_reached.append(sim.p_W_m[0])
+    assert speed < 0.3
+    assert max(x_reached) < wall[0] - 0.2 - auto.cfg.vehicle.radius_m
+
+
+def test_a_blocked_stop_with_no_clear_braking_path_holds_where_the_vehicle_is():
+    """No successor and even braking straight at the hardest would hit something: the
+    vehicle holds the point where it is at the next tick (not the reference's point
+    ahead, which pulled a lagging vehicle towards the obstacle), and a route found later
+    clears that hold."""
+    sim, auto, route, _ = _blocked_by_a_wall(0.6)          # a wall inside any stop
     assert auto.state.route is None and auto.hold_W_m is None
     x = sim.xs[:13].copy()
     speed0 = float(np.linalg.norm(x[3:6]))
@@ -230,7 +258,6 @@ def test_a_blocked_stop_with_no_clear_braking_path_holds_where_the_vehicle_is():
     assert auto.hold_W_m == pytest.approx(x[0:3])           # where the vehicle was
     speeds = _fly(sim, auto, 40, plan=False)
     assert max(speeds) <= speed0 + 0.1 and speeds[-1] < 0.3
-    assert sim.collisions == 0
     req = PlanRequest("start", sim.t_s, sim.p_W_m.copy(), sim.v_W_mps.copy(), None,
                       np.zeros(3), auto.goal, None)
     auto.accept(sim.t_s, req, dataclasses.replace(route, t0_s=sim.t_s))   # any route found

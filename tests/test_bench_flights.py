@@ -53,4 +53,7 @@ def test_the_core_s_events_are_counted_by_kind_without_their_figures():
     assert event_kind("plan failed: budget") == event_kind("plan failed: no_path")
     assert event_kind("route blocked and no new one: stopping (braking blocked: holding "
                       "where it is)") != event_kind("route blocked and no new one: stopping "
-                                                    "(braking from [0, 0, 1] at [2, 0, 0] m/s)")
+                                                    "(braking at 2.0 m/s^2 from [0, 0, 1] at "
+                                                    "[2, 0, 0] m/s)")
+    assert event_kind("route blocked and no new one: stopping (braking at 5.5 m/s^2 from "
+                      "[0, 0, 1] at [2, 0, 0] m/s)") == "route blocked: braking at 5.5 m/s^2"

@@ -180,6 +180,8 @@ def event_kind(text: str) -> str:
     blocked stop says whether it could brake or held where it was)."""
     if "braking blocked" in text:
         return "route blocked: no clear braking path, holding where it is"
+    if text.startswith("route blocked") and "braking at" in text:
+        return f"route blocked: braking at {text.split('braking at ', 1)[1].split(' ')[0]} m/s^2"
     head = text.split(":", 1)[0]
     return "holding at" if head.startswith("holding at") else head
 

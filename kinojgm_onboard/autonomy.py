@@ -580,14 +580,14 @@ class Autonomy:
 
     def _braking_route(self, t_s: float,
                        route: KinoRoute) -> tuple[Optional[KinoRoute], float]:
-        """A stop from where route's reference is at t_s, to rest: along the route's path
-        (searched, and seen) where that stop is clear, else straight (the constant
-        deceleration that keeps every axis within the bound), at max_acc first, then at
-        the hard deceleration the MPC's tilt bound leaves (HARD_BRAKE_OF_TILT of g tan);
-        (None, 0) where none is clear; else the stop and its deceleration (m/s^2).
-        (Without the hard stop, an obstacle seen within the
-        max_acc stop, 1 m at 2 m/s, left only a hold where the vehicle was, with no
-        corridor: held-out case 900009 overshot into a pillar from 1.95 m/s.)"""
+        """A stop from where route's reference is at t_s, to rest, and its deceleration
+        (m/s^2): along the route's path (searched, and seen) where that stop is clear,
+        else straight (the constant deceleration that keeps every axis within the bound),
+        at max_acc first, then at the hard deceleration the MPC's tilt bound leaves
+        (HARD_BRAKE_OF_TILT); (None, 0) where none is clear. Without the hard stop, an
+        obstacle seen inside the max_acc stop (1 m from 2 m/s) left only a hold where the
+        vehicle was, with no corridor: held-out case 900009 overshot into a pillar from
+        1.95 m/s so."""
         p, v, _ = (arr[0] for arr in route.state_at(np.array([t_s - route.t0_s])))
         v_inf = float(np.max(np.abs(v)))
         if v_inf < 1e-3:
@@ -788,7 +788,8 @@ class Autonomy:
             self.online_gp.observe(t_s, x, out)
         return Setpoint(t_s, out.q_WB, out.thrust, out.w_B_radps, out.status.value)
 
-    def _state_now(self, t_s: float, x: np.ndarray, state_age_s: float) -> tuple[np.ndarray, bool]:
+    def _state_now(self, t_s: float, x: np.ndarray,
+                   state_age_s: float) -> tuple[np.ndarray, bool]:
         """The state (13,) to solve from at t_s, and whether it was measured since the last
         tick. A state the last tick already flew on is not the vehicle now: the MPC would
         correct the same error again each tick, as if its commands had done nothing (a

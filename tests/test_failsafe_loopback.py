@@ -92,8 +92,8 @@ def test_a_receive_link_that_dies_one_way_ends_landed_and_disarmed(tmp_path):
     """It used to stream the open-loop hover forever: PX4's offboard-loss failsafe never
     tripped, and a by-hand flight climbed to 7.5 m and was still airborne 60 s later. Then
     it waited for that failsafe, COM_OF_LOSS_T on the last setpoint flown open loop, and
-    the climb on a hover thrust estimated high peaked at 2.4-6.7 m; now the FC is asked
-    for HOLD, then LAND, over the half of the link that still works."""
+    the climb on a hover thrust estimated high reached 2.9 m (a CI run: 6.7 m); now the
+    FC is asked for HOLD, then LAND, over the half of the link that still works."""
     rig = Loopback(tmp_path, SEED, OBSTACLES)
     relay = OneWayRelay(rig.onboard_port)
     rig.sitl_onboard_target = relay.port

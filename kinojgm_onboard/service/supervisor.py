@@ -432,8 +432,8 @@ class Supervisor:
         """A link dead one way may still carry commands: ask the FC for its HOLD at once,
         then LAND after failsafe.hold_s (the HOLD -> LAND escalation, unacknowledged). Its
         own offboard-loss failsafe acts only COM_OF_LOSS_T later, on the last setpoint
-        flown open loop: on a hover thrust estimated 10 % high, that climb peaked at
-        2.4-6.7 m in loop-back tests. A link dead both ways loses nothing by it."""
+        flown open loop: on a hover thrust estimated 10 % high, that climbed up to 2.9 m in
+        loop-back runs (6.7 m in a CI run). A link dead both ways loses nothing by it."""
         mode = "hold" if t_s - self._handed_over_s < self.f.hold_s else "land"
         self._request(d, ("mode", mode))
 

@@ -88,13 +88,11 @@ class OneWayRelay:
         self.service_side.close()
 
 
-def test_a_receive_link_that_dies_one_way_ends_landed_and_disarmed(tmp_path):
-    """It used to stream the open-loop hover forever: PX4's offboard-loss failsafe never
-    tripped, and a by-hand flight climbed to 7.5 m and was still airborne 60 s later. Then
-    it waited for that failsafe, COM_OF_LOSS_T on the last setpoint flown open loop, and
-    the climb on a hover thrust estimated high reached 2.9 m (a CI run: 6.7 m); now the
-    FC is asked for HOLD, then LAND, over the half of the link that still works."""
-    rig = Loopback(tmp_path, SEED, OBSTACLES)
+def cut_one_way(workdir, after_the_cut) -> tuple[GroundStation, float, dict]:
+    """A loop-back flight whose receive link a relay cuts a second after its take-off;
+    after_the_cut(gs, t_cut) runs with the rig still up. Returns the ground station, the
+    cut's time and the rig's stats. (docs/bench/failsafe/link_cut.py flies it N times.)"""
+    rig = Loopback(workdir, SEED, OBSTACLES)
     relay = OneWayRelay(rig.onboard_port)
     rig.sitl_onboard_target = relay.port
     try:
@@ -102,19 +100,32 @@ def test_a_receive_link_that_dies_one_way_ends_landed_and_disarmed(tmp_path):
             gs = flying(rig)
             t_cut = time.monotonic()
             relay.cut_down()
-            wait_for(gs, lambda: PX4_HOLD in gs.modes[-1:], 10.0, "HOLD")
-            wait_for(gs, lambda: PX4_LAND in gs.modes, 15.0, "LAND")
-            wait_for(gs, lambda: gs.landed_state == 1 and not gs.armed, 30.0,
-                     "landed and disarmed")
-            peak = max(p[2] for t, p in gs.track if t > t_cut)
-            z_cut = [p[2] for t, p in gs.track if t <= t_cut][-1]
-            assert peak < z_cut + 0.5, (z_cut, peak)
-            # asked for, ahead of the FC's own failsafe on the last setpoint
-            assert not any("offboard signal lost" in text for t, c, text in gs.texts
-                           if c == 1 and t > t_cut)
+            after_the_cut(gs, t_cut)
         stats = rig.stop()
     finally:
         relay.close()
+    return gs, t_cut, stats
+
+
+def test_a_receive_link_that_dies_one_way_ends_landed_and_disarmed(tmp_path):
+    """It used to stream the open-loop hover forever: PX4's offboard-loss failsafe never
+    tripped, and a by-hand flight climbed to 7.5 m and was still airborne 60 s later. Then
+    it waited for that failsafe, COM_OF_LOSS_T on the last setpoint flown open loop, and
+    the climb on a hover thrust estimated high reached 2.9 m (a CI run: 6.7 m); now the
+    FC is asked for HOLD, then LAND, over the half of the link that still works."""
+    def after_the_cut(gs: GroundStation, t_cut: float) -> None:
+        wait_for(gs, lambda: PX4_HOLD in gs.modes[-1:], 10.0, "HOLD")
+        wait_for(gs, lambda: PX4_LAND in gs.modes, 15.0, "LAND")
+        wait_for(gs, lambda: gs.landed_state == 1 and not gs.armed, 30.0,
+                 "landed and disarmed")
+        peak = max(p[2] for t, p in gs.track if t > t_cut)
+        z_cut = [p[2] for t, p in gs.track if t <= t_cut][-1]
+        assert peak < z_cut + 0.5, (z_cut, peak)
+        # asked for, ahead of the FC's own failsafe on the last setpoint
+        assert not any("offboard signal lost" in text for t, c, text in gs.texts
+                       if c == 1 and t > t_cut)
+
+    _, _, stats = cut_one_way(tmp_path, after_the_cut)
     texts = [t for _, t in stats["events"]]
     assert any("link lost" in t and "setpoints stopped" in t for t in texts)
     assert "request mode:hold" in texts and "request mode:land" in texts

@@ -6,28 +6,18 @@ import json
 import pathlib
 import sys
 import tempfile
-import time
 
 ROOT = pathlib.Path(__file__).resolve().parents[3]
 sys.path[:0] = [str(ROOT / "tests"), str(ROOT)]
 
-from test_failsafe_loopback import (OBSTACLES, SEED, Loopback, OneWayRelay,  # noqa: E402
-                                    flying, wait_for)
+from test_failsafe_loopback import cut_one_way, wait_for  # noqa: E402
 
 runs = []
 for run in range(int(sys.argv[1])):
-    rig = Loopback(pathlib.Path(tempfile.mkdtemp(prefix="link_cut")), SEED, OBSTACLES)
-    relay = OneWayRelay(rig.onboard_port)
-    rig.sitl_onboard_target = relay.port
-    try:
-        with rig:
-            gs = flying(rig)
-            t_cut = time.monotonic()
-            relay.cut_down()
-            wait_for(gs, lambda: gs.landed_state == 1 and not gs.armed, 40.0, "landed")
-        rig.stop()
-    finally:
-        relay.close()
+    gs, t_cut, _ = cut_one_way(
+        pathlib.Path(tempfile.mkdtemp(prefix="link_cut")),
+        lambda gs, t: wait_for(gs, lambda: gs.landed_state == 1 and not gs.armed, 40.0,
+                               "landed"))
     z_cut = [float(p[2]) for t, p in gs.track if t <= t_cut][-1]
     peak = max(float(p[2]) for t, p in gs.track if t > t_cut)
     runs.append(dict(z_cut_m=z_cut, peak_m=peak, climb_m=peak - z_cut,

@@ -708,6 +708,13 @@ class Autonomy:
             for key in [k for k in self._corridor_cache if k not in live]:
                 del self._corridor_cache[key]
 
+    def routed(self, t_s: float, look_s: float) -> bool:
+        """Whether the goal counts as routed at t_s for the supervisor's no-route
+        failsafe: a route is flown, or the searches' routes have been held back to look
+        at unobserved space for at most look_s (failsafe.look_s)."""
+        since = self.state.look.since_s
+        return self.state.route is not None or (since is not None and t_s - since <= look_s)
+
     # ------------------------------------------------------------------ tick
     def prepare(self, t_s: float, e_f: np.ndarray) -> bool:
         """The MPC's preparation phase for a tick expected at t_s, run between ticks: the

@@ -127,6 +127,8 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
     t0 = sim.t_s
     errors, path, commands = [], [], []
     events: Counter = Counter()
+    unrouted_since: Optional[float] = None      # the service's no-route timer, as it runs
+    no_route_failsafe_s: Optional[float] = None
     arrived = False
     planning_thread = PlanningThread(auto, search_latency)
     refit_rng = np.random.default_rng(seed)
@@ -139,6 +141,14 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
         sp = auto.control(sim.t_s, x, e_f)
         while auto.state.events:            # the core's own account, counted by kind
             events[event_kind(auto.state.events.popleft()[1])] += 1
+        # when the service's supervisor would start its no-route failsafe (hover, hold,
+        # land): a flight that times out without it is one the service hovers on
+        if auto.routed(sim.t_s, cfg.failsafe.look_s):
+            unrouted_since = None
+        elif unrouted_since is None:
+            unrouted_since = sim.t_s
+        elif no_route_failsafe_s is None and sim.t_s - unrouted_since > cfg.failsafe.no_route_s:
+            no_route_failsafe_s = float(sim.t_s - t0)
         if rec is not None:
             recorded_route = _record_tick(rec, sim.t_s, sp, x, auto, recorded_route)
         if auto.online_gp is not None:   # the service refits on a worker; here at once
@@ -171,6 +181,7 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
             "thrust_step_rms": float(np.sqrt(np.mean(step[:, 0] ** 2))),
             "rate_step_rms_radps": float(np.sqrt(np.mean(np.sum(step[:, 1:] ** 2, axis=1)))),
             "events": dict(sorted(events.items())),
+            "no_route_failsafe_s": no_route_failsafe_s,
             "path": np.array(path),
             "boxes": world.boxes}
 

@@ -552,10 +552,7 @@ class OnboardService:
 
     # --------------------------------------------------------------- control
     def _inputs(self, now: float) -> Inputs:
-        auto = self.autonomy
-        looking = auto.state.look.since_s
-        has_route = auto.state.route is not None or (
-            looking is not None and now - looking <= self.cfg.failsafe.look_s)
+        has_route = self.autonomy.routed(now, self.cfg.failsafe.look_s)
         if self.supervisor.phase is Phase.FLYING and not has_route:
             if self._route_missing_since is None:
                 self._route_missing_since = now

@@ -160,6 +160,21 @@ def test_a_state_that_stops_updating_is_carried_on_by_the_prediction_not_correct
     assert np.allclose(auto.state.mpc.predicted_x[0], sim.xs[:13])
 
 
+def test_a_held_vehicle_whose_searches_fail_between_refusals_counts_as_unrouted_after_look_s():
+    """The service's no-route failsafe reads routed(): looking counts for failsafe.look_s
+    from the first refusal, and failed searches in between do not start it again (they
+    did, and a vehicle held in a pocket hovered until its battery failsafe)."""
+    _, auto = _nmpc_in_free_space()
+    look_s = auto.cfg.failsafe.look_s
+    auto.set_goal(np.array([15.0, 0.0, 1.0]))
+    assert not auto.routed(0.0, look_s)                  # no route yet, not looking
+    for k in range(int(look_s) + 2):                     # refused, failed, refused, ...
+        auto.look.refused(10.0 + k, np.array([0.0, 0.0, 1.0]))
+        auto.look.searched(found=False)
+    assert auto.routed(10.0 + look_s - 0.1, look_s)
+    assert not auto.routed(10.0 + look_s + 0.1, look_s)
+
+
 def _fly(sim: SimVehicle, auto: Autonomy, ticks: int, plan: bool = True) -> list[float]:
     """Ticks of the core (with its searches, or the control tick alone) flying the SITL in
     calm air; the vehicle's speed after each (m/s)."""

@@ -192,10 +192,12 @@ def test_a_tick_that_misses_its_deadline_and_then_raises_does_not_end_the_contro
     from kinojgm_onboard.service.supervisor import Control, Decision
 
     class LateThenRaises:
-        state = SimpleNamespace(mpc=None, route=None, look=SimpleNamespace(since_s=None),
-                                events=deque())
+        state = SimpleNamespace(mpc=None, route=None, events=deque())
         mpc = SimpleNamespace(hover_thrust=0.5)
         calls = 0
+
+        def routed(self, t_s, look_s):
+            return False
 
         def control(self, *args):
             LateThenRaises.calls += 1

@@ -140,6 +140,13 @@ def test_operator_landing_hands_over_to_the_flight_controller():
     assert sup.phase is Phase.LANDING and d.requests == [("mode", "land")]
     sup.update(t + 8.0, inputs(fc_mode="land"))
     assert sup.phase is Phase.IDLE
+    # the FC leaves LAND as it disarms: nothing is streamed to the vehicle on the ground
+    sup2, t2 = flying_supervisor()
+    sup2.land(t2)
+    sup2.update(t2 + 0.05, airborne())
+    sup2.update(t2 + 0.1, airborne(fc_mode="land"))
+    d = sup2.update(t2 + 8.0, inputs(fc_mode="hold"))
+    assert sup2.phase is Phase.IDLE and d.control is Control.NONE and d.requests == []
 
 
 def test_a_pilot_taking_the_vehicle_makes_the_service_stand_by():

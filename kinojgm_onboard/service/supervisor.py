@@ -335,6 +335,13 @@ class Supervisor:
         d.control = Control.AUTONOMY
 
     def _landing(self, t_s: float, inp: Inputs, d: Decision) -> None:
+        if inp.landed and not inp.armed:
+            # first: the FC may leave LAND once disarmed, and the hold asked of it then
+            # was streamed to the vehicle on the ground (0.9 thrust, the README flight)
+            self._enter(t_s, Phase.IDLE)
+            self.hold_W_m = None
+            d.events.append("landed and disarmed")
+            return
         if inp.fc_mode != "land":
             self._request(d, ("mode", "land"))
             d.control = Control.LEVEL_HOVER if inp.odometry_age_s > \
@@ -342,10 +349,6 @@ class Supervisor:
             if self.hold_W_m is None and inp.x is not None:
                 self.hold_W_m = inp.x[0:3].copy()
             d.hold_W_m = self.hold_W_m
-        if inp.landed and not inp.armed:
-            self._enter(t_s, Phase.IDLE)
-            self.hold_W_m = None
-            d.events.append("landed and disarmed")
 
     # ------------------------------------------------------------ failsafes
     def _link_lost(self, inp: Inputs) -> bool:

@@ -146,6 +146,13 @@ def test_mavsdk_ground_station_sees_the_vehicle_arm_fly_and_land(tmp_path):
     # service at all (zenoh access control: only the 'sensors' user may send those)
     assert streams["health"][-1]["zenoh_dropped"] >= 1
     assert streams["health"][-1]["solver"] == "compiled"          # built before READY
+    # the thrust scale, learnt in flight: the config's airframe says 0.49, the SITL's
+    # vehicle (its own rotors, not the MPC's model) hovers at 0.454
+    from sitl.config import SimConfig
+    from kinojgm_onboard.config import ServiceConfig
+    true_hover, told = SimConfig().vehicle.hover_thrust, ServiceConfig().vehicle.hover_thrust
+    learnt = streams["health"][-1]["hover_thrust"]
+    assert abs(learnt - true_hover) < 0.015 and abs(learnt - true_hover) < abs(told - true_hover)
 
 
 def test_without_zenoh_the_service_flies_on_a_prior_map(tmp_path):

@@ -64,7 +64,9 @@ def publish_telemetry(svc, last_route):
                            "codec": vars(svc.link.codec.stats),
                            "battery_pct_V": svc.fc.battery,
                            "plan_status": auto.state.last_plan_status,
-                           "solver": svc.stats.solver})
+                           "solver": svc.stats.solver,
+                           # the scale of every thrust setpoint, estimated in flight
+                           "hover_thrust": float(auto.mpc.hover_thrust)})
     return last_route
 
 

@@ -29,10 +29,10 @@ from kinojgm_onboard.control.mpc import GPMPC, Corridor, MPCOutput, MPCStatus
 from kinojgm_onboard.mapping.observed_space import DepthCamera, ObservedSpace
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.model import NX
-from kinojgm_onboard.planning.corridor import safe_corridor
+from kinojgm_onboard.planning.corridor import Polyhedron, safe_corridor
 from kinojgm_onboard.planning.kino_jss import KinoJSS
 from kinojgm_onboard.planning.kino_rs import KinoRS
-from kinojgm_onboard.planning.local import LocalPlan, LocalPlanner
+from kinojgm_onboard.planning.local import LocalPlan, LocalPlanner, SafeEnd
 from kinojgm_onboard.planning.route import KinoRoute, constant_acc_coef, stop_along
 from kinojgm_onboard.planning.search import RoutePlanner, SearchProblem
 from kinojgm_onboard.planning.unobserved import NEAR_FIELD_M, LookBeforeGoing
@@ -118,6 +118,9 @@ class AutonomyState:
     next_route: Optional[KinoRoute] = None        # takes over at its t0_s (from point H)
     committed: Optional[np.ndarray] = None        # (n, 3)
     local: Optional[LocalPlan] = None             # whole / safe / committed routes
+    # (route, S) where that route's safe route ends short of its whole route: the
+    # corridor's stages past S stay behind it (_corridor); one tuple, swapped whole
+    safe_end: Optional[tuple[KinoRoute, SafeEnd]] = None
     plans: int = 0
     plan_failures: int = 0
     last_plan_status: str = ""
@@ -276,7 +279,7 @@ class Autonomy:
             self._hold_where_stopping = False
             self.look.held()
             self.state.route = self.state.next_route = None
-            self.state.local = None
+            self.state.local = self.state.safe_end = None
             self.state.committed = None
 
     # ------------------------------------------------------------------ plan
@@ -315,6 +318,7 @@ class Autonomy:
             return None
         local = self.local.step(route, x[0:3], self.vmap, self.observed)
         st.local = local
+        st.safe_end = self._safe_end_of(route, local.safe_end)
         st.committed = local.committed_route.p_W_m
         if not local.replan_reason:
             return None
@@ -619,9 +623,11 @@ class Autonomy:
 
     # ------------------------------------------------------------- reference
     def reference(self, t_s: float, x: np.ndarray, e_f: np.ndarray,
-                  route: Optional[KinoRoute], nxt: Optional[KinoRoute]) -> np.ndarray:
+                  route: Optional[KinoRoute], nxt: Optional[KinoRoute],
+                  safe_end: Optional[tuple[KinoRoute, SafeEnd]] = None) -> np.ndarray:
         """MPC reference (N + 1, 13) from the route and its successor (time-based), or a
-        hold (at hold_W_m, else at x)."""
+        hold (at hold_W_m, else at x). Past the safe route's end S on its route, the
+        reference is S at rest, as the corridor there (_corridor) allows no further."""
         N, dt = self.mpc.N, self.mpc.s.dt_s
         ref = np.zeros((N + 1, NX))
         look_at = self.look.look_target(route)
@@ -644,6 +650,11 @@ class Autonomy:
                 later = t >= nxt.t0_s
                 if np.any(later):
                     p[later], v[later], a[later] = nxt.state_at(t[later] - nxt.t0_s)
+            if safe_end is not None and safe_end[0] is route:
+                past = t - route.t0_s > safe_end[1].t_s
+                if nxt is not None:
+                    past &= t < nxt.t0_s
+                p[past], v[past], a[past] = safe_end[1].p_W_m, 0.0, 0.0
             return p, v, a
 
         p, v, a = at(t_abs)
@@ -668,15 +679,42 @@ class Autonomy:
         ref[:, 6:10] = np.where((q @ x[6:10] >= 0.0)[:, None], q, -q)   # x's hemisphere
         return ref
 
-    def _corridor(self, t_s: float, route: KinoRoute, nxt: Optional[KinoRoute]) -> Corridor:
-        """Each MPC stage gets the polyhedron of its own route time (old or next route)."""
+    def _safe_end_of(self, route: KinoRoute, safe_end: Optional[SafeEnd]
+                     ) -> Optional[tuple[KinoRoute, SafeEnd]]:
+        """(route, S) for AutonomyState.safe_end; the same object while S has not moved,
+        so a prepared QP (compared by identity, _same_inputs) stays usable."""
+        if safe_end is None:
+            return None
+        old = self.state.safe_end
+        if old is not None and old[0] is route and old[1].t_s == safe_end.t_s:
+            return old
+        return route, safe_end
+
+    def _corridor(self, t_s: float, route: KinoRoute, nxt: Optional[KinoRoute],
+                  safe_end: Optional[tuple[KinoRoute, SafeEnd]]) -> Corridor:
+        """Each MPC stage gets the polyhedron of its own route time (old or next route);
+        on a route whose safe route ends at S (the local planner's, Fig. 2), a stage past
+        S gets S's polyhedron and the plane at S: the MPC is constrained to the safe
+        route (Sec. II-A 3), not to where the global route runs on."""
         N, dt = self.mpc.N, self.mpc.s.dt_s
-        stages = []
+        stages, past_s = [], None
         for k in range(N + 1):
             t = t_s + k * dt
             stage_route = nxt if nxt is not None and t >= nxt.t0_s else route
             polys = self._polys_for(stage_route)
-            j = int(np.clip((t - stage_route.t0_s) // CORRIDOR_DT_S, 0, len(polys) - 1))
+            t_route = t - stage_route.t0_s
+            if safe_end is not None and safe_end[0] is stage_route and \
+                    t_route > safe_end[1].t_s:
+                if past_s is None:
+                    poly = polys[int(np.clip(safe_end[1].t_s // CORRIDOR_DT_S, 0,
+                                             len(polys) - 1))]
+                    a, b = safe_end[1].halfspace()
+                    # first: from_polyhedra keeps the first corridor_faces rows
+                    past_s = Polyhedron(np.vstack([a, poly.A]), np.concatenate([[b], poly.b]),
+                                        poly.p1, poly.p2)
+                stages.append(past_s)
+                continue
+            j = int(np.clip(t_route // CORRIDOR_DT_S, 0, len(polys) - 1))
             stages.append(polys[j])
         return Corridor.from_polyhedra(stages, N + 1, self.mpc.K)
 
@@ -734,8 +772,8 @@ class Autonomy:
             x_pred = last.predicted_x[k]
             route, nxt = self._routes_at(t_s)           # the take-over control() will do
             key = self._inputs_key(route, nxt)
-            ref = self.reference(t_s, x_pred, e_f, route, nxt)
-        corridor = self._corridor(t_s, route, nxt) if route is not None else None
+            ref = self.reference(t_s, x_pred, e_f, route, nxt, key[2])
+        corridor = self._corridor(t_s, route, nxt, key[2]) if route is not None else None
         if self.mpc.prepare(ref, e_f, corridor, x_pred):
             return False
         self._prepared_for = (t_s, key, x_pred.copy(), ref[0].copy())
@@ -743,14 +781,15 @@ class Autonomy:
 
     def _inputs_key(self, route: Optional[KinoRoute], nxt: Optional[KinoRoute]) -> tuple:
         """What a prepared QP was built for besides the time (under the lock): the route
-        objects themselves (compared by identity) and the hold point and goal."""
+        objects and the safe route's end S (compared by identity), the hold point and
+        goal."""
         hold = None if self.hold_W_m is None else tuple(self.hold_W_m)
         goal = None if self.goal is None else tuple(self.goal)
-        return route, nxt, hold, goal
+        return route, nxt, self.state.safe_end, hold, goal
 
     @staticmethod
     def _same_inputs(a: tuple, b: tuple) -> bool:
-        return a[0] is b[0] and a[1] is b[1] and a[2:] == b[2:]
+        return a[0] is b[0] and a[1] is b[1] and a[2] is b[2] and a[3:] == b[3:]
 
     def control(self, t_s: float, x: np.ndarray, e_f: np.ndarray,
                 state_age_s: float = 0.0) -> Setpoint:
@@ -779,12 +818,12 @@ class Autonomy:
                 np.linalg.norm(x[3:6] - prepared[2][3:6]) <= PREPARED_MAX_MISS_MPS
             # the reference reads the hold and the look-before-going state, which a plan
             # request changes: here, under the lock, in the journal's order
-            ref = None if use_prepared else self.reference(t_s, x, e_f, route, nxt)
+            ref = None if use_prepared else self.reference(t_s, x, e_f, route, nxt, key[2])
         if use_prepared:
             out = self.mpc.feedback(x, state_age_s)
             self.state.reference = prepared[3]
         else:
-            corridor = self._corridor(t_s, route, nxt) if route is not None else None
+            corridor = self._corridor(t_s, route, nxt, key[2]) if route is not None else None
             out = self.mpc.step(x, ref, e_f, corridor, state_age_s)
             self.state.reference = ref[0]
         self.state.mpc = out

@@ -498,3 +498,31 @@ def test_a_replan_for_a_changed_map_starts_where_planning_replan_start_says(star
     expected = h_s if start == "committed_end" else t + auto.cfg.planning.replan_lead_s
     assert req.t_s == pytest.approx(expected)
     assert req.p == pytest.approx(route.state_at(np.array([expected - route.t0_s]))[0][0])
+
+
+def test_while_a_replan_for_a_closed_route_is_searched_the_mpc_stays_behind_the_safe_routes_end():
+    """The map closes the route 2.5 m ahead of a vehicle at speed, and the search for a
+    new route is still running (the control tick alone flies on). The corridor past the
+    safe route's end S holds the MPC behind S (Fig. 2, Sec. II-A 3): the vehicle brakes
+    and stops short of S at its altitude instead of tracking the old route into the wall."""
+    sim, auto = _nmpc_in_free_space()
+    auto.set_goal(np.array([15.0, 0.0, 1.0]))
+    _fly(sim, auto, 60)                                # 3 s: up to speed on its route
+    route, t = auto.state.route, sim.t_s
+    p_ref, v_ref, _ = (arr[0] for arr in route.state_at(np.array([t - route.t0_s])))
+    assert np.linalg.norm(v_ref) > 1.5
+    wall = p_ref + 2.5 * v_ref / np.linalg.norm(v_ref)
+    auto.vmap.add_boxes(np.concatenate([wall - [0.2, 3.0, 3.0], wall + [0.2, 3.0, 3.0]]))
+    auto.vmap.esdf()
+    req = auto.plan_request(t, sim.xs[:13].copy(), np.zeros(3))
+    assert req is not None and req.blocked                    # the search it would start
+    safe_end = auto.state.local.safe_end
+    assert safe_end is not None and safe_end.p_W_m[0] < wall[0] - 0.2
+    reached, speeds = [], []
+    for _ in range(40):                                       # 2 s with no search result
+        speeds += _fly(sim, auto, 1, plan=False)
+        reached.append(sim.p_W_m.copy())
+    reached = np.array(reached)
+    assert reached[:, 0].max() < safe_end.p_W_m[0] + 0.1
+    assert np.abs(reached[:, 2] - safe_end.p_W_m[2]).max() < 0.3
+    assert speeds[-1] < 0.3

@@ -66,6 +66,10 @@ def test_local_planner_slices_and_asks_to_replan(planned):
     part = planner.step(route, route.knots[0], vmap, observed)
     assert part.safe_route.p_W_m[:, 0].max() < -11.9
     assert part.replan_reason is None        # at rest, 6 m short of the unobserved space
+    assert plan.safe_end is None                      # all seen and clear: no S
+    a, b = part.safe_end.halfspace()                  # S: its plane keeps the safe route
+    assert np.all(part.safe_route.p_W_m @ a <= b + 1e-9)
+    assert np.all(part.whole_route.p_W_m[len(part.safe_route.t_s)] @ a > b)
     # flying at speed just short of it: the route cannot stop in time
     t_near = route.sample(0.05)[0][np.argmax(route.sample(0.05)[1][:, 0] > -13.0)]
     p_near, v_near, _ = route.state_at(np.array([t_near]))

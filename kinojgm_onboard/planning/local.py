@@ -46,6 +46,22 @@ class RouteSlice:
 
 
 @dataclass(frozen=True)
+class SafeEnd:
+    """Where the safe route ends short of the whole route (point S of Fig. 2): the plane
+    through its last safe sample, facing the first unsafe one. The MPC's corridor keeps
+    the stages past S behind it (autonomy.py), so a prediction never leaves the safe
+    route, whether the map closed the route ahead or unobserved space begins there."""
+
+    t_s: float              # route time of the last safe sample
+    p_W_m: np.ndarray       # (3,) that sample
+    n_W: np.ndarray         # (3,) unit normal, along the route, towards the unsafe part
+
+    def halfspace(self) -> tuple[np.ndarray, float]:
+        """(a (3,), b): the side of S the vehicle may be on, a . p <= b."""
+        return self.n_W, float(self.n_W @ self.p_W_m)
+
+
+@dataclass(frozen=True)
 class LocalPlan:
     whole_route: RouteSlice
     safe_route: RouteSlice
@@ -53,6 +69,7 @@ class LocalPlan:
     replan_reason: Optional[str]     # None while the global route is still good
     unobserved_W_m: Optional[np.ndarray] = None   # (3,) where the route enters unobserved
                                                   # space, when that ends the safe route
+    safe_end: Optional[SafeEnd] = None            # S, where it ends before the whole route
 
 
 class LocalPlanner:
@@ -128,6 +145,12 @@ class LocalPlanner:
             if safe.t_s[-1] >= route.duration_s - 1e-9:   # S is the goal: commit to it all
                 n_commit = max(n_commit, int(np.sum(within)))
         committed = RouteSlice(t[:n_commit], p[:n_commit], v[:n_commit])
+        safe_end = None
+        if 0 < n_safe < n_whole:
+            step = whole.p_W_m[n_safe] - whole.p_W_m[n_safe - 1]
+            if np.linalg.norm(step) > 1e-6:
+                safe_end = SafeEnd(float(t[n_safe - 1]), p[n_safe - 1].copy(),
+                                   step / np.linalg.norm(step))
         reason = None
         ends_unseen = n_safe < n_whole and not seen[n_safe]    # S: unobserved space begins
         unobserved = whole.p_W_m[n_safe].copy() if ends_unseen else None
@@ -144,4 +167,4 @@ class LocalPlanner:
             reason = "unobserved space ahead"
         elif committed.empty and t_a < route.duration_s - self.dt:
             reason = "no committed route left"
-        return LocalPlan(whole, safe, committed, reason, unobserved)
+        return LocalPlan(whole, safe, committed, reason, unobserved, safe_end)

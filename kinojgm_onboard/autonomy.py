@@ -123,6 +123,7 @@ class AutonomyState:
     safe_end: Optional[tuple[KinoRoute, SafeEnd]] = None
     plans: int = 0
     plan_failures: int = 0
+    ticks_behind_safe_end: int = 0                # control ticks whose horizon reached S
     last_plan_status: str = ""
     # stop, look, back off before unobserved space (planning/unobserved.py); its since_s:
     # since when searches have found routes only to hold them back
@@ -690,6 +691,17 @@ class Autonomy:
             return old
         return route, safe_end
 
+    def _reaches_safe_end(self, t_s: float, route: Optional[KinoRoute],
+                          nxt: Optional[KinoRoute],
+                          safe_end: Optional[tuple[KinoRoute, SafeEnd]]) -> bool:
+        """Whether a stage of the horizon from t_s lies past S on its route, so that the
+        reference and corridor there hold the vehicle behind S."""
+        if route is None or safe_end is None or safe_end[0] is not route:
+            return False
+        t_first = max(t_s, route.t0_s + safe_end[1].t_s + 1e-9)
+        t_last = t_s + self.mpc.N * self.mpc.s.dt_s
+        return t_first <= t_last and (nxt is None or t_first < nxt.t0_s)
+
     def _corridor(self, t_s: float, route: KinoRoute, nxt: Optional[KinoRoute],
                   safe_end: Optional[tuple[KinoRoute, SafeEnd]]) -> Corridor:
         """Each MPC stage gets the polyhedron of its own route time (old or next route);
@@ -810,6 +822,8 @@ class Autonomy:
                                                f"{np.linalg.norm(x[3:6]):.2f} m/s"))
             route, nxt = self.state.route, self.state.next_route
             key = self._inputs_key(route, nxt)
+            if self._reaches_safe_end(t_s, route, nxt, key[2]):
+                self.state.ticks_behind_safe_end += 1
             prepared, self._prepared_for = self._prepared_for, None
             use_prepared = prepared is not None and self._same_inputs(prepared[1], key) and \
                 self.mpc.is_prepared and \

@@ -526,3 +526,4 @@ def test_while_a_replan_for_a_closed_route_is_searched_the_mpc_stays_behind_the_
     assert reached[:, 0].max() < safe_end.p_W_m[0] + 0.1
     assert np.abs(reached[:, 2] - safe_end.p_W_m[2]).max() < 0.3
     assert speeds[-1] < 0.3
+    assert auto.state.ticks_behind_safe_end == 40            # each tick counted it

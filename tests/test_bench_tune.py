@@ -3,9 +3,10 @@
 from kinojgm_onboard.bench.tune import choose, summarise
 
 
-def _rec(planner, case, time_ms, success, cost):
+def _rec(planner, case, time_ms, success, cost, duration_s=10.0):
     return {"planner": planner, "generator": "square", "map": 0, "pair": case,
-            "time_ms": time_ms, "success": success, "ctrl_cost": cost}
+            "time_ms": time_ms, "success": success, "ctrl_cost": cost,
+            "duration_s": duration_s if success else None}
 
 
 def test_the_fastest_weight_whose_routes_are_as_good_as_the_best_is_chosen():
@@ -36,3 +37,17 @@ def test_the_cost_bound_is_taken_among_the_weights_that_succeed():
         10.0: [_rec("kino_rs", k, 50.0, True, 8.2) for k in range(100)],      # +2.5 %
     }
     assert choose(summarise(records, "kino_rs"))["lambda_heu"] == 10.0
+
+
+def test_a_fast_search_whose_routes_take_longer_to_fly_is_not_chosen():
+    """A greedier weight finds routes sooner, but routes that take longer to fly cost
+    more flight time than the search saves (Table II at lambda_heu 20): a weight whose
+    mean route duration is over 3 % above the least is not eligible."""
+    records = {
+        2.5: [_rec("kino_jss", k, 10.0, True, 10.0, 13.5) for k in range(100)],
+        5.0: [_rec("kino_jss", k, 7.0, True, 10.2, 13.8) for k in range(100)],    # +2.2 %
+        20.0: [_rec("kino_jss", k, 4.0, True, 10.4, 16.0) for k in range(100)],   # +19 %
+    }
+    rows = summarise(records, "kino_jss")
+    assert [r["duration_s_common"] for r in rows] == [13.5, 13.8, 16.0]
+    assert choose(rows)["lambda_heu"] == 5.0

@@ -25,13 +25,18 @@ from kinojgm_onboard.config import PlanningSettings, VehicleParams
 
 RULE = """\
 1. a weight is eligible where its strict success is within 1 point of the best of that
-   planner's sweep, and its mean control cost, over the cases every weight of that
-   planner solved, within 5 % of the least among the weights that pass the success bound;
+   planner's sweep, and its mean control cost and its mean route duration, over the
+   cases every weight of that planner solved, within 5 % and 3 % of the least among the
+   weights that pass the success bound;
 2. of the eligible weights, the one with the least mean search time is the planner's.
 (Amended once, before any figure was seen: the first run stopped with no weight eligible,
-the least cost having come from a weight that failed the success bound.)"""
+the least cost having come from a weight that failed the success bound. Amended again
+after Table II flown at the rule's first choice, 20 (docs/benchmarks/flights.md): its
+routes were 10-24 % longer in time and every method flew slower, so route duration,
+which flight time rides on, is now bounded too.)"""
 SUCCESS_SLACK = 0.01      # rule 1: within 1 point of the planner's best strict success
 COST_SLACK = 0.05         # rule 1: within 5 % of the planner's least control cost
+DURATION_SLACK = 0.03     # rule 1: within 3 % of the planner's least route duration
 WEIGHT_KEYS = {"kino_jss": "kino_jss.lambda_heu", "kino_rs": "search.lambda_heu"}
 
 
@@ -47,11 +52,13 @@ def summarise(records_by_weight: dict[float, list[dict]], planner: str) -> list[
     rows = []
     for w, recs in mine.items():
         costs = [r["ctrl_cost"] for r in recs if key(r) in common]
+        durations = [r["duration_s"] for r in recs if key(r) in common]
         rows.append({"planner": planner, "lambda_heu": w, "n": len(recs),
                      "time_ms_mean": float(np.mean([r["time_ms"] for r in recs])),
                      "time_ms_max": float(np.max([r["time_ms"] for r in recs])),
                      "success_rate": float(np.mean([r["success"] for r in recs])),
                      "ctrl_cost_common": float(np.mean(costs)) if costs else None,
+                     "duration_s_common": float(np.mean(durations)) if durations else None,
                      "common_n": len(common)})
     return rows
 
@@ -60,10 +67,14 @@ def choose(rows: list[dict]) -> dict:
     """RULE on one planner's rows."""
     best_success = max(r["success_rate"] for r in rows)
     succeeding = [r for r in rows if r["success_rate"] >= best_success - SUCCESS_SLACK]
-    costs = [r["ctrl_cost_common"] for r in succeeding if r["ctrl_cost_common"] is not None]
-    least_cost = min(costs) if costs else None
-    eligible = [r for r in succeeding if least_cost is None or r["ctrl_cost_common"] is None
-                or r["ctrl_cost_common"] <= (1 + COST_SLACK) * least_cost]
+
+    def within(key: str, slack: float) -> list[dict]:
+        values = [r[key] for r in succeeding if r.get(key) is not None]
+        least = min(values) if values else None
+        return [r for r in succeeding if least is None or r.get(key) is None
+                or r[key] <= (1 + slack) * least]
+    by_duration = within("duration_s_common", DURATION_SLACK)
+    eligible = [r for r in within("ctrl_cost_common", COST_SLACK) if r in by_duration]
     return min(eligible, key=lambda r: r["time_ms_mean"])
 
 
@@ -71,7 +82,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p = argparse.ArgumentParser(prog="python -m kinojgm_onboard.bench tune",
                                 description=f"{__doc__}\nThe rule:\n{RULE}",
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--lambdas", default="1.5,2.5,5,10",
+    p.add_argument("--lambdas", default="1.5,2.5,5,10,20",
                    help="heuristic weights swept, the same for both planners")
     p.add_argument("--density", type=int, default=499)
     p.add_argument("--maps", type=int, default=4, help="maps per generator")
@@ -100,10 +111,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         out += rows
     print(format_table(
         ["planner", "lambda_heu", "n", "mean time (ms)", "max time (ms)", "strict success",
-         "ctrl cost (common cases)", "chosen"],
+         "ctrl cost (common cases)", "route s (common cases)", "chosen"],
         [[r["planner"], r["lambda_heu"], r["n"], f"{r['time_ms_mean']:.2f}",
           f"{r['time_ms_max']:.1f}", f"{100 * r['success_rate']:.1f}%",
           "-" if r["ctrl_cost_common"] is None else f"{r['ctrl_cost_common']:.2f}",
+          "-" if r["duration_s_common"] is None else f"{r['duration_s_common']:.2f}",
           "yes" if chosen[r["planner"]] == r["lambda_heu"] else ""] for r in out]))
     for planner, w in chosen.items():
         print(f"{planner}: lambda_heu {w}  (--set {WEIGHT_KEYS[planner]}={w})")

@@ -599,7 +599,7 @@ class Autonomy:
             return None, 0.0
         a_max = self.cfg.planning.search.max_acc_mps2
         a_hard = HARD_BRAKE_OF_TILT * G_MPS2 * np.tan(np.radians(self.cfg.mpc.max_tilt_deg))
-        for a in (a_max, max(a_hard, a_max)):
+        for a in dict.fromkeys((a_max, max(a_hard, a_max))):     # the hard one if harder
             straight = KinoRoute(t_s, constant_acc_coef(p, v, -v * a / v_inf)[None],
                                  np.array([v_inf / a]), route.e_f_W_mps2)
             for brake in (stop_along(route, t_s - route.t0_s, a, t_s), straight):
@@ -629,7 +629,7 @@ class Autonomy:
         """MPC reference (N + 1, 13) from the route and its successor (time-based), or a
         hold (at hold_W_m, else at x). Past the safe route's end S on its route, the
         reference is S at rest, as the corridor there (_corridor) allows no further."""
-        N, dt = self.mpc.N, self.mpc.s.dt_s
+        N = self.mpc.N
         ref = np.zeros((N + 1, NX))
         look_at = self.look.look_target(route)
         looking = look_at is not None and self.cfg.planning.heading == "velocity" and \
@@ -643,7 +643,7 @@ class Autonomy:
             q = quat_from_euler_zyx(0.0, 0.0, yaw)
             ref[:, 6:10] = q if np.dot(q, x[6:10]) >= 0.0 else -q
             return ref
-        t_abs = t_s + dt * np.arange(N + 1)
+        t_abs = self._stage_times(t_s)
 
         def at(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             p, v, a = route.state_at(t - route.t0_s)
@@ -651,10 +651,8 @@ class Autonomy:
                 later = t >= nxt.t0_s
                 if np.any(later):
                     p[later], v[later], a[later] = nxt.state_at(t[later] - nxt.t0_s)
-            if safe_end is not None and safe_end[0] is route:
-                past = t - route.t0_s > safe_end[1].t_s
-                if nxt is not None:
-                    past &= t < nxt.t0_s
+            past = self._past_safe_end(t, route, nxt, safe_end)
+            if np.any(past):
                 p[past], v[past], a[past] = safe_end[1].p_W_m, 0.0, 0.0
             return p, v, a
 
@@ -691,16 +689,20 @@ class Autonomy:
             return old
         return route, safe_end
 
-    def _reaches_safe_end(self, t_s: float, route: Optional[KinoRoute],
-                          nxt: Optional[KinoRoute],
-                          safe_end: Optional[tuple[KinoRoute, SafeEnd]]) -> bool:
-        """Whether a stage of the horizon from t_s lies past S on its route, so that the
-        reference and corridor there hold the vehicle behind S."""
+    def _stage_times(self, t_s: float) -> np.ndarray:
+        """The MPC stages' times (N + 1,) for a tick at t_s."""
+        return t_s + self.mpc.s.dt_s * np.arange(self.mpc.N + 1)
+
+    @staticmethod
+    def _past_safe_end(t: np.ndarray, route: Optional[KinoRoute], nxt: Optional[KinoRoute],
+                       safe_end: Optional[tuple[KinoRoute, SafeEnd]]) -> np.ndarray:
+        """Which of the times t (n,) lie past S on the route S belongs to, before the next
+        route takes over (n,) bool: where the reference is S at rest and the corridor
+        ends at S's plane."""
         if route is None or safe_end is None or safe_end[0] is not route:
-            return False
-        t_first = max(t_s, route.t0_s + safe_end[1].t_s + 1e-9)
-        t_last = t_s + self.mpc.N * self.mpc.s.dt_s
-        return t_first <= t_last and (nxt is None or t_first < nxt.t0_s)
+            return np.zeros(len(t), bool)
+        past = t - route.t0_s > safe_end[1].t_s
+        return past & (t < nxt.t0_s) if nxt is not None else past
 
     def _corridor(self, t_s: float, route: KinoRoute, nxt: Optional[KinoRoute],
                   safe_end: Optional[tuple[KinoRoute, SafeEnd]]) -> Corridor:
@@ -708,27 +710,26 @@ class Autonomy:
         on a route whose safe route ends at S (the local planner's, Fig. 2), a stage past
         S gets S's polyhedron and the plane at S: the MPC is constrained to the safe
         route (Sec. II-A 3), not to where the global route runs on."""
-        N, dt = self.mpc.N, self.mpc.s.dt_s
-        stages, past_s = [], None
-        for k in range(N + 1):
-            t = t_s + k * dt
+        t_abs = self._stage_times(t_s)
+        past = self._past_safe_end(t_abs, route, nxt, safe_end)
+        behind_s = None
+        if np.any(past):
+            polys = self._polys_for(route)
+            poly = polys[int(np.clip(safe_end[1].t_s // CORRIDOR_DT_S, 0, len(polys) - 1))]
+            a, b = safe_end[1].halfspace()
+            # first: from_polyhedra keeps the first corridor_faces rows
+            behind_s = Polyhedron(np.vstack([a, poly.A]), np.concatenate([[b], poly.b]),
+                                  poly.p1, poly.p2)
+        stages = []
+        for t, past_k in zip(t_abs, past):
+            if past_k:
+                stages.append(behind_s)
+                continue
             stage_route = nxt if nxt is not None and t >= nxt.t0_s else route
             polys = self._polys_for(stage_route)
-            t_route = t - stage_route.t0_s
-            if safe_end is not None and safe_end[0] is stage_route and \
-                    t_route > safe_end[1].t_s:
-                if past_s is None:
-                    poly = polys[int(np.clip(safe_end[1].t_s // CORRIDOR_DT_S, 0,
-                                             len(polys) - 1))]
-                    a, b = safe_end[1].halfspace()
-                    # first: from_polyhedra keeps the first corridor_faces rows
-                    past_s = Polyhedron(np.vstack([a, poly.A]), np.concatenate([[b], poly.b]),
-                                        poly.p1, poly.p2)
-                stages.append(past_s)
-                continue
-            j = int(np.clip(t_route // CORRIDOR_DT_S, 0, len(polys) - 1))
+            j = int(np.clip((t - stage_route.t0_s) // CORRIDOR_DT_S, 0, len(polys) - 1))
             stages.append(polys[j])
-        return Corridor.from_polyhedra(stages, N + 1, self.mpc.K)
+        return Corridor.from_polyhedra(stages, len(t_abs), self.mpc.K)
 
     def _polys_for(self, route: KinoRoute) -> list:
         """The route's corridor polyhedra (built by the search's thread when it can)."""
@@ -822,7 +823,7 @@ class Autonomy:
                                                f"{np.linalg.norm(x[3:6]):.2f} m/s"))
             route, nxt = self.state.route, self.state.next_route
             key = self._inputs_key(route, nxt)
-            if self._reaches_safe_end(t_s, route, nxt, key[2]):
+            if np.any(self._past_safe_end(self._stage_times(t_s), route, nxt, key[2])):
                 self.state.ticks_behind_safe_end += 1
             prepared, self._prepared_for = self._prepared_for, None
             use_prepared = prepared is not None and self._same_inputs(prepared[1], key) and \

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from kinojgm_onboard.config import FailsafeSettings, MissionSettings
-from kinojgm_onboard.service.supervisor import Control, Failsafe, Inputs, Phase, Supervisor
+from kinojgm_onboard.service.supervisor import (Control, Failsafe, Inputs, NoRouteTimer, Phase,
+                                                 Supervisor)
 
 FS = FailsafeSettings()
 GOAL = np.array([5.0, 0.0, 1.0])
@@ -95,6 +96,14 @@ def test_stale_odometry_hovers_level_then_lands_without_a_hold():
     assert d.control is Control.NONE
     sup.update(t + 9.0, inputs(fc_mode="land", odometry_age_s=0.01))
     assert sup.phase is Phase.IDLE and sup.failsafe is Failsafe.NONE
+
+
+def test_the_no_route_timer_counts_from_the_first_tick_without_a_route_and_resets_on_one():
+    timer = NoRouteTimer()
+    assert timer.update(1.0, False) == 0.0
+    assert [timer.update(t, True) for t in (2.0, 2.5, 4.0)] == [0.0, 0.5, 2.0]
+    assert timer.update(4.1, False) == 0.0
+    assert timer.update(5.0, True) == 0.0                 # a new gap starts from zero
 
 
 def test_no_route_escalates_hover_hold_land_and_a_cause_that_clears_returns():

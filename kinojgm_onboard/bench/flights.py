@@ -40,6 +40,7 @@ from kinojgm_onboard.bench.routes import with_overrides
 from kinojgm_onboard.config import MPCSettings, PlanningSettings, ServiceConfig, VehicleParams
 from kinojgm_onboard.mapping.observed_space import ObservedSpace
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
+from kinojgm_onboard.service.supervisor import NoRouteTimer
 from sitl.config import DisturbanceSettings, SensorSettings, SimConfig, WorldSettings
 from sitl.vehicle import SimVehicle
 
@@ -127,7 +128,7 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
     t0 = sim.t_s
     errors, path, commands = [], [], []
     events: Counter = Counter()
-    unrouted_since: Optional[float] = None      # the service's no-route timer, as it runs
+    no_route = NoRouteTimer()                   # the service's no-route timer, as it runs
     no_route_failsafe_s: Optional[float] = None
     arrived = False
     planning_thread = PlanningThread(auto, search_latency)
@@ -143,11 +144,8 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
             events[event_kind(auto.state.events.popleft()[1])] += 1
         # when the service's supervisor would start its no-route failsafe (hover, hold,
         # land): a flight that times out without it is one the service hovers on
-        if auto.routed(sim.t_s, cfg.failsafe.look_s):
-            unrouted_since = None
-        elif unrouted_since is None:
-            unrouted_since = sim.t_s
-        elif no_route_failsafe_s is None and sim.t_s - unrouted_since > cfg.failsafe.no_route_s:
+        route_missing_s = no_route.update(sim.t_s, not auto.routed(sim.t_s, cfg.failsafe.look_s))
+        if no_route_failsafe_s is None and route_missing_s > cfg.failsafe.no_route_s:
             no_route_failsafe_s = float(sim.t_s - t0)
         if rec is not None:
             recorded_route = _record_tick(rec, sim.t_s, sp, x, auto, recorded_route)

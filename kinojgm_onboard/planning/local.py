@@ -148,9 +148,10 @@ class LocalPlanner:
         safe_end = None
         if 0 < n_safe < n_whole:
             step = whole.p_W_m[n_safe] - whole.p_W_m[n_safe - 1]
-            if np.linalg.norm(step) > 1e-6:
-                safe_end = SafeEnd(float(t[n_safe - 1]), p[n_safe - 1].copy(),
-                                   step / np.linalg.norm(step))
+            length = float(np.linalg.norm(step))
+            if length > 1e-6:
+                safe_end = SafeEnd(float(whole.t_s[n_safe - 1]),
+                                   whole.p_W_m[n_safe - 1].copy(), step / length)
         reason = None
         ends_unseen = n_safe < n_whole and not seen[n_safe]    # S: unobserved space begins
         unobserved = whole.p_W_m[n_safe].copy() if ends_unseen else None

@@ -58,7 +58,7 @@ from kinojgm_onboard.rotation import euler_zyx_from_quat, thrust_to_attitude
 from kinojgm_onboard.service.fc_link import FcLink, FcLinkHandlers, FcState
 from kinojgm_onboard.service.notify import Notifier
 from kinojgm_onboard.service.realtime import make_realtime
-from kinojgm_onboard.service.supervisor import Control, Inputs, Phase, Supervisor
+from kinojgm_onboard.service.supervisor import Control, Inputs, NoRouteTimer, Phase, Supervisor
 from kinojgm_onboard.service.telemetry_task import publish_telemetry
 from kinojgm_onboard.service.zenoh_inputs import ZenohInputs
 from kinojgm_onboard.telemetry.publisher import ZenohBus, open_bus
@@ -232,7 +232,7 @@ class OnboardService:
         self._tick_running = False
         self._prepare_task: Optional[asyncio.Task] = None
         self._solver_cache: Optional[SolverCache] = None
-        self._route_missing_since: Optional[float] = None
+        self._no_route = NoRouteTimer()
         self._mpc_failures_in_row = 0
         self._errors_in_row = 0              # control ticks that raised, in a row
         self._failures_seen: dict = {}       # (part, exception) -> times (_log_failure)
@@ -553,20 +553,15 @@ class OnboardService:
     # --------------------------------------------------------------- control
     def _inputs(self, now: float) -> Inputs:
         has_route = self.autonomy.routed(now, self.cfg.failsafe.look_s)
-        if self.supervisor.phase is Phase.FLYING and not has_route:
-            if self._route_missing_since is None:
-                self._route_missing_since = now
-        else:
-            self._route_missing_since = None
+        route_missing_s = self._no_route.update(
+            now, self.supervisor.phase is Phase.FLYING and not has_route)
         in_fence = self.fc.x is None or self._in_fence(self.fc.x[0:3])
         pct = volts = None
         if self.fc.battery is not None and now - self.fc.t_battery_s < BATTERY_FRESH_S:
             pct = float(self.fc.battery[0]) if self.fc.battery[0] >= 0 else None     # -1: unknown
             volts = self.fc.battery[1] if 0.0 < self.fc.battery[1] < 65.0 else None  # 65.535: unknown
         return Inputs(self.fc.x, now - self.fc.t_odometry_s, now - self.fc.t_heartbeat_s, self.fc.armed,
-                      self.fc.mode, self.fc.landed, has_route,
-                      0.0 if self._route_missing_since is None else now -
-                      self._route_missing_since,
+                      self.fc.mode, self.fc.landed, has_route, route_missing_s,
                       self._mpc_failures_in_row, in_fence, pct, volts,
                       now - self.fc.t_message_s if self.link.link_up.is_set() else 0.0)
 

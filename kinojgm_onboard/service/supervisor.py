@@ -97,6 +97,24 @@ class Inputs:
 
 
 @dataclass
+class NoRouteTimer:
+    """How long a goal has gone without a route (Inputs.route_missing_s), which the
+    no-route failsafe compares with failsafe.no_route_s. The service and bench flights run
+    this one timer, so a benchmark says when the service would have escalated."""
+
+    since_s: Optional[float] = None
+
+    def update(self, t_s: float, missing: bool) -> float:
+        """Seconds the route has been missing at t_s (0 while it is not)."""
+        if not missing:
+            self.since_s = None
+            return 0.0
+        if self.since_s is None:
+            self.since_s = t_s
+        return t_s - self.since_s
+
+
+@dataclass
 class Decision:
     control: Control
     hold_W_m: Optional[np.ndarray] = None

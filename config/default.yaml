@@ -253,6 +253,8 @@ estimation:
   max_force_mps2: 4.0
   # an external estimate moves from the one in use at most this fast [0.1 .. 1000.0]
   max_force_rate_mps3: 20.0
+  # the external estimates are averaged over this window into the nominal force n_f the planner and the MPC use (Sec. III-D: e_f,k = n_f + w_k); 0: the newest estimate alone. 0.3 s: the built-in observer's time constant [0.0 .. 10.0]
+  nominal_force_window_s: 0.3
   # odometry faster than this is refused (as stale) [1.0 .. 200.0]
   odometry_max_speed_mps: 20.0
   # odometry with body rates above this is refused [1.0 .. 200.0]

@@ -376,6 +376,10 @@ class EstimationSettings:
                                     hi=20.0)
     max_force_rate_mps3: float = setting(20.0, "an external estimate moves from the one in use "
                                                "at most this fast", lo=0.1, hi=1000.0)
+    nominal_force_window_s: float = setting(
+        0.3, "the external estimates are averaged over this window into the nominal force "
+             "n_f the planner and the MPC use (Sec. III-D: e_f,k = n_f + w_k); 0: the newest "
+             "estimate alone. 0.3 s: the built-in observer's time constant", lo=0.0, hi=10.0)
     odometry_max_speed_mps: float = setting(20.0, "odometry faster than this is refused (as "
                                                   "stale)", lo=1.0, hi=200.0)
     odometry_max_rate_radps: float = setting(30.0, "odometry with body rates above this is "

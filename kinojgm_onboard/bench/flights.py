@@ -38,6 +38,7 @@ from kinojgm_onboard.bench.mpc import advance_with_imu, train_gp
 from kinojgm_onboard.bench.report import format_table, write_json
 from kinojgm_onboard.bench.routes import with_overrides
 from kinojgm_onboard.config import MPCSettings, PlanningSettings, ServiceConfig, VehicleParams
+from kinojgm_onboard.estimation.force_source import ForceSource
 from kinojgm_onboard.mapping.observed_space import ObservedSpace
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.service.supervisor import NoRouteTimer
@@ -133,11 +134,13 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
     arrived = False
     planning_thread = PlanningThread(auto, search_latency)
     refit_rng = np.random.default_rng(seed)
+    forces = ForceSource(cfg.estimation)      # the estimates as the service takes them (n_f)
     while sim.t_s - t0 < limit_s:
         while sim.frames:
             frame = sim.frames.popleft()
             auto.add_depth_frame(sim.sensor.camera, frame.p_W_m, frame.q_WB, frame.points_W_m)
-        x, e_f = sim.xs[:13].copy(), sim.force_estimate_W()
+        forces.external(sim.t_s, sim.force_estimate_W(), "sitl")
+        x, e_f = sim.xs[:13].copy(), forces.current(sim.t_s)[0]
         planning_thread.tick(sim.t_s, x, e_f)
         sp = auto.control(sim.t_s, x, e_f)
         while auto.state.events:            # the core's own account, counted by kind

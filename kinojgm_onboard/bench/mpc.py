@@ -44,6 +44,7 @@ from kinojgm_onboard.control.gp import GPResidual, ResidualBuffer
 from kinojgm_onboard.control.gp_online import OnlineGP
 from kinojgm_onboard.control.in_flight import InFlightModel
 from kinojgm_onboard.control.mpc import A_MIN_MPS2, GPMPC, MPCStatus, tilt_rows
+from kinojgm_onboard.estimation.force_source import ForceSource
 from kinojgm_onboard.model import hover_state
 from kinojgm_onboard.rotation import quat_to_rotmat, thrust_to_attitude
 from sitl.config import DisturbanceSettings, PhysicsSettings, SensorSettings, SimConfig
@@ -110,12 +111,14 @@ def fly(mpc: GPMPC, speed: float, seconds: float,
     dt, N = s.dt_s, mpc.N
     mpc.reset()
     learned = InFlightModel(mpc, VehicleParams(), s, EstimationSettings())   # as the service
+    forces = ForceSource(EstimationSettings())     # the estimates as the service takes them
     log = {"t": [], "p": [], "p_ref": [], "tick_ms": [], "status": []}
     t0 = sim.t_s
     t_end = t0 + seconds
     while sim.t_s < t_end - 1e-9:
         t = sim.t_s - t0
-        e_f = sim.force_estimate_W()
+        forces.external(sim.t_s, sim.force_estimate_W(), "sitl")
+        e_f = forces.current(sim.t_s)[0]                   # n_f
         x_hat = sim.xs[:13].copy()
         xref = figure_eight(t + dt * np.arange(N + 1), speed, e_f)
         swapped = learner is not None and learner.swap_into(mpc)   # (a prepared QP: old GP)

@@ -244,6 +244,62 @@ def test_a_tick_that_misses_its_deadline_and_then_raises_does_not_end_the_contro
     assert svc.setpoint is not None and svc.setpoint.mpc_status.startswith("error")
 
 
+def test_a_supervision_that_raises_keeps_the_setpoints_flowing_then_asks_for_hold(caplog):
+    """The tick's inputs and the supervisor ran outside any try: one exception there ended
+    the control task, and the service with it, with the vehicle in the air."""
+    import asyncio
+    from collections import deque
+    from types import SimpleNamespace
+
+    from conftest import run
+    from kinojgm_onboard.config import ServiceConfig
+    from kinojgm_onboard.link.codec import MavlinkCodec
+    from kinojgm_onboard.service.app import SUPERVISION_MAX_ERRORS, OnboardService
+    from kinojgm_onboard.service.supervisor import Control
+
+    class Core:
+        state = SimpleNamespace(mpc=None, route=None, events=deque())
+        mpc = SimpleNamespace(hover_thrust=0.5)
+
+        def routed(self, t_s, look_s):
+            raise RuntimeError("a bug in the supervisor's inputs")
+
+    class Sent:
+        is_stream, foreign_datagrams = False, 0
+
+        def __init__(self):
+            self.frames = []
+
+        def send(self, data):
+            self.frames.append(data)
+
+    async def body():
+        svc = OnboardService(ServiceConfig())
+        svc.autonomy, svc.link.codec, svc.link.transport = Core(), MavlinkCodec(), Sent()
+        svc.control = Control.AUTONOMY                # flying when the bug strikes
+        svc.fc.x = np.zeros(13)
+        svc.fc.x[6], svc.fc.x[2] = 1.0, 2.0
+        task = asyncio.create_task(svc._control_loop())
+        for _ in range(SUPERVISION_MAX_ERRORS + 3):
+            svc.fc.t_odometry_s = svc.clock()
+            svc._tick_due.set()
+            await asyncio.sleep(0.06)
+        alive = not task.done()
+        task.cancel()
+        svc._control_pool.shutdown(wait=True)
+        return alive, svc
+
+    alive, svc = run(body(), 20)
+    assert alive
+    assert svc.stats.tick_errors >= SUPERVISION_MAX_ERRORS + 2
+    assert svc.setpoint is not None and svc.setpoint.mpc_status == "level_hover"
+    assert svc.stats.setpoints_sent >= SUPERVISION_MAX_ERRORS + 2     # one every tick
+    texts = [t for _, t in svc.events]
+    assert texts.count("request mode:hold") == 1                      # asked once
+    logged = [r for r in caplog.records if r.getMessage() == "control tick's supervision failed"]
+    assert len(logged) == 1 and logged[0].exc_info
+
+
 def test_the_fc_link_keeps_the_fc_state_and_hands_on_what_the_service_acts_on():
     from kinojgm_onboard.config import EstimationSettings, LinkSettings, MappingSettings
     from kinojgm_onboard.estimation.odometry_gate import OdometryGate

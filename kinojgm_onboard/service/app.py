@@ -74,6 +74,7 @@ PLAN_NICENESS = 5               # the search and telemetry threads, below the co
 GP_NICENESS = 10                # the GP refits (seconds of scipy), lower still
 BATTERY_FRESH_S = 5.0           # SYS_STATUS older than this says nothing of the battery
 WATCHDOG_MAX_ERRORS = 20        # consecutive failed ticks: stop feeding the watchdog
+SUPERVISION_MAX_ERRORS = 5      # consecutive failed supervisions: ask the FC for HOLD
 DEPTH_QUEUE = 1000              # depth clouds waiting for the planning thread (100 s at 10 Hz)
 FAILURE_LOG_EVERY = 100         # a repeated failure is logged again every this many times
 
@@ -235,6 +236,7 @@ class OnboardService:
         self._no_route = NoRouteTimer()
         self._mpc_failures_in_row = 0
         self._errors_in_row = 0              # control ticks that raised, in a row
+        self._supervision_errors_in_row = 0  # ticks whose supervision raised, in a row
         self._failures_seen: dict = {}       # (part, exception) -> times (_log_failure)
         self._hold_applied: Optional[np.ndarray] = None
         self._last_route = None
@@ -584,8 +586,13 @@ class OnboardService:
             self._t_tick = now
             t_odo = self.fc.t_odometry_s
             wake_ms = (now - t_odo) * 1e3            # odometry in -> this tick awake
-            self.link.resend_due()
-            decision = self.supervisor.update(now, self._inputs(now))
+            try:
+                self.link.resend_due()
+                decision = self.supervisor.update(now, self._inputs(now))
+            except Exception:                # a bug must not end the control loop either
+                self._supervision_failed(now)
+                continue
+            self._supervision_errors_in_row = 0
             for text in decision.events:
                 self._say(text, 4 if text.startswith("failsafe") else 6)
             self.link.send_requests(decision.requests)
@@ -644,6 +651,25 @@ class OnboardService:
                 self._record_error(x)
                 self._schedule_prepare(now + period)
 
+    def _supervision_failed(self, now: float) -> None:
+        """The tick's supervision (its inputs, the supervisor, the link's resends) raised:
+        while the service flies the vehicle it gets the open-loop hover this tick, and
+        after SUPERVISION_MAX_ERRORS ticks in a row the FC is asked for its own HOLD,
+        which needs no setpoints, before the watchdog stops and systemd restarts us."""
+        self._log_failure("control tick's supervision failed")
+        self.stats.tick_errors += 1
+        self._supervision_errors_in_row += 1
+        try:
+            if self.control is not Control.NONE:
+                self._set_setpoint(self._open_loop_hover(now), attitude=True)
+            if self._supervision_errors_in_row == SUPERVISION_MAX_ERRORS and \
+                    self.control is not Control.NONE:
+                self._say("failsafe: supervision failing, asking HOLD", 4)
+                self.link.send_requests([("mode", "hold")])
+        except Exception:
+            self._log_failure("the open-loop hover after a failed supervision failed")
+        self._feed_watchdog(now)
+
     def _control_thread_starts(self) -> None:
         self.stats.realtime["control"] = make_realtime(self.cfg.realtime.fifo_priority,
                                                        "the control thread")
@@ -671,7 +697,8 @@ class OnboardService:
             return
         heard = now - self.fc.t_heartbeat_s < self.cfg.link.heartbeat_timeout_s or \
             not self.link.link_up.is_set()        # before the link is first up: starting
-        if heard and self._errors_in_row < WATCHDOG_MAX_ERRORS:
+        if heard and self._errors_in_row < WATCHDOG_MAX_ERRORS and \
+                self._supervision_errors_in_row < WATCHDOG_MAX_ERRORS:
             self.notifier.notify("WATCHDOG=1")
 
     def _schedule_prepare(self, t_next: float) -> None:

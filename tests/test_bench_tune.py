@@ -51,3 +51,31 @@ def test_a_fast_search_whose_routes_take_longer_to_fly_is_not_chosen():
     rows = summarise(records, "kino_jss")
     assert [r["duration_s_common"] for r in rows] == [13.5, 13.8, 16.0]
     assert choose(rows)["lambda_heu"] == 5.0
+
+
+def _flight(planner, w, case, time_s, success, where="known"):
+    return {"planner": planner, "lambda_heu": w, "map": where, "disturbance": [0.0, 2.0, 0.0],
+            "seed": case, "flight_time_s": time_s, "success": success}
+
+
+def test_tuning_on_flights_takes_the_fastest_weight_within_one_flight_of_the_most_arrivals():
+    """bench tune-flights' rule: 2.5 arrives 40 / 40 but flies slower; 5 arrives 39 / 40
+    and is faster on the flights both completed; 10 is fastest but arrives 37 / 40."""
+    from kinojgm_onboard.bench.tune_flights import choose as choose_flights
+    records = [_flight("kino_jss", 2.5, k, 16.0, True) for k in range(40)] + \
+        [_flight("kino_jss", 5.0, k, 15.5, k != 3) for k in range(40)] + \
+        [_flight("kino_jss", 10.0, k, 14.0, k >= 3) for k in range(40)] + \
+        [_flight("kino_rs", 2.5, k, 10.0, True) for k in range(40)]         # not judged
+    w, basis = choose_flights(records, "kino_jss", [2.5, 5.0, 10.0])
+    assert w == 5.0
+    assert [r["lambda_heu"] for r in basis] == [2.5, 5.0]
+    assert basis[0]["common_n"] == 39                       # the flights both completed
+    assert basis[1]["flight_time_common_s_all"] == 15.5
+
+
+def test_tuning_on_flights_refuses_a_held_out_seed():
+    import pytest
+
+    from kinojgm_onboard.bench.tune_flights import main
+    with pytest.raises(SystemExit, match="tuning seeds"):
+        main(["--seed", "1900"])

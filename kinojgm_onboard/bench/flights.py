@@ -188,6 +188,14 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
             "boxes": world.boxes}
 
 
+def table_ii_cases(seed: int, n: int) -> list[tuple[int, np.ndarray, np.ndarray]]:
+    """The n cases of --seed seed: (the flight's seed, start (3,), goal (3,)), west to
+    east across the forest."""
+    rng = np.random.default_rng(seed)
+    return [(int(seed * 1000 + i), np.array([-18.0, rng.uniform(-12, 12), 1.0]),
+             np.array([18.0, rng.uniform(-12, 12), 1.0])) for i in range(n)]
+
+
 def event_kind(text: str) -> str:
     """A core event's kind, without its figures: 'plan failed', 'holding at', ... (a
     blocked stop says whether it could brake or held where it was)."""
@@ -288,9 +296,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     n = 3 if args.quick else args.flights
     vehicle = VehicleParams()
     gp, _ = train_gp(vehicle, args.quick, args.seed)
-    rng = np.random.default_rng(args.seed)
-    cases = [(int(args.seed * 1000 + i), np.array([-18.0, rng.uniform(-12, 12), 1.0]),
-              np.array([18.0, rng.uniform(-12, 12), 1.0])) for i in range(n)]
+    cases = table_ii_cases(args.seed, n)
     if args.case:
         if any(not 0 <= i < n for i in args.case):
             raise SystemExit(f"--case: each index must be in 0..{n - 1}")

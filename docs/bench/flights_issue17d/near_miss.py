@@ -58,10 +58,7 @@ def fly(gp, start, goal, corridor: bool) -> dict:
 
 
 gp, _ = flights.train_gp(VehicleParams(), False, SEED)
-rng = np.random.default_rng(SEED)        # bench flights' cases for --seed 1900
-cases = [(np.array([-18.0, rng.uniform(-12, 12), 1.0]),
-          np.array([18.0, rng.uniform(-12, 12), 1.0])) for _ in range(CASE + 1)]
-start, goal = cases[CASE]
+_, start, goal = flights.table_ii_cases(SEED, CASE + 1)[CASE]   # bench flights' --seed 1900
 runs = [fly(gp, start, goal, corridor) for corridor in (True, False)]
 for run in runs:
     print(f"corridor {run['corridor']}: least clearance {run['min_clearance_m']:.4f} m, "

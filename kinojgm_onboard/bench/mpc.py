@@ -143,7 +143,8 @@ def fly(mpc: GPMPC, speed: float, seconds: float,
         sim.set_attitude_target(out.q_WB, out.thrust, w_B_radps=out.w_B_radps)
         v0 = sim.v_W_mps.copy()
         advance_with_imu(sim, learned, out.thrust, e_f, dt)
-        if buffer is not None:        # residual: measured minus the MPC's own prediction
+        if buffer is not None:        # residual: measured minus the MPC's own prediction,
+            # at n_f as the MPC flies it and as the online GP's residuals are (gp_online)
             a_model = quat_to_rotmat(x_hat[6:10])[:, 2] * out.u_first[0] \
                 - [0, 0, G_MPS2] + e_f
             buffer.add(v0[None], ((sim.v_W_mps - v0) / dt - a_model)[None])

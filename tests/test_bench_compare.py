@@ -12,15 +12,16 @@ def _write(path, flights):
     return str(path)
 
 
-def _flight(method, seed, time_s, err, success=True, dist=(0.0, 2.0, 0.0)):
+def _flight(method, seed, time_s, err, success=True, dist=(0.0, 2.0, 0.0), clearance=0.3):
     return {"method": method, "disturbance": list(dist), "seed": seed, "success": success,
-            "flight_time_s": time_s, "mean_error_m": err}
+            "flight_time_s": time_s, "mean_error_m": err, "min_clearance_m": clearance}
 
 
 def test_flights_are_paired_by_case_and_failures_are_left_out_of_the_differences(tmp_path):
     a = _write(tmp_path / "a.json", [_flight("KinoJGM", 1, 10.0, 0.10),
                                      _flight("KinoJGM", 2, 12.0, 0.20),
-                                     _flight("KinoJGM", 3, 99.0, 0.90, success=False),
+                                     _flight("KinoJGM", 3, 99.0, 0.90, success=False,
+                                             clearance=-0.01),
                                      _flight("Wu", 1, 11.0, 0.15)])
     b = _write(tmp_path / "b.json", [_flight("KinoJGM", 2, 13.0, 0.10),
                                      _flight("KinoJGM", 1, 12.0, 0.10),
@@ -32,6 +33,8 @@ def test_flights_are_paired_by_case_and_failures_are_left_out_of_the_differences
     mean, se = row["flight_time_s_diff"]
     assert mean == pytest.approx(-1.5) and se == pytest.approx(0.5)
     assert row["mean_error_m_diff"][0] == pytest.approx(0.05)
+    # the least clearance counts the failed flight too: where a collision shows
+    assert (row["a_min_clearance_m"], row["b_min_clearance_m"]) == (-0.01, 0.3)
 
 
 def test_one_file_compares_two_methods_and_a_missing_method_says_which_there_are(tmp_path):

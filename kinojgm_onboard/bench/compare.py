@@ -5,7 +5,8 @@ A flight is a case (disturbance, seed: the same forest, start and goal in both r
 A is one method in A.json (--a), B a method in B.json, or in A.json again when B.json is
 not given (--b). Per disturbance it prints each side's successes, and over the cases both
 flew cleanly the mean difference A - B and its standard error: flight time, mean
-position error and the RMS of the thrust command's change from tick to tick. Where two
+position error and the RMS of the thrust and the body-rate commands' change from tick to
+tick; and each side's least clearance over all the cases. Where two
 runs differ in a setting (--set, --mpc-set), this is the paired test of that setting.
 """
 
@@ -44,10 +45,26 @@ def paired(a: dict, b: dict) -> list[dict]:
             "mean_error_m_diff": mean_se([a[k]["mean_error_m"] - b[k]["mean_error_m"]
                                            for k in both]),
             # the command's tick-to-tick change (flights written before it was kept: None)
-            "thrust_step_rms_diff": mean_se([a[k]["thrust_step_rms"] - b[k]["thrust_step_rms"]
-                                              for k in both if "thrust_step_rms" in a[k]
-                                              and "thrust_step_rms" in b[k]])})
+            "thrust_step_rms_diff": _diff(a, b, both, "thrust_step_rms"),
+            "rate_step_rms_radps_diff": _diff(a, b, both, "rate_step_rms_radps"),
+            # the least clearance over all the cases, clean or not (m, to the centre)
+            "a_min_clearance_m": _least(a, keys, "min_clearance_m"),
+            "b_min_clearance_m": _least(b, keys, "min_clearance_m")})
     return rows
+
+
+def _least(side: dict, keys: list, field: str) -> Optional[float]:
+    values = [side[k][field] for k in keys if side[k].get(field) is not None]
+    return min(values) if values else None
+
+
+def _diff(a: dict, b: dict, both: list, field: str):
+    """The paired difference of a per-flight figure that older JSONs may lack."""
+    return mean_se([a[k][field] - b[k][field] for k in both if field in a[k] and field in b[k]])
+
+
+def _m(x: Optional[float]) -> str:
+    return "-" if x is None else f"{x:.3f}"
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
@@ -69,11 +86,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
     print(f"A = {args.a} ({args.a_json}), B = {b_method} ({args.b_json or args.a_json})")
     print(format_table(["disturbance", "cases", "A clean", "B clean", "both",
-                        "time A - B (s)", "error A - B (m)", "thrust step RMS A - B"],
+                        "time A - B (s)", "error A - B (m)", "thrust step RMS A - B",
+                        "rate step RMS A - B (rad/s)", "least clearance A / B (m)"],
                        [[str(r["disturbance"]), r["cases"], r["a_success"], r["b_success"],
                          r["both"], f(r["flight_time_s_diff"], ".2f"),
                          f(r["mean_error_m_diff"], ".3f"),
-                         f(r["thrust_step_rms_diff"], ".4f")] for r in rows]))
+                         f(r["thrust_step_rms_diff"], ".4f"),
+                         f(r["rate_step_rms_radps_diff"], ".3f"),
+                         f"{_m(r['a_min_clearance_m'])} / {_m(r['b_min_clearance_m'])}"]
+                        for r in rows]))
     if args.json:
         write_json(args.json, {"a": {"json": args.a_json, "method": args.a},
                                "b": {"json": args.b_json or args.a_json, "method": b_method},

@@ -267,6 +267,8 @@ estimation:
   odometry_min_quality: 0
   # estimate the flight controller's hover thrust in flight (the scale of the thrust setpoint) from the IMU, starting from vehicle: (PX4's hover thrust estimator)
   hover_thrust_estimate: true
+  # the first guess of the hover thrust is the flight controller's own estimate when it has one (PX4 MPC_THR_HOVER, ArduPilot MOT_THST_HOVER, read at link up), not vehicle:'s
+  hover_thrust_from_fc: true
   # standard deviation of the first guess of the hover thrust (normalised) [0.001 .. 1.0]
   hover_thrust_std: 0.05
   # how fast the hover thrust may drift (battery sag), per sqrt(s) [0.0 .. 1.0]

@@ -128,6 +128,8 @@ autopilot:
   trusted_sysids: [1, 245, 255]
   # modes this flight controller refuses to enter (fault injection: e.g. offboard, as an FC whose pre-flight checks fail)
   refuse_modes: []
+  # relative error of the flight controller's own hover-thrust estimate (PX4 MPC_THR_HOVER, learned on earlier flights) against the airframe's true one: its position control uses it, and it serves it as the parameter [-0.5 .. 0.5]
+  hover_thrust_error: 0.04
   # geodetic position of the world origin (deg, deg, m AMSL) [-180.0 .. 10000.0]
   home_lat_lon_alt: [51.4988, -0.1749, 20.0]
 

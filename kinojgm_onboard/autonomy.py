@@ -215,6 +215,13 @@ class Autonomy:
                    e_f_W_mps2=e_f_W_mps2)
         self.learned.observe_imu(t_s, f_B_mps2, q_WB, thrust_cmd, e_f_W_mps2)
 
+    def hover_thrust_first_guess(self, hover_thrust: float) -> bool:
+        """The flight controller's own hover-thrust estimate (its parameter) as the first
+        guess, before anything is learned in flight; True if taken. On the control
+        thread."""
+        self._note("hover_thrust_first_guess", hover_thrust=hover_thrust)
+        return self.learned.first_guess(hover_thrust)
+
     def gp_snapshot(self, t_s: float, rng: np.random.Generator):
         """The online GP's training data now (control thread; rng only splits it)."""
         self._note("gp_snapshot", t_s=t_s)

@@ -395,6 +395,10 @@ class EstimationSettings:
         True, "estimate the flight controller's hover thrust in flight (the scale of the "
               "thrust setpoint) from the IMU, starting from vehicle: (PX4's hover thrust "
               "estimator)")
+    hover_thrust_from_fc: bool = setting(
+        True, "the first guess of the hover thrust is the flight controller's own estimate "
+              "when it has one (PX4 MPC_THR_HOVER, ArduPilot MOT_THST_HOVER, read at link "
+              "up), not vehicle:'s")
     hover_thrust_std: float = setting(0.05, "standard deviation of the first guess of the hover "
                                            "thrust (normalised)", lo=0.001, hi=1.0)
     hover_thrust_drift_per_s: float = setting(0.002, "how fast the hover thrust may drift "

@@ -178,6 +178,11 @@ class AutopilotSettings:
     refuse_modes: tuple[str, ...] = setting(
         (), "modes this flight controller refuses to enter (fault injection: e.g. offboard, "
             "as an FC whose pre-flight checks fail)")
+    hover_thrust_error: float = setting(
+        0.04, "relative error of the flight controller's own hover-thrust estimate (PX4 "
+              "MPC_THR_HOVER, learned on earlier flights) against the airframe's true one: "
+              "its position control uses it, and it serves it as the parameter", lo=-0.5,
+        hi=0.5)
     home_lat_lon_alt: tuple[float, float, float] = setting(
         (51.4988, -0.1749, 20.0), "geodetic position of the world origin (deg, deg, m AMSL)",
         lo=-180.0, hi=10000.0)

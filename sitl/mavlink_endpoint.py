@@ -330,6 +330,9 @@ class MavlinkAutopilot:
                 "COM_DISARM_LAND": (a.disarm_after_land_s, real),
                 "MIS_TAKEOFF_ALT": (a.takeoff_alt_m, real),
                 "MPC_LAND_SPEED": (a.land_speed_mps, real),
+                # PX4's hover thrust estimate: the SITL autopilot's own, off the airframe's
+                # true one by autopilot.hover_thrust_error
+                "MPC_THR_HOVER": (self.vehicle.autopilot.hover_thrust, real),
                 "MAV_SIGN_CFG": (1.0 if self.signing is not None else 0.0, int32),
                 "MAV_SYS_ID": (float(SYSTEM_ID), int32),
                 "SYS_AUTOSTART": (10040.0, int32)}          # PX4 SIH quadrotor X

@@ -79,7 +79,9 @@ class SimVehicle:
             [config.world.seed, 1]).spawn(3)
         self._rng_sensor, self._rng_estimate = rng_sensor, rng_estimate
         self.physics = make_physics(config)
-        self.autopilot = Px4Autopilot(config.autopilot, self.physics.airframe.hover_thrust)
+        # the FC knows its hover thrust as well as its own estimator learned it, not exactly
+        self.autopilot = Px4Autopilot(config.autopilot, self.physics.airframe.hover_thrust
+                                      * (1.0 + config.autopilot.hover_thrust_error))
         self.disturbance = Disturbance(config.disturbance, rng_wind)
         self.sensor = DepthSensor(config.sensor, self.world) if config.sensor.enabled else None
         start = np.asarray(self.world.start_W_m if start_W_m is None else start_W_m, float)

@@ -107,3 +107,19 @@ def test_the_in_flight_model_feeds_the_mpc_and_a_new_flight_starts_from_the_conf
     InFlightModel(mpc, vehicle, s, EstimationSettings())
     assert mpc.hover_thrust == vehicle.hover_thrust
     assert mpc.rate_time_constant_s == pytest.approx(s.rate_time_constant_s)
+
+
+def test_the_flight_controllers_hover_thrust_is_the_first_guess_until_learning_starts():
+    """PX4's MPC_THR_HOVER (its own estimator's) over vehicle:'s, before any IMU sample;
+    once the vehicle has been learned in flight, or out of range, it is not taken."""
+    mpc = GPMPC(VehicleParams(), MPCSettings(model="nmpc"))
+    learned = InFlightModel(mpc, VehicleParams(), MPCSettings(model="nmpc"), EstimationSettings())
+    assert mpc.hover_thrust == pytest.approx(VehicleParams().hover_thrust)
+    assert not learned.first_guess(1.5)                               # not a hover thrust
+    assert learned.first_guess(0.42)
+    assert mpc.hover_thrust == 0.42 and learned.hover_thrust.hover_thrust == 0.42
+    q = np.array([1.0, 0.0, 0.0, 0.0])
+    for k in range(3):
+        learned.observe_imu(0.01 * k, np.array([0.0, 0.0, 9.81]), q, 0.42, np.zeros(3))
+    assert not learned.first_guess(0.6)
+    assert mpc.hover_thrust == pytest.approx(0.42, abs=0.01)

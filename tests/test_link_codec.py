@@ -337,3 +337,18 @@ def test_the_signed_stream_table_is_bounded():
     assert len(codec._check.streams) == MAX_STREAMS
     check = SignatureCheck(key, 0, max_streams=4)
     assert not check.verify(b"short", 1, 1) and check.rejected == 1
+
+
+def test_the_flight_controllers_parameters_are_read_by_name_and_a_nan_one_is_dropped():
+    from kinojgm_onboard.link.codec import HOVER_THRUST_PARAM, ParamValueEvent
+    codec = MavlinkCodec()
+    fc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    (m,) = mavlink.MAVLink(None).parse_buffer(codec.param_request_read(HOVER_THRUST_PARAM["px4"]))
+    assert (m.target_system, m.param_id, m.param_index) == (1, "MPC_THR_HOVER", -1)
+    real = mavlink.MAV_PARAM_TYPE_REAL32
+    (ev,) = codec.decode(fc.param_value_encode(b"MPC_THR_HOVER", 0.42, real, 9, 3).pack(fc))
+    assert ev == ParamValueEvent("MPC_THR_HOVER", pytest.approx(0.42))
+    assert codec.decode(fc.param_value_encode(b"MPC_THR_HOVER", float("nan"), real, 9, 3)
+                        .pack(fc)) == []
+    assert codec.stats.rx_malformed == 1
+    assert HOVER_THRUST_PARAM["ardupilot"] == "MOT_THST_HOVER"

@@ -127,7 +127,9 @@ def test_mavsdk_ground_station_sees_the_vehicle_arm_fly_and_land(tmp_path):
             session.close()
             mavsdk.destroy()
 
-    with Loopback(tmp_path, SEED, OBSTACLES) as rig:
+    # the estimator learns from vehicle:'s guess here, not from the FC's own estimate
+    with Loopback(tmp_path, SEED, OBSTACLES,
+                  service_settings={"estimation": {"hover_thrust_from_fc": False}}) as rig:
         streams = run(body(rig), ARRIVAL_TIMEOUT_S + 60.0)
     # the flight mapped the forest from depth clouds as it flew: its replay is bit-for-bit
     # too (the clouds are fused on the planning thread, in the journal's order)
@@ -170,6 +172,13 @@ def test_without_zenoh_the_service_flies_on_a_prior_map(tmp_path):
     stats = rig.stop()
     assert any("zenoh off" in line for line in rig.service_lines)
     assert stats["force_source"] == "observer"         # still hovering at the goal
+    # the first guess of the thrust scale is the FC's own (PX4's MPC_THR_HOVER), not the
+    # config's 0.49: the SITL autopilot's estimate, a few percent off its airframe's
+    from sitl.config import SimConfig
+    sim = SimConfig()
+    fc_hover = sim.vehicle.hover_thrust * (1.0 + sim.autopilot.hover_thrust_error)
+    assert f"hover thrust: first guess {fc_hover:.3f} from the FC's MPC_THR_HOVER" in \
+        [t for _, t in stats["events"]]
     check_recording(stats, tmp_path)
 
 

@@ -176,19 +176,52 @@ def test_a_spoofed_heartbeat_from_another_port_cannot_redirect_the_setpoints():
     run(body(), 10)
 
 
+def _service_on_a_stub_link(core):
+    """The service with this core, a real codec and a transport that keeps what it is
+    sent; the vehicle hovering level at 1 m."""
+    from kinojgm_onboard.config import ServiceConfig
+    from kinojgm_onboard.link.codec import MavlinkCodec
+    from kinojgm_onboard.service.app import OnboardService
+
+    class Sent:
+        is_stream, foreign_datagrams = False, 0
+
+        def __init__(self):
+            self.frames = []
+
+        def send(self, data):
+            self.frames.append(data)
+
+    svc = OnboardService(ServiceConfig())
+    svc.autonomy, svc.link.codec, svc.link.transport = core, MavlinkCodec(), Sent()
+    svc.fc.x = np.zeros(13)
+    svc.fc.x[6], svc.fc.x[2] = 1.0, 1.0
+    return svc
+
+
+async def _ticks(svc, n: int, period_s: float) -> bool:
+    """Run the control loop for n odometry-driven ticks; True if it is still running."""
+    import asyncio
+    task = asyncio.create_task(svc._control_loop())
+    for _ in range(n):                        # odometry keeps arriving
+        svc.fc.t_odometry_s = svc.clock()
+        svc._tick_due.set()
+        await asyncio.sleep(period_s)
+    alive = not task.done()
+    task.cancel()
+    svc._control_pool.shutdown(wait=True)
+    return alive
+
+
 def test_a_tick_that_misses_its_deadline_and_then_raises_does_not_end_the_control_loop(
         caplog):
     """The raise used to happen inside the TimeoutError handler and end the control task
     while the streamer went on."""
-    import asyncio
     import time
     from collections import deque
     from types import SimpleNamespace
 
     from conftest import run
-    from kinojgm_onboard.config import ServiceConfig
-    from kinojgm_onboard.link.codec import MavlinkCodec
-    from kinojgm_onboard.service.app import OnboardService
     from kinojgm_onboard.service.supervisor import Control, Decision
 
     class LateThenRaises:
@@ -210,31 +243,11 @@ def test_a_tick_that_misses_its_deadline_and_then_raises_does_not_end_the_contro
         def hold(self, p):
             pass
 
-    class Sent:
-        is_stream, foreign_datagrams = False, 0
-
-        def __init__(self):
-            self.frames = []
-
-        def send(self, data):
-            self.frames.append(data)
-
     async def body():
-        svc = OnboardService(ServiceConfig())
-        svc.autonomy, svc.link.codec, svc.link.transport = LateThenRaises(), MavlinkCodec(), Sent()
+        svc = _service_on_a_stub_link(LateThenRaises())
         svc.supervisor.update = lambda t, inp: Decision(Control.HOLD_POINT,
                                                         hold_W_m=np.array([0.0, 0.0, 1.0]))
-        svc.fc.x = np.zeros(13)
-        svc.fc.x[6] = 1.0
-        task = asyncio.create_task(svc._control_loop())
-        for _ in range(10):                       # odometry keeps arriving
-            svc.fc.t_odometry_s = svc.clock()
-            svc._tick_due.set()
-            await asyncio.sleep(0.08)
-        alive = not task.done()
-        task.cancel()
-        svc._control_pool.shutdown(wait=True)
-        return alive, svc
+        return await _ticks(svc, 10, 0.08), svc
 
     alive, svc = run(body(), 20)
     assert alive and LateThenRaises.calls >= 3
@@ -247,14 +260,11 @@ def test_a_tick_that_misses_its_deadline_and_then_raises_does_not_end_the_contro
 def test_a_supervision_that_raises_keeps_the_setpoints_flowing_then_asks_for_hold(caplog):
     """The tick's inputs and the supervisor ran outside any try: one exception there ended
     the control task, and the service with it, with the vehicle in the air."""
-    import asyncio
     from collections import deque
     from types import SimpleNamespace
 
     from conftest import run
-    from kinojgm_onboard.config import ServiceConfig
-    from kinojgm_onboard.link.codec import MavlinkCodec
-    from kinojgm_onboard.service.app import SUPERVISION_MAX_ERRORS, OnboardService
+    from kinojgm_onboard.service.app import SUPERVISION_MAX_ERRORS
     from kinojgm_onboard.service.supervisor import Control
 
     class Core:
@@ -264,30 +274,10 @@ def test_a_supervision_that_raises_keeps_the_setpoints_flowing_then_asks_for_hol
         def routed(self, t_s, look_s):
             raise RuntimeError("a bug in the supervisor's inputs")
 
-    class Sent:
-        is_stream, foreign_datagrams = False, 0
-
-        def __init__(self):
-            self.frames = []
-
-        def send(self, data):
-            self.frames.append(data)
-
     async def body():
-        svc = OnboardService(ServiceConfig())
-        svc.autonomy, svc.link.codec, svc.link.transport = Core(), MavlinkCodec(), Sent()
+        svc = _service_on_a_stub_link(Core())
         svc.control = Control.AUTONOMY                # flying when the bug strikes
-        svc.fc.x = np.zeros(13)
-        svc.fc.x[6], svc.fc.x[2] = 1.0, 2.0
-        task = asyncio.create_task(svc._control_loop())
-        for _ in range(SUPERVISION_MAX_ERRORS + 3):
-            svc.fc.t_odometry_s = svc.clock()
-            svc._tick_due.set()
-            await asyncio.sleep(0.06)
-        alive = not task.done()
-        task.cancel()
-        svc._control_pool.shutdown(wait=True)
-        return alive, svc
+        return await _ticks(svc, SUPERVISION_MAX_ERRORS + 3, 0.06), svc
 
     alive, svc = run(body(), 20)
     assert alive

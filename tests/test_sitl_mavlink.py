@@ -5,6 +5,7 @@ import dataclasses
 import math
 
 import numpy as np
+import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from conftest import free_udp_port, run
@@ -199,6 +200,14 @@ def test_a_ground_station_loads_and_sets_parameters_and_finds_no_mission():
             assert got.param_value == 2.5                         # refused: the old value
             client.send(client.mav.param_request_read_encode(1, 1, b"MAV_SYS_ID", -1))
             assert (await client.wait_for("PARAM_VALUE", 2.0)).param_value == 1.0
+            # PX4's hover thrust estimate, which the service reads: the autopilot's own,
+            # off the airframe's true one by the error its settings give
+            client.send(client.mav.param_request_read_encode(1, 1, b"MPC_THR_HOVER", -1))
+            true_hover = sitl.vehicle.physics.airframe.hover_thrust
+            error = sitl.vehicle.config.autopilot.hover_thrust_error
+            assert error != 0.0
+            assert (await client.wait_for("PARAM_VALUE", 2.0)).param_value == \
+                pytest.approx(true_hover * (1.0 + error), abs=1e-6)
             client.send(client.mav.mission_request_list_encode(1, 1, 0))
             assert (await client.wait_for("MISSION_COUNT", 2.0)).count == 0
             client.close()

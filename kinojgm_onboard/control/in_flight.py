@@ -14,7 +14,8 @@ from typing import Optional
 
 import numpy as np
 
-from kinojgm_onboard.config import EstimationSettings, MPCSettings, VehicleParams
+from kinojgm_onboard.config import (HOVER_THRUST_RANGE, EstimationSettings, MPCSettings,
+                                    VehicleParams)
 from kinojgm_onboard.control.mpc import GPMPC, MPCOutput, MPCStatus
 from kinojgm_onboard.estimation.hover_thrust import HoverThrustEstimator
 from kinojgm_onboard.estimation.rate_response import RateResponseEstimator
@@ -34,6 +35,20 @@ class InFlightModel:
         # a new flight starts from what the user said, not from the last flight's estimate
         mpc.set_hover_thrust(vehicle.hover_thrust)
         mpc.set_rate_time_constant(np.array(mpc_settings.rate_time_constant_s))
+
+    def first_guess(self, hover_thrust: float) -> bool:
+        """The flight controller's own hover-thrust estimate as the first guess, while
+        nothing has been learned in flight (no IMU sample folded in yet): True if taken.
+        A value outside HOVER_THRUST_RANGE is not taken."""
+        lo, hi = HOVER_THRUST_RANGE
+        if not lo <= hover_thrust <= hi:
+            return False
+        if self.hover_thrust is not None:
+            if not self.hover_thrust.fresh:
+                return False
+            self.hover_thrust.hover_thrust = float(hover_thrust)
+        self.mpc.set_hover_thrust(float(hover_thrust))
+        return True
 
     def observe_imu(self, t_s: float, f_B_mps2: np.ndarray, q_WB: np.ndarray,
                     thrust_cmd: float, e_f_W_mps2: np.ndarray) -> None:

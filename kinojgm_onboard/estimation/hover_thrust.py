@@ -42,6 +42,11 @@ class HoverThrustEstimator:
         self._t_s: Optional[float] = None
         self.rejected = 0                        # innovations gated out
 
+    @property
+    def fresh(self) -> bool:
+        """No IMU sample folded in yet: the estimate is still the first guess."""
+        return self._t_s is None
+
     def update(self, t_s: float, f_B_mps2: np.ndarray, q_WB: np.ndarray, thrust_cmd: float,
                e_f_W_mps2: np.ndarray) -> float:
         """Fold in one IMU sample while flying: f_B (3,) FLU specific force, q_WB (4,), the

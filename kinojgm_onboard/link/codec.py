@@ -142,6 +142,14 @@ class HomeEvent:
 
 
 @dataclass(frozen=True)
+class ParamValueEvent:
+    """A PARAM_VALUE from the flight controller: one of its parameters."""
+
+    name: str
+    value: float
+
+
+@dataclass(frozen=True)
 class GcsCommandEvent:
     """A COMMAND_LONG addressed to this component by a ground station (answer it)."""
 
@@ -153,7 +161,12 @@ class GcsCommandEvent:
 
 Event = Union[OdometryEvent, ImuEvent, HeartbeatEvent, CommandAckEvent, StatusTextEvent,
               LandedStateEvent, SysStatusEvent, TimesyncEvent, SystemTimeEvent, HomeEvent,
-              GoalEvent, GlobalGoalEvent, GcsCommandEvent]
+              ParamValueEvent, GoalEvent, GlobalGoalEvent, GcsCommandEvent]
+
+# the flight controller's own hover-thrust estimate (normalised 0..1), by autopilot: PX4's
+# hover thrust estimator stores it in MPC_THR_HOVER, ArduPilot's MOT_HOVER_LEARN in
+# MOT_THST_HOVER
+HOVER_THRUST_PARAM = {"px4": "MPC_THR_HOVER", "ardupilot": "MOT_THST_HOVER"}
 
 
 @dataclass
@@ -340,6 +353,10 @@ class MavlinkCodec:
         if kind == "HOME_POSITION":
             lat, lon, alt = _geodetic(msg.latitude, msg.longitude, msg.altitude * 1e-3)
             return HomeEvent(lat, lon, alt, frames.ned_to_enu(_finite([msg.x, msg.y, msg.z])))
+        if kind == "PARAM_VALUE":
+            name = msg.param_id if isinstance(msg.param_id, str) else bytes(
+                msg.param_id).decode("ascii", "replace")
+            return ParamValueEvent(name.rstrip("\x00"), float(_finite([msg.param_value])[0]))
         return None
 
     def _ground_station(self, kind: str, msg) -> Event:
@@ -418,6 +435,10 @@ class MavlinkCodec:
         """MAV_CMD_REQUEST_MESSAGE: the flight controller sends msg_id once, now."""
         cmd = mavlink.MAV_CMD_REQUEST_MESSAGE
         return cmd, self.command(cmd, msg_id)
+
+    def param_request_read(self, name: str) -> bytes:
+        """PARAM_REQUEST_READ of one of the flight controller's parameters, by name."""
+        return self._pack(self._enc.param_request_read_encode(*self.fc, name.encode()[:16], -1))
 
     def message_interval(self, msg_id: int, rate_hz: Optional[float]) -> tuple[int, bytes]:
         """SET_MESSAGE_INTERVAL for a message at rate_hz, or off (None)."""

@@ -212,6 +212,8 @@ def replay(paths: Sequence[str | Path], search_again: bool = False,
                                   "frames a sensed-map replay needs are not in it")
             auto.add_depth_frame(camera, a["p_W_m"], a["q_WB"], a["points_W_m"])
             fusing.append((a["began"], e["seq"]))
+        elif call == "hover_thrust_first_guess":
+            auto.hover_thrust_first_guess(a["hover_thrust"])
         elif call == "gp_snapshot":
             snapshot = auto.gp_snapshot(a["t_s"], split_rng)
         elif call == "gp_offer":

@@ -48,7 +48,7 @@ from kinojgm_onboard.control.mpc import GPMPC
 from kinojgm_onboard.estimation.force_observer import ForceObserver
 from kinojgm_onboard.estimation.force_source import ForceSource
 from kinojgm_onboard.estimation.odometry_gate import OdometryGate
-from kinojgm_onboard.link.codec import ImuEvent
+from kinojgm_onboard.link.codec import HOVER_THRUST_PARAM, ImuEvent
 from kinojgm_onboard.link.transport import parse_url
 from kinojgm_onboard.mapping.observed_space import DepthCamera, ObservedSpace
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
@@ -404,8 +404,25 @@ class OnboardService:
     async def _announce_ready(self) -> None:
         await self.link.link_up.wait()
         await self.link.request_streams()
+        if self.cfg.estimation.hover_thrust_from_fc:
+            await self._hover_thrust_from_fc()
         self.notifier.notify("READY=1", "STATUS=flight controller link up")
         log.info("flight controller link up")
+
+    async def _hover_thrust_from_fc(self) -> None:
+        """The FC's own hover-thrust estimate as the first guess (a vehicle: that is off
+        by 0.1 of the hover thrust is a 2 m/s^2 thrust error at the first OFFBOARD tick)."""
+        name = HOVER_THRUST_PARAM[self.cfg.link.autopilot]
+        value = await self.link.read_param(name)
+        if value is None:
+            self._event(f"hover thrust: no {name} from the FC; first guess "
+                        f"{self.cfg.vehicle.hover_thrust:.3f} from vehicle:")
+            return
+        taken = await asyncio.get_running_loop().run_in_executor(
+            self._control_pool, self.autonomy.hover_thrust_first_guess, value)
+        self._event(f"hover thrust: first guess {value:.3f} from the FC's {name}" if taken
+                    else f"hover thrust: the FC's {name} {value:.3f} not taken (out of range, "
+                         "or already learning in flight)")
 
     async def stop(self) -> None:
         """Hand a flying vehicle to the flight controller's HOLD, cancel the tasks (bounded

@@ -13,7 +13,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional
 
@@ -25,8 +25,8 @@ from kinojgm_onboard.estimation.odometry_gate import OdometryGate
 from kinojgm_onboard import frames
 from kinojgm_onboard.link.codec import (CommandAckEvent, GcsCommandEvent, GlobalGoalEvent,
                                         GoalEvent, HeartbeatEvent, HomeEvent, ImuEvent,
-                                        LandedStateEvent,
-                                        MavlinkCodec, OdometryEvent, StatusTextEvent,
+                                        LandedStateEvent, MavlinkCodec, OdometryEvent,
+                                        ParamValueEvent, StatusTextEvent,
                                         SysStatusEvent, SystemTimeEvent, TimesyncEvent,
                                         load_signing_key)
 from kinojgm_onboard.link.commands import CommandTracker
@@ -54,6 +54,7 @@ class FcState:
     t_battery_s: float = -np.inf
     utc_minus_fc_boot_us: Optional[int] = None      # from SYSTEM_TIME, where the FC knows UTC
     home: Optional[HomeEvent] = None                # HOME_POSITION: goals in lat/lon need it
+    params: dict = field(default_factory=dict)      # name -> value, as PARAM_VALUE said
 
 
 @dataclass(frozen=True)
@@ -159,6 +160,8 @@ class FcLink:
                     st.utc_minus_fc_boot_us = ev.time_unix_us - ev.time_boot_us
             elif isinstance(ev, HomeEvent):
                 st.home = ev
+            elif isinstance(ev, ParamValueEvent):
+                st.params[ev.name] = ev.value
             elif isinstance(ev, GoalEvent):
                 self.on.goal(ev.p_W_m, f"MAVLink {ev.sysid}/{ev.compid}")
             elif isinstance(ev, GlobalGoalEvent):
@@ -266,6 +269,20 @@ class FcLink:
         self.resend_due()
         result = self._interval_results.pop(label, None)
         return result is not None and result.accepted
+
+    async def read_param(self, name: str, tries: int = 3, wait_s: float = 0.5
+                         ) -> Optional[float]:
+        """One of the flight controller's parameters (PARAM_REQUEST_READ, asked up to
+        ``tries`` times ``wait_s`` apart), or None when it does not answer."""
+        for _ in range(tries):
+            self.state.params.pop(name, None)
+            self.send(self.codec.param_request_read(name))
+            deadline = self.clock() + wait_s
+            while self.clock() < deadline:
+                if name in self.state.params:
+                    return self.state.params[name]
+                await asyncio.sleep(0.02)
+        return None
 
     async def heartbeat_loop(self) -> None:
         """HEARTBEAT at 1 Hz, with a TIMESYNC request (5 Hz until the first reply)."""

@@ -41,8 +41,8 @@ planning:
     init_max_tau_s: 0.8
     # weight of time against acceleration energy in the edge cost (|u|^2 + w_time) tau and the heuristic [0.0 .. 10000.0]
     w_time: 10.0
-    # heuristic weight (Fast-Planner lambda_heu) [0.0 .. 100.0]
-    lambda_heu: 5.0
+    # Kino-RS's heuristic weight (Fast-Planner lambda_heu; its published 5): 2.5 as bench tune-flights chose it on Table II flights over tuning seed 0, as for Kino-JSS (docs/benchmarks/flights.md) [0.0 .. 100.0]
+    lambda_heu: 2.5
     # closed-set voxel size (Fast-Planner resolution_astar) [0.01 .. 2.0]
     resolution_m: 0.1
     # Kino-RS input grid: steps of max_acc * this per axis [0.05 .. 1.0]
@@ -82,7 +82,7 @@ planning:
     thrust_acc_mps2: 3.0
     # the edge cost: the thrust's energy to rest at the goal, (|a|^2 + |E_f|^2) per second (every second against the wind costs), or the route's own |a|^2, as Kino-RS's
     edge_cost: thrust
-    # Kino-JSS's own heuristic weight (null: search.lambda_heu, Fast-Planner's 5): less greedy, for faster routes [0.0 .. 100.0]
+    # Kino-JSS's own heuristic weight (null: search.lambda_heu): 2.5 as bench tune-flights chose it on Table II flights over tuning seed 0 [0.0 .. 100.0]
     lambda_heu: 2.5
     # checkOccupiedAround also looks where the node coasts in this many expansions [0.0 .. 10.0]
     around_lookahead_steps: 2.0

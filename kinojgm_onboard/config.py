@@ -58,8 +58,10 @@ class SearchSettings:
                                          "(Fast-Planner init_max_tau)", lo=0.05, hi=5.0)
     w_time: float = setting(10.0, "weight of time against acceleration energy in the edge cost "
                                   "(|u|^2 + w_time) tau and the heuristic", lo=0.0, hi=1e4)
-    lambda_heu: float = setting(5.0, "heuristic weight (Fast-Planner lambda_heu)", lo=0.0,
-                                hi=100.0)
+    lambda_heu: float = setting(
+        2.5, "Kino-RS's heuristic weight (Fast-Planner lambda_heu; its published 5): 2.5 as "
+             "bench tune-flights chose it on Table II flights over tuning seed 0, as for "
+             "Kino-JSS (docs/benchmarks/flights.md)", lo=0.0, hi=100.0)
     resolution_m: float = setting(0.1, "closed-set voxel size (Fast-Planner resolution_astar)",
                                   lo=0.01, hi=2.0)
     acc_resolution: float = setting(0.5, "Kino-RS input grid: steps of max_acc * this per axis",
@@ -117,9 +119,10 @@ class KinoJSSSettings:
         "thrust", "the edge cost: the thrust's energy to rest at the goal, (|a|^2 + |E_f|^2) "
                   "per second (every second against the wind costs), or the route's own "
                   "|a|^2, as Kino-RS's")
-    lambda_heu: Optional[float] = setting(2.5, "Kino-JSS's own heuristic weight (null: "
-                                               "search.lambda_heu, Fast-Planner's 5): less "
-                                               "greedy, for faster routes", lo=0.0, hi=100.0)
+    lambda_heu: Optional[float] = setting(
+        2.5, "Kino-JSS's own heuristic weight (null: search.lambda_heu): 2.5 as bench "
+             "tune-flights chose it on Table II flights over tuning seed 0", lo=0.0,
+        hi=100.0)
     around_lookahead_steps: float = setting(2.0, "checkOccupiedAround also looks where the "
                                                  "node coasts in this many expansions",
                                             lo=0.0, hi=10.0)

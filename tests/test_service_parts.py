@@ -335,6 +335,53 @@ def test_the_fc_link_keeps_the_fc_state_and_hands_on_what_the_service_acts_on():
     assert state.mode == "land" and heard["failed"] == [("mode", "hold")]
 
 
+def test_a_parameter_is_read_from_the_fc_within_its_tries_or_given_up():
+    """The hover thrust's first guess is read at link up, before READY=1: an FC that does
+    not answer costs a bounded wait and gives None; one that answers (after other
+    parameters) gives its value."""
+    import asyncio
+    import time
+
+    from conftest import run
+    from kinojgm_onboard.config import LinkSettings, MappingSettings
+    from kinojgm_onboard.estimation.odometry_gate import OdometryGate
+    from kinojgm_onboard.link.codec import MavlinkCodec
+    from kinojgm_onboard.service.fc_link import FcLink, FcLinkHandlers, FcState
+    from pymavlink.dialects.v20 import common as mavlink
+
+    def ignore(*_):
+        return None
+    link = FcLink(LinkSettings(), FcState(), OdometryGate(EstimationSettings(),
+                                                          MappingSettings()),
+                  FcLinkHandlers(*([ignore] * 6)), time.monotonic)
+    sent = []
+    link.codec = MavlinkCodec()
+    link.transport = type("T", (), {"is_stream": False, "send": lambda self, d: sent.append(d),
+                                    "foreign_datagrams": 0})()
+    fc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    parser = mavlink.MAVLink(None)
+
+    def value(name: bytes, v: float) -> bytes:
+        return fc.param_value_encode(name, v, mavlink.MAV_PARAM_TYPE_REAL32, 400, 0).pack(fc)
+
+    async def body():
+        t0 = time.monotonic()
+        silent = await link.read_param("MPC_THR_HOVER", tries=2, wait_s=0.1)
+        waited = time.monotonic() - t0
+        asked = [parser.decode(bytearray(d)) for d in sent]
+        loop = asyncio.get_running_loop()
+        loop.call_later(0.02, link.on_bytes, value(b"MPC_LAND_SPEED", 0.7))
+        loop.call_later(0.04, link.on_bytes, value(b"MPC_THR_HOVER", 0.43))
+        answered = await link.read_param("MPC_THR_HOVER", tries=2, wait_s=1.0)
+        return silent, waited, asked, answered
+
+    silent, waited, asked, answered = run(body(), 10.0)
+    assert silent is None and 0.2 <= waited < 1.0
+    assert [m.get_type() for m in asked] == ["PARAM_REQUEST_READ"] * 2
+    assert asked[0].param_id == "MPC_THR_HOVER" and asked[0].param_index == -1
+    assert answered == pytest.approx(0.43)
+
+
 def test_a_serial_device_that_goes_away_is_closed_and_retried_without_spinning():
     """A closed serial port used to spin the event loop at 100 % CPU (end of file keeps a
     descriptor readable) while the watchdog was still fed."""

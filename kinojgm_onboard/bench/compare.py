@@ -6,7 +6,10 @@ A is one method in A.json (--a), B a method in B.json, or in A.json again when B
 not given (--b). Per disturbance it prints each side's successes, and over the cases both
 flew cleanly the mean difference A - B and its standard error: flight time, mean
 position error and the RMS of the thrust and the body-rate commands' change from tick to
-tick; and each side's least clearance over all the cases. Where two
+tick; and each side's least clearance over all the cases. Flight time also gets how
+many cases A flew faster, the median difference and the sign test's two-sided p: on a
+sensed map a few flights that get stuck can take 10 s longer, and the mean alone then
+says little about the other cases. Where two
 runs differ in a setting (--set, --mpc-set), this is the paired test of that setting.
 """
 
@@ -15,6 +18,9 @@ from __future__ import annotations
 import argparse
 import json
 from typing import Optional, Sequence
+
+import numpy as np
+from scipy.stats import binomtest
 
 from kinojgm_onboard.bench.report import format_mean_se as f
 from kinojgm_onboard.bench.report import format_table, mean_se, write_json
@@ -42,6 +48,7 @@ def paired(a: dict, b: dict) -> list[dict]:
             "b_success": sum(b[k]["success"] for k in keys), "both": len(both),
             "flight_time_s_diff": mean_se([a[k]["flight_time_s"] - b[k]["flight_time_s"]
                                             for k in both]),
+            **_signs([a[k]["flight_time_s"] - b[k]["flight_time_s"] for k in both]),
             "mean_error_m_diff": mean_se([a[k]["mean_error_m"] - b[k]["mean_error_m"]
                                            for k in both]),
             # the command's tick-to-tick change (flights written before it was kept: None)
@@ -51,6 +58,17 @@ def paired(a: dict, b: dict) -> list[dict]:
             "a_min_clearance_m": _least(a, keys, "min_clearance_m"),
             "b_min_clearance_m": _least(b, keys, "min_clearance_m")})
     return rows
+
+
+def _signs(diffs: list[float]) -> dict:
+    """How many of the paired time differences favour A, their median, and the exact
+    sign test's two-sided p over the cases that differ (ties dropped)."""
+    d = np.asarray(diffs, float)
+    faster, slower = int(np.sum(d < 0.0)), int(np.sum(d > 0.0))
+    return {"a_faster": faster, "a_slower": slower,
+            "flight_time_s_diff_median": float(np.median(d)) if d.size else None,
+            "flight_time_sign_p": (float(binomtest(faster, faster + slower).pvalue)
+                                   if faster + slower else None)}
 
 
 def _least(side: dict, keys: list, field: str) -> Optional[float]:
@@ -63,8 +81,13 @@ def _diff(a: dict, b: dict, both: list, field: str):
     return mean_se([a[k][field] - b[k][field] for k in both if field in a[k] and field in b[k]])
 
 
-def _m(x: Optional[float]) -> str:
-    return "-" if x is None else f"{x:.3f}"
+def _m(x: Optional[float], fmt: str = ".3f") -> str:
+    return "-" if x is None else f"{x:{fmt}}"
+
+
+def _signs_cell(r: dict) -> str:
+    p = r["flight_time_sign_p"]
+    return f"{r['a_faster']}/{r['both']} (p {'-' if p is None else f'{p:.3f}'})"
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
@@ -86,10 +109,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
     print(f"A = {args.a} ({args.a_json}), B = {b_method} ({args.b_json or args.a_json})")
     print(format_table(["disturbance", "cases", "A clean", "B clean", "both",
-                        "time A - B (s)", "error A - B (m)", "thrust step RMS A - B",
+                        "time A - B (s)", "A faster (sign p)", "median (s)",
+                        "error A - B (m)", "thrust step RMS A - B",
                         "rate step RMS A - B (rad/s)", "least clearance A / B (m)"],
                        [[str(r["disturbance"]), r["cases"], r["a_success"], r["b_success"],
-                         r["both"], f(r["flight_time_s_diff"], ".2f"),
+                         r["both"], f(r["flight_time_s_diff"], ".2f"), _signs_cell(r),
+                         _m(r["flight_time_s_diff_median"], ".2f"),
                          f(r["mean_error_m_diff"], ".3f"),
                          f(r["thrust_step_rms_diff"], ".4f"),
                          f(r["rate_step_rms_radps_diff"], ".3f"),

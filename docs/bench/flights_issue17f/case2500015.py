@@ -1,6 +1,8 @@
 """Held-out case 2500015 (Zhou + GP-MPC, [-1, 2, 0], sensed map), where the vehicle
-touched a pillar on seed 2500: each control tick's state, thrust and centre clearance, and
-the core's events with their times, go to a JSON:
+touched a pillar on seed 2500: each control tick's state, thrust, first input, QP
+iterations, reference (p, v), centre clearance and the corridor's margin at each stage of
+the predicted path (b - A p, m; negative: outside a face), and the core's events with
+their times, go to a JSON:
 python docs/bench/flights_issue17f/case2500015.py OUT.json. Run from a checkout."""
 
 import json
@@ -21,10 +23,25 @@ ticks = []
 
 
 class Traced(flights.Autonomy):
+    def _corridor(self, *args, **kwargs):
+        self.last_corridor = super()._corridor(*args, **kwargs)
+        return self.last_corridor
+
     def control(self, t_s, x, e_f, state_age_s=0.0):
+        self.last_corridor = None
         sp = super().control(t_s, x, e_f, state_age_s)
+        out, corridor = self.state.mpc, self.last_corridor
+        margin = None
+        if out is not None and corridor is not None:
+            m = corridor.b - np.einsum("nkj,nj->nk", corridor.A, out.predicted_x[:, 0:3])
+            margin = m.min(axis=1).tolist()
+        ref = self.state.reference
         ticks.append(dict(t_s=float(t_s), p_W_m=x[0:3].tolist(), v_W_mps=x[3:6].tolist(),
                           thrust=float(sp.thrust), mpc_status=str(sp.mpc_status),
+                          u_first=None if out is None else out.u_first.tolist(),
+                          qp_iterations=None if out is None else out.qp_iterations,
+                          reference_p_v=None if ref is None else ref[0:6].tolist(),
+                          corridor_margin_m=margin,
                           events=[(float(t), str(e)) for t, e in self.state.events]))
         return sp
 

@@ -54,6 +54,9 @@ def test_the_time_difference_also_gets_a_sign_test_that_a_stuck_flight_cannot_sw
     assert (row["a_faster"], row["a_slower"]) == (9, 1)
     assert row["flight_time_s_diff_median"] == pytest.approx(-0.5)
     assert row["flight_time_sign_p"] == pytest.approx(22 / 1024)      # 2 (1 + 10) / 2^10
+    png = tmp_path / "cmp.png"
+    assert compare.main([a, b, "--plot", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_one_file_compares_two_methods_and_a_missing_method_says_which_there_are(tmp_path):

@@ -99,6 +99,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--a", default="KinoJGM", help="A's method")
     p.add_argument("--b", default=None, help="B's method (default: A's)")
     p.add_argument("--json")
+    p.add_argument("--plot", help="a PNG of each case's time difference A - B, sorted, per "
+                                  "disturbance (where one stuck flight is seen at a glance)")
     args = p.parse_args(argv)
     b_method = args.b or args.a
     if args.b_json is None and b_method == args.a:
@@ -124,4 +126,31 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         write_json(args.json, {"a": {"json": args.a_json, "method": args.a},
                                "b": {"json": args.b_json or args.a_json, "method": b_method},
                                "results": rows})
+    if args.plot:
+        _plot(args.plot, a, b, rows, f"{args.a} - {b_method}")
     return 0
+
+
+def _plot(path: str, a: dict, b: dict, rows: list[dict], label: str) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, len(rows), figsize=(5 * len(rows), 4), squeeze=False,
+                             sharey=True)
+    for ax, r in zip(axes[0], rows):
+        dist = tuple(r["disturbance"])
+        d = np.sort([a[k]["flight_time_s"] - b[k]["flight_time_s"] for k in a
+                     if k[0] == dist and k in b and a[k]["success"] and b[k]["success"]])
+        ax.bar(np.arange(d.size), d, color=np.where(d < 0, "tab:blue", "tab:red"))
+        ax.axhline(0.0, color="k", lw=0.8)
+        if r["flight_time_s_diff_median"] is not None:
+            ax.axhline(r["flight_time_s_diff_median"], color="0.4", ls="--", lw=1,
+                       label="median")
+            ax.legend(loc="upper left", fontsize=8)
+        mean, se = (float("nan") if v is None else v for v in r["flight_time_s_diff"])
+        ax.set(title=f"{list(dist)}: {mean:+.2f} +- {se:.2f} s, faster in "
+                     f"{r['a_faster']}/{r['both']}", xlabel="case (sorted)")
+    axes[0][0].set_ylabel(f"flight time {label} (s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

@@ -290,11 +290,25 @@ def test_a_supervision_that_raises_keeps_the_setpoints_flowing_then_asks_for_hol
     assert len(logged) == 1 and logged[0].exc_info
 
 
-def test_the_fc_link_keeps_the_fc_state_and_hands_on_what_the_service_acts_on():
-    from kinojgm_onboard.config import EstimationSettings, LinkSettings, MappingSettings
+def _fc_link_on_a_stub(settings, state, handlers, clock):
+    """An FcLink whose transport keeps what it sends: (link, the datagrams sent)."""
+    from kinojgm_onboard.config import MappingSettings
     from kinojgm_onboard.estimation.odometry_gate import OdometryGate
     from kinojgm_onboard.link.codec import MavlinkCodec
-    from kinojgm_onboard.service.fc_link import FcLink, FcLinkHandlers, FcState
+    from kinojgm_onboard.service.fc_link import FcLink
+
+    link = FcLink(settings, state, OdometryGate(EstimationSettings(), MappingSettings()),
+                  handlers, clock)
+    sent = []
+    link.codec = MavlinkCodec()
+    link.transport = type("T", (), {"is_stream": False, "send": lambda self, d: sent.append(d),
+                                    "foreign_datagrams": 0})()
+    return link, sent
+
+
+def test_the_fc_link_keeps_the_fc_state_and_hands_on_what_the_service_acts_on():
+    from kinojgm_onboard.config import LinkSettings
+    from kinojgm_onboard.service.fc_link import FcLinkHandlers, FcState
     from pymavlink.dialects.v20 import common as mavlink
 
     heard: dict = {"odometry": [], "events": [], "failed": []}
@@ -302,13 +316,8 @@ def test_the_fc_link_keeps_the_fc_state_and_hands_on_what_the_service_acts_on():
                               lambda p, src: None, lambda src: None, heard["events"].append,
                               heard["failed"].append)
     state, now = FcState(), [100.0]
-    link = FcLink(LinkSettings(command_retries=0, command_timeout_s=0.1), state,
-                  OdometryGate(EstimationSettings(), MappingSettings()), handlers,
-                  lambda: now[0])
-    sent = []
-    link.codec = MavlinkCodec()
-    link.transport = type("T", (), {"is_stream": False, "send": lambda self, d: sent.append(d),
-                                    "foreign_datagrams": 0})()
+    link, sent = _fc_link_on_a_stub(LinkSettings(command_retries=0, command_timeout_s=0.1),
+                                    state, handlers, lambda: now[0])
     fc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
 
     def odometry(x_ned):
@@ -343,21 +352,14 @@ def test_a_parameter_is_read_from_the_fc_within_its_tries_or_given_up():
     import time
 
     from conftest import run
-    from kinojgm_onboard.config import LinkSettings, MappingSettings
-    from kinojgm_onboard.estimation.odometry_gate import OdometryGate
-    from kinojgm_onboard.link.codec import MavlinkCodec
-    from kinojgm_onboard.service.fc_link import FcLink, FcLinkHandlers, FcState
+    from kinojgm_onboard.config import LinkSettings
+    from kinojgm_onboard.service.fc_link import FcLinkHandlers, FcState
     from pymavlink.dialects.v20 import common as mavlink
 
     def ignore(*_):
         return None
-    link = FcLink(LinkSettings(), FcState(), OdometryGate(EstimationSettings(),
-                                                          MappingSettings()),
-                  FcLinkHandlers(*([ignore] * 6)), time.monotonic)
-    sent = []
-    link.codec = MavlinkCodec()
-    link.transport = type("T", (), {"is_stream": False, "send": lambda self, d: sent.append(d),
-                                    "foreign_datagrams": 0})()
+    link, sent = _fc_link_on_a_stub(LinkSettings(), FcState(), FcLinkHandlers(*([ignore] * 6)),
+                                    time.monotonic)
     fc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     parser = mavlink.MAVLink(None)
 

@@ -41,19 +41,17 @@ def paired(a: dict, b: dict) -> list[dict]:
     rows = []
     for dist in dict.fromkeys(k[0] for k in a):
         keys = [k for k in a if k[0] == dist and k in b]
-        both = [k for k in keys if a[k]["success"] and b[k]["success"]]
+        both = _both_clean(a, b, dist)
+        time_diffs = _diffs(a, b, both, "flight_time_s")
         rows.append({
             "disturbance": list(dist), "cases": len(keys),
             "a_success": sum(a[k]["success"] for k in keys),
             "b_success": sum(b[k]["success"] for k in keys), "both": len(both),
-            "flight_time_s_diff": mean_se([a[k]["flight_time_s"] - b[k]["flight_time_s"]
-                                            for k in both]),
-            **_signs([a[k]["flight_time_s"] - b[k]["flight_time_s"] for k in both]),
-            "mean_error_m_diff": mean_se([a[k]["mean_error_m"] - b[k]["mean_error_m"]
-                                           for k in both]),
+            "flight_time_s_diff": mean_se(time_diffs), **_signs(time_diffs),
+            "mean_error_m_diff": mean_se(_diffs(a, b, both, "mean_error_m")),
             # the command's tick-to-tick change (flights written before it was kept: None)
-            "thrust_step_rms_diff": _diff(a, b, both, "thrust_step_rms"),
-            "rate_step_rms_radps_diff": _diff(a, b, both, "rate_step_rms_radps"),
+            "thrust_step_rms_diff": mean_se(_diffs(a, b, both, "thrust_step_rms")),
+            "rate_step_rms_radps_diff": mean_se(_diffs(a, b, both, "rate_step_rms_radps")),
             # the least clearance over all the cases, clean or not (m, to the centre)
             "a_min_clearance_m": _least(a, keys, "min_clearance_m"),
             "b_min_clearance_m": _least(b, keys, "min_clearance_m")})
@@ -76,9 +74,15 @@ def _least(side: dict, keys: list, field: str) -> Optional[float]:
     return min(values) if values else None
 
 
-def _diff(a: dict, b: dict, both: list, field: str):
-    """The paired difference of a per-flight figure that older JSONs may lack."""
-    return mean_se([a[k][field] - b[k][field] for k in both if field in a[k] and field in b[k]])
+def _both_clean(a: dict, b: dict, dist: tuple) -> list:
+    """The cases of one disturbance that both sides flew cleanly."""
+    return [k for k in a if k[0] == dist and k in b and a[k]["success"] and b[k]["success"]]
+
+
+def _diffs(a: dict, b: dict, both: list, field: str) -> list[float]:
+    """A - B of a per-flight figure, case by case (cases where an older JSON lacks it are
+    left out)."""
+    return [a[k][field] - b[k][field] for k in both if field in a[k] and field in b[k]]
 
 
 def _m(x: Optional[float], fmt: str = ".3f") -> str:
@@ -138,9 +142,8 @@ def _plot(path: str, a: dict, b: dict, rows: list[dict], label: str) -> None:
     fig, axes = plt.subplots(1, len(rows), figsize=(5 * len(rows), 4), squeeze=False,
                              sharey=True)
     for ax, r in zip(axes[0], rows):
-        dist = tuple(r["disturbance"])
-        d = np.sort([a[k]["flight_time_s"] - b[k]["flight_time_s"] for k in a
-                     if k[0] == dist and k in b and a[k]["success"] and b[k]["success"]])
+        d = np.sort(_diffs(a, b, _both_clean(a, b, tuple(r["disturbance"])),
+                           "flight_time_s"))
         ax.bar(np.arange(d.size), d, color=np.where(d < 0, "tab:blue", "tab:red"))
         ax.axhline(0.0, color="k", lw=0.8)
         if r["flight_time_s_diff_median"] is not None:
@@ -148,7 +151,7 @@ def _plot(path: str, a: dict, b: dict, rows: list[dict], label: str) -> None:
                        label="median")
             ax.legend(loc="upper left", fontsize=8)
         mean, se = (float("nan") if v is None else v for v in r["flight_time_s_diff"])
-        ax.set(title=f"{list(dist)}: {mean:+.2f} +- {se:.2f} s, faster in "
+        ax.set(title=f"{r['disturbance']}: {mean:+.2f} +- {se:.2f} s, faster in "
                      f"{r['a_faster']}/{r['both']}", xlabel="case (sorted)")
     axes[0][0].set_ylabel(f"flight time {label} (s)")
     fig.tight_layout()

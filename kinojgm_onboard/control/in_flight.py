@@ -43,10 +43,9 @@ class InFlightModel:
         lo, hi = HOVER_THRUST_RANGE
         if not lo <= hover_thrust <= hi:
             return False
-        if self.hover_thrust is not None:
-            if not self.hover_thrust.fresh:
-                return False
-            self.hover_thrust.hover_thrust = float(hover_thrust)
+        if self.hover_thrust is not None and \
+                not self.hover_thrust.replace_first_guess(hover_thrust):
+            return False
         self.mpc.set_hover_thrust(float(hover_thrust))
         return True
 

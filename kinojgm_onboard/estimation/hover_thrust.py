@@ -42,10 +42,13 @@ class HoverThrustEstimator:
         self._t_s: Optional[float] = None
         self.rejected = 0                        # innovations gated out
 
-    @property
-    def fresh(self) -> bool:
-        """No IMU sample folded in yet: the estimate is still the first guess."""
-        return self._t_s is None
+    def replace_first_guess(self, hover_thrust: float) -> bool:
+        """A better first guess (the flight controller's own estimate), taken only while
+        no IMU sample has been folded in: True if taken."""
+        if self._t_s is not None:
+            return False
+        self.hover_thrust = float(hover_thrust)
+        return True
 
     def update(self, t_s: float, f_B_mps2: np.ndarray, q_WB: np.ndarray, thrust_cmd: float,
                e_f_W_mps2: np.ndarray) -> float:

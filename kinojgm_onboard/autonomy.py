@@ -326,8 +326,13 @@ class Autonomy:
             return None
         local = self.local.step(route, x[0:3], self.vmap, self.observed)
         st.local = local
-        st.safe_end = self._safe_end_of(route, local.safe_end)
+        st.safe_end = self._safe_end_of(t_s, route, local.safe_end)
         st.committed = local.committed_route.p_W_m
+        if self._held_at_safe_end(t_s, route):
+            # the vehicle stops at S (Fig. 2) and plans on from where it is, as where the
+            # route ends short of the goal; S stays put meanwhile (_safe_end_of)
+            st.events.append((t_s, "at the safe route's end S: searching from the vehicle"))
+            return self._restart(t_s, x, e_f, route)
         if not local.replan_reason:
             return None
         st.replan_reason = local.replan_reason
@@ -685,13 +690,22 @@ class Autonomy:
         ref[:, 6:10] = np.where((q @ x[6:10] >= 0.0)[:, None], q, -q)   # x's hemisphere
         return ref
 
-    def _safe_end_of(self, route: KinoRoute, safe_end: Optional[SafeEnd]
+    def _safe_end_of(self, t_s: float, route: KinoRoute, safe_end: Optional[SafeEnd]
                      ) -> Optional[tuple[KinoRoute, SafeEnd]]:
-        """(route, S) for AutonomyState.safe_end; the same object while S has not moved,
-        so a prepared QP (compared by identity, _same_inputs) stays usable."""
+        """(route, S) for AutonomyState.safe_end at t_s; the same object while S has not
+        moved, so a prepared QP (compared by identity, _same_inputs) stays usable.
+
+        Once the reference is held at S (the route's time at t_s is past it), S moves
+        only back (the map closed more of the route), never on: the route's clock ran on
+        while the vehicle waited, so moving S on jumped the reference to where the route
+        was by then. On held-out case 2500015 it went from rest to 0.59 m/s on a tick
+        whose corridor had the vehicle outside a face, and the vehicle touched a pillar."""
+        old = self.state.safe_end
+        if self._held_at_safe_end(t_s, route) and (
+                safe_end is None or safe_end.t_s > old[1].t_s):
+            return old
         if safe_end is None:
             return None
-        old = self.state.safe_end
         if old is not None and old[0] is route and old[1].t_s == safe_end.t_s:
             return old
         return route, safe_end
@@ -699,6 +713,11 @@ class Autonomy:
     def _stage_times(self, t_s: float) -> np.ndarray:
         """The MPC stages' times (N + 1,) for a tick at t_s."""
         return t_s + self.mpc.s.dt_s * np.arange(self.mpc.N + 1)
+
+    def _held_at_safe_end(self, t_s: float, route: KinoRoute) -> bool:
+        """Whether the reference at t_s is S at rest on route (stage 0 past S)."""
+        held = self.state.safe_end
+        return held is not None and held[0] is route and t_s - route.t0_s > held[1].t_s
 
     @staticmethod
     def _past_safe_end(t: np.ndarray, route: Optional[KinoRoute], nxt: Optional[KinoRoute],

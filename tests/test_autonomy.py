@@ -500,11 +500,10 @@ def test_a_replan_for_a_changed_map_starts_where_planning_replan_start_says(star
     assert req.p == pytest.approx(route.state_at(np.array([expected - route.t0_s]))[0][0])
 
 
-def test_while_a_replan_for_a_closed_route_is_searched_the_mpc_stays_behind_the_safe_routes_end():
+def _stopped_at_a_closed_routes_safe_end():
     """The map closes the route 2.5 m ahead of a vehicle at speed, and the search for a
-    new route is still running (the control tick alone flies on). The corridor past the
-    safe route's end S holds the MPC behind S (Fig. 2, Sec. II-A 3): the vehicle brakes
-    and stops short of S at its altitude instead of tracking the old route into the wall."""
+    new route is still running: 2 s of control ticks alone. The vehicle (SimVehicle),
+    the core, S, the wall's centre (3,), the positions (40, 3) and speeds (40,)."""
     sim, auto = _nmpc_in_free_space()
     auto.set_goal(np.array([15.0, 0.0, 1.0]))
     _fly(sim, auto, 60)                                # 3 s: up to speed on its route
@@ -517,13 +516,44 @@ def test_while_a_replan_for_a_closed_route_is_searched_the_mpc_stays_behind_the_
     req = auto.plan_request(t, sim.xs[:13].copy(), np.zeros(3))
     assert req is not None and req.blocked                    # the search it would start
     safe_end = auto.state.local.safe_end
-    assert safe_end is not None and safe_end.p_W_m[0] < wall[0] - 0.2
     reached, speeds = [], []
     for _ in range(40):                                       # 2 s with no search result
         speeds += _fly(sim, auto, 1, plan=False)
         reached.append(sim.p_W_m.copy())
-    reached = np.array(reached)
+    return sim, auto, safe_end, wall, np.array(reached), np.array(speeds)
+
+
+def test_while_a_replan_for_a_closed_route_is_searched_the_mpc_stays_behind_the_safe_routes_end():
+    """The corridor past the safe route's end S holds the MPC behind S (Fig. 2, Sec.
+    II-A 3): the vehicle brakes and stops short of S at its altitude instead of tracking
+    the old route into the wall."""
+    sim, auto, safe_end, wall, reached, speeds = _stopped_at_a_closed_routes_safe_end()
+    assert safe_end is not None and safe_end.p_W_m[0] < wall[0] - 0.2
     assert reached[:, 0].max() < safe_end.p_W_m[0] + 0.1
     assert np.abs(reached[:, 2] - safe_end.p_W_m[2]).max() < 0.3
     assert speeds[-1] < 0.3
     assert auto.state.ticks_behind_safe_end == 40            # each tick counted it
+
+
+def test_a_vehicle_stopped_at_s_plans_on_from_where_it_is_when_the_route_opens_again():
+    """Stopped at S, the route's clock has run on 2 s past it. When the map opens the
+    route again (here the wall was a false return), S stays and the next search starts
+    from the vehicle: the reference must not jump to where the old route is by now
+    (held-out case 2500015: from rest to 0.59 m/s, then a touch on a pillar)."""
+    sim, auto, safe_end, _, _, _ = _stopped_at_a_closed_routes_safe_end()
+    route = auto.state.route
+    auto.vmap = VoxelMap.from_boxes(sim.world.boxes, sim.world.origin_m, sim.world.size_m,
+                                    0.1)
+    assert auto.local.step(route, sim.p_W_m, auto.vmap, None).safe_end is None
+    req = auto.plan_request(sim.t_s, sim.xs[:13].copy(), np.zeros(3))
+    assert req is not None and req.kind == "restart"
+    assert req.p == pytest.approx(sim.p_W_m) and auto.state.safe_end[1] is safe_end
+    _fly(sim, auto, 1, plan=False)                   # the search runs: S, at rest, holds
+    assert auto.state.reference[0:3] == pytest.approx(safe_end.p_W_m)
+    assert auto.state.reference[3:6] == pytest.approx(np.zeros(3))
+    auto.accept(sim.t_s, req, auto.solve(req))
+    assert auto.state.route is not route
+    _fly(sim, auto, 1, plan=False)
+    assert np.linalg.norm(auto.state.reference[0:3] - sim.p_W_m) < 0.3
+    assert np.linalg.norm(auto.state.reference[3:6]) < 0.5
+    assert _arrives(sim, auto, np.array([15.0, 0.0, 1.0]), 20.0)

@@ -9,7 +9,7 @@ import pytest
 from kinojgm_onboard.config import MPCSettings, VehicleParams
 from kinojgm_onboard.control.gp import GPResidual
 from kinojgm_onboard.control.mpc import (GPMPC, Corridor, MPCStatus, admit_reference,
-                                         level_walls)
+                                         admit_vehicle, level_walls)
 from kinojgm_onboard.model import hover_state, rate_command_rk4
 from sitl.config import DisturbanceSettings, SimConfig
 from sitl.vehicle import SimVehicle
@@ -217,10 +217,61 @@ def test_a_hold_on_a_corridor_wall_in_wind_keeps_its_thrust_and_altitude():
     assert np.all(np.abs(z - 1.0) < 0.05)
     # as the corridor was taken before: the thrust swings tick by tick, the altitude gives
     old, z_old = _hold_on_a_wall(MPCSettings(model="nmpc", corridor_margin_m=0.0,
-                                             corridor_walls="as_built"))
+                                             corridor_walls="as_built",
+                                             corridor_return_mps2=0.0))
     swing = np.sqrt(np.mean(np.diff(thrust) ** 2))
     assert swing < np.sqrt(np.mean(np.diff(old) ** 2)) / 3
     assert np.max(np.abs(z_old - 1.0)) > 3 * np.max(np.abs(z - 1.0))
+
+
+def test_a_face_the_vehicle_is_outside_of_is_eased_to_where_it_can_be_back_in():
+    t = np.array([0.0, 0.2, 0.4, 0.6, 1.0])
+    A = np.zeros((5, 3, 3))
+    b = np.full((5, 3), 1e6)
+    A[:, 0], b[:, 0] = [1.0, 0.0, 0.0], -0.1          # x <= -0.1: the vehicle is outside
+    A[:, 1], b[:, 1] = [0.0, 1.0, 0.0], 1.0           # y <= 1: inside, moving out
+    p0, v0 = np.zeros(3), np.array([0.3, 2.0, 0.0])
+    eased = admit_vehicle(A, b, p0, v0, t, 1.0, 0.2)
+    # 0.1 + 0.3 t - t^2 / 2 outside, at most 0.2, and none once back in
+    expected = np.minimum(np.maximum(0.1 + 0.3 * t - 0.5 * t ** 2, 0.0), 0.2)
+    assert eased[:, 0] - b[:, 0] == pytest.approx(expected)
+    assert expected[-1] == 0.0 and expected.max() > 0.1
+    assert np.all(eased[:, 1:] == b[:, 1:])           # inside, and padding: as they were
+
+
+def _back_from_outside_a_face(settings: MPCSettings) -> tuple[np.ndarray, np.ndarray,
+                                                              np.ndarray]:
+    """Thrust (40,), the largest roll/pitch command (40,) and x (40,) of the SITL airframe
+    at rest 0.085 m outside a corridor face, its reference 0.12 m inside, in a breeze along
+    the face's normal: held-out case 2500015's first tick, reduced."""
+    mpc = GPMPC(VEH, settings)
+    N, K = mpc.N, mpc.K
+    A, b = np.zeros((N + 1, K, 3)), np.full((N + 1, K), 1e6)
+    A[:, 0], b[:, 0] = [1.0, 0.0, 0.0], -0.085
+    wind = np.array([-1.0, 0.0, 0.0])
+    plant = Plant((0.0, 0.0, 1.0), wind=tuple(wind))
+    mpc.set_hover_thrust(plant.sim.physics.airframe.hover_thrust)
+    thrust, rates, x = [], [], []
+    for _ in range(40):
+        out = mpc.step(plant.x, _hold((-0.205, 0.0, 1.0)), wind, Corridor(A, b))
+        assert out.status is MPCStatus.OK
+        plant.fly(out)
+        thrust.append(out.thrust)
+        rates.append(np.abs(out.w_B_radps[:2]).max())
+        x.append(plant.x[0])
+    return np.array(thrust), np.array(rates), np.array(x)
+
+
+def test_a_vehicle_outside_a_face_goes_back_in_without_a_lunge():
+    thrust, rates, x = _back_from_outside_a_face(MPCSettings(model="nmpc"))
+    assert 0.35 < thrust.min() and thrust.max() < 0.6
+    assert rates.max() < 0.5 * MPCSettings().max_rate_radps[0]
+    assert np.all(x[20:] < -0.085)                   # inside the face within 1 s
+    # with the face as it stood: the thrust went to its bounds and the rates to theirs
+    old, old_rates, _ = _back_from_outside_a_face(MPCSettings(model="nmpc",
+                                                             corridor_return_mps2=0.0))
+    assert old.min() < 0.1 and old.max() > 0.85
+    assert old_rates.max() == pytest.approx(MPCSettings().max_rate_radps[0])
 
 
 def test_a_failed_step_falls_back_to_the_shifted_plan_then_hover():

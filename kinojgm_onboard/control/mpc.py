@@ -10,7 +10,9 @@ Optimal control problem, N intervals of Ts (multiple shooting), u_k = [a_c, w_cm
        A_k p_k <= b_k + s_k,  s_k >= 0              the safe corridor (Eq. 7), soft; its
                                                     walls taken at the reference altitude
                                                     (level_walls), each reference kept
-                                                    inside it (admit_reference)
+                                                    inside it (admit_reference), a face
+                                                    the vehicle is outside of eased to
+                                                    where it can be (admit_vehicle)
        T [qx, qy]_k <= t + s_k                      the tilt bound (an octagon, linear in
                                                     the state: tilt_rows), soft
 The model f is Eq. 1's kinematics with the flight controller's rate loop as a first-order
@@ -111,6 +113,27 @@ def admit_reference(A: np.ndarray, b: np.ndarray, p_ref_m: np.ndarray,
     d = np.einsum("skj,sj->sk", A, p_ref_m) - b          # > 0: the reference is outside
     near = np.abs(d) <= margin_m                         # padding rows: d = -BIG
     return np.where(near, b + d + margin_m, b)
+
+
+def admit_vehicle(A: np.ndarray, b: np.ndarray, p0_m: np.ndarray, v0_mps: np.ndarray,
+                  t_s: np.ndarray, back_mps2: float, cap_m: float) -> np.ndarray:
+    """The corridor's b (S, K) with each face the vehicle (at p0_m (3,), moving at
+    v0_mps (3,)) is already outside of moved out to where the vehicle can be by stage
+    time t_s (S,), pressing back in at back_mps2: d0 + v_n t - back t^2 / 2 outside it, 0
+    once back in; never more than cap_m out (the plane before the vehicle's radius was
+    taken off it). A (S, K, 3); faces the vehicle is inside of stay.
+
+    Why: stage 0 is the vehicle, so a face it is outside of cannot be met in the first
+    stages, and the slack's exact penalty then asks for everything at once. On held-out
+    case 2500015 a vehicle 0.085 m outside a face got rates at their bounds and a thrust
+    of 0.74, 0.05, 0.05, 0.67, 0.90, dropped, and drifted into the pillar (docs/notes.md).
+    """
+    d0 = np.einsum("skj,j->sk", A, p0_m) - b              # > 0: the vehicle is outside
+    v_n = np.einsum("skj,j->sk", A, v0_mps)
+    t = np.asarray(t_s, float)[:, None]
+    unavoidable = np.maximum(d0 + v_n * t - 0.5 * back_mps2 * t ** 2, 0.0)
+    scale = np.linalg.norm(A, axis=2)                       # rows are (nearly) unit normals
+    return np.where(d0 > 0.0, b + np.minimum(unavoidable, cap_m * scale), b)
 
 
 class MPCStatus(enum.Enum):
@@ -440,20 +463,26 @@ class GPMPC:
     # ------------------------------------------------------------ running
     # The RTI's numbers live in numpy buffers that the compiled functions and HPIPM read
     # and write in place: a tick converts nothing (NativeCall, HpipmOcpQp).
-    def _set_params(self, xref: np.ndarray, e_f: np.ndarray, corridor: Corridor) -> None:
-        """xref (N + 1, 13), e_f (3,) and the corridor into the parameter buffers."""
+    def _set_params(self, xref: np.ndarray, e_f: np.ndarray, corridor: Corridor,
+                    x0: np.ndarray) -> None:
+        """xref (N + 1, 13), e_f (3,) and the corridor, as the QP from x0 (13,) takes it,
+        into the parameter buffers."""
         N = self.N
         self._p[0][:NX * (N + 1)] = xref.ravel()
         self._p[0][NX * (N + 1):NX * (N + 1) + 3] = e_f
         self._p[0][NX * (N + 1) + 3] = self.a_max_mps2
         self._p[0][NX * (N + 1) + 4:] = self.rate_time_constant_s
-        # the corridor as the QP takes it depends on the tick's reference (level_walls,
-        # admit_reference); its buffers are rewritten only where that changed it
+        # the corridor as the QP takes it depends on the tick's reference and state
+        # (level_walls, admit_reference, admit_vehicle); its buffers are rewritten only
+        # where that changed it
         A, b = corridor.A, corridor.b
         if self.s.corridor_walls == "level":
             A, b = level_walls(A, b, xref[:, 2])
         if self.s.corridor_margin_m > 0.0:
             b = admit_reference(A, b, xref[:, 0:3], self.s.corridor_margin_m)
+        if self.s.corridor_return_mps2 > 0.0:
+            b = admit_vehicle(A, b, x0[0:3], x0[3:6], self.s.dt_s * np.arange(N + 1),
+                              self.s.corridor_return_mps2, self.vehicle.radius_m)
         flat = np.concatenate([np.ascontiguousarray(A.transpose(0, 2, 1)).ravel(), b.ravel()])
         # CasADi's reshape is column-major: stage k's (K, 3) block is A_k in Fortran order
         if self._corridor_key is None or not np.array_equal(self._corridor_key, flat):
@@ -507,7 +536,7 @@ class GPMPC:
         if reason:
             return reason
         self._set_params(np.asarray(xref, float), np.asarray(e_f, float),
-                         corridor or self._unconstrained)
+                         corridor or self._unconstrained, np.asarray(x_pred, float))
         self._w0[:] = self._shifted() if self._w is not None else \
             self.initial_guess(np.asarray(x_pred, float), xref)
         self._w0[:NX] = x_pred
@@ -570,7 +599,7 @@ class GPMPC:
             self._exact = self._exact_solver()
         ipopt, lbw, ubw, eq = self._exact
         self._set_params(np.asarray(xref, float), np.asarray(e_f, float),
-                         corridor or self._unconstrained)
+                         corridor or self._unconstrained, np.asarray(x_hat, float))
         self._prepared = False                   # the parameter buffers were overwritten
         p = np.concatenate(self._p)
         lbx, ubx = lbw.copy(), ubw.copy()

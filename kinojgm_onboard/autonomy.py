@@ -25,7 +25,7 @@ from kinojgm_onboard.config import G_MPS2, ServiceConfig
 from kinojgm_onboard.control.gp import GPResidual
 from kinojgm_onboard.control.gp_online import OnlineGP
 from kinojgm_onboard.control.in_flight import InFlightModel
-from kinojgm_onboard.control.mpc import GPMPC, Corridor, MPCOutput, MPCStatus
+from kinojgm_onboard.control.mpc import GPMPC, Corridor, MPCOutput, MPCStatus, hard_brake_mps2
 from kinojgm_onboard.mapping.observed_space import DepthCamera, ObservedSpace
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.model import NX
@@ -103,11 +103,6 @@ class PlanRequest:
     base: Optional[KinoRoute]
     blocked: bool = False             # the base route runs into an obstacle
     seq: int = -1                     # its plan_request's entry in the journal (recording/)
-
-
-# a blocked stop's hard deceleration: this share of what the MPC's tilt bound allows at
-# hover (g tan(max_tilt), 6.9 m/s^2 at 35 deg), leaving the rest for wind and tracking
-HARD_BRAKE_OF_TILT = 0.8
 
 
 @dataclass
@@ -601,16 +596,16 @@ class Autonomy:
         (m/s^2): along the route's path (searched, and seen) where that stop is clear,
         else straight (the constant deceleration that keeps every axis within the bound),
         at max_acc first, then at the hard deceleration the MPC's tilt bound leaves
-        (HARD_BRAKE_OF_TILT); (None, 0) where none is clear. Without the hard stop, an
-        obstacle seen inside the max_acc stop (1 m from 2 m/s) left only a hold where the
-        vehicle was, with no corridor: held-out case 900009 overshot into a pillar from
-        1.95 m/s so."""
+        (control/mpc.py hard_brake_mps2); (None, 0) where none is clear. Without the hard
+        stop, an obstacle seen inside the max_acc stop (1 m from 2 m/s) left only a hold
+        where the vehicle was, with no corridor: held-out case 900009 overshot into a
+        pillar from 1.95 m/s so."""
         p, v, _ = (arr[0] for arr in route.state_at(np.array([t_s - route.t0_s])))
         v_inf = float(np.max(np.abs(v)))
         if v_inf < 1e-3:
             return None, 0.0
         a_max = self.cfg.planning.search.max_acc_mps2
-        a_hard = HARD_BRAKE_OF_TILT * G_MPS2 * np.tan(np.radians(self.cfg.mpc.max_tilt_deg))
+        a_hard = hard_brake_mps2(self.cfg.mpc.max_tilt_deg)
         for a in dict.fromkeys((a_max, max(a_hard, a_max))):     # the hard one if harder
             straight = KinoRoute(t_s, constant_acc_coef(p, v, -v * a / v_inf)[None],
                                  np.array([v_inf / a]), route.e_f_W_mps2)

@@ -226,17 +226,25 @@ def test_a_hold_on_a_corridor_wall_in_wind_keeps_its_thrust_and_altitude():
 
 def test_a_face_the_vehicle_is_outside_of_is_eased_to_where_it_can_be_back_in():
     t = np.array([0.0, 0.2, 0.4, 0.6, 1.0])
-    A = np.zeros((5, 3, 3))
-    b = np.full((5, 3), 1e6)
-    A[:, 0], b[:, 0] = [1.0, 0.0, 0.0], -0.1          # x <= -0.1: the vehicle is outside
-    A[:, 1], b[:, 1] = [0.0, 1.0, 0.0], 1.0           # y <= 1: inside, moving out
-    p0, v0 = np.zeros(3), np.array([0.3, 2.0, 0.0])
-    eased = admit_vehicle(A, b, p0, v0, t, 1.0, 0.2)
-    # 0.1 + 0.3 t - t^2 / 2 outside, at most 0.2, and none once back in
-    expected = np.minimum(np.maximum(0.1 + 0.3 * t - 0.5 * t ** 2, 0.0), 0.2)
-    assert eased[:, 0] - b[:, 0] == pytest.approx(expected)
-    assert expected[-1] == 0.0 and expected.max() > 0.1
-    assert np.all(eased[:, 1:] == b[:, 1:])           # inside, and padding: as they were
+    A = np.zeros((5, 4, 3))
+    b = np.full((5, 4), 1e6)
+    A[:, 0], b[:, 0] = [1.0, 0.0, 0.0], -0.1          # x <= -0.1: outside, moving out
+    A[:, 1], b[:, 1] = [-1.0, 0.0, 0.0], -0.05        # x >= 0.05: outside, moving in
+    A[:, 2], b[:, 2] = [0.0, 1.0, 0.0], 1.0           # y <= 1: inside, moving out
+    p0, v0 = np.zeros(3), np.array([0.6, 2.0, 0.0])
+    eased = admit_vehicle(A, b, p0, v0, t, 1.0, 3.0, 0.2)
+    # moving out: stopped at 3 m/s^2 (0.2 s, 0.06 m farther), then back in at 1 m/s^2
+    t1, t2 = np.minimum(t, 0.2), np.maximum(t - 0.2, 0.0)
+    out = np.maximum(0.1 + 0.6 * t1 - 1.5 * t1 ** 2 - 0.5 * t2 ** 2, 0.0)
+    assert eased[:, 0] - b[:, 0] == pytest.approx(np.minimum(out, 0.2))
+    assert out[1] == pytest.approx(0.16) and out[-1] == 0.0
+    # moving in at 0.6 m/s already: 0.05 - 0.6 t - t^2 / 2, none once back in
+    assert eased[:, 1] - b[:, 1] == pytest.approx(
+        np.maximum(0.05 - 0.6 * t - 0.5 * t ** 2, 0.0))
+    assert np.all(eased[:, 2:] == b[:, 2:])           # inside, and padding: as they were
+    # 0.55 m out, at rest: never more than the cap out
+    capped = admit_vehicle(A, b, np.array([-0.5, 0.0, 0.0]), np.zeros(3), t, 1.0, 3.0, 0.2)
+    assert capped[:, 1] - b[:, 1] == pytest.approx([0.2, 0.2, 0.2, 0.2, 0.05])
 
 
 def _back_from_outside_a_face(settings: MPCSettings) -> tuple[np.ndarray, np.ndarray,

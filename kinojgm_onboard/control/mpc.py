@@ -61,6 +61,7 @@ A_MIN_MPS2 = 1.0   # the least collective thrust per unit mass commanded (rotors
 TILT_FACES = 8     # the tilt bound's polygon
 TILT_ROW_SCALE = 20.0   # a unit of slack is 1/20 of sin(tilt / 2) (about 6 degrees)
 WALL_MAX_NZ = 0.5       # a corridor face with |n_z| below this (within 30 deg of vertical) is a wall
+HARD_BRAKE_OF_TILT = 0.8   # the hardest stop asked for: this share of g tan(max_tilt)
 
 
 def tilt_rows(max_tilt_deg: float) -> tuple[np.ndarray, np.ndarray]:
@@ -115,23 +116,36 @@ def admit_reference(A: np.ndarray, b: np.ndarray, p_ref_m: np.ndarray,
     return np.where(near, b + d + margin_m, b)
 
 
+def hard_brake_mps2(max_tilt_deg: float) -> float:
+    """The hardest deceleration asked of the vehicle (m/s^2): HARD_BRAKE_OF_TILT of what
+    the tilt bound allows at hover, leaving the rest for wind and tracking."""
+    return HARD_BRAKE_OF_TILT * G_MPS2 * float(np.tan(np.radians(max_tilt_deg)))
+
+
 def admit_vehicle(A: np.ndarray, b: np.ndarray, p0_m: np.ndarray, v0_mps: np.ndarray,
-                  t_s: np.ndarray, back_mps2: float, cap_m: float) -> np.ndarray:
+                  t_s: np.ndarray, back_mps2: float, brake_mps2: float,
+                  cap_m: float) -> np.ndarray:
     """The corridor's b (S, K) with each face the vehicle (at p0_m (3,), moving at
     v0_mps (3,)) is already outside of moved out to where the vehicle can be by stage
-    time t_s (S,), pressing back in at back_mps2: d0 + v_n t - back t^2 / 2 outside it, 0
-    once back in; never more than cap_m out (the plane before the vehicle's radius was
-    taken off it). A (S, K, 3); faces the vehicle is inside of stay.
+    time t_s (S,): its motion outwards stopped at brake_mps2, then pressing back in at
+    back_mps2, 0 once back in; never more than cap_m out (the plane before the vehicle's
+    radius was taken off it). A (S, K, 3); faces the vehicle is inside of stay.
 
     Why: stage 0 is the vehicle, so a face it is outside of cannot be met in the first
     stages, and the slack's exact penalty then asks for everything at once. On held-out
     case 2500015 a vehicle 0.085 m outside a face got rates at their bounds and a thrust
     of 0.74, 0.05, 0.05, 0.67, 0.90, dropped, and drifted into the pillar (docs/notes.md).
+    The outward motion is still stopped hard: a gentle stop would let a vehicle that
+    crossed a face towards an obstacle run on towards it.
     """
     d0 = np.einsum("skj,j->sk", A, p0_m) - b              # > 0: the vehicle is outside
     v_n = np.einsum("skj,j->sk", A, v0_mps)
     t = np.asarray(t_s, float)[:, None]
-    unavoidable = np.maximum(d0 + v_n * t - 0.5 * back_mps2 * t ** 2, 0.0)
+    t_stop = np.maximum(v_n, 0.0) / brake_mps2            # the outward motion stopped
+    t1 = np.minimum(t, t_stop)
+    t2 = np.maximum(t - t_stop, 0.0)                      # then (or at once) back in
+    unavoidable = np.maximum(d0 + v_n * t1 - 0.5 * brake_mps2 * t1 ** 2
+                             + np.minimum(v_n, 0.0) * t2 - 0.5 * back_mps2 * t2 ** 2, 0.0)
     scale = np.linalg.norm(A, axis=2)                       # rows are (nearly) unit normals
     return np.where(d0 > 0.0, b + np.minimum(unavoidable, cap_m * scale), b)
 
@@ -482,7 +496,8 @@ class GPMPC:
             b = admit_reference(A, b, xref[:, 0:3], self.s.corridor_margin_m)
         if self.s.corridor_return_mps2 > 0.0:
             b = admit_vehicle(A, b, x0[0:3], x0[3:6], self.s.dt_s * np.arange(N + 1),
-                              self.s.corridor_return_mps2, self.vehicle.radius_m)
+                              self.s.corridor_return_mps2, hard_brake_mps2(self.s.max_tilt_deg),
+                              self.vehicle.radius_m)
         flat = np.concatenate([np.ascontiguousarray(A.transpose(0, 2, 1)).ravel(), b.ravel()])
         # CasADi's reshape is column-major: stage k's (K, 3) block is A_k in Fortran order
         if self._corridor_key is None or not np.array_equal(self._corridor_key, flat):

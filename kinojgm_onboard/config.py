@@ -231,12 +231,14 @@ class MPCSettings:
              "closed). At 0, a hold on a face pressed by the wind swung the thrust between "
              "its bounds (control/mpc.py admit_reference)", lo=0.0, hi=1.0)
     corridor_return_mps2: float = setting(
-        0.5, "a corridor face the vehicle is already outside of is moved out to where it can "
-             "be at each stage, pressing back in at this acceleration, and never beyond the "
-             "plane before the vehicle's radius was taken off. At 0 (off), a vehicle 0.085 m "
-             "outside a face got rates at their bounds and thrust 0.05 then 0.90, and drifted "
-             "into a pillar (held-out case 2500015, control/mpc.py admit_vehicle); at 2 the "
-             "thrust still swung 0.27-0.74 there (tests/test_mpc.py)", lo=0.0, hi=20.0)
+        0.0, "0: off. Above 0, a corridor face the vehicle is already outside of is moved out "
+             "to where it can be at each stage: its motion outwards stopped at the hard brake, "
+             "then pressing back in at this acceleration, never beyond the plane before the "
+             "vehicle's radius was taken off (control/mpc.py admit_vehicle). A vehicle 0.085 m "
+             "outside a face got rates at their bounds and thrust 0.05 then 0.90 with it off, "
+             "0.37-0.53 at 0.5 (tests/test_mpc.py); but at 0.5, Zhou + GP-MPC timed out stuck "
+             "in 2-3 of 80 held-out sensed flights where it had flown all (docs/notes.md), so "
+             "it stays off until that is understood", lo=0.0, hi=20.0)
     corridor_walls: Literal["level", "as_built"] = setting(
         "level", "level: a corridor face within 30 degrees of vertical is taken at each "
                  "stage's reference altitude, so the slack's penalty cannot be paid by "

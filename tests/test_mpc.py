@@ -271,11 +271,12 @@ def _back_from_outside_a_face(settings: MPCSettings) -> tuple[np.ndarray, np.nda
 
 
 def test_a_vehicle_outside_a_face_goes_back_in_without_a_lunge():
-    thrust, rates, x = _back_from_outside_a_face(MPCSettings(model="nmpc"))
+    thrust, rates, x = _back_from_outside_a_face(MPCSettings(model="nmpc",
+                                                             corridor_return_mps2=0.5))
     assert 0.35 < thrust.min() and thrust.max() < 0.6
     assert rates.max() < 0.5 * MPCSettings().max_rate_radps[0]
     assert np.all(x[20:] < -0.085)                   # inside the face within 1 s
-    # with the face as it stood: the thrust went to its bounds and the rates to theirs
+    # with the face as it stands (off, the default): the thrust and rates to their bounds
     old, old_rates, _ = _back_from_outside_a_face(MPCSettings(model="nmpc",
                                                              corridor_return_mps2=0.0))
     assert old.min() < 0.1 and old.max() > 0.85

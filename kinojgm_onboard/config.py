@@ -237,8 +237,8 @@ class MPCSettings:
              "vehicle's radius was taken off (control/mpc.py admit_vehicle). A vehicle 0.085 m "
              "outside a face got rates at their bounds and thrust 0.05 then 0.90 with it off, "
              "0.37-0.53 at 0.5 (tests/test_mpc.py); but at 0.5, Zhou + GP-MPC timed out stuck "
-             "in 2-3 of 80 held-out sensed flights where it had flown all (docs/notes.md), so "
-             "it stays off until that is understood", lo=0.0, hi=20.0)
+             "in 3 of 80 held-out sensed flights, one of them again when re-flown "
+             "(docs/notes.md), so it stays off until shown not to", lo=0.0, hi=20.0)
     corridor_walls: Literal["level", "as_built"] = setting(
         "level", "level: a corridor face within 30 degrees of vertical is taken at each "
                  "stage's reference altitude, so the slack's penalty cannot be paid by "

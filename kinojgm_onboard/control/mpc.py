@@ -12,7 +12,8 @@ Optimal control problem, N intervals of Ts (multiple shooting), u_k = [a_c, w_cm
                                                     (level_walls), each reference kept
                                                     inside it (admit_reference), a face
                                                     the vehicle is outside of eased to
-                                                    where it can be (admit_vehicle)
+                                                    where it can be (admit_vehicle; off
+                                                    by default)
        T [qx, qy]_k <= t + s_k                      the tilt bound (an octagon, linear in
                                                     the state: tilt_rows), soft
 The model f is Eq. 1's kinematics with the flight controller's rate loop as a first-order

@@ -710,9 +710,9 @@ class Autonomy:
         return t_s + self.mpc.s.dt_s * np.arange(self.mpc.N + 1)
 
     def _held_at_safe_end(self, t_s: float, route: KinoRoute) -> bool:
-        """Whether the reference at t_s is S at rest on route (stage 0 past S)."""
-        held = self.state.safe_end
-        return held is not None and held[0] is route and t_s - route.t0_s > held[1].t_s
+        """Whether the reference at t_s is S at rest on route, which has no successor yet
+        (stage 0 past S)."""
+        return bool(self._past_safe_end(np.array([t_s]), route, None, self.state.safe_end)[0])
 
     @staticmethod
     def _past_safe_end(t: np.ndarray, route: Optional[KinoRoute], nxt: Optional[KinoRoute],

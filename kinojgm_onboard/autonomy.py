@@ -35,6 +35,7 @@ from kinojgm_onboard.planning.kino_rs import KinoRS
 from kinojgm_onboard.planning.local import LocalPlan, LocalPlanner, SafeEnd
 from kinojgm_onboard.planning.route import KinoRoute, constant_acc_coef, stop_along
 from kinojgm_onboard.planning.search import RoutePlanner, SearchProblem
+from kinojgm_onboard.planning.stop import clearest_stop
 from kinojgm_onboard.planning.unobserved import NEAR_FIELD_M, LookBeforeGoing
 from kinojgm_onboard.recording.journal import RecordingPlanner
 from kinojgm_onboard.rotation import euler_zyx_from_quat, quat_from_euler_zyx, thrust_to_attitudes
@@ -164,7 +165,7 @@ class Autonomy:
         self._new_learners()
         self.goal: Optional[np.ndarray] = None
         self.hold_W_m: Optional[np.ndarray] = None    # with no goal: hold here (None: at x)
-        self._hold_where_stopping = False             # the next tick holds where x is
+        self._hold_where_stopping = False             # the next tick stops from x
         self._yaw_W: Optional[float] = None           # the reference's last heading
         self._budget_failures = 0                     # consecutive start searches out of budget
         self.state = AutonomyState()
@@ -574,15 +575,15 @@ class Autonomy:
             st.next_route = None
             st.local = None
             if st.route is None:
-                # braking straight would hit something: hold where the vehicle is at the
-                # next tick, so the MPC brakes as hard as it can there. (Holding the
-                # reference's point p instead pulled a vehicle that lagged its route
+                # braking straight would hit something: stop from where the vehicle is at
+                # the next tick, along the clearest stop (_stop_from_vehicle). (Holding
+                # the reference's point p instead pulled a vehicle that lagged its route
                 # towards the obstacle ahead: a loop-back flight sped up to 4-5 m/s and
                 # touched a pillar.)
                 self._hold_where_stopping = True
             how = (f"braking at {decel:.1f} m/s^2 from {np.round(p, 2).tolist()} at "
                    f"{np.round(v, 2).tolist()} m/s" if st.route is not None
-                   else "braking blocked: holding where it is")
+                   else "braking blocked: stopping from the vehicle")
             st.events.append((t_s, f"route blocked and no new one: stopping ({how})"))
             self._next_plan_s = t_s + self.plan_retry_s
             return
@@ -839,9 +840,7 @@ class Autonomy:
             x, measured = self._state_now(t_s, x, state_age_s)
             self._take_over(t_s)
             if self._hold_where_stopping and self.state.route is None:
-                self.hold_W_m, self._hold_where_stopping = x[0:3].copy(), False
-                self.state.events.append((t_s, f"holding at {np.round(x[0:3], 2).tolist()}, "
-                                               f"{np.linalg.norm(x[3:6]):.2f} m/s"))
+                self._stop_from_vehicle(t_s, x, e_f)
             route, nxt = self.state.route, self.state.next_route
             key = self._inputs_key(route, nxt)
             if np.any(self._past_safe_end(self._stage_times(t_s), route, nxt, key[2])):
@@ -869,6 +868,32 @@ class Autonomy:
         if self.online_gp is not None and measured:
             self.online_gp.observe(t_s, x, out)
         return Setpoint(t_s, out.q_WB, out.thrust, out.w_B_radps, out.status.value)
+
+    def _stop_from_vehicle(self, t_s: float, x: np.ndarray, e_f: np.ndarray) -> None:
+        """No route and no clear brake: stop from the vehicle's state x (13,) along the
+        clearest stop within the hard deceleration (planning/stop.py), a route with its
+        own corridor, or hold where the vehicle is when it is about at rest. (Holding
+        where a moving vehicle was left the MPC no corridor to stop in: held-out case
+        2500015 overshot into a pillar from 0.57 m/s so.)"""
+        self._hold_where_stopping = False
+        radius = self.cfg.vehicle.radius_m
+        seen = None if self.observed is None else (
+            lambda pts: self.observed.seen(pts, radius, free_ball=(x[0:3], radius)))
+        stop = clearest_stop(x[0:3], x[3:6], hard_brake_mps2(self.cfg.mpc.max_tilt_deg),
+                             self.vmap.clearance, self.clearance_m, t_s, e_f, seen)
+        speed = float(np.linalg.norm(x[3:6]))
+        if stop is None:
+            self.hold_W_m = x[0:3].copy()
+            self.state.events.append((t_s, f"holding at {np.round(x[0:3], 2).tolist()}, "
+                                           f"{speed:.2f} m/s"))
+            return
+        self.state.route = stop
+        end = stop.knots[-1]
+        least = float(self.vmap.clearance(stop.sample(0.02)[1]).min())
+        self.state.events.append((t_s, f"stopping from the vehicle at {speed:.2f} m/s to "
+                                       f"{np.round(end, 2).tolist()} in "
+                                       f"{stop.duration_s:.2f} s, least clearance "
+                                       f"{least:.2f} m"))
 
     def _state_now(self, t_s: float, x: np.ndarray,
                    state_age_s: float) -> tuple[np.ndarray, bool]:

@@ -10,6 +10,7 @@ import pytest
 from kinojgm_onboard.autonomy import Autonomy, PlanRequest
 from kinojgm_onboard.bench.mpc import advance_with_imu
 from kinojgm_onboard.config import ServiceConfig
+from kinojgm_onboard.control.mpc import hard_brake_mps2
 from kinojgm_onboard.mapping.observed_space import ObservedSpace
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.planning.search import SearchProblem
@@ -260,23 +261,53 @@ def test_a_wall_inside_the_max_acc_stop_is_braked_for_harder_along_the_route():
     assert max(x_reached) < wall[0] - 0.2 - auto.cfg.vehicle.radius_m
 
 
-def test_a_blocked_stop_with_no_clear_braking_path_holds_where_the_vehicle_is():
-    """No successor and even braking straight at the hardest would hit something: the
-    vehicle holds the point where it is at the next tick (not the reference's point
-    ahead, which pulled a lagging vehicle towards the obstacle), and a route found later
-    clears that hold."""
+def test_a_blocked_stop_with_no_clear_braking_path_stops_from_the_vehicle_itself():
+    """No successor and even braking straight at the hardest would hit something: at the
+    next tick the core stops from where the vehicle is, as fast as it moves, along the
+    clearest stop within the hard deceleration (planning/stop.py): a route with its own
+    corridor, not a still point, which a moving vehicle overshoots with nothing to
+    constrain it. A route found from the vehicle later replaces the stop."""
     sim, auto, route, _ = _blocked_by_a_wall(0.6)          # a wall inside any stop
     assert auto.state.route is None and auto.hold_W_m is None
     x = sim.xs[:13].copy()
     speed0 = float(np.linalg.norm(x[3:6]))
     auto.control(sim.t_s, x, np.zeros(3))
-    assert auto.hold_W_m == pytest.approx(x[0:3])           # where the vehicle was
+    stop = auto.state.route
+    assert stop is not None and auto.hold_W_m is None
+    p0, v0, _ = (arr[0] for arr in stop.state_at(np.array([0.0])))
+    assert stop.t0_s == sim.t_s and p0 == pytest.approx(x[0:3]) and v0 == pytest.approx(x[3:6])
+    _, _, v_all, a_all = stop.sample(0.01)
+    assert np.abs(v_all[-1]).max() < 1e-9
+    assert np.linalg.norm(a_all, axis=1).max() <= hard_brake_mps2(auto.cfg.mpc.max_tilt_deg) + 1e-6
+    assert auto.corridor_of(stop) is not None
+    assert any("stopping from the vehicle" in text for _, text in auto.state.events)
     speeds = _fly(sim, auto, 40, plan=False)
     assert max(speeds) <= speed0 + 0.1 and speeds[-1] < 0.3
-    req = PlanRequest("start", sim.t_s, sim.p_W_m.copy(), sim.v_W_mps.copy(), None,
-                      np.zeros(3), auto.goal, None)
-    auto.accept(sim.t_s, req, dataclasses.replace(route, t0_s=sim.t_s))   # any route found
-    assert auto.state.route is not None and auto.hold_W_m is None
+    req = PlanRequest("restart", sim.t_s, sim.p_W_m.copy(), sim.v_W_mps.copy(), None,
+                      np.zeros(3), auto.goal, stop)
+    found = dataclasses.replace(route, t0_s=sim.t_s)                 # any route found
+    auto.accept(sim.t_s, req, found)
+    assert auto.state.route is found and auto.hold_W_m is None
+
+
+def test_a_vehicle_about_at_rest_with_no_clear_braking_path_holds_where_it_is():
+    """The same with the vehicle about at rest: there is no stop to make, so it holds the
+    point where it is."""
+    sim, auto = _nmpc_in_free_space()
+    auto.set_goal(np.array([15.0, 0.0, 1.0]))
+    _fly(sim, auto, 1)                          # a route found, just starting off
+    route, t = auto.state.route, sim.t_s
+    p, v, a = (arr[0] for arr in route.state_at(np.array([t - route.t0_s])))
+    ahead = p + [0.3, 0.0, 0.0]                 # a box the vehicle's body nearly touches
+    auto.vmap.add_boxes(np.concatenate([ahead - 0.15, ahead + 0.15]))
+    auto.vmap.esdf()
+    auto.accept(t, PlanRequest("from_committed", t, p, v, a, np.zeros(3), auto.goal, route,
+                               blocked=True), None)
+    assert auto.state.route is None
+    x = sim.xs[:13].copy()
+    assert np.linalg.norm(x[3:6]) < 0.05
+    auto.control(sim.t_s, x, np.zeros(3))
+    assert auto.state.route is None and auto.hold_W_m == pytest.approx(x[0:3])
 
 
 def test_a_route_into_unobserved_space_stops_along_its_path_before_it_and_flies_on_once_seen():

@@ -51,8 +51,12 @@ def test_the_core_s_events_are_counted_by_kind_without_their_figures():
     from kinojgm_onboard.bench.flights import event_kind
     assert event_kind("holding at [1.0, 2.0, 1.0], 1.95 m/s") == "holding at"
     assert event_kind("plan failed: budget") == event_kind("plan failed: no_path")
-    assert event_kind("route blocked and no new one: stopping (braking blocked: holding "
-                      "where it is)") != event_kind("route blocked and no new one: stopping "
+    assert event_kind("stopping from the vehicle at 0.57 m/s to [1.0, 2.0, 1.0] in 0.31 s, "
+                      "least clearance 0.21 m") == event_kind(
+        "stopping from the vehicle at 2.97 m/s to [3.0, 2.0, 1.0] in 0.94 s, least "
+        "clearance 0.25 m") == "stopping from the vehicle"
+    assert event_kind("route blocked and no new one: stopping (braking blocked: stopping "
+                      "from the vehicle)") != event_kind("route blocked and no new one: stopping "
                                                     "(braking at 2.0 m/s^2 from [0, 0, 1] at "
                                                     "[2, 0, 0] m/s)")
     assert event_kind("route blocked and no new one: stopping (braking at 5.5 m/s^2 from "

@@ -200,7 +200,9 @@ def event_kind(text: str) -> str:
     """A core event's kind, without its figures: 'plan failed', 'holding at', ... (a
     blocked stop says whether it could brake or held where it was)."""
     if "braking blocked" in text:
-        return "route blocked: no clear braking path, holding where it is"
+        return "route blocked: no clear braking path, stopping from the vehicle"
+    if text.startswith("stopping from the vehicle"):
+        return "stopping from the vehicle"
     if text.startswith("route blocked") and "braking at" in text:
         return f"route blocked: braking at {text.split('braking at ', 1)[1].split(' ')[0]} m/s^2"
     head = text.split(":", 1)[0]

@@ -874,7 +874,8 @@ class Autonomy:
         clearest stop within the hard deceleration (planning/stop.py), a route with its
         own corridor, or hold where the vehicle is when it is about at rest. (Holding
         where a moving vehicle was left the MPC no corridor to stop in: held-out case
-        2500015 overshot into a pillar from 0.57 m/s so.)"""
+        2500015 held so at 0.57 m/s and touched a pillar 0.2 s later.) The choice and
+        the stop's corridor are made here, in the tick, once per blocked stop."""
         self._hold_where_stopping = False
         radius = self.cfg.vehicle.radius_m
         seen = None if self.observed is None else (

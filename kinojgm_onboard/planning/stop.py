@@ -4,10 +4,11 @@ FASTER's safety asks for a stop when the route is blocked and no new one is foun
 core brakes along the route, or straight (autonomy.py ``_braking_route``); where even the
 hardest straight stop passes too close to something, a vehicle that holds the point it
 is at still overshoots it by its stopping distance, wherever the MPC's unconstrained
-swerve takes it (held-out case 2500015 touched a pillar so). This module chooses among
-stops that curve aside as well: rest points around the straight stop's, each reached by
-one cubic within the hard deceleration, and takes the one whose path keeps the most
-clearance. Pure: the map comes in as callables.
+swerve takes it (held-out case 2500015 touched a pillar after such a hold). This module
+chooses among stops within the hard deceleration that curve aside as well: swerves
+(the deceleration turned off straight back, then the sideways speed braked) and single
+cubics to rest points around the straight stop's, backing away included; it takes the
+one whose path keeps the most clearance. Pure: the map comes in as callables.
 """
 
 from __future__ import annotations

@@ -4,7 +4,9 @@ an empty world (the SITL's own airframe and inner loop, the plain NMPC), a pilla
 to its left, and the search finds nothing. Each case's least body clearance from the
 pillar over the next 3 s goes to a JSON, with whether the core found no clear brake:
 python docs/bench/flights_issue17h/blocked_stops.py OUT.json. Run from a checkout; fly
-two commits side by side from worktrees and compare case by case.
+two commits side by side from worktrees and compare case by case. With `--trace TICKS
+AHEAD SIDE OUT.json`, one case's ticks (position, velocity, reference, thrust, body
+rates, body clearance) and the core's events go to OUT.json instead.
 
 Two grids: near (ahead 0.5-0.9 m, up to 3 m/s: mostly past saving) and farther
 (ahead 0.9-1.3 m at 3 m/s, the pillar's corner just inside the straight stop)."""
@@ -34,8 +36,10 @@ FARTHER = [(t, a, s, 0.0) for t in (14, 20, 40) for a in (0.9, 1.1, 1.3)
            for s in (0.3, 0.4, 0.5)]
 
 
-def case(ticks: int, ahead_m: float, side_m: float, wind_mps2: float) -> dict:
-    """One reduced case: ticks of flight from hover (the speed), then the pillar."""
+def case(ticks: int, ahead_m: float, side_m: float, wind_mps2: float,
+         trace: list | None = None) -> dict:
+    """One reduced case: ticks of flight from hover (the speed), then the pillar; each
+    tick after the pillar appears goes to trace where given."""
     cfg = ServiceConfig()
     cfg = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, model="nmpc"))
     w = np.array([wind_mps2, 0.0, 0.0])
@@ -48,10 +52,11 @@ def case(ticks: int, ahead_m: float, side_m: float, wind_mps2: float) -> dict:
     auto = Autonomy(cfg, vmap, None, np.random.default_rng(0), clock=time.perf_counter)
     auto.set_goal(np.array([15.0, 0.0, 1.0]))
 
-    def tick(plan: bool) -> None:
+    def tick(plan: bool):
         sp = (auto.step if plan else auto.control)(sim.t_s, sim.xs[:13].copy(), w)
         sim.set_attitude_target(sp.q_WB, sp.thrust, w_B_radps=sp.w_B_radps)
         advance_with_imu(sim, auto.learned, sp.thrust, w, 0.05)
+        return sp
 
     for _ in range(ticks):
         tick(True)
@@ -70,17 +75,37 @@ def case(ticks: int, ahead_m: float, side_m: float, wind_mps2: float) -> dict:
     how = auto.state.events[-1][1]
     least = np.inf
     for _ in range(60):
-        tick(False)
-        least = min(least, float(box_signed_distance(sim.p_W_m[None], box).min() - radius))
+        sp = tick(False)
+        clear = float(box_signed_distance(sim.p_W_m[None], box).min() - radius)
+        least = min(least, clear)
+        if trace is not None:
+            trace.append(dict(t_s=sim.t_s, p_W_m=sim.p_W_m.tolist(), v_W_mps=sim.v_W_mps.tolist(),
+                              reference_p_W_m=auto.state.reference[0:3].tolist(),
+                              thrust=float(sp.thrust), w_B_radps=np.asarray(sp.w_B_radps).tolist(),
+                              body_clearance_m=clear))
+    if trace is not None:
+        trace.append(dict(events=[text for _, text in auto.state.events]))
     return dict(ticks=ticks, ahead_m=ahead_m, side_m=side_m, wind_mps2=wind_mps2,
                 speed_mps=speed, start_body_clearance_m=start_clear,
                 no_clear_brake="braking blocked" in how, least_body_clearance_m=least,
                 end_speed_mps=float(np.linalg.norm(sim.v_W_mps)))
 
 
-out = []
-for grid, cases in (("near", NEAR), ("farther", FARTHER)):
-    for args in cases:
-        out.append(dict(grid=grid, **case(*args)))
-        print(len(out), out[-1], flush=True)
-pathlib.Path(sys.argv[1]).write_text(json.dumps(out, indent=1))
+def main() -> None:
+    if sys.argv[1:2] == ["--trace"]:
+        ticks, ahead_m, side_m, path = int(sys.argv[2]), float(sys.argv[3]), \
+            float(sys.argv[4]), sys.argv[5]
+        trace: list = []
+        result = case(ticks, ahead_m, side_m, 0.0, trace)
+        pathlib.Path(path).write_text(json.dumps(dict(case=result, ticks=trace), indent=1))
+        return
+    out = []
+    for grid, cases in (("near", NEAR), ("farther", FARTHER)):
+        for args in cases:
+            out.append(dict(grid=grid, **case(*args)))
+            print(len(out), out[-1], flush=True)
+    pathlib.Path(sys.argv[1]).write_text(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()

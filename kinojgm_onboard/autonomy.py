@@ -44,6 +44,7 @@ CORRIDOR_DT_S = 0.25          # one corridor polyhedron per this much route time
 ROUTE_END_TOLERANCE_M = 0.3   # a route ending farther from the goal is followed by another
 HEADING_MIN_SPEED_MPS = 0.5   # below this the reference keeps its last yaw
 MAX_BUDGET_SCALE = 16.0       # the longest search: 16 x planning.search.max_time_s
+HELD_SPEED_MPS = 0.2          # a restart from a vehicle slower than this is from rest
 PREPARED_MAX_SHIFT_S = 0.005  # a QP prepared for a tick this close to the real one is used,
 PREPARED_MAX_MISS_M = 0.1     # and for a state this close to the measured one (else the
 PREPARED_MAX_MISS_MPS = 0.5   # tick linearises at the measured state itself)
@@ -167,7 +168,7 @@ class Autonomy:
         self.hold_W_m: Optional[np.ndarray] = None    # with no goal: hold here (None: at x)
         self._hold_where_stopping = False             # the next tick stops from x
         self._yaw_W: Optional[float] = None           # the reference's last heading
-        self._budget_failures = 0                     # consecutive start searches out of budget
+        self._budget_failures = 0                     # consecutive held searches out of budget
         self.state = AutonomyState()
         self._t_last_tick: Optional[float] = None     # the last control() tick's time
         self._t_last_state: Optional[float] = None    # when the state it flew on was measured
@@ -477,17 +478,21 @@ class Autonomy:
         clearance = None
         if radius <= start_clear < self.clearance_m:
             clearance = start_clear - 1e-3
-        # a start that keeps failing for want of budget (the vehicle holds meanwhile) gets
-        # a doubled budget each time, up to MAX_BUDGET_SCALE
-        scale = min(2.0 ** self._budget_failures, MAX_BUDGET_SCALE) if req.kind == "start" \
-            else 1.0
+        # a search from a vehicle that holds meanwhile (a start, or a restart from rest:
+        # its route stopped short) that keeps failing for want of budget gets a doubled
+        # budget each time, up to MAX_BUDGET_SCALE. (With restarts left at 1x, held-out
+        # sensed case 2500029 hovered 1.6 m short of the goal's x for 30 s, 20 searches
+        # running out of budget one after another.)
+        held = req.kind == "start" or (
+            req.kind == "restart" and float(np.linalg.norm(req.v)) < HELD_SPEED_MPS)
+        scale = min(2.0 ** self._budget_failures, MAX_BUDGET_SCALE) if held else 1.0
         result = self.planner.plan(self.vmap, problem, self._clock, clearance, scale)
         if not result.ok and self.recovery is not None and req.kind != "from_committed" \
                 and result.status.value in ("no_path", "budget"):
             self.state.events.append((req.t_s, f"{self.planner.name}: {result.status.value}; "
                                                f"recovery search with {self.recovery.name}"))
             result = self.recovery.plan(self.vmap, problem, self._clock, clearance, scale)
-        if req.kind == "start":
+        if held:
             self._budget_failures = self._budget_failures + 1 \
                 if result.status.value == "budget" else 0
         st = self.state

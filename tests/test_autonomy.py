@@ -96,6 +96,43 @@ def _hovering_autonomy(obstacles: int = 0):
     return Autonomy(cfg, vmap, None, np.random.default_rng(0), clock=time.perf_counter), sim
 
 
+def test_searches_from_a_held_vehicle_that_run_out_of_budget_get_a_doubled_budget_each_time():
+    """A start, or a restart from rest (its route stopped short), that keeps running out
+    of budget searches with twice the budget each time, up to MAX_BUDGET_SCALE; a restart
+    from a moving vehicle keeps its budget. (With restarts left at 1x, held-out sensed
+    case 2500029 hovered for 30 s, its searches running out of budget one after
+    another; from there Kino-RS needed 8 s.)"""
+    cfg = ServiceConfig()
+    search = dataclasses.replace(cfg.planning.search, max_time_s=0.001, max_expansions=1)
+    cfg = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, model="nmpc"),
+                              planning=dataclasses.replace(cfg.planning, search=search))
+    sim = _airborne_sim(249, (0.0, 0.0, 0.0))
+    vmap = VoxelMap.from_boxes(sim.world.boxes, sim.world.origin_m, sim.world.size_m, 0.1)
+    auto = Autonomy(cfg, vmap, None, np.random.default_rng(0), planner="kino_rs",
+                    clock=time.perf_counter)
+    auto.set_goal(GOAL)
+    scales = []
+    plan = auto.planner.plan
+
+    def spied(vmap, problem, clock, clearance_m=None, budget_scale=1.0):
+        scales.append(budget_scale)
+        return plan(vmap, problem, clock, clearance_m, budget_scale)
+
+    auto.planner.plan = spied
+    p = sim.p_W_m.copy()
+
+    def restart(v_W_mps):
+        return PlanRequest("restart", sim.t_s, p, np.asarray(v_W_mps, float), None,
+                           np.zeros(3), auto.goal, None)
+
+    for _ in range(6):
+        assert auto.solve(restart([0.05, 0.0, 0.0])) is None
+    assert auto.state.last_plan_status.startswith("budget")
+    assert scales == [1.0, 2.0, 4.0, 8.0, 16.0, 16.0]
+    auto.solve(restart([1.0, 0.0, 0.0]))                   # on the move: not held
+    assert scales[-1] == 1.0
+
+
 def test_a_route_found_after_a_long_search_starts_when_it_is_accepted():
     """The service's search runs on its own thread: a route asked for at t = 10 s and
     found at t = 14 s must not put the reference 4 s down the route."""

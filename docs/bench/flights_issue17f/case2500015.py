@@ -46,21 +46,31 @@ class Traced(flights.Autonomy):
         return sp
 
 
-flights.Autonomy = Traced
-gp, _ = flights.train_gp(VehicleParams(), False, SEED)
-_, start, goal = flights.table_ii_cases(SEED, CASE + 1)[CASE]   # bench flights' --seed 2500
-r = flights.flight("Zhou + GP-MPC", DISTURBANCE, 249, SEED * 1000 + CASE, start, goal, gp,
-                   60.0, 0.2, None, True)
-boxes = np.asarray(r["boxes"])
-events = {}
-for tick in ticks:
-    tick["clearance_centre_m"] = float(box_signed_distance(
-        np.array([tick["p_W_m"]]), boxes).min())
-    for t, e in tick.pop("events"):
-        events.setdefault((t, e), None)
-print(f"success {r['success']}, collisions {r['collisions']}, least clearance "
-      f"{r['min_clearance_m']:.4f} m")
-pathlib.Path(sys.argv[1]).write_text(json.dumps(dict(
-    seed=SEED * 1000 + CASE, disturbance=DISTURBANCE, method="Zhou + GP-MPC", map="sensed",
-    success=r["success"], collisions=r["collisions"], min_clearance_m=r["min_clearance_m"],
-    events=[dict(t_s=t, text=e) for t, e in events], ticks=ticks), indent=1))
+def trace_case(seed: int, case: int, disturbance, out_path: str, autonomy=Traced,
+               **extra) -> dict:
+    """Fly bench flights' case (Zhou + GP-MPC, sensed map) with the core autonomy (a
+    Traced), and write the ticks, the events and extra to out_path; the flight's result."""
+    flights.Autonomy = autonomy
+    gp, _ = flights.train_gp(VehicleParams(), False, seed)
+    _, start, goal = flights.table_ii_cases(seed, case + 1)[case]   # bench flights' --seed
+    r = flights.flight("Zhou + GP-MPC", disturbance, 249, seed * 1000 + case, start, goal,
+                       gp, 60.0, 0.2, None, True)
+    boxes = np.asarray(r["boxes"])
+    events = {}
+    for tick in ticks:
+        tick["clearance_centre_m"] = float(box_signed_distance(
+            np.array([tick["p_W_m"]]), boxes).min())
+        for t, e in tick.pop("events"):
+            events.setdefault((t, e), None)
+    print(f"success {r['success']}, collisions {r['collisions']}, least clearance "
+          f"{r['min_clearance_m']:.4f} m")
+    pathlib.Path(out_path).write_text(json.dumps(dict(
+        seed=seed * 1000 + case, disturbance=disturbance, method="Zhou + GP-MPC",
+        map="sensed", success=r["success"], collisions=r["collisions"],
+        min_clearance_m=r["min_clearance_m"],
+        events=[dict(t_s=t, text=e) for t, e in events], **extra, ticks=ticks), indent=1))
+    return r
+
+
+if __name__ == "__main__":
+    trace_case(SEED, CASE, DISTURBANCE, sys.argv[1])

@@ -166,7 +166,7 @@ class Autonomy:
         self._new_learners()
         self.goal: Optional[np.ndarray] = None
         self.hold_W_m: Optional[np.ndarray] = None    # with no goal: hold here (None: at x)
-        self._hold_where_stopping = False             # the next tick stops from x
+        self._stop_from_vehicle_due = False           # the next tick stops from x
         self._yaw_W: Optional[float] = None           # the reference's last heading
         self._budget_failures = 0                     # consecutive held searches out of budget
         self.state = AutonomyState()
@@ -259,7 +259,7 @@ class Autonomy:
             self._note("set_goal", goal_W_m=np.asarray(goal_W_m, float))
             self.goal = np.asarray(goal_W_m, float)
             self.look.new_goal()
-            self.hold_W_m, self._hold_where_stopping = None, False
+            self.hold_W_m, self._stop_from_vehicle_due = None, False
             self.state.route = self.state.next_route = None
             self._next_plan_s = -np.inf
 
@@ -281,7 +281,7 @@ class Autonomy:
             self._note("hold", p_W_m=None if p_W_m is None else np.asarray(p_W_m, float))
             self.goal = None
             self.hold_W_m = None if p_W_m is None else np.asarray(p_W_m, float).copy()
-            self._hold_where_stopping = False
+            self._stop_from_vehicle_due = False
             self.look.held()
             self.state.route = self.state.next_route = None
             self.state.local = self.state.safe_end = None
@@ -365,7 +365,7 @@ class Autonomy:
             self.state.route, self.state.next_route = stop, None
             self.look.stopping_on(stop)
             if stop is None:
-                self._hold_where_stopping = True
+                self._stop_from_vehicle_due = True
         self.state.events.append((t_s, "unobserved space ahead: stopping along the route"))
 
     def _starts_unobserved(self, route: KinoRoute) -> Optional[np.ndarray]:
@@ -481,8 +481,8 @@ class Autonomy:
         # a search from a vehicle that holds meanwhile (a start, or a restart from rest:
         # its route stopped short) that keeps failing for want of budget gets a doubled
         # budget each time, up to MAX_BUDGET_SCALE. (With restarts left at 1x, held-out
-        # sensed case 2500029 hovered 1.6 m short of the goal's x for 30 s, 20 searches
-        # running out of budget one after another.)
+        # sensed case 2500029 hovered 5.6 m from the goal for 30 s, 20 searches running
+        # out of budget one after another.)
         held = req.kind == "start" or (
             req.kind == "restart" and float(np.linalg.norm(req.v)) < HELD_SPEED_MPS)
         scale = min(2.0 ** self._budget_failures, MAX_BUDGET_SCALE) if held else 1.0
@@ -553,7 +553,7 @@ class Autonomy:
                                    "it starts from"))
             route = None
         if route is not None:            # a route to fly: no hold point is left behind
-            self.hold_W_m, self._hold_where_stopping = None, False
+            self.hold_W_m, self._stop_from_vehicle_due = None, False
             self.look.route_taken()
         if req.kind == "start":
             st.route = route
@@ -585,7 +585,7 @@ class Autonomy:
                 # the reference's point p instead pulled a vehicle that lagged its route
                 # towards the obstacle ahead: a loop-back flight sped up to 4-5 m/s and
                 # touched a pillar.)
-                self._hold_where_stopping = True
+                self._stop_from_vehicle_due = True
             how = (f"braking at {decel:.1f} m/s^2 from {np.round(p, 2).tolist()} at "
                    f"{np.round(v, 2).tolist()} m/s" if st.route is not None
                    else "braking blocked: stopping from the vehicle")
@@ -844,7 +844,7 @@ class Autonomy:
             self._note("control", t_s=t_s, x=x, e_f=e_f, state_age_s=state_age_s)
             x, measured = self._state_now(t_s, x, state_age_s)
             self._take_over(t_s)
-            if self._hold_where_stopping and self.state.route is None:
+            if self._stop_from_vehicle_due and self.state.route is None:
                 self._stop_from_vehicle(t_s, x, e_f)
             route, nxt = self.state.route, self.state.next_route
             key = self._inputs_key(route, nxt)
@@ -881,7 +881,7 @@ class Autonomy:
         where a moving vehicle was left the MPC no corridor to stop in: held-out case
         2500015 held so at 0.57 m/s and touched a pillar 0.2 s later.) The choice and
         the stop's corridor are made here, in the tick, once per blocked stop."""
-        self._hold_where_stopping = False
+        self._stop_from_vehicle_due = False
         radius = self.cfg.vehicle.radius_m
         seen = None if self.observed is None else (
             lambda pts: self.observed.seen(pts, radius, free_ball=(x[0:3], radius)))

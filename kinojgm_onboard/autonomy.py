@@ -486,6 +486,8 @@ class Autonomy:
         held = req.kind == "start" or (
             req.kind == "restart" and float(np.linalg.norm(req.v)) < HELD_SPEED_MPS)
         scale = min(2.0 ** self._budget_failures, MAX_BUDGET_SCALE) if held else 1.0
+        if scale > 1.0:                 # counted by bench flights ("held search")
+            self.state.events.append((req.t_s, f"held search: {scale:.0f}x the budget"))
         result = self.planner.plan(self.vmap, problem, self._clock, clearance, scale)
         if not result.ok and self.recovery is not None and req.kind != "from_committed" \
                 and result.status.value in ("no_path", "budget"):

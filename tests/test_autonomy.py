@@ -129,6 +129,8 @@ def test_searches_from_a_held_vehicle_that_run_out_of_budget_get_a_doubled_budge
         assert auto.solve(restart([0.05, 0.0, 0.0])) is None
     assert auto.state.last_plan_status.startswith("budget")
     assert scales == [1.0, 2.0, 4.0, 8.0, 16.0, 16.0]
+    said = [text for _, text in auto.state.events if text.startswith("held search")]
+    assert said == [f"held search: {k}x the budget" for k in (2, 4, 8, 16, 16)]
     auto.solve(restart([1.0, 0.0, 0.0]))                   # on the move: not held
     assert scales[-1] == 1.0
 

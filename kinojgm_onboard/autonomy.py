@@ -143,6 +143,7 @@ class Autonomy:
         self.observed = observed       # the space the camera has seen (None: all of it)
         s = config.planning.search
         self.clearance_m = config.vehicle.radius_m + s.margin_m
+        self.a_hard_mps2 = hard_brake_mps2(config.mpc.max_tilt_deg)   # the hardest stop
         self.local = LocalPlanner(self.clearance_m, s.max_acc_mps2,
                                   horizon_s=config.mpc.horizon * config.mpc.dt_s * 2,
                                   body_radius_m=config.vehicle.radius_m)
@@ -613,7 +614,7 @@ class Autonomy:
         if v_inf < 1e-3:
             return None, 0.0
         a_max = self.cfg.planning.search.max_acc_mps2
-        a_hard = hard_brake_mps2(self.cfg.mpc.max_tilt_deg)
+        a_hard = self.a_hard_mps2
         for a in dict.fromkeys((a_max, max(a_hard, a_max))):     # the hard one if harder
             straight = KinoRoute(t_s, constant_acc_coef(p, v, -v * a / v_inf)[None],
                                  np.array([v_inf / a]), route.e_f_W_mps2)
@@ -887,7 +888,7 @@ class Autonomy:
         radius = self.cfg.vehicle.radius_m
         seen = None if self.observed is None else (
             lambda pts: self.observed.seen(pts, radius, free_ball=(x[0:3], radius)))
-        stop = clearest_stop(x[0:3], x[3:6], hard_brake_mps2(self.cfg.mpc.max_tilt_deg),
+        stop = clearest_stop(x[0:3], x[3:6], self.a_hard_mps2,
                              self.vmap.clearance, self.clearance_m, t_s, e_f, seen)
         speed = float(np.linalg.norm(x[3:6]))
         if stop is None:

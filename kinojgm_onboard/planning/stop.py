@@ -42,14 +42,14 @@ def _frame(v_W_mps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return fwd, side, np.cross(fwd, side)
 
 
-def _swerves(p0: np.ndarray, v0: np.ndarray, a_max_mps2: float
+def _swerves(p0: np.ndarray, v0: np.ndarray, a_max_mps2: float, frame: tuple
              ) -> tuple[np.ndarray, np.ndarray]:
     """Two-piece stops at a_max_mps2 (coefs (n, 2, 4, 3), durations (n, 2)): the first
     decelerates along a direction turned from straight back by a SWERVE_DEG angle until
     the motion forwards has stopped, the second brakes the sideways speed left. Angle 0
     is the straight hard stop (its second piece lasts 0 s)."""
     speed = float(np.linalg.norm(v0))
-    fwd, side, up = _frame(v0)
+    fwd, side, up = frame
     th = np.radians(np.array([0.0, *SWERVE_DEG]))
     ph = np.radians(BEARING_DEG)
     th, ph = np.concatenate([[0.0], np.repeat(th[1:], len(ph))]), \
@@ -94,12 +94,12 @@ def _shortest_durations(p0: np.ndarray, v0: np.ndarray, q: np.ndarray,
     return np.where(ok.any(axis=1), DURATIONS_S[first], np.nan)
 
 
-def _cubics(p0: np.ndarray, v0: np.ndarray, a_max_mps2: float
+def _cubics(p0: np.ndarray, v0: np.ndarray, a_max_mps2: float, frame: tuple
             ) -> tuple[np.ndarray, np.ndarray]:
     """One-cubic stops (coefs (n, 2, 4, 3), durations (n, 2); the second piece, 0 s, is
     the rest) to points around the straight stop's, each as quick as a_max_mps2 allows."""
     speed = float(np.linalg.norm(v0))
-    fwd, side, up = _frame(v0)
+    fwd, side, up = frame
     al, si, vu = (g.reshape(-1, 1) for g in np.meshgrid(ALONG_M, ACROSS_M, ACROSS_M,
                                                          indexing="ij"))
     q = p0 + fwd * speed ** 2 / (2 * a_max_mps2) + al * fwd + si * side + vu * up
@@ -145,7 +145,8 @@ def clearest_stop(p_W_m: np.ndarray, v_W_mps: np.ndarray, a_max_mps2: float,
     p0, v0 = np.asarray(p_W_m, float), np.asarray(v_W_mps, float)
     if np.linalg.norm(v0) < MIN_SPEED_MPS:
         return None
-    parts = [_swerves(p0, v0, a_max_mps2), _cubics(p0, v0, a_max_mps2)]
+    frame = _frame(v0)                 # (along, left, up), shared by both families
+    parts = [_swerves(p0, v0, a_max_mps2, frame), _cubics(p0, v0, a_max_mps2, frame)]
     coefs = np.concatenate([c for c, _ in parts])
     durations = np.concatenate([d for _, d in parts])
     path = _paths(coefs, durations)                                      # (n, m, 3)

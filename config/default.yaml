@@ -141,6 +141,8 @@ mpc:
   rate_time_constant_s: [0.08, 0.08, 0.25]
   # learn rate_time_constant_s in flight from the body rates' response to the commands (estimation/rate_response.py); rate_time_constant_s is the start
   estimate_rate_time_constant: true
+  # with estimate_rate_time_constant: learn the rate loop's dead time too, and solve each tick from the state its command will meet, predicted through the commands still in flight (control/dead_time.py). Off: the command is taken to act at once. RotorPy's PX4 SIH airframe answers a rate step 58 ms late; without it, a loop-back flight on it rocked between the rate bounds and tilted 45.9 degrees against max_tilt_deg 35
+  compensate_dead_time: true
   # bounds on the commanded body rates roll, pitch, yaw (FLU). At 3 rad/s, on an airframe hovering at 0.65 thrust or with a slow rate loop, the roll and pitch commands flipped between the bounds tick by tick and the vehicle sank to the ground (docs/benchmarks/vehicles.md) [0.05 .. 50.0]
   max_rate_radps: [2.0, 2.0, 1.5]
   # bound on the predicted tilt (soft, with the corridor's slack) [1.0 .. 89.0]

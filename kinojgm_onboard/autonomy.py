@@ -809,17 +809,18 @@ class Autonomy:
             dt = self.mpc.s.dt_s
             if last is None or last.status is not MPCStatus.OK or t_last is None:
                 return False
-            k = int(round((t_s - t_last) / dt))
+            t_met = t_s + self.learned.dead_time_s      # as control() will solve (its guess)
+            k = int(round((t_met - t_last) / dt))
             if not 1 <= k <= self.mpc.N:
                 return False
             x_pred = last.predicted_x[k]
-            route, nxt = self._routes_at(t_s)           # the take-over control() will do
+            route, nxt = self._routes_at(t_met)         # the take-over control() will do
             key = self._inputs_key(route, nxt)
-            ref = self.reference(t_s, x_pred, e_f, route, nxt, key[2])
-        corridor = self._corridor(t_s, route, nxt, key[2]) if route is not None else None
+            ref = self.reference(t_met, x_pred, e_f, route, nxt, key[2])
+        corridor = self._corridor(t_met, route, nxt, key[2]) if route is not None else None
         if self.mpc.prepare(ref, e_f, corridor, x_pred):
             return False
-        self._prepared_for = (t_s, key, x_pred.copy(), ref[0].copy())
+        self._prepared_for = (t_met, key, x_pred.copy(), ref[0].copy())
         return True
 
     def _inputs_key(self, route: Optional[KinoRoute], nxt: Optional[KinoRoute]) -> tuple:
@@ -838,43 +839,45 @@ class Autonomy:
                 state_age_s: float = 0.0) -> Setpoint:
         """The MPC tick: the prepared QP solved with x when prepare() ran for this tick's
         time and inputs, else one whole RTI with the reference and corridor from the
-        current routes."""
-        x = np.asarray(x, float)
+        current routes. Either solves from the state the tick's command will meet, after
+        the rate loop's dead time (control/dead_time.py), at that time t_met."""
+        x_measured = np.asarray(x, float)
         e_f = np.asarray(e_f, float)
         if self.online_gp is not None and self.online_gp.swap_into(self.mpc):
             self._prepared_for = None    # a prepared QP was built on the old GP
         with self._lock:
-            self._note("control", t_s=t_s, x=x, e_f=e_f, state_age_s=state_age_s)
-            x, measured = self._state_now(t_s, x, state_age_s)
-            self._take_over(t_s)
+            self._note("control", t_s=t_s, x=x_measured, e_f=e_f, state_age_s=state_age_s)
+            x, t_met, measured = self._state_now(t_s, x_measured, state_age_s, e_f)
+            self._take_over(t_met)
             if self._stop_from_vehicle_due and self.state.route is None:
-                self._stop_from_vehicle(t_s, x, e_f)
+                self._stop_from_vehicle(t_met, x, e_f)
             route, nxt = self.state.route, self.state.next_route
             key = self._inputs_key(route, nxt)
-            if np.any(self._past_safe_end(self._stage_times(t_s), route, nxt, key[2])):
+            if np.any(self._past_safe_end(self._stage_times(t_met), route, nxt, key[2])):
                 self.state.ticks_behind_safe_end += 1
             prepared, self._prepared_for = self._prepared_for, None
             use_prepared = prepared is not None and self._same_inputs(prepared[1], key) and \
                 self.mpc.is_prepared and \
-                abs(t_s - prepared[0]) <= PREPARED_MAX_SHIFT_S and \
+                abs(t_met - prepared[0]) <= PREPARED_MAX_SHIFT_S and \
                 np.linalg.norm(x[0:3] - prepared[2][0:3]) <= PREPARED_MAX_MISS_M and \
                 np.linalg.norm(x[3:6] - prepared[2][3:6]) <= PREPARED_MAX_MISS_MPS
             # the reference reads the hold and the look-before-going state, which a plan
             # request changes: here, under the lock, in the journal's order
-            ref = None if use_prepared else self.reference(t_s, x, e_f, route, nxt, key[2])
+            ref = None if use_prepared else self.reference(t_met, x, e_f, route, nxt, key[2])
         if use_prepared:
             out = self.mpc.feedback(x, state_age_s)
             self.state.reference = prepared[3]
         else:
-            corridor = self._corridor(t_s, route, nxt, key[2]) if route is not None else None
+            corridor = self._corridor(t_met, route, nxt, key[2]) if route is not None else None
             out = self.mpc.step(x, ref, e_f, corridor, state_age_s)
             self.state.reference = ref[0]
         self.state.mpc = out
-        self._t_last_tick = t_s
+        self._t_last_tick = t_met
         # the lag the MPC predicts, and the GP's residuals, learnt from measurements only
-        self.learned.after_tick(t_s, x[10:13] if measured else np.full(3, np.nan), out)
+        self.learned.after_tick(t_s, x_measured[10:13] if measured else np.full(3, np.nan),
+                                out)
         if self.online_gp is not None and measured:
-            self.online_gp.observe(t_s, x, out)
+            self.online_gp.observe(t_s, x_measured, out, t_met - t_s)
         return Setpoint(t_s, out.q_WB, out.thrust, out.w_B_radps, out.status.value)
 
     def _stop_from_vehicle(self, t_s: float, x: np.ndarray, e_f: np.ndarray) -> None:
@@ -904,28 +907,31 @@ class Autonomy:
                                        f"{stop.duration_s:.2f} s, least clearance "
                                        f"{least:.2f} m"))
 
-    def _state_now(self, t_s: float, x: np.ndarray,
-                   state_age_s: float) -> tuple[np.ndarray, bool]:
-        """The state (13,) to solve from at t_s, and whether it was measured since the last
-        tick. A state the last tick already flew on is not the vehicle now: the MPC would
-        correct the same error again each tick, as if its commands had done nothing (a
-        loop-back test's frozen odometry drove the thrust from 0.56 to 0.89 in 0.14 s).
-        So it is carried on by the last solution's prediction, up to the MPC's
-        max_state_age_s, past which the MPC refuses the tick."""
+    def _state_now(self, t_s: float, x: np.ndarray, state_age_s: float,
+                   e_f: np.ndarray) -> tuple[np.ndarray, float, bool]:
+        """The state (13,) to solve from for a tick at t_s, the time t_met it is at, and
+        whether x was measured since the last tick. A measured x is flown on through the
+        rate loop's dead time by the commands in flight (t_met = t_s + d). A state the
+        last tick already flew on is not the vehicle now: the MPC would correct the same
+        error again each tick, as if its commands had done nothing (a loop-back test's
+        frozen odometry drove the thrust from 0.56 to 0.89 in 0.14 s). So it is carried
+        on by the last solution's prediction to t_met, up to the MPC's max_state_age_s,
+        past which the MPC refuses the tick."""
         t_state = t_s - state_age_s
         last, t_last = self.state.mpc, self._t_last_tick
         repeated = self._t_last_state is not None and abs(t_state - self._t_last_state) < 1e-9
         self._t_last_state = t_state
         if not repeated or last is None or last.status is not MPCStatus.OK or t_last is None:
-            return x, True
-        tau = (t_s - t_last) / self.mpc.s.dt_s
+            return (*self.learned.state_met(t_s, x, e_f), True)
+        t_met = t_s + self.learned.dead_time_s
+        tau = (t_met - t_last) / self.mpc.s.dt_s
         if not 0.0 <= tau <= self.mpc.N:
-            return x, True
+            return (*self.learned.state_met(t_s, x, e_f), True)
         k = min(int(tau), self.mpc.N - 1)
         X = last.predicted_x
         x_now = X[k] + (tau - k) * (X[k + 1] - X[k])
         x_now[6:10] /= np.linalg.norm(x_now[6:10])
-        return x_now, False
+        return x_now, t_met, False
 
     def step(self, t_s: float, x: np.ndarray, e_f: np.ndarray,
              state_age_s: float = 0.0) -> Setpoint:

@@ -207,6 +207,13 @@ class MPCSettings:
     estimate_rate_time_constant: bool = setting(
         True, "learn rate_time_constant_s in flight from the body rates' response to the "
               "commands (estimation/rate_response.py); rate_time_constant_s is the start")
+    compensate_dead_time: bool = setting(
+        True, "with estimate_rate_time_constant: learn the rate loop's dead time too, and "
+              "solve each tick from the state its command will meet, predicted through the "
+              "commands still in flight (control/dead_time.py). Off: the command is taken "
+              "to act at once. RotorPy's PX4 SIH airframe answers a rate step 58 ms late; "
+              "without it, a loop-back flight on it rocked between the rate bounds and "
+              "tilted 45.9 degrees against max_tilt_deg 35")
     max_rate_radps: tuple[float, float, float] = setting(
         (2.0, 2.0, 1.5), "bounds on the commanded body rates roll, pitch, yaw (FLU). At 3 "
                          "rad/s, on an airframe hovering at 0.65 thrust or with a slow rate "

@@ -61,6 +61,34 @@ def test_the_rate_lag_is_recovered_per_axis_from_ticks_of_held_commands():
         out = est.update(k * dt, w + rng.normal(0, 0.005, 3), c)
     assert est.confident.all()
     assert out == pytest.approx(tau, rel=0.1)
+    assert est.dead_time_s == 0.0             # a lag that answers at once has no dead time
+
+
+@pytest.mark.parametrize("dead_time_s", [0.02, 0.04, 0.07])
+def test_a_dead_time_before_the_lag_is_recovered_and_the_lag_with_it(dead_time_s):
+    """The rate follows the command sent dead_time_s earlier through a first-order lag
+    (0.1 s roll and pitch, 0.3 s yaw), commands held for 50 ms ticks with jitter and gyro
+    noise: the estimate finds the dead time to the 10 ms grid and the lag to within 15 %;
+    fitted blind to the dead time, the lag comes out slower."""
+    rng = np.random.default_rng(4)
+    tau = np.array([0.1, 0.1, 0.3])
+    est = RateResponseEstimator(np.array([0.08, 0.08, 0.25]))
+    blind = RateResponseEstimator(np.array([0.08, 0.08, 0.25]), estimate_dead_time=False)
+    fine = 0.001                               # the simulation's step
+    t, w, sent = 0.0, np.zeros(3), [(-1.0, np.zeros(3))]
+    for _ in range(400):
+        c = rng.uniform(-1, 1, 3)
+        est.update(t, w + rng.normal(0, 0.005, 3), c)
+        blind.update(t, w + rng.normal(0, 0.005, 3), c)
+        sent.append((t, c))
+        t_next = t + 0.05 + rng.uniform(-0.005, 0.005)
+        while t < t_next - 1e-12:              # the rate meets the command sent d ago
+            applied = [cc for ts, cc in sent if ts <= t - dead_time_s + 1e-12][-1]
+            w = applied + (w - applied) * np.exp(-fine / tau)
+            t += fine
+    assert est.dead_time_s == pytest.approx(dead_time_s, abs=0.0101)
+    assert est.tau_s == pytest.approx(tau, rel=0.15)
+    assert np.all(blind.tau_s[:2] > 1.2 * tau[:2])
 
 
 def _rate_step_fraction(dt_s: float) -> float:
@@ -73,15 +101,15 @@ def _rate_step_fraction(dt_s: float) -> float:
     return float(sim.w_B_radps[0])
 
 
-def test_the_rate_lag_on_the_sitl_airframe_fits_its_response_over_one_tick():
-    """Rate commands held for a tick each, flown by the SITL's PX4 rate loop (second order
-    and more): the fitted first-order lag makes in one 50 ms tick what the airframe's own
-    step response makes, which is what the MPC predicts tick to tick; a tick without an
-    MPC command breaks the sequence instead of being fitted."""
+def _fit_on_the_sitl_airframe(estimate_dead_time: bool) -> RateResponseEstimator:
+    """The estimator after rate commands held for a tick each (20 Hz), flown by the SITL's
+    PX4 rate loop (second order and more); a tick without an MPC command breaks the
+    sequence instead of being fitted."""
     sim = SimVehicle(SimConfig(disturbance=DisturbanceSettings(noise_sigma_mps2=0.0)))
     sim.hover_in_offboard(np.array([0.0, 0.0, 3.0]))
     hover = sim.physics.airframe.hover_thrust
-    est = RateResponseEstimator(np.array([0.08, 0.08, 0.25]))
+    est = RateResponseEstimator(np.array([0.08, 0.08, 0.25]),
+                                estimate_dead_time=estimate_dead_time)
     rng = np.random.default_rng(0)
     for k in range(200):
         c = np.r_[rng.uniform(-0.6, 0.6, 2), 0.0]
@@ -92,8 +120,25 @@ def test_the_rate_lag_on_the_sitl_airframe_fits_its_response_over_one_tick():
             sim.xs[6:10] = [1.0, 0.0, 0.0, 0.0]
             est.update(sim.t_s, sim.w_B_radps.copy(), np.full(3, np.nan))
     assert est.confident[:2].all()
-    made = 1.0 - np.exp(-0.05 / est.tau_s[:2])
-    assert made == pytest.approx(_rate_step_fraction(0.05), abs=0.05)
+    return est
+
+
+def test_the_rate_lag_and_dead_time_on_the_sitl_airframe_fit_its_step_response():
+    """The fitted lag behind its dead time makes what the airframe's own step response
+    makes in one 50 ms tick and in two, which is what the MPC predicts through its
+    horizon's first stages; the lag alone, fitted with no dead time, makes the tick
+    but falls short over two."""
+    def made(est, t_s):
+        return 1.0 - np.exp(-max(t_s - est.dead_time_s, 0.0) / est.tau_s[:2])
+    with_dead_time = _fit_on_the_sitl_airframe(True)
+    lag_alone = _fit_on_the_sitl_airframe(False)
+    assert lag_alone.dead_time_s == 0.0
+    assert 0.0 < with_dead_time.dead_time_s <= 0.05
+    one, two = _rate_step_fraction(0.05), _rate_step_fraction(0.1)
+    assert made(with_dead_time, 0.05) == pytest.approx(one, abs=0.05)
+    assert made(with_dead_time, 0.1) == pytest.approx(two, abs=0.1)
+    assert made(lag_alone, 0.05) == pytest.approx(one, abs=0.05)
+    assert np.all(two - made(lag_alone, 0.1) > 0.2)
 
 
 def test_the_in_flight_model_feeds_the_mpc_and_a_new_flight_starts_from_the_config():

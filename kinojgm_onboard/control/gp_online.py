@@ -65,11 +65,15 @@ class OnlineGP:
         self.history: list[dict] = []           # one record per judged candidate
         self._pending: Optional[GPResidual] = None   # accepted, for the next tick
 
-    def observe(self, t_s: float, x: np.ndarray, out: MPCOutput) -> None:
-        """A control tick at t_s: its state x (13,) and its output (whose prediction the
-        next tick checks). Ticks more than 1.5 Ts apart, or after a fallback, pair nothing."""
+    def observe(self, t_s: float, x: np.ndarray, out: MPCOutput, lead_s: float = 0.0) -> None:
+        """A control tick at t_s: its measured state x (13,) and its output (whose
+        prediction the next tick checks), solved from lead_s ahead of t_s (the rate
+        loop's dead time, control/dead_time.py). Ticks more than 1.5 Ts apart, or after a
+        fallback, pair nothing."""
         last = self._last
-        self._last = (t_s, x[3:6].copy(), out.predicted_x[1, 3:6].copy()) \
+        X = out.predicted_x
+        share = 1.0 - lead_s / self.dt_s          # where t_s + Ts falls on the prediction
+        self._last = (t_s, x[3:6].copy(), X[0, 3:6] + share * (X[1, 3:6] - X[0, 3:6])) \
             if out.status is MPCStatus.OK else None
         if self._next_refit_s is None:
             self._next_refit_s = t_s + self.s.refit_s

@@ -2,8 +2,9 @@
 
 Two numbers a user does not know well and the MPC's model needs: the flight
 controller's hover thrust (the scale of the thrust setpoint; estimation/hover_thrust.py,
-from the IMU) and its rate loop's time constants (estimation/rate_response.py, from each
-tick's rate response to the command it held). Both are OCP parameters, so applying a
+from the IMU) and its rate loop's time constants and dead time (estimation/rate_response.py,
+from each tick's rate response to the commands sent), with the state each tick's command
+will meet through that dead time (control/dead_time.py). Both are OCP parameters, so applying a
 new estimate recompiles nothing. The service core (autonomy.py) and the MPC benchmark
 (bench/mpc.py) fly with the same object, so a benchmark measures what the service does.
 """
@@ -16,9 +17,10 @@ import numpy as np
 
 from kinojgm_onboard.config import (HOVER_THRUST_RANGE, EstimationSettings, MPCSettings,
                                     VehicleParams)
+from kinojgm_onboard.control.dead_time import CommandsInFlight
 from kinojgm_onboard.control.mpc import GPMPC, MPCOutput, MPCStatus
 from kinojgm_onboard.estimation.hover_thrust import HoverThrustEstimator
-from kinojgm_onboard.estimation.rate_response import RateResponseEstimator
+from kinojgm_onboard.estimation.rate_response import DEAD_TIMES_S, RateResponseEstimator
 
 
 class InFlightModel:
@@ -30,8 +32,10 @@ class InFlightModel:
         self.hover_thrust: Optional[HoverThrustEstimator] = HoverThrustEstimator(
             vehicle.hover_thrust, estimation) if estimation.hover_thrust_estimate else None
         self.rate_response: Optional[RateResponseEstimator] = RateResponseEstimator(
-            np.array(mpc_settings.rate_time_constant_s)) \
+            np.array(mpc_settings.rate_time_constant_s),
+            estimate_dead_time=mpc_settings.compensate_dead_time) \
             if mpc_settings.estimate_rate_time_constant else None
+        self.in_flight = CommandsInFlight(float(DEAD_TIMES_S[-1]) + mpc_settings.dt_s)
         # a new flight starts from what the user said, not from the last flight's estimate
         mpc.set_hover_thrust(vehicle.hover_thrust)
         mpc.set_rate_time_constant(np.array(mpc_settings.rate_time_constant_s))
@@ -57,10 +61,30 @@ class InFlightModel:
             self.mpc.set_hover_thrust(self.hover_thrust.update(t_s, f_B_mps2, q_WB, thrust_cmd,
                                                                e_f_W_mps2))
 
+    @property
+    def dead_time_s(self) -> float:
+        """The rate loop's dead time as estimated now (0 while not learnt, or off)."""
+        return self.rate_response.dead_time_s if self.rate_response is not None else 0.0
+
+    def state_met(self, t_s: float, x: np.ndarray,
+                  e_f: np.ndarray) -> tuple[np.ndarray, float]:
+        """The state (13,) the command of a tick at t_s will meet, and when: x (13,)
+        measured at t_s, flown on through the dead time by the commands in flight and
+        the MPC's model; e_f (3,). (x, t_s) when the dead time is 0 or those commands are
+        not all known."""
+        d = self.dead_time_s
+        if d <= 0.0:
+            return x, t_s
+        a = self.mpc.model_acceleration(x[3:6], e_f)
+        met = self.in_flight.state_at(x, t_s, d, a, self.mpc.rate_time_constant_s)
+        return (x, t_s) if met is None else (met, t_s + d)
+
     def after_tick(self, t_s: float, w_B_radps: np.ndarray, out: MPCOutput) -> None:
         """A control tick: the measured body rates w (3,) its state had, and its output,
-        whose rate command is held until the next tick (only an OK solve's command is the
+        whose command is held until the next tick (only an OK solve's command is the
         MPC's; any other breaks the sequence)."""
+        ok = out.status is MPCStatus.OK
+        self.in_flight.sent(t_s, out.u_first if ok else None)
         if self.rate_response is not None:
-            cmd = out.w_B_radps if out.status is MPCStatus.OK else np.full(3, np.nan)
+            cmd = out.w_B_radps if ok else np.full(3, np.nan)
             self.mpc.set_rate_time_constant(self.rate_response.update(t_s, w_B_radps, cmd))

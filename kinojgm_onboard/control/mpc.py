@@ -475,6 +475,16 @@ class GPMPC:
         self.gp_parameters[:] = gp.parameters(self.gp_inducing)   # the OCP's buffer
         self.gp = gp
 
+    def model_acceleration(self, v_W_mps: np.ndarray, e_f: np.ndarray) -> np.ndarray:
+        """The external acceleration (3,) m/s^2 the model adds at velocity v (3,) with the
+        force estimate e_f (3,): e_f (unless nominal) plus the GP's mean residual (Eq. 3's
+        B_d g(v), held)."""
+        a = np.asarray(e_f, float).copy() if self.s.model in ("gp_mpc", "nmpc") \
+            else np.zeros(3)
+        if self.gp is not None:
+            a += self.gp.predict(np.asarray(v_W_mps, float)[None])[0][0]
+        return a
+
     # ------------------------------------------------------------ running
     # The RTI's numbers live in numpy buffers that the compiled functions and HPIPM read
     # and write in place: a tick converts nothing (NativeCall, HpipmOcpQp).

@@ -1,4 +1,4 @@
-"""The flight controller's rate-loop time constants, estimated in flight.
+"""The flight controller's rate-loop time constants and dead time, estimated in flight.
 
 The MPC predicts the body rates as a first-order response to its rate commands
 (model.rate_command_dynamics). How fast that response is depends on the airframe's
@@ -10,11 +10,24 @@ least squares with exponential forgetting. Only ticks where the command leads th
 by enough to tell (EXCITATION_RADPS) count, and the estimate is used once their weight
 adds up (MIN_WEIGHT); a real rate loop is not first order (its integrator, the motors),
 so this is the first-order lag that fits it best at the control rate.
+
+A rate loop can also answer late: the link, the motors' spin-up and a slow rate P
+(RotorPy's PX4 SIH airframe makes 10 % of a rate step only after 58 ms) delay the
+response to a command by a dead time d. Then the rate follows the command that was sent
+d earlier, c(t - d), and the regression above, blind to it, fits a slower lag instead;
+an MPC that believes its command acts at once keeps pushing while the rate lags, then
+reverses late, and the vehicle rocks between the rate bounds (tilted 45.9 degrees
+against the MPC's 35 in a loop-back flight). So the same regression runs for each
+candidate d of DEAD_TIMES_S on the command as it arrives, its mean over the tick
+interval taken from the commands sent, and the d whose lag fits the roll and pitch
+rates best is the dead time (control/dead_time.py solves from the state the next
+command will meet). d = 0 is the plain regression above, on the same ticks.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from typing import Optional
 
 import numpy as np
@@ -23,42 +36,89 @@ EXCITATION_RADPS = 0.05      # |c - w| below this tells nothing about the lag
 MIN_WEIGHT = 2.0             # sum of squared leads (rad^2/s^2) before the estimate is used
 FORGET_S = 20.0              # the estimate's memory
 TAU_RANGE_S = (0.02, 1.0)
+DEAD_TIMES_S = np.round(np.arange(0.0, 0.1001, 0.01), 3)   # (J,) candidate dead times
+MAX_TICK_S = 0.2             # a longer gap between ticks breaks the sequence
+
+
+def held_mean(t_sent: np.ndarray, c_sent: np.ndarray, a_s: np.ndarray,
+              b_s: np.ndarray) -> np.ndarray:
+    """The mean over [a_j, b_j] of the command held from each send time: t_sent (n,)
+    ascending, c_sent (n, 3), each held until the next (the last one on); a_s, b_s (J,)
+    with t_sent[0] <= a_j < b_j. Returns (J, 3)."""
+    starts = t_sent[None, :]
+    ends = np.r_[t_sent[1:], np.inf][None, :]
+    overlap = np.clip(np.minimum(b_s[:, None], ends) - np.maximum(a_s[:, None], starts),
+                      0.0, None)                                    # (J, n)
+    return overlap @ c_sent / (b_s - a_s)[:, None]
 
 
 class RateResponseEstimator:
-    """Per-axis first-order time constants of the rate loop, from ticks of (w, c)."""
+    """Per-axis first-order time constants of the rate loop and its dead time, from ticks
+    of (w, c)."""
 
-    def __init__(self, initial_tau_s: np.ndarray) -> None:
+    def __init__(self, initial_tau_s: np.ndarray, initial_dead_time_s: float = 0.0,
+                 estimate_dead_time: bool = True) -> None:
         self.tau_s = np.asarray(initial_tau_s, float).copy()      # (3,)
-        self._sxy = np.zeros(3)
-        self._sxx = np.zeros(3)
-        self._last: Optional[tuple[float, np.ndarray, np.ndarray]] = None
+        self.dead_time_s = float(initial_dead_time_s)
+        self._candidates = DEAD_TIMES_S if estimate_dead_time else np.array([0.0])
+        n = len(self._candidates)
+        self._sxy = np.zeros((n, 3))
+        self._sxx = np.zeros((n, 3))
+        self._syy = np.zeros(3)
+        self._last: Optional[tuple[float, np.ndarray]] = None     # the last tick's (t, w)
+        self._sent: deque[tuple[float, np.ndarray]] = deque()     # (t, c) of the commands
 
     @property
     def confident(self) -> np.ndarray:
         """(3,) bool: axes whose estimate has enough weight to be used."""
-        return self._sxx >= MIN_WEIGHT
+        return self._sxx[0] >= MIN_WEIGHT
+
+    def _break(self) -> None:
+        self._last = None
+        self._sent.clear()
 
     def update(self, t_s: float, w_B_radps: np.ndarray, w_cmd_B_radps: np.ndarray) -> np.ndarray:
         """The measured rates w (3,) at a tick and the rate command c (3,) sent at it (held
-        until the next). Returns the time constants (3,) s to predict with."""
+        until the next). Returns the time constants (3,) s to predict with; the dead time
+        is ``dead_time_s``."""
         w, c = np.asarray(w_B_radps, float), np.asarray(w_cmd_B_radps, float)
         if not (np.all(np.isfinite(w)) and np.all(np.isfinite(c))):
-            self._last = None
+            self._break()
             return self.tau_s
-        last, self._last = self._last, (t_s, w.copy(), c.copy())
-        if last is None:
-            return self.tau_s
-        t0, w0, c0 = last
-        dt = t_s - t0
-        if not 0.0 < dt <= 0.2:
-            return self.tau_s
-        lead, change = c0 - w0, w - w0
-        use = np.abs(lead) >= EXCITATION_RADPS
+        last, self._last = self._last, (t_s, w.copy())
+        if last is not None and not 0.0 < t_s - last[0] <= MAX_TICK_S:
+            self._sent.clear()
+            last = None
+        if last is not None:
+            self._fold(last[0], last[1], t_s, w)
+        self._sent.append((t_s, c.copy()))
+        horizon = t_s - MAX_TICK_S - self._candidates[-1]
+        while len(self._sent) > 1 and self._sent[1][0] <= horizon:
+            self._sent.popleft()
+        return self.tau_s
+
+    def _fold(self, t0: float, w0: np.ndarray, t1: float, w1: np.ndarray) -> None:
+        """The tick interval [t0, t1]: its rate change against each candidate's command."""
+        t_sent = np.array([t for t, _ in self._sent])
+        d = self._candidates
+        if t_sent[0] > t0 - d[-1] + 1e-9:     # the commands before the sequence are unknown
+            return
+        c_sent = np.array([cc for _, cc in self._sent])
+        lead = held_mean(t_sent, c_sent, t0 - d, t1 - d) - w0        # (J, 3)
+        change = w1 - w0
+        use = np.abs(lead[0]) >= EXCITATION_RADPS                    # the same ticks for all
+        dt = t1 - t0
         keep = math.exp(-dt / FORGET_S)
         self._sxy = keep * self._sxy + np.where(use, lead * change, 0.0)
         self._sxx = keep * self._sxx + np.where(use, lead * lead, 0.0)
+        self._syy = keep * self._syy + np.where(use, change * change, 0.0)
         ok = self.confident
-        b = np.clip(self._sxy[ok] / self._sxx[ok], 1e-3, 0.999)
+        j = 0
+        if ok[0] and ok[1] and len(d) > 1:
+            # the residual of each candidate's best lag, roll and pitch
+            sse = np.sum(self._syy[:2] - self._sxy[:, :2] ** 2 /
+                         np.maximum(self._sxx[:, :2], 1e-12), axis=1)
+            j = int(np.argmin(sse))
+            self.dead_time_s = float(d[j])
+        b = np.clip(self._sxy[j, ok] / np.maximum(self._sxx[j, ok], 1e-12), 1e-3, 0.999)
         self.tau_s[ok] = np.clip(-dt / np.log(1.0 - b), *TAU_RANGE_S)
-        return self.tau_s

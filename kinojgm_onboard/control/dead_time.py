@@ -1,0 +1,69 @@
+"""The commands in flight: the state the tick's command will meet.
+
+A rate loop with dead time d (estimation/rate_response.py) answers a command sent at t
+only from t + d; until then the vehicle flies the commands sent before it. An MPC that
+solves from the state measured at t believes its first input acts at once, so against a
+late rate loop it keeps pushing while the rates lag and reverses late. Here the MPC's
+initial state is the one at t + d instead, predicted from the measured state through
+the commands still in flight by the MPC's own model (model.rate_command_rk4): a Smith
+predictor's idea, applied to the initial-value embedding. With d = 0 it is the measured
+state itself.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Optional
+
+import numpy as np
+
+from kinojgm_onboard.model import rate_command_rk4
+
+MAX_STEP_S = 0.02            # the prediction's RK4 step
+
+
+class CommandsInFlight:
+    """The MPC inputs sent at recent ticks, to predict through the dead time."""
+
+    def __init__(self, keep_s: float) -> None:
+        self.keep_s = keep_s                       # how far back the inputs are kept
+        self._sent: deque[tuple[float, np.ndarray]] = deque()
+
+    def clear(self) -> None:
+        self._sent.clear()
+
+    def sent(self, t_s: float, u: Optional[np.ndarray]) -> None:
+        """The input u (4,) = [a_c m/s^2, w_cmd_B (3) rad/s] sent at t_s and held until the
+        next; None when what the vehicle flies from t_s is not an MPC input (a fallback),
+        which breaks the record."""
+        if u is None or not np.all(np.isfinite(u)):
+            self._sent.clear()
+            return
+        self._sent.append((t_s, np.asarray(u, float).copy()))
+        while len(self._sent) > 1 and self._sent[1][0] <= t_s - self.keep_s:
+            self._sent.popleft()
+
+    def state_at(self, x: np.ndarray, t_s: float, dead_time_s: float, e_f: np.ndarray,
+                 tau_s: np.ndarray) -> Optional[np.ndarray]:
+        """The state (13,) at t_s + dead_time_s from x (13,) measured at t_s: flown with the
+        input sent at each time s - d for s in [t_s, t_s + d], e_f (3,) held and the rate
+        lag tau_s (3,). None when the inputs sent since t_s - d are not all known."""
+        if dead_time_s <= 0.0:
+            return np.asarray(x, float)
+        if not self._sent or self._sent[0][0] > t_s - dead_time_s + 1e-9:
+            return None
+        times = np.array([t for t, _ in self._sent])
+        # where the vehicle's input changes in (t_s, t_s + d): a send time plus d
+        switch = times[(times > t_s - dead_time_s) & (times <= t_s)] + dead_time_s
+        edges = np.r_[t_s, switch[switch < t_s + dead_time_s], t_s + dead_time_s]
+        x = np.asarray(x, float).copy()
+        for a, b in zip(edges[:-1], edges[1:]):
+            if b - a <= 1e-9:
+                continue
+            i = int(np.searchsorted(times, a - dead_time_s + 1e-9, side="right")) - 1
+            u = self._sent[i][1]
+            n = int(np.ceil((b - a) / MAX_STEP_S))
+            for _ in range(n):
+                x = rate_command_rk4(x, u, e_f, (b - a) / n, tau_s)
+        x[6:10] /= np.linalg.norm(x[6:10])
+        return x

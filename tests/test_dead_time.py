@@ -1,0 +1,52 @@
+"""The commands in flight (control/dead_time.py): the state a tick's command will meet."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from kinojgm_onboard.control.dead_time import CommandsInFlight
+from kinojgm_onboard.model import G_MPS2, rate_command_rk4
+
+TAU = np.array([0.1, 0.1, 0.3])
+
+
+def _hover_x() -> np.ndarray:
+    x = np.zeros(13)
+    x[2], x[6] = 1.0, 1.0
+    return x
+
+
+def _fly(x: np.ndarray, u: np.ndarray, t_s: float) -> np.ndarray:
+    for _ in range(int(round(t_s / 0.001))):
+        x = rate_command_rk4(x, u, np.zeros(3), 0.001, TAU)
+    return x
+
+
+def test_the_state_met_is_flown_by_the_commands_sent_a_dead_time_before():
+    """Ticks at 20 Hz: a level hover command, then a 1 rad/s roll command at t = 0.95.
+    With a 70 ms dead time, the tick at 1.0 s solves from the state at 1.07 s: the vehicle
+    still flies the hover command until 1.02 s and the roll command after it."""
+    inflight = CommandsInFlight(keep_s=0.2)
+    hover, roll = np.array([G_MPS2, 0, 0, 0]), np.array([G_MPS2, 1.0, 0, 0])
+    for k in range(19):
+        inflight.sent(0.05 * k, hover)
+    inflight.sent(0.95, roll)
+    x0 = _hover_x()
+    met = inflight.state_at(x0, 1.0, 0.07, np.zeros(3), TAU)
+    expected = _fly(_fly(x0, hover, 0.02), roll, 0.05)
+    assert met == pytest.approx(expected, abs=1e-5)
+    assert met[10] == pytest.approx(1.0 - np.exp(-0.05 / 0.1), abs=1e-4)
+
+
+def test_no_dead_time_is_the_measured_state_and_an_unknown_command_gives_none():
+    inflight = CommandsInFlight(keep_s=0.2)
+    x0 = _hover_x()
+    assert np.array_equal(inflight.state_at(x0, 1.0, 0.0, np.zeros(3), TAU), x0)
+    assert inflight.state_at(x0, 1.0, 0.05, np.zeros(3), TAU) is None     # nothing sent
+    inflight.sent(0.98, np.array([G_MPS2, 0, 0, 0]))
+    assert inflight.state_at(x0, 1.0, 0.05, np.zeros(3), TAU) is None     # 0.95 unknown
+    inflight.sent(0.99, None)                  # a fallback: the record starts again
+    inflight.sent(1.0, np.array([G_MPS2, 0, 0, 0]))
+    assert inflight.state_at(x0, 1.01, 0.02, np.zeros(3), TAU) is None
+    assert inflight.state_at(x0, 1.03, 0.02, np.zeros(3), TAU) is not None

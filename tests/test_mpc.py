@@ -300,6 +300,27 @@ def test_a_failed_step_falls_back_to_the_shifted_plan_then_hover():
     assert out.thrust == pytest.approx(mpc.hover_thrust)
 
 
+def test_a_warm_start_that_fails_is_dropped_for_a_cold_start_at_once():
+    """A stored plan the QP cannot be solved from (here: far off, fast, upside down, as a
+    plan shifted on after failed ticks can be) must not become every later tick's
+    linearisation point: at hover with a hold reference, the tick is solved from a cold
+    start. (Kept as the warm start, RotorPy's Hummingbird flew 60 s on shifted plans.)"""
+    mpc = GPMPC(VEH, MPCSettings(model="nmpc", qp_max_iter=4))
+    x = hover_state((0, 0, 1))
+    for _ in range(5):
+        assert mpc.step(x, _hold((0.0, 0, 1)), np.zeros(3)).status is MPCStatus.OK
+    w, nz = mpc._w.copy(), mpc._nz
+    for k in range(mpc.N + 1):
+        i = k * nz
+        w[i:i + 3] += [30.0, 0.0, 0.0]
+        w[i + 3:i + 13] = [20, 0, 0, 0, 1, 0, 0, 5, 5, 5]
+    mpc._w = w
+    for _ in range(3):
+        out = mpc.step(x, _hold((0.0, 0, 1)), np.zeros(3))
+        assert out.status is MPCStatus.OK, out.reason
+        assert out.thrust == pytest.approx(mpc.hover_thrust, abs=0.05)
+
+
 def test_prepared_then_fed_back_is_the_whole_step_and_tracks_from_a_predicted_state():
     """The RTI split: prepare() before the state arrives, feedback() with it. With the
     state the preparation assumed it is exactly one step(); with a state 5 cm off the

@@ -120,24 +120,26 @@ def fly(mpc: GPMPC, speed: float, seconds: float,
         forces.external(sim.t_s, sim.force_estimate_W(), "sitl")
         e_f = forces.current(sim.t_s)[0]                   # n_f
         x_hat = sim.xs[:13].copy()
-        xref = figure_eight(t + dt * np.arange(N + 1), speed, e_f)
+        # as the service solves: from the state the command will meet (control/dead_time.py)
+        x_met, t_met = learned.state_met(t, x_hat, e_f)
+        xref = figure_eight(t_met + dt * np.arange(N + 1), speed, e_f)
         swapped = learner is not None and learner.swap_into(mpc)   # (a prepared QP: old GP)
         if record is not None:           # the tick's inputs, for the acados anchor
-            record.append({"x_hat": x_hat.tolist(), "xref": xref.tolist(),
+            record.append({"x_hat": x_met.tolist(), "xref": xref.tolist(),
                            "e_f": np.asarray(e_f).tolist(),
                            "tau_s": mpc.rate_time_constant_s.tolist(),
                            "hover_thrust": mpc.hover_thrust, "a_max_mps2": mpc.a_max_mps2})
         tick0 = time.perf_counter()
-        out = mpc.feedback(x_hat) if split and mpc.is_prepared and not swapped else \
-            mpc.step(x_hat, xref, e_f)
+        out = mpc.feedback(x_met) if split and mpc.is_prepared and not swapped else \
+            mpc.step(x_met, xref, e_f)
         log["tick_ms"].append((time.perf_counter() - tick0) * 1e3)
         learned.after_tick(t, x_hat[10:13], out)
         if learner is not None:
-            learner.observe(t, x_hat, out)
+            learner.observe(t, x_hat, out, t_met - t)
             learner.refit_now(t, mpc.gp_inducing, rng)
         if split and out.status is MPCStatus.OK:
-            mpc.prepare(figure_eight(t + dt + dt * np.arange(N + 1), speed, e_f), e_f, None,
-                        out.predicted_x[1])
+            mpc.prepare(figure_eight(t_met + dt + dt * np.arange(N + 1), speed, e_f), e_f,
+                        None, out.predicted_x[1])
         # body rates + thrust: the MPC plans the attitude motion itself, and a rate
         # command leaves less of the flight controller's own attitude loop in the way
         sim.set_attitude_target(out.q_WB, out.thrust, w_B_radps=out.w_B_radps)

@@ -30,6 +30,7 @@ from kinojgm_onboard.bench.flights import METHODS, flight
 from kinojgm_onboard.bench.mpc import train_gp
 from kinojgm_onboard.bench.report import format_table, write_json
 from kinojgm_onboard.config import VehicleParams
+from kinojgm_onboard.control.gp import GPResidual
 from kinojgm_onboard.settings import ConfigError, from_mapping
 from sitl.config import SimConfig
 
@@ -78,6 +79,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--limit", type=float, default=60.0, help="time limit per flight (s)")
     p.add_argument("--seed", type=int, default=100,
                    help="seed of the cases (default 100: not Table II's tuning seeds 0-39)")
+    p.add_argument("--gp", help="fly this GP file (e.g. config/gp_sitl.npz, the one the "
+                                "service ships) instead of training a quick one on the SITL's "
+                                "default airframe first: the same GP whatever the code that "
+                                "trains it")
     p.add_argument("--json")
     p.add_argument("--plot", help="PNG of clean rate and max tilt per cell")
     args = p.parse_args(argv)
@@ -90,7 +95,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         if unknown:
             raise SystemExit(f"bench vehicles: no cells {unknown} in {args.vehicles}")
         cells = {k: v for k, v in cells.items() if k in args.cells}
-    gp, _ = train_gp(VehicleParams(), True, args.seed)
+    gp = GPResidual.load(args.gp) if args.gp else train_gp(VehicleParams(), True, args.seed)[0]
     rng = np.random.default_rng(args.seed)
     cases = [(int(args.seed * 1000 + i), np.array([-18.0, rng.uniform(-12, 12), 1.0]),
               np.array([18.0, rng.uniform(-12, 12), 1.0])) for i in range(args.flights)]
@@ -122,6 +127,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if args.json:
         write_json(args.json, {"map": args.map, "wind_mps2": list(args.wind),
                                "obstacles": args.obstacles, "seed": args.seed,
+                               "gp": args.gp or "trained quick on the SITL default",
                                "vehicles_file": args.vehicles,
                                "targets": {"clean_rate": TARGET_CLEAN,
                                            "max_tilt_deg": TARGET_TILT_DEG},

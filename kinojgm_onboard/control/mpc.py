@@ -216,6 +216,7 @@ class GPMPC:
         self._build()
         self._w: Optional[np.ndarray] = None       # the last solution
         self._prepared = False                     # prepare() filled the QP's buffers
+        self._xref: Optional[np.ndarray] = None    # the prepared tick's reference
         self.qp_iterations = 0                     # of the last QP
         self.compiled: Optional["CompiledSet"] = None  # set by use_compiled()
 
@@ -563,6 +564,7 @@ class GPMPC:
             return reason
         self._set_params(np.asarray(xref, float), np.asarray(e_f, float),
                          corridor or self._unconstrained, np.asarray(x_pred, float))
+        self._xref = np.asarray(xref, float)     # for a cold start in feedback()
         self._w0[:] = self._shifted() if self._w is not None else \
             self.initial_guess(np.asarray(x_pred, float), xref)
         self._w0[:NX] = x_pred
@@ -591,6 +593,14 @@ class GPMPC:
         if why and not np.array_equal(self._w0[:NX], x_hat):
             # linearised at a predicted state too far from the measured one: once more at it
             self._w0[:NX] = x_hat
+            self._calls["ocp_qp"]()
+            why = self._sqp_step(x_hat)
+        if why and self._w is not None:
+            # the warm start itself may be what fails: a plan shifted on after a failed
+            # tick stays the linearisation point of every tick after it, so one failure
+            # became every tick's (60 s of shifted plans on RotorPy's Hummingbird, until it
+            # flipped). Once more from a cold start at x_hat and the reference.
+            self._w0[:] = self.initial_guess(x_hat, self._xref)
             self._calls["ocp_qp"]()
             why = self._sqp_step(x_hat)
         if why:

@@ -61,9 +61,12 @@ class RateResponseEstimator:
         self.tau_s = np.asarray(initial_tau_s, float).copy()      # (3,)
         self.dead_time_s = float(initial_dead_time_s)
         self._candidates = DEAD_TIMES_S if estimate_dead_time else np.array([0.0])
+        # the plain regression (d = 0) over every tick, as the lag alone is fitted
+        self._sxy0, self._sxx0 = np.zeros(3), np.zeros(3)
+        # each candidate's over the ticks whose commands back to t - d_max are known, so
+        # that their residuals compare over the same ticks
         n = len(self._candidates)
-        self._sxy = np.zeros((n, 3))
-        self._sxx = np.zeros((n, 3))
+        self._sxy, self._sxx = np.zeros((n, 3)), np.zeros((n, 3))
         self._syy = np.zeros(3)
         self._last: Optional[tuple[float, np.ndarray]] = None     # the last tick's (t, w)
         self._sent: deque[tuple[float, np.ndarray]] = deque()     # (t, c) of the commands
@@ -71,7 +74,7 @@ class RateResponseEstimator:
     @property
     def confident(self) -> np.ndarray:
         """(3,) bool: axes whose estimate has enough weight to be used."""
-        return self._sxx[0] >= MIN_WEIGHT
+        return self._sxx0 >= MIN_WEIGHT
 
     def _break(self) -> None:
         self._last = None
@@ -99,26 +102,29 @@ class RateResponseEstimator:
 
     def _fold(self, t0: float, w0: np.ndarray, t1: float, w1: np.ndarray) -> None:
         """The tick interval [t0, t1]: its rate change against each candidate's command."""
-        t_sent = np.array([t for t, _ in self._sent])
         d = self._candidates
-        if t_sent[0] > t0 - d[-1] + 1e-9:     # the commands before the sequence are unknown
-            return
-        c_sent = np.array([cc for _, cc in self._sent])
-        lead = held_mean(t_sent, c_sent, t0 - d, t1 - d) - w0        # (J, 3)
-        change = w1 - w0
-        use = np.abs(lead[0]) >= EXCITATION_RADPS                    # the same ticks for all
-        dt = t1 - t0
+        c0 = self._sent[-1][1]                    # sent at t0, held over the interval
+        change, dt = w1 - w0, t1 - t0
+        use = np.abs(c0 - w0) >= EXCITATION_RADPS                    # the same ticks for all
         keep = math.exp(-dt / FORGET_S)
-        self._sxy = keep * self._sxy + np.where(use, lead * change, 0.0)
-        self._sxx = keep * self._sxx + np.where(use, lead * lead, 0.0)
-        self._syy = keep * self._syy + np.where(use, change * change, 0.0)
+        self._sxy0 = keep * self._sxy0 + np.where(use, (c0 - w0) * change, 0.0)
+        self._sxx0 = keep * self._sxx0 + np.where(use, (c0 - w0) ** 2, 0.0)
+        t_sent = np.array([t for t, _ in self._sent])
+        if len(d) > 1 and t_sent[0] <= t0 - d[-1] + 1e-9:
+            lead = held_mean(t_sent, np.array([cc for _, cc in self._sent]),
+                             t0 - d, t1 - d) - w0                    # (J, 3)
+            self._sxy = keep * self._sxy + np.where(use, lead * change, 0.0)
+            self._sxx = keep * self._sxx + np.where(use, lead * lead, 0.0)
+            self._syy = keep * self._syy + np.where(use, change * change, 0.0)
         ok = self.confident
-        j = 0
-        if ok[0] and ok[1] and len(d) > 1:
+        sxy, sxx = self._sxy0[ok], self._sxx0[ok]
+        if np.all(self._sxx[0, :2] >= MIN_WEIGHT):
             # the residual of each candidate's best lag, roll and pitch
             sse = np.sum(self._syy[:2] - self._sxy[:, :2] ** 2 /
                          np.maximum(self._sxx[:, :2], 1e-12), axis=1)
             j = int(np.argmin(sse))
             self.dead_time_s = float(d[j])
-        b = np.clip(self._sxy[j, ok] / np.maximum(self._sxx[j, ok], 1e-12), 1e-3, 0.999)
+            if j:
+                sxy, sxx = self._sxy[j, ok], self._sxx[j, ok]
+        b = np.clip(sxy / np.maximum(sxx, 1e-12), 1e-3, 0.999)
         self.tau_s[ok] = np.clip(-dt / np.log(1.0 - b), *TAU_RANGE_S)

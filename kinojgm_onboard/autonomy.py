@@ -836,17 +836,20 @@ class Autonomy:
         return a[0] is b[0] and a[1] is b[1] and a[2] is b[2] and a[3:] == b[3:]
 
     def control(self, t_s: float, x: np.ndarray, e_f: np.ndarray,
-                state_age_s: float = 0.0) -> Setpoint:
+                state_age_s: float = 0.0, airborne: bool = True) -> Setpoint:
         """The MPC tick: the prepared QP solved with x when prepare() ran for this tick's
         time and inputs, else one whole RTI with the reference and corridor from the
         current routes. Either solves from the state the tick's command will meet, after
-        the rate loop's dead time (control/dead_time.py), at that time t_met."""
+        the rate loop's dead time (control/dead_time.py), at that time t_met. airborne:
+        the flight controller does not report the vehicle landed (on the ground its
+        rates tell nothing of its rate loop)."""
         x_measured = np.asarray(x, float)
         e_f = np.asarray(e_f, float)
         if self.online_gp is not None and self.online_gp.swap_into(self.mpc):
             self._prepared_for = None    # a prepared QP was built on the old GP
         with self._lock:
-            self._note("control", t_s=t_s, x=x_measured, e_f=e_f, state_age_s=state_age_s)
+            self._note("control", t_s=t_s, x=x_measured, e_f=e_f, state_age_s=state_age_s,
+                       airborne=airborne)
             x, t_met, measured = self._state_now(t_s, x_measured, state_age_s, e_f)
             self._take_over(t_met)
             if self._stop_from_vehicle_due and self.state.route is None:
@@ -875,7 +878,7 @@ class Autonomy:
         self._t_last_tick = t_met
         # the lag the MPC predicts, and the GP's residuals, learnt from measurements only
         self.learned.after_tick(t_s, x_measured[10:13] if measured else np.full(3, np.nan),
-                                out)
+                                out, airborne)
         if self.online_gp is not None and measured:
             self.online_gp.observe(t_s, x_measured, out, t_met - t_s)
         return Setpoint(t_s, out.q_WB, out.thrust, out.w_B_radps, out.status.value)

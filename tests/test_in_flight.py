@@ -6,7 +6,7 @@ import pytest
 
 from kinojgm_onboard.config import EstimationSettings, MPCSettings, VehicleParams
 from kinojgm_onboard.control.in_flight import InFlightModel
-from kinojgm_onboard.control.mpc import GPMPC
+from kinojgm_onboard.control.mpc import A_MIN_MPS2, GPMPC, MPCOutput, MPCStatus
 from kinojgm_onboard.estimation.hover_thrust import HoverThrustEstimator
 from kinojgm_onboard.estimation.rate_response import RateResponseEstimator
 from sitl.config import DisturbanceSettings, PhysicsSettings, SimConfig
@@ -152,6 +152,36 @@ def test_the_in_flight_model_feeds_the_mpc_and_a_new_flight_starts_from_the_conf
     InFlightModel(mpc, vehicle, s, EstimationSettings())
     assert mpc.hover_thrust == vehicle.hover_thrust
     assert mpc.rate_time_constant_s == pytest.approx(s.rate_time_constant_s)
+
+
+def _mpc_output(w_cmd: np.ndarray, a_c: float) -> MPCOutput:
+    return MPCOutput(np.array([1.0, 0, 0, 0]), a_c / 20.0, w_cmd, np.r_[a_c, w_cmd],
+                     np.zeros((21, 13)), MPCStatus.OK)
+
+
+@pytest.mark.parametrize("case", ["on the ground", "thrust at its least"])
+def test_ticks_the_vehicle_cannot_answer_teach_the_rate_lag_nothing(case):
+    """On the ground the rates stay 0 whatever the command, and at the least thrust the
+    rotors have little torque to spare: such ticks would teach a lag of 1 s (the bound),
+    as a loop-back take-off did. The lag learnt in flight before them stays."""
+    vehicle, s = VehicleParams(), MPCSettings(model="nmpc")
+    mpc = GPMPC(vehicle, s)
+    learned = InFlightModel(mpc, vehicle, s, EstimationSettings())
+    rng = np.random.default_rng(3)
+    tau, w = 0.1, np.zeros(3)
+    for k in range(200):                       # flying: a 0.1 s lag, learnt
+        c = np.r_[rng.uniform(-1, 1, 2), 0.0]
+        learned.after_tick(0.05 * k, w, _mpc_output(c, 9.81))
+        w = c + (w - c) * np.exp(-0.05 / tau)
+    airborne = case != "on the ground"
+    a_c = {"on the ground": 9.81, "thrust at its least": A_MIN_MPS2}[case]
+    learned.after_tick(10.0, w, _mpc_output(np.zeros(3), a_c), airborne)
+    learnt = mpc.rate_time_constant_s.copy()
+    assert learnt[:2] == pytest.approx(tau, rel=0.15)
+    for k in range(201, 400):                  # commands that move nothing
+        c = np.r_[rng.uniform(-1, 1, 2), 0.0]
+        learned.after_tick(0.05 * k, w, _mpc_output(c, a_c), airborne)
+    assert mpc.rate_time_constant_s == pytest.approx(learnt)
 
 
 def test_the_flight_controllers_hover_thrust_is_the_first_guess_until_learning_starts():

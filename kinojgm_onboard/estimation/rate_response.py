@@ -68,7 +68,7 @@ class RateResponseEstimator:
         n = len(self._candidates)
         self._sxy, self._sxx = np.zeros((n, 3)), np.zeros((n, 3))
         self._syy = np.zeros(3)
-        self._last: Optional[tuple[float, np.ndarray]] = None     # the last tick's (t, w)
+        self._last: Optional[tuple[float, np.ndarray, bool]] = None   # (t, w, answers)
         self._sent: deque[tuple[float, np.ndarray]] = deque()     # (t, c) of the commands
 
     @property
@@ -80,19 +80,23 @@ class RateResponseEstimator:
         self._last = None
         self._sent.clear()
 
-    def update(self, t_s: float, w_B_radps: np.ndarray, w_cmd_B_radps: np.ndarray) -> np.ndarray:
+    def update(self, t_s: float, w_B_radps: np.ndarray, w_cmd_B_radps: np.ndarray,
+               answers: bool = True) -> np.ndarray:
         """The measured rates w (3,) at a tick and the rate command c (3,) sent at it (held
-        until the next). Returns the time constants (3,) s to predict with; the dead time
-        is ``dead_time_s``."""
+        until the next); answers: whether the vehicle can answer c until the next tick
+        (not on the ground, not with its thrust at a bound, where the rotors have no
+        torque to spare: such ticks taught a lag of 1 s, the bound, in a loop-back
+        take-off). Returns the time constants (3,) s to predict with; the dead time is
+        ``dead_time_s``."""
         w, c = np.asarray(w_B_radps, float), np.asarray(w_cmd_B_radps, float)
         if not (np.all(np.isfinite(w)) and np.all(np.isfinite(c))):
             self._break()
             return self.tau_s
-        last, self._last = self._last, (t_s, w.copy())
+        last, self._last = self._last, (t_s, w.copy(), bool(answers))
         if last is not None and not 0.0 < t_s - last[0] <= MAX_TICK_S:
             self._sent.clear()
             last = None
-        if last is not None:
+        if last is not None and last[2]:
             self._fold(last[0], last[1], t_s, w)
         self._sent.append((t_s, c.copy()))
         horizon = t_s - MAX_TICK_S - self._candidates[-1]

@@ -194,7 +194,8 @@ def replay(paths: Sequence[str | Path], search_again: bool = False,
         elif call == "prepare":
             auto.prepare(a["t_s"], a["e_f"])
         elif call == "control":
-            sp = auto.control(a["t_s"], a["x"], a["e_f"], a["state_age_s"])
+            sp = auto.control(a["t_s"], a["x"], a["e_f"], a["state_age_s"],
+                              a.get("airborne", True))   # (not journaled before 2026-12-24)
             last = (report.ticks, sp)
             control_seqs.append((e["seq"], report.ticks))
             report.ticks += 1

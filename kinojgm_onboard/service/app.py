@@ -698,7 +698,7 @@ class OnboardService:
         try:
             while self._imu_pending:
                 auto.observe_imu(*self._imu_pending.popleft())
-            sp = auto.control(now, x, e_f, age)
+            sp = auto.control(now, x, e_f, age, airborne=self.fc.armed and not self.fc.landed)
             if auto.journal is not None:         # the output a replay compares with
                 auto.journal("output", t_s=sp.t_s, q_WB=sp.q_WB, thrust=sp.thrust,
                              w_B_radps=sp.w_B_radps, mpc_status=sp.mpc_status,

@@ -279,7 +279,7 @@ def test_a_vehicle_outside_a_face_goes_back_in_without_a_lunge():
     # with the face as it stands (off, the default): the thrust and rates to their bounds
     old, old_rates, _ = _back_from_outside_a_face(MPCSettings(model="nmpc",
                                                              corridor_return_mps2=0.0))
-    assert old.min() < 0.15 and old.max() > 0.85       # 0.11: the thrust's lower bound
+    assert old.min() < 0.1 and old.max() > 0.85
     assert old_rates.max() == pytest.approx(MPCSettings().max_rate_radps[0])
 
 

@@ -18,15 +18,16 @@ import numpy as np
 from kinojgm_onboard.config import (HOVER_THRUST_RANGE, EstimationSettings, MPCSettings,
                                     VehicleParams)
 from kinojgm_onboard.control.dead_time import CommandsInFlight
-from kinojgm_onboard.control.mpc import A_MIN_MPS2, GPMPC, MPCOutput, MPCStatus
+from kinojgm_onboard.control.mpc import GPMPC, MPCOutput, MPCStatus
 from kinojgm_onboard.estimation.hover_thrust import HoverThrustEstimator
 from kinojgm_onboard.estimation.rate_response import DEAD_TIMES_S, RateResponseEstimator
 
 
-# a thrust at its lower bound leaves the rotors little torque to spare to answer a rate
-# command as they do in flight (at the upper bound PX4's allocator gives up thrust first,
-# keeping the torque): the rates tell the lag above this multiple of the least thrust
-ANSWER_MIN_THRUST_FACTOR = 1.2
+# a low thrust leaves the rotors little torque to spare to answer a rate command as they
+# do in flight (at the upper bound PX4's allocator gives up thrust first, keeping the
+# torque): the rates tell the lag above this collective thrust per unit mass, PX4's
+# MPC_THR_MIN (0.12 of full thrust) at a 0.49 hover
+ANSWER_MIN_A_C_MPS2 = 2.4
 
 
 class InFlightModel:
@@ -90,12 +91,12 @@ class InFlightModel:
         """A control tick: the measured body rates w (3,) its state had, and its output,
         whose command is held until the next tick (only an OK solve's command is the
         MPC's; any other breaks the sequence). The rates tell the lag only while airborne
-        and with the thrust clear of its lower bound (ANSWER_MIN_THRUST_FACTOR)."""
+        and with the thrust above ANSWER_MIN_A_C_MPS2."""
         ok = out.status is MPCStatus.OK
         self.in_flight.sent(t_s, out.u_first if ok else None)
         if self.rate_response is not None:
             cmd = out.w_B_radps if ok else np.full(3, np.nan)
             a_c = float(out.u_first[0])
-            answers = airborne and a_c >= ANSWER_MIN_THRUST_FACTOR * A_MIN_MPS2
+            answers = airborne and a_c >= ANSWER_MIN_A_C_MPS2
             self.mpc.set_rate_time_constant(self.rate_response.update(t_s, w_B_radps, cmd,
                                                                       answers))

@@ -58,11 +58,7 @@ if TYPE_CHECKING:                     # the cache does I/O; the core is only giv
 
 BIG = 1e6
 MAX_DEFECT = 20.0  # a step whose dynamics miss by more than this (any unit) is rejected
-# the least collective thrust per unit mass commanded: the rotors keep the torque to spare
-# that the rate loop needs (PX4's MPC_THR_MIN, 0.12 of full thrust by default, at a 0.49
-# hover). At 1.0 (0.05 of full thrust), RotorPy's PX4 SIH airframe lost its attitude:
-# pitching the wrong way at 1.5 rad/s against a -2 rad/s command, it tipped to 98 deg
-A_MIN_MPS2 = 2.4
+A_MIN_MPS2 = 1.0   # the least collective thrust per unit mass commanded (rotors kept spinning)
 TILT_FACES = 8     # the tilt bound's polygon
 TILT_ROW_SCALE = 20.0   # a unit of slack is 1/20 of sin(tilt / 2) (about 6 degrees)
 WALL_MAX_NZ = 0.5       # a corridor face with |n_z| below this (within 30 deg of vertical) is a wall

@@ -1,12 +1,13 @@
 """What the MPC is not told about the vehicle and learns in flight, applied to it.
 
-Two numbers a user does not know well and the MPC's model needs: the flight
-controller's hover thrust (the scale of the thrust setpoint; estimation/hover_thrust.py,
-from the IMU) and its rate loop's time constants and dead time (estimation/rate_response.py,
-from each tick's rate response to the commands sent), with the state each tick's command
-will meet through that dead time (control/dead_time.py). Both are OCP parameters, so applying a
-new estimate recompiles nothing. The service core (autonomy.py) and the MPC benchmark
-(bench/mpc.py) fly with the same object, so a benchmark measures what the service does.
+What a user does not know well and the MPC's model needs: the flight controller's hover
+thrust (the scale of the thrust setpoint; estimation/hover_thrust.py, from the IMU) and
+its rate loop's time constants and dead time (estimation/rate_response.py, from each
+tick's rate response to the commands sent). The first two are OCP parameters, so a new
+estimate recompiles nothing; the dead time moves the state each tick solves from, the
+one its command will meet (control/dead_time.py). The service core (autonomy.py) and
+the MPC benchmark (bench/mpc.py) fly with the same object, so a benchmark measures what
+the service does.
 """
 
 from __future__ import annotations

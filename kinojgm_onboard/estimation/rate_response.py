@@ -21,7 +21,9 @@ against the MPC's 35 in a loop-back flight). So the same regression runs for eac
 candidate d of DEAD_TIMES_S on the command as it arrives, its mean over the tick
 interval taken from the commands sent, and the d whose lag fits the roll and pitch
 rates best is the dead time (control/dead_time.py solves from the state the next
-command will meet). d = 0 is the plain regression above, on the same ticks.
+command will meet). The candidates are compared over the ticks whose commands back to
+t - 0.1 s are known; the plain regression (d = 0) runs on every tick, as it did alone,
+and gives the lag whenever the dead time found is 0.
 """
 
 from __future__ import annotations

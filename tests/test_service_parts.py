@@ -232,7 +232,7 @@ def test_a_tick_that_misses_its_deadline_and_then_raises_does_not_end_the_contro
         def routed(self, t_s, look_s):
             return False
 
-        def control(self, *args):
+        def control(self, *args, **kwargs):
             LateThenRaises.calls += 1
             time.sleep(0.06)                     # past the 40 ms deadline
             raise RuntimeError("a bug in the core")

@@ -43,7 +43,10 @@ class InFlightModel:
             np.array(mpc_settings.rate_time_constant_s),
             estimate_dead_time=mpc_settings.compensate_dead_time) \
             if mpc_settings.estimate_rate_time_constant else None
-        self.in_flight = CommandsInFlight(float(DEAD_TIMES_S[-1]) + mpc_settings.dt_s)
+        # the commands sent, kept only where a dead time is learnt to predict through
+        self.in_flight: Optional[CommandsInFlight] = CommandsInFlight(
+            float(DEAD_TIMES_S[-1]) + mpc_settings.dt_s) \
+            if self.rate_response is not None and mpc_settings.compensate_dead_time else None
         # a new flight starts from what the user said, not from the last flight's estimate
         mpc.set_hover_thrust(vehicle.hover_thrust)
         mpc.set_rate_time_constant(np.array(mpc_settings.rate_time_constant_s))
@@ -81,7 +84,7 @@ class InFlightModel:
         the MPC's model; e_f (3,). (x, t_s) when the dead time is 0 or those commands are
         not all known."""
         d = self.dead_time_s
-        if d <= 0.0:
+        if d <= 0.0 or self.in_flight is None:
             return x, t_s
         a = self.mpc.model_acceleration(x[3:6], e_f)
         met = self.in_flight.state_at(x, t_s, d, a, self.mpc.rate_time_constant_s)
@@ -94,7 +97,8 @@ class InFlightModel:
         MPC's; any other breaks the sequence). The rates tell the lag only while airborne
         and with the thrust above ANSWER_MIN_A_C_MPS2."""
         ok = out.status is MPCStatus.OK
-        self.in_flight.sent(t_s, out.u_first if ok else None)
+        if self.in_flight is not None:
+            self.in_flight.sent(t_s, out.u_first if ok else None)
         if self.rate_response is not None:
             cmd = out.w_B_radps if ok else np.full(3, np.nan)
             a_c = float(out.u_first[0])

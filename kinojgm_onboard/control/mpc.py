@@ -598,8 +598,8 @@ class GPMPC:
         if why and self._w is not None:
             # the warm start itself may be what fails: a plan shifted on after a failed
             # tick stays the linearisation point of every tick after it, so one failure
-            # became every tick's (60 s of shifted plans on RotorPy's Hummingbird, until it
-            # flipped). Once more from a cold start at x_hat and the reference.
+            # became every tick's (RotorPy's Hummingbird flew shifted plans in a trace
+            # until it flipped). Once more from a cold start at x_hat and the reference.
             self._w0[:] = self.initial_guess(x_hat, self._xref)
             self._calls["ocp_qp"]()
             why = self._sqp_step(x_hat)

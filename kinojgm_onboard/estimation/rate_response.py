@@ -58,10 +58,9 @@ class RateResponseEstimator:
     """Per-axis first-order time constants of the rate loop and its dead time, from ticks
     of (w, c)."""
 
-    def __init__(self, initial_tau_s: np.ndarray, initial_dead_time_s: float = 0.0,
-                 estimate_dead_time: bool = True) -> None:
+    def __init__(self, initial_tau_s: np.ndarray, estimate_dead_time: bool = True) -> None:
         self.tau_s = np.asarray(initial_tau_s, float).copy()      # (3,)
-        self.dead_time_s = float(initial_dead_time_s)
+        self.dead_time_s = 0.0                   # until the candidates are told apart
         self._candidates = DEAD_TIMES_S if estimate_dead_time else np.array([0.0])
         # the plain regression (d = 0) over every tick, as the lag alone is fitted
         self._sxy0, self._sxx0 = np.zeros(3), np.zeros(3)

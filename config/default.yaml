@@ -137,6 +137,10 @@ mpc:
   weight_thrust: 0.02
   # stage weight on the commanded body rates [0.0 .. 1000000.0]
   weight_rate_command: 0.3
+  # weight on the first stage's collective thrust (m/s^2) away from the last one commanded: damps the command's change from tick to tick [0.0 .. 1000000.0]
+  weight_thrust_change: 0.0
+  # weight on the first stage's commanded body rates away from the last ones commanded [0.0 .. 1000000.0]
+  weight_rate_change: 0.0
   # time constants of the flight controller's closed rate loop per axis roll, pitch, yaw (command to body rate, first order): about inertia / rate P plus the motors' lag; PX4 airframes 0.04-0.15 s in roll and pitch, slower in yaw [0.005 .. 2.0]
   rate_time_constant_s: [0.08, 0.08, 0.25]
   # learn rate_time_constant_s in flight from the body rates' response to the commands (estimation/rate_response.py); rate_time_constant_s is the start

@@ -199,6 +199,12 @@ class MPCSettings:
                                          "from 1 g", lo=0.0, hi=1e6)
     weight_rate_command: float = setting(0.3, "stage weight on the commanded body rates",
                                          lo=0.0, hi=1e6)
+    weight_thrust_change: float = setting(
+        0.0, "weight on the first stage's collective thrust (m/s^2) away from the last one "
+             "commanded: damps the command's change from tick to tick", lo=0.0, hi=1e6)
+    weight_rate_change: float = setting(
+        0.0, "weight on the first stage's commanded body rates away from the last ones "
+             "commanded", lo=0.0, hi=1e6)
     rate_time_constant_s: tuple[float, float, float] = setting(
         (0.08, 0.08, 0.25), "time constants of the flight controller's closed rate loop per "
                             "axis roll, pitch, yaw (command to body rate, first order): about "

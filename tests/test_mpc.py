@@ -6,7 +6,7 @@ rotors and PX4-structured rate loop), never the MPC's model."""
 import numpy as np
 import pytest
 
-from kinojgm_onboard.config import MPCSettings, VehicleParams
+from kinojgm_onboard.config import G_MPS2, MPCSettings, VehicleParams
 from kinojgm_onboard.control.gp import GPResidual
 from kinojgm_onboard.control.mpc import (GPMPC, Corridor, MPCStatus, admit_reference,
                                          admit_vehicle, level_walls)
@@ -345,3 +345,24 @@ def test_prepared_then_fed_back_is_the_whole_step_and_tracks_from_a_predicted_st
     assert off.predicted_x[-1, 0] > off.predicted_x[0, 0] + 0.1  # heading for the reference
     refused = b.feedback(x)
     assert refused.status is MPCStatus.REFUSED and "prepared" in refused.reason
+
+
+def test_the_first_command_keeps_near_the_last_one_sent_by_its_change_weight():
+    """Rd on u_0 - u_sent: asked to move 1 m aside from hover, the MPC without it rolls
+    at once; with a heavy one its first command stays by the last one sent (hover), and
+    every later one by the one before it. The last command is forgotten on reset()."""
+    x = hover_state((0.0, 0.0, 1.0))
+    aside = _hold((0.0, 1.0, 1.0))
+    free = GPMPC(VEH, MPCSettings(model="nmpc"))
+    held = GPMPC(VEH, MPCSettings(model="nmpc", weight_thrust_change=1e3,
+                                  weight_rate_change=1e3))
+    assert np.abs(free.step(x, aside, np.zeros(3)).u_first[1:]).max() > 0.5
+    last = held.u_sent.copy()
+    for _ in range(3):
+        out = held.step(x, aside, np.zeros(3))
+        assert out.status is MPCStatus.OK
+        assert out.u_first == pytest.approx(last, abs=0.05)
+        assert np.abs(out.u_first[1:]).max() > 1e-4      # it does move, slowly
+        last = out.u_first.copy()
+    held.reset()
+    assert held.u_sent == pytest.approx([G_MPS2, 0.0, 0.0, 0.0])

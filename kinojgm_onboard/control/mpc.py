@@ -2,7 +2,7 @@
 
 Optimal control problem, N intervals of Ts (multiple shooting), u_k = [a_c, w_cmd_B]:
   min  sum_k 1/2 |x_k - xref_k|^2_Q + 1/2 |u_k - u_hover|^2_R + rho (s_k + s_k^2 / 200)
-       + 1/2 |x_N - xref_N|^2_QN
+       + 1/2 |x_N - xref_N|^2_QN + 1/2 |u_0 - u_sent|^2_Rd
   s.t. x_{k+1} = f_RK4(x_k, u_k, e_f) + B_d g(v_k)   Eq. 2 / Eq. 3 (g: the GP mean, Eq. 6)
        x_0 = x_hat                                  the estimate
        a_min <= a_c <= a_max, |w_cmd| <= w_max      thrust (a_max from the estimated
@@ -16,6 +16,9 @@ Optimal control problem, N intervals of Ts (multiple shooting), u_k = [a_c, w_cm
                                                     by default)
        T [qx, qy]_k <= t + s_k                      the tilt bound (an octagon, linear in
                                                     the state: tilt_rows), soft
+The last term (not in the paper; weight_thrust_change, weight_rate_change) damps the
+command's change from the one last sent (u_sent): a rate loop slower than the model's
+lag answered the MPC late, and its commands flipped between their bounds tick by tick.
 The model f is Eq. 1's kinematics with the flight controller's rate loop as a first-order
 response (model.rate_command_dynamics): the setpoint the service sends is u_0 itself,
 body rates and a thrust the rate loop follows, which is what PX4's OFFBOARD and
@@ -57,6 +60,7 @@ if TYPE_CHECKING:                     # the cache does I/O; the core is only giv
     from kinojgm_onboard.compiled import CompiledSet, SolverCache
 
 BIG = 1e6
+U_HOVER = np.array([G_MPS2, 0.0, 0.0, 0.0])   # [a_c, w_cmd] at hover
 MAX_DEFECT = 20.0  # a step whose dynamics miss by more than this (any unit) is rejected
 A_MIN_MPS2 = 1.0   # the least collective thrust per unit mass commanded (rotors kept spinning)
 TILT_FACES = 8     # the tilt bound's polygon
@@ -215,6 +219,7 @@ class GPMPC:
         self.rate_time_constant_s = np.array(settings.rate_time_constant_s, float)  # (3,)
         self._build()
         self._w: Optional[np.ndarray] = None       # the last solution
+        self.u_sent = U_HOVER.copy()               # the last u_0 output (4,), Rd's origin
         self._prepared = False                     # prepare() filled the QP's buffers
         self._xref: Optional[np.ndarray] = None    # the prepared tick's reference
         self.qp_iterations = 0                     # of the last QP
@@ -287,7 +292,7 @@ class GPMPC:
         # the parameters, in three groups by how often they change: the reference and e_f
         # and a_max (every tick), the corridor (with the route), the GP's numbers (refits)
         w = ca.MX.sym("w", self.nw)
-        p_tick = ca.MX.sym("p_tick", NX * (N + 1) + 7)
+        p_tick = ca.MX.sym("p_tick", NX * (N + 1) + 7 + NU)
         p_corr = ca.MX.sym("p_corr", 4 * K * (N + 1))
         p_gp = ca.MX.sym("p_gp", n_gp)
         W = ca.reshape(w[:N * nz], nz, N)
@@ -297,11 +302,12 @@ class GPMPC:
         o = NX * (N + 1)
         env_mx = ca.vertcat(p_tick[o:o + 3], p_tick[o + 4:o + 7])      # e_f, rate taus
         a_max = p_tick[o + 3]
+        u_sent = p_tick[o + 7:o + 7 + NU]
         stage_mx = [env_mx, p_gp] if self.gp is not None else [env_mx]
         A, B, b = lin_n(X, U, X_next, *stage_mx)
         # the cost's Gauss-Newton Hessian is constant and diagonal (set once, below); its
         # gradient at w:  Q (x_k - xref_k), R (u_k - u_hover), rho + rho s_k / 100, with
-        # u_hover = [g, 0, 0, 0]
+        # u_hover = [g, 0, 0, 0], and at stage 0 Rd (u_0 - u_sent)
         qd = self.state_weights()
         q = ca.horzcat(ca.repmat(ca.DM(qd), 1, N) * (X - xref[:, :N]),
                        qd * s.terminal_scale * (x_N - xref[:, N]))
@@ -309,6 +315,7 @@ class GPMPC:
         r = ca.vertcat(s.weight_thrust * (U[0, :] - G_MPS2),
                        s.weight_rate_command * U[1:NU, :],
                        rho + 0.01 * rho * U[NU, :])
+        r[:NU, 0] += ca.DM(self.change_weights()) * (U[:NU, 0] - u_sent)
         # bounds on the step du: thrust, rates, and the slack's s >= 0 (no upper bound)
         w_max = ca.DM(np.asarray(s.max_rate_radps, float))
         lbu = ca.vertcat(A_MIN_MPS2 - U[0, :], -ca.repmat(w_max, 1, N) - U[1:NU, :], -U[NU, :])
@@ -338,6 +345,11 @@ class GPMPC:
         s = self.s
         return np.array([s.weight_thrust] + [s.weight_rate_command] * (NU - 1))
 
+    def change_weights(self) -> np.ndarray:
+        """The first stage's weights Rd (4,) on [a_c, w_cmd] - u_sent."""
+        s = self.s
+        return np.array([s.weight_thrust_change] + [s.weight_rate_change] * (NU - 1))
+
     def state_weights(self) -> np.ndarray:
         """The stage weights (13,) on position, velocity, attitude and body rates."""
         s = self.s
@@ -352,7 +364,7 @@ class GPMPC:
         self._w0 = np.zeros(self.nw)                  # the linearisation point
         self._w_try = np.zeros(self.nw)               # a candidate w0 + dw
         self._dw = np.zeros(self.nw)
-        self._p = [np.zeros(NX * (N + 1) + 7), np.zeros(4 * K * (N + 1))] + \
+        self._p = [np.zeros(NX * (N + 1) + 7 + NU), np.zeros(4 * K * (N + 1))] + \
             ([self.gp_parameters] if self.gp is not None else [])   # set_gp writes it
         self._defect_out = np.zeros(1)
         ubu_free = np.zeros((N + 1, nu), bool)
@@ -367,6 +379,7 @@ class GPMPC:
         qp.Q[:N] = np.diag(qd)
         qp.Q[N] = np.diag(qd * s.terminal_scale)
         qp.R[:N] = np.diag(np.r_[self.input_weights(), 0.01 * rho])
+        qp.R[0] += np.diag(np.r_[self.change_weights(), 0.0])
         qp.D[1:N, NU, :] = -1.0                       # the slack's column of D_k
         qp.set_diagonal_hessian()
         qp.C[1:N, 7:9, K:] = tilt_rows(s.max_tilt_deg)[0].T   # constant: linear in q
@@ -392,7 +405,7 @@ class GPMPC:
         s, N, K, nz = self.s, self.N, self.K, self._nz
         F = self._stage_dynamics()
         w = ca.SX.sym("w", self.nw)
-        p_tick = ca.SX.sym("p_tick", NX * (N + 1) + 7)
+        p_tick = ca.SX.sym("p_tick", NX * (N + 1) + 7 + NU)
         p_corr = ca.SX.sym("p_corr", 4 * K * (N + 1))
         p_gp = ca.SX.sym("p_gp", len(self.gp_parameters))
         xref = ca.reshape(p_tick[:NX * (N + 1)], NX, N + 1)
@@ -416,6 +429,8 @@ class GPMPC:
                 G.append(ca.reshape(cA[:, k], K, 3) @ xk[0:3] - cb[:, k] - sk)
                 G.append(ca.mtimes(ca.DM(T), xk[7:9]) - t_b - sk)
         J += 0.5 * ca.sum1(qd * s.terminal_scale * (w[N * nz:] - xref[:, N]) ** 2)
+        J += 0.5 * ca.sum1(ca.DM(self.change_weights()) *
+                           (w[NX:NX + NU] - p_tick[o + 7:o + 7 + NU]) ** 2)
         eq = np.concatenate([np.r_[np.ones(NX), np.zeros(K + TILT_FACES if k else 0)]
                              for k in range(N)]).astype(bool)
         params = [p_tick, p_corr] + ([p_gp] if self.gp is not None else [])
@@ -497,7 +512,8 @@ class GPMPC:
         self._p[0][:NX * (N + 1)] = xref.ravel()
         self._p[0][NX * (N + 1):NX * (N + 1) + 3] = e_f
         self._p[0][NX * (N + 1) + 3] = self.a_max_mps2
-        self._p[0][NX * (N + 1) + 4:] = self.rate_time_constant_s
+        self._p[0][NX * (N + 1) + 4:NX * (N + 1) + 7] = self.rate_time_constant_s
+        self._p[0][NX * (N + 1) + 7:] = self.u_sent
         # the corridor as the QP takes it depends on the tick's reference and state
         # (level_walls, admit_reference, admit_vehicle); its buffers are rewritten only
         # where that changed it
@@ -646,8 +662,9 @@ class GPMPC:
         return self.states(np.asarray(sol["x"]).ravel()), ok
 
     def reset(self) -> None:
-        """Forget the warm start (after a mode change or a long gap)."""
+        """Forget the warm start and the last command (after a mode change or a long gap)."""
         self._w = None
+        self.u_sent = U_HOVER.copy()
         self._prepared = False
 
     def _output(self, w: np.ndarray, status: MPCStatus, reason: str = "",
@@ -656,6 +673,7 @@ class GPMPC:
         u0 = w[NX:NX + NU].copy()
         q = X[1, 6:10] / np.linalg.norm(X[1, 6:10])
         thrust = min(max(float(u0[0]) * self.hover_thrust / G_MPS2, 0.0), 1.0)
+        self.u_sent = u0.copy()
         return MPCOutput(q, thrust, u0[1:NU].copy(), u0, X, status, reason, qp_iterations)
 
     def _fallback(self, status: MPCStatus, reason: str) -> MPCOutput:
@@ -663,9 +681,9 @@ class GPMPC:
             self._w = self._shifted()
             return self._output(self._w, MPCStatus.SHIFTED, reason)
         self._w = None
-        hover = np.array([G_MPS2, 0.0, 0.0, 0.0])
+        self.u_sent = U_HOVER.copy()
         q = np.array([1.0, 0.0, 0.0, 0.0])
-        return MPCOutput(q, self.hover_thrust, np.zeros(3), hover,
+        return MPCOutput(q, self.hover_thrust, np.zeros(3), U_HOVER.copy(),
                          np.zeros((self.N + 1, NX)),
                          MPCStatus.HOVER if status is not MPCStatus.REFUSED else status, reason)
 

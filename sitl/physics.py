@@ -83,10 +83,12 @@ def parameter_vector(airframe: AirframeSettings, physics: PhysicsSettings,
 
 
 @numba.njit(cache=True)
-def rate_loop(w_sp, w, state, dt, par, out_torque):
+def rate_loop(w_sp, w, state, dt, par, out_torque, landed=False):
     """mc_rate_control: the normalised torque (3,) for body-rate setpoint w_sp (3,) at
     rates w (3,); state = [integrator (3), filtered angular acceleration (3), last rates
-    (3)] (9,), updated in place."""
+    (3)] (9,), updated in place. Landed, the integrator holds (PX4's RateControl::update
+    integrates only when not landed): the ground holds the rates at 0 against any
+    setpoint, and an integrator wound up there tipped the vehicle at lift-off."""
     alpha = dt / (dt + 1.0 / (2.0 * math.pi * par[_DTERM]))
     for i in range(3):
         e = w_sp[i] - w[i]
@@ -95,8 +97,9 @@ def rate_loop(w_sp, w, state, dt, par, out_torque):
         state[6 + i] = w[i]
         u = par[_RP + i] * e + state[i] - par[_RD + i] * state[3 + i] + par[_RFF + i] * w_sp[i]
         out_torque[i] = min(max(u, -1.0), 1.0)
-        lim = par[_ILIM + i]
-        state[i] = min(max(state[i] + par[_RI + i] * e * dt, -lim), lim)
+        if not landed:
+            lim = par[_ILIM + i]
+            state[i] = min(max(state[i] + par[_RI + i] * e * dt, -lim), lim)
 
 
 @numba.njit(cache=True)
@@ -200,7 +203,7 @@ def inner_loops(s, cmd, dt, par, mix, w_cmd):
     for i in range(3):
         w_sp[i] = min(max(w_sp[i], -par[_RMAX + i]), par[_RMAX + i])
     if cmd[9] > 0.5:
-        rate_loop(w_sp, s[10:13], s[_INT:NXS], dt, par, torque)
+        rate_loop(w_sp, s[10:13], s[_INT:NXS], dt, par, torque, s[2] <= 0.0)
         for i in range(3):
             torque[i] *= par[_SCALE + i]        # torque -> each rotor's share
         allocate(min(max(cmd[7], 0.0), 1.0), torque, mix, u)

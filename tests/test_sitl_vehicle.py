@@ -175,3 +175,27 @@ def test_disarm_in_the_air_needs_force():
     assert v.autopilot.armed
     assert v.command(MAV_CMD_COMPONENT_ARM_DISARM, (0.0, 21196.0)) == MAV_RESULT_ACCEPTED
     assert not v.autopilot.armed
+
+
+def test_on_the_ground_the_rate_integrator_holds_and_the_vehicle_lifts_off_level():
+    """PX4's rate controller integrates only when not landed. The ground holds the rates
+    at 0 against a 2 rad/s roll setpoint; an integrator that wound up there tipped the
+    vehicle at lift-off. Held, a level lift-off after it stays level."""
+    v = SimVehicle(SimConfig(disturbance=CALM))
+    assert v.command(MAV_CMD_COMPONENT_ARM_DISARM, (1.0,)) == MAV_RESULT_ACCEPTED
+    roll = np.array([2.0, 0.0, 0.0])
+    for _ in range(25):
+        v.set_attitude_target([1, 0, 0, 0], 0.2, w_B_radps=roll)
+        v.advance(v.t_s + 0.02)
+    assert v.command(MAV_CMD_DO_SET_MODE, OFFBOARD) == MAV_RESULT_ACCEPTED
+    for _ in range(25):
+        v.set_attitude_target([1, 0, 0, 0], 0.3, w_B_radps=roll)
+        v.advance(v.t_s + 0.02)
+    assert v.p_W_m[2] == 0.0
+    assert np.abs(v.xs[17:20]).max() < 1e-9             # the rate integrator
+    for _ in range(25):
+        v.set_attitude_target([1, 0, 0, 0], 0.8, w_B_radps=np.zeros(3))
+        v.advance(v.t_s + 0.02)
+    q = v.q_WB
+    assert v.p_W_m[2] > 0.1
+    assert np.degrees(2 * np.arcsin(np.hypot(q[1], q[2]))) < 5.0

@@ -45,6 +45,7 @@ ROUTE_END_TOLERANCE_M = 0.3   # a route ending farther from the goal is followed
 HEADING_MIN_SPEED_MPS = 0.5   # below this the reference keeps its last yaw
 MAX_BUDGET_SCALE = 16.0       # the longest search: 16 x planning.search.max_time_s
 HELD_SPEED_MPS = 0.2          # a restart from a vehicle slower than this is from rest
+GROUND_CARRIES = np.array([0.0, 0.0, 1.0])   # the share of e_f an MPC on the ground flies
 PREPARED_MAX_SHIFT_S = 0.005  # a QP prepared for a tick this close to the real one is used,
 PREPARED_MAX_MISS_M = 0.1     # and for a state this close to the measured one (else the
 PREPARED_MAX_MISS_MPS = 0.5   # tick linearises at the measured state itself)
@@ -173,6 +174,7 @@ class Autonomy:
         self.state = AutonomyState()
         self._t_last_tick: Optional[float] = None     # the last control() tick's time
         self._t_last_state: Optional[float] = None    # when the state it flew on was measured
+        self._airborne = True                         # as the last control() was told
         self._prepared_for: Optional[tuple] = None    # (t_s, inputs key, x_pred) of prepare()
         # planning time is bounded by a clock; the core takes it as an argument
         self._clock = clock or (lambda: 0.0)
@@ -805,6 +807,7 @@ class Autonomy:
         e_f = np.asarray(e_f, float)
         with self._lock:
             self._note("prepare", t_s=t_s, e_f=e_f)
+            e_f = e_f if self._airborne else e_f * GROUND_CARRIES    # as control() flies it
             last, t_last = self.state.mpc, self._t_last_tick
             dt = self.mpc.s.dt_s
             if last is None or last.status is not MPCStatus.OK or t_last is None:
@@ -841,8 +844,11 @@ class Autonomy:
         time and inputs, else one whole RTI with the reference and corridor from the
         current routes. Either solves from the state the tick's command will meet, after
         the rate loop's dead time (control/dead_time.py), at that time t_met. airborne:
-        the flight controller does not report the vehicle landed (on the ground its
-        rates tell nothing of its rate loop)."""
+        the flight controller does not report the vehicle landed. On the ground its rates
+        tell nothing of its rate loop, and the ground carries the horizontal push: the MPC
+        flies e_f's vertical part only. (Flown with the wind's 2 m/s^2 on the ground, it
+        asked a roll of 2 rad/s, the bound, for the skids to answer; at lift-off RotorPy's
+        PX4 SIH airframe tipped to 42 degrees and fell back, tuning seed 3.)"""
         x_measured = np.asarray(x, float)
         e_f = np.asarray(e_f, float)
         if self.online_gp is not None and self.online_gp.swap_into(self.mpc):
@@ -850,6 +856,9 @@ class Autonomy:
         with self._lock:
             self._note("control", t_s=t_s, x=x_measured, e_f=e_f, state_age_s=state_age_s,
                        airborne=airborne)
+            self._airborne = airborne
+            if not airborne:
+                e_f = e_f * GROUND_CARRIES
             x, t_met, measured = self._state_now(t_s, x_measured, state_age_s, e_f)
             self._take_over(t_met)
             if self._stop_from_vehicle_due and self.state.route is None:

@@ -627,3 +627,28 @@ def test_a_vehicle_stopped_at_s_plans_on_from_where_it_is_when_the_route_opens_a
     assert np.linalg.norm(auto.state.reference[0:3] - sim.p_W_m) < 0.3
     assert np.linalg.norm(auto.state.reference[3:6]) < 0.5
     assert _arrives(sim, auto, np.array([15.0, 0.0, 1.0]), 20.0)
+
+
+def test_on_the_ground_the_mpc_does_not_tilt_into_the_wind_the_ground_carries():
+    """A vehicle on its skids in a 2 m/s^2 crosswind, the hold 1 m above: told it is
+    airborne, the MPC rolls into the wind at once; told the FC reports it landed, it
+    flies e_f's vertical part only and asks for no roll (a roll the skids cannot answer
+    tipped RotorPy's PX4 SIH airframe at lift-off), and a prepared tick does the same."""
+    cfg = ServiceConfig()
+    cfg = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, model="nmpc"))
+    vmap = VoxelMap.empty(np.array([-5.0, -5.0, 0.0]), (10.0, 10.0, 3.0), 0.1)
+    x = np.zeros(13)
+    x[6] = 1.0
+    wind = np.array([0.0, 2.0, 0.0])
+    rates = {}
+    for airborne in (True, False):
+        auto = Autonomy(cfg, vmap, None, np.random.default_rng(0), clock=time.perf_counter)
+        auto.hold(np.array([0.0, 0.0, 1.0]))
+        w = []
+        for k in range(4):
+            if k == 2:
+                assert auto.prepare(0.05 * k, wind)
+            w.append(auto.control(0.05 * k, x, wind, 0.0, airborne=airborne).w_B_radps)
+        rates[airborne] = np.abs(np.array(w)[:, :2]).max()
+    assert rates[True] > 1.0
+    assert rates[False] < 0.1

@@ -72,6 +72,13 @@ def build(s: dict, workdir: str):
     ocp.cost.Vx_e = np.eye(NX)
     ocp.cost.yref = np.zeros(NX + 4)
     ocp.cost.yref_e = np.zeros(NX)
+    # stage 0 adds 1/2 |u_0 - u_sent|^2_Rd (mpc.py): the same quadratic as one least
+    # squares term on u_0 with weight R + Rd about yref_0 (set every tick, u_blend)
+    rd_change = np.asarray(s.get("change_weights", np.zeros(4)))
+    ocp.cost.cost_type_0 = "LINEAR_LS"
+    ocp.cost.W_0 = np.diag(np.r_[qd, rd + rd_change])
+    ocp.cost.Vx_0, ocp.cost.Vu_0 = ocp.cost.Vx, ocp.cost.Vu
+    ocp.cost.yref_0 = np.zeros(NX + 4)
     w_max = np.asarray(s["max_rate_radps"])
     ocp.constraints.lbu = np.r_[s["a_min_mps2"], -w_max]
     ocp.constraints.ubu = np.r_[20.0, w_max]        # the thrust bound: set every tick
@@ -117,6 +124,10 @@ def main(argv=None) -> int:
         solver = build(s, work)
         build_s = time.perf_counter() - t0
         times, internal, u0s, statuses = [], [], [], []
+        rd = np.asarray(s["input_weights"])
+        rd_change = np.asarray(s.get("change_weights", np.zeros(4)))
+        u_hover = np.array([9.81, 0.0, 0.0, 0.0])
+        u_sent = u_hover                      # as ours: the last u_0, hover at the start
         for tick in data["ticks"]:
             x_hat, xref = np.asarray(tick["x_hat"]), np.asarray(tick["xref"])
             params = np.r_[tick["e_f"], tick["tau_s"]]
@@ -124,14 +135,16 @@ def main(argv=None) -> int:
             t0 = time.perf_counter()                  # the whole tick: inputs in, u_0 out
             solver.set(0, "lbx", x_hat)
             solver.set(0, "ubx", x_hat)
+            u_blend = (rd * u_hover + rd_change * u_sent) / np.maximum(rd + rd_change, 1e-12)
             for k in range(N):
-                solver.set(k, "yref", np.r_[xref[k], 9.81, 0.0, 0.0, 0.0])
+                solver.set(k, "yref", np.r_[xref[k], u_blend if k == 0 else u_hover])
                 solver.set(k, "p", params)
                 solver.constraints_set(k, "ubu", ubu)
             solver.set(N, "yref", xref[N])
             solver.set(N, "p", params)
             status = solver.solve()
             u0 = solver.get(0, "u")
+            u_sent = np.asarray(u0, float)
             times.append((time.perf_counter() - t0) * 1e3)
             internal.append(float(np.ravel(solver.get_stats("time_tot"))[0]) * 1e3)  # its clock
             u0s.append(u0.tolist())

@@ -225,6 +225,7 @@ def anchor_ocp(mpc: GPMPC) -> dict:
     return {"N": mpc.N, "dt_s": s.dt_s, "corridor_faces": mpc.K, "tilt_T": T.tolist(),
            "tilt_b": t_b.tolist(), "state_weights": mpc.state_weights().tolist(),
            "input_weights": mpc.input_weights().tolist(), "terminal_scale": s.terminal_scale,
+           "change_weights": mpc.change_weights().tolist(),
            "max_rate_radps": list(s.max_rate_radps), "a_min_mps2": A_MIN_MPS2,
            "slack_weight": s.slack_weight, "hpipm_mode": s.hpipm_mode,
            "qp_max_iter": s.qp_max_iter}

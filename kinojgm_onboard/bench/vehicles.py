@@ -29,7 +29,8 @@ from tqdm import tqdm
 from kinojgm_onboard.bench.flights import METHODS, flight
 from kinojgm_onboard.bench.mpc import train_gp
 from kinojgm_onboard.bench.report import format_table, write_json
-from kinojgm_onboard.config import VehicleParams
+from kinojgm_onboard.bench.routes import with_overrides
+from kinojgm_onboard.config import MPCSettings, VehicleParams
 from kinojgm_onboard.control.gp import GPResidual
 from kinojgm_onboard.settings import ConfigError, from_mapping
 from sitl.config import SimConfig
@@ -83,9 +84,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                                 "service ships) instead of training a quick one on the SITL's "
                                 "default airframe first: the same GP whatever the code that "
                                 "trains it")
+    p.add_argument("--mpc-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override an MPC setting, as bench flights' --mpc-set: one code "
+                        "and one GP flown with a setting and without")
     p.add_argument("--json")
     p.add_argument("--plot", help="PNG of clean rate and max tilt per cell")
     args = p.parse_args(argv)
+    mpc = with_overrides(MPCSettings(), args.mpc_set, "mpc", "--mpc-set")
     try:
         cells = load_cells(args.vehicles)
     except (OSError, ConfigError) as exc:
@@ -108,7 +113,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 here = []
                 for seed, start, goal in cases:
                     r = flight(method, args.wind, args.obstacles, seed, start, goal, gp,
-                               args.limit, 0.2, sensed=args.map == "sensed", vehicle=vehicle)
+                               args.limit, 0.2, sensed=args.map == "sensed", vehicle=vehicle,
+                               mpc=mpc)
                     r = {k: v for k, v in r.items() if k not in ("path", "boxes")}
                     here.append({"cell": name, **r})
                     bar.update(1)
@@ -128,6 +134,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         write_json(args.json, {"map": args.map, "wind_mps2": list(args.wind),
                                "obstacles": args.obstacles, "seed": args.seed,
                                "gp": args.gp or "trained quick on the SITL default",
+                               "mpc_overrides": args.mpc_set,
                                "vehicles_file": args.vehicles,
                                "targets": {"clean_rate": TARGET_CLEAN,
                                            "max_tilt_deg": TARGET_TILT_DEG},

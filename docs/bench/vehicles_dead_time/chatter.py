@@ -4,8 +4,10 @@ python docs/bench/vehicles_dead_time/chatter.py OUT.json REC.mcap [REC.mcap ...]
 
 Per recording (the /kinojgm/setpoint channel, one entry per control tick): the share of
 ticks with the thrust at a bound (within 0.01 of the flight's least, or above 0.89), the
-share with a roll or pitch rate command at its 2 rad/s bound, and the mean tick-to-tick
-change of the thrust. A limit cycle flips between the bounds tick by tick.
+share with a roll or pitch rate command at its 2 rad/s bound, the mean tick-to-tick
+change of the thrust, and the lag-1 autocorrelation of that change (near -0.5 and below:
+the thrust alternates up, down, up from tick to tick). A limit cycle flips between the
+bounds tick by tick.
 """
 
 from __future__ import annotations
@@ -26,7 +28,13 @@ def chatter(path: str) -> dict:
     return {"recording": path, "ticks": len(rows),
             "thrust_at_bound": float(np.mean((thrust < thrust.min() + 0.01) | (thrust > 0.89))),
             "rates_at_bound": float(np.mean(np.any(np.abs(rates) > 1.99, axis=1))),
-            "mean_thrust_change": float(np.mean(np.abs(np.diff(thrust))))}
+            "mean_thrust_change": float(np.mean(np.abs(np.diff(thrust)))),
+            "thrust_change_lag1": _lag1(np.diff(thrust))}
+
+
+def _lag1(x: np.ndarray) -> float:
+    x = x - x.mean()
+    return float(np.sum(x[1:] * x[:-1]) / np.sum(x * x))
 
 
 if __name__ == "__main__":
@@ -34,6 +42,7 @@ if __name__ == "__main__":
     for r in out:
         print(f"{r['recording']}: {r['ticks']} ticks, thrust at a bound {r['thrust_at_bound']:.2f}, "
               f"rates at a bound {r['rates_at_bound']:.2f}, mean thrust change "
-              f"{r['mean_thrust_change']:.3f}")
+              f"{r['mean_thrust_change']:.3f}, its lag-1 autocorrelation "
+              f"{r['thrust_change_lag1']:.2f}")
     with open(sys.argv[1], "w") as fh:
         json.dump(out, fh, indent=1)

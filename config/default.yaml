@@ -137,9 +137,9 @@ mpc:
   weight_thrust: 0.02
   # stage weight on the commanded body rates [0.0 .. 1000000.0]
   weight_rate_command: 0.3
-  # weight on the first stage's collective thrust (m/s^2) away from the last one commanded: damps the command's change from tick to tick [0.0 .. 1000000.0]
+  # weight on the first stage's collective thrust (m/s^2) away from the last one commanded: damps the thrust's change from tick to tick. On RotorPy's PX4 SIH airframe (motors lag 50 ms) 0.1 ended the thrust's tick-by-tick alternation and lowered its change, but held-out loop-back flights took 0.3-4.0 s longer and two vehicle cells tracked 7-10 mm worse (docs/benchmarks/vehicles.md), so it is off [0.0 .. 1000000.0]
   weight_thrust_change: 0.0
-  # weight on the first stage's commanded body rates away from the last ones commanded [0.0 .. 1000000.0]
+  # weight on the first stage's commanded body rates away from the last ones commanded. It delays the rate commands: on RotorPy's PX4 SIH airframe, with a slow rate loop, 1 and 3 made the roll and pitch commands sit at their bounds more, not less [0.0 .. 1000000.0]
   weight_rate_change: 0.0
   # time constants of the flight controller's closed rate loop per axis roll, pitch, yaw (command to body rate, first order): about inertia / rate P plus the motors' lag; PX4 airframes 0.04-0.15 s in roll and pitch, slower in yaw [0.005 .. 2.0]
   rate_time_constant_s: [0.08, 0.08, 0.25]

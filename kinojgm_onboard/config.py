@@ -201,10 +201,16 @@ class MPCSettings:
                                          lo=0.0, hi=1e6)
     weight_thrust_change: float = setting(
         0.0, "weight on the first stage's collective thrust (m/s^2) away from the last one "
-             "commanded: damps the command's change from tick to tick", lo=0.0, hi=1e6)
+             "commanded: damps the thrust's change from tick to tick. On RotorPy's PX4 SIH "
+             "airframe (motors lag 50 ms) 0.1 ended the thrust's tick-by-tick alternation "
+             "and lowered its change, but held-out loop-back flights took 0.3-4.0 s longer "
+             "and two vehicle cells tracked 7-10 mm worse (docs/benchmarks/vehicles.md), "
+             "so it is off", lo=0.0, hi=1e6)
     weight_rate_change: float = setting(
         0.0, "weight on the first stage's commanded body rates away from the last ones "
-             "commanded", lo=0.0, hi=1e6)
+             "commanded. It delays the rate commands: on RotorPy's PX4 SIH airframe, with "
+             "a slow rate loop, 1 and 3 made the roll and pitch commands sit at their "
+             "bounds more, not less", lo=0.0, hi=1e6)
     rate_time_constant_s: tuple[float, float, float] = setting(
         (0.08, 0.08, 0.25), "time constants of the flight controller's closed rate loop per "
                             "axis roll, pitch, yaw (command to body rate, first order): about "

@@ -64,6 +64,10 @@ def _neg_log_marginal(theta: np.ndarray, Z: np.ndarray, y: np.ndarray) -> float:
 
 NOISE_FLOOR = 1e-3     # sigma_n's lower bound: noiseless data drove it to 1e-4 and A singular
 JITTER = 1e-6          # on K_mm, relative to sigma_f^2 (long length scales make it near rank 1)
+# the length scales' lower bound (m/s). Raised to the buffer's 0.25 m/s cell, quick fits'
+# held-out z error fell (they took 0.01-0.06 m/s in vz), but their z mean swung more on
+# a climb from rest, where the data are thin, so it stays (docs/bench/gp_floor)
+MIN_LENGTH_MPS = 1e-2
 
 
 def _unpack(theta: np.ndarray, dim: int) -> RQHyper:
@@ -72,16 +76,18 @@ def _unpack(theta: np.ndarray, dim: int) -> RQHyper:
 
 
 def fit_hyper(Z: np.ndarray, y: np.ndarray, init: Optional[RQHyper] = None,
-              max_points: int = 300, rng: Optional[np.random.Generator] = None) -> RQHyper:
-    """Maximise the marginal likelihood of one output on at most max_points samples."""
+              max_points: int = 300, rng: Optional[np.random.Generator] = None,
+              min_length_mps: float = MIN_LENGTH_MPS) -> RQHyper:
+    """Maximise the marginal likelihood of one output on at most max_points samples,
+    its length scales at least min_length_mps."""
     rng = rng or np.random.default_rng(0)
     if len(Z) > max_points:
         pick = rng.choice(len(Z), max_points, replace=False)
         Z, y = Z[pick], y[pick]
     dim = Z.shape[1]
-    spread = np.maximum(Z.std(axis=0), 1e-2)
+    spread = np.maximum(Z.std(axis=0), min_length_mps)
     cold = RQHyper(float(max(y.std(), 1e-2)), spread, 1.0, float(max(0.1 * y.std(), 1e-3)))
-    bounds = ([(np.log(1e-3), np.log(1e2))] + [(np.log(1e-2), np.log(1e2))] * dim
+    bounds = ([(np.log(1e-3), np.log(1e2))] + [(np.log(min_length_mps), np.log(1e2))] * dim
               + [(np.log(1e-2), np.log(1e2))] + [(np.log(NOISE_FLOOR), np.log(1e1))])
     lo, hi = np.array(bounds).T
     best = None

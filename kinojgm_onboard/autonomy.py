@@ -551,7 +551,9 @@ class Autonomy:
             # the search ran while the vehicle held (or drifted from) its start, maybe for
             # long (a doubled budget, the recovery search): the route starts now, or the
             # reference would run ahead of the vehicle by the search's time
-            route = dataclasses.replace(route, t0_s=t_s)
+            retimed = dataclasses.replace(route, t0_s=t_s)
+            self._carry_corridor(route, retimed)
+            route = retimed
         elif route is not None and late_s > MAX_LATE_S:
             # a successor from H found after the vehicle passed H: treat it as not found
             st.events.append((t_s, f"route dropped: found {late_s:.2f} s after the point "
@@ -779,6 +781,14 @@ class Autonomy:
             self._corridor_cache[id(route)] = (route, polys)
         return polys
 
+    def _carry_corridor(self, route: KinoRoute, retimed: KinoRoute) -> None:
+        """The polyhedra built for route serve retimed, the same path started later (they
+        are laid out in route time), rather than being built again in a tick."""
+        with self._corridor_lock:
+            entry = self._corridor_cache.get(id(route))
+            if entry is not None and entry[0] is route:
+                self._corridor_cache[id(retimed)] = (retimed, entry[1])
+
     def corridor_of(self, route: KinoRoute) -> Optional[list]:
         """The route's polyhedra if built (telemetry), else None."""
         with self._corridor_lock:
@@ -786,9 +796,15 @@ class Autonomy:
         return entry[1] if entry is not None and entry[0] is route else None
 
     def _prune_corridors(self) -> None:
+        """Drop the polyhedra of routes no longer flown, all but the newest entry: a route
+        just searched has its polyhedra built on the search's thread, from the map it was
+        searched on, and may await accept(). Pruned by a take-over in between, they were
+        built again in a tick from whatever the map was then (a tick's cost, and a
+        corridor the journal's replay need not rebuild the same)."""
         live = {id(r) for r in (self.state.route, self.state.next_route) if r is not None}
         with self._corridor_lock:
-            for key in [k for k in self._corridor_cache if k not in live]:
+            newest = next(reversed(self._corridor_cache), None)
+            for key in [k for k in self._corridor_cache if k not in live and k != newest]:
                 del self._corridor_cache[key]
 
     def routed(self, t_s: float, look_s: float) -> bool:

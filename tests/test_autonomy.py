@@ -652,3 +652,20 @@ def test_on_the_ground_the_mpc_does_not_tilt_into_the_wind_the_ground_carries():
         rates[airborne] = np.abs(np.array(w)[:, :2]).max()
     assert rates[True] > 1.0
     assert rates[False] < 0.1
+
+
+def test_a_searched_route_keeps_the_corridor_built_on_the_search_thread_until_accepted():
+    """The search's thread builds a found route's corridor from the map it searched on;
+    a tick's take-over in the window before accept() must not drop it, or the next tick
+    builds it again from the map as it is then."""
+    auto, sim = _hovering_autonomy(obstacles=149)
+    auto.set_goal(np.array([-10.0, 0.0, 1.0]))
+    x = sim.xs[:13].copy()
+    req = auto.plan_request(10.0, x, np.zeros(3))
+    route = auto.solve(req)
+    assert route is not None
+    built = auto.corridor_of(route)
+    assert built is not None
+    auto._prune_corridors()                 # what a take-over on the control thread does
+    auto.accept(10.2, req, route)
+    assert auto.corridor_of(auto.state.route) is built

@@ -16,9 +16,11 @@ Optimal control problem, N intervals of Ts (multiple shooting), u_k = [a_c, w_cm
                                                     by default)
        T [qx, qy]_k <= t + s_k                      the tilt bound (an octagon, linear in
                                                     the state: tilt_rows), soft
-The last term (not in the paper; weight_thrust_change, weight_rate_change) damps the
-command's change from the one last sent (u_sent): a rate loop slower than the model's
-lag answered the MPC late, and its commands flipped between their bounds tick by tick.
+The last term (not in the paper; weight_thrust_change, weight_rate_change, both 0 by
+default) damps the command's change from the one last sent (u_sent). On the thrust it
+ends the tick-by-tick alternation behind motors slower than the model's instant thrust,
+at a cost in time and tracking; on the rates it delays the commands, and a slow rate
+loop's limit cycle got worse (docs/benchmarks/vehicles.md).
 The model f is Eq. 1's kinematics with the flight controller's rate loop as a first-order
 response (model.rate_command_dynamics): the setpoint the service sends is u_0 itself,
 body rates and a thrust the rate loop follows, which is what PX4's OFFBOARD and

@@ -70,3 +70,10 @@ def test_buffer_is_bounded_and_keeps_the_velocity_range():
     z, _ = buf.data()
     assert len(buf) <= 100 and np.all(np.isfinite(z))
     assert np.abs(z).max() > 2.0               # what was learnt at speed is still there
+
+
+def test_the_mean_alone_is_predicts_mean_to_the_bit(model):
+    """The control path reads the mean without the variance; it must be the same mean."""
+    v = np.random.default_rng(4).uniform(-3, 3, (50, 3))
+    assert np.array_equal(model.mean(v), model.predict(v)[0])
+    assert np.array_equal(model.mean(v[0]), model.predict(v[0][None])[0])

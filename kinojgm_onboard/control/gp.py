@@ -149,9 +149,12 @@ class SparseGP:
     def predict(self, Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Mean and variance (n,) at features (n, D) (Eq. 6, sparse)."""
         k = rq_kernel(Z, self.Z_m, self.hyper)
-        mean = k @ self.w + self.mean_offset
         var = self.hyper.sigma_f ** 2 - np.einsum("ij,jk,ik->i", k, self.var_matrix, k)
-        return mean, np.maximum(var, 0.0)
+        return k @ self.w + self.mean_offset, np.maximum(var, 0.0)
+
+    def mean(self, Z: np.ndarray) -> np.ndarray:
+        """The mean (n,) at features (n, D) alone, as predict() computes it."""
+        return rq_kernel(Z, self.Z_m, self.hyper) @ self.w + self.mean_offset
 
     def casadi_mean(self, z: ca.SX | ca.MX) -> ca.SX | ca.MX:
         """The mean as a CasADi expression of a (D, 1) feature, this model's numbers fixed."""
@@ -252,6 +255,11 @@ class GPResidual:
         """Mean and variance (n, 3) of the residual acceleration at velocities (n, 3)."""
         res = [o.predict(np.atleast_2d(Z)) for o in self.outputs]
         return np.stack([r[0] for r in res], axis=1), np.stack([r[1] for r in res], axis=1)
+
+    def mean(self, Z: np.ndarray) -> np.ndarray:
+        """The mean residual acceleration (n, 3) at velocities (n, 3), without the
+        variance's M^2 work per point: what the control path needs each tick."""
+        return np.stack([o.mean(np.atleast_2d(Z)) for o in self.outputs], axis=1)
 
     def casadi_mean(self, z: ca.SX | ca.MX) -> ca.SX | ca.MX:
         """The (3, 1) mean residual as a CasADi expression of the velocity (3, 1)."""

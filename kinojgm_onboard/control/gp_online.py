@@ -41,7 +41,7 @@ class GPSnapshot:
 
 def rms_error(gp: GPResidual, Z: np.ndarray, Y: np.ndarray) -> float:
     """RMS of the residual left unexplained by gp's mean on Z, Y (n, 3), m/s^2."""
-    return float(np.sqrt(np.mean((Y - gp.predict(Z)[0]) ** 2)))
+    return float(np.sqrt(np.mean((Y - gp.mean(Z)) ** 2)))
 
 
 def fit_candidate(snapshot: GPSnapshot, inducing: int, previous: GPResidual,
@@ -83,7 +83,7 @@ class OnlineGP:
         dt = t_s - t0
         if not 0.5 * self.dt_s <= dt <= 1.5 * self.dt_s:
             return
-        g = self.gp.predict(v0[None])[0][0] + (x[3:6] - v_pred) / dt
+        g = self.gp.mean(v0[None])[0] + (x[3:6] - v_pred) / dt
         if np.all(np.abs(g) <= self.s.max_residual_mps2):
             self.buffer.add(v0[None], g[None])
 

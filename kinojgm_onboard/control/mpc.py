@@ -500,7 +500,7 @@ class GPMPC:
         a = np.asarray(e_f, float).copy() if self.s.model in ("gp_mpc", "nmpc") \
             else np.zeros(3)
         if self.gp is not None:
-            a += self.gp.predict(np.asarray(v_W_mps, float)[None])[0][0]
+            a += self.gp.mean(np.asarray(v_W_mps, float)[None])[0]
         return a
 
     # ------------------------------------------------------------ running

@@ -823,7 +823,7 @@ class Autonomy:
         e_f = np.asarray(e_f, float)
         with self._lock:
             self._note("prepare", t_s=t_s, e_f=e_f)
-            e_f = e_f if self._airborne else e_f * GROUND_CARRIES    # as control() flies it
+            e_f = self._e_f_flown(e_f)                   # as control() will fly it
             last, t_last = self.state.mpc, self._t_last_tick
             dt = self.mpc.s.dt_s
             if last is None or last.status is not MPCStatus.OK or t_last is None:
@@ -841,6 +841,11 @@ class Autonomy:
             return False
         self._prepared_for = (t_met, key, x_pred.copy(), ref[0].copy())
         return True
+
+    def _e_f_flown(self, e_f: np.ndarray) -> np.ndarray:
+        """The e_f (3,) the MPC flies: all of it airborne, its vertical part on the ground
+        (as the last control() was told), where the ground carries the horizontal push."""
+        return e_f if self._airborne else e_f * GROUND_CARRIES
 
     def _inputs_key(self, route: Optional[KinoRoute], nxt: Optional[KinoRoute]) -> tuple:
         """What a prepared QP was built for besides the time (under the lock): the route
@@ -873,8 +878,7 @@ class Autonomy:
             self._note("control", t_s=t_s, x=x_measured, e_f=e_f, state_age_s=state_age_s,
                        airborne=airborne)
             self._airborne = airborne
-            if not airborne:
-                e_f = e_f * GROUND_CARRIES
+            e_f = self._e_f_flown(e_f)
             x, t_met, measured = self._state_now(t_s, x_measured, state_age_s, e_f)
             self._take_over(t_met)
             if self._stop_from_vehicle_due and self.state.route is None:

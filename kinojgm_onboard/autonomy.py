@@ -469,8 +469,10 @@ class Autonomy:
         self.state.events.append((t_s, why))
 
     def solve(self, req: PlanRequest) -> Optional[KinoRoute]:
-        """Run the search for a request: a route starting at req.t_s, or None."""
-        self._note("solve", request=req.seq)
+        """Run the search for a request: a route starting at req.t_s, or None. Journaled
+        where its result takes effect, under the lock after the search: a refusal (or
+        the look's reset by a route) is what the next tick's reference reads, and the
+        ticks flown during the search did not see it."""
         problem = SearchProblem(req.p.copy(), req.v.copy(), req.goal, np.array(req.e_f, float),
                                 start_a=np.zeros(3) if req.a is None else req.a.copy(),
                                 t0_s=req.t_s)
@@ -505,6 +507,7 @@ class Autonomy:
         st.last_plan_status = result.status.value + (f": {result.message}"
                                                      if result.message else "")
         with self._lock:
+            self._note("solve", request=req.seq)
             if result.ok and req.kind != "from_committed":
                 if self._unless_unobserved(req, result.route) is None:
                     return None               # refused: the vehicle holds and looks

@@ -669,3 +669,51 @@ def test_a_searched_route_keeps_the_corridor_built_on_the_search_thread_until_ac
     auto._prune_corridors()                 # what a take-over on the control thread does
     auto.accept(10.2, req, route)
     assert auto.corridor_of(auto.state.route) is built
+
+
+def test_ticks_flown_during_a_refused_search_replay_bit_for_bit():
+    """The service runs a search on its planning thread while the control thread ticks.
+    A search whose route starts into unobserved space is refused, and the refusal turns
+    the held vehicle to look (and, the second time, backs it off). The ticks flown during
+    that search did not see the refusal, so the journal must hold the search where its
+    effect took place: a replay of the journal then gives bit for bit the setpoints sent.
+    (Journaled where the search began, the replayed ticks saw the refusal early: the
+    MAVSDK loop-back test's replay parted now and then, when a tick fell in a search.)"""
+    from kinojgm_onboard.recording.journal import CoreJournal
+    from kinojgm_onboard.recording.replay import replay_journal, use_recorded_searches
+
+    sim, auto, _, _, _ = _held_before_an_unseen_slab(unseen_behind=False)
+    _, replayed, _, _, _ = _held_before_an_unseen_slab(unseen_behind=False)
+    journal = CoreJournal(lambda: sim.t_s)
+    auto.attach_journal(journal)
+
+    def tick() -> None:
+        sp = auto.control(sim.t_s, sim.xs[:13].copy(), np.zeros(3))
+        journal("output", t_s=sp.t_s, q_WB=sp.q_WB, thrust=sp.thrust,
+                w_B_radps=sp.w_B_radps, mpc_status=sp.mpc_status)
+        sim.set_attitude_target(sp.q_WB, sp.thrust, w_B_radps=sp.w_B_radps)
+        for _ in range(5):                      # HIGHRES_IMU at 100 Hz, journaled
+            sim.advance(sim.t_s + 0.01)
+            auto.observe_imu(sim.t_s, sim.specific_force_B(), sim.q_WB, sp.thrust,
+                             np.zeros(3))
+
+    search = auto.planner.inner.plan
+
+    def search_beside_a_tick(*args, **kwargs):
+        result = search(*args, **kwargs)
+        tick()                                  # the control thread, while it searched
+        return result
+
+    auto.planner.inner.plan = search_beside_a_tick
+    for _ in range(40):                                          # 2 s
+        req = auto.plan_request(sim.t_s, sim.xs[:13].copy(), np.zeros(3))
+        if req is not None:
+            auto.accept(sim.t_s, req, auto.solve(req))
+        tick()
+    events = [text for _, text in auto.state.events]
+    assert "the route starts into unobserved space: holding, looking along it" in events
+    entries = journal.drain()
+    assert sum(e["call"] == "search" for e in entries) >= 2
+    use_recorded_searches(replayed, entries)
+    report = replay_journal(replayed, None, entries)
+    assert report.ticks > 40 and report.bit_for_bit, str(report.summary())

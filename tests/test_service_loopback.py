@@ -135,7 +135,7 @@ def test_mavsdk_ground_station_sees_the_vehicle_arm_fly_and_land(tmp_path):
     # too (the clouds are fused on the planning thread, in the journal's order)
     from kinojgm_onboard.recording.replay import replay
     report = replay(json.loads(rig.stats_file.read_text())["recording"]["files"])
-    assert report.bit_for_bit, report.summary()
+    assert report.bit_for_bit, str(report.summary())
     for name in ("state", "force", "mpc", "gp", "route/global", "corridor", "route/committed",
                  "timing", "health"):
         assert streams.get(name), f"no telemetry on {name}"
@@ -223,7 +223,7 @@ def check_recording(stats: dict, tmp_path) -> None:
     assert len(lags) > 100
     assert -5e3 < np.median(lags) < 20e3, np.percentile(lags, [0, 50, 100])   # us
     report = replay(files)
-    assert report.bit_for_bit, report.summary()
+    assert report.bit_for_bit, str(report.summary())
     assert report.ticks >= stats["ticks"] and report.searches >= 1   # (stats: a bit earlier)
     # a change the core must feel: the replay says where the setpoints part
     changed = replay(files, overrides={"mpc": {"max_rate_radps": [1.0, 1.0, 1.0]}})

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import io
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional, Sequence
@@ -28,12 +29,15 @@ from kinojgm_onboard.recording.journal import (RecordedPlanner, ReplayError, unp
                                                unpack_result)
 from kinojgm_onboard.recording.recorder import iter_json, read_attachment, read_metadata
 
+CALLS_BEFORE = 24         # journal calls a divergence report lists, up to its tick's output
+
 
 @dataclass
 class Divergence:
     tick: int
     t_s: float
     what: str
+    calls_before: list = field(default_factory=list)   # the journal's last calls up to it
 
 
 @dataclass
@@ -135,6 +139,13 @@ def build_core(path: Path, cfg, search_again: bool, entries: list[dict]):
         auto.mpc.use_compiled(SolverCache(Path(cache_dir) if cache_dir else None), True)
     camera = DepthCamera(m.camera_fov_deg, m.camera_pixels, m.camera_range_m)
     auto.warm_up(np.asarray(m.origin_m) + 0.5 * np.asarray(m.size_m))
+    use_recorded_searches(auto, entries, search_again)
+    return auto, camera
+
+
+def use_recorded_searches(auto, entries: list[dict], search_again: bool = False) -> None:
+    """The core's planners answer with the journal's search results, in their order
+    (searching again beside them, and only comparing, with search_again)."""
     results: dict[str, list] = {}
     for e in entries:
         if e["call"] == "search":
@@ -146,7 +157,6 @@ def build_core(path: Path, cfg, search_again: bool, entries: list[dict]):
         auto.recovery = RecordedPlanner(auto.recovery.name,
                                         results.get(auto.recovery.name, []),
                                         auto.recovery if search_again else None)
-    return auto, camera
 
 
 def replay(paths: Sequence[str | Path], search_again: bool = False,
@@ -161,6 +171,14 @@ def replay(paths: Sequence[str | Path], search_again: bool = False,
     cfg = load_recorded_config(paths[0], overrides)
     entries = read_journal(paths)
     auto, camera = build_core(paths[0], cfg, search_again, entries)
+    return replay_journal(auto, camera, entries, progress)
+
+
+def replay_journal(auto, camera, entries: list[dict],
+                   progress: Optional[Callable[[int, int], None]] = None) -> ReplayReport:
+    """Feed a core built as the recorded one was (its planners answering from the
+    journal: use_recorded_searches) the journal's entries, decoded JSON-ready dicts in
+    seq order, and compare each tick's setpoint with the recorded output."""
     report = ReplayReport(entries=len(entries))
     reqs: dict[int, object] = {}
     routes: dict[int, object] = {}
@@ -169,8 +187,10 @@ def replay(paths: Sequence[str | Path], search_again: bool = False,
     last: Optional[tuple] = None                  # (tick, sp) awaiting its recorded output
     fusing: list[int] = []                        # seq where each depth frame began
     control_seqs: list[tuple[int, int]] = []      # (seq, tick)
+    recent: deque = deque(maxlen=CALLS_BEFORE)    # "seq call" of the last entries
     for i, e in enumerate(entries):
         call, a = e["call"], unpack(e["args"])
+        recent.append(f"{e['seq']} {call}")
         if call == "set_goal":
             auto.set_goal(a["goal_W_m"])
         elif call == "hold":
@@ -184,7 +204,7 @@ def replay(paths: Sequence[str | Path], search_again: bool = False,
             if report.first is None:
                 report.first = Divergence(report.ticks, float(e["t_s"]),
                                           f"no plan request where the recording has one "
-                                          f"(entry {a['request']})")
+                                          f"(entry {a['request']})", list(recent))
             break
         elif call == "solve":
             routes[a["request"]] = auto.solve(reqs[a["request"]])
@@ -202,7 +222,10 @@ def replay(paths: Sequence[str | Path], search_again: bool = False,
         elif call == "output":
             if last is None:
                 raise ReplayError(f"entry {e['seq']}: an output without its tick")
+            had_diverged = report.first is not None
             _compare(report, last[0], last[1], a)
+            if report.first is not None and not had_diverged:
+                report.first.calls_before = list(recent)
             last = None
         elif call == "imu":
             auto.observe_imu(a["t_s"], a["f_B_mps2"], a["q_WB"], a["thrust_cmd"],

@@ -122,6 +122,7 @@ class AutonomyState:
     plans: int = 0
     plan_failures: int = 0
     ticks_behind_safe_end: int = 0                # control ticks whose horizon reached S
+    prepared_ticks: int = 0                       # control ticks that solved a prepared QP
     last_plan_status: str = ""
     # stop, look, back off before unobserved space (planning/unobserved.py); its since_s:
     # since when searches have found routes only to hold them back
@@ -900,6 +901,7 @@ class Autonomy:
             # request changes: here, under the lock, in the journal's order
             ref = None if use_prepared else self.reference(t_met, x, e_f, route, nxt, key[2])
         if use_prepared:
+            self.state.prepared_ticks += 1
             out = self.mpc.feedback(x, state_age_s)
             self.state.reference = prepared[3]
         else:

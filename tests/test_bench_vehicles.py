@@ -48,3 +48,20 @@ def test_a_flight_on_a_cell_is_scored_clean_or_not():
     assert 0.0 < r["max_tilt_deg"] < 45.0
     s = summarise([r, {**r, "success": False, "max_tilt_deg": 60.0}])
     assert s["clean_rate"] == 0.5 and s["max_tilt_deg"] == 60.0 and not s["meets_targets"]
+
+
+def test_the_prepared_rhythm_flies_the_service_s_split_of_the_mpc():
+    """bench vehicles --rhythm prepared: after each tick the next one's QP is prepared, as
+    the service does, and most ticks then only solve it; the flight still arrives clean.
+    The default rhythm builds each tick's QP at once. A rhythm it does not know is refused."""
+    cells = load_cells(str(ROOT / "config" / "vehicles.yaml"))
+    gp = GPResidual.load(ROOT / "config" / "gp_sitl.npz")
+    case = ("KinoJGM", (0.0, 2.0, 0.0), 30, 7, np.array([-10.0, 0.0, 1.0]),
+            np.array([-2.0, 0.0, 1.0]), gp, 30.0, 0.2)
+    prepared = flight(*case, vehicle=cells["rotorpy px4_sihsim_quadx"], rhythm="prepared")
+    assert prepared["success"]
+    assert prepared["prepared_ticks"] > 0.8 * prepared["ticks"]
+    at_once = flight(*case, vehicle=cells["rotorpy px4_sihsim_quadx"])
+    assert at_once["success"] and at_once["prepared_ticks"] == 0
+    with pytest.raises(ValueError, match="rhythm"):
+        flight(*case, rhythm="eventually")

@@ -52,6 +52,7 @@ METHODS = {  # name: (planner, mpc model)
 }
 DISTURBANCES = [(0.0, 2.0, 0.0), (-1.0, 2.0, 0.0)]
 TICK_S = 0.05
+RHYTHMS = ("one_call", "prepared")   # how a tick runs the MPC (flight()'s rhythm)
 class PlanningThread:
     """The service's planning thread in simulated time: one search at a time, and its
     route installed at the first tick after the search's wall time (by ``wall_clock``)
@@ -82,11 +83,17 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
            limit_s: float, margin_m: float,
            planning: Optional[PlanningSettings] = None, sensed: bool = False,
            search_latency: bool = True, vehicle: Optional[SimConfig] = None,
-           record_dir: Optional[str] = None, mpc: Optional[MPCSettings] = None) -> dict:
+           record_dir: Optional[str] = None, mpc: Optional[MPCSettings] = None,
+           rhythm: str = "one_call") -> dict:
     """One flight; search_latency: see PlanningThread; vehicle: a SimConfig whose vehicle,
     physics and inner loop the SITL flies (default: config/sim.yaml's); record_dir: write
     an MCAP recording of it there (simulated time; for Foxglove and `kinojgm-onboard
-    plot`); mpc: the MPC's settings (its model is the method's)."""
+    plot`); mpc: the MPC's settings (its model is the method's). rhythm: one_call, each
+    tick's QP built and solved at once; prepared, as the service runs it: after each tick
+    the next one's QP is prepared (Autonomy.prepare), and the tick solves it with the state
+    when its inputs still match (RHYTHMS)."""
+    if rhythm not in RHYTHMS:
+        raise ValueError(f"rhythm must be one of {RHYTHMS}, not {rhythm!r}")
     planner, model = METHODS[method]
     cfg = ServiceConfig()
     planning = planning or cfg.planning
@@ -143,6 +150,8 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
         x, e_f = sim.xs[:13].copy(), forces.current(sim.t_s)[0]
         planning_thread.tick(sim.t_s, x, e_f)
         sp = auto.control(sim.t_s, x, e_f)
+        if rhythm == "prepared":
+            auto.prepare(sim.t_s + TICK_S, e_f)
         while auto.state.events:            # the core's own account, counted by kind
             events[event_kind(auto.state.events.popleft()[1])] += 1
         # when the service's supervisor would start its no-route failsafe (hover, hold,
@@ -180,12 +189,23 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
             "min_clearance_m": float(sim.min_clearance_m), "plans": auto.state.plans,
             "plan_failures": auto.state.plan_failures,
             "ticks_behind_safe_end": auto.state.ticks_behind_safe_end,
+            "ticks": len(commands), "prepared_ticks": auto.state.prepared_ticks,
             "thrust_step_rms": float(np.sqrt(np.mean(step[:, 0] ** 2))),
+            "thrust_step_lag1": lag1_autocorrelation(step[:, 0]),
             "rate_step_rms_radps": float(np.sqrt(np.mean(np.sum(step[:, 1:] ** 2, axis=1)))),
             "events": dict(sorted(events.items())),
             "no_route_failsafe_s": no_route_failsafe_s,
             "path": np.array(path),
             "boxes": world.boxes}
+
+
+def lag1_autocorrelation(x: np.ndarray) -> Optional[float]:
+    """The lag-1 autocorrelation of a series x (n,): near -1 where it alternates tick by
+    tick (a thrust that answers each change with its opposite), None if too short or
+    flat."""
+    x = np.asarray(x, float) - np.mean(x)
+    den = float(np.dot(x, x))
+    return float(np.dot(x[:-1], x[1:]) / den) if len(x) > 2 and den > 0.0 else None
 
 
 def table_ii_cases(seed: int, n: int) -> list[tuple[int, np.ndarray, np.ndarray]]:

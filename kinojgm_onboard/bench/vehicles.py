@@ -26,7 +26,7 @@ import numpy as np
 import yaml
 from tqdm import tqdm
 
-from kinojgm_onboard.bench.flights import METHODS, flight
+from kinojgm_onboard.bench.flights import METHODS, RHYTHMS, flight
 from kinojgm_onboard.bench.mpc import train_gp
 from kinojgm_onboard.bench.report import format_table, write_json
 from kinojgm_onboard.bench.routes import with_overrides
@@ -87,6 +87,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--mpc-set", action="append", default=[], metavar="KEY=VALUE",
                    help="override an MPC setting, as bench flights' --mpc-set: one code "
                         "and one GP flown with a setting and without")
+    p.add_argument("--rhythm", choices=RHYTHMS, default="one_call",
+                   help="one_call: each tick's QP built and solved at once; prepared: the "
+                        "next tick's QP prepared after each tick, as the service runs it")
     p.add_argument("--json")
     p.add_argument("--plot", help="PNG of clean rate and max tilt per cell")
     args = p.parse_args(argv)
@@ -114,7 +117,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 for seed, start, goal in cases:
                     r = flight(method, args.wind, args.obstacles, seed, start, goal, gp,
                                args.limit, 0.2, sensed=args.map == "sensed", vehicle=vehicle,
-                               mpc=mpc)
+                               mpc=mpc, rhythm=args.rhythm)
                     r = {k: v for k, v in r.items() if k not in ("path", "boxes")}
                     here.append({"cell": name, **r})
                     bar.update(1)
@@ -134,7 +137,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         write_json(args.json, {"map": args.map, "wind_mps2": list(args.wind),
                                "obstacles": args.obstacles, "seed": args.seed,
                                "gp": args.gp or "trained quick on the SITL default",
-                               "mpc_overrides": args.mpc_set,
+                               "mpc_overrides": args.mpc_set, "rhythm": args.rhythm,
                                "vehicles_file": args.vehicles,
                                "targets": {"clean_rate": TARGET_CLEAN,
                                            "max_tilt_deg": TARGET_TILT_DEG},

@@ -813,10 +813,25 @@ class Autonomy:
 
     def routed(self, t_s: float, look_s: float) -> bool:
         """Whether the goal counts as routed at t_s for the supervisor's no-route
-        failsafe: a route is flown, or the searches' routes have been held back to look
-        at unobserved space for at most look_s (failsafe.look_s)."""
+        failsafe: a route is flown that still runs or ends at the goal, or the searches'
+        routes have been held back to look at unobserved space for at most look_s
+        (failsafe.look_s). A route that has ended short of the goal (a braking stop, a
+        search's partial route) is none: the vehicle holds its end while the searches
+        from there fail. (It counted, and a vehicle whose restarts kept failing there
+        would have hovered until its battery's failsafe.)"""
         since = self.state.look.since_s
-        return self.state.route is not None or (since is not None and t_s - since <= look_s)
+        return self._route_ahead(t_s) or (since is not None and t_s - since <= look_s)
+
+    def _route_ahead(self, t_s: float) -> bool:
+        st = self.state
+        route = st.next_route if st.next_route is not None else st.route
+        if route is None:
+            return False
+        if t_s - route.t0_s < route.duration_s:
+            return True
+        end = route.state_at(np.array([route.duration_s]))[0][0]
+        return self.goal is not None and \
+            float(np.linalg.norm(end - self.goal)) <= ROUTE_END_TOLERANCE_M
 
     # ------------------------------------------------------------------ tick
     def prepare(self, t_s: float, e_f: np.ndarray) -> bool:

@@ -13,6 +13,7 @@ from kinojgm_onboard.config import ServiceConfig
 from kinojgm_onboard.control.mpc import hard_brake_mps2
 from kinojgm_onboard.mapping.observed_space import ObservedSpace
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
+from kinojgm_onboard.planning.route import KinoRoute
 from kinojgm_onboard.planning.search import SearchProblem
 from kinojgm_onboard.rotation import euler_zyx_from_quat
 from sitl.config import DisturbanceSettings, SensorSettings, SimConfig, WorldSettings
@@ -213,6 +214,28 @@ def test_a_held_vehicle_whose_searches_fail_between_refusals_counts_as_unrouted_
         auto.look.searched(found=False)
     assert auto.routed(10.0 + look_s - 0.1, look_s)
     assert not auto.routed(10.0 + look_s + 0.1, look_s)
+
+
+def test_a_route_that_ended_short_of_the_goal_is_no_route_for_the_failsafe():
+    """A route that ends 15 m short of the goal (a braking stop, a partial route) counts
+    as a route while it runs, and not once it has ended: the searches from its end have
+    found nothing, and the no-route failsafe must start (it counted as routed, so a
+    vehicle whose restarts kept failing there would have hovered until its battery ran
+    low). A route that ends at the goal counts after its end too."""
+    _, auto = _nmpc_in_free_space()
+    look_s = auto.cfg.failsafe.look_s
+    goal = np.array([15.0, 0.0, 1.0])
+    auto.set_goal(goal)
+
+    def resting_at(p_W_m: np.ndarray) -> KinoRoute:   # 1 s at rest at p, from t = 10 s
+        return KinoRoute(10.0, np.array([[p_W_m, np.zeros(3), np.zeros(3), np.zeros(3)]]),
+                         np.array([1.0]), np.zeros(3))
+
+    auto.state.route = resting_at(np.array([0.0, 0.0, 1.0]))
+    assert auto.routed(10.5, look_s)
+    assert not auto.routed(11.5, look_s)
+    auto.state.route = resting_at(goal + [0.1, 0.0, 0.0])
+    assert auto.routed(11.5, look_s)
 
 
 def _fly(sim: SimVehicle, auto: Autonomy, ticks: int, plan: bool = True) -> list[float]:

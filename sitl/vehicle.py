@@ -160,7 +160,9 @@ class SimVehicle:
 
     def _check_flight(self, states: np.ndarray) -> None:
         """Count ground contacts in flight (the vehicle, once above 0.3 m, back on the ground
-        other than in LAND or at landing speed) and the largest tilt while airborne."""
+        other than in the FC's LAND) and the largest tilt while airborne. A soft touch-down
+        in OFFBOARD is a contact too: counted as a landing, a loop-back flight that sank to
+        the ground mid-route at 0.25 m/s and took off again scored clean."""
         z = states[:, 2]
         if np.any(z > 0.3):
             self._airborne = True
@@ -171,9 +173,7 @@ class SimVehicle:
                 np.clip(cos_tilt.min(), -1.0, 1.0)))))
             down = z <= 1e-6
             if np.any(down):
-                landing = self.autopilot.mode is FlightMode.LAND or \
-                    float(np.max(np.abs(states[:, 5]))) < 1.0 and cos_tilt.min() > 0.94
-                if not landing:
+                if self.autopilot.mode is not FlightMode.LAND:
                     self.ground_contacts += 1
                     text = f"Ground contact in flight at {np.round(states[-1, 0:3], 2).tolist()}"
                     self.autopilot.events.append((2, text))

@@ -164,9 +164,28 @@ def test_offboard_needs_a_stream_and_its_loss_means_hold_then_land():
     assert v.autopilot.mode is FlightMode.LAND
     v.advance(v.t_s + 10.0)
     assert v.p_W_m[2] == pytest.approx(0.0, abs=0.01) and not v.autopilot.armed
+    assert v.ground_contacts == 0                   # the FC's LAND is a landing
     texts = [t for _, t in v.autopilot.events]
     assert any("offboard signal lost" in t for t in texts)
     assert any("landing" in t.lower() for t in texts)
+
+
+def test_a_soft_touch_down_in_offboard_is_a_ground_contact():
+    """A vehicle the companion lets sink onto the ground, level and slowly (a loop-back
+    flight did so mid-route, then took off again), has touched the ground in flight:
+    only the FC's LAND lands."""
+    v = _flying(SimConfig(disturbance=CALM))
+    hover = v.physics.airframe.hover_thrust
+    _stream(v, [1, 0, 0, 0], hover, v.t_s + 0.5)
+    assert v.command(MAV_CMD_DO_SET_MODE, OFFBOARD) == MAV_RESULT_ACCEPTED
+    speeds = []
+    while v.p_W_m[2] > 1e-6 and v.t_s < 60.0:
+        thrust = hover * (0.97 if v.v_W_mps[2] > -0.3 else 1.0)   # sink at about 0.3 m/s
+        _stream(v, [1, 0, 0, 0], thrust, v.t_s + 0.05)
+        speeds.append(abs(v.v_W_mps[2]))
+    _stream(v, [1, 0, 0, 0], 0.3 * hover, v.t_s + 0.5)
+    assert v.autopilot.mode is FlightMode.OFFBOARD and max(speeds) < 1.0
+    assert v.ground_contacts == 1
 
 
 def test_disarm_in_the_air_needs_force():

@@ -160,9 +160,11 @@ class SimVehicle:
 
     def _check_flight(self, states: np.ndarray) -> None:
         """Count ground contacts in flight (the vehicle, once above 0.3 m, back on the ground
-        other than in the FC's LAND) and the largest tilt while airborne. A soft touch-down
-        in OFFBOARD is a contact too: counted as a landing, a loop-back flight that sank to
-        the ground mid-route at 0.25 m/s and took off again scored clean."""
+        other than in the FC's LAND) and the largest tilt while airborne. A touch-down in
+        OFFBOARD counts however soft. Before, one under 1 m/s and near level counted as a
+        landing, judged on the step's states, which the ground had already stopped and
+        (RotorPy) levelled: a loop-back flight that hit the ground mid-route at 2.0 m/s and
+        45 deg, and took off again, scored clean."""
         z = states[:, 2]
         if np.any(z > 0.3):
             self._airborne = True

@@ -171,9 +171,10 @@ def test_offboard_needs_a_stream_and_its_loss_means_hold_then_land():
 
 
 def test_a_soft_touch_down_in_offboard_is_a_ground_contact():
-    """A vehicle the companion lets sink onto the ground, level and slowly (a loop-back
-    flight did so mid-route, then took off again), has touched the ground in flight:
-    only the FC's LAND lands."""
+    """A vehicle the companion lets sink onto the ground in OFFBOARD, level and slowly,
+    has touched the ground in flight: only the FC's LAND lands. (Judged by speed and
+    tilt, a loop-back flight that hit the ground mid-route at 2.0 m/s and 45 deg scored
+    clean: the ground had stopped the states the check read.)"""
     v = _flying(SimConfig(disturbance=CALM))
     hover = v.physics.airframe.hover_thrust
     _stream(v, [1, 0, 0, 0], hover, v.t_s + 0.5)

@@ -53,6 +53,8 @@ METHODS = {  # name: (planner, mpc model)
 DISTURBANCES = [(0.0, 2.0, 0.0), (-1.0, 2.0, 0.0)]
 TICK_S = 0.05
 RHYTHMS = ("one_call", "prepared")   # how a tick runs the MPC (flight()'s rhythm)
+
+
 class PlanningThread:
     """The service's planning thread in simulated time: one search at a time, and its
     route installed at the first tick after the search's wall time (by ``wall_clock``)

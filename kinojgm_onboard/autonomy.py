@@ -60,6 +60,13 @@ SEE_FROM_TURNS_DEG = (0.0, 45.0, -45.0, 90.0, -90.0)   # the ways tried, from st
 TURN_LOOK_M = 2.0             # turning to look along a way back: at a point this far along it
 
 
+def _stops_short(route: KinoRoute, goal_W_m: np.ndarray) -> bool:
+    """Whether route ends farther than ROUTE_END_TOLERANCE_M from the goal (3,): another
+    route must follow it from its end."""
+    end = route.state_at(np.array([route.duration_s]))[0][0]
+    return float(np.linalg.norm(end - goal_W_m)) > ROUTE_END_TOLERANCE_M
+
+
 def mission_map(cfg: ServiceConfig, prior_boxes: Optional[np.ndarray]) -> VoxelMap:
     """The service's map: the mission area, seeded with a prior map's boxes (n, 6), its
     distance field computed and then updated in place (the service, and its replay)."""
@@ -321,8 +328,7 @@ class Autonomy:
         if nxt is not None:
             return None
         if t_s - route.t0_s >= route.duration_s:
-            end = route.state_at(np.array([route.duration_s]))[0][0]
-            if np.linalg.norm(end - goal) > ROUTE_END_TOLERANCE_M:  # it stopped short
+            if _stops_short(route, goal):
                 return self._restart(t_s, x, e_f, route)
             return None
         local = self.local.step(route, x[0:3], self.vmap, self.observed)
@@ -829,9 +835,7 @@ class Autonomy:
             return False
         if t_s - route.t0_s < route.duration_s:
             return True
-        end = route.state_at(np.array([route.duration_s]))[0][0]
-        return self.goal is not None and \
-            float(np.linalg.norm(end - self.goal)) <= ROUTE_END_TOLERANCE_M
+        return self.goal is not None and not _stops_short(route, self.goal)
 
     # ------------------------------------------------------------------ tick
     def prepare(self, t_s: float, e_f: np.ndarray) -> bool:

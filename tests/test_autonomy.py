@@ -715,10 +715,7 @@ def test_ticks_flown_during_a_refused_search_replay_bit_for_bit():
         journal("output", t_s=sp.t_s, q_WB=sp.q_WB, thrust=sp.thrust,
                 w_B_radps=sp.w_B_radps, mpc_status=sp.mpc_status)
         sim.set_attitude_target(sp.q_WB, sp.thrust, w_B_radps=sp.w_B_radps)
-        for _ in range(5):                      # HIGHRES_IMU at 100 Hz, journaled
-            sim.advance(sim.t_s + 0.01)
-            auto.observe_imu(sim.t_s, sim.specific_force_B(), sim.q_WB, sp.thrust,
-                             np.zeros(3))
+        advance_with_imu(sim, auto, sp.thrust, np.zeros(3), 0.05)   # journaled by the core
 
     search = auto.planner.inner.plan
 

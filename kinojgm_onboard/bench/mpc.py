@@ -31,7 +31,7 @@ import subprocess
 import tempfile
 import time
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import Optional, Protocol, Sequence
 
 import numpy as np
 from tqdm import tqdm
@@ -83,7 +83,15 @@ def _sim(wind, noise, seed, physics: Optional[PhysicsSettings] = None) -> SimVeh
 IMU_PER_TICK = 5          # IMU samples per 50 ms control tick (100 Hz)
 
 
-def advance_with_imu(sim: SimVehicle, learned: InFlightModel, thrust: float,
+class ImuSink(Protocol):
+    """What takes the IMU in flight: an InFlightModel, or the core (Autonomy), which
+    journals each sample before it hands it on."""
+
+    def observe_imu(self, t_s: float, f_B_mps2: np.ndarray, q_WB: np.ndarray,
+                    thrust_cmd: float, e_f_W_mps2: np.ndarray) -> None: ...
+
+
+def advance_with_imu(sim: SimVehicle, learned: ImuSink, thrust: float,
                      e_f: np.ndarray, dt_s: float) -> None:
     """Fly the SITL on for dt_s with the IMU read at 100 Hz into what the controller learns
     in flight, as the service feeds it HIGHRES_IMU."""

@@ -16,11 +16,7 @@ import sys
 import numpy as np
 from mcap.reader import make_reader
 
-
-def _lag1(x: np.ndarray) -> float | None:
-    x = x - x.mean()
-    den = float(np.sum(x * x))
-    return float(np.sum(x[1:] * x[:-1]) / den) if len(x) > 3 and den > 0 else None
+from kinojgm_onboard.bench.flights import lag1_autocorrelation
 
 
 def phases(path: str) -> dict:
@@ -41,7 +37,7 @@ def phases(path: str) -> dict:
         d = change[mask]
         out[name] = {"changes": int(len(d)),
                      "mean_thrust_change": float(np.mean(np.abs(d))) if len(d) else None,
-                     "thrust_change_lag1": _lag1(d)}
+                     "thrust_change_lag1": lag1_autocorrelation(d)}
     return out
 
 

@@ -15,13 +15,9 @@ import sys
 
 import numpy as np
 
+from kinojgm_onboard.bench.flights import lag1_autocorrelation
 from kinojgm_onboard.recording.journal import unpack
 from kinojgm_onboard.recording.recorder import iter_json
-
-
-def _lag1(v: np.ndarray) -> float:
-    v = v - v.mean()
-    return float(np.sum(v[1:] * v[:-1]) / np.sum(v * v))
 
 
 def periods(path: str) -> dict:
@@ -42,8 +38,9 @@ def periods(path: str) -> dict:
                           "p5": float(np.percentile(dt_ms, 5)),
                           "p95": float(np.percentile(dt_ms, 95)),
                           "min": float(dt_ms.min()), "max": float(dt_ms.max())},
-            "airborne_vz_change_lag1": _lag1(np.diff(x[:, 5])[up]),
-            "airborne_thrust_change_lag1": _lag1(np.diff(np.array(thrust[:n]))[up])}
+            "airborne_vz_change_lag1": lag1_autocorrelation(np.diff(x[:, 5])[up]),
+            "airborne_thrust_change_lag1":
+                lag1_autocorrelation(np.diff(np.array(thrust[:n]))[up])}
 
 
 if __name__ == "__main__":

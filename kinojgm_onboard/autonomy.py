@@ -931,9 +931,10 @@ class Autonomy:
         self._t_last_tick = t_met
         # the lag the MPC predicts, and the GP's residuals, learnt from measurements only
         self.learned.after_tick(t_s, x_measured[10:13] if measured else np.full(3, np.nan),
-                                out, airborne)
+                                out, airborne, state_age_s)
         if self.online_gp is not None and measured:
-            self.online_gp.observe(t_s, x_measured, out, t_met - t_s)
+            t_x = t_s - state_age_s
+            self.online_gp.observe(t_x, x_measured, out, t_met - t_x)
         return Setpoint(t_s, out.q_WB, out.thrust, out.w_B_radps, out.status.value)
 
     def _stop_from_vehicle(self, t_s: float, x: np.ndarray, e_f: np.ndarray) -> None:
@@ -966,8 +967,9 @@ class Autonomy:
     def _state_now(self, t_s: float, x: np.ndarray, state_age_s: float,
                    e_f: np.ndarray) -> tuple[np.ndarray, float, bool]:
         """The state (13,) to solve from for a tick at t_s, the time t_met it is at, and
-        whether x was measured since the last tick. A measured x is flown on through the
-        rate loop's dead time by the commands in flight (t_met = t_s + d). A state the
+        whether x was measured since the last tick. A measured x, state_age_s old, is
+        flown on through its age and the rate loop's dead time by the commands in flight
+        (t_met = t_s + d). A state the
         last tick already flew on is not the vehicle now: the MPC would correct the same
         error again each tick, as if its commands had done nothing (a loop-back test's
         frozen odometry drove the thrust from 0.56 to 0.89 in 0.14 s). So it is carried
@@ -978,11 +980,11 @@ class Autonomy:
         repeated = self._t_last_state is not None and abs(t_state - self._t_last_state) < 1e-9
         self._t_last_state = t_state
         if not repeated or last is None or last.status is not MPCStatus.OK or t_last is None:
-            return (*self.learned.state_met(t_s, x, e_f), True)
+            return (*self.learned.state_met(t_s, x, e_f, state_age_s), True)
         t_met = t_s + self.learned.dead_time_s
         tau = (t_met - t_last) / self.mpc.s.dt_s
         if not 0.0 <= tau <= self.mpc.N:
-            return (*self.learned.state_met(t_s, x, e_f), True)
+            return (*self.learned.state_met(t_s, x, e_f, state_age_s), True)
         k = min(int(tau), self.mpc.N - 1)
         X = last.predicted_x
         x_now = X[k] + (tau - k) * (X[k + 1] - X[k])

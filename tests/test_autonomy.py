@@ -201,6 +201,23 @@ def test_a_state_that_stops_updating_is_carried_on_by_the_prediction_not_correct
     assert np.allclose(auto.state.mpc.predicted_x[0], sim.xs[:13])
 
 
+def test_odometry_that_waited_is_flown_on_through_its_age_before_the_mpc_solves_from_it():
+    """A tick whose odometry waited 40 ms (a busy computer: a CI run's p99 was 47 ms)
+    solves from where the vehicle is at the tick, flown on from the measurement by the
+    commands sent since, not from where it was measured: at 1 m/s the difference is
+    4 cm, which the MPC would otherwise correct as an error every such tick."""
+    sim, auto = _nmpc_in_free_space()
+    auto.hold(sim.p_W_m.copy())
+    _fly(sim, auto, 40, plan=False)
+    assert auto.learned.dead_time_s == 0.0          # the SITL's rate loop answers at once
+    sim.xs[3] = 1.0                                  # moving east at 1 m/s
+    x_measured = sim.xs[:13].copy()
+    advance_with_imu(sim, auto.learned, auto.state.mpc.thrust, np.zeros(3), 0.04)
+    assert np.linalg.norm(x_measured[0:3] - sim.p_W_m) > 0.035
+    auto.control(sim.t_s, x_measured, np.zeros(3), state_age_s=0.04)
+    assert np.linalg.norm(auto.state.mpc.predicted_x[0, 0:3] - sim.p_W_m) < 0.005
+
+
 def test_a_held_vehicle_whose_searches_fail_between_refusals_counts_as_unrouted_after_look_s():
     """The service's no-route failsafe reads routed(): looking counts for failsafe.look_s
     from the first refusal, and failed searches in between do not start it again (they

@@ -33,7 +33,7 @@ def test_the_state_met_is_flown_by_the_commands_sent_a_dead_time_before():
         inflight.sent(0.05 * k, hover)
     inflight.sent(0.95, roll)
     x0 = _hover_x()
-    met = inflight.state_at(x0, 1.0, 0.07, np.zeros(3), TAU)
+    met = inflight.state_at(x0, 1.0, 1.0, 0.07, np.zeros(3), TAU)
     expected = _fly(_fly(x0, hover, 0.02), roll, 0.05)
     assert met == pytest.approx(expected, abs=1e-5)
     assert met[10] == pytest.approx(1.0 - np.exp(-0.05 / 0.1), abs=1e-4)
@@ -42,11 +42,32 @@ def test_the_state_met_is_flown_by_the_commands_sent_a_dead_time_before():
 def test_no_dead_time_is_the_measured_state_and_an_unknown_command_gives_none():
     inflight = CommandsInFlight(keep_s=0.2)
     x0 = _hover_x()
-    assert np.array_equal(inflight.state_at(x0, 1.0, 0.0, np.zeros(3), TAU), x0)
-    assert inflight.state_at(x0, 1.0, 0.05, np.zeros(3), TAU) is None     # nothing sent
+    assert np.array_equal(inflight.state_at(x0, 1.0, 1.0, 0.0, np.zeros(3), TAU), x0)
+    assert inflight.state_at(x0, 1.0, 1.0, 0.05, np.zeros(3), TAU) is None     # nothing sent
     inflight.sent(0.98, np.array([G_MPS2, 0, 0, 0]))
-    assert inflight.state_at(x0, 1.0, 0.05, np.zeros(3), TAU) is None     # 0.95 unknown
+    assert inflight.state_at(x0, 1.0, 1.0, 0.05, np.zeros(3), TAU) is None     # 0.95 unknown
     inflight.sent(0.99, None)                  # a fallback: the record starts again
     inflight.sent(1.0, np.array([G_MPS2, 0, 0, 0]))
-    assert inflight.state_at(x0, 1.01, 0.02, np.zeros(3), TAU) is None
-    assert inflight.state_at(x0, 1.03, 0.02, np.zeros(3), TAU) is not None
+    assert inflight.state_at(x0, 1.01, 1.01, 0.02, np.zeros(3), TAU) is None
+    assert inflight.state_at(x0, 1.03, 1.03, 0.02, np.zeros(3), TAU) is not None
+
+
+def test_a_state_measured_before_the_tick_is_flown_on_through_its_age_as_well():
+    """Odometry 40 ms old at a tick at 1.0 s (it waited in a busy computer), a 30 ms dead
+    time: the state met at 1.03 s is flown from 0.96 s, by the hover command sent at
+    0.9 s until 0.98 s and the roll command sent at 0.95 s after it. Flown from the tick
+    as if the state were fresh, it misses the roll rate built up over those 40 ms."""
+    inflight = CommandsInFlight(keep_s=0.3)
+    hover, roll = np.array([G_MPS2, 0, 0, 0]), np.array([G_MPS2, 1.0, 0, 0])
+    for k in range(19):
+        inflight.sent(0.05 * k, hover)
+    inflight.sent(0.95, roll)
+    x0 = _hover_x()
+    met = inflight.state_at(x0, 0.96, 1.0, 0.03, np.zeros(3), TAU)
+    expected = _fly(_fly(x0, hover, 0.02), roll, 0.05)
+    assert met == pytest.approx(expected, abs=1e-5)
+    as_if_fresh = inflight.state_at(x0, 1.0, 1.0, 0.03, np.zeros(3), TAU)
+    assert abs(as_if_fresh[10] - expected[10]) > 0.1
+    # with no dead time the age alone is flown: the roll command from 0.95 s on
+    aged = inflight.state_at(x0, 0.94, 1.0, 0.0, np.zeros(3), TAU)
+    assert aged == pytest.approx(_fly(_fly(x0, hover, 0.01), roll, 0.05), abs=1e-5)

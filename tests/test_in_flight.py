@@ -91,6 +91,37 @@ def test_a_dead_time_before_the_lag_is_recovered_and_the_lag_with_it(dead_time_s
     assert np.all(blind.tau_s[:2] > 1.2 * tau[:2])
 
 
+def test_the_dead_time_is_learnt_behind_the_command_whatever_the_odometrys_age():
+    """The rates a tick sees were measured 0-40 ms before it (odometry that waited in a
+    busy computer); the rate loop answers 30 ms after the command. Given each state's
+    age, the estimate finds the 30 ms, which the tick then flies through after the age
+    (control/dead_time.py). Told the rates were measured at the tick, it learns the
+    dead time and the typical age together, which that tick would fly through twice."""
+    rng = np.random.default_rng(5)
+    tau, dead_time_s = np.array([0.1, 0.1, 0.3]), 0.03
+    aged = RateResponseEstimator(np.array([0.08, 0.08, 0.25]))
+    at_tick = RateResponseEstimator(np.array([0.08, 0.08, 0.25]))
+    fine = 0.001
+    t, w, sent, history = 0.0, np.zeros(3), [(-1.0, np.zeros(3))], [(-1.0, np.zeros(3))]
+    for _ in range(400):
+        age = float(rng.uniform(0.0, 0.04))
+        t_w, w_seen = next((tt, ww) for tt, ww in reversed(history) if tt <= t - age + 1e-9)
+        c = rng.uniform(-1, 1, 3)
+        aged.update(t, w_seen, c, state_age_s=t - t_w)
+        at_tick.update(t, w_seen, c)
+        sent.append((t, c))
+        t_next = t + 0.05 + rng.uniform(-0.005, 0.005)
+        while t < t_next - 1e-12:
+            applied = [cc for ts, cc in sent if ts <= t - dead_time_s + 1e-12][-1]
+            w = applied + (w - applied) * np.exp(-fine / tau)
+            t += fine
+            history.append((t, w.copy()))
+        history = history[-200:]
+    assert aged.dead_time_s == pytest.approx(dead_time_s, abs=0.0101)
+    assert aged.tau_s == pytest.approx(tau, rel=0.15)
+    assert at_tick.dead_time_s >= dead_time_s + 0.02          # 0.05 s here
+
+
 def _rate_step_fraction(dt_s: float) -> float:
     """How much of a 1 rad/s roll-rate step the SITL airframe's rate loop makes in dt_s."""
     sim = SimVehicle(SimConfig(disturbance=DisturbanceSettings(noise_sigma_mps2=0.0)))

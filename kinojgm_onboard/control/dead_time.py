@@ -6,8 +6,10 @@ solves from the state measured at t believes its first input acts at once, so ag
 late rate loop it keeps pushing while the rates lag and reverses late. Here the MPC's
 initial state is the one at t + d instead, predicted from the measured state through
 the commands still in flight by the MPC's own model (model.rate_command_rk4): a Smith
-predictor's idea, applied to the initial-value embedding. With d = 0 it is the measured
-state itself.
+predictor's idea, applied to the initial-value embedding. The prediction starts where
+the state was measured, not at the tick: odometry that waited in a busy computer is
+flown on through its age as well (a CI run's p99 was 47 ms, docs/bench/ci_failure).
+With d = 0 and a fresh state it is the measured state itself.
 """
 
 from __future__ import annotations
@@ -43,19 +45,22 @@ class CommandsInFlight:
         while len(self._sent) > 1 and self._sent[1][0] <= t_s - self.keep_s:
             self._sent.popleft()
 
-    def state_at(self, x: np.ndarray, t_s: float, dead_time_s: float, e_f: np.ndarray,
-                 tau_s: np.ndarray) -> Optional[np.ndarray]:
-        """The state (13,) at t_s + dead_time_s from x (13,) measured at t_s: flown with the
-        input sent at each time s - d for s in [t_s, t_s + d], e_f (3,) held and the rate
-        lag tau_s (3,). None when the inputs sent since t_s - d are not all known."""
-        if dead_time_s <= 0.0:
+    def state_at(self, x: np.ndarray, t_x_s: float, t_s: float, dead_time_s: float,
+                 e_f: np.ndarray, tau_s: np.ndarray) -> Optional[np.ndarray]:
+        """The state (13,) at t_s + dead_time_s that a command sent at t_s will meet, from
+        x (13,) measured at t_x_s <= t_s: flown with the input sent at each time s - d for
+        s in [t_x_s, t_s + d], e_f (3,) held and the rate lag tau_s (3,). None when the
+        inputs sent since t_x_s - d are not all known."""
+        t_end = t_s + dead_time_s
+        if t_end - t_x_s <= 1e-9:
             return np.asarray(x, float)
-        if not self._sent or self._sent[0][0] > t_s - dead_time_s + 1e-9:
+        if not self._sent or self._sent[0][0] > t_x_s - dead_time_s + 1e-9:
             return None
         times = np.array([t for t, _ in self._sent])
-        # where the vehicle's input changes in (t_s, t_s + d): a send time plus d
-        switch = times[(times > t_s - dead_time_s) & (times <= t_s)] + dead_time_s
-        edges = np.r_[t_s, switch[switch < t_s + dead_time_s], t_s + dead_time_s]
+        # where the vehicle's input changes in (t_x, t_s + d): a send time plus d
+        switch = times + dead_time_s
+        switch = switch[(switch > t_x_s) & (switch < t_end)]
+        edges = np.r_[t_x_s, switch, t_end]
         x = np.asarray(x, float).copy()
         for a, b in zip(edges[:-1], edges[1:]):
             if b - a <= 1e-9:

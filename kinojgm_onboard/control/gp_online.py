@@ -59,30 +59,32 @@ class OnlineGP:
         self.gp = gp                            # the model the MPC flies with
         self.buffer = ResidualBuffer(cell_mps=settings.buffer_cell_mps,
                                      capacity=settings.buffer_capacity)
-        self._last: Optional[tuple[float, np.ndarray, np.ndarray]] = None
+        self._last: Optional[tuple[float, np.ndarray, float, np.ndarray]] = None
         self._next_refit_s: Optional[float] = None
         self.refits = self.accepted = 0
         self.history: list[dict] = []           # one record per judged candidate
         self._pending: Optional[GPResidual] = None   # accepted, for the next tick
 
     def observe(self, t_s: float, x: np.ndarray, out: MPCOutput, lead_s: float = 0.0) -> None:
-        """A control tick at t_s: its measured state x (13,) and its output (whose
-        prediction the next tick checks), solved from lead_s ahead of t_s (the rate
-        loop's dead time, control/dead_time.py). Ticks more than 1.5 Ts apart, or after a
-        fallback, pair nothing."""
+        """A control tick: its state x (13,) measured at t_s, and its output (whose
+        prediction the next measurement checks), solved from lead_s after t_s (the
+        state's age and the rate loop's dead time, control/dead_time.py). Measurements
+        more than 1.5 Ts apart, or after a fallback, pair nothing."""
         last = self._last
-        X = out.predicted_x
-        share = 1.0 - lead_s / self.dt_s          # where t_s + Ts falls on the prediction
-        self._last = (t_s, x[3:6].copy(), X[0, 3:6] + share * (X[1, 3:6] - X[0, 3:6])) \
+        self._last = (t_s, x[3:6].copy(), t_s + lead_s, out.predicted_x[:, 3:6].copy()) \
             if out.status is MPCStatus.OK else None
         if self._next_refit_s is None:
             self._next_refit_s = t_s + self.s.refit_s
         if last is None:
             return
-        t0, v0, v_pred = last
+        t0, v0, t_pred0, V = last
         dt = t_s - t0
         if not 0.5 * self.dt_s <= dt <= 1.5 * self.dt_s:
             return
+        # the prediction where this measurement was taken (it starts at t_pred0)
+        tau = float(np.clip((t_s - t_pred0) / self.dt_s, 0.0, len(V) - 1.0))
+        k = min(int(tau), len(V) - 2)
+        v_pred = V[k] + (tau - k) * (V[k + 1] - V[k])
         g = self.gp.mean(v0[None])[0] + (x[3:6] - v_pred) / dt
         if np.all(np.abs(g) <= self.s.max_residual_mps2):
             self.buffer.add(v0[None], g[None])

@@ -43,9 +43,10 @@ class InFlightModel:
             np.array(mpc_settings.rate_time_constant_s),
             estimate_dead_time=mpc_settings.compensate_dead_time) \
             if mpc_settings.estimate_rate_time_constant else None
-        # the commands sent, kept only where a dead time is learnt to predict through
+        # the commands sent, kept only where a dead time is learnt to predict through (and
+        # back to the oldest state the MPC flies from)
         self.in_flight: Optional[CommandsInFlight] = CommandsInFlight(
-            float(DEAD_TIMES_S[-1]) + mpc_settings.dt_s) \
+            float(DEAD_TIMES_S[-1]) + mpc_settings.dt_s + mpc_settings.max_state_age_s) \
             if self.rate_response is not None and mpc_settings.compensate_dead_time else None
         # a new flight starts from what the user said, not from the last flight's estimate
         mpc.set_hover_thrust(vehicle.hover_thrust)
@@ -77,25 +78,26 @@ class InFlightModel:
         """The rate loop's dead time as estimated now (0 while not learnt, or off)."""
         return self.rate_response.dead_time_s if self.rate_response is not None else 0.0
 
-    def state_met(self, t_s: float, x: np.ndarray,
-                  e_f: np.ndarray) -> tuple[np.ndarray, float]:
+    def state_met(self, t_s: float, x: np.ndarray, e_f: np.ndarray,
+                  state_age_s: float = 0.0) -> tuple[np.ndarray, float]:
         """The state (13,) the command of a tick at t_s will meet, and when: x (13,)
-        measured at t_s, flown on through the dead time by the commands in flight and
-        the MPC's model; e_f (3,). (x, t_s) when the dead time is 0 or those commands are
-        not all known."""
+        measured state_age_s before t_s, flown on through its age and the dead time by
+        the commands in flight and the MPC's model; e_f (3,). (x, t_s) when there is
+        nothing to fly through, or those commands are not all known."""
         d = self.dead_time_s
-        if d <= 0.0 or self.in_flight is None:
+        if self.in_flight is None or d + state_age_s <= 0.0:
             return x, t_s
         a = self.mpc.model_acceleration(x[3:6], e_f)
-        met = self.in_flight.state_at(x, t_s, d, a, self.mpc.rate_time_constant_s)
+        met = self.in_flight.state_at(x, t_s - state_age_s, t_s, d, a,
+                                      self.mpc.rate_time_constant_s)
         return (x, t_s) if met is None else (met, t_s + d)
 
     def after_tick(self, t_s: float, w_B_radps: np.ndarray, out: MPCOutput,
-                   airborne: bool = True) -> None:
-        """A control tick: the measured body rates w (3,) its state had, and its output,
-        whose command is held until the next tick (only an OK solve's command is the
-        MPC's; any other breaks the sequence). The rates tell the lag only while airborne
-        and with the thrust above ANSWER_MIN_A_C_MPS2."""
+                   airborne: bool = True, state_age_s: float = 0.0) -> None:
+        """A control tick: the body rates w (3,) its state had, measured state_age_s
+        before t_s, and its output, whose command is held until the next tick (only an
+        OK solve's command is the MPC's; any other breaks the sequence). The rates tell
+        the lag only while airborne and with the thrust above ANSWER_MIN_A_C_MPS2."""
         ok = out.status is MPCStatus.OK
         if self.in_flight is not None:
             self.in_flight.sent(t_s, out.u_first if ok else None)
@@ -104,4 +106,4 @@ class InFlightModel:
             a_c = float(out.u_first[0])
             answers = airborne and a_c >= ANSWER_MIN_A_C_MPS2
             self.mpc.set_rate_time_constant(self.rate_response.update(t_s, w_B_radps, cmd,
-                                                                      answers))
+                                                                      answers, state_age_s))

@@ -24,6 +24,12 @@ rates best is the dead time (control/dead_time.py solves from the state the next
 command will meet). The candidates are compared over the ticks whose commands back to
 t - 0.1 s are known; the plain regression (d = 0) runs on every tick, as it did alone,
 and gives the lag whenever the dead time found is 0.
+
+The rates are taken at the time they were measured, the commands at the tick that sent
+them: the odometry a tick flies on is some milliseconds old, by an amount that grows
+when the computer is busy (47 ms at the p99 in a CI run, docs/bench/ci_failure). The
+dead time learnt is then the rate loop's behind the tick's command, not that plus the
+odometry's typical age, which the tick predicts through itself (control/dead_time.py).
 """
 
 from __future__ import annotations
@@ -82,42 +88,48 @@ class RateResponseEstimator:
         self._sent.clear()
 
     def update(self, t_s: float, w_B_radps: np.ndarray, w_cmd_B_radps: np.ndarray,
-               answers: bool = True) -> np.ndarray:
-        """The measured rates w (3,) at a tick and the rate command c (3,) sent at it (held
-        until the next); answers: whether the vehicle can answer c until the next tick
-        (not on the ground, not with its thrust at a bound, where the rotors have no
-        torque to spare: such ticks taught a lag of 1 s, the bound, in a loop-back
-        take-off). Returns the time constants (3,) s to predict with; the dead time is
-        ``dead_time_s``."""
+               answers: bool = True, state_age_s: float = 0.0) -> np.ndarray:
+        """A tick at t_s: the rates w (3,) measured state_age_s before it, and the rate
+        command c (3,) sent at it (held until the next); answers: whether the vehicle can
+        answer c until the next tick (not on the ground, not with its thrust at a bound,
+        where the rotors have no torque to spare: such ticks taught a lag of 1 s, the
+        bound, in a loop-back take-off). Returns the time constants (3,) s to predict
+        with; the dead time is ``dead_time_s``."""
         w, c = np.asarray(w_B_radps, float), np.asarray(w_cmd_B_radps, float)
-        if not (np.all(np.isfinite(w)) and np.all(np.isfinite(c))):
+        if not (np.all(np.isfinite(w)) and np.all(np.isfinite(c)) and
+                0.0 <= state_age_s <= MAX_TICK_S):
             self._break()
             return self.tau_s
-        last, self._last = self._last, (t_s, w.copy(), bool(answers))
-        if last is not None and not 0.0 < t_s - last[0] <= MAX_TICK_S:
+        t_w = t_s - state_age_s
+        last, self._last = self._last, (t_w, w.copy(), bool(answers))
+        if last is not None and not 0.0 < t_w - last[0] <= MAX_TICK_S:
             self._sent.clear()
             last = None
-        if last is not None and last[2]:
-            self._fold(last[0], last[1], t_s, w)
+        if last is not None and last[2] and self._sent:
+            self._fold(last[0], last[1], t_w, w)
         self._sent.append((t_s, c.copy()))
-        horizon = t_s - MAX_TICK_S - self._candidates[-1]
+        horizon = t_w - MAX_TICK_S - self._candidates[-1]   # the next fold reaches back so far
         while len(self._sent) > 1 and self._sent[1][0] <= horizon:
             self._sent.popleft()
         return self.tau_s
 
     def _fold(self, t0: float, w0: np.ndarray, t1: float, w1: np.ndarray) -> None:
-        """The tick interval [t0, t1]: its rate change against each candidate's command."""
+        """The interval [t0, t1] between two rate measurements: its rate change against
+        each candidate's command."""
         d = self._candidates
-        c0 = self._sent[-1][1]                    # sent at t0, held over the interval
+        t_sent = np.array([t for t, _ in self._sent])
+        c_sent = np.array([cc for _, cc in self._sent])
+        if t_sent[0] <= t0 + 1e-9:            # the commands held over it, sent at ticks
+            c0 = held_mean(t_sent, c_sent, np.array([t0]), np.array([t1]))[0]
+        else:                                  # measured before the first one known
+            c0 = c_sent[-1]
         change, dt = w1 - w0, t1 - t0
         use = np.abs(c0 - w0) >= EXCITATION_RADPS                    # the same ticks for all
         keep = math.exp(-dt / FORGET_S)
         self._sxy0 = keep * self._sxy0 + np.where(use, (c0 - w0) * change, 0.0)
         self._sxx0 = keep * self._sxx0 + np.where(use, (c0 - w0) ** 2, 0.0)
-        t_sent = np.array([t for t, _ in self._sent])
         if len(d) > 1 and t_sent[0] <= t0 - d[-1] + 1e-9:
-            lead = held_mean(t_sent, np.array([cc for _, cc in self._sent]),
-                             t0 - d, t1 - d) - w0                    # (J, 3)
+            lead = held_mean(t_sent, c_sent, t0 - d, t1 - d) - w0   # (J, 3)
             self._sxy = keep * self._sxy + np.where(use, lead * change, 0.0)
             self._sxx = keep * self._sxx + np.where(use, lead * lead, 0.0)
             self._syy = keep * self._syy + np.where(use, change * change, 0.0)

@@ -10,6 +10,7 @@ import signal
 import sys
 from typing import Optional, Sequence
 
+from kinojgm_onboard.service.realtime import make_realtime
 from kinojgm_onboard.settings import ConfigError, load_yaml, render_yaml
 from sitl.config import SimConfig
 from sitl.realtime import RealtimeSitl, parse_hostport
@@ -80,6 +81,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a mode the simulated FC refuses (fault injection), e.g. offboard")
     p.add_argument("--zenoh-auth", help="file with the SITL's zenoh user:password")
     p.add_argument("--signing-key", help="MAVLink 2 signing key file: sign all, take signed only")
+    p.add_argument("--fifo-priority", type=int, default=0, metavar="N",
+                   help="run the SITL at SCHED_FIFO N (1-98): the vehicle keeps its time and "
+                        "its streams as a flight controller on its own computer does, whatever "
+                        "else this computer runs (needs root or RLIMIT_RTPRIO; refused, the SITL "
+                        "runs as a normal process and says so)")
     p.add_argument("--log-level", default="INFO")
     p.add_argument("--print-config", action="store_true",
                    help="print every SITL setting with its doc (config/sim.yaml) and exit")
@@ -193,6 +199,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except (ConfigError, WorldError, ValueError) as exc:
         print(f"sitl: error: {exc}", file=sys.stderr)
         return 2
+    if not 0 <= args.fifo_priority <= 98:
+        print(f"sitl: error: --fifo-priority: expected 0-98, got {args.fifo_priority}",
+              file=sys.stderr)
+        return 2
+    make_realtime(args.fifo_priority, "the SITL")    # before its threads (zenoh) start
     try:
         return asyncio.run(serve(cfg, bind, args.save_world, args.onboard_pty))
     except OSError as exc:

@@ -46,6 +46,11 @@ MAV_CMD_NAV_LAND = 21
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 RADIUS_M = 0.2
 LOG_TAIL = 40                     # lines of each log a failed test shows
+# the SITL is the vehicle, which keeps its time on its own computer: above the service's
+# SCHED_FIFO (realtime.fifo_priority, 10), so the companion's load on this one cannot
+# starve it. (A CI run's odometry came 62.5 ms apart on average where it is sent at
+# 100 Hz, with the service at SCHED_FIFO and the SITL not: docs/bench/ci_failure.)
+SITL_FIFO_PRIORITY = 20
 SOAK_BATTERY_MAH = 100_000
 
 
@@ -230,7 +235,8 @@ class Loopback:
                  wind: str = "0,2,0", serial: bool = False, prior_map: bool = False,
                  model: str = "gp_mpc", service_settings: Optional[dict] = None,
                  sitl_args: Sequence[str] = (), env: Optional[dict] = None,
-                 secure: bool = True, service_nice: int = 0) -> None:
+                 secure: bool = True, service_nice: int = 0,
+                 sitl_fifo: int = SITL_FIFO_PRIORITY) -> None:
         self.workdir, self.seed = workdir, seed
         self.obstacles, self.wind, self.serial = obstacles, wind, serial
         self.prior_map, self.model = prior_map, model
@@ -250,6 +256,7 @@ class Loopback:
         self.sitl_onboard_port = 0           # where the SITL's onboard link listens
         self.secure = secure
         self.service_nice = service_nice     # as the unit's Nice= (negative needs root)
+        self.sitl_fifo = sitl_fifo           # SCHED_FIFO of the SITL (0: a normal process)
         self.signing_key: Optional[bytes] = None
         self._passwords: dict[str, str] = {}
         if secure:
@@ -279,7 +286,7 @@ class Loopback:
                "--bind-gcs", "127.0.0.1:0", "--bind-onboard", "127.0.0.1:0",
                "--save-world", str(self.world_file), "--no-multicast",
                "--zenoh-connect", self.zenoh_endpoint, "--log-level", "WARNING",
-               *self.sitl_args]
+               "--fifo-priority", str(self.sitl_fifo), *self.sitl_args]
         if self.secure:
             cmd += ["--signing-key", str(self.key_file), "--zenoh-auth",
                     str(self.sitl_auth_file)]
@@ -382,7 +389,8 @@ def fly(args: argparse.Namespace, seed: int, workdir: Path) -> dict:
         ["--airframe", args.airframe] if args.physics == "rotorpy" else [])
     rig = Loopback(workdir, seed, args.obstacles, args.wind, args.serial, args.prior_map,
                    args.model, service_settings=_settings_from(args.set), sitl_args=sitl_args,
-                   service_nice=getattr(args, "service_nice", 0))
+                   service_nice=getattr(args, "service_nice", 0),
+                   sitl_fifo=getattr(args, "sitl_fifo", SITL_FIFO_PRIORITY))
     listener = None
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
             for _ in range(getattr(args, "cpu_hog", 0))]   # other work on the computer
@@ -462,6 +470,7 @@ def fly(args: argparse.Namespace, seed: int, workdir: Path) -> dict:
         "latency_p99_ms": stats.get("latency_ms", {}).get("p99"),
         "cpu_hogs": getattr(args, "cpu_hog", 0),
         "service_nice": getattr(args, "service_nice", 0),
+        "sitl_fifo": getattr(args, "sitl_fifo", SITL_FIFO_PRIORITY),
         "realtime": stats.get("realtime"),
         "cpu_percent": stats.get("cpu_percent"),
         "max_rss_mb": stats.get("max_rss_mb"),
@@ -686,6 +695,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--service-nice", type=int, default=0, metavar="N",
                    help="run the service at this nice value (the unit's Nice=-10; negative "
                         "values need root)")
+    p.add_argument("--sitl-fifo", type=int, default=SITL_FIFO_PRIORITY, metavar="N",
+                   help="run the SITL at SCHED_FIFO N, above the service, as the vehicle keeps "
+                        f"its time on its own computer (default {SITL_FIFO_PRIORITY}; 0: a "
+                        "normal process; needs root or RLIMIT_RTPRIO, else it says so and "
+                        "runs normally)")
     p.add_argument("--soak", type=float, metavar="SECONDS",
                    help="fly goals back to back this long in one service run (memory, "
                         "deadline misses, fallbacks); --json gets the figures")

@@ -1,6 +1,7 @@
 """`python -m sitl` as a process: it says where it is, publishes on zenoh, stops cleanly."""
 
 import json
+import os
 import signal
 import struct
 import subprocess
@@ -105,6 +106,7 @@ def test_sitl_process_prints_its_links_publishes_on_zenoh_and_stops_on_sigint(tm
     (["--obstacles", "many"], "invalid int value"),
     (["--world", "/nonexistent/world.npz"], "cannot read world file"),
     (["--onboard", "localhost"], "expected host:port"),
+    (["--fifo-priority", "99"], "--fifo-priority: expected 0-98"),
 ])
 def test_bad_flags_and_files_exit_2_with_a_clear_message(args, message):
     proc = subprocess.run([sys.executable, "-m", "sitl", *args], capture_output=True, text=True,
@@ -120,3 +122,33 @@ def test_bad_config_file_exits_2_with_the_key_path(tmp_path):
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert "disturbance.noise_sigma_mps2" in proc.stderr and str(cfg) in proc.stderr
+
+
+def _fifo_allowed() -> bool:
+    """Whether this user may run a process at SCHED_FIFO (root, or RLIMIT_RTPRIO)."""
+    probe = subprocess.run([sys.executable, "-c",
+                            "import os; os.sched_setscheduler(0, os.SCHED_FIFO, "
+                            "os.sched_param(20))"], capture_output=True, timeout=30)
+    return probe.returncode == 0
+
+
+def test_the_sitl_keeps_its_time_at_sched_fifo_where_allowed_and_says_so_where_not():
+    """--fifo-priority: the vehicle is not starved by what else the computer runs (the
+    loop-back rigs run it above the service). Where the user may not, it flies as a
+    normal process and its log says why."""
+    proc = subprocess.Popen([sys.executable, "-m", "sitl", "--log-level", "INFO",
+                             "--fifo-priority", "20", "--onboard",
+                             f"127.0.0.1:{free_udp_port()}", "--gcs", "", "--bind-onboard",
+                             "127.0.0.1:0", "--no-zenoh"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        text = "".join(_wait_ready(proc))
+        policy = os.sched_getscheduler(proc.pid) & ~getattr(os, "SCHED_RESET_ON_FORK", 0)
+    finally:
+        _stop(proc)
+    if _fifo_allowed():
+        assert policy == os.SCHED_FIFO
+        assert "the SITL runs at SCHED_FIFO 20" in text
+    else:
+        assert policy == os.SCHED_OTHER
+        assert "the SITL stays a normal thread" in text

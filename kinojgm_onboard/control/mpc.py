@@ -5,8 +5,9 @@ Optimal control problem, N intervals of Ts (multiple shooting), u_k = [a_c, w_cm
        + 1/2 |x_N - xref_N|^2_QN + 1/2 |u_0 - u_sent|^2_Rd
   s.t. x_{k+1} = f_RK4(x_k, u_k, e_f) + B_d g(v_k)   Eq. 2 / Eq. 3 (g: the GP mean, Eq. 6)
        x_0 = x_hat                                  the estimate
-       a_min <= a_c <= a_max, |w_cmd| <= w_max      thrust (a_max from the estimated
-                                                    thrust scale) and rate bounds
+       a_min <= a_c <= a_max, |w_cmd| <= w_max      thrust (both from the estimated
+                                                    thrust scale; a_min where the rate
+                                                    loop still answers) and rate bounds
        A_k p_k <= b_k + s_k,  s_k >= 0              the safe corridor (Eq. 7), soft; its
                                                     walls taken at the reference altitude
                                                     (level_walls), each reference kept
@@ -64,7 +65,6 @@ if TYPE_CHECKING:                     # the cache does I/O; the core is only giv
 BIG = 1e6
 U_HOVER = np.array([G_MPS2, 0.0, 0.0, 0.0])   # [a_c, w_cmd] at hover
 MAX_DEFECT = 20.0  # a step whose dynamics miss by more than this (any unit) is rejected
-A_MIN_MPS2 = 1.0   # the least collective thrust per unit mass commanded (rotors kept spinning)
 TILT_FACES = 8     # the tilt bound's polygon
 TILT_ROW_SCALE = 20.0   # a unit of slack is 1/20 of sin(tilt / 2) (about 6 degrees)
 WALL_MAX_NZ = 0.5       # a corridor face with |n_z| below this (within 30 deg of vertical) is a wall
@@ -320,7 +320,8 @@ class GPMPC:
         r[:NU, 0] += ca.DM(self.change_weights()) * (U[:NU, 0] - u_sent)
         # bounds on the step du: thrust, rates, and the slack's s >= 0 (no upper bound)
         w_max = ca.DM(np.asarray(s.max_rate_radps, float))
-        lbu = ca.vertcat(A_MIN_MPS2 - U[0, :], -ca.repmat(w_max, 1, N) - U[1:NU, :], -U[NU, :])
+        a_min = a_max * (s.min_thrust / s.max_thrust)        # both at the same thrust scale
+        lbu = ca.vertcat(a_min - U[0, :], -ca.repmat(w_max, 1, N) - U[1:NU, :], -U[NU, :])
         ubu = ca.vertcat(a_max - U[0, :], ca.repmat(w_max, 1, N) - U[1:NU, :],
                          ca.MX.zeros(1, N))
         # Eq. 7's corridor at stages 1..N-1, soft: A_k p_k <= b_k + s_k, linearised as
@@ -443,7 +444,7 @@ class GPMPC:
         lbw, ubw = np.full(self.nw, -BIG), np.full(self.nw, BIG)
         w_max = np.asarray(s.max_rate_radps, float)
         for k in range(N):
-            lbw[k * nz + NX] = A_MIN_MPS2
+            lbw[k * nz + NX] = self.a_min_mps2
             ubw[k * nz + NX] = self.a_max_mps2
             lbw[k * nz + NX + 1:k * nz + NX + NU] = -w_max
             ubw[k * nz + NX + 1:k * nz + NX + NU] = w_max
@@ -461,6 +462,12 @@ class GPMPC:
             self._calls = self._bind(found)
             self.compiled = found
         return found is not None
+
+    @property
+    def a_min_mps2(self) -> float:
+        """The least collective thrust per unit mass commanded: min_thrust at the thrust
+        scale the hover thrust implies."""
+        return self.s.min_thrust * G_MPS2 / self.hover_thrust
 
     @property
     def a_max_mps2(self) -> float:

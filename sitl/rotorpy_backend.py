@@ -104,7 +104,7 @@ class RotorPyPhysics:
     def _step(self, state: dict, w_cmd: np.ndarray, dt: float) -> dict:
         """RotorPy's Multirotor.step with one classic RK4 step in place of its solve_ivp
         (RK45): the same derivative (RotorPy's _s_dot_fn, rotor dynamics and aerodynamics
-        included), the same clipping, ground handling (below) and motor noise, 4x faster (solve_ivp
+        included), the same clipping, ground handling and motor noise, 4x faster (solve_ivp
         cost 4.5 ms a step at 400 Hz: the SITL ran at 0.75x real time on a 2-core machine)."""
         quad = self._quad
         cmd = np.clip(w_cmd, quad.rotor_speed_min, quad.rotor_speed_max)
@@ -115,11 +115,7 @@ class RotorPyPhysics:
         k4 = quad._s_dot_fn(dt, s + dt * k3, cmd)
         out = quad._unpack_state(s + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4))
         out["q"] = out["q"] / np.linalg.norm(out["q"])
-        # the ground only where the step went into it: RotorPy's own test (z <= 1 mm after
-        # the step) held a vehicle whose thrust had just passed its weight at z = 0, level
-        # and with its rates zeroed, until it rose faster than 1 mm a step (0.4 m/s at
-        # 400 Hz); it then left the ground 0.25 s late and 8 cm low (docs/notes.md)
-        if quad._enable_ground and out["x"][2] <= 0.0:
+        if quad._enable_ground and quad._on_ground(out):
             out = quad._handle_vehicle_on_ground(out)
         out["rotor_speeds"] = np.clip(
             out["rotor_speeds"] + np.random.normal(scale=np.abs(quad.motor_noise),

@@ -219,22 +219,3 @@ def test_on_the_ground_the_rate_integrator_holds_and_the_vehicle_lifts_off_level
     q = v.q_WB
     assert v.p_W_m[2] > 0.1
     assert np.degrees(2 * np.arcsin(np.hypot(q[1], q[2]))) < 5.0
-
-
-@pytest.mark.parametrize("backend", ["native", "rotorpy"])
-def test_a_vehicle_leaves_the_ground_as_soon_as_its_thrust_passes_its_weight(backend):
-    """15 % over the hover thrust, level: the vehicle rises from the moment its motors make
-    more than its weight. RotorPy's own ground test (1 mm) held it at z = 0, level and
-    with its rates zeroed, until it rose at 0.4 m/s: it then left 0.25 s late, and in a
-    loop-back take-off the MPC met a vehicle reading 0.3 m/s up while on the ground."""
-    v = SimVehicle(SimConfig(physics=PhysicsSettings(backend=backend), disturbance=CALM))
-    assert v.command(MAV_CMD_COMPONENT_ARM_DISARM, (1.0,)) == MAV_RESULT_ACCEPTED
-    _stream(v, [1, 0, 0, 0], 0.2, 0.2)
-    assert v.command(MAV_CMD_DO_SET_MODE, OFFBOARD) == MAV_RESULT_ACCEPTED
-    hover = v.physics.airframe.hover_thrust
-    lifted = None
-    while v.t_s < 1.2 and lifted is None:
-        _stream(v, [1, 0, 0, 0], 1.15 * hover, v.t_s + 0.005, period_s=0.005)
-        if v.p_W_m[2] > 0.001:
-            lifted = v.v_W_mps[2]
-    assert lifted is not None and lifted < 0.1

@@ -949,7 +949,7 @@ class Autonomy:
         # the lag the MPC predicts, and the GP's residuals, learnt from measurements only
         self.learned.after_tick(t_s, x_measured[10:13] if measured else np.full(3, np.nan),
                                 out, airborne, state_age_s)
-        if self.online_gp is not None and measured:
+        if self.online_gp is not None and measured and airborne:   # not the ground's push
             t_x = t_s - state_age_s
             self.online_gp.observe(t_x, x_measured, out, t_met - t_x)
         return Setpoint(t_s, out.q_WB, out.thrust, out.w_B_radps, out.status.value)

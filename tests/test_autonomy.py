@@ -3,6 +3,7 @@ stepping SITL through a forest in wind to the goal."""
 
 import dataclasses
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,6 +11,7 @@ import pytest
 from kinojgm_onboard.autonomy import Autonomy, PlanRequest
 from kinojgm_onboard.bench.mpc import advance_with_imu
 from kinojgm_onboard.config import ServiceConfig
+from kinojgm_onboard.control.gp import GPResidual
 from kinojgm_onboard.control.mpc import hard_brake_mps2
 from kinojgm_onboard.mapping.observed_space import ObservedSpace
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
@@ -20,6 +22,7 @@ from sitl.config import DisturbanceSettings, SensorSettings, SimConfig, WorldSet
 from sitl.vehicle import SimVehicle
 
 GOAL = np.array([18.0, 0.0, 1.0])
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _airborne_sim(obstacles: int, wind) -> SimVehicle:
@@ -719,6 +722,25 @@ def test_a_vehicle_the_wind_slides_along_the_ground_is_held_level_until_airborne
         assert sp.thrust > cfg.vehicle.hover_thrust           # the MPC climbing to the hold
     assert auto.learned.in_flight is None or all(
         np.array_equal(u[1:4], np.zeros(3)) for _, u in auto.learned.in_flight._sent)
+
+
+def test_the_gp_learnt_in_flight_takes_nothing_from_ticks_on_the_ground():
+    """A vehicle on its skids, held where it is: whatever the MPC's model predicts there,
+    the ground holds the vehicle, and its push is no residual of the flying vehicle (it
+    would be learnt at v = 0, where the vehicle hovers). Airborne, the same ticks pair."""
+    cfg = ServiceConfig()
+    vmap = VoxelMap.empty(np.array([-5.0, -5.0, 0.0]), (10.0, 10.0, 3.0), 0.1)
+    gp = GPResidual.load(ROOT / "config" / "gp_sitl.npz")
+    x = np.zeros(13)
+    x[6] = 1.0
+    samples = {}
+    for airborne in (False, True):
+        auto = Autonomy(cfg, vmap, gp, np.random.default_rng(0), clock=time.perf_counter)
+        auto.hold(np.zeros(3))
+        for k in range(6):
+            auto.control(0.05 * k, x, np.zeros(3), 0.0, airborne=airborne)
+        samples[airborne] = len(auto.online_gp.buffer)
+    assert samples[False] == 0 and samples[True] > 0
 
 
 def test_a_searched_route_keeps_the_corridor_built_on_the_search_thread_until_accepted():

@@ -23,15 +23,21 @@ def _fly(x: np.ndarray, u: np.ndarray, t_s: float) -> np.ndarray:
     return x
 
 
-def test_the_state_met_is_flown_by_the_commands_sent_a_dead_time_before():
-    """Ticks at 20 Hz: a level hover command, then a 1 rad/s roll command at t = 0.95.
-    With a 70 ms dead time, the tick at 1.0 s solves from the state at 1.07 s: the vehicle
-    still flies the hover command until 1.02 s and the roll command after it."""
-    inflight = CommandsInFlight(keep_s=0.2)
+def _hover_then_roll_at_0_95(keep_s: float) -> tuple[CommandsInFlight, np.ndarray, np.ndarray]:
+    """Commands sent at 20 Hz: a level hover, then a 1 rad/s roll at t = 0.95 s."""
+    inflight = CommandsInFlight(keep_s=keep_s)
     hover, roll = np.array([G_MPS2, 0, 0, 0]), np.array([G_MPS2, 1.0, 0, 0])
     for k in range(19):
         inflight.sent(0.05 * k, hover)
     inflight.sent(0.95, roll)
+    return inflight, hover, roll
+
+
+def test_the_state_met_is_flown_by_the_commands_sent_a_dead_time_before():
+    """Ticks at 20 Hz: a level hover command, then a 1 rad/s roll command at t = 0.95.
+    With a 70 ms dead time, the tick at 1.0 s solves from the state at 1.07 s: the vehicle
+    still flies the hover command until 1.02 s and the roll command after it."""
+    inflight, hover, roll = _hover_then_roll_at_0_95(keep_s=0.2)
     x0 = _hover_x()
     met = inflight.state_at(x0, 1.0, 1.0, 0.07, np.zeros(3), TAU)
     expected = _fly(_fly(x0, hover, 0.02), roll, 0.05)
@@ -57,11 +63,7 @@ def test_a_state_measured_before_the_tick_is_flown_on_through_its_age_as_well():
     time: the state met at 1.03 s is flown from 0.96 s, by the hover command sent at
     0.9 s until 0.98 s and the roll command sent at 0.95 s after it. Flown from the tick
     as if the state were fresh, it misses the roll rate built up over those 40 ms."""
-    inflight = CommandsInFlight(keep_s=0.3)
-    hover, roll = np.array([G_MPS2, 0, 0, 0]), np.array([G_MPS2, 1.0, 0, 0])
-    for k in range(19):
-        inflight.sent(0.05 * k, hover)
-    inflight.sent(0.95, roll)
+    inflight, hover, roll = _hover_then_roll_at_0_95(keep_s=0.3)
     x0 = _hover_x()
     met = inflight.state_at(x0, 0.96, 1.0, 0.03, np.zeros(3), TAU)
     expected = _fly(_fly(x0, hover, 0.02), roll, 0.05)

@@ -241,7 +241,8 @@ class MPCSettings:
               "it the rotors have too little torque to spare and the rate loop stops "
               "answering. At 0.05 the MPC cut the thrust to fall faster, and RotorPy's PX4 "
               "SIH airframe rolled against its rate command until it hit the ground "
-              "(docs/notes.md)", lo=0.0, hi=0.5)
+              "(docs/notes.md). Never more than half the hover thrust, so that the vehicle "
+              "keeps g/2 to descend with", lo=0.0, hi=0.5)
     terminal_scale: float = setting(5.0, "terminal weights = stage weights x this", lo=0.0,
                                     hi=1e4)
     corridor_faces: int = setting(16, "half-spaces per stage kept from the corridor", lo=1,

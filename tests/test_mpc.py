@@ -146,12 +146,13 @@ def test_the_thrust_setpoint_scales_with_the_hover_thrust(nmpc):
     nmpc.set_hover_thrust(VEH.hover_thrust)
 
 
-@pytest.mark.parametrize("hover_thrust", [0.35, 0.6])
+@pytest.mark.parametrize("hover_thrust", [0.1, 0.35, 0.6])
 def test_the_thrust_is_never_cut_below_where_the_rate_loop_still_answers(nmpc, hover_thrust):
     """Rising at 2 m/s, 2 m above the hold: the MPC brakes with the least thrust it may
     command, min_thrust (PX4's MPC_THR_MIN), whatever the thrust scale. At 0.05 the rotors
     had no torque to spare, and RotorPy's PX4 SIH airframe rolled against its rate
-    command into the ground."""
+    command into the ground. On a vehicle that hovers under twice that (RotorPy's
+    Hummingbird, 0.098) it is half the hover thrust, or the vehicle could not descend."""
     nmpc.reset()
     nmpc.set_hover_thrust(hover_thrust)
     x = hover_state((0, 0, 3))
@@ -160,7 +161,7 @@ def test_the_thrust_is_never_cut_below_where_the_rate_loop_still_answers(nmpc, h
     for _ in range(5):
         thrusts.append(nmpc.step(x, _hold((0, 0, 1)), np.zeros(3)).thrust)
     nmpc.set_hover_thrust(VEH.hover_thrust)
-    assert min(thrusts) == pytest.approx(nmpc.s.min_thrust, abs=1e-3)
+    assert min(thrusts) == pytest.approx(min(nmpc.s.min_thrust, hover_thrust / 2), abs=1e-3)
     with pytest.raises(ValueError, match="min_thrust"):
         MPCSettings(min_thrust=0.9, max_thrust=0.9)
 

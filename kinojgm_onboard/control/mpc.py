@@ -69,6 +69,10 @@ TILT_FACES = 8     # the tilt bound's polygon
 TILT_ROW_SCALE = 20.0   # a unit of slack is 1/20 of sin(tilt / 2) (about 6 degrees)
 WALL_MAX_NZ = 0.5       # a corridor face with |n_z| below this (within 30 deg of vertical) is a wall
 HARD_BRAKE_OF_TILT = 0.8   # the hardest stop asked for: this share of g tan(max_tilt)
+# the least thrust leaves at least half of g to descend with: RotorPy's Hummingbird hovers
+# at 0.098 of full thrust, under min_thrust's 0.12, and could not descend (bench vehicles
+# seed 700: 0 of 5 clean, docs/notes.md)
+MIN_THRUST_MAX_G = 0.5
 
 
 def tilt_rows(max_tilt_deg: float) -> tuple[np.ndarray, np.ndarray]:
@@ -320,7 +324,8 @@ class GPMPC:
         r[:NU, 0] += ca.DM(self.change_weights()) * (U[:NU, 0] - u_sent)
         # bounds on the step du: thrust, rates, and the slack's s >= 0 (no upper bound)
         w_max = ca.DM(np.asarray(s.max_rate_radps, float))
-        a_min = a_max * (s.min_thrust / s.max_thrust)        # both at the same thrust scale
+        # min_thrust at a_max's thrust scale, but never more than half the weight
+        a_min = ca.fmin(a_max * (s.min_thrust / s.max_thrust), MIN_THRUST_MAX_G * G_MPS2)
         lbu = ca.vertcat(a_min - U[0, :], -ca.repmat(w_max, 1, N) - U[1:NU, :], -U[NU, :])
         ubu = ca.vertcat(a_max - U[0, :], ca.repmat(w_max, 1, N) - U[1:NU, :],
                          ca.MX.zeros(1, N))
@@ -466,8 +471,8 @@ class GPMPC:
     @property
     def a_min_mps2(self) -> float:
         """The least collective thrust per unit mass commanded: min_thrust at the thrust
-        scale the hover thrust implies."""
-        return self.s.min_thrust * G_MPS2 / self.hover_thrust
+        scale the hover thrust implies, at most MIN_THRUST_MAX_G of g."""
+        return min(self.s.min_thrust * G_MPS2 / self.hover_thrust, MIN_THRUST_MAX_G * G_MPS2)
 
     @property
     def a_max_mps2(self) -> float:

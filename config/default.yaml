@@ -153,8 +153,6 @@ mpc:
   max_tilt_deg: 35.0
   # bound on the normalised collective thrust commanded [0.1 .. 1.0]
   max_thrust: 0.9
-  # the least normalised collective thrust commanded (PX4's MPC_THR_MIN): below it the rotors have too little torque to spare and the rate loop stops answering. At 0.05 the MPC cut the thrust to fall faster, and RotorPy's PX4 SIH airframe rolled against its rate command until it hit the ground (docs/notes.md). Never more than half the hover thrust, so that the vehicle keeps g/2 to descend with [0.0 .. 0.5]
-  min_thrust: 0.12
   # terminal weights = stage weights x this [0.0 .. 10000.0]
   terminal_scale: 5.0
   # half-spaces per stage kept from the corridor [1 .. 200]

@@ -236,13 +236,6 @@ class MPCSettings:
                                         "corridor's slack)", lo=1.0, hi=89.0)
     max_thrust: float = setting(0.9, "bound on the normalised collective thrust commanded",
                                 lo=0.1, hi=1.0)
-    min_thrust: float = setting(
-        0.12, "the least normalised collective thrust commanded (PX4's MPC_THR_MIN): below "
-              "it the rotors have too little torque to spare and the rate loop stops "
-              "answering. At 0.05 the MPC cut the thrust to fall faster, and RotorPy's PX4 "
-              "SIH airframe rolled against its rate command until it hit the ground "
-              "(docs/notes.md). Never more than half the hover thrust, so that the vehicle "
-              "keeps g/2 to descend with", lo=0.0, hi=0.5)
     terminal_scale: float = setting(5.0, "terminal weights = stage weights x this", lo=0.0,
                                     hi=1e4)
     corridor_faces: int = setting(16, "half-spaces per stage kept from the corridor", lo=1,
@@ -278,11 +271,6 @@ class MPCSettings:
     solver_cache_dir: Optional[str] = setting(
         None, "where compiled solvers are kept, relative to this file (null: "
               "$KINOJGM_CACHE_DIR, else ~/.cache/kinojgm-onboard)")
-
-    def __post_init__(self) -> None:
-        if not self.min_thrust < self.max_thrust:
-            raise ValueError(f"min_thrust = {self.min_thrust} is not below max_thrust = "
-                             f"{self.max_thrust}")
 
 
 @dataclass(frozen=True)

@@ -5,9 +5,8 @@ Optimal control problem, N intervals of Ts (multiple shooting), u_k = [a_c, w_cm
        + 1/2 |x_N - xref_N|^2_QN + 1/2 |u_0 - u_sent|^2_Rd
   s.t. x_{k+1} = f_RK4(x_k, u_k, e_f) + B_d g(v_k)   Eq. 2 / Eq. 3 (g: the GP mean, Eq. 6)
        x_0 = x_hat                                  the estimate
-       a_min <= a_c <= a_max, |w_cmd| <= w_max      thrust (both from the estimated
-                                                    thrust scale; a_min where the rate
-                                                    loop still answers) and rate bounds
+       a_min <= a_c <= a_max, |w_cmd| <= w_max      thrust (a_max from the estimated
+                                                    thrust scale) and rate bounds
        A_k p_k <= b_k + s_k,  s_k >= 0              the safe corridor (Eq. 7), soft; its
                                                     walls taken at the reference altitude
                                                     (level_walls), each reference kept
@@ -65,14 +64,16 @@ if TYPE_CHECKING:                     # the cache does I/O; the core is only giv
 BIG = 1e6
 U_HOVER = np.array([G_MPS2, 0.0, 0.0, 0.0])   # [a_c, w_cmd] at hover
 MAX_DEFECT = 20.0  # a step whose dynamics miss by more than this (any unit) is rejected
+# the least collective thrust per unit mass commanded (rotors kept spinning). A floor of
+# 0.12 of full thrust (PX4's MPC_THR_MIN) kept RotorPy's PX4 SIH airframe from rolling
+# against its rate command at 0.05, but RotorPy's Hummingbird hovers at 0.098 and could
+# not descend under it, nor under half its hover thrust before that was learnt
+# (docs/benchmarks/vehicles.md): a floor must follow the learnt hover thrust; open
+A_MIN_MPS2 = 1.0
 TILT_FACES = 8     # the tilt bound's polygon
 TILT_ROW_SCALE = 20.0   # a unit of slack is 1/20 of sin(tilt / 2) (about 6 degrees)
 WALL_MAX_NZ = 0.5       # a corridor face with |n_z| below this (within 30 deg of vertical) is a wall
 HARD_BRAKE_OF_TILT = 0.8   # the hardest stop asked for: this share of g tan(max_tilt)
-# the least thrust leaves at least half of g to descend with: RotorPy's Hummingbird hovers
-# at 0.098 of full thrust, under min_thrust's 0.12, and could not descend (bench vehicles
-# seed 700: 0 of 5 clean, docs/notes.md)
-MIN_THRUST_MAX_G = 0.5
 
 
 def tilt_rows(max_tilt_deg: float) -> tuple[np.ndarray, np.ndarray]:
@@ -324,9 +325,7 @@ class GPMPC:
         r[:NU, 0] += ca.DM(self.change_weights()) * (U[:NU, 0] - u_sent)
         # bounds on the step du: thrust, rates, and the slack's s >= 0 (no upper bound)
         w_max = ca.DM(np.asarray(s.max_rate_radps, float))
-        # min_thrust at a_max's thrust scale, but never more than half the weight
-        a_min = ca.fmin(a_max * (s.min_thrust / s.max_thrust), MIN_THRUST_MAX_G * G_MPS2)
-        lbu = ca.vertcat(a_min - U[0, :], -ca.repmat(w_max, 1, N) - U[1:NU, :], -U[NU, :])
+        lbu = ca.vertcat(A_MIN_MPS2 - U[0, :], -ca.repmat(w_max, 1, N) - U[1:NU, :], -U[NU, :])
         ubu = ca.vertcat(a_max - U[0, :], ca.repmat(w_max, 1, N) - U[1:NU, :],
                          ca.MX.zeros(1, N))
         # Eq. 7's corridor at stages 1..N-1, soft: A_k p_k <= b_k + s_k, linearised as
@@ -449,7 +448,7 @@ class GPMPC:
         lbw, ubw = np.full(self.nw, -BIG), np.full(self.nw, BIG)
         w_max = np.asarray(s.max_rate_radps, float)
         for k in range(N):
-            lbw[k * nz + NX] = self.a_min_mps2
+            lbw[k * nz + NX] = A_MIN_MPS2
             ubw[k * nz + NX] = self.a_max_mps2
             lbw[k * nz + NX + 1:k * nz + NX + NU] = -w_max
             ubw[k * nz + NX + 1:k * nz + NX + NU] = w_max
@@ -467,12 +466,6 @@ class GPMPC:
             self._calls = self._bind(found)
             self.compiled = found
         return found is not None
-
-    @property
-    def a_min_mps2(self) -> float:
-        """The least collective thrust per unit mass commanded: min_thrust at the thrust
-        scale the hover thrust implies, at most MIN_THRUST_MAX_G of g."""
-        return min(self.s.min_thrust * G_MPS2 / self.hover_thrust, MIN_THRUST_MAX_G * G_MPS2)
 
     @property
     def a_max_mps2(self) -> float:

@@ -60,21 +60,6 @@ SEE_FROM_TURNS_DEG = (0.0, 45.0, -45.0, 90.0, -90.0)   # the ways tried, from st
 TURN_LOOK_M = 2.0             # turning to look along a way back: at a point this far along it
 
 
-def _level_on_the_ground(out: MPCOutput, x: np.ndarray) -> MPCOutput:
-    """The MPC's command with its thrust, level and with no body rates, for a vehicle the
-    flight controller reports landed (x (13,) its state), as a take-off ramp flies.
-
-    Why: on the ground the rates read 0 whatever is commanded, and the wind slides a
-    vehicle whose thrust nears its weight: the MPC asked a roll of 2 rad/s (the bound)
-    for it, and as the thrust passed the weight RotorPy's PX4 SIH airframe tipped on
-    the ground to 10 degrees and left it rolling (held-out seed 60, docs/notes.md)."""
-    yaw = euler_zyx_from_quat(x[6:10])[2]
-    u = out.u_first.copy()
-    u[1:4] = 0.0
-    return dataclasses.replace(out, q_WB=quat_from_euler_zyx(0.0, 0.0, yaw),
-                               w_B_radps=np.zeros(3), u_first=u)
-
-
 def _stops_short(route: KinoRoute, goal_W_m: np.ndarray) -> bool:
     """Whether route ends farther than ROUTE_END_TOLERANCE_M from the goal (3,): another
     route must follow it from its end."""
@@ -942,8 +927,6 @@ class Autonomy:
             corridor = self._corridor(t_met, route, nxt, key[2]) if route is not None else None
             out = self.mpc.step(x, ref, e_f, corridor, state_age_s)
             self.state.reference = ref[0]
-        if not airborne and out.status is MPCStatus.OK:
-            out = _level_on_the_ground(out, x_measured)
         self.state.mpc = out
         self._t_last_tick = t_met
         # the lag the MPC predicts, and the GP's residuals, learnt from measurements only

@@ -17,7 +17,7 @@ from kinojgm_onboard.mapping.observed_space import ObservedSpace
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.planning.route import KinoRoute
 from kinojgm_onboard.planning.search import SearchProblem
-from kinojgm_onboard.rotation import euler_zyx_from_quat, quat_from_euler_zyx
+from kinojgm_onboard.rotation import euler_zyx_from_quat
 from sitl.config import DisturbanceSettings, SensorSettings, SimConfig, WorldSettings
 from sitl.vehicle import SimVehicle
 
@@ -695,33 +695,6 @@ def test_on_the_ground_the_mpc_does_not_tilt_into_the_wind_the_ground_carries():
         rates[airborne] = np.abs(np.array(w)[:, :2]).max()
     assert rates[True] > 1.0
     assert rates[False] < 0.1
-
-
-def test_a_vehicle_the_wind_slides_along_the_ground_is_held_level_until_airborne():
-    """Thrust near its weight, the wind slid RotorPy's PX4 SIH airframe along the ground
-    at 0.47 m/s; the MPC asked a roll of 2 rad/s (the bound) to stop it, and the vehicle
-    tipped as it rose. While the FC reports it landed, the command is level, no rates,
-    at the MPC's thrust; told it is airborne, the MPC rolls against the slide."""
-    cfg = ServiceConfig()
-    cfg = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, model="nmpc"))
-    vmap = VoxelMap.empty(np.array([-5.0, -5.0, 0.0]), (10.0, 10.0, 3.0), 0.1)
-    x = np.zeros(13)
-    x[4], x[6] = 0.47, 1.0                           # sliding north on the ground
-    yaw = quat_from_euler_zyx(0.0, 0.0, 0.7)
-    x[6:10] = yaw
-    setpoints = {}
-    for airborne in (True, False):
-        auto = Autonomy(cfg, vmap, None, np.random.default_rng(0), clock=time.perf_counter)
-        auto.hold(np.array([0.0, 0.0, 1.0]))
-        setpoints[airborne] = [auto.control(0.05 * k, x, np.zeros(3), 0.0, airborne=airborne)
-                               for k in range(3)]
-    assert np.abs(setpoints[True][-1].w_B_radps[:2]).max() > 1.0
-    for sp in setpoints[False]:
-        assert sp.mpc_status == "ok" and np.array_equal(sp.w_B_radps, np.zeros(3))
-        assert sp.q_WB == pytest.approx(yaw, abs=1e-9)       # level, its heading kept
-        assert sp.thrust > cfg.vehicle.hover_thrust           # the MPC climbing to the hold
-    assert auto.learned.in_flight is None or all(
-        np.array_equal(u[1:4], np.zeros(3)) for _, u in auto.learned.in_flight._sent)
 
 
 def test_the_gp_learnt_in_flight_takes_nothing_from_ticks_on_the_ground():

@@ -969,12 +969,11 @@ class Autonomy:
         """The state (13,) to solve from for a tick at t_s, the time t_met it is at, and
         whether x was measured since the last tick. A measured x, state_age_s old, is
         flown on through its age and the rate loop's dead time by the commands in flight
-        (t_met = t_s + d). A state the
-        last tick already flew on is not the vehicle now: the MPC would correct the same
-        error again each tick, as if its commands had done nothing (a loop-back test's
-        frozen odometry drove the thrust from 0.56 to 0.89 in 0.14 s). So it is carried
-        on by the last solution's prediction to t_met, up to the MPC's max_state_age_s,
-        past which the MPC refuses the tick."""
+        (t_met = t_s + d). A state the last tick already flew on is not the vehicle now:
+        the MPC would correct the same error again each tick, as if its commands had done
+        nothing (a loop-back test's frozen odometry drove the thrust from 0.56 to 0.89 in
+        0.14 s). So it is carried on by the last solution's prediction to t_met, up to the
+        MPC's max_state_age_s, past which the MPC refuses the tick."""
         t_state = t_s - state_age_s
         last, t_last = self.state.mpc, self._t_last_tick
         repeated = self._t_last_state is not None and abs(t_state - self._t_last_state) < 1e-9

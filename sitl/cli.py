@@ -44,6 +44,16 @@ def _nonneg(text: str) -> float:
     return v
 
 
+def _fifo_priority(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        v = -1
+    if not 0 <= v <= 98:
+        raise argparse.ArgumentTypeError(f"expected 0-98, got {text!r}")
+    return v
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m sitl", description=__doc__)
     p.add_argument("--config", help="YAML with SITL settings (see config/sim.yaml)")
@@ -81,7 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a mode the simulated FC refuses (fault injection), e.g. offboard")
     p.add_argument("--zenoh-auth", help="file with the SITL's zenoh user:password")
     p.add_argument("--signing-key", help="MAVLink 2 signing key file: sign all, take signed only")
-    p.add_argument("--fifo-priority", type=int, default=0, metavar="N",
+    p.add_argument("--fifo-priority", type=_fifo_priority, default=0, metavar="N",
                    help="run the SITL at SCHED_FIFO N (1-98): the vehicle keeps its time and "
                         "its streams as a flight controller on its own computer does, whatever "
                         "else this computer runs (needs root or RLIMIT_RTPRIO; refused, the SITL "
@@ -199,11 +209,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except (ConfigError, WorldError, ValueError) as exc:
         print(f"sitl: error: {exc}", file=sys.stderr)
         return 2
-    if not 0 <= args.fifo_priority <= 98:
-        print(f"sitl: error: --fifo-priority: expected 0-98, got {args.fifo_priority}",
-              file=sys.stderr)
-        return 2
-    make_realtime(args.fifo_priority, "the SITL")    # before its threads (zenoh) start
+    # the physics and the streams run on this thread (what it starts, zenoh, stays normal)
+    make_realtime(args.fifo_priority, "the SITL",
+                  "a busy core may make the vehicle's clock and streams late. Run the SITL as "
+                  "root or with RLIMIT_RTPRIO {priority}, or --fifo-priority 0 to silence this")
     try:
         return asyncio.run(serve(cfg, bind, args.save_world, args.onboard_pty))
     except OSError as exc:

@@ -37,6 +37,7 @@ if str(ROOT) not in sys.path:  # runnable as a plain script from a checkout
 
 from pymavlink import mavutil  # noqa: E402
 
+from kinojgm_onboard.config import RealtimeSettings  # noqa: E402
 from kinojgm_onboard.frames import enu_to_ned, ned_to_enu  # noqa: E402
 from kinojgm_onboard.settings import ConfigError, mapping_from_assignments  # noqa: E402
 from sitl.world import load_world  # noqa: E402
@@ -47,10 +48,10 @@ MAV_CMD_SET_MESSAGE_INTERVAL = 511
 RADIUS_M = 0.2
 LOG_TAIL = 40                     # lines of each log a failed test shows
 # the SITL is the vehicle, which keeps its time on its own computer: above the service's
-# SCHED_FIFO (realtime.fifo_priority, 10), so the companion's load on this one cannot
-# starve it. (A CI run's odometry came 62.5 ms apart on average where it is sent at
-# 100 Hz, with the service at SCHED_FIFO and the SITL not: docs/bench/ci_failure.)
-SITL_FIFO_PRIORITY = 20
+# default SCHED_FIFO, so the companion's load on this one cannot starve it. (A CI run's
+# odometry came 62.5 ms apart on average where it is sent at 100 Hz, with the service at
+# SCHED_FIFO and the SITL not: docs/bench/ci_failure.)
+SITL_FIFO_PRIORITY = RealtimeSettings().fifo_priority + 10
 SOAK_BATTERY_MAH = 100_000
 
 

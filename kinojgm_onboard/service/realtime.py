@@ -14,11 +14,16 @@ import os
 log = logging.getLogger(__name__)
 
 
-def make_realtime(priority: int, what: str) -> bool:
+SERVICE_REMEDY = ("a busy core may delay the control ticks. Set LimitRTPRIO={priority} in "
+                  "the unit, or realtime.fifo_priority: 0 to silence this")
+
+
+def make_realtime(priority: int, what: str, remedy: str = SERVICE_REMEDY) -> bool:
     """Run the calling thread at SCHED_FIFO ``priority`` (1-98); 0 leaves it as it is.
 
     Returns whether it took. Without RLIMIT_RTPRIO >= priority or CAP_SYS_NICE (or under a
-    seccomp filter that denies it) the thread stays a normal one and says so once."""
+    seccomp filter that denies it) the thread stays a normal one and says so once, with
+    ``remedy`` (what it costs and how to mend it; {priority} is filled in)."""
     if priority <= 0:
         return False
     policy = os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0)
@@ -27,9 +32,7 @@ def make_realtime(priority: int, what: str) -> bool:
     except (OSError, AttributeError) as exc:
         limit = _rtprio_limit()
         log.warning("%s stays a normal thread (SCHED_FIFO %d refused: %s; RLIMIT_RTPRIO %s): "
-                    "a busy core may delay the control ticks. Set LimitRTPRIO=%d in the "
-                    "unit, or realtime.fifo_priority: 0 to silence this", what, priority, exc,
-                    limit, priority)
+                    "%s", what, priority, exc, limit, remedy.format(priority=priority))
         return False
     log.info("%s runs at SCHED_FIFO %d", what, priority)
     return True

@@ -236,6 +236,14 @@ class MPCSettings:
                                         "corridor's slack)", lo=1.0, hi=89.0)
     max_thrust: float = setting(0.9, "bound on the normalised collective thrust commanded",
                                 lo=0.1, hi=1.0)
+    min_thrust: float = setting(
+        0.12, "least normalised collective thrust commanded, where the mixer keeps torque to "
+              "answer the rate commands (PX4's MPC_THR_MIN); at 0.05 RotorPy's PX4 SIH "
+              "airframe rolled against its command into the ground", lo=0.0, hi=0.5)
+    min_thrust_of_hover: float = setting(
+        0.5, "the least thrust is at most this share of the estimated hover thrust, so a "
+             "vehicle hovering near min_thrust can still descend (RotorPy's Hummingbird "
+             "hovers at 0.098 and could not, under 0.12)", lo=0.0, hi=0.9)
     terminal_scale: float = setting(5.0, "terminal weights = stage weights x this", lo=0.0,
                                     hi=1e4)
     corridor_faces: int = setting(16, "half-spaces per stage kept from the corridor", lo=1,

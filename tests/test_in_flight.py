@@ -6,7 +6,7 @@ import pytest
 
 from kinojgm_onboard.config import EstimationSettings, MPCSettings, VehicleParams
 from kinojgm_onboard.control.in_flight import InFlightModel
-from kinojgm_onboard.control.mpc import A_MIN_MPS2, GPMPC, MPCOutput, MPCStatus
+from kinojgm_onboard.control.mpc import GPMPC, MPCOutput, MPCStatus
 from kinojgm_onboard.estimation.hover_thrust import HoverThrustEstimator
 from kinojgm_onboard.estimation.rate_response import RateResponseEstimator
 from sitl.config import DisturbanceSettings, PhysicsSettings, SimConfig
@@ -190,11 +190,12 @@ def _mpc_output(w_cmd: np.ndarray, a_c: float) -> MPCOutput:
                      np.zeros((21, 13)), MPCStatus.OK)
 
 
-@pytest.mark.parametrize("case", ["on the ground", "thrust at its least"])
+@pytest.mark.parametrize("case", ["on the ground", "thrust below the floor"])
 def test_ticks_the_vehicle_cannot_answer_teach_the_rate_lag_nothing(case):
-    """On the ground the rates stay 0 whatever the command, and at the least thrust the
-    rotors have little torque to spare: such ticks would teach a lag of 1 s (the bound),
-    as a loop-back take-off did. The lag learnt in flight before them stays."""
+    """On the ground the rates stay 0 whatever the command, and below the MPC's thrust
+    floor (a thrust it commanded before it had one, 0.05 of full) the rotors have little
+    torque to spare: such ticks would teach a lag of 1 s (the bound), as a loop-back
+    take-off did. The lag learnt in flight before them stays."""
     vehicle, s = VehicleParams(), MPCSettings(model="nmpc")
     mpc = GPMPC(vehicle, s)
     learned = InFlightModel(mpc, vehicle, s, EstimationSettings())
@@ -205,7 +206,7 @@ def test_ticks_the_vehicle_cannot_answer_teach_the_rate_lag_nothing(case):
         learned.after_tick(0.05 * k, w, _mpc_output(c, 9.81))
         w = c + (w - c) * np.exp(-0.05 / tau)
     airborne = case != "on the ground"
-    a_c = {"on the ground": 9.81, "thrust at its least": A_MIN_MPS2}[case]   # 0.05 of full
+    a_c = {"on the ground": 9.81, "thrust below the floor": 1.0}[case]
     learned.after_tick(10.0, w, _mpc_output(np.zeros(3), a_c), airborne)
     learnt = mpc.rate_time_constant_s.copy()
     assert learnt[:2] == pytest.approx(tau, rel=0.15)

@@ -146,6 +146,25 @@ def test_the_thrust_setpoint_scales_with_the_hover_thrust(nmpc):
     nmpc.set_hover_thrust(VEH.hover_thrust)
 
 
+@pytest.mark.parametrize("hover, least", [(0.49, 0.12), (0.098, 0.049)])
+def test_the_least_thrust_keeps_rate_authority_and_leaves_a_descent(nmpc, hover, least):
+    """A reference far below asks for the least thrust. It is min_thrust (PX4's
+    MPC_THR_MIN, 0.12), where the mixer keeps torque for the rates; RotorPy's PX4 SIH
+    airframe rolled against its command at the 0.05 it was. On a vehicle hovering at
+    0.098 (RotorPy's Hummingbird) it is half the hover thrust, so it still descends."""
+    nmpc.reset()
+    nmpc.set_hover_thrust(hover)
+    try:
+        outs = [nmpc.step(hover_state((0, 0, 4)), _hold((0, 0, 0.5)), np.zeros(3))
+                for _ in range(3)]
+    finally:
+        nmpc.set_hover_thrust(VEH.hover_thrust)
+        nmpc.reset()
+    assert all(o.status is MPCStatus.OK for o in outs)
+    assert min(o.thrust for o in outs) == pytest.approx(least, abs=0.003)
+    assert all(o.thrust < hover for o in outs)
+
+
 def test_predicted_path_stays_in_the_corridor_when_the_reference_leaves_it(nmpc):
     nmpc.reset()
     N = nmpc.N
@@ -279,7 +298,7 @@ def test_a_vehicle_outside_a_face_goes_back_in_without_a_lunge():
     # with the face as it stands (off, the default): the thrust and rates to their bounds
     old, old_rates, _ = _back_from_outside_a_face(MPCSettings(model="nmpc",
                                                              corridor_return_mps2=0.0))
-    assert old.min() < 0.1 and old.max() > 0.85
+    assert old.min() == pytest.approx(MPCSettings().min_thrust, abs=0.01) and old.max() > 0.85
     assert old_rates.max() == pytest.approx(MPCSettings().max_rate_radps[0])
 
 

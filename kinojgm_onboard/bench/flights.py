@@ -126,6 +126,8 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
     auto = Autonomy(cfg, vmap, gp if model == "gp_mpc" else None,
                     np.random.default_rng(seed), planner=planner, clock=time.perf_counter,
                     observed=observed)
+    if cfg.estimation.hover_thrust_from_fc:      # as the service reads MPC_THR_HOVER at link
+        auto.hover_thrust_first_guess(sim.autopilot.hover_thrust)      # up (service/app.py)
     # as the service starts: load the compiled search and MPC before the clock runs, so
     # the first search's budget is not spent loading (or compiling) them
     auto.warm_up(np.asarray(start, float))

@@ -43,7 +43,7 @@ from kinojgm_onboard.compiled import SolverCache
 from kinojgm_onboard.control.gp import GPResidual, ResidualBuffer
 from kinojgm_onboard.control.gp_online import OnlineGP
 from kinojgm_onboard.control.in_flight import InFlightModel
-from kinojgm_onboard.control.mpc import A_MIN_MPS2, GPMPC, MPCStatus, tilt_rows
+from kinojgm_onboard.control.mpc import GPMPC, MPCStatus, tilt_rows
 from kinojgm_onboard.estimation.force_source import ForceSource
 from kinojgm_onboard.model import hover_state
 from kinojgm_onboard.rotation import quat_to_rotmat, thrust_to_attitude
@@ -234,7 +234,7 @@ def anchor_ocp(mpc: GPMPC) -> dict:
            "tilt_b": t_b.tolist(), "state_weights": mpc.state_weights().tolist(),
            "input_weights": mpc.input_weights().tolist(), "terminal_scale": s.terminal_scale,
            "change_weights": mpc.change_weights().tolist(),
-           "max_rate_radps": list(s.max_rate_radps), "a_min_mps2": A_MIN_MPS2,
+           "max_rate_radps": list(s.max_rate_radps), "a_min_mps2": mpc.a_min_mps2,
            "slack_weight": s.slack_weight, "hpipm_mode": s.hpipm_mode,
            "qp_max_iter": s.qp_max_iter}
 

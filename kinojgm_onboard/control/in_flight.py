@@ -27,8 +27,10 @@ from kinojgm_onboard.estimation.rate_response import DEAD_TIMES_S, RateResponseE
 # a low thrust leaves the rotors little torque to spare to answer a rate command as they
 # do in flight (at the upper bound PX4's allocator gives up thrust first, keeping the
 # torque): the rates tell the lag above this collective thrust per unit mass, PX4's
-# MPC_THR_MIN (0.12 of full thrust) at a 0.49 hover
+# MPC_THR_MIN (0.12 of full thrust) at a 0.49 hover, or at the MPC's own floor (mpc.py
+# a_min_mps2, set where the mixer keeps that torque) where that is lower
 ANSWER_MIN_A_C_MPS2 = 2.4
+FLOOR_TOLERANCE_MPS2 = 1e-3     # a QP's solution at its bound is on it to this
 
 
 class InFlightModel:
@@ -97,13 +99,15 @@ class InFlightModel:
         """A control tick: the body rates w (3,) its state had, measured state_age_s
         before t_s, and its output, whose command is held until the next tick (only an
         OK solve's command is the MPC's; any other breaks the sequence). The rates tell
-        the lag only while airborne and with the thrust above ANSWER_MIN_A_C_MPS2."""
+        the lag only while airborne and with the thrust above ANSWER_MIN_A_C_MPS2 or at
+        the MPC's floor."""
         ok = out.status is MPCStatus.OK
         if self.in_flight is not None:
             self.in_flight.sent(t_s, out.u_first if ok else None)
         if self.rate_response is not None:
             cmd = out.w_B_radps if ok else np.full(3, np.nan)
             a_c = float(out.u_first[0])
-            answers = airborne and a_c >= ANSWER_MIN_A_C_MPS2
+            answers = airborne and a_c >= min(ANSWER_MIN_A_C_MPS2, self.mpc.a_min_mps2) - \
+                FLOOR_TOLERANCE_MPS2
             self.mpc.set_rate_time_constant(self.rate_response.update(t_s, w_B_radps, cmd,
                                                                       answers, state_age_s))

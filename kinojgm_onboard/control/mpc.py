@@ -5,8 +5,9 @@ Optimal control problem, N intervals of Ts (multiple shooting), u_k = [a_c, w_cm
        + 1/2 |x_N - xref_N|^2_QN + 1/2 |u_0 - u_sent|^2_Rd
   s.t. x_{k+1} = f_RK4(x_k, u_k, e_f) + B_d g(v_k)   Eq. 2 / Eq. 3 (g: the GP mean, Eq. 6)
        x_0 = x_hat                                  the estimate
-       a_min <= a_c <= a_max, |w_cmd| <= w_max      thrust (a_max from the estimated
-                                                    thrust scale) and rate bounds
+       a_min <= a_c <= a_max, |w_cmd| <= w_max      thrust (both at the estimated
+                                                    thrust scale: a_min_mps2) and
+                                                    rate bounds
        A_k p_k <= b_k + s_k,  s_k >= 0              the safe corridor (Eq. 7), soft; its
                                                     walls taken at the reference altitude
                                                     (level_walls), each reference kept
@@ -64,12 +65,9 @@ if TYPE_CHECKING:                     # the cache does I/O; the core is only giv
 BIG = 1e6
 U_HOVER = np.array([G_MPS2, 0.0, 0.0, 0.0])   # [a_c, w_cmd] at hover
 MAX_DEFECT = 20.0  # a step whose dynamics miss by more than this (any unit) is rejected
-# the least collective thrust per unit mass commanded (rotors kept spinning). A floor of
-# 0.12 of full thrust (PX4's MPC_THR_MIN) kept RotorPy's PX4 SIH airframe from rolling
-# against its rate command at 0.05, but RotorPy's Hummingbird hovers at 0.098 and could
-# not descend under it, nor under half its hover thrust before that was learnt
-# (docs/benchmarks/vehicles.md): a floor must follow the learnt hover thrust; open
-A_MIN_MPS2 = 1.0
+# the tick parameters' tail after the reference: e_f (3), a_max, the rate time constants
+# (3), u_sent (NU), a_min
+P_TICK_TAIL = 8 + NU
 TILT_FACES = 8     # the tilt bound's polygon
 TILT_ROW_SCALE = 20.0   # a unit of slack is 1/20 of sin(tilt / 2) (about 6 degrees)
 WALL_MAX_NZ = 0.5       # a corridor face with |n_z| below this (within 30 deg of vertical) is a wall
@@ -299,7 +297,7 @@ class GPMPC:
         # the parameters, in three groups by how often they change: the reference and e_f
         # and a_max (every tick), the corridor (with the route), the GP's numbers (refits)
         w = ca.MX.sym("w", self.nw)
-        p_tick = ca.MX.sym("p_tick", NX * (N + 1) + 7 + NU)
+        p_tick = ca.MX.sym("p_tick", NX * (N + 1) + P_TICK_TAIL)
         p_corr = ca.MX.sym("p_corr", 4 * K * (N + 1))
         p_gp = ca.MX.sym("p_gp", n_gp)
         W = ca.reshape(w[:N * nz], nz, N)
@@ -308,7 +306,7 @@ class GPMPC:
         xref = ca.reshape(p_tick[:NX * (N + 1)], NX, N + 1)
         o = NX * (N + 1)
         env_mx = ca.vertcat(p_tick[o:o + 3], p_tick[o + 4:o + 7])      # e_f, rate taus
-        a_max = p_tick[o + 3]
+        a_max, a_min = p_tick[o + 3], p_tick[o + 7 + NU]
         u_sent = p_tick[o + 7:o + 7 + NU]
         stage_mx = [env_mx, p_gp] if self.gp is not None else [env_mx]
         A, B, b = lin_n(X, U, X_next, *stage_mx)
@@ -325,7 +323,7 @@ class GPMPC:
         r[:NU, 0] += ca.DM(self.change_weights()) * (U[:NU, 0] - u_sent)
         # bounds on the step du: thrust, rates, and the slack's s >= 0 (no upper bound)
         w_max = ca.DM(np.asarray(s.max_rate_radps, float))
-        lbu = ca.vertcat(A_MIN_MPS2 - U[0, :], -ca.repmat(w_max, 1, N) - U[1:NU, :], -U[NU, :])
+        lbu = ca.vertcat(a_min - U[0, :], -ca.repmat(w_max, 1, N) - U[1:NU, :], -U[NU, :])
         ubu = ca.vertcat(a_max - U[0, :], ca.repmat(w_max, 1, N) - U[1:NU, :],
                          ca.MX.zeros(1, N))
         # Eq. 7's corridor at stages 1..N-1, soft: A_k p_k <= b_k + s_k, linearised as
@@ -371,7 +369,7 @@ class GPMPC:
         self._w0 = np.zeros(self.nw)                  # the linearisation point
         self._w_try = np.zeros(self.nw)               # a candidate w0 + dw
         self._dw = np.zeros(self.nw)
-        self._p = [np.zeros(NX * (N + 1) + 7 + NU), np.zeros(4 * K * (N + 1))] + \
+        self._p = [np.zeros(NX * (N + 1) + P_TICK_TAIL), np.zeros(4 * K * (N + 1))] + \
             ([self.gp_parameters] if self.gp is not None else [])   # set_gp writes it
         self._defect_out = np.zeros(1)
         ubu_free = np.zeros((N + 1, nu), bool)
@@ -412,7 +410,7 @@ class GPMPC:
         s, N, K, nz = self.s, self.N, self.K, self._nz
         F = self._stage_dynamics()
         w = ca.SX.sym("w", self.nw)
-        p_tick = ca.SX.sym("p_tick", NX * (N + 1) + 7 + NU)
+        p_tick = ca.SX.sym("p_tick", NX * (N + 1) + P_TICK_TAIL)
         p_corr = ca.SX.sym("p_corr", 4 * K * (N + 1))
         p_gp = ca.SX.sym("p_gp", len(self.gp_parameters))
         xref = ca.reshape(p_tick[:NX * (N + 1)], NX, N + 1)
@@ -448,7 +446,7 @@ class GPMPC:
         lbw, ubw = np.full(self.nw, -BIG), np.full(self.nw, BIG)
         w_max = np.asarray(s.max_rate_radps, float)
         for k in range(N):
-            lbw[k * nz + NX] = A_MIN_MPS2
+            lbw[k * nz + NX] = self.a_min_mps2       # both set anew by solve_exact
             ubw[k * nz + NX] = self.a_max_mps2
             lbw[k * nz + NX + 1:k * nz + NX + NU] = -w_max
             ubw[k * nz + NX + 1:k * nz + NX + NU] = w_max
@@ -472,6 +470,15 @@ class GPMPC:
         """The collective thrust bound per unit mass: max_thrust at the thrust scale the
         hover thrust implies (g per hover_thrust)."""
         return self.s.max_thrust * G_MPS2 / self.hover_thrust
+
+    @property
+    def a_min_mps2(self) -> float:
+        """The least collective thrust per unit mass: min_thrust at the thrust scale the
+        hover thrust implies, at most min_thrust_of_hover of the hover (g per hover_thrust).
+        Below PX4's MPC_THR_MIN (0.12) the mixer has little torque to spare: RotorPy's PX4
+        SIH airframe rolled against its rate command at 0.05. The cap keeps a descent for
+        a vehicle that hovers near or under the floor (RotorPy's Hummingbird, 0.098)."""
+        return G_MPS2 * min(self.s.min_thrust / self.hover_thrust, self.s.min_thrust_of_hover)
 
     def set_hover_thrust(self, hover_thrust: float) -> None:
         """The flight controller's normalised thrust at hover, as estimated in flight
@@ -520,7 +527,8 @@ class GPMPC:
         self._p[0][NX * (N + 1):NX * (N + 1) + 3] = e_f
         self._p[0][NX * (N + 1) + 3] = self.a_max_mps2
         self._p[0][NX * (N + 1) + 4:NX * (N + 1) + 7] = self.rate_time_constant_s
-        self._p[0][NX * (N + 1) + 7:] = self.u_sent
+        self._p[0][NX * (N + 1) + 7:NX * (N + 1) + 7 + NU] = self.u_sent
+        self._p[0][NX * (N + 1) + 7 + NU] = self.a_min_mps2
         # the corridor as the QP takes it depends on the tick's reference and state
         # (level_walls, admit_reference, admit_vehicle); its buffers are rewritten only
         # where that changed it
@@ -663,6 +671,8 @@ class GPMPC:
         p = np.concatenate(self._p)
         lbx, ubx = lbw.copy(), ubw.copy()
         lbx[:NX] = ubx[:NX] = x_hat
+        nz = self._nz            # the thrust bounds at today's hover thrust, as the RTI's
+        lbx[NX:self.N * nz:nz], ubx[NX:self.N * nz:nz] = self.a_min_mps2, self.a_max_mps2
         sol = ipopt(x0=self.initial_guess(x_hat, xref), p=p, lbx=lbx, ubx=ubx,
                     lbg=np.where(eq, 0.0, -BIG), ubg=0.0)
         ok = bool(ipopt.stats()["success"])

@@ -1,10 +1,11 @@
-"""GPResidual: recovers a known residual, is unsure away from its data, saves and loads."""
+"""GPResidual: recovers a known residual, is unsure away from its data, holds its mean to
+what it has seen, saves and loads."""
 
 import casadi as ca
 import numpy as np
 import pytest
 
-from kinojgm_onboard.control.gp import GPResidual, ResidualBuffer
+from kinojgm_onboard.control.gp import RANGE_MARGIN_MPS2, GPResidual, ResidualBuffer
 
 
 def _residual(v):
@@ -39,6 +40,32 @@ def test_gp_variance_grows_away_from_the_data(model):
     _, var_near = model.predict(near)
     _, var_far = model.predict(far)
     assert np.all(var_far > 5 * var_near)
+
+
+def test_a_gp_fit_on_level_flights_is_held_to_what_it_saw_when_the_vehicle_rises():
+    """Level flights (v_z within 0.15 m/s) with a steep z residual: unbounded, the mean
+    at 0.8 m/s up is more than twice anything trained on (a small vehicle rising into such
+    a GP flipped). The GP-MPC's mean (numpy and CasADi alike) stays within the margin of
+    the range at the data, and inside the data it is the unbounded mean."""
+    rng = np.random.default_rng(0)
+    v = np.c_[rng.uniform(-2, 2, 60), rng.uniform(-2, 2, 60), rng.uniform(-0.15, 0.15, 60)]
+    y = np.c_[-0.3 * v[:, 0], -0.3 * v[:, 1], 6.0 * v[:, 2]] + rng.normal(0, 0.05, (60, 3))
+    gp = GPResidual.fit(v, y, rng=rng)
+    z = gp.outputs[2]
+    lo, hi = z.data_range
+    assert hi - lo < 2.0 and hi < 1.0
+    rising = np.array([[0.0, 0.0, 0.8]])
+    assert z.raw_mean(rising)[0] > 2 * hi                        # the extrapolation
+    assert gp.mean(rising)[0, 2] <= hi + RANGE_MARGIN_MPS2
+    assert gp.predict(rising)[0][0, 2] == gp.mean(rising)[0, 2]
+    sym = ca.SX.sym("z", 3)
+    f = ca.Function("g", [sym], [GPResidual.casadi_mean_of(sym, ca.DM(gp.parameters(20)), 20)])
+    assert np.asarray(f(rising[0])).ravel() == pytest.approx(gp.mean(rising)[0], abs=1e-9)
+    inside = v[:10]
+    raw = np.stack([o.raw_mean(inside) for o in gp.outputs], axis=1)
+    held = np.all((raw >= [o.data_range[0] for o in gp.outputs]) &
+                  (raw <= [o.data_range[1] for o in gp.outputs]), axis=1)
+    assert held.all() and np.array_equal(gp.mean(inside), raw)          # at the data
 
 
 def test_casadi_mean_matches_numpy(model):

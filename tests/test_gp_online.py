@@ -81,8 +81,8 @@ def test_a_refit_that_explains_the_new_drag_is_swapped_in_once_and_a_worse_one_i
     mpc = GPMPC(VehicleParams(), MPCSettings(), offline)
     assert online.swap_into(mpc) and mpc.gp is better and online.gp is better
     assert not online.swap_into(mpc)                     # once
-    v = np.array([[2.0, -1.0, 0.5]])
-    assert mpc.gp.predict(v)[0][0] == pytest.approx(-0.8 * v[0], abs=0.15)
+    v = np.array([[-1.5, 1.0, 0.5]])        # where it flew (beyond, the mean is held to
+    assert mpc.gp.predict(v)[0][0] == pytest.approx(-0.8 * v[0], abs=0.15)   # what it saw)
 
 
 def test_refit_now_is_none_until_due_then_the_judged_result():

@@ -14,6 +14,11 @@ in [-3, 3] m/s).
   S = (K_MM + K_MN K_NM / sn^2)^-1,  w = S K_MN y / sn^2.
   The mean is M kernel evaluations and a dot product, exported as a CasADi expression.
 - Hyper-parameters by maximising the exact marginal likelihood on a subset of the data.
+- Not in the paper: the mean is held, softly, to the range it takes at its training inputs
+  (where the GP has data) widened by RANGE_MARGIN_MPS2 (bounded_mean). A GP fit on few
+  flights had a z residual several m/s^2 from anything it was trained on 0.8 m/s up from
+  rest, and a small vehicle rising into it flipped; a residual outside what was ever
+  seen is not evidence, so the MPC flies with at most the margin beyond it.
 - Online: a bounded buffer that keeps coverage of the velocity range (one slot per
   velocity cell, the newest sample wins), and refits the caller runs off the control path.
 
@@ -117,6 +122,21 @@ def select_inducing(Z: np.ndarray, m: int) -> np.ndarray:
     return Z[chosen].copy()
 
 
+RANGE_MARGIN_MPS2 = 0.5     # how far the mean may go beyond its range at the data
+
+
+def bounded_mean(mu, lo, hi, margin: float = RANGE_MARGIN_MPS2):
+    """mu inside [lo, hi] as it is; beyond, lo - m tanh((lo - mu) / m) or hi + m tanh((mu -
+    hi) / m): continuous with its slope, never more than the margin m out. Works on numpy
+    arrays and CasADi expressions alike."""
+    if isinstance(mu, (ca.SX, ca.MX, ca.DM)):
+        return ca.if_else(mu > hi, hi + margin * ca.tanh((mu - hi) / margin),
+                          ca.if_else(mu < lo, lo - margin * ca.tanh((lo - mu) / margin), mu))
+    mu = np.asarray(mu, float)
+    return np.where(mu > hi, hi + margin * np.tanh((mu - hi) / margin),
+                    np.where(mu < lo, lo - margin * np.tanh((lo - mu) / margin), mu))
+
+
 @dataclass
 class SparseGP:
     """One output: inducing points, weights and what the variance needs."""
@@ -126,6 +146,14 @@ class SparseGP:
     w: np.ndarray            # (M,)
     mean_offset: float
     var_matrix: np.ndarray   # (M, M): K_MM^-1 - S
+    # the least and largest raw mean where the GP has data (its training inputs; for a
+    # model saved without it, its inducing points): bounded_mean holds the mean to it
+    data_range: Optional[tuple[float, float]] = None
+
+    def __post_init__(self) -> None:
+        if self.data_range is None:
+            m = self.raw_mean(self.Z_m)
+            self.data_range = (float(m.min()), float(m.max()))
 
     @classmethod
     def fit(cls, Z: np.ndarray, y: np.ndarray, hyper: RQHyper, m: int) -> "SparseGP":
@@ -144,17 +172,24 @@ class SparseGP:
         S = L_inv.T @ cho_solve(B_chol, L_inv)
         w = S @ K_mn @ (y - offset) / sn2
         var_matrix = L_inv.T @ (L_inv - cho_solve(B_chol, L_inv))     # K_mm^-1 - S
-        return cls(hyper, Z_m, w, offset, var_matrix)
+        at_data = rq_kernel(Z, Z_m, hyper) @ w + offset
+        return cls(hyper, Z_m, w, offset, var_matrix,
+                   (float(at_data.min()), float(at_data.max())))
 
     def predict(self, Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Mean and variance (n,) at features (n, D) (Eq. 6, sparse)."""
+        """Mean (bounded_mean) and variance (n,) at features (n, D) (Eq. 6, sparse)."""
         k = rq_kernel(Z, self.Z_m, self.hyper)
         var = self.hyper.sigma_f ** 2 - np.einsum("ij,jk,ik->i", k, self.var_matrix, k)
-        return k @ self.w + self.mean_offset, np.maximum(var, 0.0)
+        return bounded_mean(k @ self.w + self.mean_offset, *self.data_range), \
+            np.maximum(var, 0.0)
+
+    def raw_mean(self, Z: np.ndarray) -> np.ndarray:
+        """Eq. 6's sparse mean (n,) at features (n, D), unbounded."""
+        return rq_kernel(Z, self.Z_m, self.hyper) @ self.w + self.mean_offset
 
     def mean(self, Z: np.ndarray) -> np.ndarray:
         """The mean (n,) at features (n, D) alone, as predict() computes it."""
-        return rq_kernel(Z, self.Z_m, self.hyper) @ self.w + self.mean_offset
+        return bounded_mean(self.raw_mean(Z), *self.data_range)
 
     def casadi_mean(self, z: ca.SX | ca.MX) -> ca.SX | ca.MX:
         """The mean as a CasADi expression of a (D, 1) feature, this model's numbers fixed."""
@@ -162,7 +197,7 @@ class SparseGP:
 
     def parameters(self, inducing: int) -> np.ndarray:
         """The mean's numbers as rq_mean_expr takes them, padded to ``inducing`` points
-        (a padded point has weight 0): (inducing * (D + 1) + D + 3,)."""
+        (a padded point has weight 0): (inducing * (D + 1) + D + 5,)."""
         m, dim = self.Z_m.shape
         if m > inducing:
             raise ValueError(f"the GP has {m} inducing points, the layout holds {inducing}")
@@ -172,24 +207,26 @@ class SparseGP:
         w = np.zeros(inducing)
         w[:m] = self.w * h.sigma_f ** 2
         return np.concatenate([Z_m.ravel(), w, 1.0 / h.length,
-                               [1.0 / (2.0 * h.alpha), -h.alpha, self.mean_offset]])
+                               [1.0 / (2.0 * h.alpha), -h.alpha, self.mean_offset],
+                               self.data_range])
 
 
 def rq_mean_expr(z: ca.SX | ca.MX, theta: ca.SX | ca.MX | ca.DM, inducing: int,
                  dim: int = 3) -> ca.SX | ca.MX:
     """Eq. 6's sparse mean, sum_i w_i sf^2 (1 + |L^-1 (z - z_i)|^2 / (2 alpha))^-alpha +
     offset, of a (D, 1) feature z with the model's numbers in theta (SparseGP.parameters),
-    so a compiled MPC takes a refitted GP without recompiling."""
+    so a compiled MPC takes a refitted GP without recompiling; held to its data range
+    (bounded_mean) as SparseGP.mean is."""
     m = inducing
     Z_m = ca.reshape(theta[:m * dim], dim, m)          # column i: inducing point i
     w = theta[m * dim:m * (dim + 1)]
     inv_len = theta[m * (dim + 1):m * (dim + 1) + dim]
-    c, neg_alpha, offset = (theta[m * (dim + 1) + dim + i] for i in range(3))
+    c, neg_alpha, offset, lo, hi = (theta[m * (dim + 1) + dim + i] for i in range(5))
     total = offset
     for i in range(m):
         d = (z - Z_m[:, i]) * inv_len
         total += w[i] * (1.0 + c * ca.dot(d, d)) ** neg_alpha
-    return total
+    return bounded_mean(total, lo, hi)
 
 
 @dataclass
@@ -271,7 +308,7 @@ class GPResidual:
 
     @staticmethod
     def n_parameters(inducing: int, dim: int = 3) -> int:
-        return 3 * (inducing * (dim + 1) + dim + 3)
+        return 3 * (inducing * (dim + 1) + dim + 5)
 
     @staticmethod
     def casadi_mean_of(z: ca.SX | ca.MX, theta: ca.SX | ca.MX, inducing: int) -> ca.SX | ca.MX:
@@ -297,6 +334,7 @@ class GPResidual:
             arrays[f"z_m{i}"] = o.Z_m
             arrays[f"w{i}"] = o.w
             arrays[f"var{i}"] = o.var_matrix
+            arrays[f"range{i}"] = np.array(o.data_range)
             arrays[f"hyper{i}"] = np.concatenate([[h.sigma_f, h.alpha, h.sigma_n, o.mean_offset],
                                                   h.length])
         arrays["provenance"] = np.array(json.dumps(self.provenance))
@@ -312,8 +350,10 @@ class GPResidual:
             while f"w{i}" in data.files:
                 hv = data[f"hyper{i}"]
                 h = RQHyper(float(hv[0]), hv[4:].copy(), float(hv[1]), float(hv[2]))
+                rng_i = tuple(float(r) for r in data[f"range{i}"]) \
+                    if f"range{i}" in data.files else None     # older files: see data_range
                 outs.append(SparseGP(h, data[f"z_m{i}"], data[f"w{i}"], float(hv[3]),
-                                     data[f"var{i}"]))
+                                     data[f"var{i}"], rng_i))
                 i += 1
             provenance = json.loads(str(data["provenance"]))
         except (OSError, KeyError, ValueError, IndexError) as exc:

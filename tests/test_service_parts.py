@@ -344,6 +344,45 @@ def test_the_fc_link_keeps_the_fc_state_and_hands_on_what_the_service_acts_on():
     assert state.mode == "land" and heard["failed"] == [("mode", "hold")]
 
 
+def test_odometry_is_aged_from_its_own_stamp_through_timesync_within_bounds():
+    """ODOMETRY.time_usec is the FC's boot clock; once TIMESYNC has the offset, the state's
+    age counts the stream's and the link's latency (30 ms here), which receipt time hid.
+    Up to MAX_LINK_LAG_S; a stamp that cannot be (2 s old: a rebooted FC; from the
+    future) is not taken, and counted."""
+    from kinojgm_onboard.config import LinkSettings
+    from kinojgm_onboard.service.fc_link import MAX_LINK_LAG_S, FcLinkHandlers, FcState
+    from pymavlink.dialects.v20 import common as mavlink
+
+    ignore = (lambda *a: None)
+    state, now = FcState(), [100.0]
+    link, sent = _fc_link_on_a_stub(LinkSettings(), state, FcLinkHandlers(*([ignore] * 6)),
+                                    lambda: now[0])
+    fc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    boot_s = 90.0                                       # the FC booted at our t = 90 s
+
+    def odometry_measured_at(t_s):
+        return fc.odometry_encode(int(round((t_s - boot_s) * 1e6)), 1, 12, 0.0, 0.0, -1.0,
+                                  [1.0, 0, 0, 0], 0, 0, 0, 0, 0, 0, [0.0] * 21, [0.0] * 21,
+                                  0, 0, 100).pack(fc)
+
+    link.on_bytes(odometry_measured_at(99.97))          # no offset yet: its receipt
+    assert state.t_measured_s == 100.0
+    # our request went out 2 ms ago; the FC read its clock half-way through the trip
+    ts1 = int(round(99.998e9))
+    link.on_bytes(fc.timesync_encode(int(round((99.999 - boot_s) * 1e9)), ts1).pack(fc))
+    assert link.timesync.synced
+    link.on_bytes(odometry_measured_at(99.97))
+    assert state.t_measured_s == pytest.approx(99.97, abs=1e-6)
+    assert link.odometry_link_lag_s == pytest.approx(0.03, abs=1e-6)
+    link.on_bytes(odometry_measured_at(99.8))           # late, but could be: at most
+    assert state.t_measured_s == pytest.approx(100.0 - MAX_LINK_LAG_S)
+    assert link.odometry_stamps_refused == 0
+    for t in (98.0, 100.5):                             # cannot be
+        link.on_bytes(odometry_measured_at(t))
+        assert state.t_measured_s == 100.0 and state.t_odometry_s == 100.0
+    assert link.odometry_stamps_refused == 2
+
+
 def test_a_parameter_is_read_from_the_fc_within_its_tries_or_given_up():
     """The hover thrust's first guess is read at link up, before READY=1: an FC that does
     not answer costs a bounded wait and gives None; one that answers (after other

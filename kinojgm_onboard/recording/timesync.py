@@ -60,6 +60,13 @@ class TimeSync:
     def synced(self) -> bool:
         return self.offset_ns is not None
 
+    def local_s(self, fc_ns: int) -> float:
+        """The time on the service's clock of the FC's boot time fc_ns (raises before a
+        sync): fc_ns's inverse."""
+        if self.offset_ns is None:
+            raise RuntimeError("no TIMESYNC reply yet")
+        return (fc_ns - self.offset_ns) * 1e-9
+
     def fc_ns(self, t_s: float) -> int:
         """The FC's boot time (ns) at t_s on the service's clock (raises before a sync)."""
         if self.offset_ns is None:

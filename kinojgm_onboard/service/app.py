@@ -470,6 +470,7 @@ class OnboardService:
                    link_foreign_datagrams=self.link.foreign_datagrams,
                    odometry_refused=self.link.odometry_refused,
                    odometry_refused_by=dict(self.link.gate.refused),
+                   odometry_stamps_refused=self.link.odometry_stamps_refused,
                    recording=self._recording_report(),
                    events=list(self.events))
         return out
@@ -623,7 +624,8 @@ class OnboardService:
                 self._set_setpoint(self._open_loop_hover(now), attitude=True)
             elif self.control in (Control.AUTONOMY, Control.HOLD_POINT) and \
                     self.fc.x is not None:
-                x, age = self.fc.x.copy(), now - t_odo
+                # its age from its measurement (TIMESYNC), not from its receipt
+                x, age = self.fc.x.copy(), now - self.fc.t_measured_s
                 e_f, _ = self.forces.current(now)
                 self._tick_running = True
                 if self.recorder is not None:

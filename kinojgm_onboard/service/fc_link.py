@@ -35,6 +35,15 @@ from kinojgm_onboard.recording.timesync import TimeSync
 
 log = logging.getLogger("kinojgm")
 
+# the odometry's time of measurement on the FC's clock (ODOMETRY.time_usec, through
+# TIMESYNC) adds the FC's stream and the link's latency to its age, up to MAX_LINK_LAG_S
+# (a state that old is stale anyway: mpc.max_state_age_s). A stamp more than
+# IMPLAUSIBLE_LAG_S before receipt, or more than CLOCK_SLACK_S after it (a rebooted FC, a
+# time not since boot) is not taken: the receipt time, and counted.
+MAX_LINK_LAG_S = 0.1
+IMPLAUSIBLE_LAG_S = 0.5
+CLOCK_SLACK_S = 0.005        # the offset's own error: half an asymmetric round trip
+
 MAV_LANDED_STATE_ON_GROUND = 1
 
 
@@ -44,7 +53,8 @@ class FcState:
     service's clock."""
 
     x: Optional[np.ndarray] = None          # (13,) p, v, q_WB, w_B (ENU/FLU)
-    t_odometry_s: float = -np.inf
+    t_odometry_s: float = -np.inf           # when x arrived
+    t_measured_s: float = -np.inf           # when x was measured (FcLink.measured_at)
     t_heartbeat_s: float = -np.inf
     t_message_s: float = -np.inf            # the newest message of any kind
     armed: bool = False
@@ -84,10 +94,23 @@ class FcLink:
         self.transport = None
         self.link_up = asyncio.Event()
         self.odometry_refused = 0
+        self.odometry_stamps_refused = 0         # stamps not taken (measured_at)
+        self.odometry_link_lag_s = 0.0           # the newest odometry's: receipt - measured
         self._interval_results: dict = {}
         self.timesync = TimeSync()               # the FC's boot clock (recordings' time base)
         # the recorder's tap: ("in" | "out", t_s, raw bytes) for every datagram / chunk
         self.tap: Optional[Callable[[str, float, bytes], None]] = None
+
+    def measured_at(self, now: float, t_fc_s: float) -> float:
+        """When odometry received at now (service clock) and stamped t_fc_s (the FC's boot
+        clock) was measured, on the service's clock; now until TIMESYNC has an offset."""
+        if not self.timesync.synced:
+            return now
+        lag = now - self.timesync.local_s(int(round(t_fc_s * 1e9)))
+        if not -CLOCK_SLACK_S <= lag <= IMPLAUSIBLE_LAG_S:
+            self.odometry_stamps_refused += 1
+            return now
+        return now - min(max(lag, 0.0), MAX_LINK_LAG_S)
 
     async def open(self, config_dir: Path) -> None:
         cfg = self.cfg
@@ -135,6 +158,8 @@ class FcLink:
                     self.odometry_refused += 1
                     continue
                 st.x, st.t_odometry_s = ev.x, now
+                st.t_measured_s = self.measured_at(now, ev.t_fc_s)
+                self.odometry_link_lag_s = now - st.t_measured_s
                 self.on.odometry(now)
             elif isinstance(ev, ImuEvent):
                 self.on.imu(now, ev)

@@ -20,7 +20,8 @@ def publish_telemetry(svc, last_route):
         "t_s": now, "p_W_m": x[0:3] if x is not None else None,
         "v_W_mps": x[3:6] if x is not None else None,
         "q_WB": x[6:10] if x is not None else None,
-        "odometry_age_s": now - svc.fc.t_odometry_s if x is not None else None,
+        "odometry_age_s": now - svc.fc.t_measured_s if x is not None else None,
+        "odometry_link_lag_s": svc.link.odometry_link_lag_s if x is not None else None,
         "armed": svc.fc.armed, "fc_mode": svc.fc.mode, "landed": svc.fc.landed,
         "phase": sup.phase.value, "failsafe": sup.failsafe.value, "cause": sup.cause,
         "control": svc.control.value, "goal_W_m": sup.goal_W_m})

@@ -65,3 +65,18 @@ def test_the_prepared_rhythm_flies_the_service_s_split_of_the_mpc():
     assert at_once["success"] and at_once["prepared_ticks"] == 0
     with pytest.raises(ValueError, match="rhythm"):
         flight(*case, rhythm="eventually")
+
+
+def test_a_flight_starts_from_the_fc_s_hover_thrust_as_the_service_does():
+    """The service takes the FC's MPC_THR_HOVER as its first guess at link up, after its
+    warm-up; the bench flights do too. A bench that started RotorPy's Hummingbird (hover
+    0.098) from vehicle:'s 0.49 commanded it a least thrust of 0.12 it could not descend
+    under, and lost 4 of 5 flights (docs/notes.md)."""
+    cells = load_cells(str(ROOT / "config" / "vehicles.yaml"))
+    cell = cells["rotorpy hummingbird"]
+    r = flight("KinoJGM", (0.0, 2.0, 0.0), 30, 7, np.array([-10.0, 0.0, 1.0]),
+               np.array([-2.0, 0.0, 1.0]), GPResidual.load(ROOT / "config" / "gp_sitl.npz"),
+               0.3, 0.2, vehicle=cell)
+    fc_guess = 0.0978 * (1.0 + cell.autopilot.hover_thrust_error)   # RotorPy's, and its error
+    assert r["hover_thrust_start"] == pytest.approx(fc_guess, abs=0.002)
+    assert ServiceConfig().vehicle.hover_thrust > 4 * r["hover_thrust_start"]

@@ -126,11 +126,12 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
     auto = Autonomy(cfg, vmap, gp if model == "gp_mpc" else None,
                     np.random.default_rng(seed), planner=planner, clock=time.perf_counter,
                     observed=observed)
-    if cfg.estimation.hover_thrust_from_fc:      # as the service reads MPC_THR_HOVER at link
-        auto.hover_thrust_first_guess(sim.autopilot.hover_thrust)      # up (service/app.py)
     # as the service starts: load the compiled search and MPC before the clock runs, so
     # the first search's budget is not spent loading (or compiling) them
     auto.warm_up(np.asarray(start, float))
+    if cfg.estimation.hover_thrust_from_fc:   # as the service reads MPC_THR_HOVER at link up,
+        auto.hover_thrust_first_guess(sim.autopilot.hover_thrust)   # after its warm-up
+    hover_thrust_start = auto.mpc.hover_thrust
     rec = _recorder(record_dir, cfg, method, disturbance, seed, sim, world, sensed) \
         if record_dir else None
     recorded_route = None
@@ -194,6 +195,8 @@ def flight(method: str, disturbance, obstacles: int, seed: int, start, goal, gp,
             "plan_failures": auto.state.plan_failures,
             "ticks_behind_safe_end": auto.state.ticks_behind_safe_end,
             "ticks": len(commands), "prepared_ticks": auto.state.prepared_ticks,
+            "hover_thrust_start": float(hover_thrust_start),
+            "hover_thrust_end": float(auto.mpc.hover_thrust),
             "thrust_step_rms": float(np.sqrt(np.mean(step[:, 0] ** 2))),
             "thrust_step_lag1": lag1_autocorrelation(step[:, 0]),
             "rate_step_rms_radps": float(np.sqrt(np.mean(np.sum(step[:, 1:] ** 2, axis=1)))),

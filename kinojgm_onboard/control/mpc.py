@@ -294,8 +294,9 @@ class GPMPC:
         lin_n = lin.map("stage_lin_n", "serial", N, shared, [])
         gap_n = gap.map("stage_gap_n", "serial", N, shared, [])
         # the decision vector w = [x_0, u_0, s_0, ..., x_{N-1}, u_{N-1}, s_{N-1}, x_N] and
-        # the parameters, in three groups by how often they change: the reference and e_f
-        # and a_max (every tick), the corridor (with the route), the GP's numbers (refits)
+        # the parameters, in three groups by how often they change: the reference, e_f and
+        # the thrust bounds (every tick), the corridor (with the route), the GP's numbers
+        # (refits)
         w = ca.MX.sym("w", self.nw)
         p_tick = ca.MX.sym("p_tick", NX * (N + 1) + P_TICK_TAIL)
         p_corr = ca.MX.sym("p_corr", 4 * K * (N + 1))

@@ -153,6 +153,10 @@ mpc:
   max_tilt_deg: 35.0
   # bound on the normalised collective thrust commanded [0.1 .. 1.0]
   max_thrust: 0.9
+  # least normalised collective thrust commanded, where the mixer keeps torque to answer the rate commands (PX4's MPC_THR_MIN); at 0.05 RotorPy's PX4 SIH airframe rolled against its command into the ground [0.0 .. 0.5]
+  min_thrust: 0.12
+  # the least thrust is at most this share of the estimated hover thrust, so a vehicle hovering near min_thrust can still descend (RotorPy's Hummingbird hovers at 0.098 and could not, under 0.12) [0.0 .. 0.9]
+  min_thrust_of_hover: 0.5
   # terminal weights = stage weights x this [0.0 .. 10000.0]
   terminal_scale: 5.0
   # half-spaces per stage kept from the corridor [1 .. 200]

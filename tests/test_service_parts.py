@@ -348,7 +348,8 @@ def test_odometry_is_aged_from_its_own_stamp_through_timesync_within_bounds():
     """ODOMETRY.time_usec is the FC's boot clock; once TIMESYNC has the offset, the state's
     age counts the stream's and the link's latency (30 ms here), which receipt time hid.
     Up to MAX_LINK_LAG_S; a stamp that cannot be (2 s old: a rebooted FC; from the
-    future) is not taken, and counted."""
+    future) is not taken, and counted; nor is any while the offset came from a long
+    round trip."""
     from kinojgm_onboard.config import LinkSettings
     from kinojgm_onboard.service.fc_link import MAX_LINK_LAG_S, FcLinkHandlers, FcState
     from pymavlink.dialects.v20 import common as mavlink
@@ -367,6 +368,11 @@ def test_odometry_is_aged_from_its_own_stamp_through_timesync_within_bounds():
 
     link.on_bytes(odometry_measured_at(99.97))          # no offset yet: its receipt
     assert state.t_measured_s == 100.0
+    # a 50 ms round trip: an offset unsure by 25 ms is not taken to age the state
+    link.on_bytes(fc.timesync_encode(int(round((99.975 - boot_s) * 1e9)),
+                                     int(round(99.95e9))).pack(fc))
+    link.on_bytes(odometry_measured_at(99.97))
+    assert link.timesync.synced and state.t_measured_s == 100.0
     # our request went out 2 ms ago; the FC read its clock half-way through the trip
     ts1 = int(round(99.998e9))
     link.on_bytes(fc.timesync_encode(int(round((99.999 - boot_s) * 1e9)), ts1).pack(fc))

@@ -43,6 +43,7 @@ log = logging.getLogger("kinojgm")
 MAX_LINK_LAG_S = 0.1
 IMPLAUSIBLE_LAG_S = 0.5
 CLOCK_SLACK_S = 0.005        # the offset's own error: half an asymmetric round trip
+MAX_SYNC_RTT_S = 0.02        # an offset from a longer round trip is unsure by half of it
 
 MAV_LANDED_STATE_ON_GROUND = 1
 
@@ -103,8 +104,9 @@ class FcLink:
 
     def measured_at(self, now: float, t_fc_s: float) -> float:
         """When odometry received at now (service clock) and stamped t_fc_s (the FC's boot
-        clock) was measured, on the service's clock; now until TIMESYNC has an offset."""
-        if not self.timesync.synced:
+        clock) was measured, on the service's clock; now until TIMESYNC has an offset
+        from a round trip of at most MAX_SYNC_RTT_S."""
+        if not self.timesync.synced or self.timesync.rtt_s > MAX_SYNC_RTT_S:
             return now
         lag = now - self.timesync.local_s(int(round(t_fc_s * 1e9)))
         if not -CLOCK_SLACK_S <= lag <= IMPLAUSIBLE_LAG_S:

@@ -64,6 +64,26 @@ def test_the_rate_lag_is_recovered_per_axis_from_ticks_of_held_commands():
     assert est.dead_time_s == 0.0             # a lag that answers at once has no dead time
 
 
+def test_the_rate_lag_holds_steady_when_the_ticks_come_unevenly():
+    """A 0.1 s lag, commands held for ticks 40-60 ms apart (a service woken by odometry):
+    the estimate stays within 10 % of the lag and moves less than 2 % from tick to tick.
+    Turned into a time constant with each newest tick's interval, it had jumped with the
+    interval (0.17-0.23 s tick to tick in a loop-back flight), and the MPC's model with it."""
+    rng = np.random.default_rng(6)
+    tau = np.array([0.1, 0.1, 0.3])
+    est = RateResponseEstimator(np.array([0.08, 0.08, 0.25]), estimate_dead_time=False)
+    t, w, seen = 0.0, np.zeros(3), []
+    for k in range(600):
+        c = rng.uniform(-1, 1, 3)
+        seen.append(est.update(t, w + rng.normal(0, 0.002, 3), c).copy())
+        dt = 0.05 + rng.uniform(-0.01, 0.01)
+        w = c + (w - c) * np.exp(-dt / tau)
+        t += dt
+    late = np.array(seen[-200:])
+    assert late == pytest.approx(np.tile(tau, (200, 1)), rel=0.1)
+    assert np.max(np.abs(np.diff(late, axis=0)) / late[1:]) < 0.02
+
+
 @pytest.mark.parametrize("dead_time_s", [0.02, 0.04, 0.07])
 def test_a_dead_time_before_the_lag_is_recovered_and_the_lag_with_it(dead_time_s):
     """The rate follows the command sent dead_time_s earlier through a first-order lag

@@ -9,7 +9,11 @@ per axis: a regression of the rate change on the command's lead, solved by recur
 least squares with exponential forgetting. Only ticks where the command leads the rate
 by enough to tell (EXCITATION_RADPS) count, and the estimate is used once their weight
 adds up (MIN_WEIGHT); a real rate loop is not first order (its integrator, the motors),
-so this is the first-order lag that fits it best at the control rate.
+so this is the first-order lag that fits it best at the control rate. The ticks' dt
+varies (a service wakes on odometry, 45-70 ms apart in a loop-back flight), so b is
+turned into tau with the mean dt of the ticks it was fitted on, weighted as they weigh
+in b: turned with the newest tick's dt, tau followed each tick's interval (0.17-0.23 s
+tick to tick at a steady 0.19) and the MPC's model with it.
 
 A rate loop can also answer late: the link, the motors' spin-up and a slow rate P
 (RotorPy's PX4 SIH airframe makes 10 % of a rate step only after 58 ms) delay the
@@ -74,6 +78,8 @@ class RateResponseEstimator:
         # that their residuals compare over the same ticks
         n = len(self._candidates)
         self._sxy, self._sxx = np.zeros((n, 3)), np.zeros((n, 3))
+        # sum of dt weighted as sxx: the fitted ticks' mean interval is sdt / sxx
+        self._sdt0, self._sdt = np.zeros(3), np.zeros((n, 3))
         self._syy = np.zeros(3)
         self._last: Optional[tuple[float, np.ndarray, bool]] = None   # (t, w, answers)
         self._sent: deque[tuple[float, np.ndarray]] = deque()     # (t, c) of the commands
@@ -128,13 +134,15 @@ class RateResponseEstimator:
         keep = math.exp(-dt / FORGET_S)
         self._sxy0 = keep * self._sxy0 + np.where(use, (c0 - w0) * change, 0.0)
         self._sxx0 = keep * self._sxx0 + np.where(use, (c0 - w0) ** 2, 0.0)
+        self._sdt0 = keep * self._sdt0 + np.where(use, (c0 - w0) ** 2 * dt, 0.0)
         if len(d) > 1 and t_sent[0] <= t0 - d[-1] + 1e-9:
             lead = held_mean(t_sent, c_sent, t0 - d, t1 - d) - w0   # (J, 3)
             self._sxy = keep * self._sxy + np.where(use, lead * change, 0.0)
             self._sxx = keep * self._sxx + np.where(use, lead * lead, 0.0)
+            self._sdt = keep * self._sdt + np.where(use, lead * lead * dt, 0.0)
             self._syy = keep * self._syy + np.where(use, change * change, 0.0)
         ok = self.confident
-        sxy, sxx = self._sxy0[ok], self._sxx0[ok]
+        sxy, sxx, sdt = self._sxy0[ok], self._sxx0[ok], self._sdt0[ok]
         if np.all(self._sxx[0, :2] >= MIN_WEIGHT):
             # the residual of each candidate's best lag, roll and pitch
             sse = np.sum(self._syy[:2] - self._sxy[:, :2] ** 2 /
@@ -142,6 +150,7 @@ class RateResponseEstimator:
             j = int(np.argmin(sse))
             self.dead_time_s = float(d[j])
             if j:
-                sxy, sxx = self._sxy[j, ok], self._sxx[j, ok]
+                sxy, sxx, sdt = self._sxy[j, ok], self._sxx[j, ok], self._sdt[j, ok]
         b = np.clip(sxy / np.maximum(sxx, 1e-12), 1e-3, 0.999)
-        self.tau_s[ok] = np.clip(-dt / np.log(1.0 - b), *TAU_RANGE_S)
+        dt_fitted = sdt / np.maximum(sxx, 1e-12)
+        self.tau_s[ok] = np.clip(-dt_fitted / np.log(1.0 - b), *TAU_RANGE_S)

@@ -133,8 +133,8 @@ mpc:
   weight_attitude: 2.0
   # stage weight on body rates [0.0 .. 1000000.0]
   weight_rates: 0.2
-  # stage weight on collective thrust (m/s^2) away from 1 g [0.0 .. 1000000.0]
-  weight_thrust: 0.02
+  # stage weight on collective thrust (m/s^2) away from 1 g. At 0.02 the first stage's thrust was almost free and swung between its bounds tick by tick in loop-back flights (step RMS 0.04-0.13 of full thrust; 0.02-0.04 at 0.1, for mean tracking error 0.14-0.17 m against 0.11-0.14; docs/benchmarks/vehicles.md) [0.0 .. 1000000.0]
+  weight_thrust: 0.1
   # stage weight on the commanded body rates [0.0 .. 1000000.0]
   weight_rate_command: 0.3
   # weight on the first stage's collective thrust (m/s^2) away from the last one commanded: damps the thrust's change from tick to tick. On RotorPy's PX4 SIH airframe (motors lag 50 ms) 0.1 ended the thrust's tick-by-tick alternation and lowered its change, but held-out loop-back flights took 0.3-4.0 s longer and two vehicle cells tracked 7-10 mm worse (docs/benchmarks/vehicles.md), so it is off [0.0 .. 1000000.0]
@@ -165,7 +165,7 @@ mpc:
   slack_weight: 1000.0
   # each stage's reference is kept at least this far inside its corridor: a face the reference lies on, or within this of (either side), is moved out to leave it this margin; a face it is further outside stays (a route the map has since closed). At 0, a hold on a face pressed by the wind swung the thrust between its bounds (control/mpc.py admit_reference) [0.0 .. 1.0]
   corridor_margin_m: 0.1
-  # 0: off. Above 0, a corridor face the vehicle is already outside of is moved out to where it can be at each stage: its motion outwards stopped at the hard brake, then pressing back in at this acceleration, never beyond the plane before the vehicle's radius was taken off (control/mpc.py admit_vehicle). A vehicle 0.085 m outside a face got rates at their bounds and thrust 0.05 then 0.90 with it off, 0.37-0.53 at 0.5 (tests/test_mpc.py); but at 0.5, Zhou + GP-MPC timed out stuck in 3 of 80 held-out sensed flights, one of them again when re-flown (docs/notes.md), so it stays off until shown not to [0.0 .. 20.0]
+  # 0: off. Above 0, a corridor face the vehicle is already outside of is moved out to where it can be at each stage: its motion outwards stopped at the hard brake, then pressing back in at this acceleration, never beyond the plane before the vehicle's radius was taken off (control/mpc.py admit_vehicle). A vehicle 0.085 m outside a face got rates at their bounds and thrust 0.05 then 0.90 with it off, 0.37-0.53 at 0.5 (tests/test_mpc.py; at weight_thrust 0.02); but at 0.5, Zhou + GP-MPC timed out stuck in 3 of 80 held-out sensed flights, one of them again when re-flown (docs/notes.md), so it stays off until shown not to [0.0 .. 20.0]
   corridor_return_mps2: 0.0
   # level: a corridor face within 30 degrees of vertical is taken at each stage's reference altitude, so the slack's penalty cannot be paid by changing altitude (as_built let the MPC dive into the ground at a hold pressed against a face, control/mpc.py level_walls); as_built: the faces as the corridor made them
   corridor_walls: level

@@ -195,8 +195,12 @@ class MPCSettings:
     weight_velocity: float = setting(4.0, "stage weight on velocity error", lo=0.0, hi=1e6)
     weight_attitude: float = setting(2.0, "stage weight on quaternion error", lo=0.0, hi=1e6)
     weight_rates: float = setting(0.2, "stage weight on body rates", lo=0.0, hi=1e6)
-    weight_thrust: float = setting(0.02, "stage weight on collective thrust (m/s^2) away "
-                                         "from 1 g", lo=0.0, hi=1e6)
+    weight_thrust: float = setting(
+        0.1, "stage weight on collective thrust (m/s^2) away from 1 g. At 0.02 the first "
+             "stage's thrust was almost free and swung between its bounds tick by tick in "
+             "loop-back flights (step RMS 0.04-0.13 of full thrust; 0.02-0.04 at 0.1, for "
+             "mean tracking error 0.14-0.17 m against 0.11-0.14; docs/benchmarks/vehicles.md)",
+        lo=0.0, hi=1e6)
     weight_rate_command: float = setting(0.3, "stage weight on the commanded body rates",
                                          lo=0.0, hi=1e6)
     weight_thrust_change: float = setting(
@@ -263,7 +267,7 @@ class MPCSettings:
              "then pressing back in at this acceleration, never beyond the plane before the "
              "vehicle's radius was taken off (control/mpc.py admit_vehicle). A vehicle 0.085 m "
              "outside a face got rates at their bounds and thrust 0.05 then 0.90 with it off, "
-             "0.37-0.53 at 0.5 (tests/test_mpc.py); but at 0.5, Zhou + GP-MPC timed out stuck "
+             "0.37-0.53 at 0.5 (tests/test_mpc.py; at weight_thrust 0.02); but at 0.5, Zhou + GP-MPC timed out stuck "
              "in 3 of 80 held-out sensed flights, one of them again when re-flown "
              "(docs/notes.md), so it stays off until shown not to", lo=0.0, hi=20.0)
     corridor_walls: Literal["level", "as_built"] = setting(

@@ -295,10 +295,11 @@ def test_a_vehicle_outside_a_face_goes_back_in_without_a_lunge():
     assert 0.35 < thrust.min() and thrust.max() < 0.6
     assert rates.max() < 0.5 * MPCSettings().max_rate_radps[0]
     assert np.all(x[20:] < -0.085)                   # inside the face within 1 s
-    # with the face as it stands (off, the default): the thrust and rates to their bounds
+    # with the face as it stands (off, the default): the rates to their bounds and the
+    # thrust swinging (between its bounds, 0.12-0.90, at weight_thrust 0.02)
     old, old_rates, _ = _back_from_outside_a_face(MPCSettings(model="nmpc",
                                                              corridor_return_mps2=0.0))
-    assert old.min() == pytest.approx(MPCSettings().min_thrust, abs=0.01) and old.max() > 0.85
+    assert np.ptp(old) > 3 * np.ptp(thrust)
     assert old_rates.max() == pytest.approx(MPCSettings().max_rate_radps[0])
 
 

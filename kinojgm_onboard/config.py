@@ -267,8 +267,9 @@ class MPCSettings:
              "then pressing back in at this acceleration, never beyond the plane before the "
              "vehicle's radius was taken off (control/mpc.py admit_vehicle). A vehicle 0.085 m "
              "outside a face got rates at their bounds and thrust 0.05 then 0.90 with it off, "
-             "0.37-0.53 at 0.5 (tests/test_mpc.py; at weight_thrust 0.02); but at 0.5, Zhou + GP-MPC timed out stuck "
-             "in 3 of 80 held-out sensed flights, one of them again when re-flown "
+             "0.37-0.53 at 0.5 (tests/test_mpc.py; at weight_thrust 0.02); but at 0.5, "
+             "Zhou + GP-MPC timed out stuck in 3 of 80 held-out sensed flights, one of them "
+             "again when re-flown "
              "(docs/notes.md), so it stays off until shown not to", lo=0.0, hi=20.0)
     corridor_walls: Literal["level", "as_built"] = setting(
         "level", "level: a corridor face within 30 degrees of vertical is taken at each "

@@ -37,7 +37,8 @@ def steps(path: str) -> dict:
     d, age = np.diff(np.array(thrust)), np.array(age)
     return {"recording": path, "ticks": len(thrust),
             "thrust_step_rms": float(np.sqrt(np.mean(d ** 2))), "thrust_step_lag1": _lag1(d),
-            "age_ms_mean": float(1e3 * age.mean()), "age_ms_p95": float(1e3 * np.percentile(age, 95))}
+            "age_ms_mean": float(1e3 * age.mean()),
+            "age_ms_p95": float(1e3 * np.percentile(age, 95))}
 
 
 def main() -> None:

@@ -73,3 +73,22 @@ def test_a_state_measured_before_the_tick_is_flown_on_through_its_age_as_well():
     # with no dead time the age alone is flown: the roll command from 0.95 s on
     aged = inflight.state_at(x0, 0.94, 1.0, 0.0, np.zeros(3), TAU)
     assert aged == pytest.approx(_fly(_fly(x0, hover, 0.01), roll, 0.05), abs=1e-5)
+
+
+def test_the_record_of_held_commands_keeps_the_one_held_over_its_horizon():
+    """What both the rate-loop estimate and the commands in flight read back: a command
+    sent before the horizon but still held at it stays; older ones go; the mean over an
+    interval weighs each command by how long it was held in it."""
+    from kinojgm_onboard.estimation.held_commands import HeldCommands, held_mean
+
+    sent = HeldCommands()
+    for k, c in enumerate([0.0, 1.0, 2.0, 3.0]):
+        sent.append(0.05 * k, np.full(3, c))          # sent at 0, 0.05, 0.10, 0.15 s
+    sent.keep_from(0.12)
+    times, commands = sent.arrays()
+    assert times == pytest.approx([0.10, 0.15]) and sent.first_s == pytest.approx(0.10)
+    # over [0.12, 0.17]: 2 for 0.03 s, then 3 for 0.02 s
+    assert held_mean(times, commands, np.array([0.12]), np.array([0.17]))[0] == \
+        pytest.approx(np.full(3, (2 * 0.03 + 3 * 0.02) / 0.05))
+    sent.clear()
+    assert len(sent) == 0

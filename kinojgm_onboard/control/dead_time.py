@@ -14,11 +14,11 @@ With d = 0 and a fresh state it is the measured state itself.
 
 from __future__ import annotations
 
-from collections import deque
 from typing import Optional
 
 import numpy as np
 
+from kinojgm_onboard.estimation.held_commands import HeldCommands
 from kinojgm_onboard.model import rate_command_rk4
 
 MAX_STEP_S = 0.02            # the prediction's RK4 step
@@ -29,7 +29,7 @@ class CommandsInFlight:
 
     def __init__(self, keep_s: float) -> None:
         self.keep_s = keep_s                       # how far back the inputs are kept
-        self._sent: deque[tuple[float, np.ndarray]] = deque()
+        self._sent = HeldCommands()
 
     def clear(self) -> None:
         self._sent.clear()
@@ -41,9 +41,8 @@ class CommandsInFlight:
         if u is None or not np.all(np.isfinite(u)):
             self._sent.clear()
             return
-        self._sent.append((t_s, np.asarray(u, float).copy()))
-        while len(self._sent) > 1 and self._sent[1][0] <= t_s - self.keep_s:
-            self._sent.popleft()
+        self._sent.append(t_s, u)
+        self._sent.keep_from(t_s - self.keep_s)
 
     def state_at(self, x: np.ndarray, t_x_s: float, t_s: float, dead_time_s: float,
                  e_f: np.ndarray, tau_s: np.ndarray) -> Optional[np.ndarray]:
@@ -54,9 +53,9 @@ class CommandsInFlight:
         t_end = t_s + dead_time_s
         if t_end - t_x_s <= 1e-9:
             return np.asarray(x, float)
-        if not self._sent or self._sent[0][0] > t_x_s - dead_time_s + 1e-9:
+        if not self._sent or self._sent.first_s > t_x_s - dead_time_s + 1e-9:
             return None
-        times = np.array([t for t, _ in self._sent])
+        times, inputs = self._sent.arrays()
         # where the vehicle's input changes in (t_x, t_s + d): a send time plus d
         switch = times + dead_time_s
         switch = switch[(switch > t_x_s) & (switch < t_end)]
@@ -66,7 +65,7 @@ class CommandsInFlight:
             if b - a <= 1e-9:
                 continue
             i = int(np.searchsorted(times, a - dead_time_s + 1e-9, side="right")) - 1
-            u = self._sent[i][1]
+            u = inputs[i]
             n = int(np.ceil((b - a) / MAX_STEP_S))
             for _ in range(n):
                 x = rate_command_rk4(x, u, e_f, (b - a) / n, tau_s)

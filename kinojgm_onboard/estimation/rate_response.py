@@ -39,10 +39,11 @@ odometry's typical age, which the tick predicts through itself (control/dead_tim
 from __future__ import annotations
 
 import math
-from collections import deque
 from typing import Optional
 
 import numpy as np
+
+from kinojgm_onboard.estimation.held_commands import HeldCommands, held_mean
 
 EXCITATION_RADPS = 0.05      # |c - w| below this tells nothing about the lag
 MIN_WEIGHT = 2.0             # sum of squared leads (rad^2/s^2) before the estimate is used
@@ -50,18 +51,6 @@ FORGET_S = 20.0              # the estimate's memory
 TAU_RANGE_S = (0.02, 1.0)
 DEAD_TIMES_S = np.round(np.arange(0.0, 0.1001, 0.01), 3)   # (J,) candidate dead times
 MAX_TICK_S = 0.2             # a longer gap between ticks breaks the sequence
-
-
-def held_mean(t_sent: np.ndarray, c_sent: np.ndarray, a_s: np.ndarray,
-              b_s: np.ndarray) -> np.ndarray:
-    """The mean over [a_j, b_j] of the command held from each send time: t_sent (n,)
-    ascending, c_sent (n, 3), each held until the next (the last one on); a_s, b_s (J,)
-    with t_sent[0] <= a_j < b_j. Returns (J, 3)."""
-    starts = t_sent[None, :]
-    ends = np.r_[t_sent[1:], np.inf][None, :]
-    overlap = np.clip(np.minimum(b_s[:, None], ends) - np.maximum(a_s[:, None], starts),
-                      0.0, None)                                    # (J, n)
-    return overlap @ c_sent / (b_s - a_s)[:, None]
 
 
 class RateResponseEstimator:
@@ -82,7 +71,7 @@ class RateResponseEstimator:
         self._sdt0, self._sdt = np.zeros(3), np.zeros((n, 3))
         self._syy = np.zeros(3)
         self._last: Optional[tuple[float, np.ndarray, bool]] = None   # (t, w, answers)
-        self._sent: deque[tuple[float, np.ndarray]] = deque()     # (t, c) of the commands
+        self._sent = HeldCommands()                  # the rate commands, as sent
 
     @property
     def confident(self) -> np.ndarray:
@@ -113,19 +102,21 @@ class RateResponseEstimator:
             last = None
         if last is not None and last[2] and self._sent:
             self._fold(last[0], last[1], t_w, w)
-        self._sent.append((t_s, c.copy()))
-        horizon = t_w - MAX_TICK_S - self._candidates[-1]   # the next fold reaches back so far
-        while len(self._sent) > 1 and self._sent[1][0] <= horizon:
-            self._sent.popleft()
+        self._sent.append(t_s, c)
+        self._sent.keep_from(t_w - MAX_TICK_S - self._candidates[-1])   # the next fold's reach
         return self.tau_s
 
     def _fold(self, t0: float, w0: np.ndarray, t1: float, w1: np.ndarray) -> None:
         """The interval [t0, t1] between two rate measurements: its rate change against
         each candidate's command."""
         d = self._candidates
-        t_sent = np.array([t for t, _ in self._sent])
-        c_sent = np.array([cc for _, cc in self._sent])
-        if t_sent[0] <= t0 + 1e-9:            # the commands held over it, sent at ticks
+        t_sent, c_sent = self._sent.arrays()
+        # every candidate's commands known: each one's held command (J, 3), d[0] = 0's first
+        known = len(d) > 1 and t_sent[0] <= t0 - d[-1] + 1e-9
+        held = held_mean(t_sent, c_sent, t0 - d, t1 - d) if known else None
+        if known:
+            c0 = held[0]
+        elif t_sent[0] <= t0 + 1e-9:          # the commands held over it, sent at ticks
             c0 = held_mean(t_sent, c_sent, np.array([t0]), np.array([t1]))[0]
         else:                                  # measured before the first one known
             c0 = c_sent[-1]
@@ -135,8 +126,8 @@ class RateResponseEstimator:
         self._sxy0 = keep * self._sxy0 + np.where(use, (c0 - w0) * change, 0.0)
         self._sxx0 = keep * self._sxx0 + np.where(use, (c0 - w0) ** 2, 0.0)
         self._sdt0 = keep * self._sdt0 + np.where(use, (c0 - w0) ** 2 * dt, 0.0)
-        if len(d) > 1 and t_sent[0] <= t0 - d[-1] + 1e-9:
-            lead = held_mean(t_sent, c_sent, t0 - d, t1 - d) - w0   # (J, 3)
+        if known:
+            lead = held - w0                                         # (J, 3)
             self._sxy = keep * self._sxy + np.where(use, lead * change, 0.0)
             self._sxx = keep * self._sxx + np.where(use, lead * lead, 0.0)
             self._sdt = keep * self._sdt + np.where(use, lead * lead * dt, 0.0)

@@ -46,12 +46,6 @@ HEADING_MIN_SPEED_MPS = 0.5   # below this the reference keeps its last yaw
 MAX_BUDGET_SCALE = 16.0       # the longest search: 16 x planning.search.max_time_s
 HELD_SPEED_MPS = 0.2          # a restart from a vehicle slower than this is from rest
 GROUND_CARRIES = np.array([0.0, 0.0, 1.0])   # the share of e_f an MPC on the ground flies
-# the vehicle has left the ground, whatever the FC's land detector says yet, this far above
-# where it sat at rest (its odometry while the FC reported it landed and |v_z| was below
-# AT_REST_MPS): PX4 SIH's land detector said "in air" 0.4 m up, 0.55 s after lift-off, and
-# until then the MPC flew without the wind the ground no longer carried (rolled to 25 deg)
-LIFTED_OFF_M = 0.10
-AT_REST_MPS = 0.2
 PREPARED_MAX_SHIFT_S = 0.005  # a QP prepared for a tick this close to the real one is used,
 PREPARED_MAX_MISS_M = 0.1     # and for a state this close to the measured one (else the
 PREPARED_MAX_MISS_MPS = 0.5   # tick linearises at the measured state itself)
@@ -188,8 +182,7 @@ class Autonomy:
         self.state = AutonomyState()
         self._t_last_tick: Optional[float] = None     # the last control() tick's time
         self._t_last_state: Optional[float] = None    # when the state it flew on was measured
-        self._airborne = True                         # as the last control() found
-        self._ground_z_m: Optional[float] = None      # where it sat, landed (LIFTED_OFF_M)
+        self._airborne = True                         # as the last control() was told
         self._prepared_for: Optional[tuple] = None    # (t_s, inputs key, x_pred) of prepare()
         # planning time is bounded by a clock; the core takes it as an argument
         self._clock = clock or (lambda: 0.0)
@@ -872,18 +865,6 @@ class Autonomy:
         self._prepared_for = (t_met, key, x_pred.copy(), ref[0].copy())
         return True
 
-    def _in_air(self, fc_airborne: bool, x: np.ndarray) -> bool:
-        """Airborne: the FC says so, or the state x (13,) is LIFTED_OFF_M above where the
-        vehicle sat at rest while the FC said it was landed (a land detector answers late)."""
-        if fc_airborne:
-            self._ground_z_m = None              # to be found again after a landing
-            return True
-        z, vz = float(x[2]), float(x[5])
-        if abs(vz) < AT_REST_MPS:
-            self._ground_z_m = z if self._ground_z_m is None else \
-                self._ground_z_m + 0.1 * (z - self._ground_z_m)      # its noise averaged
-        return self._ground_z_m is not None and z - self._ground_z_m > LIFTED_OFF_M
-
     def _e_f_flown(self, e_f: np.ndarray) -> np.ndarray:
         """The e_f (3,) the MPC flies: all of it airborne, its vertical part on the ground
         (as the last control() was told), where the ground carries the horizontal push."""
@@ -919,7 +900,7 @@ class Autonomy:
         with self._lock:
             self._note("control", t_s=t_s, x=x_measured, e_f=e_f, state_age_s=state_age_s,
                        airborne=airborne)
-            airborne = self._airborne = self._in_air(airborne, x_measured)
+            self._airborne = airborne
             e_f = self._e_f_flown(e_f)
             x, t_met, measured = self._state_now(t_s, x_measured, state_age_s, e_f)
             self._take_over(t_met)

@@ -697,34 +697,6 @@ def test_on_the_ground_the_mpc_does_not_tilt_into_the_wind_the_ground_carries():
     assert rates[False] < 0.1
 
 
-def test_a_vehicle_that_has_left_the_ground_flies_the_wind_before_the_fc_says_so():
-    """A land detector answers late (PX4 SIH's said "in air" 0.4 m up, 0.55 s after
-    lift-off). Still told landed, a vehicle that sat at z = 0 and is now 0.15 m up flies
-    the whole crosswind, as airborne; at 0.05 m up, or sitting on a table 1 m up, the
-    ground still carries it."""
-    cfg = ServiceConfig()
-    cfg = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, model="nmpc"))
-    vmap = VoxelMap.empty(np.array([-5.0, -5.0, 0.0]), (10.0, 10.0, 3.0), 0.1)
-    wind = np.array([0.0, 2.0, 0.0])
-
-    def roll_asked(z_sat: float, z_now: float) -> float:
-        auto = Autonomy(cfg, vmap, None, np.random.default_rng(0), clock=time.perf_counter)
-        auto.hold(np.array([0.0, 0.0, z_sat + 1.0]))
-        x = np.zeros(13)
-        x[6] = 1.0
-        for k in range(10):                        # at rest where it sits, landed
-            x[2] = z_sat
-            auto.control(0.05 * k, x, wind, 0.0, airborne=False)
-        x[2], x[5] = z_now, 0.8                    # rising, the FC still says landed
-        w = [auto.control(0.5 + 0.05 * k, x, wind, 0.0, airborne=False).w_B_radps
-             for k in range(3)]
-        return float(np.abs(np.array(w)[:, :2]).max())
-
-    assert roll_asked(0.0, 0.15) > 1.0
-    assert roll_asked(0.0, 0.05) < 0.1
-    assert roll_asked(1.0, 1.05) < 0.1
-
-
 def test_the_gp_learnt_in_flight_takes_nothing_from_ticks_on_the_ground():
     """A vehicle on its skids, held where it is: whatever the MPC's model predicts there,
     the ground holds the vehicle, and its push is no residual of the flying vehicle (it

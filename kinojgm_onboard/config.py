@@ -285,6 +285,11 @@ class MPCSettings:
         None, "where compiled solvers are kept, relative to this file (null: "
               "$KINOJGM_CACHE_DIR, else ~/.cache/kinojgm-onboard)")
 
+    def __post_init__(self) -> None:
+        if not self.min_thrust < self.max_thrust:
+            raise ValueError(f"min_thrust = {self.min_thrust} is not below max_thrust = "
+                             f"{self.max_thrust}")
+
 
 @dataclass(frozen=True)
 class LinkSettings:

@@ -163,6 +163,8 @@ def test_the_least_thrust_keeps_rate_authority_and_leaves_a_descent(nmpc, hover,
     assert all(o.status is MPCStatus.OK for o in outs)
     assert min(o.thrust for o in outs) == pytest.approx(least, abs=0.003)
     assert all(o.thrust < hover for o in outs)
+    with pytest.raises(ValueError, match="min_thrust"):       # bounds that cross
+        MPCSettings(min_thrust=0.5, max_thrust=0.3)
 
 
 def test_predicted_path_stays_in_the_corridor_when_the_reference_leaves_it(nmpc):

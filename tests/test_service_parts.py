@@ -379,7 +379,7 @@ def test_odometry_is_aged_from_its_own_stamp_through_timesync_within_bounds():
     assert link.timesync.synced
     link.on_bytes(odometry_measured_at(99.97))
     assert state.t_measured_s == pytest.approx(99.97, abs=1e-6)
-    assert link.odometry_link_lag_s == pytest.approx(0.03, abs=1e-6)
+    assert state.t_odometry_s - state.t_measured_s == pytest.approx(0.03, abs=1e-6)
     link.on_bytes(odometry_measured_at(99.8))           # late, but could be: at most
     assert state.t_measured_s == pytest.approx(100.0 - MAX_LINK_LAG_S)
     assert link.odometry_stamps_refused == 0

@@ -65,9 +65,6 @@ if TYPE_CHECKING:                     # the cache does I/O; the core is only giv
 BIG = 1e6
 U_HOVER = np.array([G_MPS2, 0.0, 0.0, 0.0])   # [a_c, w_cmd] at hover
 MAX_DEFECT = 20.0  # a step whose dynamics miss by more than this (any unit) is rejected
-# the tick parameters' tail after the reference: e_f (3), a_max, the rate time constants
-# (3), u_sent (NU), a_min
-P_TICK_TAIL = 8 + NU
 TILT_FACES = 8     # the tilt bound's polygon
 TILT_ROW_SCALE = 20.0   # a unit of slack is 1/20 of sin(tilt / 2) (about 6 degrees)
 WALL_MAX_NZ = 0.5       # a corridor face with |n_z| below this (within 30 deg of vertical) is a wall
@@ -294,11 +291,10 @@ class GPMPC:
         lin_n = lin.map("stage_lin_n", "serial", N, shared, [])
         gap_n = gap.map("stage_gap_n", "serial", N, shared, [])
         # the decision vector w = [x_0, u_0, s_0, ..., x_{N-1}, u_{N-1}, s_{N-1}, x_N] and
-        # the parameters, in three groups by how often they change: the reference, e_f and
-        # the thrust bounds (every tick), the corridor (with the route), the GP's numbers
-        # (refits)
+        # the parameters, in three groups by how often they change: the reference and e_f
+        # and a_max (every tick), the corridor (with the route), the GP's numbers (refits)
         w = ca.MX.sym("w", self.nw)
-        p_tick = ca.MX.sym("p_tick", NX * (N + 1) + P_TICK_TAIL)
+        p_tick = ca.MX.sym("p_tick", NX * (N + 1) + 7 + NU)
         p_corr = ca.MX.sym("p_corr", 4 * K * (N + 1))
         p_gp = ca.MX.sym("p_gp", n_gp)
         W = ca.reshape(w[:N * nz], nz, N)
@@ -307,7 +303,8 @@ class GPMPC:
         xref = ca.reshape(p_tick[:NX * (N + 1)], NX, N + 1)
         o = NX * (N + 1)
         env_mx = ca.vertcat(p_tick[o:o + 3], p_tick[o + 4:o + 7])      # e_f, rate taus
-        a_max, a_min = p_tick[o + 3], p_tick[o + 7 + NU]
+        a_max = p_tick[o + 3]
+        a_min = self._a_min_of(a_max)
         u_sent = p_tick[o + 7:o + 7 + NU]
         stage_mx = [env_mx, p_gp] if self.gp is not None else [env_mx]
         A, B, b = lin_n(X, U, X_next, *stage_mx)
@@ -370,7 +367,7 @@ class GPMPC:
         self._w0 = np.zeros(self.nw)                  # the linearisation point
         self._w_try = np.zeros(self.nw)               # a candidate w0 + dw
         self._dw = np.zeros(self.nw)
-        self._p = [np.zeros(NX * (N + 1) + P_TICK_TAIL), np.zeros(4 * K * (N + 1))] + \
+        self._p = [np.zeros(NX * (N + 1) + 7 + NU), np.zeros(4 * K * (N + 1))] + \
             ([self.gp_parameters] if self.gp is not None else [])   # set_gp writes it
         self._defect_out = np.zeros(1)
         ubu_free = np.zeros((N + 1, nu), bool)
@@ -411,7 +408,7 @@ class GPMPC:
         s, N, K, nz = self.s, self.N, self.K, self._nz
         F = self._stage_dynamics()
         w = ca.SX.sym("w", self.nw)
-        p_tick = ca.SX.sym("p_tick", NX * (N + 1) + P_TICK_TAIL)
+        p_tick = ca.SX.sym("p_tick", NX * (N + 1) + 7 + NU)
         p_corr = ca.SX.sym("p_corr", 4 * K * (N + 1))
         p_gp = ca.SX.sym("p_gp", len(self.gp_parameters))
         xref = ca.reshape(p_tick[:NX * (N + 1)], NX, N + 1)
@@ -479,7 +476,13 @@ class GPMPC:
         Below PX4's MPC_THR_MIN (0.12) the mixer has little torque to spare: RotorPy's PX4
         SIH airframe rolled against its rate command at 0.05. The cap keeps a descent for
         a vehicle that hovers near or under the floor (RotorPy's Hummingbird, 0.098)."""
-        return G_MPS2 * min(self.s.min_thrust / self.hover_thrust, self.s.min_thrust_of_hover)
+        return float(self._a_min_of(self.a_max_mps2))
+
+    def _a_min_of(self, a_max):
+        """a_min_mps2 from a_max at the same thrust scale (a float or, in the OCP, the tick
+        parameter), so the OCP derives it instead of taking it as a parameter of its own."""
+        s = self.s
+        return ca.fmin(a_max * (s.min_thrust / s.max_thrust), s.min_thrust_of_hover * G_MPS2)
 
     def set_hover_thrust(self, hover_thrust: float) -> None:
         """The flight controller's normalised thrust at hover, as estimated in flight
@@ -528,8 +531,7 @@ class GPMPC:
         self._p[0][NX * (N + 1):NX * (N + 1) + 3] = e_f
         self._p[0][NX * (N + 1) + 3] = self.a_max_mps2
         self._p[0][NX * (N + 1) + 4:NX * (N + 1) + 7] = self.rate_time_constant_s
-        self._p[0][NX * (N + 1) + 7:NX * (N + 1) + 7 + NU] = self.u_sent
-        self._p[0][NX * (N + 1) + 7 + NU] = self.a_min_mps2
+        self._p[0][NX * (N + 1) + 7:] = self.u_sent
         # the corridor as the QP takes it depends on the tick's reference and state
         # (level_walls, admit_reference, admit_vehicle); its buffers are rewritten only
         # where that changed it

@@ -54,5 +54,5 @@ def held_mean(t_sent: np.ndarray, c_sent: np.ndarray, a_s: np.ndarray,
     starts = t_sent[None, :]
     ends = np.r_[t_sent[1:], np.inf][None, :]
     overlap = np.clip(np.minimum(b_s[:, None], ends) - np.maximum(a_s[:, None], starts),
-                      0.0, None)
+                      0.0, None)                                    # (J, n)
     return overlap @ c_sent / (b_s - a_s)[:, None]

@@ -96,7 +96,6 @@ class FcLink:
         self.link_up = asyncio.Event()
         self.odometry_refused = 0
         self.odometry_stamps_refused = 0         # stamps not taken (measured_at)
-        self.odometry_link_lag_s = 0.0           # the newest odometry's: receipt - measured
         self._interval_results: dict = {}
         self.timesync = TimeSync()               # the FC's boot clock (recordings' time base)
         # the recorder's tap: ("in" | "out", t_s, raw bytes) for every datagram / chunk
@@ -161,7 +160,6 @@ class FcLink:
                     continue
                 st.x, st.t_odometry_s = ev.x, now
                 st.t_measured_s = self.measured_at(now, ev.t_fc_s)
-                self.odometry_link_lag_s = now - st.t_measured_s
                 self.on.odometry(now)
             elif isinstance(ev, ImuEvent):
                 self.on.imu(now, ev)

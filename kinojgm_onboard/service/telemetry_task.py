@@ -21,7 +21,8 @@ def publish_telemetry(svc, last_route):
         "v_W_mps": x[3:6] if x is not None else None,
         "q_WB": x[6:10] if x is not None else None,
         "odometry_age_s": now - svc.fc.t_measured_s if x is not None else None,
-        "odometry_link_lag_s": svc.link.odometry_link_lag_s if x is not None else None,
+        "odometry_link_lag_s": svc.fc.t_odometry_s - svc.fc.t_measured_s
+        if x is not None else None,
         "armed": svc.fc.armed, "fc_mode": svc.fc.mode, "landed": svc.fc.landed,
         "phase": sup.phase.value, "failsafe": sup.failsafe.value, "cause": sup.cause,
         "control": svc.control.value, "goal_W_m": sup.goal_W_m})

@@ -14,7 +14,7 @@ from kinojgm_onboard.planning.kino_jss import KinoJSS
 from kinojgm_onboard.planning.kino_rs import KinoRS
 from kinojgm_onboard.planning import search_kernel
 from kinojgm_onboard.planning.search import CHUNK, SearchProblem, SearchStatus, run_search
-from sitl.world import random_forest
+from sitl.world import box_signed_distance, random_forest
 
 RADIUS = 0.2
 SETTINGS = SearchSettings(max_time_s=20.0)
@@ -231,6 +231,42 @@ def test_a_speed_bound_holds_along_the_whole_route(forest, kind):
     ok, why = check_route(result.route, goal, case, RADIUS, SETTINGS.max_vel_mps,
                           SETTINGS.max_acc_mps2)
     assert ok, why
+
+
+def test_an_edge_passes_only_where_every_point_of_it_keeps_the_clearance(forest):
+    """The edge check (search_kernel.edge_clear) against 3000 random edges through the
+    forest, sampled every millimetre: a passed edge keeps the clearance from the true
+    pillars, less the half sample spacing the trace allows near one; a refused edge comes
+    closer than the clearance somewhere by the map's own bound."""
+    world, vmap = forest
+    esdf, mp = vmap.esdf(), np.array([*vmap.origin_m, vmap.resolution_m, vmap.error_m])
+    rng = np.random.default_rng(11)
+    clear, step = 0.45, SETTINGS.check_step_m
+    passed = refused = 0
+    for _ in range(3000):
+        p = rng.uniform([-18.0, -18.0, 0.6], [18.0, 18.0, 2.4])
+        if vmap.clearance(p) < clear:
+            continue
+        v, a, tau = rng.uniform(-3, 3, 3), rng.uniform(-2, 2, 3), rng.uniform(0.1, 0.8)
+        t = np.linspace(0.0, tau, int(np.ceil(tau * 6.5 / 2e-3)) + 2)[:, None]
+        points = p + v * t + 0.5 * a * t * t
+        ok = search_kernel.edge_clear(esdf, mp, p, v, a, tau, clear, step)
+        if ok:
+            passed += 1
+            lo, hi = points.min(axis=0) - 1.0, points.max(axis=0) + 1.0
+            b = world.boxes
+            near = b[np.all(b[:, 3:] >= lo, axis=1) & np.all(b[:, :3] <= hi, axis=1)]
+            faces = np.minimum(points - ORIGIN, ORIGIN + SIZE - points)
+            if not vmap.walls:
+                faces = faces[:, 2:]
+            true_least = min(box_signed_distance(points, near).min() if len(near) else np.inf,
+                             faces.min())
+            # (samples 2 mm apart: the least between them is at most 1 mm lower)
+            assert true_least >= clear - 0.5 * step - 1e-3, (p, v, a, tau, true_least)
+        else:
+            refused += 1
+            assert vmap.clearance(points).min() < clear, (p, v, a, tau)
+    assert passed > 300 and refused > 300, (passed, refused)
 
 
 def test_obvp_heuristic_never_overestimates_a_brute_force_search():

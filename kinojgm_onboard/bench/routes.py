@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Optional, Sequence, TypeVar
 
 import numpy as np
+from kinojgm_onboard.bench.anchor_routes import STATUS_NAMES, route_of, run_anchor
 from kinojgm_onboard.bench.campaign import run_campaign
 from kinojgm_onboard.bench.report import format_mean_se, format_table, mean_se, write_json
 from kinojgm_onboard.config import PlanningSettings, VehicleParams
@@ -157,7 +158,11 @@ def run(cases: dict, planning: PlanningSettings, radius_m: float,
             for group in cases.values() for ci, case in enumerate(group)]
     records = [r for recs in run_campaign(map_trials, jobs, workers, ray_address,
                                           desc="routes", unit="map") for r in recs]
-    names = [p.name for p in planners_for(planning, radius_m, seed)]
+    return records, rows_of(records, [p.name for p in planners_for(planning, radius_m, seed)])
+
+
+def rows_of(records: list[dict], names: Sequence[str]) -> list[dict]:
+    """Per (generator, density) and planner: time, cost, duration and success statistics."""
     rows = []
     for generator, density in dict.fromkeys((r["generator"], r["obstacles"]) for r in records):
         for name in names:
@@ -173,7 +178,48 @@ def run(cases: dict, planning: PlanningSettings, radius_m: float,
                 "expansions_mean": float(np.mean([r["expansions"] for r in rec])),
                 "insertions_mean": float(np.mean([r["insertions"] for r in rec])),
             })
-    return records, rows
+    return rows
+
+
+def anchor_trials(cases: dict, planning: PlanningSettings, radius_m: float, cmd: str,
+                  name: str) -> list[dict]:
+    """An outside planner (bench/anchor_routes.py) on the same maps and pairs as run()'s,
+    judged by the same strict rule; records in run()'s form, planner ``name``."""
+    s = planning.search
+    clearance = radius_m + s.margin_m
+    maps, keys = [], []
+    for group in cases.values():
+        for ci, case in enumerate(group):
+            vmap = case.voxel_map(planning.map_resolution_m)
+            occupied = (vmap.esdf() - vmap.error_m) < clearance
+            starts = np.array([np.r_[p, case.start_v(k)] for k, p in enumerate(case.starts)])
+            maps.append((occupied, vmap.origin_m, vmap.size_m, starts, case.goals))
+            keys.append((ci, case))
+    lines = run_anchor(cmd, maps, planning.map_resolution_m, s.max_vel_mps, s.max_acc_mps2)
+    records, it = [], iter(lines)
+    for ci, case in keys:
+        for k, (start, goal) in enumerate(zip(case.starts, case.goals)):
+            line = next(it)
+            route = route_of(line, start, case.start_v(k))
+            ok, why, cost = False, STATUS_NAMES.get(line["status"], str(line["status"])), None
+            clear = False
+            if route is not None and line["shot"] is not None:
+                ok, why = check_route(route, goal, case, radius_m, s.max_vel_mps,
+                                      s.max_acc_mps2)
+                # Fast-Planner leaves the limits to its B-spline optimisation: the shot
+                # does not keep them (kinodynamic_astar.cpp's computeShotTraj)
+                clear = ok or check_route(route, goal, case, radius_m, np.inf, np.inf)[0]
+                cost = route.control_cost()
+            records.append({
+                "planner": name, "generator": case.generator, "obstacles": case.obstacles,
+                "map": ci, "pair": k, "time_ms": float(line["time_ms"]), "success": ok,
+                "success_without_limits": clear,
+                "status": STATUS_NAMES.get(line["status"], str(line["status"])),
+                "why": "" if ok else why, "ctrl_cost": cost,
+                "expansions": int(line["iterations"]),
+                "duration_s": route.duration_s if ok else None, "insertions": 0,
+                "route": route})
+    return records
 
 
 def paired(records: list[dict]) -> list[dict]:
@@ -286,6 +332,41 @@ def _stats(x: np.ndarray) -> dict:
     if len(x) == 0:
         return {"mean": None, "std": None, "max": None}
     return {"mean": float(x.mean()), "std": float(x.std()), "max": float(x.max())}
+
+
+def _anchor_report(cases: dict, planning: PlanningSettings, radius_m: float,
+                   records: list[dict], cmd: str, name: str) -> dict:
+    """Run the anchor, print its rows and our planners' time over its, per case and mean."""
+    theirs = anchor_trials(cases, planning, radius_m, cmd, name)
+    rows = rows_of(theirs, [name])
+    print(f"\n{name} (run after ours, in this command: {cmd}):")
+    print(_table(rows))
+    by_case = {(r["generator"], r["obstacles"], r["map"], r["pair"]): r for r in theirs}
+    ratios = []
+    for row in rows:
+        g, d = row["generator"], row["obstacles"]
+        for planner in dict.fromkeys(r["planner"] for r in records):
+            ours = [r for r in records if r["planner"] == planner and r["generator"] == g
+                    and r["obstacles"] == d]
+            per_case = np.array([r["time_ms"] / max(by_case[(g, d, r["map"], r["pair"])]
+                                                    ["time_ms"], 1e-6) for r in ours])
+            mean_ratio = float(np.mean([r["time_ms"] for r in ours]) / row["time_ms"]["mean"])
+            ratios.append({"planner": planner, "generator": g, "obstacles": d,
+                           "mean_time_ratio": mean_ratio,
+                           "median_case_ratio": float(np.median(per_case)),
+                           "max_case_ratio": float(per_case.max())})
+            print(f"{g}, {d} obstacles: {planner} mean time is {mean_ratio:.2f}x {name}'s "
+                  f"(per case: median {np.median(per_case):.2f}x, max {per_case.max():.1f}x)")
+    clear = {d: float(np.mean([r["success_without_limits"] for r in theirs
+                               if r["obstacles"] == d])) for d in {r["obstacles"] for r in theirs}}
+    print(f"{name}: routes that reach the goal clear of obstacles, limits aside: "
+          + ", ".join(f"{100 * v:.0f}% at {d}" for d, v in sorted(clear.items())))
+    return {"name": name, "cmd": cmd, "results": rows, "ratios": ratios,
+            "success_without_limits": {str(d): v for d, v in clear.items()},
+            "statuses": {st: sum(r["status"] == st for r in theirs)
+                         for st in dict.fromkeys(r["status"] for r in theirs)},
+            "failures": [{k: r[k] for k in ("obstacles", "map", "pair", "status", "why")}
+                         for r in theirs if not r["success"]][:50]}
 
 
 def _table(rows: list[dict]) -> str:
@@ -405,6 +486,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                    help="maps side by side in local processes (routes and costs as a serial "
                         "run's; times then include the processes' contention for cores, so "
                         "the tables quote serial runs)")
+    p.add_argument("--anchor-cmd", metavar="CMD",
+                   help="an outside planner run as CMD CASES OUT on the same maps and pairs, "
+                        "after ours, in this command (bench/anchor_routes.py gives the "
+                        "protocol); its times are printed as ratios to ours")
+    p.add_argument("--anchor-name", default="anchor", help="its name in the tables")
     p.add_argument("--ray", metavar="ADDRESS",
                    help="fan the maps out over a Ray cluster (pip install -e '.[ray]')")
     args = p.parse_args(argv)
@@ -446,6 +532,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                   f"{c['max']:.2f} ms ({extra['corridor_n']} routes)")
         print(f"sliding-map update from one depth cloud: mean {u['mean']:.2f} ms, max "
               f"{u['max']:.2f} ms ({extra['map_update_n']} clouds)")
+    if args.anchor_cmd:
+        extra["anchor"] = _anchor_report(by_density, planning, vehicle.radius_m, records,
+                                         args.anchor_cmd, args.anchor_name)
     failures = [r for r in records if not r["success"]]
     for r in failures[:10]:
         print(f"  fail: {r['planner']} {r['obstacles']} map {r['map']} pair {r['pair']}: "

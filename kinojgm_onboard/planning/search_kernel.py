@@ -70,10 +70,20 @@ def speed_scale(prm, v0, v1):
 
 @njit(cache=True, nogil=True)
 def edge_clear(esdf, mp, p, v, a, tau, clear_m, step_m):
-    """An edge keeps clear_m: sphere tracing along it, samples at most step_m apart."""
+    """An edge keeps clear_m: sphere tracing along it, samples at most step_m apart.
+
+    The end is looked at first. The trace looks there last anyway, so the answer is the
+    same, but an edge that ends in an obstacle is refused at one look instead of after the
+    trace has crept up to the obstacle in steps of step_m (docs/benchmarks/routes.md, for
+    the effect)."""
     vb = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2) + \
         math.sqrt(a[0] ** 2 + a[1] ** 2 + a[2] ** 2) * tau
     vb = max(vb, 1e-6)
+    # the end first: where an edge ends in an obstacle, one look refuses it
+    if clearance(esdf, mp, p[0] + v[0] * tau + 0.5 * a[0] * tau * tau,
+                 p[1] + v[1] * tau + 0.5 * a[1] * tau * tau,
+                 p[2] + v[2] * tau + 0.5 * a[2] * tau * tau) < clear_m:
+        return False
     t = 0.0
     while True:
         t = min(t, tau)

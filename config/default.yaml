@@ -72,6 +72,8 @@ planning:
     vertical_tilt_scale: 0.3
     # search with the pyramid's horizontal tilts only first, and with the vertical ones too only where that search runs out of nodes
     flat_first: true
+    # search flat first only on maps where at least this fraction of the obstacle columns stand floor to ceiling (VoxelMap.full_height_fraction), and with the vertical tilts from the start elsewhere; null: flat first on every map. On the tune split's floating blocks the flat search goes round blocks that the full one climbs over (docs/benchmarks/routes.md) [0.0 .. 1.0]
+    flat_first_min_full_height: null
     # nested pyramids at max_acc, max_acc / 2, ..., the inner ones tilted horizontally only (1: the paper's single pyramid) [1 .. 4]
     pyramid_layers: 2
     # checkOccupiedAround: a jump stops where an obstacle is this close beyond the clearance [0.0 .. 5.0]

@@ -97,6 +97,12 @@ class KinoJSSSettings:
     flat_first: bool = setting(True, "search with the pyramid's horizontal tilts only first, and "
                                      "with the vertical ones too only where that search runs "
                                      "out of nodes")
+    flat_first_min_full_height: Optional[float] = setting(
+        None, "search flat first only on maps where at least this fraction of the obstacle "
+              "columns stand floor to ceiling (VoxelMap.full_height_fraction), and with the "
+              "vertical tilts from the start elsewhere; null: flat first on every map. On "
+              "the tune split's floating blocks the flat search goes round blocks that the "
+              "full one climbs over (docs/benchmarks/routes.md)", lo=0.0, hi=1.0)
     pyramid_layers: int = setting(2, "nested pyramids at max_acc, max_acc / 2, ..., the inner "
                                      "ones tilted horizontally only (1: the paper's single "
                                      "pyramid)", lo=1, hi=4)

@@ -40,3 +40,15 @@ def test_sliding_window_follows_the_vehicle_and_drops_what_leaves():
     assert window.map.clearance(np.array([3.0, 2.0, 1.0])) < 0  # (3, 2) kept, same place
     window.recentre(np.array([30.0, 0.0, 1.0]))
     assert window.map.occupied.sum() == 0
+
+
+def test_full_height_fraction_tells_pillars_from_floating_blocks_and_follows_new_obstacles():
+    origin, size = np.array([-5.0, -5.0, 0.0]), np.array([10.0, 10.0, 5.0])
+    vmap = VoxelMap.empty(origin, size, 0.1)
+    assert vmap.full_height_fraction() == 1.0                        # nothing in it
+    vmap.add_boxes(np.array([[-1.0, -1.0, 0.0, 0.0, 0.0, 5.0]]))     # a pillar, floor to ceiling
+    assert vmap.full_height_fraction() == 1.0
+    vmap.add_boxes(np.array([[2.0, 2.0, 1.0, 3.0, 3.0, 2.0]]))       # a block of the same footprint
+    assert vmap.full_height_fraction() == pytest.approx(0.5)
+    vmap.add_points(np.array([[-3.05, -3.05, 4.05]]))                 # one voxel, high up
+    assert vmap.full_height_fraction() == pytest.approx(100 / 201)

@@ -398,6 +398,40 @@ def test_kino_jss_searches_with_vertical_tilts_where_the_flat_pyramid_runs_out()
     assert result.route.sample(0.01)[1][:, 2].max() > 2.5 + RADIUS    # over the wall
 
 
+def test_on_floating_blocks_kino_jss_can_search_with_vertical_tilts_from_the_start(forest):
+    """kino_jss.flat_first_min_full_height: a slab 1.5 m thick across the way, floating
+    with 3 m of room above it. The flat search goes round its ends; where the map's
+    obstacles do not stand floor to ceiling the search climbs over it from the start, on
+    a shorter route that keeps the clearance. In a pillar forest the setting changes
+    nothing."""
+    slab = np.array([[-0.5, -8.0, 0.5, 0.5, 8.0, 2.0]])
+    vmap = VoxelMap.from_boxes(slab, ORIGIN, SIZE, 0.1)
+    start, goal = np.array([-10.0, 0.0, 1.2]), np.array([10.0, 0.0, 1.2])
+    problem = SearchProblem(start, np.zeros(3), goal)
+    routes = {}
+    for floor in (None, 0.5):
+        jss = KinoJSS(SETTINGS, KinoJSSSettings(flat_first_min_full_height=floor), RADIUS,
+                      np.random.default_rng(0))
+        result = jss.plan(vmap, problem, time.perf_counter)
+        assert result.ok, result
+        case = Case(slab, start[None], goal[None], ORIGIN, SIZE, 1)
+        ok, why = check_route(result.route, goal, case, RADIUS, SETTINGS.max_vel_mps,
+                              SETTINGS.max_acc_mps2)
+        assert ok, why
+        routes[floor] = result.route
+    z_flat, z_full = (routes[f].sample(0.01)[1][:, 2].max() for f in (None, 0.5))
+    assert z_flat < 2.0 and z_full > 2.0 + RADIUS                 # round it, and over it
+    assert routes[0.5].duration_s < routes[None].duration_s
+    # full-height pillars: flat first either way, the same route
+    world, forest_map = forest
+    problem = SearchProblem(np.array([-18.0, 0.0, 1.0]), np.zeros(3), np.array([18.0, 3.0, 1.0]))
+    same = [KinoJSS(SETTINGS, KinoJSSSettings(flat_first_min_full_height=f), RADIUS,
+                    np.random.default_rng(0)).plan(forest_map, problem, time.perf_counter)
+            for f in (None, 0.5)]
+    assert same[0].expansions == same[1].expansions
+    assert np.array_equal(same[0].route.coefs, same[1].route.coefs)
+
+
 def test_a_long_route_is_rebuilt_piece_by_piece_with_its_one_shot():
     """The route from the search's node store: every jump step's cubic, continuous in
     position and velocity, then the one-shot; more pieces than the first buffer holds."""

@@ -121,6 +121,7 @@ def map_trials(density: int, ci: int, case: Case, planning: PlanningSettings,
     _warm_up(planners, planning)
     vmap = case.voxel_map(planning.map_resolution_m)
     vmap.esdf()
+    vmap.full_height_fraction()      # the map's own preprocessing, untimed like its ESDF
     records = []
     for k, (start, goal) in enumerate(zip(case.starts, case.goals)):
         problem = SearchProblem(start, case.start_v(k), goal)

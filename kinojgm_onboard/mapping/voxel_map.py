@@ -31,6 +31,7 @@ class VoxelMap:
     walls: bool = True                   # the side faces count as obstacles
     esdf_cap_m: Optional[float] = None   # cap the field here; points then update it in place
     _esdf: Optional[np.ndarray] = field(default=None, repr=False)
+    _full_height: Optional[float] = field(default=None, repr=False)
 
     @classmethod
     def empty(cls, origin_m, size_m, resolution_m: float, walls: bool = True,
@@ -74,7 +75,7 @@ class VoxelMap:
             hi = np.clip(hi, 0, self.shape)
             if np.all(hi > lo):
                 self.occupied[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]] = True
-        self._esdf = None
+        self._esdf = self._full_height = None
 
     def add_cylinders(self, cylinders: np.ndarray) -> None:
         """Mark every voxel whose centre lies inside one of the upright cylinders (C, 5:
@@ -90,7 +91,7 @@ class VoxelMap:
             inside = (centres[0][i, None] - cx) ** 2 + (centres[1][None, j] - cy) ** 2 <= r * r
             block = self.occupied[i[0]:i[-1] + 1, j[0]:j[-1] + 1, k[0]:k[-1] + 1]
             block |= inside[:, :, None]
-        self._esdf = None
+        self._esdf = self._full_height = None
 
     def add_points(self, points_W_m: np.ndarray) -> int:
         """Mark the voxels of points (K, 3) occupied (non-finite and outside points are
@@ -106,6 +107,7 @@ class VoxelMap:
             idx = idx[~self.occupied[idx[:, 0], idx[:, 1], idx[:, 2]]]
         if len(idx):
             self.occupied[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+            self._full_height = None
             if self.esdf_cap_m is not None and self._esdf is not None:
                 lower_around(self._esdf, idx, self.resolution_m, self.esdf_cap_m)
             else:
@@ -125,6 +127,16 @@ class VoxelMap:
                 d = np.minimum(d, self.esdf_cap_m)
             self._esdf = np.ascontiguousarray(d, dtype=np.float32)
         return self._esdf
+
+    def full_height_fraction(self) -> float:
+        """Of the map's columns (x, y) with an occupied voxel, the fraction occupied from
+        floor to ceiling: 1 in a pillar forest, near 0 among floating blocks (1 in an empty
+        map). Kept until the occupancy changes."""
+        if self._full_height is None:
+            some = np.count_nonzero(self.occupied.any(axis=2))
+            self._full_height = 1.0 if some == 0 else \
+                float(np.count_nonzero(self.occupied.all(axis=2))) / some
+        return self._full_height
 
     def index(self, p_W_m: np.ndarray) -> np.ndarray:
         """Voxel indices (..., 3) of points (..., 3); may lie outside the map."""

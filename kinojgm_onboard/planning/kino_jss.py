@@ -177,7 +177,9 @@ class KinoJSS:
             return run_search(vmap, problem, self.s, clearance_m or self.clearance_m,
                               expansion, clock, budget_scale)
 
-        if self.flat_expansion is None:
+        floor = self.jss.flat_first_min_full_height
+        if self.flat_expansion is None or (floor is not None and
+                                           vmap.full_height_fraction() < floor):
             return search(self.expansion)
         flat = search(self.flat_expansion)
         if flat.status is not SearchStatus.NO_PATH:

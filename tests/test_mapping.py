@@ -48,7 +48,7 @@ def test_full_height_fraction_tells_pillars_from_floating_blocks_and_follows_new
     assert vmap.full_height_fraction() == 1.0                        # nothing in it
     vmap.add_boxes(np.array([[-1.0, -1.0, 0.0, 0.0, 0.0, 5.0]]))     # a pillar, floor to ceiling
     assert vmap.full_height_fraction() == 1.0
-    vmap.add_boxes(np.array([[2.0, 2.0, 1.0, 3.0, 3.0, 2.0]]))       # a block of the same footprint
+    vmap.add_boxes(np.array([[2.0, 2.0, 1.0, 3.0, 3.0, 2.0]]))       # a floating block, as wide
     assert vmap.full_height_fraction() == pytest.approx(0.5)
     vmap.add_points(np.array([[-3.05, -3.05, 4.05]]))                 # one voxel, high up
     assert vmap.full_height_fraction() == pytest.approx(100 / 201)

@@ -38,9 +38,9 @@ module sets it up. The choices the paper leaves open:
   with them and 0.019 m without; on 20 Table I cases per density the flat search took
   12.0 / 3.8 / 2.6 ms against 31 ms at 499 pillars with a 0.05 vertical scale, but left 2
   of 20 starts at 499 pillars boxed in, which the second search frees. Among floating
-  blocks the flat search goes round what it could climb over (flat_first_min_full_height
-  searches with the vertical tilts from the start on such maps; off by default). The flat search's
-  pyramid is level (about the horizontal velocity), and every motion's vertical part
+  blocks the flat search goes round what it could climb over; flat_first_min_full_height
+  (off by default) searches with the vertical tilts from the start on such maps. The flat
+  search's pyramid is level (about the horizontal velocity), and every motion's vertical part
   steers to the glide slope to the goal's height: built about a sinking start's velocity,
   it kept sinking, and the route dived to the floor's clearance and back. checkFea bounds
   the route's own velocity and acceleration (per axis), as the tracker must follow them;

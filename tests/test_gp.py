@@ -104,3 +104,18 @@ def test_the_mean_alone_is_predicts_mean_to_the_bit(model):
     v = np.random.default_rng(4).uniform(-3, 3, (50, 3))
     assert np.array_equal(model.mean(v), model.predict(v)[0])
     assert np.array_equal(model.mean(v[0]), model.predict(v[0][None])[0])
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_a_noiseless_linear_residual_is_fitted_to_its_own_data(seed):
+    """Noiseless drag, -0.3 v: the likelihood drives the noise to its floor and the length
+    scales long, where K_mm is near singular (cond ~ 1e12). The weights are still solved
+    well enough that the model reproduces its training data and the residual between
+    (formed through S = (K_mm + K_mn K_nm / sn^2)^-1 explicitly, one output missed by 0.15
+    m/s^2 on one machine's BLAS and not on another's)."""
+    rng = np.random.default_rng(seed)
+    v = rng.uniform(-3, 3, (200, 3))
+    model = GPResidual.fit(v, -0.3 * v, inducing=20, rng=rng)
+    assert np.abs(model.mean(v) - (-0.3 * v)).max() < 0.02
+    probe = rng.uniform(-2.5, 2.5, (50, 3))
+    assert model.mean(probe) == pytest.approx(-0.3 * probe, abs=0.05)

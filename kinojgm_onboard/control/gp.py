@@ -169,8 +169,10 @@ class SparseGP:
         V = solve_triangular(L, K_mn, lower=True)
         B_chol = cho_factor(np.eye(M) + V @ V.T / sn2, lower=True)
         L_inv = solve_triangular(L, np.eye(M), lower=True)
-        S = L_inv.T @ cho_solve(B_chol, L_inv)
-        w = S @ K_mn @ (y - offset) / sn2
+        # w = S K_mn y / sn2 = L^-T B^-1 V y / sn2, by solves: through S formed explicitly
+        # a noiseless fit with long length scales (cond K_mm ~ 1e12) missed its own
+        # training data by half the signal, and by how much depended on the BLAS
+        w = solve_triangular(L.T, cho_solve(B_chol, V @ (y - offset)) / sn2, lower=False)
         var_matrix = L_inv.T @ (L_inv - cho_solve(B_chol, L_inv))     # K_mm^-1 - S
         at_data = rq_kernel(Z, Z_m, hyper) @ w + offset
         return cls(hyper, Z_m, w, offset, var_matrix,

@@ -87,3 +87,17 @@ def test_the_suite_reports_pairs_and_targets(tmp_path):
     for row in report["results"]:
         assert row["n"] == 2 and row["time_ms"]["mean"] > 0
     assert report["targets"] == []            # the targets are for 499 obstacles
+
+
+def test_every_failed_search_is_listed_with_its_reason(tmp_path):
+    """The JSON keeps every case a planner failed, where and why (the printout shows ten):
+    with a cap of 5 expansions no search through a forest reaches its goal."""
+    out = tmp_path / "routes.json"
+    assert routes.main(["--densities", "149", "--maps", "1", "--pairs", "2",
+                        "--set", "search.max_expansions=5", "--json", str(out)]) == 0
+    report = json.loads(out.read_text())
+    failed = {(r["planner"], r["map"], r["pair"]) for r in report["failures"]}
+    expected = sum(round(row["n"] * (1 - row["success_rate"])) for row in report["results"])
+    assert len(report["failures"]) == expected == 4 and len(failed) == 4
+    assert all(r["status"] == "budget" and r["why"] == "budget" and r["expansions"] == 6
+               for r in report["failures"])

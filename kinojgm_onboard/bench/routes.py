@@ -536,17 +536,21 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if args.anchor_cmd:
         extra["anchor"] = _anchor_report(by_density, planning, vehicle.radius_m, records,
                                          args.anchor_cmd, args.anchor_name)
-    failures = [r for r in records if not r["success"]]
+    failures = [{k: r[k] for k in ("planner", "generator", "obstacles", "map", "pair",
+                                    "status", "why", "time_ms", "expansions")}
+                for r in records if not r["success"]]
     for r in failures[:10]:
         print(f"  fail: {r['planner']} {r['obstacles']} map {r['map']} pair {r['pair']}: "
               f"{r['why']}")
+    if len(failures) > 10:
+        print(f"  ... and {len(failures) - 10} more (all in the JSON's failures)")
     if args.json:
         write_json(args.json, {"search": vars(planning.search), "kino_jss": vars(planning.kino_jss),
                                "recovery_planner": planning.recovery_planner,
                                "cases": "suite" if args.suite else (args.cases or "table1"),
                                "radius_m": vehicle.radius_m, "seed": args.seed,
                                "workers": "ray" if args.ray else args.workers,
-                               "results": rows, **extra})
+                               "results": rows, **extra, "failures": failures})
         print(f"wrote {args.json}")
     if args.plot:
         _plot(args.plot, records, by_density)

@@ -101,3 +101,17 @@ def test_every_failed_search_is_listed_with_its_reason(tmp_path):
     assert len(report["failures"]) == expected == 4 and len(failed) == 4
     assert all(r["status"] == "budget" and r["why"] == "budget" and r["expansions"] == 6
                for r in report["failures"])
+
+
+def test_every_start_at_speed_can_stop_straight_clear_of_the_obstacles():
+    """A start at speed keeps a way out: its straight stop at the paper's 2 m/s^2 per axis
+    stays clear of every obstacle (the pillar ahead stands beyond it), and the forest
+    keeps its density (a pillar in the way is drawn again elsewhere). Before, 5 of these
+    75 stops ran into a pillar."""
+    from sitl.world import box_signed_distance
+    for case in suite.generate("at_speed", 499, maps=25, pairs=3, split="tune"):
+        for k, s in enumerate(case.starts):
+            stop = suite.straight_stop_xy(s, case.start_v(k))
+            points = np.column_stack([stop, np.full(len(stop), s[2])])
+            assert box_signed_distance(points, case.boxes).min() >= RADIUS
+        assert len(case.boxes) >= 499

@@ -14,7 +14,7 @@ of other maps, so the suite draws from several generators, each at several densi
 - walls: four full-height walls across the way, each with two or three gaps 1.4-2.4 m
   wide, and the density's pillars between them (none in a gap);
 - at_speed: the square forest, but every start moves at 2-3 m/s straight at a pillar
-  3-5 m ahead;
+  3-5 m ahead, with its straight stop kept clear of the forest as a start at rest is;
 - behind_pillar: the square forest, with a pillar 1.2 m in front of every goal, on the
   line from the start.
 
@@ -39,6 +39,7 @@ SIZE = np.array([40.0, 40.0, 5.0])
 ORIGIN = np.array([-20.0, -20.0, 0.0])
 SPLITS = {"tune": 0, "heldout": 1_000_000}
 KEEP_OUT_M = 1.2          # no obstacle this close (in xy) to a start or a goal
+STOP_DECEL_MPS2 = 2.0     # the paper's acceleration limit per axis: a start at speed's stop
 MIN_PAIR_DISTANCE_M = 20.0
 
 
@@ -188,6 +189,14 @@ def _extra_pillars(centres: np.ndarray, owners: list[int], starts: np.ndarray,
     return np.array(out).reshape(-1, 6)
 
 
+def straight_stop_xy(p0: np.ndarray, v0: np.ndarray, n: int = 30) -> np.ndarray:
+    """Points (n, 2) of the stop from p0 (3,) at v0 (3,), each axis braking at
+    STOP_DECEL_MPS2 until it is at rest."""
+    t_axis = np.abs(v0[:2]) / STOP_DECEL_MPS2
+    t = np.minimum(np.linspace(0.0, t_axis.max(), n)[:, None], t_axis)
+    return p0[:2] + v0[:2] * t - 0.5 * STOP_DECEL_MPS2 * np.sign(v0[:2]) * t * t
+
+
 def at_speed(rng, density, pairs):
     boxes, cyl, starts, goals, _ = square(rng, density, pairs)
     v0 = np.zeros((pairs, 3))
@@ -198,7 +207,16 @@ def at_speed(rng, density, pairs):
         v0[k, :2] = rng.uniform(2.0, 3.0) * direction          # within 3 m/s per axis
         centres.append(starts[k, :2] + rng.uniform(3.0, 5.0) * direction)
     ahead = _extra_pillars(np.array(centres), list(range(pairs)), starts, goals)
-    return np.vstack([boxes, ahead]), cyl, starts, goals, v0
+    # every start keeps a way out: its straight stop stays KEEP_OUT_M from the forest, as
+    # a start at rest does (the pillar ahead stands beyond it). Without this, starts
+    # whose stop ran into a pillar failed every planner within a few expansions; the
+    # forest's pillars in the way are drawn again elsewhere
+    stops = np.vstack([straight_stop_xy(starts[k], v0[k]) for k in range(pairs)])
+    centre, half = (boxes[:, :2] + boxes[:, 3:5]) / 2, (boxes[:, 3] - boxes[:, 0]) / 2
+    keep = _footprint_distance(centre, half, stops, False) >= KEEP_OUT_M
+    xy, half = _scatter(rng, int((~keep).sum()), np.vstack([starts[:, :2], goals[:, :2], stops]),
+                        (0.25, 0.35), False)
+    return np.vstack([boxes[keep], _square_boxes(xy, half), ahead]), cyl, starts, goals, v0
 
 
 def behind_pillar(rng, density, pairs):

@@ -121,7 +121,8 @@ def map_trials(density: int, ci: int, case: Case, planning: PlanningSettings,
     _warm_up(planners, planning)
     vmap = case.voxel_map(planning.map_resolution_m)
     vmap.esdf()
-    vmap.full_height_fraction()      # the map's own preprocessing, untimed like its ESDF
+    if planning.kino_jss.flat_first_min_full_height is not None:
+        vmap.full_height_fraction()  # the map's own preprocessing, untimed like its ESDF
     records = []
     for k, (start, goal) in enumerate(zip(case.starts, case.goals)):
         problem = SearchProblem(start, case.start_v(k), goal)
@@ -138,15 +139,21 @@ def map_trials(density: int, ci: int, case: Case, planning: PlanningSettings,
                 ok, why = check_route(result.route, goal, case, radius_m, s.max_vel_mps,
                                       s.max_acc_mps2)
                 cost = result.route.control_cost()
-            records.append({
-                "planner": planner.name, "generator": case.generator, "obstacles": density,
-                "map": ci, "pair": k,
-                "time_ms": elapsed * 1e3, "success": ok, "status": result.status.value,
-                "why": "" if ok else why, "ctrl_cost": cost,
-                "expansions": result.expansions,
-                "duration_s": result.route.duration_s if ok else None,
-                "insertions": result.insertions, "route": result.route})
+            records.append(_record(planner.name, case, ci, k, elapsed * 1e3,
+                                   result.status.value, ok, why, cost, result.route,
+                                   result.expansions, result.insertions))
     return records
+
+
+def _record(planner: str, case: Case, ci: int, k: int, time_ms: float, status: str, ok: bool,
+            why: str, cost: Optional[float], route: Optional[KinoRoute], expansions: int,
+            insertions: int) -> dict:
+    """One trial: planner on pair k of map ci, as rows_of and the JSON read it."""
+    return {"planner": planner, "generator": case.generator, "obstacles": case.obstacles,
+            "map": ci, "pair": k, "time_ms": time_ms, "success": ok, "status": status,
+            "why": "" if ok else why, "ctrl_cost": cost, "expansions": expansions,
+            "duration_s": route.duration_s if ok else None, "insertions": insertions,
+            "route": route}
 
 
 def run(cases: dict, planning: PlanningSettings, radius_m: float,
@@ -202,7 +209,8 @@ def anchor_trials(cases: dict, planning: PlanningSettings, radius_m: float, cmd:
         for k, (start, goal) in enumerate(zip(case.starts, case.goals)):
             line = next(it)
             route = route_of(line, start, case.start_v(k))
-            ok, why, cost = False, STATUS_NAMES.get(line["status"], str(line["status"])), None
+            status = STATUS_NAMES.get(line["status"], str(line["status"]))
+            ok, why, cost = False, status, None
             clear = False
             if route is not None and line["shot"] is not None:
                 ok, why = check_route(route, goal, case, radius_m, s.max_vel_mps,
@@ -211,15 +219,9 @@ def anchor_trials(cases: dict, planning: PlanningSettings, radius_m: float, cmd:
                 # does not keep them (kinodynamic_astar.cpp's computeShotTraj)
                 clear = ok or check_route(route, goal, case, radius_m, np.inf, np.inf)[0]
                 cost = route.control_cost()
-            records.append({
-                "planner": name, "generator": case.generator, "obstacles": case.obstacles,
-                "map": ci, "pair": k, "time_ms": float(line["time_ms"]), "success": ok,
-                "success_without_limits": clear,
-                "status": STATUS_NAMES.get(line["status"], str(line["status"])),
-                "why": "" if ok else why, "ctrl_cost": cost,
-                "expansions": int(line["iterations"]),
-                "duration_s": route.duration_s if ok else None, "insertions": 0,
-                "route": route})
+            records.append({**_record(name, case, ci, k, float(line["time_ms"]), status, ok,
+                                      why, cost, route, int(line["iterations"]), 0),
+                            "success_without_limits": clear})
     return records
 
 

@@ -41,6 +41,7 @@ SPLITS = {"tune": 0, "heldout": 1_000_000}
 KEEP_OUT_M = 1.2          # no obstacle this close (in xy) to a start or a goal
 STOP_DECEL_MPS2 = 2.0     # the paper's acceleration limit per axis: a start at speed's stop
 MIN_PAIR_DISTANCE_M = 20.0
+SQUARE_WIDTHS_M = (0.5, 0.7)   # the paper's forest: full-height square pillars this wide
 
 
 @dataclass
@@ -123,16 +124,21 @@ def _scatter(rng: np.random.Generator, n: int, keep_out_xy: np.ndarray, half_ran
     return xy_out, half_out
 
 
+def _halves(widths: tuple[float, float]) -> tuple[float, float]:
+    """A width range as the half-size range _scatter draws from."""
+    return widths[0] / 2, widths[1] / 2
+
+
 def _square_boxes(xy: np.ndarray, half: np.ndarray, z0=0.0, z1=5.0) -> np.ndarray:
     z0 = np.broadcast_to(z0, len(xy))
     z1 = np.broadcast_to(z1, len(xy))
     return np.column_stack([xy - half[:, None], z0, xy + half[:, None], z1])
 
 
-def square(rng, density, pairs, widths=(0.5, 0.7)):
+def square(rng, density, pairs, widths=SQUARE_WIDTHS_M):
     starts, goals = _pairs(rng, pairs)
-    xy, half = _scatter(rng, density, np.vstack([starts, goals])[:, :2],
-                        (widths[0] / 2, widths[1] / 2), False)
+    xy, half = _scatter(rng, density, np.vstack([starts, goals])[:, :2], _halves(widths),
+                        False)
     return _square_boxes(xy, half), np.zeros((0, 5)), starts, goals, np.zeros((pairs, 3))
 
 
@@ -172,7 +178,7 @@ def walls(rng, density, pairs):
                 boxes.append([x - 0.15, y0, 0.0, x + 0.15, y1, SIZE[2]])
     # the pillars keep out of the gaps too, so every gap stays open
     keep_out = np.vstack([starts[:, :2], goals[:, :2], np.array(gaps)])
-    xy, half = _scatter(rng, density, keep_out, (0.25, 0.35), False)
+    xy, half = _scatter(rng, density, keep_out, _halves(SQUARE_WIDTHS_M), False)
     return (np.vstack([np.array(boxes), _square_boxes(xy, half)]), np.zeros((0, 5)),
             starts, goals, np.zeros((pairs, 3)))
 
@@ -212,10 +218,10 @@ def at_speed(rng, density, pairs):
     # whose stop ran into a pillar failed every planner within a few expansions; the
     # forest's pillars in the way are drawn again elsewhere
     stops = np.vstack([straight_stop_xy(starts[k], v0[k]) for k in range(pairs)])
-    centre, half = (boxes[:, :2] + boxes[:, 3:5]) / 2, (boxes[:, 3] - boxes[:, 0]) / 2
-    keep = _footprint_distance(centre, half, stops, False) >= KEEP_OUT_M
+    centres_xy, halves = (boxes[:, :2] + boxes[:, 3:5]) / 2, (boxes[:, 3] - boxes[:, 0]) / 2
+    keep = _footprint_distance(centres_xy, halves, stops, False) >= KEEP_OUT_M
     xy, half = _scatter(rng, int((~keep).sum()), np.vstack([starts[:, :2], goals[:, :2], stops]),
-                        (0.25, 0.35), False)
+                        _halves(SQUARE_WIDTHS_M), False)
     return np.vstack([boxes[keep], _square_boxes(xy, half), ahead]), cyl, starts, goals, v0
 
 

@@ -65,6 +65,9 @@ if TYPE_CHECKING:                     # the cache does I/O; the core is only giv
 BIG = 1e6
 U_HOVER = np.array([G_MPS2, 0.0, 0.0, 0.0])   # [a_c, w_cmd] at hover
 MAX_DEFECT = 20.0  # a step whose dynamics miss by more than this (any unit) is rejected
+# the tick parameters' tail after the reference: e_f (3), a_max, the rate time constants
+# (3), u_sent (NU)
+P_TICK_TAIL = 7 + NU
 TILT_FACES = 8     # the tilt bound's polygon
 TILT_ROW_SCALE = 20.0   # a unit of slack is 1/20 of sin(tilt / 2) (about 6 degrees)
 WALL_MAX_NZ = 0.5       # a corridor face with |n_z| below this (within 30 deg of vertical) is a wall
@@ -294,7 +297,7 @@ class GPMPC:
         # the parameters, in three groups by how often they change: the reference and e_f
         # and a_max (every tick), the corridor (with the route), the GP's numbers (refits)
         w = ca.MX.sym("w", self.nw)
-        p_tick = ca.MX.sym("p_tick", NX * (N + 1) + 7 + NU)
+        p_tick = ca.MX.sym("p_tick", NX * (N + 1) + P_TICK_TAIL)
         p_corr = ca.MX.sym("p_corr", 4 * K * (N + 1))
         p_gp = ca.MX.sym("p_gp", n_gp)
         W = ca.reshape(w[:N * nz], nz, N)
@@ -367,7 +370,7 @@ class GPMPC:
         self._w0 = np.zeros(self.nw)                  # the linearisation point
         self._w_try = np.zeros(self.nw)               # a candidate w0 + dw
         self._dw = np.zeros(self.nw)
-        self._p = [np.zeros(NX * (N + 1) + 7 + NU), np.zeros(4 * K * (N + 1))] + \
+        self._p = [np.zeros(NX * (N + 1) + P_TICK_TAIL), np.zeros(4 * K * (N + 1))] + \
             ([self.gp_parameters] if self.gp is not None else [])   # set_gp writes it
         self._defect_out = np.zeros(1)
         ubu_free = np.zeros((N + 1, nu), bool)
@@ -408,7 +411,7 @@ class GPMPC:
         s, N, K, nz = self.s, self.N, self.K, self._nz
         F = self._stage_dynamics()
         w = ca.SX.sym("w", self.nw)
-        p_tick = ca.SX.sym("p_tick", NX * (N + 1) + 7 + NU)
+        p_tick = ca.SX.sym("p_tick", NX * (N + 1) + P_TICK_TAIL)
         p_corr = ca.SX.sym("p_corr", 4 * K * (N + 1))
         p_gp = ca.SX.sym("p_gp", len(self.gp_parameters))
         xref = ca.reshape(p_tick[:NX * (N + 1)], NX, N + 1)

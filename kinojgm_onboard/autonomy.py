@@ -154,14 +154,13 @@ class Autonomy:
         self.clearance_m = config.vehicle.radius_m + s.margin_m
         self.a_hard_mps2 = hard_brake_mps2(config.mpc.max_tilt_deg)   # the hardest stop
         self.local = LocalPlanner(self.clearance_m, s.max_acc_mps2,
-                                  horizon_s=config.mpc.horizon * config.mpc.dt_s * 2,
-                                  body_radius_m=config.vehicle.radius_m)
+                                  horizon_s=config.mpc.horizon * config.mpc.dt_s * 2)
         if observed is not None:
             # faster than this, a route into new ground always finds unobserved space too
             # close to stop before it, at the edge of what the camera sees: stop and go.
-            # The body must be in seen cells: the range less its radius and one cell
+            # The clearance ball must be in seen cells: the range less its radius and a cell
             m = config.mapping
-            seen_m = m.camera_range_m - config.vehicle.radius_m - m.observed_cell_m
+            seen_m = m.camera_range_m - self.local.seen_radius_m - m.observed_cell_m
             sensing = self.local.stoppable_speed_mps(seen_m, 1.0 / m.camera_rate_hz)
             s = dataclasses.replace(s, max_speed_mps=min(s.max_speed_mps or np.inf, sensing))
         self.max_speed_mps = s.max_speed_mps     # the routes' speed bound (None: per axis only)

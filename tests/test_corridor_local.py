@@ -94,9 +94,9 @@ def test_a_route_at_the_stoppable_speed_flies_on_where_a_faster_one_must_stop():
     observed = ObservedSpace(ORIGIN, SIZE, cell_m=0.2)
     observed.seen_cells[:] = True
     observed.seen_cells[int((-6.0 - ORIGIN[0]) / 0.2):] = False     # x >= -6 m unseen
-    planner = LocalPlanner(0.2, 2.0, body_radius_m=0.2)
+    planner = LocalPlanner(0.2, 2.0)
     start = np.array([-15.0, 0.0, 1.0])
-    seen_ahead_m = 9.0 - 0.2                       # to where the body meets unseen cells
+    seen_ahead_m = 9.0 - 0.2                # to where the clearance ball meets unseen cells
     speed = planner.stoppable_speed_mps(seen_ahead_m)
     assert 3.0 < speed < 6.0
     for v, reason in ((speed - 0.05, None), (speed + 0.2, "unobserved space ahead")):
@@ -116,3 +116,31 @@ def test_a_route_at_the_stoppable_speed_flies_on_where_a_faster_one_must_stop():
                           np.zeros(3))
         later = start + [v * period_s, 0.0, 0.0]
         assert planner.step(route, later, vmap, observed).replan_reason == reason, delay_s
+
+
+def test_the_safe_route_keeps_its_margin_from_a_pillar_nobody_saw():
+    """The map holds only what returned, so a pillar whose faces towards the route the
+    camera never saw is not in it. The safe route must end before it passes such a pillar
+    inside its clearance (body 0.2 m + margin 0.2 m), though the body itself would clear
+    it; at the clearance it flies on. The pillar's cells are unseen: the rays that passed
+    beside it marked everything round it seen (a sensed Table II flight, 2026-12-25)."""
+    vmap = VoxelMap.empty(ORIGIN, SIZE, 0.1)
+    observed = ObservedSpace(ORIGIN, SIZE, cell_m=0.2)
+    observed.seen_cells[:] = True
+    lo, hi = np.array([0.0, 0.0, 0.0]), np.array([0.6, 0.6, 5.0])      # the pillar
+    i0, i1 = ((np.stack([lo, hi]) - ORIGIN) / 0.2).round().astype(int)
+    observed.seen_cells[i0[0]:i1[0], i0[1]:i1[1], i0[2]:i1[2]] = False
+    planner = LocalPlanner(0.4, 2.0)
+    for gap_m, safe in ((0.29, False), (0.45, True)):     # centre to the pillar's face
+        start = np.array([-5.0, hi[1] + gap_m, 1.0])      # passes north of it
+        route = KinoRoute(0.0, constant_acc_coef(start, np.array([1.0, 0.0, 0.0]),
+                                                 np.zeros(3))[None], np.array([10.0]),
+                          np.zeros(3))
+        local = planner.step(route, start, vmap, observed)
+        passing_x = local.safe_route.p_W_m[-1, 0]
+        if safe:
+            assert local.safe_end is None and passing_x > hi[0]
+        else:
+            # S before the pillar, where the clearance ball first reaches its cells
+            assert local.safe_end is not None and local.unobserved_W_m is not None
+            assert -0.45 < passing_x < lo[0]

@@ -64,3 +64,18 @@ def test_a_stop_along_a_curved_route_stays_on_its_path_and_comes_to_rest():
     off = max(np.min(np.linalg.norm(path - q, axis=1)) for q in p)
     assert off < 0.01
     assert np.isclose(stop.duration_s, np.linalg.norm([3.0, 1.0]) / 1.5, rtol=1e-3)
+
+
+def test_a_ball_is_unseen_where_an_unseen_cell_lies_between_its_sphere_points():
+    """A 0.4 m ball with one unseen 0.2 m cell inside it, 0.28 m off its centre on a
+    horizontal diagonal: none of the centre, axis and corner-diagonal points falls in that
+    cell, and the ball must still count as unseen."""
+    space = ObservedSpace(np.array([-2.0, -2.0, 0.0]), np.array([4.0, 4.0, 3.0]), cell_m=0.2)
+    space.seen_cells[:] = True
+    centre = np.array([[0.1, 0.1, 1.1]])                 # a cell centre
+    cell = space._index(centre + [0.2, 0.2, 0.0])[0][0]   # the diagonal neighbour
+    space.seen_cells[tuple(cell)] = False
+    assert space.seen(centre)[0] and space.seen(centre, radius_m=0.1)[0]
+    assert not space.seen(centre, radius_m=0.4)[0]
+    # where the body is, the ball is free though unseen
+    assert space.seen(centre, radius_m=0.4, free_ball=(centre[0], 0.4))[0]

@@ -112,20 +112,60 @@ class ObservedSpace:
     def seen(self, p_W_m: np.ndarray, radius_m: float = 0.0,
              free_ball: tuple[np.ndarray, float] | None = None) -> np.ndarray:
         """Whether points (n, 3) lie in seen cells (outside the area: unseen), (n,); with
-        radius_m, whether their balls do (the centre and 14 points on the sphere). Points
-        in free_ball (centre (3,), radius), known free though maybe unseen (where the
-        body is), count as seen."""
-        p = np.asarray(p_W_m, float).reshape(-1, 3)
-        offsets = _BALL * radius_m if radius_m > 0 else np.zeros((1, 3))
-        pts = (p[:, None, :] + offsets[None]).reshape(-1, 3)
-        idx, inside = self._index(pts)
-        out = np.zeros(len(idx), bool)
-        k = idx[inside]
-        out[inside] = self.seen_cells[k[:, 0], k[:, 1], k[:, 2]]
-        if free_ball is not None:
-            centre, r = free_ball
-            out |= np.linalg.norm(pts - np.asarray(centre, float), axis=1) <= r + 1e-9
-        return out.reshape(len(p), len(offsets)).all(axis=1)
+        radius_m, whether their balls do. Points in free_ball (centre (3,), radius), known
+        free though maybe unseen (where the body is), count as seen.
+
+        A ball is tested at its centre, 14 points on its sphere and a lattice of cell_m / 2
+        inside it, so no cell it overlaps by more than a quarter cell goes untested. (As
+        first built, the centre and the 14 sphere points only: a 0.4 m ball passed with an
+        unseen pillar corner 0.29 m from its centre, between them, and a sensed Table II
+        flight passed 0.06 m from that pillar, docs/notes.md.)"""
+        p = np.ascontiguousarray(np.asarray(p_W_m, float).reshape(-1, 3))
+        offsets = _ball_offsets(float(radius_m), self.cell_m)
+        centre, r = (np.zeros(3), -1.0) if free_ball is None else \
+            (np.asarray(free_ball[0], float), float(free_ball[1]))
+        out = np.empty(len(p), np.bool_)
+        _balls_seen(self.seen_cells, self.origin_m, self.cell_m, p, offsets, centre,
+                    r + 1e-9, out)
+        return out
+
+
+@functools.lru_cache(maxsize=16)
+def _ball_offsets(radius_m: float, cell_m: float) -> np.ndarray:
+    """The test points of a ball (k, 3) about its centre: the centre first, the sphere's
+    axes and diagonals, then a lattice of cell_m / 2 inside it."""
+    if radius_m <= 0:
+        return np.zeros((1, 3))
+    step = cell_m / 2
+    n = int(np.floor(radius_m / step))
+    r = np.arange(-n, n + 1) * step
+    g = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
+    g = g[(np.linalg.norm(g, axis=1) <= radius_m) & np.any(g != 0.0, axis=1)]
+    return np.ascontiguousarray(np.vstack([_BALL * radius_m, g]))
+
+
+@njit(cache=True, nogil=True)
+def _balls_seen(seen, origin, cell, pts, offsets, free_centre, free_r, out):
+    """out[n]: every test point p[n] + offsets[k] is in a seen cell, or within free_r of
+    free_centre (free_r < 0: no free ball)."""
+    nx, ny, nz = seen.shape
+    for n in range(pts.shape[0]):
+        ok = True
+        for k in range(offsets.shape[0]):
+            x = pts[n, 0] + offsets[k, 0]
+            y = pts[n, 1] + offsets[k, 1]
+            z = pts[n, 2] + offsets[k, 2]
+            i = int(math.floor((x - origin[0]) / cell))
+            j = int(math.floor((y - origin[1]) / cell))
+            m = int(math.floor((z - origin[2]) / cell))
+            if 0 <= i < nx and 0 <= j < ny and 0 <= m < nz and seen[i, j, m]:
+                continue
+            if free_r >= 0.0 and (x - free_centre[0]) ** 2 + (y - free_centre[1]) ** 2 + \
+                    (z - free_centre[2]) ** 2 <= free_r * free_r:
+                continue
+            ok = False
+            break
+        out[n] = ok
 
 
 @njit(cache=True, nogil=True)

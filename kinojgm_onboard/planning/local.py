@@ -4,8 +4,12 @@ From the global route and the vehicle's progress along it (point A):
 - the whole route A -> G' runs to where the global route leaves the sliding window (or
   to the goal G when it is inside);
 - the safe route A -> S is its prefix that keeps its clearance in the map and whose
-  every point has the vehicle's body in space the camera has observed (ObservedSpace;
-  the route search itself counts unobserved space as free);
+  every point has its clearance ball (the body and the margin) in space the camera has
+  observed (ObservedSpace; the route search itself counts unobserved space as free). A
+  pillar face nobody saw is not in the map, so the margin holds against it only where
+  the margin, too, was seen: with the body's ball alone, a sensed Table II flight's
+  safe route passed 0.09 m from a pillar whose two faces towards it the camera never
+  saw, and the vehicle 0.06 m (docs/notes.md, 2026-12-25);
 - the committed route A -> H is the prefix of the safe route from whose end the vehicle
   can still stop inside the safe route (braking distance v^2 / (2 a_max)), capped at
   twice the MPC horizon. Replans start from H where planning.replan_start is
@@ -78,9 +82,10 @@ class LocalPlanner:
     def __init__(self, clearance_m: float, max_acc_mps2: float, horizon_s: float = 1.0,
                  max_deviation_m: float = 1.0, sample_dt_s: float = 0.05,
                  brake_fraction: float = 0.75, reaction_s: float = 0.3,
-                 body_radius_m: Optional[float] = None, stop_margin_m: float = 0.3) -> None:
+                 seen_radius_m: Optional[float] = None, stop_margin_m: float = 0.3) -> None:
         self.clearance_m = clearance_m
-        self.body_radius_m = clearance_m if body_radius_m is None else body_radius_m
+        # the ball about each route point that must lie in observed space
+        self.seen_radius_m = clearance_m if seen_radius_m is None else seen_radius_m
         self.max_acc = max_acc_mps2
         self.brake_mps2 = brake_fraction * max_acc_mps2   # the stop it plans for
         self.reaction_s = reaction_s
@@ -124,8 +129,8 @@ class LocalPlanner:
         # the search keeps the clearance at its own check points; allow one voxel of
         # discretisation between those and these samples before calling the route blocked
         clear = vmap.clearance(whole.p_W_m) >= self.clearance_m - vmap.resolution_m
-        # the vehicle's whole body must pass through seen space, not only its centre
-        seen = observed.seen(whole.p_W_m, self.body_radius_m) if observed is not None and \
+        # the clearance ball must pass through seen space, not only the centre
+        seen = observed.seen(whole.p_W_m, self.seen_radius_m) if observed is not None and \
             n_whole else np.ones(n_whole, bool)
         good = clear & seen
         n_safe = int(np.argmin(good)) if not np.all(good) else n_whole        # up to S

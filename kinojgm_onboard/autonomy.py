@@ -154,7 +154,8 @@ class Autonomy:
         self.clearance_m = config.vehicle.radius_m + s.margin_m
         self.a_hard_mps2 = hard_brake_mps2(config.mpc.max_tilt_deg)   # the hardest stop
         self.local = LocalPlanner(self.clearance_m, s.max_acc_mps2,
-                                  horizon_s=config.mpc.horizon * config.mpc.dt_s * 2)
+                                  horizon_s=config.mpc.horizon * config.mpc.dt_s * 2,
+                                  seen_half_height_m=config.vehicle.radius_m)
         if observed is not None:
             # faster than this, a route into new ground always finds unobserved space too
             # close to stop before it, at the edge of what the camera sees: stop and go.

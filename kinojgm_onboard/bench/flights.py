@@ -356,6 +356,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 "flight_time_common_s": float(np.mean(both)) if both else None,
                 "mean_error_m": float(np.mean(errs)) if errs else None,
                 "collisions": int(sum(r["collisions"] for r in rec)),
+                # the body's least distance to a pillar, and the flights that came closer
+                # than the planning margin the routes promise
+                "least_clearance_m": float(min(r["min_clearance_m"] for r in rec)),
+                "under_margin": int(sum(r["min_clearance_m"] < args.margin for r in rec)),
                 "thrust_step_rms": float(np.mean([r["thrust_step_rms"] for r in rec])),
             })
 
@@ -365,10 +369,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     rows = [[str(r["disturbance"]), r["method"], r["n"], f"{100 * r['success_rate']:.0f}%",
              f(r["flight_time_s"], ".2f"), f"{f(r['flight_time_common_s'], '.2f')} "
              f"({r['common_n']})", f(r["mean_error_m"], ".3f"), r["collisions"],
+             f(r["least_clearance_m"], ".3f"), r["under_margin"],
              f(r["thrust_step_rms"], ".3f")]
             for r in results]
     print(format_table(["disturbance", "method", "n", "success", "time (s)",
                         "time, cases all completed (s)", "err (m)", "collisions",
+                        "least clearance (m)", f"under {args.margin:g} m",
                         "thrust step RMS"], rows))
     if args.json:
         write_json(args.json, {"map": args.map, "search_latency": not args.no_search_latency,

@@ -110,10 +110,12 @@ class ObservedSpace:
                    self.cell_m / 2)
 
     def seen(self, p_W_m: np.ndarray, radius_m: float = 0.0,
-             free_ball: tuple[np.ndarray, float] | None = None) -> np.ndarray:
+             free_ball: tuple[np.ndarray, float] | None = None,
+             half_height_m: float | None = None) -> np.ndarray:
         """Whether points (n, 3) lie in seen cells (outside the area: unseen), (n,); with
-        radius_m, whether their balls do. Points in free_ball (centre (3,), radius), known
-        free though maybe unseen (where the body is), count as seen.
+        radius_m, whether their balls do (with half_height_m, a spheroid that reaches only
+        that far up and down). Points in free_ball (centre (3,), radius), known free though
+        maybe unseen (where the body is), count as seen.
 
         A ball is tested at its centre, 14 points on its sphere and a lattice of cell_m / 2
         inside it, so no cell it overlaps by more than a quarter cell goes untested. (As
@@ -121,7 +123,8 @@ class ObservedSpace:
         unseen pillar corner 0.29 m from its centre, between them, and a sensed Table II
         flight passed 0.06 m from that pillar, docs/notes.md.)"""
         p = np.ascontiguousarray(np.asarray(p_W_m, float).reshape(-1, 3))
-        offsets = _ball_offsets(float(radius_m), self.cell_m)
+        offsets = _ball_offsets(float(radius_m), self.cell_m,
+                                float(radius_m if half_height_m is None else half_height_m))
         centre, r = (np.zeros(3), -1.0) if free_ball is None else \
             (np.asarray(free_ball[0], float), float(free_ball[1]))
         out = np.empty(len(p), np.bool_)
@@ -131,17 +134,20 @@ class ObservedSpace:
 
 
 @functools.lru_cache(maxsize=16)
-def _ball_offsets(radius_m: float, cell_m: float) -> np.ndarray:
-    """The test points of a ball (k, 3) about its centre: the centre first, the sphere's
-    axes and diagonals, then a lattice of cell_m / 2 inside it."""
+def _ball_offsets(radius_m: float, cell_m: float, half_height_m: float) -> np.ndarray:
+    """The test points of a spheroid (k, 3) about its centre, radius_m across and
+    half_height_m up and down: the centre first, its axes and diagonals, then a lattice
+    of cell_m / 2 inside it."""
     if radius_m <= 0:
         return np.zeros((1, 3))
+    scale = np.array([radius_m, radius_m, max(half_height_m, 0.0)])
     step = cell_m / 2
     n = int(np.floor(radius_m / step))
     r = np.arange(-n, n + 1) * step
     g = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
-    g = g[(np.linalg.norm(g, axis=1) <= radius_m) & np.any(g != 0.0, axis=1)]
-    return np.ascontiguousarray(np.vstack([_BALL * radius_m, g]))
+    inside = np.linalg.norm(g / np.maximum(scale, 1e-9), axis=1) <= 1.0 + 1e-9
+    g = g[inside & np.any(g != 0.0, axis=1)]
+    return np.ascontiguousarray(np.vstack([_BALL * scale, g]))
 
 
 @njit(cache=True, nogil=True)

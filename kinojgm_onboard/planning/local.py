@@ -82,10 +82,12 @@ class LocalPlanner:
     def __init__(self, clearance_m: float, max_acc_mps2: float, horizon_s: float = 1.0,
                  max_deviation_m: float = 1.0, sample_dt_s: float = 0.05,
                  brake_fraction: float = 0.75, reaction_s: float = 0.3,
-                 seen_radius_m: Optional[float] = None, stop_margin_m: float = 0.3) -> None:
+                 seen_radius_m: Optional[float] = None, stop_margin_m: float = 0.3,
+                 seen_half_height_m: Optional[float] = None) -> None:
         self.clearance_m = clearance_m
-        # the ball about each route point that must lie in observed space
+        # the spheroid about each route point that must lie in observed space
         self.seen_radius_m = clearance_m if seen_radius_m is None else seen_radius_m
+        self.seen_half_height_m = seen_half_height_m
         self.max_acc = max_acc_mps2
         self.brake_mps2 = brake_fraction * max_acc_mps2   # the stop it plans for
         self.reaction_s = reaction_s
@@ -129,9 +131,12 @@ class LocalPlanner:
         # the search keeps the clearance at its own check points; allow one voxel of
         # discretisation between those and these samples before calling the route blocked
         clear = vmap.clearance(whole.p_W_m) >= self.clearance_m - vmap.resolution_m
-        # the clearance ball must pass through seen space, not only the centre
-        seen = observed.seen(whole.p_W_m, self.seen_radius_m) if observed is not None and \
-            n_whole else np.ones(n_whole, bool)
+        # the clearance ball must pass through seen space, not only the centre; the one
+        # the vehicle is in now counts as seen (staying in it is no safer than leaving)
+        seen = observed.seen(whole.p_W_m, self.seen_radius_m,
+                             free_ball=(np.asarray(p_W_m, float), self.seen_radius_m),
+                             half_height_m=self.seen_half_height_m) \
+            if observed is not None and n_whole else np.ones(n_whole, bool)
         good = clear & seen
         n_safe = int(np.argmin(good)) if not np.all(good) else n_whole        # up to S
         safe = RouteSlice(t[:n_safe], p[:n_safe], v[:n_safe])

@@ -83,8 +83,8 @@ def test_a_ball_is_unseen_where_an_unseen_cell_lies_between_its_sphere_points():
 
 def test_a_spheroid_reaches_up_and_down_only_its_half_height():
     """The local planner's margin test is a spheroid (the clearance across, the body's
-    radius up and down): an unseen cell 0.3-0.5 m below the point fails the 0.4 m ball but not
-    the spheroid of half height 0.2 m, and one 0.3 m beside it fails both."""
+    radius up and down): an unseen cell 0.3-0.5 m below the point fails the 0.4 m ball
+    but not the spheroid of half height 0.2 m, and one 0.3 m beside it fails both."""
     space = ObservedSpace(np.array([-2.0, -2.0, 0.0]), np.array([4.0, 4.0, 3.0]), cell_m=0.2)
     space.seen_cells[:] = True
     centre = np.array([[0.1, 0.1, 1.1]])

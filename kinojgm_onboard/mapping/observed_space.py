@@ -142,7 +142,7 @@ def _ball_offsets(radius_m: float, cell_m: float, half_height_m: float) -> np.nd
         return np.zeros((1, 3))
     scale = np.array([radius_m, radius_m, max(half_height_m, 0.0)])
     step = cell_m / 2
-    n = int(np.floor(radius_m / step))
+    n = int(np.floor(scale.max() / step))
     r = np.arange(-n, n + 1) * step
     g = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
     inside = np.linalg.norm(g / np.maximum(scale, 1e-9), axis=1) <= 1.0 + 1e-9

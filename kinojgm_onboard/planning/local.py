@@ -4,12 +4,14 @@ From the global route and the vehicle's progress along it (point A):
 - the whole route A -> G' runs to where the global route leaves the sliding window (or
   to the goal G when it is inside);
 - the safe route A -> S is its prefix that keeps its clearance in the map and whose
-  every point has its clearance ball (the body and the margin) in space the camera has
-  observed (ObservedSpace; the route search itself counts unobserved space as free). A
-  pillar face nobody saw is not in the map, so the margin holds against it only where
-  the margin, too, was seen: with the body's ball alone, a sensed Table II flight's
-  safe route passed 0.09 m from a pillar whose two faces towards it the camera never
-  saw, and the vehicle 0.06 m (docs/notes.md, 2026-12-25);
+  every point has its clearance (the body and the margin across, the body up and down:
+  the camera's vertical view cannot see the margin below the route near the vehicle) in
+  space the camera has observed, or in the ball the vehicle is in now (ObservedSpace;
+  the route search itself counts unobserved space as free). A pillar face nobody saw is
+  not in the map, so the margin holds against it only where the margin, too, was seen:
+  with the body's ball alone, a sensed Table II flight's safe route passed 0.09 m from a
+  pillar whose two faces towards it the camera never saw, and the vehicle 0.06 m
+  (docs/notes.md, 2026-12-25);
 - the committed route A -> H is the prefix of the safe route from whose end the vehicle
   can still stop inside the safe route (braking distance v^2 / (2 a_max)), capped at
   twice the MPC horizon. Replans start from H where planning.replan_start is

@@ -99,6 +99,10 @@ def test_every_failed_search_is_listed_with_its_reason(tmp_path):
     failed = {(r["planner"], r["map"], r["pair"]) for r in report["failures"]}
     expected = sum(round(row["n"] * (1 - row["success_rate"])) for row in report["results"])
     assert len(report["failures"]) == expected == 4 and len(failed) == 4
+    # every trial is in the JSON, so two runs can be paired case by case
+    assert len(report["trials"]) == sum(row["n"] for row in report["results"])
+    assert {(r["planner"], r["map"], r["pair"]) for r in report["trials"]
+            if not r["success"]} == failed
     assert all(r["status"] == "budget" and r["why"] == "budget" and r["expansions"] == 6
                for r in report["failures"])
 

@@ -552,7 +552,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                                "cases": "suite" if args.suite else (args.cases or "table1"),
                                "radius_m": vehicle.radius_m, "seed": args.seed,
                                "workers": "ray" if args.ray else args.workers,
-                               "results": rows, **extra, "failures": failures})
+                               "results": rows, **extra, "failures": failures,
+                               # every trial, for pairing two runs case by case
+                               "trials": [{k: v for k, v in r.items() if k != "route"}
+                                          for r in records]})
         print(f"wrote {args.json}")
     if args.plot:
         _plot(args.plot, records, by_density)

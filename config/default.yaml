@@ -61,6 +61,8 @@ planning:
     max_expansions: 20000
     # bound on wall time per search [0.001 .. 60.0]
     max_time_s: 1.0
+    # a search that runs out of expansions (not of time) searches again with this closed-set voxel, coarser, within what is left of max_time_s; null: no retry. A coarser closed set floods a pocket (a wall's face) in fewer expansions but prunes cheaper routes (docs/benchmarks/routes.md) [0.01 .. 2.0]
+    retry_resolution_m: null
 
   # Kino-JSS settings
   kino_jss:

@@ -8,6 +8,7 @@ import pytest
 
 from kinojgm_onboard.bench.disturbance import fly
 from kinojgm_onboard.bench.routes import Case, check_route
+from kinojgm_onboard.bench.suite import generate as generate_suite
 from kinojgm_onboard.config import KinoJSSSettings, SearchSettings
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.planning.kino_jss import KinoJSS
@@ -452,3 +453,27 @@ def test_a_long_route_is_rebuilt_piece_by_piece_with_its_one_shot():
     a = ACC[0]
     assert p == pytest.approx(V[0] * t[:-1, None] + 0.5 * a * t[:-1, None] ** 2)
     assert v == pytest.approx(V[0] + a * t[:-1, None])
+
+
+def test_a_search_out_of_expansions_at_a_wall_retries_with_a_coarser_closed_set():
+    """search.retry_resolution_m: a walls-with-gaps case (the suite's tune split) on which
+    Kino-JSS runs out of its 20000 expansions at the 0.1 m closed set is solved by the
+    retry at 0.2 m, clear of the walls; a case solved the first time is untouched."""
+    cases = generate_suite("walls", 149, 2, 2, "tune")
+
+    def plan(case, k, retry):
+        s = SearchSettings(max_time_s=20.0, retry_resolution_m=retry)
+        jss = KinoJSS(s, KinoJSSSettings(), 0.2, np.random.default_rng(0))
+        problem = SearchProblem(case.starts[k], case.start_v(k), case.goals[k])
+        return jss.plan(vmap, problem, time.perf_counter)
+
+    vmap = cases[0].voxel_map(0.1)
+    first, retried = plan(cases[0], 1, None), plan(cases[0], 1, 0.2)
+    assert first.status is SearchStatus.BUDGET and first.expansions > 20000
+    assert retried.ok and retried.expansions > first.expansions
+    p = retried.route.sample(0.01)[1]
+    assert vmap.clearance(p).min() >= 0.2 - vmap.resolution_m
+    vmap = cases[1].voxel_map(0.1)
+    once, again = plan(cases[1], 1, None), plan(cases[1], 1, 0.2)
+    assert once.ok and again.expansions == once.expansions
+    assert np.array_equal(again.route.coefs, once.route.coefs)

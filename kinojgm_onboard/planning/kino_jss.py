@@ -118,7 +118,7 @@ from kinojgm_onboard.config import KinoJSSSettings, SearchSettings
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.planning import search_kernel as K
 from kinojgm_onboard.planning.search import (Expansion, SearchProblem, SearchResult,
-                                             SearchStatus, run_search)
+                                             SearchStatus, retry_coarser, run_search)
 
 
 class KinoJSS:
@@ -175,8 +175,19 @@ class KinoJSS:
 
     def plan(self, vmap: VoxelMap, problem: SearchProblem, clock: Callable[[], float],
              clearance_m: Optional[float] = None, budget_scale: float = 1.0) -> SearchResult:
+        started_s = clock()
+
+        def plan_with(s: SearchSettings, scale: float) -> SearchResult:
+            return self._plan(vmap, problem, clock, clearance_m, s, scale)
+
+        return retry_coarser(self.s, plan_with(self.s, budget_scale), started_s, clock,
+                             budget_scale, plan_with)
+
+    def _plan(self, vmap: VoxelMap, problem: SearchProblem, clock: Callable[[], float],
+              clearance_m: Optional[float], s: SearchSettings,
+              budget_scale: float) -> SearchResult:
         def search(expansion: Expansion) -> SearchResult:
-            return run_search(vmap, problem, self.s, clearance_m or self.clearance_m,
+            return run_search(vmap, problem, s, clearance_m or self.clearance_m,
                               expansion, clock, budget_scale)
 
         floor = self.jss.flat_first_min_full_height

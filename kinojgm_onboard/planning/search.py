@@ -10,6 +10,7 @@ never reads one) and turns the node chain into a KinoRoute.
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 from dataclasses import dataclass, field
 from typing import Callable, Optional, Protocol
@@ -235,6 +236,29 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
         return SearchResult(SearchStatus.NEAR_GOAL, route, **counts)
     return SearchResult(SearchStatus.BUDGET if status == K.BUDGET else SearchStatus.NO_PATH,
                         None, **counts)
+
+
+def retry_coarser(s: SearchSettings, first: SearchResult, started_s: float,
+                  clock: Callable[[], float], budget_scale: float,
+                  again: Callable[[SearchSettings, float], SearchResult]) -> SearchResult:
+    """search.retry_resolution_m: where ``first`` ran out of expansions (not of time),
+    ``again(coarser settings, budget scale)`` searches with the coarser closed set in what
+    is left of the time budget; its route if it finds one, else ``first``, with both
+    searches' counts."""
+    cap = int(s.max_expansions * budget_scale)
+    if s.retry_resolution_m is None or first.status is not SearchStatus.BUDGET or \
+            first.expansions < cap:
+        return first
+    left = 1.0 - (clock() - started_s) / (s.max_time_s * budget_scale)
+    if left <= 0.0:
+        return first
+    coarse = dataclasses.replace(s, resolution_m=s.retry_resolution_m, retry_resolution_m=None)
+    second = again(coarse, budget_scale * left)
+    counts = dict(expansions=first.expansions + second.expansions,
+                  insertions=first.insertions + second.insertions,
+                  jump_steps=first.jump_steps + second.jump_steps)
+    found = second.status in (SearchStatus.REACHED, SearchStatus.NEAR_GOAL)
+    return dataclasses.replace(second if found else first, **counts)
 
 
 def _route(problem, e_f, node, P, V, PAR, A0, AN, ACC, taus, shot) -> KinoRoute:

@@ -538,9 +538,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if args.anchor_cmd:
         extra["anchor"] = _anchor_report(by_density, planning, vehicle.radius_m, records,
                                          args.anchor_cmd, args.anchor_name)
-    failures = [{k: r[k] for k in ("planner", "generator", "obstacles", "map", "pair",
+    trials = [{k: v for k, v in r.items() if k != "route"} for r in records]
+    failures = [{k: t[k] for k in ("planner", "generator", "obstacles", "map", "pair",
                                     "status", "why", "time_ms", "expansions")}
-                for r in records if not r["success"]]
+                for t in trials if not t["success"]]
     for r in failures[:10]:
         print(f"  fail: {r['planner']} {r['obstacles']} map {r['map']} pair {r['pair']}: "
               f"{r['why']}")
@@ -554,8 +555,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                                "workers": "ray" if args.ray else args.workers,
                                "results": rows, **extra, "failures": failures,
                                # every trial, for pairing two runs case by case
-                               "trials": [{k: v for k, v in r.items() if k != "route"}
-                                          for r in records]})
+                               "trials": trials})
         print(f"wrote {args.json}")
     if args.plot:
         _plot(args.plot, records, by_density)

@@ -123,7 +123,8 @@ class LocalPlanner:
              observed: Optional[ObservedSpace] = None) -> LocalPlan:
         """The three routes from the vehicle at p (3,); ``observed`` is the space the
         camera has seen (None: everything in the map is known)."""
-        t_a, deviation = self.progress(route, np.asarray(p_W_m, float))
+        p_W_m = np.asarray(p_W_m, float)
+        t_a, deviation = self.progress(route, p_W_m)
         t = np.arange(t_a, route.duration_s, self.dt)
         t = np.append(t, route.duration_s)
         p, v, _ = route.state_at(t)
@@ -136,7 +137,7 @@ class LocalPlanner:
         # the clearance ball must pass through seen space, not only the centre; the one
         # the vehicle is in now counts as seen (staying in it is no safer than leaving)
         seen = observed.seen(whole.p_W_m, self.seen_radius_m,
-                             free_ball=(np.asarray(p_W_m, float), self.seen_radius_m),
+                             free_ball=(p_W_m, self.seen_radius_m),
                              half_height_m=self.seen_half_height_m) \
             if observed is not None and n_whole else np.ones(n_whole, bool)
         good = clear & seen

@@ -57,12 +57,12 @@ planning:
     goal_tolerance_m: 1.0
     # Kino-RS's heuristic: admissible (the OBVP cost, its time bound at the velocity limit), or fast_planner, as kinodynamic_astar.cpp computes it: twice that cost (its tie-breaker term) with the time bound at half the velocity limit, so lambda_heu 5 weighs it about 10 (docs/benchmarks/routes.md has both)
     kino_rs_heuristic: admissible
-    # bound on expanded nodes per search [1 .. 10000000]
+    # bound on expanded nodes per pass of a search; a search retried at retry_resolution_m makes two passes, so expands at most twice this [1 .. 10000000]
     max_expansions: 20000
     # bound on wall time per search [0.001 .. 60.0]
     max_time_s: 1.0
-    # a search that runs out of expansions (not of time) searches again with this closed-set voxel, coarser, within what is left of max_time_s; null: no retry. A coarser closed set floods a pocket (a wall's face) in fewer expansions but prunes cheaper routes (docs/benchmarks/routes.md) [0.01 .. 2.0]
-    retry_resolution_m: null
+    # a search that runs out of expansions (not of time) searches again with this closed-set voxel, coarser, within what is left of max_time_s and with that share of max_expansions; null: no retry. A coarser closed set floods a pocket (a wall's face) in fewer expansions but prunes cheaper routes, so only searches the cap ended use it (docs/benchmarks/routes.md) [0.01 .. 2.0]
+    retry_resolution_m: 0.2
 
   # Kino-JSS settings
   kino_jss:

@@ -80,13 +80,17 @@ class SearchSettings:
                       "it: twice that cost (its tie-breaker term) with the time bound at half "
                       "the velocity limit, so lambda_heu 5 weighs it about 10 "
                       "(docs/benchmarks/routes.md has both)")
-    max_expansions: int = setting(20000, "bound on expanded nodes per search", lo=1, hi=10**7)
+    max_expansions: int = setting(
+        20000, "bound on expanded nodes per pass of a search; a search retried at "
+               "retry_resolution_m makes two passes, so expands at most twice this",
+        lo=1, hi=10**7)
     max_time_s: float = setting(1.0, "bound on wall time per search", lo=0.001, hi=60.0)
     retry_resolution_m: Optional[float] = setting(
-        None, "a search that runs out of expansions (not of time) searches again with this "
-              "closed-set voxel, coarser, within what is left of max_time_s; null: no "
-              "retry. A coarser closed set floods a pocket (a wall's face) in fewer "
-              "expansions but prunes cheaper routes (docs/benchmarks/routes.md)",
+        0.2, "a search that runs out of expansions (not of time) searches again with this "
+             "closed-set voxel, coarser, within what is left of max_time_s and with that "
+             "share of max_expansions; null: no retry. A coarser closed set floods a "
+             "pocket (a wall's face) in fewer expansions but prunes cheaper routes, so "
+             "only searches the cap ended use it (docs/benchmarks/routes.md)",
         lo=0.01, hi=2.0)
 
 

@@ -337,11 +337,15 @@ def test_every_search_is_bounded_in_expansions_and_time(forest):
     vm.occupied[gi[0] - 12:gi[0] + 13, gi[1] - 12:gi[1] + 13, :] = True
     vm.occupied[gi[0] - 8:gi[0] + 9, gi[1] - 8:gi[1] + 9, :] = False
     problem = SearchProblem(np.array([-18.0, 0.0, 1.0]), np.zeros(3), np.array([10.0, 10.0, 2.5]))
-    for planner in (KinoRS(SearchSettings(max_expansions=50), RADIUS),
-                    KinoJSS(SearchSettings(max_expansions=50), KinoJSSSettings(), RADIUS,
-                            np.random.default_rng(1))):
-        result = planner.plan(vm, problem, time.perf_counter)
-        assert result.status is SearchStatus.BUDGET and result.expansions <= 51
+    # one pass expands at most the cap (and the node it stops on); the coarser retry that
+    # a search ended by the cap makes is a second pass within what is left of it
+    for retry, passes in ((None, 1), (0.2, 2)):
+        s = SearchSettings(max_expansions=50, retry_resolution_m=retry)
+        for planner in (KinoRS(s, RADIUS),
+                        KinoJSS(s, KinoJSSSettings(), RADIUS, np.random.default_rng(1))):
+            result = planner.plan(vm, problem, time.perf_counter)
+            assert result.status is SearchStatus.BUDGET
+            assert 51 * (passes - 1) < result.expansions <= 51 * passes
     # the clock is read between compiled chunks of CHUNK expansions
     fake_clock = iter(np.arange(0.0, 100.0, 0.3)).__next__
     result = KinoRS(SearchSettings(max_time_s=1.0), RADIUS).plan(vm, problem, fake_clock)

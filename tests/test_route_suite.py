@@ -94,7 +94,8 @@ def test_every_failed_search_is_listed_with_its_reason(tmp_path):
     with a cap of 5 expansions no search through a forest reaches its goal."""
     out = tmp_path / "routes.json"
     assert routes.main(["--densities", "149", "--maps", "1", "--pairs", "2",
-                        "--set", "search.max_expansions=5", "--json", str(out)]) == 0
+                        "--set", "search.max_expansions=5",
+                        "--set", "search.retry_resolution_m=null", "--json", str(out)]) == 0
     report = json.loads(out.read_text())
     failed = {(r["planner"], r["map"], r["pair"]) for r in report["failures"]}
     expected = sum(round(row["n"] * (1 - row["success_rate"])) for row in report["results"])

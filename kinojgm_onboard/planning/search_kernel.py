@@ -587,18 +587,22 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
     inner_steps = min(max_steps, max(1, int(prm[P_INNER_STEPS])))
     # the edge cost's wind term (below), the same for every step of this expansion
     ef_cost = prm[P_COST_EF] * (efc[0] ** 2 + efc[1] ** 2 + efc[2] ** 2)
+    # the jump loop copies element by element: a motion's slice copy allocated an array
+    # per motion, and slice assignments cost refcounting (a search the same node for node)
     for j in range(nm):
-        p[:] = p0
-        v[:] = v0
-        m = motions[j].copy()
+        for d in range(3):
+            p[d] = p0[d]
+            v[d] = v0[d]
+        m0, m1, m2 = motions[j, 0], motions[j, 1], motions[j, 2]
         cost = G[node]
         # the inner pyramids' gentler motions jump less far: a greedy search would prefer
         # them for the ground their longer way to the velocity limit covers
         steps_j = inner_steps if n_outer <= j < inner_end else max_steps
         for step in range(steps_j):
             limited = False
-            for d in range(3):
-                a[d] = m[d] + efc[d]
+            a[0] = m0 + efc[0]
+            a[1] = m1 + efc[1]
+            a[2] = m2 + efc[2]
             if level:                                   # per step: the slope moves on
                 a[2] = glide_acc(prm, p, v, goal, amax_j)
             for d in range(3):
@@ -634,8 +638,9 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
                                           step, tau, nbs, nn):
                         return False
                 break
-            p[:] = p1
-            v[:] = v1
+            for d in range(3):
+                p[d] = p1[d]
+                v[d] = v1[d]
             # P_COST_EF = 1: the thrust's |a - E|^2 tau plus 2 E . (v1 - v0) = 2 E . a tau,
             # what braking away the speed the wind lent will cost (routes end at rest at
             # the goal). The sum, (|a|^2 + |E|^2) tau, is this edge's share of the route's
@@ -645,7 +650,8 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
             # where the thrust's bound did not bind). P_COST_EF = 0: the route's |a|^2,
             # as Kino-RS's.
             cost += (a[0] ** 2 + a[1] ** 2 + a[2] ** 2 + ef_cost + prm[P_WTIME]) * tau
-            pieces[step, :] = a
+            for d in range(3):
+                pieces[step, d] = a[d]
             around = occupied_around(esdf, mp, prm, p, v)
             dgoal = math.sqrt((p[0] - goal[0]) ** 2 + (p[1] - goal[1]) ** 2 +
                               (p[2] - goal[2]) ** 2)

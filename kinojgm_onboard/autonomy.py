@@ -409,18 +409,21 @@ class Autonomy:
         for turn in np.radians(SEE_FROM_TURNS_DEG):
             c, s = np.cos(turn), np.sin(turn)
             ways.append(np.array([c * away[0] - s * away[1], s * away[0] + c * away[1], 0.0]))
-        for way in ways:
-            for dist in SEE_FROM_M:
-                line = p_W_m + np.linspace(0.0, dist, 9)[:, None] * way
-                # the ball the body fills now is free, seen or not: a vehicle that braked
-                # into a cell no frame saw found every line unseen at its first point,
-                # and held there for the rest of the flight
-                if np.all(self.observed.seen(line, radius, free_ball=(p_W_m, radius))) and \
-                        np.all(self.vmap.clearance(line) >= self.clearance_m):
-                    self._hold_first(t_s, line[-1], f"unobserved space not seen from here: "
-                                                    f"backing off {dist:.1f} m to look from "
-                                                    f"farther")
-                    return
+        # the ball the body fills now is free, seen or not: a vehicle that braked into a
+        # cell no frame saw found every line unseen at its first point, and held there
+        # for the rest of the flight. A line whose margin was seen, as the safe route's
+        # must be, comes first; one whose body's ball alone was, after
+        body_seen = lambda pts: self.observed.seen(pts, radius, free_ball=(p_W_m, radius))
+        for seen in (self._margin_seen(p_W_m), body_seen):
+            for way in ways:
+                for dist in SEE_FROM_M:
+                    line = p_W_m + np.linspace(0.0, dist, 9)[:, None] * way
+                    if np.all(seen(line)) and \
+                            np.all(self.vmap.clearance(line) >= self.clearance_m):
+                        self._hold_first(t_s, line[-1], f"unobserved space not seen from "
+                                                        f"here: backing off {dist:.1f} m "
+                                                        f"to look from farther")
+                        return
         # no way back is seen (it held there until the failsafe landed it, a loop-back
         # flight that took off facing the forest): look along the first clear one
         for turn_deg, way in zip(SEE_FROM_TURNS_DEG, ways):
@@ -437,6 +440,14 @@ class Autonomy:
         # (docs/notes.md)
         self.state.events.append((t_s, "no seen way to back off and none clear to turn "
                                        "along: holding"))
+
+    def _margin_seen(self, p_W_m: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+        """The safe route's test of seen space (planning/local.py), for points (n, 3) near
+        the vehicle at p_W_m (3,): each point's clearance spheroid in seen cells, or in
+        the one the vehicle is in now."""
+        r, half = self.local.seen_radius_m, self.local.seen_half_height_m
+        return lambda pts: self.observed.seen(pts, r, free_ball=(p_W_m, r),
+                                              half_height_m=half)
 
     def _restart(self, t_s: float, x: np.ndarray, e_f: np.ndarray,
                  route: KinoRoute) -> Optional[PlanRequest]:
@@ -946,10 +957,13 @@ class Autonomy:
         the stop's corridor are made here, in the tick, once per blocked stop."""
         self._stop_from_vehicle_due = False
         radius = self.cfg.vehicle.radius_m
-        seen = None if self.observed is None else (
-            lambda pts: self.observed.seen(pts, radius, free_ball=(x[0:3], radius)))
+        seen, margin_seen = None, None
+        if self.observed is not None:
+            seen = lambda pts: self.observed.seen(pts, radius, free_ball=(x[0:3], radius))
+            margin_seen = (self._margin_seen(x[0:3]), radius)
         stop = clearest_stop(x[0:3], x[3:6], self.a_hard_mps2,
-                             self.vmap.clearance, self.clearance_m, t_s, e_f, seen)
+                             self.vmap.clearance, self.clearance_m, t_s, e_f, seen,
+                             margin_seen)
         speed = float(np.linalg.norm(x[3:6]))
         if stop is None:
             self.hold_W_m = x[0:3].copy()

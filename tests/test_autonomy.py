@@ -572,6 +572,48 @@ def test_a_vehicle_held_in_a_cell_its_camera_never_saw_still_backs_off_to_look()
     assert _arrives(sim, auto, goal, 30.0)
 
 
+@pytest.mark.parametrize("margin_seen_aside", [True, False])
+def test_backing_off_prefers_a_line_whose_margin_was_seen(margin_seen_aside):
+    """With a 0.2 m margin, the safe route needs each point's margin seen, not only its
+    body's ball: a face nobody saw may stand just past the body. The back-off line is held
+    to the same where it can be. An unseen strip beside the straight way back, outside the
+    body's ball and inside the margin, sends it off at a turn, through seen space; where
+    every way's margin is unseen, the straight way back (its body's ball seen) still
+    serves. (It took the straight way back in either case.)"""
+    cfg = ServiceConfig()
+    cfg = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, model="nmpc"),
+                              planning=dataclasses.replace(cfg.planning, search=dataclasses.replace(
+                                  cfg.planning.search, margin_m=0.2)))
+    sim = _airborne_sim(0, (0.0, 0.0, 0.0))
+    vmap = VoxelMap.from_boxes(sim.world.boxes, sim.world.origin_m, sim.world.size_m, 0.1)
+    observed = ObservedSpace(sim.world.origin_m, sim.world.size_m, cell_m=0.2)
+    observed.seen_cells[:] = True
+    auto = Autonomy(cfg, vmap, None, np.random.default_rng(0), clock=time.perf_counter,
+                    observed=observed)
+    p = sim.p_W_m.copy()
+    radius = cfg.vehicle.radius_m
+    cell = lambda q: np.floor((np.asarray(q) - observed.origin_m) / 0.2).astype(int)
+    i0, i1 = max(0, cell(p + [-3.0, 0, 0])[0]), cell(p)[0] + 1
+    jy = cell(p + [0, 2 * radius, 0])[1]               # the cell 0.4 m aside, +y
+    observed.seen_cells[i0:i1, jy] = False
+    if not margin_seen_aside:                          # and as far aside, -y
+        observed.seen_cells[i0:i1, cell(p - [0, 2 * radius, 0])[1]] = False
+    assert np.all(observed.seen(p - np.linspace(0, 0.6, 9)[:, None] * [1, 0, 0], radius,
+                                free_ball=(p, radius)))           # the body's ball is seen
+    auto.look.look_at_W = p + [1.0, 0.0, 0.0]                       # what it cannot see
+    auto._see_from_farther(0.0, p)
+    held = auto.hold_W_m
+    assert held is not None and held[0] < p[0] - 0.3                 # it backs off
+    back = np.linspace(p, held, 9)
+    margin_seen = observed.seen(back, auto.local.seen_radius_m,
+                                free_ball=(p, auto.local.seen_radius_m),
+                                half_height_m=radius)
+    if margin_seen_aside:
+        assert np.all(margin_seen) and held[1] < p[1] - 0.1          # turned away from it
+    else:
+        assert abs(held[1] - p[1]) < 1e-9 and not np.all(margin_seen)
+
+
 def test_a_hold_forgets_where_a_stop_before_unobserved_space_looked():
     """While stopped before unobserved space the reference yaw turns to it; a hold (the
     operator's, or a failsafe's) keeps the heading the vehicle has instead."""

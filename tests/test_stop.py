@@ -83,3 +83,17 @@ def test_a_stop_keeps_to_seen_space_where_one_does(seen_side):
 def test_a_vehicle_about_at_rest_gets_no_stop_it_holds_instead():
     assert clearest_stop(np.zeros(3), np.array([0.01, 0.0, 0.0]), A_HARD,
                          lambda p: np.full(p.shape[:-1], 5.0), 0.45, 0.0, np.zeros(3)) is None
+
+
+@pytest.mark.parametrize("seen_side", [1.0, -1.0])
+def test_a_stop_keeps_to_the_side_whose_margin_was_seen(seen_side):
+    """Both sides of a pillar on the line were seen as far as the body's ball goes, but
+    the margin beyond it only on one: the stop swerves to that side, since a face nobody
+    saw may stand just past the body on the other."""
+    p0, v0 = np.array([0.0, 0.0, 1.0]), np.array([2.0, 0.0, 0.0])
+    stop = clearest_stop(p0, v0, A_HARD, _pillar(0.75, 0.0), 0.45, 0.0, np.zeros(3),
+                         seen=lambda p: np.ones(len(p), bool),
+                         margin_seen=(lambda p: seen_side * p[:, 1] >= -1e-9, 0.2))
+    p = _checked(stop, p0, v0)
+    assert np.all(seen_side * p[:, 1] >= -1e-9)
+    assert seen_side * p[-1, 1] > 0.1

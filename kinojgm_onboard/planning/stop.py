@@ -126,8 +126,9 @@ def _paths(coefs: np.ndarray, durations_s: np.ndarray) -> np.ndarray:
 def clearest_stop(p_W_m: np.ndarray, v_W_mps: np.ndarray, a_max_mps2: float,
                   clearance_m: Callable[[np.ndarray], np.ndarray], want_m: float,
                   t0_s: float, e_f_W_mps2: np.ndarray,
-                  seen: Optional[Callable[[np.ndarray], np.ndarray]] = None
-                  ) -> Optional[KinoRoute]:
+                  seen: Optional[Callable[[np.ndarray], np.ndarray]] = None,
+                  margin_seen: Optional[tuple[Callable[[np.ndarray], np.ndarray], float]]
+                  = None) -> Optional[KinoRoute]:
     """The stop from (p_W_m, v_W_mps) (3,) to rest within a_max_mps2 whose path keeps the
     most clearance, counted up to want_m (m), then whose rest point has the most, then
     the quickest; a route starting at t0_s, or None below MIN_SPEED_MPS (hold where it
@@ -136,7 +137,11 @@ def clearest_stop(p_W_m: np.ndarray, v_W_mps: np.ndarray, a_max_mps2: float,
 
     clearance_m maps points (..., 3) to their clearance (...); seen, where given, maps
     points (n, 3) to whether they were observed (n,): an unseen point counts as touching
-    (clearance 0), so a stop keeps to seen space where any does.
+    (clearance 0), so a stop keeps to seen space where any does. margin_seen, where
+    given, is (the same test of the clearance's spheroid about a point, the clearance a
+    point is credited with where that fails: the body's radius): a face nobody saw may
+    stand just past the body, so a stop whose margin was seen is preferred to one whose
+    body alone was, and that to one in unseen space; no stop is lost to it.
 
     The stops assume the deceleration at once; the vehicle needs about 0.25 s to tilt
     into it (at the rate bound), so from 3 m/s it flies about 0.75 m farther than they
@@ -154,6 +159,10 @@ def clearest_stop(p_W_m: np.ndarray, v_W_mps: np.ndarray, a_max_mps2: float,
     if seen is not None:
         unseen = ~np.asarray(seen(path.reshape(-1, 3)), bool).reshape(clear.shape)
         clear = np.where(unseen, np.minimum(clear, 0.0), clear)
+    if margin_seen is not None:
+        test, credit_m = margin_seen
+        unseen = ~np.asarray(test(path.reshape(-1, 3)), bool).reshape(clear.shape)
+        clear = np.where(unseen, np.minimum(clear, credit_m), clear)
     least = np.floor(np.minimum(clear.min(axis=1), want_m) / LEAST_STEP_M)
     rest = np.minimum(clear[:, -1], want_m)
     best = np.lexsort((durations.sum(axis=1), -rest, -least))[0]

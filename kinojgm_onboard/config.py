@@ -81,8 +81,11 @@ class SearchSettings:
                       "the velocity limit, so lambda_heu 5 weighs it about 10 "
                       "(docs/benchmarks/routes.md has both)")
     max_expansions: int = setting(
-        20000, "bound on expanded nodes per pass of a search; a search retried at "
-               "retry_resolution_m makes two passes, so expands at most twice this",
+        20000, "bound on expanded nodes per search. A plan is one or two passes (the "
+               "second at retry_resolution_m, where the cap ended the first) and in "
+               "Kino-JSS a pass is a flat search, or, where that runs out of nodes under "
+               "the cap, a full one after it: a plan expands under 2x this (Kino-RS) or "
+               "4x (Kino-JSS)",
         lo=1, hi=10**7)
     max_time_s: float = setting(1.0, "bound on wall time per search", lo=0.001, hi=60.0)
     retry_resolution_m: Optional[float] = setting(

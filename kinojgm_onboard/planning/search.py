@@ -243,9 +243,9 @@ def retry_coarser(s: SearchSettings, first: SearchResult, started_s: float,
                   again: Callable[[SearchSettings, float], SearchResult]) -> SearchResult:
     """search.retry_resolution_m: where ``first`` ran out of expansions (not of time),
     ``again(coarser settings, budget scale)`` searches with the coarser closed set in what
-    is left of the time budget (and that share of the expansion cap, so the two passes
-    expand at most twice the cap); its route if it finds one, else ``first``, with both
-    searches' counts."""
+    is left of the time budget (and that share of the expansion cap, so the second pass
+    expands no more than the first may); its route if it finds one, else ``first``, with
+    both passes' counts."""
     cap = int(s.max_expansions * budget_scale)
     if s.retry_resolution_m is None or first.status is not SearchStatus.BUDGET or \
             first.expansions < cap:

@@ -35,6 +35,14 @@ def _airborne_sim(obstacles: int, wind) -> SimVehicle:
     return sim
 
 
+def _nmpc_config(margin_m: float = 0.0) -> ServiceConfig:
+    """The default config with the plain NMPC and the search's margin_m."""
+    cfg = ServiceConfig()
+    return dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, model="nmpc"),
+                               planning=dataclasses.replace(cfg.planning, search=dataclasses.replace(
+                                   cfg.planning.search, margin_m=margin_m)))
+
+
 def _nmpc_in_free_space() -> tuple[SimVehicle, Autonomy]:
     """The vehicle airborne in an empty, calm world, and the core with the plain NMPC."""
     cfg = ServiceConfig()
@@ -50,10 +58,7 @@ def test_kinojgm_flies_through_a_forest_in_wind_to_the_goal(rhythm):
     rhythm, prepare() for the next tick between ticks and control() with the measured
     state, where the prepared QP is used (only its solve lies between state and
     setpoint)."""
-    cfg = ServiceConfig()
-    cfg = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, model="nmpc"),
-                              planning=dataclasses.replace(cfg.planning, search=dataclasses.replace(
-                                  cfg.planning.search, margin_m=0.1)))
+    cfg = _nmpc_config(margin_m=0.1)
     sim = _airborne_sim(149, (0.0, 2.0, 0.0))
     vmap = VoxelMap.from_boxes(sim.world.boxes, sim.world.origin_m, sim.world.size_m, 0.1)
     auto = Autonomy(cfg, vmap, None, np.random.default_rng(0), clock=time.perf_counter)
@@ -580,10 +585,7 @@ def test_backing_off_prefers_a_line_whose_margin_was_seen(margin_seen_aside):
     body's ball and inside the margin, sends it off at a turn, through seen space; where
     every way's margin is unseen, the straight way back (its body's ball seen) still
     serves. (It took the straight way back in either case.)"""
-    cfg = ServiceConfig()
-    cfg = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, model="nmpc"),
-                              planning=dataclasses.replace(cfg.planning, search=dataclasses.replace(
-                                  cfg.planning.search, margin_m=0.2)))
+    cfg = _nmpc_config(margin_m=0.2)
     sim = _airborne_sim(0, (0.0, 0.0, 0.0))
     vmap = VoxelMap.from_boxes(sim.world.boxes, sim.world.origin_m, sim.world.size_m, 0.1)
     observed = ObservedSpace(sim.world.origin_m, sim.world.size_m, cell_m=0.2)

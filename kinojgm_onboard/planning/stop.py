@@ -156,13 +156,10 @@ def clearest_stop(p_W_m: np.ndarray, v_W_mps: np.ndarray, a_max_mps2: float,
     durations = np.concatenate([d for _, d in parts])
     path = _paths(coefs, durations)                                      # (n, m, 3)
     clear = np.asarray(clearance_m(path), float)
-    if seen is not None:
-        unseen = ~np.asarray(seen(path.reshape(-1, 3)), bool).reshape(clear.shape)
-        clear = np.where(unseen, np.minimum(clear, 0.0), clear)
-    if margin_seen is not None:
-        test, credit_m = margin_seen
-        unseen = ~np.asarray(test(path.reshape(-1, 3)), bool).reshape(clear.shape)
-        clear = np.where(unseen, np.minimum(clear, credit_m), clear)
+    for test, credit_m in ((seen, 0.0), margin_seen or (None, 0.0)):
+        if test is not None:
+            unseen = ~np.asarray(test(path.reshape(-1, 3)), bool).reshape(clear.shape)
+            clear = np.where(unseen, np.minimum(clear, credit_m), clear)
     least = np.floor(np.minimum(clear.min(axis=1), want_m) / LEAST_STEP_M)
     rest = np.minimum(clear[:, -1], want_m)
     best = np.lexsort((durations.sum(axis=1), -rest, -least))[0]

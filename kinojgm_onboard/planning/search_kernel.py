@@ -53,19 +53,20 @@ def clearance(esdf, mp, x, y, z):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def speed_scale(prm, v0, v1):
-    """For a piece from velocity v0 to v1 (3,) that ends above the speed bound P_SPEED and
+def speed_scale(bound, v0x, v0y, v0z, v1x, v1y, v1z):
+    """For a piece from velocity v0 to v1 that ends above the speed bound (P_SPEED) and
     faster than it began: the factor (< 1) on v1 that ends it at the bound (or at its
     start speed, if that was faster: a route already too fast may slow down to it, not
     speed up). 1.0 otherwise. The speed along a constant-acceleration piece is convex in
-    time, so its ends bound it."""
-    s1 = math.sqrt(v1[0] ** 2 + v1[1] ** 2 + v1[2] ** 2)
-    if s1 <= prm[P_SPEED] + 1e-9:
+    time, so its ends bound it. (Scalars, as glide_acc's: an inlined helper's array
+    arguments cost a reference count each, per jump step.)"""
+    s1 = math.sqrt(v1x ** 2 + v1y ** 2 + v1z ** 2)
+    if s1 <= bound + 1e-9:
         return 1.0
-    s0 = math.sqrt(v0[0] ** 2 + v0[1] ** 2 + v0[2] ** 2)
+    s0 = math.sqrt(v0x ** 2 + v0y ** 2 + v0z ** 2)
     if s1 <= s0 + 1e-9:
         return 1.0
-    return max(prm[P_SPEED], s0) / s1
+    return max(bound, s0) / s1
 
 
 @njit(cache=True, nogil=True)
@@ -291,46 +292,88 @@ def heap_pop(HF, HN, HS, cnt):
     return node
 
 
+# The expansions stage their successors in rows of SB and run() opens them afterwards,
+# in the same order (open_successors), so a search is the same node for node: the node
+# store is written in one place, and a call per successor that carried the whole store
+# cost a reference count per array (NRT_incref's callers, counted with gdb, were a third
+# push_successor; docs/benchmarks/routes.md has the time). A row: p (3), v (3), g, tau, the
+# number of piece accelerations and of forced neighbours, the accelerations (from
+# SB_ACC, 3 per piece), and the neighbours (from the row's nb_base column, 3 each).
+SB_P, SB_V, SB_G, SB_TAU, SB_NACC, SB_NNB, SB_ACC = 0, 3, 6, 7, 8, 9, 10
+
+
+@njit(cache=True, nogil=True, inline="always")
+def stage(SB, k, nb_base, p, v, g, tau, accs, n_acc, nbs, n_nb):
+    """Row k of SB := the successor (Algorithm 2 line 8's candidate); returns k + 1."""
+    for d in range(3):
+        SB[k, SB_P + d] = p[d]
+        SB[k, SB_V + d] = v[d]
+    SB[k, SB_G] = g
+    SB[k, SB_TAU] = tau
+    SB[k, SB_NACC] = n_acc
+    SB[k, SB_NNB] = n_nb
+    for i in range(n_acc):
+        for d in range(3):
+            SB[k, SB_ACC + 3 * i + d] = accs[i, d]
+    for i in range(n_nb):
+        for d in range(3):
+            SB[k, nb_base + 3 * i + d] = nbs[i, d]
+    return k + 1
+
+
 @njit(cache=True, nogil=True)
-def push_successor(st, mp, dims, prm, goal, parent, p, v, g, accs, n_acc, tau, nbs, n_nb):
-    """Algorithm 2 lines 8-16: open a successor unless its voxel is closed or already open
-    at no higher cost. Returns False when the node store is full."""
+def open_successors(st, mp, dims, prm, goal, parent, SB, n_staged, nb_base):
+    """Algorithm 2 lines 8-16 for the staged successors, in order: open each unless its
+    voxel is closed or already open at no higher cost. False when the node store is
+    full (run() checks the room before each expansion, so it is not)."""
     (P, V, G, PAR, A0, AN, B0, BN, ACC, NBP, HF, HN, HS, cnt, closed, open_index, TAUS) = st
-    key = key_of(mp, dims, prm[P_KEYRES], p[0], p[1], p[2])
-    if key in closed:
-        return True
-    if key in open_index and G[open_index[key]] <= g:
-        return True
-    n = cnt[C_NODES]
-    if n >= P.shape[0] or cnt[C_ACC] + n_acc > ACC.shape[0] or cnt[C_NB] + n_nb > NBP.shape[0] \
-            or cnt[C_HEAP] >= HF.shape[0]:
-        return False
-    P[n, :] = p
-    V[n, :] = v
-    G[n] = g
-    PAR[n] = parent
-    A0[n] = cnt[C_ACC]
-    AN[n] = n_acc
-    ACC[cnt[C_ACC]:cnt[C_ACC] + n_acc] = accs[:n_acc]
-    TAUS[cnt[C_ACC]:cnt[C_ACC] + n_acc] = tau
-    cnt[C_ACC] += n_acc
-    B0[n] = cnt[C_NB]
-    BN[n] = n_nb
-    NBP[cnt[C_NB]:cnt[C_NB] + n_nb] = nbs[:n_nb]
-    cnt[C_NB] += n_nb
-    cnt[C_NODES] = n + 1
-    h, _ = obvp(goal[0] - p[0], goal[1] - p[1], goal[2] - p[2], v[0], v[1], v[2],
-                prm[P_WHEU], prm[P_HEU_VMAX])
-    open_index[key] = n
-    heap_push(HF, HN, HS, cnt, g + prm[P_LAMBDA] * h, n)
-    cnt[C_INS] += 1
+    for q in range(n_staged):
+        x, y, z = SB[q, SB_P], SB[q, SB_P + 1], SB[q, SB_P + 2]
+        g = SB[q, SB_G]
+        n_acc, n_nb = int(SB[q, SB_NACC]), int(SB[q, SB_NNB])
+        key = key_of(mp, dims, prm[P_KEYRES], x, y, z)
+        if key in closed:
+            continue
+        if key in open_index and G[open_index[key]] <= g:
+            continue
+        n = cnt[C_NODES]
+        if n >= P.shape[0] or cnt[C_ACC] + n_acc > ACC.shape[0] or \
+                cnt[C_NB] + n_nb > NBP.shape[0] or cnt[C_HEAP] >= HF.shape[0]:
+            return False
+        for d in range(3):
+            P[n, d] = SB[q, SB_P + d]
+            V[n, d] = SB[q, SB_V + d]
+        G[n] = g
+        PAR[n] = parent
+        a0 = cnt[C_ACC]
+        A0[n] = a0
+        AN[n] = n_acc
+        for i in range(n_acc):
+            for d in range(3):
+                ACC[a0 + i, d] = SB[q, SB_ACC + 3 * i + d]
+            TAUS[a0 + i] = SB[q, SB_TAU]
+        cnt[C_ACC] += n_acc
+        b0 = cnt[C_NB]
+        B0[n] = b0
+        BN[n] = n_nb
+        for i in range(n_nb):
+            for d in range(3):
+                NBP[b0 + i, d] = SB[q, nb_base + 3 * i + d]
+        cnt[C_NB] += n_nb
+        cnt[C_NODES] = n + 1
+        h, _ = obvp(goal[0] - x, goal[1] - y, goal[2] - z, V[n, 0], V[n, 1], V[n, 2],
+                    prm[P_WHEU], prm[P_HEU_VMAX])
+        open_index[key] = n
+        heap_push(HF, HN, HS, cnt, g + prm[P_LAMBDA] * h, n)
+        cnt[C_INS] += 1
     return True
 
 
 @njit(cache=True, nogil=True)
-def expand_rs(st, esdf, mp, dims, prm, goal, node, inputs, init_acc, first):
+def expand_rs(st, esdf, mp, dims, prm, goal, node, inputs, init_acc, first, SB, nb_base):
     """Kino-RS: every input of the grid held for max_tau (the start acceleration for 20
-    durations on a moving start's first expansion)."""
+    durations on a moving start's first expansion). Stages its successors in SB and
+    returns how many."""
     P, V, G = st[0], st[1], st[2]
     p0, v0 = P[node].copy(), V[node].copy()
     k0 = key_of(mp, dims, prm[P_KEYRES], p0[0], p0[1], p0[2])
@@ -341,6 +384,7 @@ def expand_rs(st, esdf, mp, dims, prm, goal, node, inputs, init_acc, first):
     nbs = np.zeros((0, 3))
     p1 = np.zeros(3)
     v1 = np.zeros(3)
+    ns = 0
     for i in range(n_in):
         if first:
             a = init_acc
@@ -354,7 +398,8 @@ def expand_rs(st, esdf, mp, dims, prm, goal, node, inputs, init_acc, first):
             v1[d] = v0[d] + a[d] * tau
             if abs(v1[d]) > prm[P_VMAX] + 1e-9:
                 ok = False
-        if not ok or (bounded and speed_scale(prm, v0, v1) < 1.0) or \
+        if not ok or (bounded and speed_scale(prm[P_SPEED], v0[0], v0[1], v0[2], v1[0], v1[1],
+                                              v1[2]) < 1.0) or \
                 clearance(esdf, mp, p1[0], p1[1], p1[2]) == -np.inf:
             continue
         k1 = key_of(mp, dims, prm[P_KEYRES], p1[0], p1[1], p1[2])
@@ -364,9 +409,8 @@ def expand_rs(st, esdf, mp, dims, prm, goal, node, inputs, init_acc, first):
             continue
         g = G[node] + (a[0] * a[0] + a[1] * a[1] + a[2] * a[2] + prm[P_WTIME]) * tau
         accs[0, :] = a
-        if not push_successor(st, mp, dims, prm, goal, node, p1, v1, g, accs, 1, tau, nbs, 0):
-            return False
-    return True
+        ns = stage(SB, ns, nb_base, p1, v1, g, tau, accs, 1, nbs, 0)
+    return ns
 
 
 @njit(cache=True, nogil=True)
@@ -419,16 +463,17 @@ def heading_frame(p, v, goal, by_velocity, level):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def glide_acc(prm, p, v, goal, amax):
-    """The level pyramid's vertical acceleration: what brings the vertical speed in one
-    step to the glide slope that reaches the goal's height over the horizontal way left
-    at the node's horizontal speed (0 at the goal's height: level flight)."""
-    dh = math.sqrt((goal[0] - p[0]) ** 2 + (goal[1] - p[1]) ** 2)
-    vz = 0.0
+def glide_acc(vmax, tau, dx, dy, dz, vx, vy, vz, amax):
+    """The level pyramid's vertical acceleration: what brings the vertical speed vz in one
+    step (tau) to the glide slope that reaches the goal's height over the horizontal way
+    left at the node's horizontal speed (0 at the goal's height: level flight); (dx, dy,
+    dz) is the goal less the node's position."""
+    dh = math.sqrt(dx ** 2 + dy ** 2)
+    vz_glide = 0.0
     if dh > 1e-6:
-        vz = (goal[2] - p[2]) * math.sqrt(v[0] ** 2 + v[1] ** 2) / dh
-        vz = min(max(vz, -prm[P_VMAX]), prm[P_VMAX])
-    return min(max((vz - v[2]) / prm[P_TAU], -amax), amax)
+        vz_glide = dz * math.sqrt(vx ** 2 + vy ** 2) / dh
+        vz_glide = min(max(vz_glide, -vmax), vmax)
+    return min(max((vz_glide - vz) / tau, -amax), amax)
 
 
 @njit(cache=True, nogil=True)
@@ -479,8 +524,10 @@ def authority_scale(dx, dy, dz, mag, e_f, thrust_amax):
 
 
 @njit(cache=True, nogil=True)
-def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboid, noise):
-    """KinoJSSRecursion (Alg. 2) with JSSMotion (Alg. 3); see kino_jss.py."""
+def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboid, noise, SB,
+               nb_base):
+    """KinoJSSRecursion (Alg. 2) with JSSMotion (Alg. 3); see kino_jss.py. Stages its
+    successors in SB and returns how many."""
     P, V, G, B0, BN, NBP, cnt, closed = st[0], st[1], st[2], st[6], st[7], st[9], st[13], st[14]
     p0, v0 = P[node].copy(), V[node].copy()
     tau = prm[P_TAU]
@@ -575,7 +622,8 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
             if abs(a) > amax_j + 1e-9 or abs(v1[d]) > vmax + 1e-9 or \
                     (in_motions and abs(a - efc[d]) > thrust_amax + 1e-9):
                 ok = False
-        if ok and not (bounded and speed_scale(prm, v0, v1) < 1.0):
+        if ok and not (bounded and speed_scale(prm[P_SPEED], v0[0], v0[1], v0[2], v1[0],
+                                               v1[1], v1[2]) < 1.0):
             nm += 1
     max_steps = int(prm[P_JUMP_STEPS])
     pieces = np.zeros((max_steps, 3))
@@ -587,6 +635,7 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
     inner_steps = min(max_steps, max(1, int(prm[P_INNER_STEPS])))
     # the edge cost's wind term (below), the same for every step of this expansion
     ef_cost = prm[P_COST_EF] * (efc[0] ** 2 + efc[1] ** 2 + efc[2] ** 2)
+    ns = 0
     # the jump loop copies element by element: a motion's slice copy allocated an array
     # per motion, and slice assignments cost refcounting (a search the same node for node)
     for j in range(nm):
@@ -604,13 +653,15 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
             a[1] = m1 + efc[1]
             a[2] = m2 + efc[2]
             if level:                                   # per step: the slope moves on
-                a[2] = glide_acc(prm, p, v, goal, amax_j)
+                a[2] = glide_acc(vmax, tau, goal[0] - p[0], goal[1] - p[1], goal[2] - p[2],
+                                 v[0], v[1], v[2], amax_j)
             for d in range(3):
                 if abs(v[d] + a[d] * tau) > vmax + 1e-9:   # this axis reaches its limit
                     a[d] = ((vmax if a[d] > 0 else -vmax) - v[d]) / tau   # and holds it
                     limited = abs(a[d]) > 1e-9 or limited
                 v1[d] = v[d] + a[d] * tau
-            scale = speed_scale(prm, v, v1) if bounded else 1.0
+            scale = speed_scale(prm[P_SPEED], v[0], v[1], v[2], v1[0], v1[1], v1[2]) \
+                if bounded else 1.0
             if scale < 1.0:                         # past the speed bound: reach it, hold it
                 turned = False
                 for d in range(3):
@@ -634,9 +685,7 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
             if not edge_clear(esdf, mp, p, v, a, tau, prm[P_CLEAR], prm[P_STEP]):
                 if step > 0:                                    # the jump point before it
                     nn = jss_neighbor(esdf, mp, prm, cuboid, p, v, goal, nbs)
-                    if not push_successor(st, mp, dims, prm, goal, node, p, v, cost, pieces,
-                                          step, tau, nbs, nn):
-                        return False
+                    ns = stage(SB, ns, nb_base, p, v, cost, tau, pieces, step, nbs, nn)
                 break
             for d in range(3):
                 p[d] = p1[d]
@@ -659,11 +708,9 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
             near_goal = in_shot_region(prm, KIND_JSS, dgoal, v[0], v[1], v[2])
             if around or near_goal or stopped or step == steps_j - 1 or limited:
                 nn = jss_neighbor(esdf, mp, prm, cuboid, p, v, goal, nbs) if around else 0
-                if not push_successor(st, mp, dims, prm, goal, node, p, v, cost, pieces,
-                                      step + 1, tau, nbs, nn):
-                    return False
+                ns = stage(SB, ns, nb_base, p, v, cost, tau, pieces, step + 1, nbs, nn)
                 break
-    return True
+    return ns
 
 
 @njit(cache=True, nogil=True)
@@ -675,6 +722,8 @@ def run(st, esdf, mp, dims, prm, kind, goal, e_f, inputs, init_acc, moving_start
     start_key = key_of(mp, dims, prm[P_KEYRES], P[0, 0], P[0, 1], P[0, 2])
     done = 0
     steps = int(prm[P_JUMP_STEPS])
+    nb_base = SB_ACC + 3 * max(steps, 1)
+    SB = np.empty((MAX_SUCC, nb_base + 3 * cuboid.shape[0]))
     while cnt[C_HEAP] > 0:
         # room for the largest expansion, or the caller grows the store and calls again
         if cnt[C_NODES] + MAX_SUCC > P.shape[0] or cnt[C_HEAP] + MAX_SUCC > HF.shape[0] or \
@@ -704,12 +753,13 @@ def run(st, esdf, mp, dims, prm, kind, goal, e_f, inputs, init_acc, moving_start
         if cnt[C_EXP] > prm[P_MAX_EXP]:
             return BUDGET
         if kind == KIND_RS:
-            ok = expand_rs(st, esdf, mp, dims, prm, goal, node, inputs, init_acc,
-                           moving_start and node == 0)
+            ns = expand_rs(st, esdf, mp, dims, prm, goal, node, inputs, init_acc,
+                           moving_start and node == 0, SB, nb_base)
         else:
-            ok = expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboid,
-                            noise[done % noise.shape[0]])
-        if not ok:  # cannot happen: room was checked before the pop
+            ns = expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts,
+                            cuboid, noise[done % noise.shape[0]], SB, nb_base)
+        if not open_successors(st, mp, dims, prm, goal, node, SB, ns, nb_base):
+            # cannot happen: room was checked before the pop
             return MEMORY
         done += 1
         if done >= chunk:

@@ -61,8 +61,12 @@ def kernel_at(rev: str, repo: Path) -> ModuleType:
     path = folder / f"search_kernel_{sha}.py"
     if not path.exists() or path.read_text() != source:
         path.write_text(source)
-    spec = importlib.util.spec_from_file_location(f"search_kernel_{sha}", path)
+    name = f"search_kernel_{sha}"
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module        # numba's cache finds a function's module by name
     spec.loader.exec_module(module)
     for name in LAYOUT + tuple(n for n in dir(tree_kernel) if n.startswith("P_")):
         if getattr(module, name, None) != getattr(tree_kernel, name):

@@ -481,21 +481,25 @@ def jss_neighbor(esdf, mp, prm, cuboid, p, v, goal, out):
     """JSSNeighbor (Fig. 3): free points of the cuboid around where the node coasts to in
     max_tau, in world axes or (P_CUBOID_HEADING) in the frame of the node's heading (see
     kino_jss.py)."""
-    F = np.eye(3)
+    n = 0
+    tau = prm[P_TAU]
+    cx, cy, cz = p[0] + v[0] * tau, p[1] + v[1] * tau, p[2] + v[2] * tau
     if prm[P_CUBOID_HEADING] > 0.5:
         F, defined = heading_frame(p, v, goal, True, False)
         if not defined:
             return 0
-    n = 0
-    tau = prm[P_TAU]
-    for i in range(cuboid.shape[0]):
-        x = p[0] + v[0] * tau
-        y = p[1] + v[1] * tau
-        z = p[2] + v[2] * tau
-        for r in range(3):
-            x += cuboid[i, r] * F[r, 0]
-            y += cuboid[i, r] * F[r, 1]
-            z += cuboid[i, r] * F[r, 2]
+        for i in range(cuboid.shape[0]):
+            x, y, z = cx, cy, cz
+            for r in range(3):
+                x += cuboid[i, r] * F[r, 0]
+                y += cuboid[i, r] * F[r, 1]
+                z += cuboid[i, r] * F[r, 2]
+            if clearance(esdf, mp, x, y, z) >= prm[P_CLEAR]:
+                out[n, 0], out[n, 1], out[n, 2] = x, y, z
+                n += 1
+        return n
+    for i in range(cuboid.shape[0]):                 # world axes
+        x, y, z = cx + cuboid[i, 0], cy + cuboid[i, 1], cz + cuboid[i, 2]
         if clearance(esdf, mp, x, y, z) >= prm[P_CLEAR]:
             out[n, 0], out[n, 1], out[n, 2] = x, y, z
             n += 1
@@ -524,15 +528,29 @@ def authority_scale(dx, dy, dz, mag, e_f, thrust_amax):
 
 
 @njit(cache=True, nogil=True)
+def jss_work(prm, tilts, cuboid):
+    """expand_jss's scratch, made once per run() call: rows for p0, v0, E_fcor and the jump's
+    p, v, p1, a, v1 (8, 3); the motions (the pyramid's layers, coast, hold, brake and the
+    forced neighbours); one jump's piece accelerations; the cuboid's free points."""
+    n_motions = int(prm[P_LAYERS]) * tilts.shape[0] + 3 + cuboid.shape[0]
+    return (np.zeros((8, 3)), np.zeros((n_motions, 3)),
+            np.zeros((max(int(prm[P_JUMP_STEPS]), 1), 3)), np.zeros((cuboid.shape[0], 3)))
+
+
+@njit(cache=True, nogil=True)
 def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboid, noise, SB,
-               nb_base):
+               nb_base, work):
     """KinoJSSRecursion (Alg. 2) with JSSMotion (Alg. 3); see kino_jss.py. Stages its
-    successors in SB and returns how many."""
+    successors in SB and returns how many. work: run()'s scratch (jss_work), so an
+    expansion allocates nothing of its own."""
     P, V, G, B0, BN, NBP, cnt, closed = st[0], st[1], st[2], st[6], st[7], st[9], st[13], st[14]
-    p0, v0 = P[node].copy(), V[node].copy()
+    J, motions, pieces, nbs = work
+    p0, v0, efc, p, v, p1, a, v1 = J[0], J[1], J[2], J[3], J[4], J[5], J[6], J[7]
+    for d in range(3):
+        p0[d], v0[d] = P[node, d], V[node, d]
+        efc[d] = e_f[d] + noise[d]                              # Alg. 3 line 1
     tau = prm[P_TAU]
     vmax = prm[P_VMAX]
-    efc = e_f + noise                                           # Alg. 3 line 1
     # disturbance: paper (Alg. 3 line 3): the motion set is thrust inputs u; the route flies
     # a = u + E_fcor. Each pyramid edge d is the thrust that gives the route acceleration
     # s d under the estimate E_f, s as large as the thrust's authority allows
@@ -554,7 +572,6 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
         F, _ = heading_frame(p0, v0, goal, by_velocity, False)
     n_nb = BN[node]
     layers = int(prm[P_LAYERS])
-    motions = np.zeros((layers * tilts.shape[0] + 3 + n_nb, 3))
     nm = 0
     amax_j = prm[P_JSS_AMAX]
     n_outer = 0                                       # motions [n_outer, inner_end): inner
@@ -584,14 +601,17 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
             n_outer = nm                              # the outer pyramid's edges kept
     inner_end = nm
     if in_motions:
-        motions[nm, :] = 0.0                        # coast, the paper's: u = 0, a = E_fcor
+        for d in range(3):                          # coast, the paper's: u = 0, a = E_fcor
+            motions[nm, d] = 0.0
         nm += 1
         ef_inf = max(abs(e_f[0]), abs(e_f[1]), abs(e_f[2]))
         if 1e-9 < ef_inf <= thrust_amax:
-            motions[nm, :] = -e_f                   # hold the velocity against the wind
+            for d in range(3):                      # hold the velocity against the wind
+                motions[nm, d] = -e_f[d]
             nm += 1
     else:
-        motions[nm, :] = -efc                       # coast: a = 0
+        for d in range(3):                          # coast: a = 0
+            motions[nm, d] = -efc[d]
         nm += 1
     if speed > 0.3:
         vinf = max(abs(v0[0]), abs(v0[1]), abs(v0[2]))
@@ -610,28 +630,21 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
             nm += 1
     # Alg. 3 lines 6-13: the forced neighbours as motions (posToMotion + checkFea)
     bounded = prm[P_SPEED] != np.inf
-    v1 = np.zeros(3)
     for q in range(B0[node], B0[node] + n_nb):
         ok = True
         for d in range(3):
-            a = 2.0 * (NBP[q, d] - p0[d] - v0[d] * tau) / (tau * tau)
-            motions[nm, d] = a - efc[d]
-            v1[d] = v0[d] + a * tau
+            a_d = 2.0 * (NBP[q, d] - p0[d] - v0[d] * tau) / (tau * tau)
+            motions[nm, d] = a_d - efc[d]
+            v1[d] = v0[d] + a_d * tau
             # checkFea (Alg. 3 line 10): the route's a, the velocity, and (paper) the
             # thrust's u = a - E_fcor
-            if abs(a) > amax_j + 1e-9 or abs(v1[d]) > vmax + 1e-9 or \
-                    (in_motions and abs(a - efc[d]) > thrust_amax + 1e-9):
+            if abs(a_d) > amax_j + 1e-9 or abs(v1[d]) > vmax + 1e-9 or \
+                    (in_motions and abs(a_d - efc[d]) > thrust_amax + 1e-9):
                 ok = False
         if ok and not (bounded and speed_scale(prm[P_SPEED], v0[0], v0[1], v0[2], v1[0],
                                                v1[1], v1[2]) < 1.0):
             nm += 1
     max_steps = int(prm[P_JUMP_STEPS])
-    pieces = np.zeros((max_steps, 3))
-    nbs = np.zeros((cuboid.shape[0], 3))
-    p = np.zeros(3)
-    v = np.zeros(3)
-    p1 = np.zeros(3)
-    a = np.zeros(3)
     inner_steps = min(max_steps, max(1, int(prm[P_INNER_STEPS])))
     # the edge cost's wind term (below), the same for every step of this expansion
     ef_cost = prm[P_COST_EF] * (efc[0] ** 2 + efc[1] ** 2 + efc[2] ** 2)
@@ -724,6 +737,7 @@ def run(st, esdf, mp, dims, prm, kind, goal, e_f, inputs, init_acc, moving_start
     steps = int(prm[P_JUMP_STEPS])
     nb_base = SB_ACC + 3 * max(steps, 1)
     SB = np.empty((MAX_SUCC, nb_base + 3 * cuboid.shape[0]))
+    work = jss_work(prm, tilts, cuboid)
     while cnt[C_HEAP] > 0:
         # room for the largest expansion, or the caller grows the store and calls again
         if cnt[C_NODES] + MAX_SUCC > P.shape[0] or cnt[C_HEAP] + MAX_SUCC > HF.shape[0] or \
@@ -757,7 +771,7 @@ def run(st, esdf, mp, dims, prm, kind, goal, e_f, inputs, init_acc, moving_start
                            moving_start and node == 0, SB, nb_base)
         else:
             ns = expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts,
-                            cuboid, noise[done % noise.shape[0]], SB, nb_base)
+                            cuboid, noise[done % noise.shape[0]], SB, nb_base, work)
         if not open_successors(st, mp, dims, prm, goal, node, SB, ns, nb_base):
             # cannot happen: room was checked before the pop
             return MEMORY

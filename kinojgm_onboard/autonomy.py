@@ -413,8 +413,7 @@ class Autonomy:
         # cell no frame saw found every line unseen at its first point, and held there
         # for the rest of the flight. A line whose margin was seen, as the safe route's
         # must be, comes first; one whose body's ball alone was, after
-        body_seen = lambda pts: self.observed.seen(pts, radius, free_ball=(p_W_m, radius))
-        for seen in (self._margin_seen(p_W_m), body_seen):
+        for seen in (self._margin_seen(p_W_m), self._seen_test(p_W_m, radius)):
             for way in ways:
                 for dist in SEE_FROM_M:
                     line = p_W_m + np.linspace(0.0, dist, 9)[:, None] * way
@@ -441,13 +440,17 @@ class Autonomy:
         self.state.events.append((t_s, "no seen way to back off and none clear to turn "
                                        "along: holding"))
 
+    def _seen_test(self, p_W_m: np.ndarray, radius_m: float,
+                   half_height_m: Optional[float] = None) -> Callable[[np.ndarray], np.ndarray]:
+        """Whether points (n, 3) near the vehicle at p_W_m (3,) have their ball (spheroid)
+        in seen cells, or in the one about the vehicle now (n,)."""
+        return lambda pts: self.observed.seen(pts, radius_m, free_ball=(p_W_m, radius_m),
+                                              half_height_m=half_height_m)
+
     def _margin_seen(self, p_W_m: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
-        """The safe route's test of seen space (planning/local.py), for points (n, 3) near
-        the vehicle at p_W_m (3,): each point's clearance spheroid in seen cells, or in
-        the one the vehicle is in now."""
-        r, half = self.local.seen_radius_m, self.local.seen_half_height_m
-        return lambda pts: self.observed.seen(pts, r, free_ball=(p_W_m, r),
-                                              half_height_m=half)
+        """The safe route's test of seen space (planning/local.py): each point's clearance
+        spheroid."""
+        return self._seen_test(p_W_m, self.local.seen_radius_m, self.local.seen_half_height_m)
 
     def _restart(self, t_s: float, x: np.ndarray, e_f: np.ndarray,
                  route: KinoRoute) -> Optional[PlanRequest]:
@@ -959,7 +962,7 @@ class Autonomy:
         radius = self.cfg.vehicle.radius_m
         seen, margin_seen = None, None
         if self.observed is not None:
-            seen = lambda pts: self.observed.seen(pts, radius, free_ball=(x[0:3], radius))
+            seen = self._seen_test(x[0:3], radius)
             margin_seen = (self._margin_seen(x[0:3]), radius)
         stop = clearest_stop(x[0:3], x[3:6], self.a_hard_mps2,
                              self.vmap.clearance, self.clearance_m, t_s, e_f, seen,

@@ -11,7 +11,9 @@ time of A as a fraction of B's over the cases both searched alike. REV's kernel 
 compiled once into a folder under the system's temporary directory (numba's cache).
 
 The planners call the kernel through planning/search.py's module globals; `kernel_in_use`
-swaps them for the length of one search and puts them back.
+swaps them for the length of one search and puts them back. Each kernel keeps its own
+entry points (search._EntryPoint) for the whole run: a new one per search would send
+every search's first call through numba's argument typing, and only B's.
 """
 
 from __future__ import annotations
@@ -31,11 +33,10 @@ import numpy as np
 from tqdm import tqdm
 
 from kinojgm_onboard.bench.report import format_table, write_json
-from kinojgm_onboard.bench.routes import planners_for, with_overrides
+from kinojgm_onboard.bench.routes import noise_seed, planners_for, warm_up, with_overrides
 from kinojgm_onboard.bench.suite import GENERATORS
 from kinojgm_onboard.bench.suite import generate as generate_suite
 from kinojgm_onboard.config import PlanningSettings, VehicleParams
-from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.planning import search
 from kinojgm_onboard.planning import search_kernel as tree_kernel
 from kinojgm_onboard.planning.search import SearchProblem
@@ -75,14 +76,18 @@ def kernel_at(rev: str, repo: Path) -> ModuleType:
     return module
 
 
+def entry_points(kernel: ModuleType) -> tuple:
+    """(kernel, its run, its route_pieces) as planning/search.py calls them."""
+    if kernel is tree_kernel:
+        return kernel, search._run, search._route_pieces
+    return kernel, search._EntryPoint(kernel.run), search._EntryPoint(kernel.route_pieces)
+
+
 @contextlib.contextmanager
-def kernel_in_use(kernel: ModuleType) -> Iterator[None]:
-    """planning/search.py calls kernel's functions inside the block."""
+def kernel_in_use(entries: tuple) -> Iterator[None]:
+    """planning/search.py calls entries' kernel (entry_points) inside the block."""
     saved = search.K, search._run, search._route_pieces
-    search.K = kernel
-    search._run = search._EntryPoint(kernel.run) if kernel is not tree_kernel else saved[1]
-    search._route_pieces = search._EntryPoint(kernel.route_pieces) \
-        if kernel is not tree_kernel else saved[2]
+    search.K, search._run, search._route_pieces = entries
     try:
         yield
     finally:
@@ -127,18 +132,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     other = kernel_at(args.against, repo)
     planning = with_overrides(PlanningSettings(), args.set)
     radius = VehicleParams().radius_m
-    kernels = {"A": tree_kernel, "B": other}
+    kernels = {"A": entry_points(tree_kernel), "B": entry_points(other)}
     planners = {}
-    for label, kernel in kernels.items():            # each warmed up under its kernel
-        with kernel_in_use(kernel):
+    for label, entries in kernels.items():           # each warmed up under its kernel
+        with kernel_in_use(entries):
             planners[label] = {pl.name: pl for pl in planners_for(planning, radius, args.seed)
                                if pl.name in names}
-            for pl in planners[label].values():
-                pl.plan(VoxelMap.empty(np.array([-20.0, -20.0, 0.0]),
-                                       np.array([40.0, 40.0, 5.0]),
-                                       planning.map_resolution_m),
-                        SearchProblem(np.array([-18.0, 0.0, 1.0]), np.zeros(3),
-                                      np.array([18.0, 0.0, 1.0])), time.perf_counter)
+            warm_up(list(planners[label].values()), planning)
     trials = []
     total = len(generators) * args.maps * args.pairs * len(names)
     with tqdm(total=total, desc="cases", unit="case") as bar:
@@ -152,13 +152,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                     for name in names:
                         best, results = {"A": np.inf, "B": np.inf}, {}
                         for _ in range(args.rounds):
-                            for label, kernel in kernels.items():
+                            for label, entries in kernels.items():
                                 planner = planners[label][name]
                                 if name == "kino_jss":   # the noise seeded per case
-                                    planner.reseed(np.random.default_rng(
-                                        (args.seed, args.density, ci, k,
-                                         1 + list(GENERATORS).index(g))))
-                                with kernel_in_use(kernel):
+                                    planner.reseed(np.random.default_rng(noise_seed(
+                                        args.seed, args.density, ci, k, g)))
+                                with kernel_in_use(entries):
                                     t0 = time.perf_counter()
                                     results[label] = planner.plan(vmap, problem,
                                                                   time.perf_counter)

@@ -95,12 +95,19 @@ def check_route(route: KinoRoute, goal: np.ndarray, case: Case, radius_m: float,
     return True, ""
 
 
-def _warm_up(planners: list[RoutePlanner], planning: PlanningSettings) -> None:
+def warm_up(planners: list[RoutePlanner], planning: PlanningSettings) -> None:
     """Load (or compile) the search kernels once, outside the timed runs."""
     vmap = VoxelMap.empty(ORIGIN, SIZE, planning.map_resolution_m)
     problem = SearchProblem(np.array([-18.0, 0.0, 1.0]), np.zeros(3), np.array([18.0, 0.0, 1.0]))
     for planner in planners:
         planner.plan(vmap, problem, time.perf_counter)
+
+
+def noise_seed(seed: int, density: int, ci: int, k: int, generator: str) -> tuple:
+    """Kino-JSS's noise seed (Alg. 3 line 1) for pair k of map ci: per case, so a route is
+    the same whichever trials ran before it, in whichever process."""
+    return (seed, density, ci, k) if generator == "forest" else \
+        (seed, density, ci, k, 1 + list(GENERATORS).index(generator))
 
 
 def planners_for(planning: PlanningSettings, radius_m: float,
@@ -118,7 +125,7 @@ def map_trials(density: int, ci: int, case: Case, planning: PlanningSettings,
     so a route is the same whichever trials ran before it, in whichever process."""
     s = planning.search
     planners = planners_for(planning, radius_m, seed)
-    _warm_up(planners, planning)
+    warm_up(planners, planning)
     vmap = case.voxel_map(planning.map_resolution_m)
     vmap.esdf()
     if planning.kino_jss.flat_first_min_full_height is not None:
@@ -126,9 +133,8 @@ def map_trials(density: int, ci: int, case: Case, planning: PlanningSettings,
     records = []
     for k, (start, goal) in enumerate(zip(case.starts, case.goals)):
         problem = SearchProblem(start, case.start_v(k), goal)
-        noise_seed = (seed, density, ci, k) if case.generator == "forest" else \
-            (seed, density, ci, k, 1 + list(GENERATORS).index(case.generator))
-        planners[0].reseed(np.random.default_rng(noise_seed))
+        planners[0].reseed(np.random.default_rng(noise_seed(seed, density, ci, k,
+                                                            case.generator)))
         for planner in planners:
             t0 = time.perf_counter()
             result = planner.plan(vmap, problem, time.perf_counter)

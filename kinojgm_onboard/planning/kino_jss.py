@@ -175,13 +175,10 @@ class KinoJSS:
 
     def plan(self, vmap: VoxelMap, problem: SearchProblem, clock: Callable[[], float],
              clearance_m: Optional[float] = None, budget_scale: float = 1.0) -> SearchResult:
-        started_s = clock()
-
         def plan_with(s: SearchSettings, scale: float) -> SearchResult:
             return self._plan(vmap, problem, clock, clearance_m, s, scale)
 
-        return retry_coarser(self.s, plan_with(self.s, budget_scale), started_s, clock,
-                             budget_scale, plan_with)
+        return retry_coarser(self.s, clock, budget_scale, plan_with)
 
     def _plan(self, vmap: VoxelMap, problem: SearchProblem, clock: Callable[[], float],
               clearance_m: Optional[float], s: SearchSettings,
@@ -199,7 +196,4 @@ class KinoJSS:
             return flat
         # the flat pyramid ran out of nodes (a pocket it cannot turn out of): search again
         # with the vertical tilts, which branch more
-        full = search(self.expansion)
-        return dataclasses.replace(full, expansions=flat.expansions + full.expansions,
-                                   insertions=flat.insertions + full.insertions,
-                                   jump_steps=flat.jump_steps + full.jump_steps)
+        return search(self.expansion).after(flat)

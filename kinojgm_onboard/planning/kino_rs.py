@@ -62,6 +62,4 @@ class KinoRS:
             return run_search(vmap, problem, s, clearance_m or self.clearance_m,
                               self.expansion, clock, scale)
 
-        started_s = clock()
-        return retry_coarser(self.s, search(self.s, budget_scale), started_s, clock,
-                             budget_scale, search)
+        return retry_coarser(self.s, clock, budget_scale, search)

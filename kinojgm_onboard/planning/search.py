@@ -50,6 +50,12 @@ class SearchResult:
     def ok(self) -> bool:
         return self.status is SearchStatus.REACHED
 
+    def after(self, earlier: "SearchResult") -> "SearchResult":
+        """This result with an earlier search's counts added (a plan of two searches)."""
+        return dataclasses.replace(self, expansions=earlier.expansions + self.expansions,
+                                   insertions=earlier.insertions + self.insertions,
+                                   jump_steps=earlier.jump_steps + self.jump_steps)
+
 
 @dataclass
 class SearchProblem:
@@ -238,14 +244,15 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
                         None, **counts)
 
 
-def retry_coarser(s: SearchSettings, first: SearchResult, started_s: float,
-                  clock: Callable[[], float], budget_scale: float,
-                  again: Callable[[SearchSettings, float], SearchResult]) -> SearchResult:
-    """search.retry_resolution_m: where ``first`` ran out of expansions (not of time),
-    ``again(coarser settings, budget scale)`` searches with the coarser closed set in what
-    is left of the time budget (and that share of the expansion cap, so the second pass
-    expands no more than the first may); its route if it finds one, else ``first``, with
-    both passes' counts."""
+def retry_coarser(s: SearchSettings, clock: Callable[[], float], budget_scale: float,
+                  search: Callable[[SearchSettings, float], SearchResult]) -> SearchResult:
+    """A plan: ``search(s, budget scale)``, and where that ran out of expansions (not of
+    time), search.retry_resolution_m: ``search(coarser settings, scale)`` with the coarser
+    closed set in what is left of the time budget (and that share of the expansion cap,
+    so the second pass expands no more than the first may); its route if it finds one,
+    else the first's, with both passes' counts."""
+    started_s = clock()
+    first = search(s, budget_scale)
     cap = int(s.max_expansions * budget_scale)
     if s.retry_resolution_m is None or first.status is not SearchStatus.BUDGET or \
             first.expansions < cap:
@@ -254,12 +261,9 @@ def retry_coarser(s: SearchSettings, first: SearchResult, started_s: float,
     if left <= 0.0:
         return first
     coarse = dataclasses.replace(s, resolution_m=s.retry_resolution_m, retry_resolution_m=None)
-    second = again(coarse, budget_scale * left)
-    counts = dict(expansions=first.expansions + second.expansions,
-                  insertions=first.insertions + second.insertions,
-                  jump_steps=first.jump_steps + second.jump_steps)
+    second = search(coarse, budget_scale * left)
     found = second.status in (SearchStatus.REACHED, SearchStatus.NEAR_GOAL)
-    return dataclasses.replace(second if found else first, **counts)
+    return second.after(first) if found else first.after(second)
 
 
 def _route(problem, e_f, node, P, V, PAR, A0, AN, ACC, taus, shot) -> KinoRoute:

@@ -119,3 +119,34 @@ def test_a_noiseless_linear_residual_is_fitted_to_its_own_data(seed):
     assert np.abs(model.mean(v) - (-0.3 * v)).max() < 0.02
     probe = rng.uniform(-2.5, 2.5, (50, 3))
     assert model.mean(probe) == pytest.approx(-0.3 * probe, abs=0.05)
+
+
+class _AllResiduals:
+    """A residual sink that keeps every sample (a ResidualBuffer keeps one per cell)."""
+
+    def __init__(self) -> None:
+        self.z, self.y = [], []
+
+    def add(self, z: np.ndarray, y: np.ndarray) -> None:
+        self.z.extend(np.atleast_2d(z))
+        self.y.extend(np.atleast_2d(y))
+
+
+def test_the_trained_gp_models_a_climb_no_worse_than_the_nominal_model():
+    """The GP the benchmarks train (quick) on a held-out climbing figure-eight, flown by
+    the NMPC in the SITL: its residual error stays near the nominal model's on every axis.
+    Trained on level figure-eights with the take-up learnt, a GP's z error on slow climbs
+    was 6.5x the nominal model's (it learnt a lift of 2-3 m/s^2 in any climb), and a Table
+    II flight climbing into it fell 0.3 m behind its route onto a pillar."""
+    from kinojgm_onboard.bench.mpc import fly, train_gp
+    from kinojgm_onboard.config import MPCSettings, VehicleParams
+    from kinojgm_onboard.control.mpc import GPMPC
+    gp, _ = train_gp(VehicleParams(), True, 61)
+    sink = _AllResiduals()
+    fly(GPMPC(VehicleParams(), MPCSettings(model="nmpc")), 0.5, 15.0, (0.0, 2.0, 0.0), 0.25,
+        961, sink, climb_m=1.2)
+    Z, Y = np.array(sink.z), np.array(sink.y)
+    assert np.ptp(Z[:, 2]) > 1.5                   # it climbed and sank at about 1 m/s
+    rms_gp = np.sqrt(np.mean((Y - gp.mean(Z)) ** 2, axis=0))
+    rms_nominal = np.sqrt(np.mean(Y ** 2, axis=0))
+    assert np.all(rms_gp <= 1.25 * rms_nominal), (rms_gp, rms_nominal)

@@ -1,9 +1,14 @@
 """`python -m kinojgm_onboard.bench mpc`: GP-MPC speed and tracking in the stepping SITL.
 
 1. Training (the paper's "aggressive trajectories", velocities up to 3 m/s): the NMPC
-   (e_f, no GP) flies figure-eights of growing speed through the SITL in wind; each tick
-   records the velocity and the residual acceleration, measured minus what Eq. 1 predicts
-   from the attitude, the commanded thrust and the force estimate. A GPResidual is fitted.
+   (e_f, no GP) flies figure-eights of growing speed through the SITL in wind, rising and
+   sinking 1 m at up to 1 m/s as it goes (TRAIN_CLIMB_M); each tick after the first
+   TAKE_UP_S records the velocity and the residual acceleration, measured minus what Eq. 1
+   predicts from the attitude, the commanded thrust and the force estimate. A GPResidual
+   is fitted. (Trained on level figure-eights, a GP saw vertical speed only where the
+   aggressive turns' own residual lifted the vehicle, and learnt a lift of 2-3 m/s^2 in
+   any climb: on held-out slow climbs its z error was 6.5x the nominal model's, and a
+   Table II flight climbing into it fell 0.3 m behind its route onto a pillar.)
 2. Evaluation: a figure-eight peaking near 3 m/s in wind [0, 2, 0] plus noise, flown by
    the GP-MPC (KinoJGM), the NMPC ("Wu": e_f, no GP) and a nominal MPC (neither). The SITL
    has linear drag and rotor lag that no controller's model knows.
@@ -52,17 +57,27 @@ from sitl.vehicle import SimVehicle
 
 CENTRE = np.array([0.0, 0.0, 2.0])
 SETTLE_S = 2.0   # tracking errors count from here: the flight starts at rest, the reference does not
+# residuals are learnt from here on: the take-up from rest to a reference at speed is the
+# inner loop catching up, no function of the velocity (its first tick's z residual, -7.3
+# m/s^2 at rest, set the z output's length scale in vz to 0.04 m/s)
+TAKE_UP_S = 1.0
+CLIMB_RADPS = 1.0   # the training flights' vertical oscillation (rad/s)
 
 
-def figure_eight(t: np.ndarray, speed_mps: float, e_f: np.ndarray) -> np.ndarray:
-    """Reference states (n, 13) of a 6 x 3 m figure-eight whose peak speed is ~speed_mps."""
+def figure_eight(t: np.ndarray, speed_mps: float, e_f: np.ndarray,
+                 climb_m: float = 0.0) -> np.ndarray:
+    """Reference states (n, 13) of a 6 x 3 m figure-eight whose peak speed is ~speed_mps,
+    level, or rising and sinking climb_m about its centre at CLIMB_RADPS."""
     a_x, a_y = 6.0, 3.0
     w = speed_mps / np.hypot(a_x, a_y)               # peak speed at the crossing
+    w_z = CLIMB_RADPS
     t = np.atleast_1d(t)
-    p = CENTRE + np.stack([a_x * np.sin(w * t), a_y * np.sin(2 * w * t), 0 * t], axis=1)
-    v = np.stack([a_x * w * np.cos(w * t), 2 * a_y * w * np.cos(2 * w * t), 0 * t], axis=1)
-    acc = np.stack([-a_x * w * w * np.sin(w * t), -4 * a_y * w * w * np.sin(2 * w * t), 0 * t],
-                   axis=1)
+    p = CENTRE + np.stack([a_x * np.sin(w * t), a_y * np.sin(2 * w * t),
+                           climb_m * np.sin(w_z * t)], axis=1)
+    v = np.stack([a_x * w * np.cos(w * t), 2 * a_y * w * np.cos(2 * w * t),
+                  climb_m * w_z * np.cos(w_z * t)], axis=1)
+    acc = np.stack([-a_x * w * w * np.sin(w * t), -4 * a_y * w * w * np.sin(2 * w * t),
+                    -climb_m * w_z * w_z * np.sin(w_z * t)], axis=1)
     x = np.zeros((len(t), 13))
     x[:, 0:3], x[:, 3:6] = p, v
     for k in range(len(t)):
@@ -106,8 +121,9 @@ def fly(mpc: GPMPC, speed: float, seconds: float,
         bar: Optional[tqdm] = None, split: bool = False,
         online: Optional[OnlineGPSettings] = None,
         physics: Optional[PhysicsSettings] = None,
-        record: Optional[list] = None) -> dict:
-    """Fly a figure-eight of peak speed ``speed`` for ``seconds`` through the stepping SITL.
+        record: Optional[list] = None, climb_m: float = 0.0) -> dict:
+    """Fly a figure-eight of peak speed ``speed`` (rising and sinking climb_m) for
+    ``seconds`` through the stepping SITL; buffer: learn its residuals after TAKE_UP_S.
 
     With ``split``, as the service runs it: the next tick's QP is prepared after each tick
     (at the state the solution predicts), and the timed tick is the feedback phase only."""
@@ -130,7 +146,7 @@ def fly(mpc: GPMPC, speed: float, seconds: float,
         x_hat = sim.xs[:13].copy()
         # as the service solves: from the state the command will meet (control/dead_time.py)
         x_met, t_met = learned.state_met(t, x_hat, e_f)
-        xref = figure_eight(t_met + dt * np.arange(N + 1), speed, e_f)
+        xref = figure_eight(t_met + dt * np.arange(N + 1), speed, e_f, climb_m)
         swapped = learner is not None and learner.swap_into(mpc)   # (a prepared QP: old GP)
         if record is not None:           # the tick's inputs, for the acados anchor
             record.append({"x_hat": x_met.tolist(), "xref": xref.tolist(),
@@ -146,21 +162,22 @@ def fly(mpc: GPMPC, speed: float, seconds: float,
             learner.observe(t, x_hat, out, t_met - t)
             learner.refit_now(t, mpc.gp_inducing, rng)
         if split and out.status is MPCStatus.OK:
-            mpc.prepare(figure_eight(t_met + dt + dt * np.arange(N + 1), speed, e_f), e_f,
+            mpc.prepare(figure_eight(t_met + dt + dt * np.arange(N + 1), speed, e_f, climb_m), e_f,
                         None, out.predicted_x[1])
         # body rates + thrust: the MPC plans the attitude motion itself, and a rate
         # command leaves less of the flight controller's own attitude loop in the way
         sim.set_attitude_target(out.q_WB, out.thrust, w_B_radps=out.w_B_radps)
         v0 = sim.v_W_mps.copy()
         advance_with_imu(sim, learned, out.thrust, e_f, dt)
-        if buffer is not None:        # residual: measured minus the MPC's own prediction,
+        if buffer is not None and t >= TAKE_UP_S:   # residual: measured minus the MPC's,
             # at n_f as the MPC flies it and as the online GP's residuals are (gp_online)
             a_model = quat_to_rotmat(x_hat[6:10])[:, 2] * out.u_first[0] \
                 - [0, 0, G_MPS2] + e_f
             buffer.add(v0[None], ((sim.v_W_mps - v0) / dt - a_model)[None])
         log["t"].append(sim.t_s)
         log["p"].append(sim.p_W_m.copy())
-        log["p_ref"].append(figure_eight(np.array([sim.t_s - t0]), speed, e_f)[0, 0:3])
+        log["p_ref"].append(figure_eight(np.array([sim.t_s - t0]), speed, e_f,
+                                         climb_m)[0, 0:3])
         log["status"].append(out.status.value)
         if bar is not None:
             bar.update(dt)
@@ -179,23 +196,26 @@ def fly(mpc: GPMPC, speed: float, seconds: float,
 
 TRAIN_SPEEDS, TRAIN_SPEEDS_QUICK = [0.8, 1.5, 2.2, 3.0, 3.5], [1.0, 2.0, 3.0]
 TRAIN_S, TRAIN_S_QUICK = 20.0, 12.0
+TRAIN_CLIMB_M = 1.0        # vertical speeds up to 1 m/s, as the routes climb
 
 
 def train_gp(vehicle: VehicleParams, quick: bool, seed: int, wind=(0.0, 2.0, 0.0),
              noise: float = 0.25, bar: Optional[tqdm] = None,
              nmpc: Optional[GPMPC] = None) -> tuple[GPResidual, tuple]:
-    """The paper's training: aggressive figure-eights (up to 3.5 m/s) flown by the NMPC;
-    returns the fitted GPResidual and its training data (Z, Y)."""
+    """The paper's training: aggressive figure-eights (up to 3.5 m/s, rising and sinking
+    TRAIN_CLIMB_M) flown by the NMPC; returns the fitted GPResidual and its training data
+    (Z, Y)."""
     speeds = TRAIN_SPEEDS_QUICK if quick else TRAIN_SPEEDS
     nmpc = nmpc or GPMPC(vehicle, MPCSettings(model="nmpc"))
     buffer = ResidualBuffer(cell_mps=0.2)
     for i, speed in enumerate(speeds):
         fly(nmpc, speed, TRAIN_S_QUICK if quick else TRAIN_S, wind, noise,
-            seed + 10 + i, buffer, bar)
+            seed + 10 + i, buffer, bar, climb_m=TRAIN_CLIMB_M)
     Z, Y = buffer.data()
     gp = GPResidual.fit(Z, Y, inducing=20, rng=np.random.default_rng(seed),
                         provenance={"source": "SITL figure-eight training flights",
-                                    "speeds_mps": speeds, "wind_mps2": list(wind),
+                                    "speeds_mps": speeds, "climb_m": TRAIN_CLIMB_M,
+                                    "wind_mps2": list(wind),
                                     "seed": seed})
     return gp, (Z, Y)
 

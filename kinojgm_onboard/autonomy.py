@@ -356,6 +356,12 @@ class Autonomy:
         if self.cfg.planning.replan_start == "committed_end" and not committed.empty:
             t_h = max(t_h, route.t0_s + float(committed.t_s[-1]))
         t_h = min(t_h, route.t0_s + route.duration_s)
+        if st.safe_end is not None and st.safe_end[0] is route:
+            # never past S: the route is known clear only that far (Fig. 2), and a
+            # successor from beyond it began where the map had just closed the route (the
+            # reference jumped from S at rest to the successor at speed, and held-out
+            # case 4900014 cut a pillar's corner to reach it)
+            t_h = min(t_h, route.t0_s + st.safe_end[1].t_s)
         p, v, a = (arr[0] for arr in route.state_at(np.array([t_h - route.t0_s])))
         return PlanRequest("from_committed", t_h, p, v, a, e_f, goal, route,
                            blocked="map changed" in local.replan_reason)

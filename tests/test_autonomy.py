@@ -657,23 +657,31 @@ def test_a_replan_for_a_changed_map_starts_where_planning_replan_start_says(star
     assert req.p == pytest.approx(route.state_at(np.array([expected - route.t0_s]))[0][0])
 
 
-def test_a_replan_for_a_map_closed_just_ahead_starts_at_the_safe_routes_end():
-    """The map closes the route within replan_lead_s of the vehicle: the replan starts at
-    S, the last point of the route known clear (Fig. 2), not replan_lead_s ahead in the
-    part the map has just closed. (From there the successor began past S, and the
-    reference held S at rest, then jumped to the successor at speed: held-out case
-    4900014 cut a pillar's corner towards it.)"""
+def _route_closed_ahead(ahead_m: float):
+    """A vehicle up to speed on its route, and the map closed by a wall across the route
+    ahead_m ahead of the reference; the core has asked for a replan. The vehicle
+    (SimVehicle), the core, the route, the time, the wall's centre (3,) and the request."""
     sim, auto = _nmpc_in_free_space()
     auto.set_goal(np.array([15.0, 0.0, 1.0]))
     _fly(sim, auto, 60)                                # 3 s: up to speed on its route
     route, t = auto.state.route, sim.t_s
     p_ref, v_ref, _ = (arr[0] for arr in route.state_at(np.array([t - route.t0_s])))
     assert np.linalg.norm(v_ref) > 1.5
-    wall = p_ref + 1.0 * v_ref / np.linalg.norm(v_ref)
+    wall = p_ref + ahead_m * v_ref / np.linalg.norm(v_ref)
     auto.vmap.add_boxes(np.concatenate([wall - [0.2, 3.0, 3.0], wall + [0.2, 3.0, 3.0]]))
     auto.vmap.esdf()
     req = auto.plan_request(t, sim.xs[:13].copy(), np.zeros(3))
     assert req is not None and req.kind == "from_committed" and req.blocked
+    return sim, auto, route, t, wall, req
+
+
+def test_a_replan_for_a_map_closed_just_ahead_starts_at_the_safe_routes_end():
+    """The map closes the route within replan_lead_s of the vehicle: the replan starts at
+    S, the last point of the route known clear (Fig. 2), not replan_lead_s ahead in the
+    part the map has just closed. (From there the successor began past S, and the
+    reference held S at rest, then jumped to the successor at speed: held-out case
+    4900014 cut a pillar's corner towards it.)"""
+    _, auto, route, t, _, req = _route_closed_ahead(1.0)
     safe_end = auto.state.safe_end[1]
     t_safe_end = route.t0_s + safe_end.t_s
     assert t < t_safe_end < t + auto.cfg.planning.replan_lead_s       # S within the lead
@@ -685,17 +693,7 @@ def _stopped_at_a_closed_routes_safe_end():
     """The map closes the route 2.5 m ahead of a vehicle at speed, and the search for a
     new route is still running: 2 s of control ticks alone. The vehicle (SimVehicle),
     the core, S, the wall's centre (3,), the positions (40, 3) and speeds (40,)."""
-    sim, auto = _nmpc_in_free_space()
-    auto.set_goal(np.array([15.0, 0.0, 1.0]))
-    _fly(sim, auto, 60)                                # 3 s: up to speed on its route
-    route, t = auto.state.route, sim.t_s
-    p_ref, v_ref, _ = (arr[0] for arr in route.state_at(np.array([t - route.t0_s])))
-    assert np.linalg.norm(v_ref) > 1.5
-    wall = p_ref + 2.5 * v_ref / np.linalg.norm(v_ref)
-    auto.vmap.add_boxes(np.concatenate([wall - [0.2, 3.0, 3.0], wall + [0.2, 3.0, 3.0]]))
-    auto.vmap.esdf()
-    req = auto.plan_request(t, sim.xs[:13].copy(), np.zeros(3))
-    assert req is not None and req.blocked                    # the search it would start
+    sim, auto, _, _, wall, _ = _route_closed_ahead(2.5)   # the search it would start
     safe_end = auto.state.local.safe_end
     reached, speeds = [], []
     for _ in range(40):                                       # 2 s with no search result

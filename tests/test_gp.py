@@ -1,11 +1,14 @@
 """GPResidual: recovers a known residual, is unsure away from its data, holds its mean to
-what it has seen, saves and loads."""
+what it has seen, saves and loads; and the GP the benchmarks train models a climb."""
 
 import casadi as ca
 import numpy as np
 import pytest
 
+from kinojgm_onboard.bench.mpc import fly, train_gp
+from kinojgm_onboard.config import MPCSettings, VehicleParams
 from kinojgm_onboard.control.gp import RANGE_MARGIN_MPS2, GPResidual, ResidualBuffer
+from kinojgm_onboard.control.mpc import GPMPC
 
 
 def _residual(v):
@@ -138,9 +141,6 @@ def test_the_trained_gp_models_a_climb_no_worse_than_the_nominal_model():
     Trained on level figure-eights with the take-up learnt, a GP's z error on slow climbs
     was 6.5x the nominal model's (it learnt a lift of 2-3 m/s^2 in any climb), and a Table
     II flight climbing into it fell 0.3 m behind its route onto a pillar."""
-    from kinojgm_onboard.bench.mpc import fly, train_gp
-    from kinojgm_onboard.config import MPCSettings, VehicleParams
-    from kinojgm_onboard.control.mpc import GPMPC
     gp, _ = train_gp(VehicleParams(), True, 61)
     sink = _AllResiduals()
     fly(GPMPC(VehicleParams(), MPCSettings(model="nmpc")), 0.5, 15.0, (0.0, 2.0, 0.0), 0.25,

@@ -162,8 +162,8 @@ def fly(mpc: GPMPC, speed: float, seconds: float,
             learner.observe(t, x_hat, out, t_met - t)
             learner.refit_now(t, mpc.gp_inducing, rng)
         if split and out.status is MPCStatus.OK:
-            mpc.prepare(figure_eight(t_met + dt + dt * np.arange(N + 1), speed, e_f, climb_m), e_f,
-                        None, out.predicted_x[1])
+            mpc.prepare(figure_eight(t_met + dt + dt * np.arange(N + 1), speed, e_f,
+                                     climb_m), e_f, None, out.predicted_x[1])
         # body rates + thrust: the MPC plans the attitude motion itself, and a rate
         # command leaves less of the flight controller's own attitude loop in the way
         sim.set_attitude_target(out.q_WB, out.thrust, w_B_radps=out.w_B_radps)

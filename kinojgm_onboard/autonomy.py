@@ -34,7 +34,7 @@ from kinojgm_onboard.planning.kino_jss import KinoJSS
 from kinojgm_onboard.planning.kino_rs import KinoRS
 from kinojgm_onboard.planning.local import LocalPlan, LocalPlanner, SafeEnd
 from kinojgm_onboard.planning.route import KinoRoute, constant_acc_coef, stop_along
-from kinojgm_onboard.planning.search import RoutePlanner, SearchProblem
+from kinojgm_onboard.planning.search import RoutePlanner, SearchProblem, warm_up_guide
 from kinojgm_onboard.planning.stop import clearest_stop
 from kinojgm_onboard.planning.unobserved import NEAR_FIELD_M, LookBeforeGoing
 from kinojgm_onboard.recording.journal import RecordingPlanner
@@ -256,6 +256,7 @@ class Autonomy:
         probe = SearchProblem(np.array([1.0, 1.0, 1.5]), np.zeros(3), np.array([5.0, 5.0, 1.5]),
                               np.zeros(3))
         self.planner.plan(vmap, probe, self._clock)
+        warm_up_guide()
         x = np.zeros(NX)
         x[0:3], x[6] = x_W_m, 1.0
         self.hold(x[0:3])

@@ -13,6 +13,7 @@ from kinojgm_onboard.config import KinoJSSSettings, SearchSettings
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.planning.kino_jss import KinoJSS
 from kinojgm_onboard.planning.kino_rs import KinoRS
+from kinojgm_onboard.planning import search as search_module
 from kinojgm_onboard.planning import search_kernel
 from kinojgm_onboard.planning.search import CHUNK, SearchProblem, SearchStatus, run_search
 from sitl.world import box_signed_distance, random_forest
@@ -481,3 +482,44 @@ def test_a_search_out_of_expansions_at_a_wall_retries_with_a_coarser_closed_set(
     once, again = plan(cases[1], 1, None), plan(cases[1], 1, 0.2)
     assert once.ok and again.expansions == once.expansions
     assert np.array_equal(again.route.coefs, once.route.coefs)
+
+
+def test_the_guide_measures_the_way_round_a_wall_through_its_gap():
+    """planning/guide.py: behind a wall the guide's distance is the way through the wall's
+    gap, not the straight line; a pocket the body cannot reach stays at inf, and the goal
+    is at 0."""
+    vmap = VoxelMap.from_boxes(np.array([[-0.2, -20.0, 0.0, 0.2, 4.0, 5.0],      # a wall at x = 0
+                                         [-0.2, 6.0, 0.0, 0.2, 20.0, 5.0],      # its gap 4..6 m
+                                         [-10.5, -10.5, 0.0, -9.5, -9.5, 5.0]]), # a solid block
+                               ORIGIN, SIZE, 0.1)
+    goal = np.array([10.0, 0.0, 2.0])
+    field, gmp = search_module._distance_field(vmap.esdf(), np.array([*vmap.origin_m,
+                                               vmap.resolution_m, vmap.error_m]), 4, 0.2, goal)
+    at = lambda p: search_kernel.guide_distance(field, gmp, *p)
+    assert at(goal) == 0.0
+    behind = np.array([-10.0, 0.0, 2.0])
+    through_gap = np.linalg.norm([10.0, 5.0]) * 2             # (-10, 0) -> (0, 5) -> (10, 0)
+    assert through_gap - 1.0 < at(behind) < through_gap * 1.1
+    assert at(behind) > np.linalg.norm(behind - goal) + 1.0
+    assert at(np.array([-10.0, -10.0, 2.0])) == np.inf          # inside the block
+
+
+def test_with_the_guide_a_search_stalled_at_a_wall_finds_the_gap():
+    """search.guide_cell_m: on a walls-with-gaps case (the suite's tune split) where
+    Kino-JSS runs out of its 20000 expansions with the OBVP heuristic alone, the guide's
+    lower bound leads it to the gap: solved in under a quarter of the expansions, clear of
+    the walls. Kino-RS, which gets the same heuristic, solves it too (in half)."""
+    case = generate_suite("walls", 149, 2, 2, "tune")[0]
+    vmap = case.voxel_map(0.1)
+    problem = SearchProblem(case.starts[1], case.start_v(1), case.goals[1])
+    for make, share in ((lambda s: KinoJSS(s, KinoJSSSettings(), 0.2,
+                                           np.random.default_rng(0)), 0.25),
+                        (lambda s: KinoRS(s, 0.2), 0.6)):
+        alone = make(SearchSettings(max_time_s=20.0, retry_resolution_m=None)).plan(
+            vmap, problem, time.perf_counter)
+        guided = make(SearchSettings(max_time_s=20.0, retry_resolution_m=None,
+                                     guide_cell_m=0.4)).plan(vmap, problem, time.perf_counter)
+        assert alone.status is SearchStatus.BUDGET
+        assert guided.ok and guided.expansions < share * alone.expansions
+        p = guided.route.sample(0.01)[1]
+        assert vmap.clearance(p).min() >= 0.2 - vmap.resolution_m

@@ -32,7 +32,8 @@ from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.planning.kino_jss import KinoJSS
 from kinojgm_onboard.planning.kino_rs import KinoRS
 from kinojgm_onboard.planning.route import KinoRoute
-from kinojgm_onboard.planning.search import RoutePlanner, SearchProblem, SearchStatus
+from kinojgm_onboard.planning.search import (RoutePlanner, SearchProblem, SearchStatus,
+                                             warm_up_guide)
 from kinojgm_onboard.settings import ConfigError, from_mapping, mapping_from_assignments
 from kinojgm_onboard.bench.suite import GENERATORS, ORIGIN, SIZE, Case, cylinder_signed_distance
 from kinojgm_onboard.bench.suite import generate as generate_suite
@@ -101,6 +102,7 @@ def warm_up(planners: list[RoutePlanner], planning: PlanningSettings) -> None:
     problem = SearchProblem(np.array([-18.0, 0.0, 1.0]), np.zeros(3), np.array([18.0, 0.0, 1.0]))
     for planner in planners:
         planner.plan(vmap, problem, time.perf_counter)
+    warm_up_guide()
 
 
 def noise_seed(seed: int, density: int, ci: int, k: int, generator: str) -> tuple:

@@ -22,6 +22,7 @@ from numba.typed import Dict
 
 from kinojgm_onboard.config import SearchSettings
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
+from kinojgm_onboard.planning import guide
 from kinojgm_onboard.planning import search_kernel as K
 from kinojgm_onboard.planning.route import KinoRoute, constant_acc_coef
 
@@ -188,6 +189,13 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
         prm[K.P_EF_IN_MOTIONS] = 1.0
     prm[K.P_THRUST_AMAX] = exp.thrust_amax if exp.force_in_motions else np.inf
     prm[K.P_WHEU] = s.w_time + (float(e_f @ e_f) if thrust_cost else 0.0)
+    if s.guide_cell_m is not None:       # Hybrid A*'s second heuristic (planning/guide.py)
+        stride = max(1, int(round(s.guide_cell_m / vmap.resolution_m)))
+        body_m = max(clearance_m - s.margin_m, 0.0)       # the cells' centres clear the body
+        guide_field, gmp = _distance_field(esdf, mp, stride, body_m, goal)
+        prm[K.P_GUIDE] = 1.0
+    else:
+        guide_field, gmp = NO_GUIDE
 
     arrays = _store(INITIAL_NODES, INITIAL_NODES * max(2, exp.jump_steps),
                     INITIAL_NODES * 8)
@@ -217,7 +225,8 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
                  if exp.noise_sigma > 0 and exp.rng is not None else np.zeros((CHUNK, 3)))
         st = (*arrays, cnt, closed, open_index, taus)
         status = _run(st, esdf, mp, dims, prm, exp.kind, goal, e_f, exp.inputs, init_acc,
-                       moving, exp.tilts, exp.cuboid, noise, CHUNK, coef, tshot)
+                       moving, exp.tilts, exp.cuboid, noise, guide_field, gmp, CHUNK, coef,
+                       tshot)
         if status == K.MEMORY:
             arrays = _grow(arrays)
             taus = np.concatenate([taus, np.empty(len(taus))])
@@ -246,24 +255,59 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
 
 def retry_coarser(s: SearchSettings, clock: Callable[[], float], budget_scale: float,
                   search: Callable[[SearchSettings, float], SearchResult]) -> SearchResult:
-    """A plan: ``search(s, budget scale)``, and where that ran out of expansions (not of
-    time), search.retry_resolution_m: ``search(coarser settings, scale)`` with the coarser
-    closed set in what is left of the time budget (and that share of the expansion cap,
-    so the second pass expands no more than the first may); its route if it finds one,
-    else the first's, with both passes' counts."""
+    """A plan: a pass (``_guided_when_stalled``), and where that ran out of expansions
+    (not of time), search.retry_resolution_m: ``search(coarser settings, scale)`` with the
+    coarser closed set (and the guide from the start, if any) in what is left of the time
+    budget (and that share of the expansion cap, so the second pass expands no more than
+    the first may); its route if it finds one, else the first's, with both passes'
+    counts."""
     started_s = clock()
-    first = search(s, budget_scale)
-    cap = int(s.max_expansions * budget_scale)
-    if s.retry_resolution_m is None or first.status is not SearchStatus.BUDGET or \
-            first.expansions < cap:
+    first, ran_out = _guided_when_stalled(s, clock, budget_scale, search, started_s)
+    if s.retry_resolution_m is None or not ran_out:
         return first
     left = 1.0 - (clock() - started_s) / (s.max_time_s * budget_scale)
     if left <= 0.0:
         return first
-    coarse = dataclasses.replace(s, resolution_m=s.retry_resolution_m, retry_resolution_m=None)
+    coarse = dataclasses.replace(s, resolution_m=s.retry_resolution_m, retry_resolution_m=None,
+                                 guide_after_expansions=None)
     second = search(coarse, budget_scale * left)
-    found = second.status in (SearchStatus.REACHED, SearchStatus.NEAR_GOAL)
-    return second.after(first) if found else first.after(second)
+    return _better(second, first)
+
+
+def _guided_when_stalled(s: SearchSettings, clock: Callable[[], float], budget_scale: float,
+                         search: Callable[[SearchSettings, float], SearchResult],
+                         started_s: float) -> tuple[SearchResult, bool]:
+    """A pass: ``search(s, scale)``; with search.guide_after_expansions, first without the
+    guide and capped there, then, where that ran out of expansions, with the guide in
+    what is left of the time and of the cap (together under max_expansions). The result
+    and whether the pass ran out of expansions."""
+    after = s.guide_after_expansions
+    if s.guide_cell_m is None or after is None or after >= s.max_expansions:
+        result = search(s, budget_scale)
+        return result, _ran_out(result, s, budget_scale)
+    head_s = dataclasses.replace(s, guide_cell_m=None, max_expansions=after)
+    head = search(head_s, budget_scale)
+    if not _ran_out(head, head_s, budget_scale):
+        return head, False
+    left = 1.0 - (clock() - started_s) / (s.max_time_s * budget_scale)
+    if left <= 0.0:
+        return head, False                       # out of time, not of expansions
+    rest_s = dataclasses.replace(s, max_expansions=s.max_expansions - after,
+                                 guide_after_expansions=None)
+    rest = search(rest_s, budget_scale * left)
+    return _better(rest, head), _ran_out(rest, rest_s, budget_scale * left)
+
+
+def _ran_out(result: SearchResult, s: SearchSettings, budget_scale: float) -> bool:
+    """Whether a search ended on its expansion cap (not on its clock, nor with a route)."""
+    return result.status is SearchStatus.BUDGET and \
+        result.expansions >= int(s.max_expansions * budget_scale)
+
+
+def _better(later: SearchResult, earlier: SearchResult) -> SearchResult:
+    """The later search's result if it found a route, else the earlier's; both's counts."""
+    found = later.status in (SearchStatus.REACHED, SearchStatus.NEAR_GOAL)
+    return later.after(earlier) if found else earlier.after(later)
 
 
 def _route(problem, e_f, node, P, V, PAR, A0, AN, ACC, taus, shot) -> KinoRoute:
@@ -319,4 +363,14 @@ def _type_key(a):
 
 
 _run = _EntryPoint(K.run)
+_distance_field = _EntryPoint(guide.distance_field)
+NO_GUIDE = (np.full((1, 1, 1), np.inf), np.array([0.0, 0.0, 0.0, 1.0]))
+
+
+def warm_up_guide() -> None:
+    """Load (or compile) the guide's field, as a planner's warm-up search loads the kernel:
+    with search.guide_after_expansions only a stalled search uses it, and the first would
+    pay for it."""
+    _distance_field(np.ones((2, 2, 2)), np.array([0.0, 0.0, 0.0, 0.1, 0.0]), 1, 0.2,
+                    np.zeros(3))
 _route_pieces = _EntryPoint(K.route_pieces)

@@ -20,6 +20,8 @@ import math
 import numpy as np
 from numba import njit
 
+from kinojgm_onboard.planning.guide import guide_distance
+
 RUNNING, REACHED, NO_PATH, BUDGET, MEMORY = 0, 1, 2, 3, 4
 KIND_RS, KIND_JSS = 0, 1
 
@@ -30,8 +32,9 @@ C_NODES, C_ACC, C_NB, C_HEAP, C_EXP, C_INS, C_JUMP, C_SEQ, C_BEST, C_GOALNODE = 
 (P_VMAX, P_AMAX, P_TAU, P_INIT_TAU, P_WTIME, P_LAMBDA, P_KEYRES, P_STEP, P_SHOT_R,
  P_GOAL_TOL, P_CLEAR, P_AROUND, P_JSS_AMAX, P_JUMP_STEPS, P_LAYERS, P_MAX_EXP,
  P_FEA_AMAX, P_AXIS_GOAL, P_WHEU, P_LOOKAHEAD, P_COST_EF, P_INNER_STEPS,
- P_CUBOID_HEADING, P_SPEED, P_LEVEL, P_EF_IN_MOTIONS, P_THRUST_AMAX, P_HEU_VMAX) = range(28)
-N_PRM = 28
+ P_CUBOID_HEADING, P_SPEED, P_LEVEL, P_EF_IN_MOTIONS, P_THRUST_AMAX, P_HEU_VMAX,
+ P_GUIDE) = range(29)
+N_PRM = 29
 
 TIE_BREAKER = 1.0 + 1e-4
 MAX_SUCC = 160  # successors of one expansion at most (125 inputs; 9 layers + 2 + 26 jumps)
@@ -322,10 +325,12 @@ def stage(SB, k, nb_base, p, v, g, tau, accs, n_acc, nbs, n_nb):
 
 
 @njit(cache=True, nogil=True)
-def open_successors(st, mp, dims, prm, goal, parent, SB, n_staged, nb_base):
+def open_successors(st, mp, dims, prm, goal, parent, SB, n_staged, nb_base, guide, gmp):
     """Algorithm 2 lines 8-16 for the staged successors, in order: open each unless its
     voxel is closed or already open at no higher cost. False when the node store is
-    full (run() checks the room before each expansion, so it is not)."""
+    full (run() checks the room before each expansion, so it is not). With P_GUIDE, the
+    heuristic is at least the time the guide's path (planning/guide.py) takes at the
+    velocity bound, weighed as the OBVP weighs time."""
     (P, V, G, PAR, A0, AN, B0, BN, ACC, NBP, HF, HN, HS, cnt, closed, open_index, TAUS) = st
     for q in range(n_staged):
         x, y, z = SB[q, SB_P], SB[q, SB_P + 1], SB[q, SB_P + 2]
@@ -363,6 +368,10 @@ def open_successors(st, mp, dims, prm, goal, parent, SB, n_staged, nb_base):
         cnt[C_NODES] = n + 1
         h, _ = obvp(goal[0] - x, goal[1] - y, goal[2] - z, V[n, 0], V[n, 1], V[n, 2],
                     prm[P_WHEU], prm[P_HEU_VMAX])
+        if prm[P_GUIDE] > 0.0:
+            d = guide_distance(guide, gmp, x, y, z)
+            if d < np.inf and prm[P_WHEU] * d / prm[P_VMAX] > h:
+                h = prm[P_WHEU] * d / prm[P_VMAX]
         open_index[key] = n
         heap_push(HF, HN, HS, cnt, g + prm[P_LAMBDA] * h, n)
         cnt[C_INS] += 1
@@ -728,8 +737,9 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
 
 @njit(cache=True, nogil=True)
 def run(st, esdf, mp, dims, prm, kind, goal, e_f, inputs, init_acc, moving_start, tilts,
-        cuboid, noise, chunk, coef_out, tshot_out):
-    """Algorithm 1 for up to ``chunk`` expansions: returns a status (RUNNING to go on)."""
+        cuboid, noise, guide, gmp, chunk, coef_out, tshot_out):
+    """Algorithm 1 for up to ``chunk`` expansions: returns a status (RUNNING to go on).
+    guide (gx, gy, gz), gmp (4,): the guide's field and grid (P_GUIDE; planning/guide.py)."""
     P, V, G, HF, HN, HS, cnt, closed, open_index = (st[0], st[1], st[2], st[10], st[11],
                                                     st[12], st[13], st[14], st[15])
     start_key = key_of(mp, dims, prm[P_KEYRES], P[0, 0], P[0, 1], P[0, 2])
@@ -772,7 +782,7 @@ def run(st, esdf, mp, dims, prm, kind, goal, e_f, inputs, init_acc, moving_start
         else:
             ns = expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts,
                             cuboid, noise[done % noise.shape[0]], SB, nb_base, work)
-        if not open_successors(st, mp, dims, prm, goal, node, SB, ns, nb_base):
+        if not open_successors(st, mp, dims, prm, goal, node, SB, ns, nb_base, guide, gmp):
             # cannot happen: room was checked before the pop
             return MEMORY
         done += 1

@@ -84,8 +84,9 @@ class SearchSettings:
         20000, "bound on expanded nodes per search. A plan is one or two passes (the "
                "second at retry_resolution_m, where the cap ended the first) and in "
                "Kino-JSS a pass is a flat search, or, where that runs out of nodes under "
-               "the cap, a full one after it: a plan expands under 2x this (Kino-RS) or "
-               "4x (Kino-JSS)",
+               "the cap, a full one after it (with guide_after_expansions, a pass's "
+               "searches without and with the guide share it): a plan expands under 2x "
+               "this (Kino-RS) or 4x (Kino-JSS)",
         lo=1, hi=10**7)
     max_time_s: float = setting(1.0, "bound on wall time per search", lo=0.001, hi=60.0)
     retry_resolution_m: Optional[float] = setting(

@@ -363,8 +363,9 @@ def _type_key(a):
 
 
 _run = _EntryPoint(K.run)
+_route_pieces = _EntryPoint(K.route_pieces)
 _distance_field = _EntryPoint(guide.distance_field)
-NO_GUIDE = (np.full((1, 1, 1), np.inf), np.array([0.0, 0.0, 0.0, 1.0]))
+NO_GUIDE = (np.full((1, 1, 1), np.inf), np.array([0.0, 0.0, 0.0, 1.0]))   # P_GUIDE 0: unread
 
 
 def warm_up_guide() -> None:
@@ -373,4 +374,3 @@ def warm_up_guide() -> None:
     pay for it."""
     _distance_field(np.ones((2, 2, 2)), np.array([0.0, 0.0, 0.0, 0.1, 0.0]), 1, 0.2,
                     np.zeros(3))
-_route_pieces = _EntryPoint(K.route_pieces)

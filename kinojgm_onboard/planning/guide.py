@@ -37,6 +37,14 @@ def _heap_push(HF, HI, n, f, i):
 
 
 @njit(cache=True, nogil=True)
+def _grown(HF, HI):
+    """The heap's arrays at twice the size, their entries kept."""
+    F, I = np.empty(2 * HF.shape[0]), np.empty(2 * HI.shape[0], np.int64)
+    F[:HF.shape[0]], I[:HI.shape[0]] = HF, HI
+    return F, I
+
+
+@njit(cache=True, nogil=True)
 def _heap_pop(HF, HI, n):
     f, i = HF[0], HI[0]
     n -= 1
@@ -78,9 +86,11 @@ def distance_field(esdf, mp, stride, radius_m, goal):
     gk = min(max(int((goal[2] - mp[2]) / cell), 0), nz - 1)
     free[gi, gj, gk] = True
     dist = np.full((nx, ny, nz), np.inf)
-    n_cells = nx * ny * nz
-    HF = np.empty(26 * n_cells + 1)
-    HI = np.empty(26 * n_cells + 1, np.int64)
+    # a cell is pushed once per improvement of its distance, a few times at most: the
+    # heap starts at 4 entries a cell and doubles when full (26 a cell, the bound, took
+    # 3.3 GB for the 0.1 m cells of a 40 x 40 x 5 m map)
+    HF = np.empty(4 * nx * ny * nz + 1)
+    HI = np.empty(HF.shape[0], np.int64)
     dist[gi, gj, gk] = 0.0
     n = _heap_push(HF, HI, 0, 0.0, (gi * ny + gj) * nz + gk)
     while n > 0:
@@ -98,6 +108,8 @@ def distance_field(esdf, mp, stride, radius_m, goal):
                     d = f + cell * math.sqrt(a * a + b * b + c * c)
                     if d < dist[u, v, w]:
                         dist[u, v, w] = d
+                        if n == HF.shape[0]:
+                            HF, HI = _grown(HF, HI)
                         n = _heap_push(HF, HI, n, d, (u * ny + v) * nz + w)
     # a blocked cell beside a reached one: its neighbour's distance plus the step
     out = dist.copy()

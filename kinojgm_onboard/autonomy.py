@@ -256,7 +256,8 @@ class Autonomy:
         probe = SearchProblem(np.array([1.0, 1.0, 1.5]), np.zeros(3), np.array([5.0, 5.0, 1.5]),
                               np.zeros(3))
         self.planner.plan(vmap, probe, self._clock)
-        warm_up_guide()
+        if self.cfg.planning.search.guide_cell_m is not None:   # only a stalled search uses it
+            warm_up_guide()
         x = np.zeros(NX)
         x[0:3], x[6] = x_W_m, 1.0
         self.hold(x[0:3])

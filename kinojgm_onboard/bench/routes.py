@@ -102,7 +102,8 @@ def warm_up(planners: list[RoutePlanner], planning: PlanningSettings) -> None:
     problem = SearchProblem(np.array([-18.0, 0.0, 1.0]), np.zeros(3), np.array([18.0, 0.0, 1.0]))
     for planner in planners:
         planner.plan(vmap, problem, time.perf_counter)
-    warm_up_guide()
+    if planning.search.guide_cell_m is not None:
+        warm_up_guide()
 
 
 def noise_seed(seed: int, density: int, ci: int, k: int, generator: str) -> tuple:

@@ -265,7 +265,7 @@ def retry_coarser(s: SearchSettings, clock: Callable[[], float], budget_scale: f
     first, ran_out = _guided_when_stalled(s, clock, budget_scale, search, started_s)
     if s.retry_resolution_m is None or not ran_out:
         return first
-    left = 1.0 - (clock() - started_s) / (s.max_time_s * budget_scale)
+    left = _time_left(s, clock, budget_scale, started_s)
     if left <= 0.0:
         return first
     coarse = dataclasses.replace(s, resolution_m=s.retry_resolution_m, retry_resolution_m=None,
@@ -289,13 +289,19 @@ def _guided_when_stalled(s: SearchSettings, clock: Callable[[], float], budget_s
     head = search(head_s, budget_scale)
     if not _ran_out(head, head_s, budget_scale):
         return head, False
-    left = 1.0 - (clock() - started_s) / (s.max_time_s * budget_scale)
+    left = _time_left(s, clock, budget_scale, started_s)
     if left <= 0.0:
         return head, False                       # out of time, not of expansions
     rest_s = dataclasses.replace(s, max_expansions=s.max_expansions - after,
                                  guide_after_expansions=None)
     rest = search(rest_s, budget_scale * left)
     return _better(rest, head), _ran_out(rest, rest_s, budget_scale * left)
+
+
+def _time_left(s: SearchSettings, clock: Callable[[], float], budget_scale: float,
+               started_s: float) -> float:
+    """The share of a plan's time budget (max_time_s x budget_scale) left since started_s."""
+    return 1.0 - (clock() - started_s) / (s.max_time_s * budget_scale)
 
 
 def _ran_out(result: SearchResult, s: SearchSettings, budget_scale: float) -> bool:

@@ -368,10 +368,10 @@ def open_successors(st, mp, dims, prm, goal, parent, SB, n_staged, nb_base, guid
         cnt[C_NODES] = n + 1
         h, _ = obvp(goal[0] - x, goal[1] - y, goal[2] - z, V[n, 0], V[n, 1], V[n, 2],
                     prm[P_WHEU], prm[P_HEU_VMAX])
-        if prm[P_GUIDE] > 0.0:
-            d = guide_distance(guide, gmp, x, y, z)
-            if d < np.inf and prm[P_WHEU] * d / prm[P_VMAX] > h:
-                h = prm[P_WHEU] * d / prm[P_VMAX]
+        if prm[P_GUIDE] > 0.0:       # inf where the guide's grid does not reach: h stays
+            h_guide = prm[P_WHEU] * guide_distance(guide, gmp, x, y, z) / prm[P_VMAX]
+            if h < h_guide < np.inf:
+                h = h_guide
         open_index[key] = n
         heap_push(HF, HN, HS, cnt, g + prm[P_LAMBDA] * h, n)
         cnt[C_INS] += 1

@@ -64,9 +64,9 @@ planning:
     # a search that runs out of expansions (not of time) searches again with this closed-set voxel, coarser, within what is left of max_time_s and with that share of max_expansions; null: no retry. A coarser closed set floods a pocket (a wall's face) in fewer expansions but prunes cheaper routes, so only searches the cap ended use it (docs/benchmarks/routes.md) [0.01 .. 2.0]
     retry_resolution_m: 0.2
     # cell of the guide, the obstacle-aware distance to the goal whose time at max_vel_mps bounds the heuristic from below (planning/guide.py; Hybrid A*'s second heuristic), a multiple of the map's resolution; null: the OBVP heuristic alone [0.05 .. 5.0]
-    guide_cell_m: null
+    guide_cell_m: 0.5
     # with guide_cell_m: a pass searches this many expansions without the guide first, and only where they run out goes on with it, in the rest of the expansions and time (the field costs more than an easy search); null: with the guide from the start [1 .. 10000000]
-    guide_after_expansions: null
+    guide_after_expansions: 5000
 
   # Kino-JSS settings
   kino_jss:

@@ -97,13 +97,13 @@ class SearchSettings:
              "only searches the cap ended use it (docs/benchmarks/routes.md)",
         lo=0.01, hi=2.0)
     guide_cell_m: Optional[float] = setting(
-        None, "cell of the guide, the obstacle-aware distance to the goal whose time at "
+        0.5, "cell of the guide, the obstacle-aware distance to the goal whose time at "
               "max_vel_mps bounds the heuristic from below (planning/guide.py; Hybrid "
               "A*'s second heuristic), a multiple of the map's resolution; null: the OBVP "
               "heuristic alone",
         lo=0.05, hi=5.0)
     guide_after_expansions: Optional[int] = setting(
-        None, "with guide_cell_m: a pass searches this many expansions without the guide "
+        5000, "with guide_cell_m: a pass searches this many expansions without the guide "
               "first, and only where they run out goes on with it, in the rest of the "
               "expansions and time (the field costs more than an easy search); null: "
               "with the guide from the start",

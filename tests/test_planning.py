@@ -463,11 +463,12 @@ def test_a_long_route_is_rebuilt_piece_by_piece_with_its_one_shot():
 def test_a_search_out_of_expansions_at_a_wall_retries_with_a_coarser_closed_set():
     """search.retry_resolution_m: a walls-with-gaps case (the suite's tune split) on which
     Kino-JSS runs out of its 20000 expansions at the 0.1 m closed set is solved by the
-    retry at 0.2 m, clear of the walls; a case solved the first time is untouched."""
+    retry at 0.2 m, clear of the walls; a case solved the first time is untouched. Without
+    the guide, which would solve it in the first pass."""
     cases = generate_suite("walls", 149, 2, 2, "tune")
 
     def plan(case, k, retry):
-        s = SearchSettings(max_time_s=20.0, retry_resolution_m=retry)
+        s = SearchSettings(max_time_s=20.0, retry_resolution_m=retry, guide_cell_m=None)
         jss = KinoJSS(s, KinoJSSSettings(), 0.2, np.random.default_rng(0))
         problem = SearchProblem(case.starts[k], case.start_v(k), case.goals[k])
         return jss.plan(vmap, problem, time.perf_counter)
@@ -515,10 +516,11 @@ def test_with_the_guide_a_search_stalled_at_a_wall_finds_the_gap():
     for make, share in ((lambda s: KinoJSS(s, KinoJSSSettings(), 0.2,
                                            np.random.default_rng(0)), 0.25),
                         (lambda s: KinoRS(s, 0.2), 0.6)):
-        alone = make(SearchSettings(max_time_s=20.0, retry_resolution_m=None)).plan(
-            vmap, problem, time.perf_counter)
+        alone = make(SearchSettings(max_time_s=20.0, retry_resolution_m=None,
+                                    guide_cell_m=None)).plan(vmap, problem, time.perf_counter)
         guided = make(SearchSettings(max_time_s=20.0, retry_resolution_m=None,
-                                     guide_cell_m=0.4)).plan(vmap, problem, time.perf_counter)
+                                     guide_cell_m=0.4, guide_after_expansions=None)).plan(
+            vmap, problem, time.perf_counter)
         assert alone.status is SearchStatus.BUDGET
         assert guided.ok and guided.expansions < share * alone.expansions
         p = guided.route.sample(0.01)[1]

@@ -475,7 +475,7 @@ def test_a_search_out_of_expansions_at_a_wall_retries_with_a_coarser_closed_set(
 
     vmap = cases[0].voxel_map(0.1)
     first, retried = plan(cases[0], 1, None), plan(cases[0], 1, 0.2)
-    assert first.status is SearchStatus.BUDGET and first.expansions > 20000
+    assert first.status is SearchStatus.BUDGET and first.expansions >= 20000
     assert retried.ok and retried.expansions > first.expansions
     p = retried.route.sample(0.01)[1]
     assert vmap.clearance(p).min() >= 0.2 - vmap.resolution_m
@@ -509,7 +509,9 @@ def test_with_the_guide_a_search_stalled_at_a_wall_finds_the_gap():
     """search.guide_cell_m: on a walls-with-gaps case (the suite's tune split) where
     Kino-JSS runs out of its 20000 expansions with the OBVP heuristic alone, the guide's
     lower bound leads it to the gap: solved in under a quarter of the expansions, clear of
-    the walls. Kino-RS, which gets the same heuristic, solves it too (in half)."""
+    the walls, whether guided from the start or only once 2000 expansions went by without
+    a route (search.guide_after_expansions: the search goes on from where it stalled).
+    Kino-RS, which gets the same heuristic, solves it too (in under 0.6x)."""
     case = generate_suite("walls", 149, 2, 2, "tune")[0]
     vmap = case.voxel_map(0.1)
     problem = SearchProblem(case.starts[1], case.start_v(1), case.goals[1])
@@ -518,10 +520,12 @@ def test_with_the_guide_a_search_stalled_at_a_wall_finds_the_gap():
                         (lambda s: KinoRS(s, 0.2), 0.6)):
         alone = make(SearchSettings(max_time_s=20.0, retry_resolution_m=None,
                                     guide_cell_m=None)).plan(vmap, problem, time.perf_counter)
-        guided = make(SearchSettings(max_time_s=20.0, retry_resolution_m=None,
-                                     guide_cell_m=0.4, guide_after_expansions=None)).plan(
-            vmap, problem, time.perf_counter)
         assert alone.status is SearchStatus.BUDGET
-        assert guided.ok and guided.expansions < share * alone.expansions
-        p = guided.route.sample(0.01)[1]
-        assert vmap.clearance(p).min() >= 0.2 - vmap.resolution_m
+        for after in (None, 2000):
+            guided = make(SearchSettings(max_time_s=20.0, retry_resolution_m=None,
+                                         guide_cell_m=0.4, guide_after_expansions=after)).plan(
+                vmap, problem, time.perf_counter)
+            assert guided.ok and guided.expansions < share * alone.expansions
+            assert after is None or guided.expansions > after
+            p = guided.route.sample(0.01)[1]
+            assert vmap.clearance(p).min() >= 0.2 - vmap.resolution_m

@@ -24,111 +24,118 @@ from numba import njit
 
 
 @njit(cache=True, nogil=True)
-def _heap_push(HF, HI, n, f, i):
-    k = n
+def _sift_up(HK, HC, pos, k, key, c):
+    """Place cell c with key at heap slot k or above; pos (cells,) follows every cell's
+    slot."""
     while k > 0:
         p = (k - 1) // 2
-        if HF[p] <= f:
+        if HK[p] <= key:
             break
-        HF[k], HI[k] = HF[p], HI[p]
+        HK[k], HC[k] = HK[p], HC[p]
+        pos[HC[k]] = k
         k = p
-    HF[k], HI[k] = f, i
-    return n + 1
+    HK[k], HC[k] = key, c
+    pos[c] = k
 
 
 @njit(cache=True, nogil=True)
-def _grown(HF, HI):
-    """The heap's arrays at twice the size, their entries kept."""
-    F, I = np.empty(2 * HF.shape[0]), np.empty(2 * HI.shape[0], np.int64)
-    F[:HF.shape[0]], I[:HI.shape[0]] = HF, HI
-    return F, I
-
-
-@njit(cache=True, nogil=True)
-def _heap_pop(HF, HI, n):
-    f, i = HF[0], HI[0]
+def _pop(HK, HC, pos, n):
+    """The cell of least key; the heap's new size."""
+    top = HC[0]
+    pos[top] = -2                                    # settled
     n -= 1
-    lf, li = HF[n], HI[n]
+    if n == 0:
+        return top, 0
+    key, c = HK[n], HC[n]
     k = 0
     while True:
-        c = 2 * k + 1
-        if c >= n:
+        a = 2 * k + 1
+        if a >= n:
             break
-        if c + 1 < n and HF[c + 1] < HF[c]:
-            c += 1
-        if HF[c] >= lf:
+        if a + 1 < n and HK[a + 1] < HK[a]:
+            a += 1
+        if HK[a] >= key:
             break
-        HF[k], HI[k] = HF[c], HI[c]
-        k = c
-    HF[k], HI[k] = lf, li
-    return f, i, n
+        HK[k], HC[k] = HK[a], HC[a]
+        pos[HC[k]] = k
+        k = a
+    HK[k], HC[k] = key, c
+    pos[c] = k
+    return top, n
 
 
 @njit(cache=True, nogil=True)
 def distance_field(esdf, mp, stride, radius_m, goal):
     """Distance (m) from each coarse cell to the goal's (nx, ny, nz), cells of stride
     voxels; the field's own map parameters [ox, oy, oz, cell]. esdf (X, Y, Z), mp as in
-    search_kernel, goal (3,)."""
+    search_kernel, goal (3,).
+
+    Dijkstra over a grid padded by one blocked cell on every side (so a neighbour is an
+    index offset, never out of bounds), with an indexed heap: each cell is in it at most
+    once and its key decreases in place."""
     X, Y, Z = esdf.shape
     nx, ny, nz = (X + stride - 1) // stride, (Y + stride - 1) // stride, \
         (Z + stride - 1) // stride
     cell = mp[3] * stride
-    free = np.zeros((nx, ny, nz), np.bool_)
+    py, pz = ny + 2, nz + 2                          # the padded grid's strides
+    n_cells = (nx + 2) * py * pz
+    free = np.zeros(n_cells, np.bool_)
     for i in range(nx):
         for j in range(ny):
             for k in range(nz):
                 a = min(i * stride + stride // 2, X - 1)
                 b = min(j * stride + stride // 2, Y - 1)
                 c = min(k * stride + stride // 2, Z - 1)
-                free[i, j, k] = esdf[a, b, c] - mp[4] >= radius_m
+                free[((i + 1) * py + j + 1) * pz + k + 1] = esdf[a, b, c] - mp[4] >= radius_m
     gi = min(max(int((goal[0] - mp[0]) / cell), 0), nx - 1)
     gj = min(max(int((goal[1] - mp[1]) / cell), 0), ny - 1)
     gk = min(max(int((goal[2] - mp[2]) / cell), 0), nz - 1)
-    free[gi, gj, gk] = True
-    dist = np.full((nx, ny, nz), np.inf)
-    # a cell is pushed once per improvement of its distance, a few times at most: the
-    # heap starts at 4 entries a cell and doubles when full (26 a cell, the bound, took
-    # 3.3 GB for the 0.1 m cells of a 40 x 40 x 5 m map)
-    HF = np.empty(4 * nx * ny * nz + 1)
-    HI = np.empty(HF.shape[0], np.int64)
-    dist[gi, gj, gk] = 0.0
-    n = _heap_push(HF, HI, 0, 0.0, (gi * ny + gj) * nz + gk)
+    g = ((gi + 1) * py + gj + 1) * pz + gk + 1
+    free[g] = True
+    offsets = np.empty(26, np.int64)
+    steps = np.empty(26)
+    m = 0
+    for a in range(-1, 2):
+        for b in range(-1, 2):
+            for c in range(-1, 2):
+                if a != 0 or b != 0 or c != 0:
+                    offsets[m] = (a * py + b) * pz + c
+                    steps[m] = cell * math.sqrt(a * a + b * b + c * c)
+                    m += 1
+    dist = np.full(n_cells, np.inf)
+    pos = np.full(n_cells, -1, np.int64)             # -1 never queued, -2 settled
+    HK, HC = np.empty(n_cells), np.empty(n_cells, np.int64)     # the heap's keys, cells
+    dist[g] = 0.0
+    _sift_up(HK, HC, pos, 0, 0.0, g)
+    n = 1
     while n > 0:
-        f, idx, n = _heap_pop(HF, HI, n)
-        i, j, k = idx // (ny * nz), (idx // nz) % ny, idx % nz
-        if f > dist[i, j, k]:
-            continue                                        # a stale entry
-        for a in range(-1, 2):
-            for b in range(-1, 2):
-                for c in range(-1, 2):
-                    u, v, w = i + a, j + b, k + c
-                    if (a == 0 and b == 0 and c == 0) or u < 0 or v < 0 or w < 0 or \
-                            u >= nx or v >= ny or w >= nz or not free[u, v, w]:
-                        continue
-                    d = f + cell * math.sqrt(a * a + b * b + c * c)
-                    if d < dist[u, v, w]:
-                        dist[u, v, w] = d
-                        if n == HF.shape[0]:
-                            HF, HI = _grown(HF, HI)
-                        n = _heap_push(HF, HI, n, d, (u * ny + v) * nz + w)
+        u, n = _pop(HK, HC, pos, n)
+        du = dist[u]
+        for m in range(26):
+            v = u + offsets[m]
+            if not free[v] or pos[v] == -2:
+                continue
+            d = du + steps[m]
+            if d < dist[v]:
+                dist[v] = d
+                if pos[v] == -1:
+                    pos[v] = n
+                    n += 1
+                _sift_up(HK, HC, pos, pos[v], d, v)
     # a blocked cell beside a reached one: its neighbour's distance plus the step
-    out = dist.copy()
+    out = np.empty((nx, ny, nz))
     for i in range(nx):
         for j in range(ny):
             for k in range(nz):
-                if free[i, j, k]:
+                u = ((i + 1) * py + j + 1) * pz + k + 1
+                if free[u]:
+                    out[i, j, k] = dist[u]
                     continue
                 best = np.inf
-                for a in range(-1, 2):
-                    for b in range(-1, 2):
-                        for c in range(-1, 2):
-                            u, v, w = i + a, j + b, k + c
-                            if u < 0 or v < 0 or w < 0 or u >= nx or v >= ny or w >= nz \
-                                    or not free[u, v, w]:
-                                continue
-                            d = dist[u, v, w] + cell * math.sqrt(a * a + b * b + c * c)
-                            if d < best:
-                                best = d
+                for m in range(26):
+                    v = u + offsets[m]
+                    if free[v] and dist[v] + steps[m] < best:
+                        best = dist[v] + steps[m]
                 out[i, j, k] = best
     return out, np.array([mp[0], mp[1], mp[2], cell])
 

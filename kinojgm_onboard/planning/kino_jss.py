@@ -117,8 +117,9 @@ import numpy as np
 from kinojgm_onboard.config import KinoJSSSettings, SearchSettings
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.planning import search_kernel as K
-from kinojgm_onboard.planning.search import (Expansion, SearchProblem, SearchResult,
-                                             SearchStatus, retry_coarser, run_search)
+from kinojgm_onboard.planning.search import (Expansion, GuideFields, SearchProblem,
+                                             SearchResult, SearchStatus, retry_coarser,
+                                             run_search)
 
 
 class KinoJSS:
@@ -175,17 +176,19 @@ class KinoJSS:
 
     def plan(self, vmap: VoxelMap, problem: SearchProblem, clock: Callable[[], float],
              clearance_m: Optional[float] = None, budget_scale: float = 1.0) -> SearchResult:
+        guides: GuideFields = {}
+
         def plan_with(s: SearchSettings, scale: float) -> SearchResult:
-            return self._plan(vmap, problem, clock, clearance_m, s, scale)
+            return self._plan(vmap, problem, clock, clearance_m, s, scale, guides)
 
         return retry_coarser(self.s, clock, budget_scale, plan_with)
 
     def _plan(self, vmap: VoxelMap, problem: SearchProblem, clock: Callable[[], float],
               clearance_m: Optional[float], s: SearchSettings,
-              budget_scale: float) -> SearchResult:
+              budget_scale: float, guides: GuideFields) -> SearchResult:
         def search(expansion: Expansion) -> SearchResult:
             return run_search(vmap, problem, s, clearance_m or self.clearance_m,
-                              expansion, clock, budget_scale)
+                              expansion, clock, budget_scale, guides)
 
         floor = self.jss.flat_first_min_full_height
         if self.flat_expansion is None or (floor is not None and

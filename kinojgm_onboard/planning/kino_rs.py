@@ -30,8 +30,8 @@ import numpy as np
 from kinojgm_onboard.config import SearchSettings
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.planning import search_kernel as K
-from kinojgm_onboard.planning.search import (Expansion, SearchProblem, SearchResult,
-                                             retry_coarser, run_search)
+from kinojgm_onboard.planning.search import (Expansion, GuideFields, SearchProblem,
+                                             SearchResult, retry_coarser, run_search)
 
 
 def input_grid(max_acc: float, resolution: float) -> np.ndarray:
@@ -58,8 +58,10 @@ class KinoRS:
 
     def plan(self, vmap: VoxelMap, problem: SearchProblem, clock: Callable[[], float],
              clearance_m: Optional[float] = None, budget_scale: float = 1.0) -> SearchResult:
+        guides: GuideFields = {}
+
         def search(s: SearchSettings, scale: float) -> SearchResult:
             return run_search(vmap, problem, s, clearance_m or self.clearance_m,
-                              self.expansion, clock, scale)
+                              self.expansion, clock, scale, guides)
 
         return retry_coarser(self.s, clock, budget_scale, search)

@@ -142,11 +142,22 @@ def _grow(st: list, factor: int = 2) -> list:
     return out
 
 
+GuideFields = dict     # (goal, stride, body_m) -> the guide's (field, grid), for one plan
+
+
 def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, clearance_m: float,
                exp: Expansion, clock: Callable[[], float],
-               budget_scale: float = 1.0) -> SearchResult:
+               budget_scale: float = 1.0,
+               guides: Optional[GuideFields] = None) -> SearchResult:
     """Algorithm 1 with the given expansion, bounded by s.max_expansions and s.max_time_s
-    (both times budget_scale)."""
+    (both times budget_scale).
+
+    With s.guide_cell_m the heuristic takes the guide (planning/guide.py); with
+    s.guide_after_expansions too, only once the search has expanded that many nodes
+    (times budget_scale) without a route: the field is built then, every open node's f
+    is keyed again with it, and the search goes on in the rest of its cap. ``guides``
+    keeps the fields a plan built, so its later searches on the same map (Kino-JSS's
+    full search after its flat one, the coarse retry) are guided from the start."""
     error = validate(vmap, problem, clearance_m)
     if error:
         return SearchResult(SearchStatus.INVALID, message=error)
@@ -189,13 +200,22 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
         prm[K.P_EF_IN_MOTIONS] = 1.0
     prm[K.P_THRUST_AMAX] = exp.thrust_amax if exp.force_in_motions else np.inf
     prm[K.P_WHEU] = s.w_time + (float(e_f @ e_f) if thrust_cost else 0.0)
+    full_cap = prm[K.P_MAX_EXP]
+    guides = {} if guides is None else guides
+    guide_key = None
     if s.guide_cell_m is not None:       # Hybrid A*'s second heuristic (planning/guide.py)
         stride = max(1, int(round(s.guide_cell_m / vmap.resolution_m)))
         body_m = max(clearance_m - s.margin_m, 0.0)       # the cells' centres clear the body
-        guide_field, gmp = _distance_field(esdf, mp, stride, body_m, goal)
+        guide_key = (tuple(goal), stride, body_m)
+    after = s.guide_after_expansions
+    stalled_at = int(after * budget_scale) if after is not None else 0
+    waiting = guide_key is not None and guide_key not in guides and 0 < stalled_at < full_cap
+    if waiting:
+        prm[K.P_MAX_EXP] = stalled_at            # without the guide until then
+    guide_field, gmp = NO_GUIDE
+    if guide_key is not None and not waiting:
+        guide_field, gmp = _guide(guides, guide_key, esdf, mp, goal)
         prm[K.P_GUIDE] = 1.0
-    else:
-        guide_field, gmp = NO_GUIDE
 
     arrays = _store(INITIAL_NODES, INITIAL_NODES * max(2, exp.jump_steps),
                     INITIAL_NODES * 8)
@@ -231,6 +251,12 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
             arrays = _grow(arrays)
             taus = np.concatenate([taus, np.empty(len(taus))])
             continue
+        if status == K.BUDGET and waiting and clock() <= deadline:
+            waiting = False                      # stalled: on with the guide
+            guide_field, gmp = _guide(guides, guide_key, esdf, mp, goal)
+            prm[K.P_GUIDE], prm[K.P_MAX_EXP] = 1.0, full_cap
+            _rekey(st, prm, goal, guide_field, gmp)
+            continue
         if status == K.RUNNING:
             if clock() > deadline:
                 status = K.BUDGET
@@ -255,65 +281,32 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
 
 def retry_coarser(s: SearchSettings, clock: Callable[[], float], budget_scale: float,
                   search: Callable[[SearchSettings, float], SearchResult]) -> SearchResult:
-    """A plan: a pass (``_guided_when_stalled``), and where that ran out of expansions
-    (not of time), search.retry_resolution_m: ``search(coarser settings, scale)`` with the
-    coarser closed set (and the guide from the start, if any) in what is left of the time
-    budget (and that share of the expansion cap, so the second pass expands no more than
-    the first may); its route if it finds one, else the first's, with both passes'
-    counts."""
+    """A plan: ``search(s, scale)``, and where that ran out of expansions (not of time),
+    search.retry_resolution_m: ``search(coarser settings, scale)`` with the coarser closed
+    set in what is left of the time budget (and that share of the expansion cap, so the
+    second pass expands no more than the first may); its route if it finds one, else the
+    first's, with both passes' counts."""
     started_s = clock()
-    first, ran_out = _guided_when_stalled(s, clock, budget_scale, search, started_s)
+    first = search(s, budget_scale)
+    ran_out = first.status is SearchStatus.BUDGET and \
+        first.expansions >= int(s.max_expansions * budget_scale)
     if s.retry_resolution_m is None or not ran_out:
         return first
-    left = _time_left(s, clock, budget_scale, started_s)
+    left = 1.0 - (clock() - started_s) / (s.max_time_s * budget_scale)
     if left <= 0.0:
         return first
-    coarse = dataclasses.replace(s, resolution_m=s.retry_resolution_m, retry_resolution_m=None,
-                                 guide_after_expansions=None)
+    coarse = dataclasses.replace(s, resolution_m=s.retry_resolution_m, retry_resolution_m=None)
     second = search(coarse, budget_scale * left)
-    return _better(second, first)
+    found = second.status in (SearchStatus.REACHED, SearchStatus.NEAR_GOAL)
+    return second.after(first) if found else first.after(second)
 
 
-def _guided_when_stalled(s: SearchSettings, clock: Callable[[], float], budget_scale: float,
-                         search: Callable[[SearchSettings, float], SearchResult],
-                         started_s: float) -> tuple[SearchResult, bool]:
-    """A pass: ``search(s, scale)``; with search.guide_after_expansions, first without the
-    guide and capped there, then, where that ran out of expansions, with the guide in
-    what is left of the time and of the cap (together under max_expansions). The result
-    and whether the pass ran out of expansions."""
-    after = s.guide_after_expansions
-    if s.guide_cell_m is None or after is None or after >= s.max_expansions:
-        result = search(s, budget_scale)
-        return result, _ran_out(result, s, budget_scale)
-    head_s = dataclasses.replace(s, guide_cell_m=None, max_expansions=after)
-    head = search(head_s, budget_scale)
-    if not _ran_out(head, head_s, budget_scale):
-        return head, False
-    left = _time_left(s, clock, budget_scale, started_s)
-    if left <= 0.0:
-        return head, False                       # out of time, not of expansions
-    rest_s = dataclasses.replace(s, max_expansions=s.max_expansions - after,
-                                 guide_after_expansions=None)
-    rest = search(rest_s, budget_scale * left)
-    return _better(rest, head), _ran_out(rest, rest_s, budget_scale * left)
-
-
-def _time_left(s: SearchSettings, clock: Callable[[], float], budget_scale: float,
-               started_s: float) -> float:
-    """The share of a plan's time budget (max_time_s x budget_scale) left since started_s."""
-    return 1.0 - (clock() - started_s) / (s.max_time_s * budget_scale)
-
-
-def _ran_out(result: SearchResult, s: SearchSettings, budget_scale: float) -> bool:
-    """Whether a search ended on its expansion cap (not on its clock, nor with a route)."""
-    return result.status is SearchStatus.BUDGET and \
-        result.expansions >= int(s.max_expansions * budget_scale)
-
-
-def _better(later: SearchResult, earlier: SearchResult) -> SearchResult:
-    """The later search's result if it found a route, else the earlier's; both's counts."""
-    found = later.status in (SearchStatus.REACHED, SearchStatus.NEAR_GOAL)
-    return later.after(earlier) if found else earlier.after(later)
+def _guide(guides: GuideFields, key: tuple, esdf: np.ndarray, mp: np.ndarray,
+           goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The guide's field and grid for key = (goal, stride, body_m), built once a plan."""
+    if key not in guides:
+        guides[key] = _distance_field(esdf, mp, key[1], key[2], goal)
+    return guides[key]
 
 
 def _route(problem, e_f, node, P, V, PAR, A0, AN, ACC, taus, shot) -> KinoRoute:
@@ -371,12 +364,17 @@ def _type_key(a):
 _run = _EntryPoint(K.run)
 _route_pieces = _EntryPoint(K.route_pieces)
 _distance_field = _EntryPoint(guide.distance_field)
+_rekey = _EntryPoint(K.rekey)
 NO_GUIDE = (np.full((1, 1, 1), np.inf), np.array([0.0, 0.0, 0.0, 1.0]))   # P_GUIDE 0: unread
 
 
 def warm_up_guide() -> None:
-    """Load (or compile) the guide's field, as a planner's warm-up search loads the kernel:
-    with search.guide_after_expansions only a stalled search uses it, and the first would
-    pay for it."""
-    _distance_field(np.ones((2, 2, 2)), np.array([0.0, 0.0, 0.0, 0.1, 0.0]), 1, 0.2,
-                    np.zeros(3))
+    """Load (or compile) the guide's field and the heap's re-keying, as a planner's warm-up
+    search loads the kernel: with search.guide_after_expansions only a stalled search
+    uses them, and the first would pay for it."""
+    field, gmp = _distance_field(np.ones((2, 2, 2)), np.array([0.0, 0.0, 0.0, 0.1, 0.0]), 1,
+                                 0.2, np.zeros(3))
+    st = (*_store(4, 4, 4), np.zeros(12, np.int64),
+          Dict.empty(key_type=types.int64, value_type=types.int64),
+          Dict.empty(key_type=types.int64, value_type=types.int64), np.empty(4))
+    _rekey(st, np.zeros(K.N_PRM), np.zeros(3), field, gmp)

@@ -324,13 +324,52 @@ def stage(SB, k, nb_base, p, v, g, tau, accs, n_acc, nbs, n_nb):
     return k + 1
 
 
+@njit(cache=True, nogil=True, inline="always")
+def heuristic(prm, goal, guide, gmp, x, y, z, vx, vy, vz):
+    """h of a node at (x, y, z) moving at (vx, vy, vz): the OBVP cost to the goal, and
+    with P_GUIDE at least the time the guide's path (planning/guide.py) takes at the
+    velocity bound, weighed as the OBVP weighs time."""
+    h, _ = obvp(goal[0] - x, goal[1] - y, goal[2] - z, vx, vy, vz, prm[P_WHEU],
+                prm[P_HEU_VMAX])
+    if prm[P_GUIDE] > 0.0:           # inf where the guide's grid does not reach: h stays
+        h_guide = prm[P_WHEU] * guide_distance(guide, gmp, x, y, z) / prm[P_VMAX]
+        if h < h_guide < np.inf:
+            h = h_guide
+    return h
+
+
+@njit(cache=True, nogil=True)
+def rekey(st, prm, goal, guide, gmp):
+    """Every open entry's f again, g + lambda_heu * h under prm's heuristic now (the
+    guide turned on mid-search), and the heap rebuilt in (f, insertion order)."""
+    P, V, G, HF, HN, HS, cnt = st[0], st[1], st[2], st[10], st[11], st[12], st[13]
+    n = cnt[C_HEAP]
+    for i in range(n):
+        node = HN[i]
+        HF[i] = G[node] + prm[P_LAMBDA] * heuristic(prm, goal, guide, gmp, P[node, 0],
+                                                    P[node, 1], P[node, 2], V[node, 0],
+                                                    V[node, 1], V[node, 2])
+    for top in range(n // 2 - 1, -1, -1):             # Floyd's heap construction
+        f, nd, sq = HF[top], HN[top], HS[top]
+        i = top
+        while True:
+            c = 2 * i + 1
+            if c >= n:
+                break
+            if c + 1 < n and (HF[c + 1] < HF[c] or (HF[c + 1] == HF[c] and HS[c + 1] < HS[c])):
+                c += 1
+            if f < HF[c] or (f == HF[c] and sq < HS[c]):
+                break
+            HF[i], HN[i], HS[i] = HF[c], HN[c], HS[c]
+            i = c
+        HF[i], HN[i], HS[i] = f, nd, sq
+
+
 @njit(cache=True, nogil=True)
 def open_successors(st, mp, dims, prm, goal, parent, SB, n_staged, nb_base, guide, gmp):
     """Algorithm 2 lines 8-16 for the staged successors, in order: open each unless its
     voxel is closed or already open at no higher cost. False when the node store is
-    full (run() checks the room before each expansion, so it is not). With P_GUIDE, the
-    heuristic is at least the time the guide's path (planning/guide.py) takes at the
-    velocity bound, weighed as the OBVP weighs time."""
+    full (run() checks the room before each expansion, so it is not). h: ``heuristic``."""
     (P, V, G, PAR, A0, AN, B0, BN, ACC, NBP, HF, HN, HS, cnt, closed, open_index, TAUS) = st
     for q in range(n_staged):
         x, y, z = SB[q, SB_P], SB[q, SB_P + 1], SB[q, SB_P + 2]
@@ -366,12 +405,7 @@ def open_successors(st, mp, dims, prm, goal, parent, SB, n_staged, nb_base, guid
                 NBP[b0 + i, d] = SB[q, nb_base + 3 * i + d]
         cnt[C_NB] += n_nb
         cnt[C_NODES] = n + 1
-        h, _ = obvp(goal[0] - x, goal[1] - y, goal[2] - z, V[n, 0], V[n, 1], V[n, 2],
-                    prm[P_WHEU], prm[P_HEU_VMAX])
-        if prm[P_GUIDE] > 0.0:       # inf where the guide's grid does not reach: h stays
-            h_guide = prm[P_WHEU] * guide_distance(guide, gmp, x, y, z) / prm[P_VMAX]
-            if h < h_guide < np.inf:
-                h = h_guide
+        h = heuristic(prm, goal, guide, gmp, x, y, z, V[n, 0], V[n, 1], V[n, 2])
         open_index[key] = n
         heap_push(HF, HN, HS, cnt, g + prm[P_LAMBDA] * h, n)
         cnt[C_INS] += 1
@@ -749,6 +783,8 @@ def run(st, esdf, mp, dims, prm, kind, goal, e_f, inputs, init_acc, moving_start
     SB = np.empty((MAX_SUCC, nb_base + 3 * cuboid.shape[0]))
     work = jss_work(prm, tilts, cuboid)
     while cnt[C_HEAP] > 0:
+        if cnt[C_EXP] >= prm[P_MAX_EXP]:     # before the pop: a raised cap resumes here
+            return BUDGET
         # room for the largest expansion, or the caller grows the store and calls again
         if cnt[C_NODES] + MAX_SUCC > P.shape[0] or cnt[C_HEAP] + MAX_SUCC > HF.shape[0] or \
                 cnt[C_ACC] + MAX_SUCC * steps > st[8].shape[0] or \
@@ -774,8 +810,6 @@ def run(st, esdf, mp, dims, prm, kind, goal, e_f, inputs, init_acc, moving_start
         if key in open_index:
             del open_index[key]
         cnt[C_EXP] += 1
-        if cnt[C_EXP] > prm[P_MAX_EXP]:
-            return BUDGET
         if kind == KIND_RS:
             ns = expand_rs(st, esdf, mp, dims, prm, goal, node, inputs, init_acc,
                            moving_start and node == 0, SB, nb_base)

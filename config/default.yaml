@@ -57,7 +57,7 @@ planning:
     goal_tolerance_m: 1.0
     # Kino-RS's heuristic: admissible (the OBVP cost, its time bound at the velocity limit), or fast_planner, as kinodynamic_astar.cpp computes it: twice that cost (its tie-breaker term) with the time bound at half the velocity limit, so lambda_heu 5 weighs it about 10 (docs/benchmarks/routes.md has both)
     kino_rs_heuristic: admissible
-    # bound on expanded nodes per search. A plan is one or two passes (the second at retry_resolution_m, where the cap ended the first) and in Kino-JSS a pass is a flat search, or, where that runs out of nodes under the cap, a full one after it (with guide_after_expansions, a pass's searches without and with the guide share it): a plan expands under 2x this (Kino-RS) or 4x (Kino-JSS) [1 .. 10000000]
+    # bound on expanded nodes per search. A plan is one or two passes (the second at retry_resolution_m, where the cap ended the first) and in Kino-JSS a pass is a flat search, or, where that runs out of nodes under the cap, a full one after it: a plan expands under 2x this (Kino-RS) or 4x (Kino-JSS) [1 .. 10000000]
     max_expansions: 20000
     # bound on wall time per search [0.001 .. 60.0]
     max_time_s: 1.0
@@ -65,7 +65,7 @@ planning:
     retry_resolution_m: 0.2
     # cell of the guide, the obstacle-aware distance to the goal whose time at max_vel_mps bounds the heuristic from below (planning/guide.py; Hybrid A*'s second heuristic), a multiple of the map's resolution; null: the OBVP heuristic alone [0.05 .. 5.0]
     guide_cell_m: 0.5
-    # with guide_cell_m: a pass searches this many expansions without the guide first, and only where they run out goes on with it, in the rest of the expansions and time (the field costs more than an easy search); null: with the guide from the start [1 .. 10000000]
+    # with guide_cell_m: a search expands this many nodes without the guide first, and only where they bring no route builds the field and goes on with it from where it stalled, its open nodes keyed again, in the rest of the expansions and time (the field costs more than an easy search; a plan's later searches are guided from the start); null: with the guide from the start [1 .. 10000000]
     guide_after_expansions: 5000
 
   # Kino-JSS settings

@@ -84,9 +84,8 @@ class SearchSettings:
         20000, "bound on expanded nodes per search. A plan is one or two passes (the "
                "second at retry_resolution_m, where the cap ended the first) and in "
                "Kino-JSS a pass is a flat search, or, where that runs out of nodes under "
-               "the cap, a full one after it (with guide_after_expansions, a pass's "
-               "searches without and with the guide share it): a plan expands under 2x "
-               "this (Kino-RS) or 4x (Kino-JSS)",
+               "the cap, a full one after it: a plan expands under 2x this (Kino-RS) or "
+               "4x (Kino-JSS)",
         lo=1, hi=10**7)
     max_time_s: float = setting(1.0, "bound on wall time per search", lo=0.001, hi=60.0)
     retry_resolution_m: Optional[float] = setting(
@@ -103,10 +102,12 @@ class SearchSettings:
               "heuristic alone",
         lo=0.05, hi=5.0)
     guide_after_expansions: Optional[int] = setting(
-        5000, "with guide_cell_m: a pass searches this many expansions without the guide "
-              "first, and only where they run out goes on with it, in the rest of the "
-              "expansions and time (the field costs more than an easy search); null: "
-              "with the guide from the start",
+        5000, "with guide_cell_m: a search expands this many nodes without the guide "
+              "first, and only where they bring no route builds the field and goes on "
+              "with it from where it stalled, its open nodes keyed again, in the rest of "
+              "the expansions and time (the field costs more than an easy search; a "
+              "plan's later searches are guided from the start); null: with the guide "
+              "from the start",
         lo=1, hi=10**7)
 
 

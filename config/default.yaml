@@ -66,7 +66,7 @@ planning:
     # cell of the guide, the obstacle-aware distance to the goal whose time at max_vel_mps bounds the heuristic from below (planning/guide.py; Hybrid A*'s second heuristic), a multiple of the map's resolution; null: the OBVP heuristic alone [0.05 .. 5.0]
     guide_cell_m: 0.5
     # with guide_cell_m: a search expands this many nodes without the guide first, and only where they bring no route builds the field and goes on with it from where it stalled, its open nodes keyed again, in the rest of the expansions and time (the field costs more than an easy search; a plan's later searches are guided from the start); null: with the guide from the start [1 .. 10000000]
-    guide_after_expansions: 5000
+    guide_after_expansions: 2000
 
   # Kino-JSS settings
   kino_jss:

@@ -102,7 +102,7 @@ class SearchSettings:
               "heuristic alone",
         lo=0.05, hi=5.0)
     guide_after_expansions: Optional[int] = setting(
-        5000, "with guide_cell_m: a search expands this many nodes without the guide "
+        2000, "with guide_cell_m: a search expands this many nodes without the guide "
               "first, and only where they bring no route builds the field and goes on "
               "with it from where it stalled, its open nodes keyed again, in the rest of "
               "the expansions and time (the field costs more than an easy search; a "

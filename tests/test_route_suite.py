@@ -104,8 +104,8 @@ def test_every_failed_search_is_listed_with_its_reason(tmp_path):
     assert len(report["trials"]) == sum(row["n"] for row in report["results"])
     assert {(r["planner"], r["map"], r["pair"]) for r in report["trials"]
             if not r["success"]} == failed
-    assert all(r["status"] == "budget" and r["why"] == "budget" and r["expansions"] == 6
-               for r in report["failures"])
+    assert all(r["status"] == "budget" and r["why"] == "budget" and r["expansions"] == 5
+               for r in report["failures"])             # a capped search stops at its cap
 
 
 def test_every_start_at_speed_can_stop_straight_clear_of_the_obstacles():

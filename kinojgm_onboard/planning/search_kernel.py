@@ -272,15 +272,10 @@ def heap_push(HF, HN, HS, cnt, f, node):
     HF[i], HN[i], HS[i] = f, node, seq
 
 
-@njit(cache=True, nogil=True)
-def heap_pop(HF, HN, HS, cnt):
-    node = HN[0]
-    n = cnt[C_HEAP] - 1
-    cnt[C_HEAP] = n
-    if n == 0:
-        return node
-    f, nd, sq = HF[n], HN[n], HS[n]
-    i = 0
+@njit(cache=True, nogil=True, inline="always")
+def sift_down(HF, HN, HS, i, n, f, nd, sq):
+    """Place the entry (f, node nd, insertion sq) at slot i of the heap's first n slots
+    or below it, in (f, insertion order)."""
     while True:
         c = 2 * i + 1
         if c >= n:
@@ -292,6 +287,16 @@ def heap_pop(HF, HN, HS, cnt):
         HF[i], HN[i], HS[i] = HF[c], HN[c], HS[c]
         i = c
     HF[i], HN[i], HS[i] = f, nd, sq
+
+
+@njit(cache=True, nogil=True)
+def heap_pop(HF, HN, HS, cnt):
+    node = HN[0]
+    n = cnt[C_HEAP] - 1
+    cnt[C_HEAP] = n
+    if n == 0:
+        return node
+    sift_down(HF, HN, HS, 0, n, HF[n], HN[n], HS[n])
     return node
 
 
@@ -350,19 +355,7 @@ def rekey(st, prm, goal, guide, gmp):
                                                     P[node, 1], P[node, 2], V[node, 0],
                                                     V[node, 1], V[node, 2])
     for top in range(n // 2 - 1, -1, -1):             # Floyd's heap construction
-        f, nd, sq = HF[top], HN[top], HS[top]
-        i = top
-        while True:
-            c = 2 * i + 1
-            if c >= n:
-                break
-            if c + 1 < n and (HF[c + 1] < HF[c] or (HF[c + 1] == HF[c] and HS[c + 1] < HS[c])):
-                c += 1
-            if f < HF[c] or (f == HF[c] and sq < HS[c]):
-                break
-            HF[i], HN[i], HS[i] = HF[c], HN[c], HS[c]
-            i = c
-        HF[i], HN[i], HS[i] = f, nd, sq
+        sift_down(HF, HN, HS, top, n, HF[top], HN[top], HS[top])
 
 
 @njit(cache=True, nogil=True)

@@ -13,7 +13,7 @@ from kinojgm_onboard.config import KinoJSSSettings, SearchSettings
 from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.planning.kino_jss import KinoJSS
 from kinojgm_onboard.planning.kino_rs import KinoRS
-from kinojgm_onboard.planning import search as search_module
+from kinojgm_onboard.planning import guide
 from kinojgm_onboard.planning import search_kernel
 from kinojgm_onboard.planning.search import CHUNK, SearchProblem, SearchStatus, run_search
 from sitl.world import box_signed_distance, random_forest
@@ -494,15 +494,65 @@ def test_the_guide_measures_the_way_round_a_wall_through_its_gap():
                                          [-10.5, -10.5, 0.0, -9.5, -9.5, 5.0]]), # a solid block
                                ORIGIN, SIZE, 0.1)
     goal = np.array([10.0, 0.0, 2.0])
-    field, gmp = search_module._distance_field(vmap.esdf(), np.array([*vmap.origin_m,
-                                               vmap.resolution_m, vmap.error_m]), 4, 0.2, goal)
-    at = lambda p: search_kernel.guide_distance(field, gmp, *p)
+    field, gmp = guide.distance_field(vmap.esdf(), np.array([*vmap.origin_m,
+                                      vmap.resolution_m, vmap.error_m]), 4, 0.2, goal)
+    at = lambda p: field[tuple(np.floor((p - gmp[:3]) / gmp[3]).astype(int))]
     assert at(goal) == 0.0
     behind = np.array([-10.0, 0.0, 2.0])
     through_gap = np.linalg.norm([10.0, 5.0]) * 2             # (-10, 0) -> (0, 5) -> (10, 0)
     assert through_gap - 1.0 < at(behind) < through_gap * 1.1
     assert at(behind) > np.linalg.norm(behind - goal) + 1.0
     assert at(np.array([-10.0, -10.0, 2.0])) == np.inf          # inside the block
+
+
+def test_the_lazy_guide_settles_the_exact_shortest_distances_whatever_it_is_asked_first():
+    """planning/guide.py: the field a search settles on demand (an A* from the goal aimed
+    at the search's start, resumed per query) holds, for every cell asked in any order,
+    the shortest 26-connected distance scipy's Dijkstra finds over the same free cells;
+    near the start it settles a fraction of the grid."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+    case = generate_suite("walls", 149, 1, 2, "tune")[0]
+    vmap = case.voxel_map(0.1)
+    esdf, stride, radius = vmap.esdf(), 5, 0.2
+    mp = np.array([*vmap.origin_m, vmap.resolution_m, vmap.error_m])
+    start, goal = case.starts[0], case.goals[0]
+    centres = [np.minimum(np.arange(0, n, stride) + stride // 2, n - 1) for n in esdf.shape]
+    free = esdf[np.ix_(*centres)] - mp[4] >= radius
+    shape = free.shape
+    g_cell = tuple(np.clip(((goal - mp[:3]) / (mp[3] * stride)).astype(int), 0,
+                           np.array(shape) - 1))
+    free[g_cell] = True
+    index = np.arange(free.size).reshape(shape)
+    rows, cols, lengths = [], [], []
+    for d in np.ndindex(3, 3, 3):
+        d = np.array(d) - 1
+        if not d.any():
+            continue
+        lo, hi = np.maximum(0, -d), np.array(shape) - np.maximum(0, d)
+        a = tuple(slice(l, h) for l, h in zip(lo, hi))
+        b = tuple(slice(l + o, h + o) for l, h, o in zip(lo, hi, d))
+        both = free[a] & free[b]
+        rows.append(index[a][both])
+        cols.append(index[b][both])
+        lengths.append(np.full(both.sum(), mp[3] * stride * np.linalg.norm(d)))
+    graph = coo_matrix((np.concatenate(lengths), (np.concatenate(rows),
+                                                  np.concatenate(cols))), (free.size,) * 2)
+    exact = dijkstra(graph.tocsr(), indices=index[g_cell]).reshape(shape)
+
+    state = guide.guide_state(esdf, mp, stride, radius, goal, start)
+    cells = np.argwhere(free)
+    near = cells[np.linalg.norm(cells * mp[3] * stride + mp[:3] - start, axis=1) < 2.0]
+    for c in near:
+        assert guide.cell_distance(state, *c) == pytest.approx(exact[tuple(c)], abs=1e-9)
+    settled = (state[1] == guide.SETTLED).sum()
+    assert settled < 0.5 * free.sum()
+    for c in np.random.default_rng(0).permutation(cells):
+        assert guide.cell_distance(state, *c) == pytest.approx(exact[tuple(c)], abs=1e-9)
+    whole, _ = guide.distance_field(esdf, mp, stride, radius, goal)
+    assert np.array_equal(np.isfinite(whole[free]), np.isfinite(exact[free]))
+    fin = np.isfinite(exact) & free
+    assert np.allclose(whole[fin], exact[fin], atol=1e-9)
 
 
 def test_with_the_guide_a_search_stalled_at_a_wall_finds_the_gap():

@@ -7,12 +7,19 @@ search every node in front of it (held-out walls with gaps: 23861 expansions on 
 13 % of them out of budget). The guide is the shortest 26-connected path from each coarse
 cell to the goal's through cells whose centre clears the vehicle's body; a node's
 heuristic becomes max(OBVP cost, w_time x d / v_max), the time that path takes at the
-velocity bound weighed as the OBVP weighs time (search_kernel.open_successors).
+velocity bound weighed as the OBVP weighs time (search_kernel.heuristic).
 
 The grid samples the ESDF at every ``stride``-th voxel (cells of stride x resolution). A
 cell the body does not clear at its centre but next to one it does gets its neighbour's
 distance plus the step (nodes beside an obstacle lie in such cells); cells cut off from
-the goal stay at inf, and a node there keeps the OBVP alone. Pure numba, no clock.
+the goal stay at inf, and a node there keeps the OBVP alone.
+
+The field is exact and lazy (Reverse Resumable A*, Silver 2005): an A* from the goal
+towards the search's start, its heap kept, resumed only until the cell a node asks for
+is settled. Cells near the way to the start settle first, so an easy search pays for a
+band of the grid rather than all of it (a whole 80 x 80 x 10 field took 8 ms, the
+search it guided often less). Pure numba, no clock; the state is a tuple of arrays
+(``guide_state``) that the searches of one plan share and advance.
 """
 
 from __future__ import annotations
@@ -21,6 +28,12 @@ import math
 
 import numpy as np
 from numba import njit
+
+# meta (int64) indices: heap size, the grid's (nx, ny, nz), its padded strides, the start's
+# padded cell (i, j, k)
+M_HEAP, M_NX, M_NY, M_NZ, M_PY, M_PZ, M_SI, M_SJ, M_SK = range(9)
+SETTLED, NEVER_QUEUED, BESIDE = -2, -1, -3      # pos[] of a cell not in the heap
+SQRT2, SQRT3 = math.sqrt(2.0), math.sqrt(3.0)
 
 
 @njit(cache=True, nogil=True)
@@ -42,7 +55,7 @@ def _sift_up(HK, HC, pos, k, key, c):
 def _pop(HK, HC, pos, n):
     """The cell of least key; the heap's new size."""
     top = HC[0]
-    pos[top] = -2                                    # settled
+    pos[top] = SETTLED
     n -= 1
     if n == 0:
         return top, 0
@@ -64,15 +77,35 @@ def _pop(HK, HC, pos, n):
     return top, n
 
 
-@njit(cache=True, nogil=True)
-def distance_field(esdf, mp, stride, radius_m, goal):
-    """Distance (m) from each coarse cell to the goal's (nx, ny, nz), cells of stride
-    voxels; the field's own map parameters [ox, oy, oz, cell]. esdf (X, Y, Z), mp as in
-    search_kernel, goal (3,).
+@njit(cache=True, nogil=True, inline="always")
+def _to_start(meta, cell, u):
+    """The 26-connected distance (m) from padded cell u to the start's with no obstacle
+    (diagonal steps first): the A*'s heuristic, consistent, and exact in free space, so the
+    A* settles little beyond the shortest way (the straight line, up to 8 % shorter, let
+    it settle a third of the grid)."""
+    pz, pyz = meta[M_PZ], meta[M_PY] * meta[M_PZ]
+    a = abs(u // pyz - meta[M_SI])
+    b = abs((u // pz) % meta[M_PY] - meta[M_SJ])
+    c = abs(u % pz - meta[M_SK])
+    if a < b:
+        a, b = b, a
+    if b < c:
+        b, c = c, b
+    if a < b:
+        a, b = b, a
+    return cell * ((a - b) + SQRT2 * (b - c) + SQRT3 * c)
 
-    Dijkstra over a grid padded by one blocked cell on every side (so a neighbour is an
-    index offset, never out of bounds), with an indexed heap: each cell is in it at most
-    once and its key decreases in place."""
+
+@njit(cache=True, nogil=True)
+def guide_state(esdf, mp, stride, radius_m, goal, start):
+    """A guide field for goal (3,), nothing settled yet but the goal queued; its A* aims
+    at start (3,). esdf (X, Y, Z), mp as in search_kernel. The grid is padded by one
+    blocked cell on every side, so a neighbour is an index offset, never out of bounds.
+
+    Returns (dist, pos, HK, HC, free, meta, offsets, steps, gmp): per padded cell its
+    distance (m, inf until reached), heap slot (or SETTLED / NEVER_QUEUED / BESIDE),
+    whether its centre clears radius_m; the heap's keys and cells; meta (see M_*); the 26
+    neighbours' index offsets and step lengths (m); gmp = [ox, oy, oz, cell]."""
     X, Y, Z = esdf.shape
     nx, ny, nz = (X + stride - 1) // stride, (Y + stride - 1) // stride, \
         (Z + stride - 1) // stride
@@ -87,6 +120,11 @@ def distance_field(esdf, mp, stride, radius_m, goal):
                 b = min(j * stride + stride // 2, Y - 1)
                 c = min(k * stride + stride // 2, Z - 1)
                 free[((i + 1) * py + j + 1) * pz + k + 1] = esdf[a, b, c] - mp[4] >= radius_m
+    meta = np.zeros(9, np.int64)
+    meta[M_NX], meta[M_NY], meta[M_NZ], meta[M_PY], meta[M_PZ] = nx, ny, nz, py, pz
+    meta[M_SI] = min(max(int((start[0] - mp[0]) / cell), 0), nx - 1) + 1
+    meta[M_SJ] = min(max(int((start[1] - mp[1]) / cell), 0), ny - 1) + 1
+    meta[M_SK] = min(max(int((start[2] - mp[2]) / cell), 0), nz - 1) + 1
     gi = min(max(int((goal[0] - mp[0]) / cell), 0), nx - 1)
     gj = min(max(int((goal[1] - mp[1]) / cell), 0), ny - 1)
     gk = min(max(int((goal[2] - mp[2]) / cell), 0), nz - 1)
@@ -103,50 +141,92 @@ def distance_field(esdf, mp, stride, radius_m, goal):
                     steps[m] = cell * math.sqrt(a * a + b * b + c * c)
                     m += 1
     dist = np.full(n_cells, np.inf)
-    pos = np.full(n_cells, -1, np.int64)             # -1 never queued, -2 settled
-    HK, HC = np.empty(n_cells), np.empty(n_cells, np.int64)     # the heap's keys, cells
+    pos = np.full(n_cells, NEVER_QUEUED, np.int64)
+    HK, HC = np.empty(n_cells), np.empty(n_cells, np.int64)
     dist[g] = 0.0
-    _sift_up(HK, HC, pos, 0, 0.0, g)
-    n = 1
-    while n > 0:
-        u, n = _pop(HK, HC, pos, n)
-        du = dist[u]
+    _sift_up(HK, HC, pos, 0, _to_start(meta, cell, g), g)
+    meta[M_HEAP] = 1
+    return dist, pos, HK, HC, free, meta, offsets, steps, np.array([mp[0], mp[1], mp[2], cell])
+
+
+@njit(cache=True, nogil=True)
+def settle(gs, u):
+    """Resume the A* until padded cell u is settled (or every reachable cell is): its
+    distance is then exact, the heuristic being consistent."""
+    dist, pos, HK, HC, free, meta, offsets, steps, gmp = gs
+    n = meta[M_HEAP]
+    while n > 0 and pos[u] != SETTLED:
+        c, n = _pop(HK, HC, pos, n)
+        dc = dist[c]
         for m in range(26):
-            v = u + offsets[m]
-            if not free[v] or pos[v] == -2:
+            v = c + offsets[m]
+            if not free[v] or pos[v] == SETTLED:
                 continue
-            d = du + steps[m]
+            d = dc + steps[m]
             if d < dist[v]:
-                dist[v] = d
-                if pos[v] == -1:
+                if pos[v] == NEVER_QUEUED:
+                    key = d + _to_start(meta, gmp[3], v)
                     pos[v] = n
                     n += 1
-                _sift_up(HK, HC, pos, pos[v], d, v)
-    # a blocked cell beside a reached one: its neighbour's distance plus the step
-    out = np.empty((nx, ny, nz))
-    for i in range(nx):
-        for j in range(ny):
-            for k in range(nz):
-                u = ((i + 1) * py + j + 1) * pz + k + 1
-                if free[u]:
-                    out[i, j, k] = dist[u]
-                    continue
-                best = np.inf
-                for m in range(26):
-                    v = u + offsets[m]
-                    if free[v] and dist[v] + steps[m] < best:
-                        best = dist[v] + steps[m]
-                out[i, j, k] = best
-    return out, np.array([mp[0], mp[1], mp[2], cell])
+                else:                               # the same h: the key falls as d does
+                    key = HK[pos[v]] - (dist[v] - d)
+                dist[v] = d
+                _sift_up(HK, HC, pos, pos[v], key, v)
+    meta[M_HEAP] = n
+
+
+@njit(cache=True, nogil=True)
+def _beside(gs, u):
+    """A blocked cell's distance: its reachable neighbours' least distance plus the step,
+    kept in dist[u] once known."""
+    dist, pos, free, offsets, steps = gs[0], gs[1], gs[4], gs[6], gs[7]
+    best = np.inf
+    for m in range(26):
+        v = u + offsets[m]
+        if free[v]:
+            if pos[v] != SETTLED:
+                settle(gs, v)
+            if dist[v] + steps[m] < best:
+                best = dist[v] + steps[m]
+    dist[u] = best
+    pos[u] = BESIDE
+    return best
 
 
 @njit(cache=True, nogil=True, inline="always")
-def guide_distance(field, gmp, x, y, z):
-    """The field's distance (m) at (x, y, z): its cell's; inf outside the grid."""
-    i = int(math.floor((x - gmp[0]) / gmp[3]))
-    j = int(math.floor((y - gmp[1]) / gmp[3]))
-    k = int(math.floor((z - gmp[2]) / gmp[3]))
-    if i < 0 or j < 0 or k < 0 or i >= field.shape[0] or j >= field.shape[1] or \
-            k >= field.shape[2]:
+def cell_distance(gs, i, j, k):
+    """The distance (m) of grid cell (i, j, k), settled on demand; inf outside the grid
+    or cut off from the goal."""
+    dist, pos, free, meta = gs[0], gs[1], gs[4], gs[5]
+    if i < 0 or j < 0 or k < 0 or i >= meta[M_NX] or j >= meta[M_NY] or k >= meta[M_NZ]:
         return np.inf
-    return field[i, j, k]
+    u = ((i + 1) * meta[M_PY] + j + 1) * meta[M_PZ] + k + 1
+    if pos[u] == SETTLED or pos[u] == BESIDE:
+        return dist[u]
+    if free[u]:
+        settle(gs, u)
+        return dist[u]
+    return _beside(gs, u)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def guide_distance(gs, x, y, z):
+    """The field's distance (m) at (x, y, z): its cell's; inf outside the grid."""
+    gmp = gs[8]
+    return cell_distance(gs, int(math.floor((x - gmp[0]) / gmp[3])),
+                         int(math.floor((y - gmp[1]) / gmp[3])),
+                         int(math.floor((z - gmp[2]) / gmp[3])))
+
+
+@njit(cache=True, nogil=True)
+def distance_field(esdf, mp, stride, radius_m, goal):
+    """The whole field at once, (nx, ny, nz) distances (m) and its grid [ox, oy, oz, cell]:
+    for plots and tests (the searches settle theirs on demand)."""
+    gs = guide_state(esdf, mp, stride, radius_m, goal, goal)
+    meta = gs[5]
+    out = np.empty((meta[M_NX], meta[M_NY], meta[M_NZ]))
+    for i in range(meta[M_NX]):
+        for j in range(meta[M_NY]):
+            for k in range(meta[M_NZ]):
+                out[i, j, k] = cell_distance(gs, i, j, k)
+    return out, gs[8].copy()

@@ -142,7 +142,7 @@ def _grow(st: list, factor: int = 2) -> list:
     return out
 
 
-GuideFields = dict     # (goal, stride, body_m) -> the guide's (field, grid), for one plan
+GuideFields = dict     # (goal, stride, body_m) -> the guide's state (guide.py), one plan's
 
 
 def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, clearance_m: float,
@@ -154,10 +154,11 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
 
     With s.guide_cell_m the heuristic takes the guide (planning/guide.py); with
     s.guide_after_expansions too, only once the search has expanded that many nodes
-    (times budget_scale) without a route: the field is built then, every open node's f
-    is keyed again with it, and the search goes on in the rest of its cap. ``guides``
-    keeps the fields a plan built, so its later searches on the same map (Kino-JSS's
-    full search after its flat one, the coarse retry) are guided from the start."""
+    (times budget_scale) without a route: every open node's f is keyed again with the
+    guide then, and the search goes on in the rest of its cap. The field is settled only
+    where the search asks (guide.py). ``guides`` keeps the fields a plan made, so its
+    later searches on the same map (Kino-JSS's full search after its flat one, the
+    coarse retry) are guided from the start and reuse what is settled."""
     error = validate(vmap, problem, clearance_m)
     if error:
         return SearchResult(SearchStatus.INVALID, message=error)
@@ -212,9 +213,9 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
     waiting = guide_key is not None and guide_key not in guides and 0 < stalled_at < full_cap
     if waiting:
         prm[K.P_MAX_EXP] = stalled_at            # without the guide until then
-    guide_field, gmp = NO_GUIDE
+    guide_state = NO_GUIDE
     if guide_key is not None and not waiting:
-        guide_field, gmp = _guide(guides, guide_key, esdf, mp, goal)
+        guide_state = _guide(guides, guide_key, esdf, mp, goal, problem.start_p)
         prm[K.P_GUIDE] = 1.0
 
     arrays = _store(INITIAL_NODES, INITIAL_NODES * max(2, exp.jump_steps),
@@ -245,17 +246,16 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
                  if exp.noise_sigma > 0 and exp.rng is not None else np.zeros((CHUNK, 3)))
         st = (*arrays, cnt, closed, open_index, taus)
         status = _run(st, esdf, mp, dims, prm, exp.kind, goal, e_f, exp.inputs, init_acc,
-                       moving, exp.tilts, exp.cuboid, noise, guide_field, gmp, CHUNK, coef,
-                       tshot)
+                       moving, exp.tilts, exp.cuboid, noise, guide_state, CHUNK, coef, tshot)
         if status == K.MEMORY:
             arrays = _grow(arrays)
             taus = np.concatenate([taus, np.empty(len(taus))])
             continue
         if status == K.BUDGET and waiting and clock() <= deadline:
             waiting = False                      # stalled: on with the guide
-            guide_field, gmp = _guide(guides, guide_key, esdf, mp, goal)
+            guide_state = _guide(guides, guide_key, esdf, mp, goal, problem.start_p)
             prm[K.P_GUIDE], prm[K.P_MAX_EXP] = 1.0, full_cap
-            _rekey(st, prm, goal, guide_field, gmp)
+            _rekey(st, prm, goal, guide_state)
             continue
         if status == K.RUNNING:
             if clock() > deadline:
@@ -302,10 +302,12 @@ def retry_coarser(s: SearchSettings, clock: Callable[[], float], budget_scale: f
 
 
 def _guide(guides: GuideFields, key: tuple, esdf: np.ndarray, mp: np.ndarray,
-           goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The guide's field and grid for key = (goal, stride, body_m), built once a plan."""
+           goal: np.ndarray, start: np.ndarray) -> tuple:
+    """The guide's state for key = (goal, stride, body_m), made once a plan and settled
+    on demand by its searches (its A* aims at the plan's start)."""
     if key not in guides:
-        guides[key] = _distance_field(esdf, mp, key[1], key[2], goal)
+        guides[key] = _guide_state(esdf, mp, key[1], key[2], goal,
+                                   np.asarray(start, float))
     return guides[key]
 
 
@@ -363,18 +365,20 @@ def _type_key(a):
 
 _run = _EntryPoint(K.run)
 _route_pieces = _EntryPoint(K.route_pieces)
-_distance_field = _EntryPoint(guide.distance_field)
+_guide_state = _EntryPoint(guide.guide_state)
 _rekey = _EntryPoint(K.rekey)
-NO_GUIDE = (np.full((1, 1, 1), np.inf), np.array([0.0, 0.0, 0.0, 1.0]))   # P_GUIDE 0: unread
+# P_GUIDE 0: never read, but typed as a guide
+NO_GUIDE = guide.guide_state(np.ones((1, 1, 1)), np.array([0.0, 0.0, 0.0, 1.0, 0.0]), 1, 0.0,
+                             np.zeros(3), np.zeros(3))
 
 
 def warm_up_guide() -> None:
-    """Load (or compile) the guide's field and the heap's re-keying, as a planner's warm-up
-    search loads the kernel: with search.guide_after_expansions only a stalled search
-    uses them, and the first would pay for it."""
-    field, gmp = _distance_field(np.ones((2, 2, 2)), np.array([0.0, 0.0, 0.0, 0.1, 0.0]), 1,
-                                 0.2, np.zeros(3))
+    """Load (or compile) the guide and the heap's re-keying, as a planner's warm-up search
+    loads the kernel: with search.guide_after_expansions only a stalled search uses them,
+    and the first would pay for it."""
+    state = _guide_state(np.ones((2, 2, 2)), np.array([0.0, 0.0, 0.0, 0.1, 0.0]), 1, 0.2,
+                         np.zeros(3), np.zeros(3))
     st = (*_store(4, 4, 4), np.zeros(12, np.int64),
           Dict.empty(key_type=types.int64, value_type=types.int64),
           Dict.empty(key_type=types.int64, value_type=types.int64), np.empty(4))
-    _rekey(st, np.zeros(K.N_PRM), np.zeros(3), field, gmp)
+    _rekey(st, np.zeros(K.N_PRM), np.zeros(3), state)

@@ -330,28 +330,28 @@ def stage(SB, k, nb_base, p, v, g, tau, accs, n_acc, nbs, n_nb):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def heuristic(prm, goal, guide, gmp, x, y, z, vx, vy, vz):
+def heuristic(prm, goal, guide, x, y, z, vx, vy, vz):
     """h of a node at (x, y, z) moving at (vx, vy, vz): the OBVP cost to the goal, and
     with P_GUIDE at least the time the guide's path (planning/guide.py) takes at the
     velocity bound, weighed as the OBVP weighs time."""
     h, _ = obvp(goal[0] - x, goal[1] - y, goal[2] - z, vx, vy, vz, prm[P_WHEU],
                 prm[P_HEU_VMAX])
     if prm[P_GUIDE] > 0.0:           # inf where the guide's grid does not reach: h stays
-        h_guide = prm[P_WHEU] * guide_distance(guide, gmp, x, y, z) / prm[P_VMAX]
+        h_guide = prm[P_WHEU] * guide_distance(guide, x, y, z) / prm[P_VMAX]
         if h < h_guide < np.inf:
             h = h_guide
     return h
 
 
 @njit(cache=True, nogil=True)
-def rekey(st, prm, goal, guide, gmp):
+def rekey(st, prm, goal, guide):
     """Every open entry's f again, g + lambda_heu * h under prm's heuristic now (the
     guide turned on mid-search), and the heap rebuilt in (f, insertion order)."""
     P, V, G, HF, HN, HS, cnt = st[0], st[1], st[2], st[10], st[11], st[12], st[13]
     n = cnt[C_HEAP]
     for i in range(n):
         node = HN[i]
-        HF[i] = G[node] + prm[P_LAMBDA] * heuristic(prm, goal, guide, gmp, P[node, 0],
+        HF[i] = G[node] + prm[P_LAMBDA] * heuristic(prm, goal, guide, P[node, 0],
                                                     P[node, 1], P[node, 2], V[node, 0],
                                                     V[node, 1], V[node, 2])
     for top in range(n // 2 - 1, -1, -1):             # Floyd's heap construction
@@ -359,7 +359,7 @@ def rekey(st, prm, goal, guide, gmp):
 
 
 @njit(cache=True, nogil=True)
-def open_successors(st, mp, dims, prm, goal, parent, SB, n_staged, nb_base, guide, gmp):
+def open_successors(st, mp, dims, prm, goal, parent, SB, n_staged, nb_base, guide):
     """Algorithm 2 lines 8-16 for the staged successors, in order: open each unless its
     voxel is closed or already open at no higher cost. False when the node store is
     full (run() checks the room before each expansion, so it is not). h: ``heuristic``."""
@@ -398,7 +398,7 @@ def open_successors(st, mp, dims, prm, goal, parent, SB, n_staged, nb_base, guid
                 NBP[b0 + i, d] = SB[q, nb_base + 3 * i + d]
         cnt[C_NB] += n_nb
         cnt[C_NODES] = n + 1
-        h = heuristic(prm, goal, guide, gmp, x, y, z, V[n, 0], V[n, 1], V[n, 2])
+        h = heuristic(prm, goal, guide, x, y, z, V[n, 0], V[n, 1], V[n, 2])
         open_index[key] = n
         heap_push(HF, HN, HS, cnt, g + prm[P_LAMBDA] * h, n)
         cnt[C_INS] += 1
@@ -764,9 +764,9 @@ def expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts, cuboi
 
 @njit(cache=True, nogil=True)
 def run(st, esdf, mp, dims, prm, kind, goal, e_f, inputs, init_acc, moving_start, tilts,
-        cuboid, noise, guide, gmp, chunk, coef_out, tshot_out):
+        cuboid, noise, guide, chunk, coef_out, tshot_out):
     """Algorithm 1 for up to ``chunk`` expansions: returns a status (RUNNING to go on).
-    guide (gx, gy, gz), gmp (4,): the guide's field and grid (P_GUIDE; planning/guide.py)."""
+    guide: the guide's state (P_GUIDE; planning/guide.guide_state), settled on demand."""
     P, V, G, HF, HN, HS, cnt, closed, open_index = (st[0], st[1], st[2], st[10], st[11],
                                                     st[12], st[13], st[14], st[15])
     start_key = key_of(mp, dims, prm[P_KEYRES], P[0, 0], P[0, 1], P[0, 2])
@@ -809,7 +809,7 @@ def run(st, esdf, mp, dims, prm, kind, goal, e_f, inputs, init_acc, moving_start
         else:
             ns = expand_jss(st, esdf, mp, dims, prm, goal, e_f, node, start_key, tilts,
                             cuboid, noise[done % noise.shape[0]], SB, nb_base, work)
-        if not open_successors(st, mp, dims, prm, goal, node, SB, ns, nb_base, guide, gmp):
+        if not open_successors(st, mp, dims, prm, goal, node, SB, ns, nb_base, guide):
             # cannot happen: room was checked before the pop
             return MEMORY
         done += 1

@@ -218,6 +218,30 @@ def guide_distance(gs, x, y, z):
                          int(math.floor((z - gmp[2]) / gmp[3])))
 
 
+@njit(cache=True, nogil=True, inline="always")
+def guide_lower(gs, x, y, z):
+    """A lower bound (m) of guide_distance at (x, y, z) that settles nothing: the distance
+    where its cell is settled or known; else, the A*'s keys being d + h with h
+    consistent, the heap's least key less the cell's h (for a blocked cell, also its
+    settled neighbours' distances plus the step)."""
+    dist, pos, HK, HC, free, meta, offsets, steps, gmp = gs
+    i = int(math.floor((x - gmp[0]) / gmp[3]))
+    j = int(math.floor((y - gmp[1]) / gmp[3]))
+    k = int(math.floor((z - gmp[2]) / gmp[3]))
+    if i < 0 or j < 0 or k < 0 or i >= meta[M_NX] or j >= meta[M_NY] or k >= meta[M_NZ]:
+        return np.inf
+    u = ((i + 1) * meta[M_PY] + j + 1) * meta[M_PZ] + k + 1
+    if pos[u] == SETTLED or pos[u] == BESIDE:
+        return dist[u]
+    lower = HK[0] - _to_start(meta, gmp[3], u) if meta[M_HEAP] > 0 else np.inf
+    if not free[u]:
+        for m in range(26):
+            v = u + offsets[m]
+            if pos[v] == SETTLED and dist[v] + steps[m] < lower:
+                lower = dist[v] + steps[m]
+    return max(lower, 0.0)
+
+
 @njit(cache=True, nogil=True)
 def distance_field(esdf, mp, stride, radius_m, goal):
     """The whole field at once, (nx, ny, nz) distances (m) and its grid [ox, oy, oz, cell]:

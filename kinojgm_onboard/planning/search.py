@@ -368,16 +368,17 @@ _route_pieces = _EntryPoint(K.route_pieces)
 _guide_state = _EntryPoint(guide.guide_state)
 _rekey = _EntryPoint(K.rekey)
 # P_GUIDE 0: never read, but typed as a guide
-NO_GUIDE = guide.guide_state(np.ones((1, 1, 1)), np.array([0.0, 0.0, 0.0, 1.0, 0.0]), 1, 0.0,
-                             np.zeros(3), np.zeros(3))
+NO_GUIDE = guide.guide_state(np.ones((1, 1, 1), np.float32),      # typed as VoxelMap.esdf()
+                             np.array([0.0, 0.0, 0.0, 1.0, 0.0]), 1, 0.0, np.zeros(3),
+                             np.zeros(3))
 
 
 def warm_up_guide() -> None:
     """Load (or compile) the guide and the heap's re-keying, as a planner's warm-up search
     loads the kernel: with search.guide_after_expansions only a stalled search uses them,
     and the first would pay for it."""
-    state = _guide_state(np.ones((2, 2, 2)), np.array([0.0, 0.0, 0.0, 0.1, 0.0]), 1, 0.2,
-                         np.zeros(3), np.zeros(3))
+    state = _guide_state(np.ones((2, 2, 2), np.float32),
+                         np.array([0.0, 0.0, 0.0, 0.1, 0.0]), 1, 0.2, np.zeros(3), np.zeros(3))
     st = (*_store(4, 4, 4), np.zeros(12, np.int64),
           Dict.empty(key_type=types.int64, value_type=types.int64),
           Dict.empty(key_type=types.int64, value_type=types.int64), np.empty(4))

@@ -20,7 +20,7 @@ import math
 import numpy as np
 from numba import njit
 
-from kinojgm_onboard.planning.guide import guide_distance
+from kinojgm_onboard.planning.guide import guide_distance, guide_lower
 
 RUNNING, REACHED, NO_PATH, BUDGET, MEMORY = 0, 1, 2, 3, 4
 KIND_RS, KIND_JSS = 0, 1
@@ -331,13 +331,14 @@ def stage(SB, k, nb_base, p, v, g, tau, accs, n_acc, nbs, n_nb):
 
 @njit(cache=True, nogil=True, inline="always")
 def heuristic(prm, goal, guide, x, y, z, vx, vy, vz):
-    """h of a node at (x, y, z) moving at (vx, vy, vz): the OBVP cost to the goal, and
-    with P_GUIDE at least the time the guide's path (planning/guide.py) takes at the
-    velocity bound, weighed as the OBVP weighs time."""
+    """h of a node at (x, y, z) moving at (vx, vy, vz) as it is pushed: the OBVP cost to
+    the goal, and with P_GUIDE at least the time the guide's path (planning/guide.py)
+    takes at the velocity bound, weighed as the OBVP weighs time, from what of the
+    guide is settled (guide_lower): run() makes it exact when the node is popped."""
     h, _ = obvp(goal[0] - x, goal[1] - y, goal[2] - z, vx, vy, vz, prm[P_WHEU],
                 prm[P_HEU_VMAX])
     if prm[P_GUIDE] > 0.0:           # inf where the guide's grid does not reach: h stays
-        h_guide = prm[P_WHEU] * guide_distance(guide, x, y, z) / prm[P_VMAX]
+        h_guide = prm[P_WHEU] * guide_lower(guide, x, y, z) / prm[P_VMAX]
         if h < h_guide < np.inf:
             h = h_guide
     return h
@@ -783,10 +784,20 @@ def run(st, esdf, mp, dims, prm, kind, goal, e_f, inputs, init_acc, moving_start
                 cnt[C_ACC] + MAX_SUCC * steps > st[8].shape[0] or \
                 cnt[C_NB] + MAX_SUCC * cuboid.shape[0] > st[9].shape[0]:
             return MEMORY
+        f = HF[0]
         node = heap_pop(HF, HN, HS, cnt)
         key = key_of(mp, dims, prm[P_KEYRES], P[node, 0], P[node, 1], P[node, 2])
         if key in closed or (key in open_index and open_index[key] != node):
             continue                                             # closed, or a stale entry
+        if prm[P_GUIDE] > 0.0 and cnt[C_HEAP] > 0:
+            # the guide's exact distance, settled now: pushed on a lower bound, the node
+            # goes back if its f rises past the heap's least (lazy keys, so only the
+            # nodes a search pops pay for the field)
+            d = guide_distance(guide, P[node, 0], P[node, 1], P[node, 2])
+            f_exact = G[node] + prm[P_LAMBDA] * prm[P_WHEU] * d / prm[P_VMAX]
+            if f < f_exact < np.inf and f_exact > HF[0]:
+                heap_push(HF, HN, HS, cnt, f_exact, node)
+                continue
         dx, dy, dz = P[node, 0] - goal[0], P[node, 1] - goal[1], P[node, 2] - goal[2]
         dist = math.sqrt(dx * dx + dy * dy + dz * dz)
         if in_shot_region(prm, kind, dist, V[node, 0], V[node, 1], V[node, 2]):

@@ -509,7 +509,8 @@ def test_the_lazy_guide_settles_the_exact_shortest_distances_whatever_it_is_aske
     """planning/guide.py: the field a search settles on demand (an A* from the goal aimed
     at the search's start, resumed per query) holds, for every cell asked in any order,
     the shortest 26-connected distance scipy's Dijkstra finds over the same free cells;
-    near the start it settles a fraction of the grid."""
+    near the start it settles a fraction of the grid; and the bound a node is pushed with
+    (guide_lower, which settles nothing) never exceeds that distance."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import dijkstra
     case = generate_suite("walls", 149, 1, 2, "tune")[0]
@@ -539,19 +540,37 @@ def test_the_lazy_guide_settles_the_exact_shortest_distances_whatever_it_is_aske
     graph = coo_matrix((np.concatenate(lengths), (np.concatenate(rows),
                                                   np.concatenate(cols))), (free.size,) * 2)
     exact = dijkstra(graph.tocsr(), indices=index[g_cell]).reshape(shape)
+    beside = np.full(shape, np.inf)          # a blocked cell: its best free neighbour's + step
+    padded = np.pad(np.where(free, exact, np.inf), 1, constant_values=np.inf)
+    for d in np.ndindex(3, 3, 3):
+        if d != (1, 1, 1):
+            step = mp[3] * stride * np.linalg.norm(np.array(d) - 1)
+            shifted = padded[tuple(slice(o, o + n) for o, n in zip(d, shape))]
+            beside = np.minimum(beside, shifted + step)
+    exact = np.where(free, exact, beside)
 
     state = guide.guide_state(esdf, mp, stride, radius, goal, start)
+    rng = np.random.default_rng(0)
+    every = np.argwhere(np.ones(shape, bool))
+    some = every[rng.choice(len(every), 3000, replace=False)]
+    centre = lambda c: (c + 0.5) * mp[3] * stride + mp[:3]
+
+    def bounds_hold():               # the push-time bound never exceeds the distance
+        for c in some:
+            assert guide.guide_lower(state, *centre(c)) <= exact[tuple(c)] + 1e-9
+    bounds_hold()
     cells = np.argwhere(free)
     near = cells[np.linalg.norm(cells * mp[3] * stride + mp[:3] - start, axis=1) < 2.0]
     for c in near:
         assert guide.cell_distance(state, *c) == pytest.approx(exact[tuple(c)], abs=1e-9)
     settled = (state[1] == guide.SETTLED).sum()
     assert settled < 0.5 * free.sum()
-    for c in np.random.default_rng(0).permutation(cells):
+    bounds_hold()
+    for c in rng.permutation(cells):
         assert guide.cell_distance(state, *c) == pytest.approx(exact[tuple(c)], abs=1e-9)
     whole, _ = guide.distance_field(esdf, mp, stride, radius, goal)
-    assert np.array_equal(np.isfinite(whole[free]), np.isfinite(exact[free]))
-    fin = np.isfinite(exact) & free
+    assert np.array_equal(np.isfinite(whole), np.isfinite(exact))
+    fin = np.isfinite(exact)
     assert np.allclose(whole[fin], exact[fin], atol=1e-9)
 
 

@@ -67,8 +67,6 @@ planning:
     guide_cell_m: 0.5
     # with guide_cell_m: a search expands this many nodes without the guide first, and only where they bring no route builds the field and goes on with it from where it stalled, its open nodes keyed again, in the rest of the expansions and time (a plan's later searches are guided from the start); null: with the guide from the start (faster on tune, but its routes cost up to 17 % more: docs/benchmarks/routes.md) [1 .. 10000000]
     guide_after_expansions: 2000
-    # with guide_cell_m: the share of the guide's time bound the heuristic takes, max(OBVP, guide_weight x w_time x d / max_vel_mps); below 1 the guide pulls the search less greedily towards the goal [0.05 .. 1.0]
-    guide_weight: 1.0
 
   # Kino-JSS settings
   kino_jss:

@@ -109,11 +109,6 @@ class SearchSettings:
               "start); null: with the guide from the start (faster on tune, but its "
               "routes cost up to 17 % more: docs/benchmarks/routes.md)",
         lo=1, hi=10**7)
-    guide_weight: float = setting(
-        1.0, "with guide_cell_m: the share of the guide's time bound the heuristic "
-             "takes, max(OBVP, guide_weight x w_time x d / max_vel_mps); below 1 the "
-             "guide pulls the search less greedily towards the goal",
-        lo=0.05, hi=1.0)
 
 
 @dataclass(frozen=True)

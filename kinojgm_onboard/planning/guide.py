@@ -194,13 +194,28 @@ def _beside(gs, u):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def cell_distance(gs, i, j, k):
-    """The distance (m) of grid cell (i, j, k), settled on demand; inf outside the grid
-    or cut off from the goal."""
-    dist, pos, free, meta = gs[0], gs[1], gs[4], gs[5]
+def _padded(meta, i, j, k):
+    """The padded index of grid cell (i, j, k); -1 outside the grid."""
     if i < 0 or j < 0 or k < 0 or i >= meta[M_NX] or j >= meta[M_NY] or k >= meta[M_NZ]:
+        return -1
+    return ((i + 1) * meta[M_PY] + j + 1) * meta[M_PZ] + k + 1
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _padded_at(meta, gmp, x, y, z):
+    """The padded index of the cell holding (x, y, z); -1 outside the grid."""
+    return _padded(meta, int(math.floor((x - gmp[0]) / gmp[3])),
+                   int(math.floor((y - gmp[1]) / gmp[3])),
+                   int(math.floor((z - gmp[2]) / gmp[3])))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _distance(gs, u):
+    """The distance (m) of padded cell u (-1: outside, inf), settled on demand; inf where
+    it is cut off from the goal."""
+    dist, pos, free = gs[0], gs[1], gs[4]
+    if u < 0:
         return np.inf
-    u = ((i + 1) * meta[M_PY] + j + 1) * meta[M_PZ] + k + 1
     if pos[u] == SETTLED or pos[u] == BESIDE:
         return dist[u]
     if free[u]:
@@ -210,12 +225,16 @@ def cell_distance(gs, i, j, k):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def cell_distance(gs, i, j, k):
+    """The distance (m) of grid cell (i, j, k), settled on demand; inf outside the grid
+    or cut off from the goal."""
+    return _distance(gs, _padded(gs[5], i, j, k))
+
+
+@njit(cache=True, nogil=True, inline="always")
 def guide_distance(gs, x, y, z):
     """The field's distance (m) at (x, y, z): its cell's; inf outside the grid."""
-    gmp = gs[8]
-    return cell_distance(gs, int(math.floor((x - gmp[0]) / gmp[3])),
-                         int(math.floor((y - gmp[1]) / gmp[3])),
-                         int(math.floor((z - gmp[2]) / gmp[3])))
+    return _distance(gs, _padded_at(gs[5], gs[8], x, y, z))
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -225,12 +244,9 @@ def guide_lower(gs, x, y, z):
     consistent, the heap's least key less the cell's h (for a blocked cell, also its
     settled neighbours' distances plus the step)."""
     dist, pos, HK, HC, free, meta, offsets, steps, gmp = gs
-    i = int(math.floor((x - gmp[0]) / gmp[3]))
-    j = int(math.floor((y - gmp[1]) / gmp[3]))
-    k = int(math.floor((z - gmp[2]) / gmp[3]))
-    if i < 0 or j < 0 or k < 0 or i >= meta[M_NX] or j >= meta[M_NY] or k >= meta[M_NZ]:
+    u = _padded_at(meta, gmp, x, y, z)
+    if u < 0:
         return np.inf
-    u = ((i + 1) * meta[M_PY] + j + 1) * meta[M_PZ] + k + 1
     if pos[u] == SETTLED or pos[u] == BESIDE:
         return dist[u]
     lower = HK[0] - _to_start(meta, gmp[3], u) if meta[M_HEAP] > 0 else np.inf

@@ -216,7 +216,7 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
     guide_state = NO_GUIDE
     if guide_key is not None and not waiting:
         guide_state = _guide(guides, guide_key, esdf, mp, goal, problem.start_p)
-        prm[K.P_GUIDE] = s.guide_weight
+        prm[K.P_GUIDE] = 1.0
 
     arrays = _store(INITIAL_NODES, INITIAL_NODES * max(2, exp.jump_steps),
                     INITIAL_NODES * 8)
@@ -254,7 +254,7 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
         if status == K.BUDGET and waiting and clock() <= deadline:
             waiting = False                      # stalled: on with the guide
             guide_state = _guide(guides, guide_key, esdf, mp, goal, problem.start_p)
-            prm[K.P_GUIDE], prm[K.P_MAX_EXP] = s.guide_weight, full_cap
+            prm[K.P_GUIDE], prm[K.P_MAX_EXP] = 1.0, full_cap
             _rekey(st, prm, goal, guide_state)
             continue
         if status == K.RUNNING:

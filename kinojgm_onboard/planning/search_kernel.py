@@ -332,14 +332,13 @@ def stage(SB, k, nb_base, p, v, g, tau, accs, n_acc, nbs, n_nb):
 @njit(cache=True, nogil=True, inline="always")
 def heuristic(prm, goal, guide, x, y, z, vx, vy, vz):
     """h of a node at (x, y, z) moving at (vx, vy, vz) as it is pushed: the OBVP cost to
-    the goal, and with P_GUIDE at least that share of the time the guide's path
-    (planning/guide.py) takes at the velocity bound, weighed as the OBVP weighs time,
-    from what of the guide is settled (guide_lower): run() makes it exact when the node
-    is popped."""
+    the goal, and with P_GUIDE at least the time the guide's path (planning/guide.py)
+    takes at the velocity bound, weighed as the OBVP weighs time, from what of the
+    guide is settled (guide_lower): run() makes it exact when the node is popped."""
     h, _ = obvp(goal[0] - x, goal[1] - y, goal[2] - z, vx, vy, vz, prm[P_WHEU],
                 prm[P_HEU_VMAX])
     if prm[P_GUIDE] > 0.0:           # inf where the guide's grid does not reach: h stays
-        h_guide = prm[P_GUIDE] * prm[P_WHEU] * guide_lower(guide, x, y, z) / prm[P_VMAX]
+        h_guide = prm[P_WHEU] * guide_lower(guide, x, y, z) / prm[P_VMAX]
         if h < h_guide < np.inf:
             h = h_guide
     return h
@@ -795,8 +794,7 @@ def run(st, esdf, mp, dims, prm, kind, goal, e_f, inputs, init_acc, moving_start
             # goes back if its f rises past the heap's least (lazy keys, so only the
             # nodes a search pops pay for the field)
             d = guide_distance(guide, P[node, 0], P[node, 1], P[node, 2])
-            f_exact = G[node] + prm[P_LAMBDA] * prm[P_GUIDE] * prm[P_WHEU] * d / \
-                prm[P_VMAX]
+            f_exact = G[node] + prm[P_LAMBDA] * prm[P_WHEU] * d / prm[P_VMAX]
             if f < f_exact < np.inf and f_exact > HF[0]:
                 heap_push(HF, HN, HS, cnt, f_exact, node)
                 continue

@@ -67,6 +67,8 @@ planning:
     guide_cell_m: 0.5
     # with guide_cell_m: a search expands this many nodes without the guide first, and only where they bring no route builds the field and goes on with it from where it stalled, its open nodes keyed again, in the rest of the expansions and time (a plan's later searches are guided from the start); null: with the guide from the start (faster on tune, but its routes cost up to 17 % more: docs/benchmarks/routes.md) [1 .. 10000000]
     guide_after_expansions: 2000
+    # with the guide on, the planner's heuristic weight (lambda_heu) times this: the guide's bound is the tighter heuristic, so weighed as heavily it makes the search greedier than the planner was tuned to be [0.2 .. 1.0]
+    guided_lambda_scale: 1.0
 
   # Kino-JSS settings
   kino_jss:

@@ -109,6 +109,11 @@ class SearchSettings:
               "start); null: with the guide from the start (faster on tune, but its "
               "routes cost up to 17 % more: docs/benchmarks/routes.md)",
         lo=1, hi=10**7)
+    guided_lambda_scale: float = setting(
+        1.0, "with the guide on, the planner's heuristic weight (lambda_heu) times this: "
+             "the guide's bound is the tighter heuristic, so weighed as heavily it makes "
+             "the search greedier than the planner was tuned to be",
+        lo=0.2, hi=1.0)
 
 
 @dataclass(frozen=True)

@@ -152,8 +152,8 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
     """Algorithm 1 with the given expansion, bounded by s.max_expansions and s.max_time_s
     (both times budget_scale).
 
-    With s.guide_cell_m the heuristic takes the guide (planning/guide.py); with
-    s.guide_after_expansions too, only once the search has expanded that many nodes
+    With s.guide_cell_m the heuristic takes the guide (planning/guide.py), its weight
+    scaled by s.guided_lambda_scale; with s.guide_after_expansions too, only once the search has expanded that many nodes
     (times budget_scale) without a route: every open node's f is keyed again with the
     guide then, and the search goes on in the rest of its cap. The field is settled only
     where the search asks (guide.py). ``guides`` keeps the fields a plan made, so its
@@ -217,6 +217,7 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
     if guide_key is not None and not waiting:
         guide_state = _guide(guides, guide_key, esdf, mp, goal, problem.start_p)
         prm[K.P_GUIDE] = 1.0
+        prm[K.P_LAMBDA] *= s.guided_lambda_scale
 
     arrays = _store(INITIAL_NODES, INITIAL_NODES * max(2, exp.jump_steps),
                     INITIAL_NODES * 8)
@@ -255,6 +256,7 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
             waiting = False                      # stalled: on with the guide
             guide_state = _guide(guides, guide_key, esdf, mp, goal, problem.start_p)
             prm[K.P_GUIDE], prm[K.P_MAX_EXP] = 1.0, full_cap
+            prm[K.P_LAMBDA] *= s.guided_lambda_scale
             _rekey(st, prm, goal, guide_state)
             continue
         if status == K.RUNNING:

@@ -153,9 +153,9 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
     (both times budget_scale).
 
     With s.guide_cell_m the heuristic takes the guide (planning/guide.py), its weight
-    scaled by s.guided_lambda_scale; with s.guide_after_expansions too, only once the search has expanded that many nodes
-    (times budget_scale) without a route: every open node's f is keyed again with the
-    guide then, and the search goes on in the rest of its cap. The field is settled only
+    scaled by s.guided_lambda_scale; with s.guide_after_expansions too, only once the
+    search has expanded that many nodes (times budget_scale) without a route: every open
+    node's f is keyed again with the guide then, and the search goes on in the rest of its cap. The field is settled only
     where the search asks (guide.py). ``guides`` keeps the fields a plan made, so its
     later searches on the same map (Kino-JSS's full search after its flat one, the
     coarse retry) are guided from the start and reuse what is settled."""

@@ -14,6 +14,7 @@ from kinojgm_onboard.mapping.voxel_map import VoxelMap
 from kinojgm_onboard.planning.kino_jss import KinoJSS
 from kinojgm_onboard.planning.kino_rs import KinoRS
 from kinojgm_onboard.planning import guide
+from kinojgm_onboard.planning import search as search_module
 from kinojgm_onboard.planning import search_kernel
 from kinojgm_onboard.planning.search import CHUNK, SearchProblem, SearchStatus, run_search
 from sitl.world import box_signed_distance, random_forest
@@ -572,6 +573,16 @@ def test_the_lazy_guide_settles_the_exact_shortest_distances_whatever_it_is_aske
     assert np.array_equal(np.isfinite(whole), np.isfinite(exact))
     fin = np.isfinite(exact)
     assert np.allclose(whole[fin], exact[fin], atol=1e-9)
+
+
+def test_the_unread_guide_is_typed_as_a_real_one():
+    """search.NO_GUIDE (plain numpy, so importing the searches loads no compiled guide)
+    has guide_state's numba types: the kernel keeps one signature, guided or not."""
+    import numba
+    real = guide.guide_state(np.ones((2, 2, 2), np.float32),
+                             np.array([0.0, 0.0, 0.0, 0.1, 0.0]), 1, 0.2, np.zeros(3),
+                             np.zeros(3))
+    assert tuple(map(numba.typeof, search_module.NO_GUIDE)) == tuple(map(numba.typeof, real))
 
 
 def test_with_the_guide_a_search_stalled_at_a_wall_finds_the_gap():

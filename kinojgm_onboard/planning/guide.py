@@ -32,6 +32,7 @@ from numba import njit
 # meta (int64) indices: heap size, the grid's (nx, ny, nz), its padded strides, the start's
 # padded cell (i, j, k)
 M_HEAP, M_NX, M_NY, M_NZ, M_PY, M_PZ, M_SI, M_SJ, M_SK = range(9)
+N_META = 9
 SETTLED, NEVER_QUEUED, BESIDE = -2, -1, -3      # pos[] of a cell not in the heap
 SQRT2, SQRT3 = math.sqrt(2.0), math.sqrt(3.0)
 
@@ -120,7 +121,7 @@ def guide_state(esdf, mp, stride, radius_m, goal, start):
                 b = min(j * stride + stride // 2, Y - 1)
                 c = min(k * stride + stride // 2, Z - 1)
                 free[((i + 1) * py + j + 1) * pz + k + 1] = esdf[a, b, c] - mp[4] >= radius_m
-    meta = np.zeros(9, np.int64)
+    meta = np.zeros(N_META, np.int64)
     meta[M_NX], meta[M_NY], meta[M_NZ], meta[M_PY], meta[M_PZ] = nx, ny, nz, py, pz
     meta[M_SI] = min(max(int((start[0] - mp[0]) / cell), 0), nx - 1) + 1
     meta[M_SJ] = min(max(int((start[1] - mp[1]) / cell), 0), ny - 1) + 1
@@ -147,6 +148,15 @@ def guide_state(esdf, mp, stride, radius_m, goal, start):
     _sift_up(HK, HC, pos, 0, _to_start(meta, cell, g), g)
     meta[M_HEAP] = 1
     return dist, pos, HK, HC, free, meta, offsets, steps, np.array([mp[0], mp[1], mp[2], cell])
+
+
+def unread_state() -> tuple:
+    """A state typed as guide_state's (one cell, nothing queued) for the searches that
+    never read the guide (P_GUIDE 0): plain numpy, so importing the searches does not
+    load the compiled guide."""
+    return (np.full(1, np.inf), np.full(1, NEVER_QUEUED, np.int64), np.empty(1),
+            np.empty(1, np.int64), np.zeros(1, np.bool_), np.zeros(N_META, np.int64),
+            np.zeros(26, np.int64), np.zeros(26), np.array([0.0, 0.0, 0.0, 1.0]))
 
 
 @njit(cache=True, nogil=True)

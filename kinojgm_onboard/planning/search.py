@@ -155,10 +155,11 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
     With s.guide_cell_m the heuristic takes the guide (planning/guide.py), its weight
     scaled by s.guided_lambda_scale; with s.guide_after_expansions too, only once the
     search has expanded that many nodes (times budget_scale) without a route: every open
-    node's f is keyed again with the guide then, and the search goes on in the rest of its cap. The field is settled only
-    where the search asks (guide.py). ``guides`` keeps the fields a plan made, so its
-    later searches on the same map (Kino-JSS's full search after its flat one, the
-    coarse retry) are guided from the start and reuse what is settled."""
+    node's f is keyed again with the guide then, and the search goes on in the rest of
+    its cap. The field is settled only where the search asks (guide.py). ``guides``
+    keeps the fields a plan made, so its later searches on the same map (Kino-JSS's full
+    search after its flat one, the coarse retry) are guided from the start and reuse
+    what is settled."""
     error = validate(vmap, problem, clearance_m)
     if error:
         return SearchResult(SearchStatus.INVALID, message=error)
@@ -215,9 +216,7 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
         prm[K.P_MAX_EXP] = stalled_at            # without the guide until then
     guide_state = NO_GUIDE
     if guide_key is not None and not waiting:
-        guide_state = _guide(guides, guide_key, esdf, mp, goal, problem.start_p)
-        prm[K.P_GUIDE] = 1.0
-        prm[K.P_LAMBDA] *= s.guided_lambda_scale
+        guide_state = _guide_on(prm, s, guides, guide_key, esdf, mp, goal, problem.start_p)
 
     arrays = _store(INITIAL_NODES, INITIAL_NODES * max(2, exp.jump_steps),
                     INITIAL_NODES * 8)
@@ -254,9 +253,9 @@ def run_search(vmap: VoxelMap, problem: SearchProblem, s: SearchSettings, cleara
             continue
         if status == K.BUDGET and waiting and clock() <= deadline:
             waiting = False                      # stalled: on with the guide
-            guide_state = _guide(guides, guide_key, esdf, mp, goal, problem.start_p)
-            prm[K.P_GUIDE], prm[K.P_MAX_EXP] = 1.0, full_cap
-            prm[K.P_LAMBDA] *= s.guided_lambda_scale
+            guide_state = _guide_on(prm, s, guides, guide_key, esdf, mp, goal,
+                                    problem.start_p)
+            prm[K.P_MAX_EXP] = full_cap
             _rekey(st, prm, goal, guide_state)
             continue
         if status == K.RUNNING:
@@ -303,10 +302,14 @@ def retry_coarser(s: SearchSettings, clock: Callable[[], float], budget_scale: f
     return second.after(first) if found else first.after(second)
 
 
-def _guide(guides: GuideFields, key: tuple, esdf: np.ndarray, mp: np.ndarray,
-           goal: np.ndarray, start: np.ndarray) -> tuple:
-    """The guide's state for key = (goal, stride, body_m), made once a plan and settled
-    on demand by its searches (its A* aims at the plan's start)."""
+def _guide_on(prm: np.ndarray, s: SearchSettings, guides: GuideFields, key: tuple,
+              esdf: np.ndarray, mp: np.ndarray, goal: np.ndarray,
+              start: np.ndarray) -> tuple:
+    """The guide turned on in prm (its weight scaled by s.guided_lambda_scale), and its
+    state for key = (goal, stride, body_m): made once a plan and settled on demand by its
+    searches (its A* aims at the plan's start)."""
+    prm[K.P_GUIDE] = 1.0
+    prm[K.P_LAMBDA] *= s.guided_lambda_scale
     if key not in guides:
         guides[key] = _guide_state(esdf, mp, key[1], key[2], goal,
                                    np.asarray(start, float))
@@ -369,17 +372,14 @@ _run = _EntryPoint(K.run)
 _route_pieces = _EntryPoint(K.route_pieces)
 _guide_state = _EntryPoint(guide.guide_state)
 _rekey = _EntryPoint(K.rekey)
-# P_GUIDE 0: never read, but typed as a guide
-NO_GUIDE = guide.guide_state(np.ones((1, 1, 1), np.float32),      # typed as VoxelMap.esdf()
-                             np.array([0.0, 0.0, 0.0, 1.0, 0.0]), 1, 0.0, np.zeros(3),
-                             np.zeros(3))
+NO_GUIDE = guide.unread_state()                  # P_GUIDE 0: never read, but typed as a guide
 
 
 def warm_up_guide() -> None:
     """Load (or compile) the guide and the heap's re-keying, as a planner's warm-up search
     loads the kernel: with search.guide_after_expansions only a stalled search uses them,
     and the first would pay for it."""
-    state = _guide_state(np.ones((2, 2, 2), np.float32),
+    state = _guide_state(np.ones((2, 2, 2), np.float32),       # typed as VoxelMap.esdf()
                          np.array([0.0, 0.0, 0.0, 0.1, 0.0]), 1, 0.2, np.zeros(3), np.zeros(3))
     st = (*_store(4, 4, 4), np.zeros(12, np.int64),
           Dict.empty(key_type=types.int64, value_type=types.int64),
